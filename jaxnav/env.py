@@ -1,0 +1,222 @@
+"""The navigation environment, gymnax v1 style: static ``self``, traced ``EnvParams``, pure functions.
+
+One step (SPEC sections 2-5): sanitise the action, integrate the unicycle over dt, cast the lidar,
+build the 46-value observation, score the reward on the post-step state, and evaluate isDone.
+``step`` auto-resets, keeping the final observation in ``info``; ``step_env`` is the bare step.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxnav import lidar, maps, robot
+from jaxnav.maps import MapError, OccupancyMap
+from jaxnav.rewards import REWARD_COMPONENTS, THETA_ERRORS, reward_components, reward_weights
+
+# How an episode ended, as stored in ``info["done_reason"]`` and in training metrics.
+RUNNING, REACHED, COLLISION, THETA_LIMIT, OFF_MAP, TRUNCATED = range(6)
+DONE_REASONS = ("running", "reached", "collision", "theta_limit", "off_map", "truncated")
+
+OBS_SIZE_EXTRA = 10  # pose (3) + target (3) + error vector (3) + D_T (1)
+
+
+@struct.dataclass
+class EnvParams:
+    """Everything traced about the task: map, poses, reward weights and physical constants."""
+
+    map: OccupancyMap
+    start: jax.Array = struct.field(default_factory=lambda: jnp.array([15.0, 15.0, jnp.pi / 2]))  # Table 6
+    target: jax.Array = struct.field(default_factory=lambda: jnp.array([5.0, 5.0, 3 * jnp.pi / 2]))  # Table 6
+    reward_weights: jax.Array = struct.field(default_factory=lambda: jnp.asarray(reward_weights("RFAC")))
+    dt: float = 0.1  # sample time, Table 5
+    max_steps: int = 300  # episode maximum step, Table 5
+    lidar_range: float = 20.0  # MATLAB rangeSensor default
+    collision_distance: float = 0.5  # Table 4
+    goal_tolerance_xy: float = 0.5  # Table 6
+    goal_tolerance_theta: float = 0.25  # Table 6
+    theta_limit: float = 2 * np.pi  # Table 4: theta must stay in (-2 pi, 2 pi)
+    angle_radius: float = 1.0  # Eq. 13
+    wheel_radius: float = 0.05  # Table 7
+    track_width: float = 0.2  # Table 7
+    max_wheel_speed: float = float("inf")  # Table 7: wheel speed range [-inf, inf]
+
+
+@struct.dataclass
+class EnvState:
+    """Robot pose, its lidar scan at that pose, and the step count within the episode."""
+
+    pose: jax.Array  # (3,) x, y, theta (theta unwrapped)
+    ranges: jax.Array  # (num_beams,)
+    time: jax.Array  # () int32
+
+
+class NavEnv:
+    """Differential-drive robot with a lidar on an occupancy map (the paper's Simulink environment)."""
+
+    def __init__(self, num_beams: int = 36, theta_error: str = "paper", integrator: str = "exact"):
+        if num_beams < 1:
+            raise ValueError(f"num_beams must be positive, got {num_beams}")
+        if theta_error not in THETA_ERRORS:
+            raise ValueError(f"theta_error must be one of {sorted(THETA_ERRORS)}, got {theta_error!r}")
+        if integrator not in robot.INTEGRATORS:
+            raise ValueError(f"integrator must be one of {sorted(robot.INTEGRATORS)}, got {integrator!r}")
+        self.num_beams = num_beams
+        self.theta_error = theta_error
+        self.integrator = integrator
+        self._theta_error = THETA_ERRORS[theta_error]
+        self._integrate = robot.INTEGRATORS[integrator]
+
+    def __repr__(self) -> str:
+        return (f"NavEnv(num_beams={self.num_beams}, theta_error={self.theta_error!r}, "
+                f"integrator={self.integrator!r})")
+
+    # The static configuration is the object's identity for jit caching.
+    def __hash__(self):
+        return hash((type(self), self.num_beams, self.theta_error, self.integrator))
+
+    def __eq__(self, other):
+        return (type(self) is type(other) and self.num_beams == other.num_beams
+                and self.theta_error == other.theta_error and self.integrator == other.integrator)
+
+    @property
+    def name(self) -> str:
+        """Environment name."""
+        return "jaxnav-nav"
+
+    @property
+    def observation_size(self) -> int:
+        """Observation length: 46 for 36 beams (SPEC section 3)."""
+        return self.num_beams + OBS_SIZE_EXTRA
+
+    @property
+    def action_size(self) -> int:
+        """Action length: (v, omega)."""
+        return 2
+
+    def default_params(self, occupancy_map: OccupancyMap | None = None) -> EnvParams:
+        """Paper defaults on ``occupancy_map`` (the paper map if None)."""
+        return EnvParams(map=maps.paper_map() if occupancy_map is None else occupancy_map)
+
+    # -- pure functions ---------------------------------------------------------------------------
+
+    def scan(self, pose: jax.Array, params: EnvParams) -> jax.Array:
+        """Lidar ranges at ``pose``."""
+        return lidar.scan(params.map, pose, self.num_beams, params.lidar_range)
+
+    def reset_to(self, pose: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
+        """Start an episode at ``pose`` (x, y, theta)."""
+        pose = jnp.asarray(pose, jnp.float32)
+        state = EnvState(pose=pose, ranges=self.scan(pose, params), time=jnp.zeros((), jnp.int32))
+        return self.get_obs(state, params), state
+
+    def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
+        """Start an episode at ``params.start`` (the paper's fixed start; ``key`` is unused)."""
+        del key
+        return self.reset_to(params.start, params)
+
+    def reset(self, key: jax.Array, params: EnvParams | None = None) -> tuple[jax.Array, EnvState]:
+        """gymnax-style reset."""
+        return self.reset_env(key, self.default_params() if params is None else params)
+
+    def theta_error_of(self, theta, target_theta):
+        """Etheta of Table 1 (or the wrapped option)."""
+        return self._theta_error(theta, target_theta)
+
+    def get_obs(self, state: EnvState, params: EnvParams) -> jax.Array:
+        """The 46-value observation [x, y, theta, lidar.., tx, ty, ttheta, Ex, Ey, Etheta, D_T] (Eq. 3-7)."""
+        pose, target = state.pose, params.target
+        ex, ey = pose[0] - target[0], pose[1] - target[1]  # Eq. 3, 4
+        etheta = self._theta_error(pose[2], target[2])  # Table 1
+        d_ct = jnp.hypot(ex, ey)  # Eq. 5
+        d_ti = jnp.hypot(target[0] - params.start[0], target[1] - params.start[1])  # Eq. 6
+        tail = jnp.stack([ex, ey, etheta, d_ti - d_ct])  # Eq. 7
+        return jnp.concatenate([pose, state.ranges, target, tail]).astype(jnp.float32)
+
+    def step_env(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
+        """One step without auto-reset: (obs, state, reward, terminated, truncated, info)."""
+        del key
+        action, nonfinite = robot.sanitize_action(jnp.asarray(action, jnp.float32))
+        v, omega = robot.clip_wheel_speeds(action[0], action[1], params.wheel_radius, params.track_width,
+                                           params.max_wheel_speed)
+        pose = self._integrate(state.pose, v, omega, params.dt)
+        ranges = self.scan(pose, params)
+        new_state = EnvState(pose=pose, ranges=ranges, time=state.time + 1)
+        obs = self.get_obs(new_state, params)
+
+        target = params.target
+        ex, ey = pose[0] - target[0], pose[1] - target[1]
+        etheta = obs[self.num_beams + 8]
+        d_ct = jnp.hypot(ex, ey)
+        min_range = jnp.min(ranges)
+        # isDone, Table 4.
+        reached = ((jnp.abs(ex) < params.goal_tolerance_xy) & (jnp.abs(ey) < params.goal_tolerance_xy)
+                   & (jnp.abs(pose[2] - target[2]) < params.goal_tolerance_theta))
+        collision = min_range < params.collision_distance
+        theta_out = jnp.abs(pose[2]) >= params.theta_limit
+        low, high = params.map.origin, params.map.origin + params.map.extent
+        off_map = (pose[0] < low[0]) | (pose[0] > high[0]) | (pose[1] < low[1]) | (pose[1] > high[1])
+        terminated = reached | collision | theta_out | off_map
+        truncated = ~terminated & (new_state.time >= params.max_steps)
+        reason = jnp.select([reached, collision, theta_out, off_map, truncated],
+                            [REACHED, COLLISION, THETA_LIMIT, OFF_MAP, TRUNCATED], RUNNING)
+
+        components = reward_components(min_range, v, omega, obs[-1], reached, etheta, d_ct,
+                                       params.angle_radius)
+        reward = jnp.dot(params.reward_weights, components)  # Eq. 9-12
+        info = {
+            "done_reason": reason.astype(jnp.int32),
+            "reward_components": components,
+            "action_nonfinite": nonfinite,
+            "applied_action": jnp.stack([v, omega]),
+            "discount": 1.0 - terminated.astype(jnp.float32),
+        }
+        return obs, new_state, reward.astype(jnp.float32), terminated, truncated, info
+
+    def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None):
+        """Step with auto-reset; ``info["final_obs"]`` holds the observation that ended the episode."""
+        params = self.default_params() if params is None else params
+        obs, state_st, reward, terminated, truncated, info = self.step_env(key, state, action, params)
+        obs_re, state_re = self.reset_env(key, params)
+        done = terminated | truncated
+        state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state_re, state_st)
+        info = dict(info, final_obs=obs)
+        return jnp.where(done, obs_re, obs), state, reward, terminated, truncated, info
+
+
+def validate_params(params: EnvParams, source: str | None = None) -> None:
+    """Raise MapError when start or target is outside the map or within the collision distance of an obstacle."""
+    clearance = float(params.collision_distance)
+    maps.check_pose(params.map, params.start, "start", clearance, source)
+    maps.check_pose(params.map, params.target, "target", clearance, source)
+
+
+_ENV_OPTIONS = ("num_beams", "theta_error", "integrator")
+
+
+def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **overrides):
+    """Build ``(env, params)``: ``map`` is a name, file path, array or OccupancyMap; overrides go to
+    ``NavEnv`` (num_beams, theta_error, integrator) or to ``EnvParams`` (start, target, dt, ...)."""
+    env_kwargs = {k: overrides.pop(k) for k in _ENV_OPTIONS if k in overrides}
+    env = NavEnv(**env_kwargs)
+    occupancy_map = maps.load(map)
+    fields = set(EnvParams.__dataclass_fields__) - {"map", "reward_weights"}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise TypeError(f"unknown option(s) {unknown}; env options are {list(_ENV_OPTIONS)}, "
+                        f"params are {sorted(fields)}")
+    for key in ("start", "target"):
+        if key in overrides:
+            overrides[key] = jnp.asarray(overrides[key], jnp.float32).reshape(3)
+    params = EnvParams(map=occupancy_map, reward_weights=jnp.asarray(reward_weights(reward)), **overrides)
+    if validate:
+        validate_params(params, source=map if isinstance(map, str) else None)
+    return env, params
+
+
+__all__ = ["NavEnv", "EnvParams", "EnvState", "make", "validate_params", "DONE_REASONS", "REWARD_COMPONENTS",
+           "MapError"]

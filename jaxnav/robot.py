@@ -1,0 +1,46 @@
+"""Differential-drive robot kinematics (paper Eq. 14-16, Table 7; SPEC section 2)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def clip_wheel_speeds(v, omega, wheel_radius, track_width, max_wheel_speed):
+    """Clip (v, omega) through the wheel speeds wL, wR (rad/s), as MATLAB ``differentialDriveKinematics``."""
+    w_left = (v - omega * track_width / 2.0) / wheel_radius
+    w_right = (v + omega * track_width / 2.0) / wheel_radius
+    w_left = jnp.clip(w_left, -max_wheel_speed, max_wheel_speed)
+    w_right = jnp.clip(w_right, -max_wheel_speed, max_wheel_speed)
+    v = wheel_radius * (w_right + w_left) / 2.0
+    omega = wheel_radius * (w_right - w_left) / track_width
+    return v, omega
+
+
+def unicycle_exact(pose: jax.Array, v, omega, dt) -> jax.Array:
+    """Exact arc of x' = v cos(theta), y' = v sin(theta), theta' = omega over ``dt`` (Eq. 16).
+
+    Written with sinc so the straight-line limit omega -> 0 needs no branch: the chord of the arc has
+    length v dt sinc(omega dt / 2) and points along the mid-arc heading theta + omega dt / 2.
+    """
+    x, y, theta = pose[0], pose[1], pose[2]
+    half = omega * dt / 2.0
+    chord = v * dt * jnp.sinc(half / jnp.pi)  # jnp.sinc(z) = sin(pi z) / (pi z)
+    mid = theta + half
+    return jnp.stack([x + chord * jnp.cos(mid), y + chord * jnp.sin(mid), theta + omega * dt])
+
+
+def unicycle_euler(pose: jax.Array, v, omega, dt) -> jax.Array:
+    """Forward-Euler step of the unicycle (Eq. 16), the option closest to a fixed-step Simulink solver."""
+    x, y, theta = pose[0], pose[1], pose[2]
+    return jnp.stack([x + v * jnp.cos(theta) * dt, y + v * jnp.sin(theta) * dt, theta + omega * dt])
+
+
+INTEGRATORS = {"exact": unicycle_exact, "euler": unicycle_euler}
+
+
+def sanitize_action(action: jax.Array, low=-1.0, high=1.0):
+    """Replace non-finite entries by 0 and clip to [low, high] (Eq. 8); also return whether any was non-finite."""
+    finite = jnp.isfinite(action)
+    clean = jnp.clip(jnp.where(finite, action, 0.0), low, high)
+    return clean, ~jnp.all(finite)
