@@ -1,0 +1,154 @@
+"""Experiment configuration: a dataclass whose field docs become ``--help``, and the presets (SPEC section 7)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from jaxnav.rewards import REWARDS
+
+
+def _opt(default, doc: str, **kw):
+    return field(default=default, metadata={"help": doc, **kw})
+
+
+@dataclass
+class ExperimentConfig:
+    """Everything needed to rerun an experiment; ``config.json`` in a run directory is this, resolved."""
+
+    preset: str = _opt("paper", "preset to start from: paper (4 rewards x 1 seed x 1000 episodes), "
+                                "paper-stats (10 seeds), smoke (whole pipeline in under 2 minutes)")
+    episodes: int = _opt(1000, "episodes per run (SPEC 7)")
+    seeds: str = _opt("1", "seeds: a count N (seeds 0..N-1) or a comma list such as 3,7 ('5,' is seed 5 alone)")
+    rewards: str = _opt(",".join(REWARDS), "comma list of reward variants (Table 2)")
+    map: str = _opt("paper", "map name (paper, empty) or a .yaml/.png/.pgm/.txt map file")
+    start: str = _opt("15,15,1.5707963267948966", "start pose x,y,theta (Table 6)")
+    target: str = _opt("5,5,4.71238898038469", "target pose x,y,theta (Table 6)")
+    max_steps: int = _opt(300, "episode maximum step (Table 5)")
+    dt: float = _opt(0.1, "sample time in seconds (Table 5)")
+    lidar_range: float = _opt(20.0, "lidar maximum range in metres (MATLAB rangeSensor default)")
+    theta_error: str = _opt("paper", "theta error rule: paper (Table 1, quirks kept) or wrapped", choices=("paper", "wrapped"))
+    integrator: str = _opt("exact", "unicycle integration: exact (closed-form arc) or euler", choices=("exact", "euler"))
+    max_wheel_speed: float = _opt(float("inf"), "wheel speed limit in rad/s (Table 7: unlimited)")
+    hidden: str = _opt("256,256", "hidden layer widths of actor and critics (Figures 3, 4)")
+    batch_size: int = _opt(256, "minibatch size (Table 5)")
+    buffer_size: int = _opt(1_000_000, "replay buffer size (Table 5); capped at episodes x max steps")
+    actor_lr: float = _opt(1e-3, "actor learning rate (Table 5)")
+    critic_lr: float = _opt(1e-3, "critic learning rate (Table 5)")
+    alpha_lr: float = _opt(3e-4, "entropy weight learning rate (MATLAB EntropyWeightOptions)")
+    gamma: float = _opt(0.99, "discount factor (Table 5)")
+    tau: float = _opt(1e-3, "target smooth factor (Table 5)")
+    initial_alpha: float = _opt(1.0, "initial entropy weight (MATLAB default)")
+    target_entropy: float = _opt(-2.0, "target entropy (-action dims, MATLAB default)")
+    chunk_steps: int = _opt(1000, "env steps per compiled chunk between progress updates")
+    checkpoint_every: int = _opt(50, "write a checkpoint every N episodes (of the most advanced run)")
+    out: str = _opt("", "run directory (default runs/<preset>)")
+    resume: bool = _opt(False, "continue the run directory's last checkpoint instead of refusing to overwrite it")
+    progress: bool = _opt(True, "show a progress bar")
+
+    # -- derived views ---------------------------------------------------------------------------
+
+    def seed_list(self) -> list[int]:
+        """The seeds, expanded from a count or a comma list."""
+        text = str(self.seeds).strip()
+        try:
+            if "," in text:
+                return [int(s) for s in text.split(",") if s.strip()]
+            n = int(text)
+        except ValueError:
+            raise ValueError(f"--seeds must be a count or a comma list of integers, got {self.seeds!r}") from None
+        if n < 1:
+            raise ValueError(f"--seeds must be at least 1, got {n}")
+        return list(range(n))
+
+    def reward_list(self) -> list[str]:
+        """The reward variants, validated against Table 2."""
+        names = [r.strip() for r in str(self.rewards).split(",") if r.strip()]
+        unknown = [r for r in names if r not in REWARDS]
+        if unknown or not names:
+            raise ValueError(f"unknown reward variant(s) {unknown or [self.rewards]}; choose from {', '.join(REWARDS)}")
+        return names
+
+    def pose(self, which: str) -> list[float]:
+        """Start or target pose as three floats."""
+        text = getattr(self, which)
+        try:
+            values = [float(v) for v in str(text).split(",")]
+        except ValueError:
+            values = []
+        if len(values) != 3 or not all(np.isfinite(values)):
+            raise ValueError(f"--{which} must be x,y,theta (three numbers), got {text!r}")
+        return values
+
+    def hidden_sizes(self) -> tuple[int, ...]:
+        """Hidden widths as ints."""
+        try:
+            sizes = tuple(int(v) for v in str(self.hidden).split(","))
+        except ValueError:
+            raise ValueError(f"--hidden must be comma-separated integers, got {self.hidden!r}") from None
+        return sizes
+
+    def to_json(self) -> str:
+        """Serialise (infinite wheel speed as the string 'inf')."""
+        data = dataclasses.asdict(self)
+        data = {k: (str(v) if isinstance(v, float) and not np.isfinite(v) else v) for k, v in data.items()}
+        return json.dumps(data, indent=2, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> "ExperimentConfig":
+        """Inverse of ``to_json``; unknown keys are an error."""
+        data = json.loads(text)
+        if not isinstance(data, dict):
+            raise ValueError("config.json must hold a JSON object")
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(data) - set(known))
+        if unknown:
+            raise ValueError(f"config.json has unknown field(s) {unknown}")
+        for name, value in list(data.items()):
+            if known[name].type in ("float", float) and isinstance(value, str):
+                data[name] = float(value)
+        return cls(**data)
+
+
+# Presets override the defaults; flags given on the command line override presets.
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "paper-stats": {"seeds": "10"},
+    "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
+              "checkpoint_every": 1},
+}
+
+
+def parse_args(argv=None, description: str | None = None) -> ExperimentConfig:
+    """Parse ``train.py`` flags into an ExperimentConfig: preset values first, explicit flags on top."""
+    parser = argparse.ArgumentParser(description=description,
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    for f in fields(ExperimentConfig):
+        flag = "--" + f.name.replace("_", "-")
+        help_text = f.metadata.get("help", "")
+        if f.type in ("bool", bool):
+            parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None,
+                                help=f"{help_text} (default: {f.default})")
+            continue
+        kind = {"int": int, "float": float, "str": str}.get(f.type if isinstance(f.type, str) else f.type.__name__, str)
+        parser.add_argument(flag, dest=f.name, type=kind, default=None, choices=f.metadata.get("choices"),
+                            help=f"{help_text} (default: {f.default})")
+    ns = parser.parse_args(argv)
+    preset = ns.preset or "paper"
+    if preset not in PRESETS:
+        parser.error(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
+    values = dict(PRESETS[preset], preset=preset)
+    values.update({k: v for k, v in vars(ns).items() if v is not None})
+    cfg = ExperimentConfig(**values)
+    try:
+        cfg.seed_list(), cfg.reward_list(), cfg.pose("start"), cfg.pose("target"), cfg.hidden_sizes()
+    except ValueError as err:
+        parser.error(str(err))
+    if cfg.episodes < 1:
+        parser.error(f"--episodes must be at least 1, got {cfg.episodes}")
+    return cfg

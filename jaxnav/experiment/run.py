@@ -1,0 +1,301 @@
+"""Run directories and the training entry point used by ``train.py``.
+
+A run directory holds ``config.json`` (everything to rerun it), ``metrics.csv`` (one row per run and
+episode), ``checkpoint.npz`` (the full training state, atomic), ``summary.json`` and TensorBoard logs
+in ``tb/``. It is never overwritten silently: ``--resume`` continues it, anything else is refused.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import jaxnav
+from jaxnav.env import DONE_REASONS
+from jaxnav.experiment.config import ExperimentConfig
+from jaxnav.sac import checkpoint
+from jaxnav.sac.driver import FitResult, TrainingDiverged, fit, load_state, metrics_table
+from jaxnav.sac.train import ConfigError, RunSpec, SACConfig, SACHyperparams, Trainer, build_runs
+
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.csv"
+CHECKPOINT_FILE = "checkpoint.npz"
+SUMMARY_FILE = "summary.json"
+TB_DIR = "tb"
+
+# Fields that may differ when resuming: they do not change what is computed.
+RESUME_FREE_FIELDS = {"resume", "progress", "out", "preset"}
+
+
+class RunDirError(RuntimeError):
+    """A run directory that is missing, partial, corrupt or would be overwritten."""
+
+
+@dataclass
+class Experiment:
+    """Everything built from a config: the env, the runs axis and the trainer."""
+
+    config: ExperimentConfig
+    env: jaxnav.NavEnv
+    params: jaxnav.EnvParams  # unbatched
+    spec: RunSpec
+    keys: jax.Array
+    trainer: Trainer
+
+
+def sac_config(cfg: ExperimentConfig) -> SACConfig:
+    """Static trainer configuration from an experiment config."""
+    return SACConfig(episodes=cfg.episodes, max_episode_steps=cfg.max_steps, hidden=cfg.hidden_sizes(),
+                     batch_size=cfg.batch_size, buffer_size=cfg.buffer_size, chunk_steps=cfg.chunk_steps)
+
+
+def hyperparams(cfg: ExperimentConfig) -> SACHyperparams:
+    """Traced SAC hyperparameters from an experiment config."""
+    return SACHyperparams(actor_lr=cfg.actor_lr, critic_lr=cfg.critic_lr, alpha_lr=cfg.alpha_lr, gamma=cfg.gamma,
+                          tau=cfg.tau, initial_alpha=cfg.initial_alpha, target_entropy=cfg.target_entropy)
+
+
+def make_env(cfg: ExperimentConfig):
+    """The environment and unbatched params an experiment config describes."""
+    return jaxnav.make(cfg.map, reward=cfg.reward_list()[0], start=cfg.pose("start"), target=cfg.pose("target"),
+                       max_steps=cfg.max_steps, dt=cfg.dt, lidar_range=cfg.lidar_range,
+                       theta_error=cfg.theta_error, integrator=cfg.integrator,
+                       max_wheel_speed=cfg.max_wheel_speed)
+
+
+def build(cfg: ExperimentConfig) -> Experiment:
+    """Build env, runs and trainer (no device allocation of the training state yet)."""
+    env, params = make_env(cfg)
+    batched, keys, spec = build_runs(params, cfg.reward_list(), cfg.seed_list())
+    trainer = Trainer(sac_config(cfg), env, batched, hyperparams(cfg))
+    return Experiment(config=cfg, env=env, params=params, spec=spec, keys=keys, trainer=trainer)
+
+
+def available_device_bytes(device=None) -> int | None:
+    """Memory the device can still allocate (GPU: allocator limit minus in use; CPU: available RAM)."""
+    device = device or jax.local_devices()[0]
+    try:
+        stats = device.memory_stats()
+    except Exception:  # noqa: BLE001 - backends without stats
+        stats = None
+    if stats and "bytes_limit" in stats:
+        return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0))
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_memory(exp: Experiment) -> int:
+    """Refuse, before allocating, a run whose state would not fit; returns the bytes needed."""
+    # The chunk donates its input, but a checkpoint copies the state to the host, so count it twice.
+    needed = 2 * exp.trainer.estimate_bytes()
+    devices = max(1, len(jax.local_devices()) if exp.trainer._sharding is not None else 1)  # noqa: SLF001
+    free = available_device_bytes()
+    if free is not None and needed / devices > free:
+        raise ConfigError(f"this run needs about {needed / 2**30:.2f} GiB ({len(exp.spec)} runs x replay capacity "
+                          f"{exp.trainer.config.capacity:,}) but the device has {free / 2**30:.2f} GiB free; "
+                          f"use fewer seeds/rewards, fewer episodes, or a smaller --buffer-size")
+    return needed
+
+
+# ----------------------------------------------------------------------------------------------
+# Run directory
+# ----------------------------------------------------------------------------------------------
+
+
+def default_out(cfg: ExperimentConfig) -> Path:
+    """runs/<preset> unless --out is given."""
+    return Path(cfg.out) if cfg.out else Path("runs") / cfg.preset
+
+
+def prepare_run_dir(cfg: ExperimentConfig) -> tuple[Path, ExperimentConfig, bool]:
+    """Create a new run directory, or validate one for --resume; returns (dir, config to use, resuming)."""
+    out = default_out(cfg)
+    config_path = out / CONFIG_FILE
+    if cfg.resume:
+        if not config_path.exists():
+            raise RunDirError(f"{out}: nothing to resume (no {CONFIG_FILE}); drop --resume to start a new run")
+        stored = read_config(out)
+        diffs = [f"{k}: run has {getattr(stored, k)!r}, command line has {getattr(cfg, k)!r}"
+                 for k in vars(stored) if k not in RESUME_FREE_FIELDS and getattr(stored, k) != getattr(cfg, k)]
+        if diffs:
+            raise RunDirError(f"{out}: --resume with a different configuration:\n  " + "\n  ".join(diffs))
+        stored.progress = cfg.progress
+        stored.out = str(out)
+        return out, stored, (out / CHECKPOINT_FILE).exists()
+    if out.exists() and any(out.iterdir()):
+        raise RunDirError(f"{out} already exists and is not empty; pass --resume to continue it or --out to "
+                          f"choose another directory (nothing was overwritten)")
+    out.mkdir(parents=True, exist_ok=True)
+    cfg.out = str(out)
+    _atomic_write(config_path, cfg.to_json())
+    return out, cfg, False
+
+
+def read_config(run_dir) -> ExperimentConfig:
+    """Read and validate a run directory's config.json."""
+    path = Path(run_dir) / CONFIG_FILE
+    if not Path(run_dir).is_dir():
+        raise RunDirError(f"{run_dir}: not a run directory (it does not exist)")
+    if not path.exists():
+        raise RunDirError(f"{run_dir}: not a run directory (no {CONFIG_FILE})")
+    try:
+        return ExperimentConfig.from_json(path.read_text())
+    except (ValueError, TypeError) as err:
+        raise RunDirError(f"{path}: corrupt config ({err})") from None
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_metrics_csv(path: Path, table: dict[str, np.ndarray]) -> None:
+    """metrics.csv: one row per run and episode (reward, seed, episode, return, steps, how it ended, ...)."""
+    tmp = path.with_name(path.name + ".tmp")
+    names = list(table)
+    with open(tmp, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow([n if n != "done_reason" else "ended" for n in names])
+        for i in range(len(table["episode"])):
+            row = []
+            for n in names:
+                v = table[n][i]
+                if n == "done_reason":
+                    v = DONE_REASONS[int(v)]
+                elif isinstance(v, (float, np.floating)):
+                    v = f"{float(v):.6g}"
+                row.append(v)
+            writer.writerow(row)
+    os.replace(tmp, path)
+
+
+def read_metrics_csv(path) -> list[dict]:
+    """Rows of metrics.csv as dicts with numeric fields converted."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for row in rows:
+        for k, v in row.items():
+            if k in ("reward", "ended"):
+                continue
+            row[k] = int(v) if k in ("seed", "episode", "steps") else float(v)
+    return rows
+
+
+class TensorBoardLogger:
+    """Per-run episode scalars to ``tb/`` (tensorboardX), written as episodes finish."""
+
+    def __init__(self, log_dir: Path, spec: RunSpec):
+        from tensorboardX import SummaryWriter
+
+        self.writer = SummaryWriter(str(log_dir))
+        self.spec = spec
+        self.written = np.zeros(len(spec), dtype=np.int64)
+
+    def log(self, states, _chunk: int) -> None:
+        """Write every episode finished since the last call."""
+        done = np.asarray(states.episode)
+        if (done <= self.written).all():
+            return
+        m = jax.device_get(states.metrics)
+        for i, (reward, seed) in enumerate(self.spec.labels):
+            for ep in range(int(self.written[i]), int(min(done[i], m.steps.shape[1]))):
+                tag = f"{reward}/seed{seed}"
+                self.writer.add_scalar(f"{tag}/return", float(m.episode_return[i, ep]), ep + 1)
+                self.writer.add_scalar(f"{tag}/steps", int(m.steps[i, ep]), ep + 1)
+                self.writer.add_scalar(f"{tag}/alpha", float(m.alpha[i, ep]), ep + 1)
+                if np.isfinite(m.critic_loss[i, ep]):
+                    self.writer.add_scalar(f"{tag}/critic_loss", float(m.critic_loss[i, ep]), ep + 1)
+                    self.writer.add_scalar(f"{tag}/actor_loss", float(m.actor_loss[i, ep]), ep + 1)
+            self.written[i] = max(self.written[i], int(done[i]))
+        self.writer.flush()
+
+    def close(self) -> None:
+        """Flush and close."""
+        self.writer.close()
+
+
+def train(cfg: ExperimentConfig) -> tuple[Path, FitResult]:
+    """Train every run of ``cfg`` into its run directory; resumable; refuses to overwrite."""
+    out, cfg, resuming = prepare_run_dir(cfg)
+    exp = build(cfg)
+    needed = check_memory(exp)
+    chunks_done = 0
+    if resuming:
+        try:
+            states, meta = load_state(exp.trainer, exp.keys, out / CHECKPOINT_FILE)
+        except checkpoint.CheckpointError as err:
+            raise RunDirError(str(err)) from None
+        chunks_done = int(meta.get("chunks", 0))
+    else:
+        states = exp.trainer.init(exp.keys)
+    logger = TensorBoardLogger(out / TB_DIR, exp.spec)
+    metrics_path = out / METRICS_FILE
+
+    def save_metrics(s):
+        write_metrics_csv(metrics_path, metrics_table(s, exp.spec))
+
+    # metrics.csv is refreshed every ~20k steps so a partial run can be inspected while it trains.
+    metrics_every = max(1, 20000 // max(cfg.chunk_steps, 1))
+
+    def on_chunk(s, k):
+        logger.log(s, k)
+        if k % metrics_every == 0:
+            save_metrics(s)
+
+    print(f"jaxnav: {len(exp.spec)} runs ({', '.join(f'{r}/seed{s}' for r, s in exp.spec.labels)}), "
+          f"{cfg.episodes} episodes each, ~{needed / 2**20:.0f} MiB state, devices: "
+          f"{[str(d) for d in jax.local_devices()]}", flush=True)
+    tic = time.time()
+    try:
+        result = fit(exp.trainer, states, spec=exp.spec, checkpoint_path=out / CHECKPOINT_FILE,
+                     checkpoint_every=cfg.checkpoint_every, chunks_done=chunks_done, progress=cfg.progress,
+                     on_chunk=on_chunk)
+    except TrainingDiverged:
+        logger.close()
+        raise
+    logger.close()
+    save_metrics(result.states)
+    previous = {}
+    if (out / SUMMARY_FILE).exists():
+        previous = json.loads((out / SUMMARY_FILE).read_text())
+    wall = previous.get("wall_seconds", 0.0) + (time.time() - tic)
+    steps = int(np.asarray(result.states.total_steps).sum())
+    summary = {
+        "runs": [f"{r}/seed{s}" for r, s in exp.spec.labels],
+        "episodes_done": np.asarray(result.states.episode).tolist(),
+        "env_steps": steps,
+        "wall_seconds": wall,
+        "env_steps_per_second": steps / max(wall, 1e-9),
+        "devices": [str(d) for d in jax.local_devices()],
+        "jax_version": jax.__version__,
+    }
+    _atomic_write(out / SUMMARY_FILE, json.dumps(summary, indent=2))
+    return out, result
+
+
+def load_trained(run_dir) -> tuple[Experiment, object]:
+    """Rebuild the experiment of a run directory and load its checkpointed state (clear errors otherwise)."""
+    run_dir = Path(run_dir)
+    cfg = read_config(run_dir)
+    try:
+        exp = build(cfg)
+    except (ValueError, jaxnav.MapError) as err:
+        raise RunDirError(f"{run_dir}: config.json cannot be built ({err})") from None
+    path = run_dir / CHECKPOINT_FILE
+    if not path.exists():
+        raise RunDirError(f"{run_dir}: no {CHECKPOINT_FILE}; the run is partial or never started training")
+    try:
+        states, _ = load_state(exp.trainer, exp.keys, path)
+    except checkpoint.CheckpointError as err:
+        raise RunDirError(str(err)) from None
+    return exp, states

@@ -1,0 +1,133 @@
+"""Drive the compiled training chunk from Python: progress bar, atomic checkpoints, resume, divergence stop."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import jax
+import numpy as np
+
+from jaxnav.sac import checkpoint
+from jaxnav.sac.train import RunSpec, RunState, Trainer
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss went non-finite; names the run(s) and episode; the last good checkpoint is kept."""
+
+
+@dataclass
+class FitResult:
+    """Final state of every run, with wall time and env steps driven."""
+
+    states: RunState
+    wall_seconds: float
+    env_steps: int
+    chunks: int
+
+
+def state_template(trainer: Trainer, keys) -> RunState:
+    """Shapes and dtypes of the trainer's state, for loading a checkpoint without computing anything."""
+    return jax.eval_shape(trainer.init, keys)
+
+
+def load_state(trainer: Trainer, keys, path) -> tuple[RunState, dict]:
+    """Load a checkpointed state for ``trainer`` (raises CheckpointError on a mismatch) and place it on device."""
+    tree, meta = checkpoint.load(path, state_template(trainer, keys))
+    if trainer._sharding is not None:  # noqa: SLF001 - the driver is the trainer's companion
+        tree = jax.device_put(tree, trainer._sharding)
+    else:
+        tree = jax.device_put(tree)
+    return tree, meta
+
+
+def _check_failed(states: RunState, spec: RunSpec | None) -> None:
+    failed = np.asarray(states.failed)
+    if not failed.any():
+        return
+    episodes = np.asarray(states.failed_episode)
+    names = []
+    for i in np.flatnonzero(failed):
+        label = f"run {i}" if spec is None else f"reward {spec.labels[i][0]}, seed {spec.labels[i][1]}"
+        names.append(f"{label} at episode {int(episodes[i]) + 1}")
+    raise TrainingDiverged("non-finite loss in " + "; ".join(names) + ". Training stopped; the last good "
+                           "checkpoint is kept.")
+
+
+def fit(trainer: Trainer, states: RunState, *, spec: RunSpec | None = None, checkpoint_path=None,
+        checkpoint_every: int = 50, chunks_done: int = 0, progress: bool = True,
+        on_chunk: Callable[[RunState, int], None] | None = None, max_chunks: int | None = None) -> FitResult:
+    """Run chunks until every run has finished its episodes.
+
+    A checkpoint is written atomically whenever the most advanced run passes a multiple of
+    ``checkpoint_every`` episodes, and at the end. ``on_chunk(states, chunk_index)`` runs after each
+    chunk (e.g. for logging). ``max_chunks`` stops early (used to simulate an interruption).
+    """
+    cfg = trainer.config
+    total_episodes = cfg.episodes * trainer.num_runs
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total_episodes, unit="ep", desc="training", dynamic_ncols=True)
+    episodes_now = np.asarray(states.episode)
+    if bar is not None:
+        bar.update(int(np.minimum(episodes_now, cfg.episodes).sum()))
+    last_mark = int(episodes_now.max()) // max(checkpoint_every, 1)
+    start_steps = int(np.asarray(states.total_steps).sum())
+    start = time.perf_counter()
+    chunks = chunks_done
+    try:
+        while not trainer.all_done(states):
+            if max_chunks is not None and chunks - chunks_done >= max_chunks:
+                break
+            tic = time.perf_counter()
+            states = trainer.chunk(states)
+            episodes = np.asarray(states.episode)  # host sync
+            chunks += 1
+            _check_failed(states, spec)
+            if bar is not None:
+                done = int(np.minimum(episodes, cfg.episodes).sum())
+                bar.update(done - bar.n)
+                rate = cfg.chunk_steps * trainer.num_runs / max(time.perf_counter() - tic, 1e-9)
+                bar.set_postfix_str(f"min ep {int(episodes.min())}/{cfg.episodes}, {rate:,.0f} env steps/s")
+            if on_chunk is not None:
+                on_chunk(states, chunks)
+            mark = int(episodes.max()) // max(checkpoint_every, 1)
+            if checkpoint_path is not None and mark > last_mark:
+                checkpoint.save(checkpoint_path, states, {"chunks": chunks})
+                last_mark = mark
+    finally:
+        if bar is not None:
+            bar.close()
+    if checkpoint_path is not None:
+        checkpoint.save(checkpoint_path, states, {"chunks": chunks})
+    steps = int(np.asarray(states.total_steps).sum()) - start_steps
+    return FitResult(states=states, wall_seconds=time.perf_counter() - start, env_steps=steps, chunks=chunks)
+
+
+def metrics_table(states: RunState, spec: RunSpec) -> dict[str, np.ndarray]:
+    """Flatten per-run, per-episode metrics into columns (one row per run and finished episode)."""
+    m = jax.device_get(states.metrics)
+    done = np.asarray(states.episode)
+    cols: dict[str, list] = {k: [] for k in ("reward", "seed", "episode", "return", "steps", "done_reason",
+                                             "final_x", "final_y", "final_theta", "critic_loss", "actor_loss",
+                                             "alpha_loss", "alpha")}
+    for i, (reward, seed) in enumerate(spec.labels):
+        n = int(min(done[i], m.steps.shape[1]))
+        cols["reward"] += [reward] * n
+        cols["seed"] += [seed] * n
+        cols["episode"] += list(range(1, n + 1))
+        cols["return"] += m.episode_return[i, :n].tolist()
+        cols["steps"] += m.steps[i, :n].tolist()
+        cols["done_reason"] += m.done_reason[i, :n].tolist()
+        cols["final_x"] += m.final_pose[i, :n, 0].tolist()
+        cols["final_y"] += m.final_pose[i, :n, 1].tolist()
+        cols["final_theta"] += m.final_pose[i, :n, 2].tolist()
+        cols["critic_loss"] += m.critic_loss[i, :n].tolist()
+        cols["actor_loss"] += m.actor_loss[i, :n].tolist()
+        cols["alpha_loss"] += m.alpha_loss[i, :n].tolist()
+        cols["alpha"] += m.alpha[i, :n].tolist()
+    return {k: np.asarray(v) for k, v in cols.items()}

@@ -1,0 +1,433 @@
+"""The SAC training loop on the device: env, replay buffer and updates inside ``lax.scan``.
+
+A *run* is one reward variant x one seed (SPEC section 7). Runs are a leading array axis: every
+function here is written for one run and ``vmap``-ed over runs, so the four rewards x any number of
+seeds train in one compiled program, sharded over the local devices along that axis.
+
+``make_train(config, env, env_params) -> train(keys)`` is the whole loop as one jittable function
+(PureJaxRL style). ``Trainer`` exposes the same compiled chunk of ``config.chunk_steps`` steps so a
+Python driver can run it in pieces with progress, checkpoints and resume (``jaxnav.sac.driver``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from jaxnav.env import EnvParams, EnvState, NavEnv
+from jaxnav.sac import losses
+from jaxnav.sac.buffer import ReplayBuffer, Transition, buffer_add, buffer_init, buffer_sample
+from jaxnav.sac.networks import Actor, TwinCritic, sample_action
+
+
+class ConfigError(ValueError):
+    """A training configuration that cannot run, with the reason."""
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """Static training configuration: everything here sets a shape or a loop length (Table 5, SPEC 6-7)."""
+
+    episodes: int = 1000  # episodes per run (SPEC section 7)
+    max_episode_steps: int = 300  # episode maximum step (Table 5); sets the buffer capacity bound
+    hidden: tuple[int, ...] = (256, 256)  # hidden layer widths of actor and critics (Figures 3, 4)
+    batch_size: int = 256  # minibatch size (Table 5)
+    buffer_size: int = 1_000_000  # replay buffer size (Table 5); capped at episodes x max steps
+    chunk_steps: int = 1000  # env steps per compiled chunk between host syncs
+    learning_starts: int | None = None  # buffer fill before the first update; None = one minibatch
+
+    def __post_init__(self):
+        problems = []
+        if self.episodes < 1:
+            problems.append(f"episodes must be at least 1, got {self.episodes}")
+        if self.max_episode_steps < 1:
+            problems.append(f"max_episode_steps must be at least 1, got {self.max_episode_steps}")
+        if self.batch_size < 1:
+            problems.append(f"batch_size must be at least 1, got {self.batch_size}")
+        if self.buffer_size < 1:
+            problems.append(f"buffer_size must be at least 1, got {self.buffer_size}")
+        if self.chunk_steps < 1:
+            problems.append(f"chunk_steps must be at least 1, got {self.chunk_steps}")
+        if not self.hidden or any(int(w) < 1 for w in self.hidden):
+            problems.append(f"hidden widths must be positive, got {self.hidden}")
+        if not problems and self.batch_size > self.capacity:
+            problems.append(f"batch_size {self.batch_size} is larger than the replay buffer capacity "
+                            f"{self.capacity} (= min(buffer_size, episodes x max_episode_steps))")
+        if self.learning_starts is not None and not (1 <= self.learning_starts <= self.capacity):
+            problems.append(f"learning_starts must be in [1, {self.capacity}], got {self.learning_starts}")
+        if problems:
+            raise ConfigError("; ".join(problems))
+
+    @property
+    def capacity(self) -> int:
+        """Replay capacity: min(buffer size, episodes x max steps), since a run never stores more."""
+        return min(self.buffer_size, self.episodes * self.max_episode_steps)
+
+    @property
+    def min_fill(self) -> int:
+        """Transitions needed before the first gradient step."""
+        return self.batch_size if self.learning_starts is None else self.learning_starts
+
+
+@struct.dataclass
+class SACHyperparams:
+    """Traced, sweepable scalars (Table 5; MATLAB ``rlSACAgent`` defaults for the entropy weight)."""
+
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    alpha_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 1e-3
+    initial_alpha: float = 1.0
+    target_entropy: float = -2.0
+
+    def validate(self) -> None:
+        """Raise ConfigError on out-of-range values."""
+        checks = {
+            "actor_lr": self.actor_lr > 0, "critic_lr": self.critic_lr > 0, "alpha_lr": self.alpha_lr >= 0,
+            "gamma": 0 <= self.gamma <= 1, "tau": 0 < self.tau <= 1, "initial_alpha": self.initial_alpha > 0,
+        }
+        bad = [f"{k}={getattr(self, k)}" for k, ok in checks.items() if not bool(np.all(ok))]
+        if bad:
+            raise ConfigError(f"invalid SAC hyperparameters: {', '.join(bad)}")
+
+
+@struct.dataclass
+class Learner:
+    """Network parameters, target critics, temperature and optimiser states of one run."""
+
+    actor_params: dict
+    critic_params: dict
+    target_critic_params: dict
+    log_alpha: jax.Array
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    alpha_opt: optax.OptState
+
+
+@struct.dataclass
+class EpisodeMetrics:
+    """Per-episode record of one run (leading axis: episode index)."""
+
+    episode_return: jax.Array
+    steps: jax.Array
+    done_reason: jax.Array  # jaxnav.DONE_REASONS index
+    final_pose: jax.Array  # (episodes, 3)
+    critic_loss: jax.Array  # mean over the episode's updates (NaN when none)
+    actor_loss: jax.Array
+    alpha_loss: jax.Array
+    alpha: jax.Array  # temperature at the episode's end
+
+
+@struct.dataclass
+class EpisodeAccumulator:
+    """Sums over the episode in progress."""
+
+    episode_return: jax.Array
+    steps: jax.Array
+    critic_loss: jax.Array
+    actor_loss: jax.Array
+    alpha_loss: jax.Array
+    updates: jax.Array
+
+
+@struct.dataclass
+class RunState:
+    """Everything one run carries from step to step."""
+
+    learner: Learner
+    buffer: ReplayBuffer
+    env_state: EnvState
+    obs: jax.Array
+    key: jax.Array
+    episode: jax.Array  # completed episodes
+    current: EpisodeAccumulator
+    metrics: EpisodeMetrics
+    total_steps: jax.Array
+    failed: jax.Array  # a loss went non-finite; the run is frozen from then on
+    failed_episode: jax.Array
+
+
+@struct.dataclass
+class RunInputs:
+    """Per-run constants: the environment parameters (reward weights differ) and hyperparameters."""
+
+    env_params: EnvParams
+    hyper: SACHyperparams
+
+
+def _adam(learning_rate):
+    return optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate)
+
+
+def _zero_accumulator() -> EpisodeAccumulator:
+    zero = jnp.zeros((), jnp.float32)
+    return EpisodeAccumulator(episode_return=zero, steps=jnp.zeros((), jnp.int32), critic_loss=zero,
+                              actor_loss=zero, alpha_loss=zero, updates=jnp.zeros((), jnp.int32))
+
+
+class Trainer:
+    """Builds the per-run step, the compiled chunk and the whole-loop ``train``; see the module docstring."""
+
+    def __init__(self, config: SACConfig, env: NavEnv, env_params: EnvParams,
+                 hyper: SACHyperparams | None = None, devices: Sequence[jax.Device] | None = None):
+        self.config = config
+        self.env = env
+        self.actor = Actor(action_size=env.action_size, hidden=tuple(config.hidden))
+        self.critic = TwinCritic(hidden=tuple(config.hidden))
+        self.num_runs = _leading_size(env_params.reward_weights, 2)
+        # The config's episode length is the one the buffer was sized for; the env follows it.
+        env_params = env_params.replace(
+            max_steps=jnp.full((self.num_runs,), config.max_episode_steps, jnp.int32))
+        hyper = SACHyperparams() if hyper is None else hyper
+        hyper.validate()
+        self.inputs = RunInputs(env_params=env_params, hyper=_broadcast_runs(hyper, self.num_runs))
+        self._sharding = _runs_sharding(self.num_runs, devices)
+        if self._sharding is not None:
+            self.inputs = jax.device_put(self.inputs, self._sharding)
+        shard = {} if self._sharding is None else {"out_shardings": self._sharding}
+        self._init = jax.jit(jax.vmap(self._init_run), **shard)
+        chunk_shard = {} if self._sharding is None else {
+            "in_shardings": (self._sharding, self._sharding), "out_shardings": self._sharding}
+        self._chunk = jax.jit(self._chunk_impl, donate_argnums=0, **chunk_shard)
+        self.trace_count = 0  # Python-side traces of the chunk; a test asserts it stays at 1
+
+    # -- one run --------------------------------------------------------------------------------
+
+    def _init_run(self, key: jax.Array, inputs: RunInputs) -> RunState:
+        cfg, env = self.config, self.env
+        k_actor, k_critic, k_env, key = jax.random.split(key, 4)
+        obs, env_state = env.reset(k_env, inputs.env_params)
+        actor_params = self.actor.init(k_actor, obs)
+        critic_params = self.critic.init(k_critic, obs, jnp.zeros((env.action_size,)))
+        log_alpha = jnp.log(jnp.asarray(inputs.hyper.initial_alpha, jnp.float32))
+        hyper = inputs.hyper
+        learner = Learner(
+            actor_params=actor_params, critic_params=critic_params, target_critic_params=critic_params,
+            log_alpha=log_alpha, actor_opt=_adam(hyper.actor_lr).init(actor_params),
+            critic_opt=_adam(hyper.critic_lr).init(critic_params), alpha_opt=_adam(hyper.alpha_lr).init(log_alpha))
+        n = cfg.episodes
+        nan = jnp.full((n,), jnp.nan, jnp.float32)
+        metrics = EpisodeMetrics(
+            episode_return=nan, steps=jnp.zeros((n,), jnp.int32), done_reason=jnp.zeros((n,), jnp.int32),
+            final_pose=jnp.full((n, 3), jnp.nan, jnp.float32), critic_loss=nan, actor_loss=nan,
+            alpha_loss=nan, alpha=nan)
+        return RunState(
+            learner=learner, buffer=buffer_init(cfg.capacity, env.observation_size, env.action_size),
+            env_state=env_state, obs=obs, key=key, episode=jnp.zeros((), jnp.int32),
+            current=_zero_accumulator(), metrics=metrics, total_steps=jnp.zeros((), jnp.int32),
+            failed=jnp.zeros((), bool), failed_episode=jnp.full((), -1, jnp.int32))
+
+    def update(self, learner: Learner, batch: Transition, key: jax.Array, hyper: SACHyperparams):
+        """One SAC gradient step: critics, then actor, then temperature, then the target critics."""
+        k_critic, k_actor = jax.random.split(key)
+        (c_loss, _), c_grads = jax.value_and_grad(losses.critic_loss, has_aux=True)(
+            learner.critic_params, learner.target_critic_params, learner.actor_params, learner.log_alpha,
+            batch, k_critic, hyper.gamma, actor=self.actor, critic=self.critic)
+        c_updates, critic_opt = _adam(hyper.critic_lr).update(c_grads, learner.critic_opt)
+        critic_params = optax.apply_updates(learner.critic_params, c_updates)
+
+        (a_loss, a_aux), a_grads = jax.value_and_grad(losses.actor_loss, has_aux=True)(
+            learner.actor_params, critic_params, learner.log_alpha, batch.obs, k_actor,
+            actor=self.actor, critic=self.critic)
+        a_updates, actor_opt = _adam(hyper.actor_lr).update(a_grads, learner.actor_opt)
+        actor_params = optax.apply_updates(learner.actor_params, a_updates)
+
+        t_loss, t_grad = jax.value_and_grad(losses.alpha_loss)(learner.log_alpha, a_aux["log_prob"],
+                                                              hyper.target_entropy)
+        t_update, alpha_opt = _adam(hyper.alpha_lr).update(t_grad, learner.alpha_opt)
+        log_alpha = optax.apply_updates(learner.log_alpha, t_update)
+
+        target = losses.polyak(learner.target_critic_params, critic_params, hyper.tau)
+        new = Learner(actor_params=actor_params, critic_params=critic_params, target_critic_params=target,
+                      log_alpha=log_alpha, actor_opt=actor_opt, critic_opt=critic_opt, alpha_opt=alpha_opt)
+        return new, jnp.stack([c_loss, a_loss, t_loss])
+
+    def _step_run(self, state: RunState, inputs: RunInputs) -> RunState:
+        cfg = self.config
+        active = (state.episode < cfg.episodes) & ~state.failed
+        key, k_act, k_env, k_batch, k_update = jax.random.split(state.key, 5)
+
+        mean, std = self.actor.apply(state.learner.actor_params, state.obs)
+        action, _ = sample_action(mean, std, k_act)
+        obs, env_state, reward, terminated, truncated, info = self.env.step(
+            k_env, state.env_state, action, inputs.env_params)
+        transition = Transition(obs=state.obs, action=action, reward=reward, next_obs=info["final_obs"],
+                                terminal=terminated.astype(jnp.float32))
+        buffer = buffer_add(state.buffer, transition, active)
+
+        learn = active & (buffer.size >= cfg.min_fill)
+        batch = buffer_sample(buffer, k_batch, cfg.batch_size)
+        new_learner, loss_values = self.update(state.learner, batch, k_update, inputs.hyper)
+        nonfinite = learn & ~jnp.all(jnp.isfinite(loss_values))
+        keep_new = learn & ~nonfinite
+        learner = jax.tree_util.tree_map(lambda n, o: jnp.where(keep_new, n, o), new_learner, state.learner)
+        loss_values = jnp.where(learn, loss_values, 0.0)
+
+        acc = state.current
+        acc = EpisodeAccumulator(
+            episode_return=acc.episode_return + reward, steps=acc.steps + 1,
+            critic_loss=acc.critic_loss + loss_values[0], actor_loss=acc.actor_loss + loss_values[1],
+            alpha_loss=acc.alpha_loss + loss_values[2], updates=acc.updates + learn.astype(jnp.int32))
+        episode_end = active & (terminated | truncated)
+        metrics = _record_episode(state.metrics, state.episode, episode_end, acc, info["final_obs"][:3],
+                                  info["done_reason"], jnp.exp(learner.log_alpha))
+        acc = jax.tree_util.tree_map(lambda z, a: jnp.where(episode_end, z, a), _zero_accumulator(), acc)
+
+        def frozen(new, old):
+            return jax.tree_util.tree_map(lambda n, o: jnp.where(active, n, o), new, old)
+
+        return RunState(
+            learner=learner, buffer=buffer, env_state=frozen(env_state, state.env_state),
+            obs=frozen(obs, state.obs), key=frozen(key, state.key),
+            episode=state.episode + episode_end.astype(jnp.int32), current=frozen(acc, state.current),
+            metrics=metrics, total_steps=state.total_steps + active.astype(jnp.int32),
+            failed=state.failed | nonfinite,
+            failed_episode=jnp.where(nonfinite & ~state.failed, state.episode, state.failed_episode))
+
+    # -- all runs -------------------------------------------------------------------------------
+
+    def _chunk_impl(self, states: RunState, inputs: RunInputs) -> RunState:
+        self.trace_count += 1
+        step = jax.vmap(self._step_run)
+
+        def body(carry, _):
+            return step(carry, inputs), None
+
+        states, _ = jax.lax.scan(body, states, None, length=self.config.chunk_steps)
+        return states
+
+    def init(self, keys: jax.Array) -> RunState:
+        """Fresh state for every run from one PRNG key per run."""
+        keys = jnp.asarray(keys)
+        if keys.shape[0] != self.num_runs:
+            raise ConfigError(f"expected {self.num_runs} run keys, got {keys.shape[0]}")
+        return self._init(keys, self.inputs)
+
+    def chunk(self, states: RunState) -> RunState:
+        """Advance every run by ``config.chunk_steps`` env steps (finished runs stay frozen); donates ``states``."""
+        return self._chunk(states, self.inputs)
+
+    def all_done(self, states: RunState) -> bool:
+        """Whether every run has finished its episodes or failed (one host sync)."""
+        return bool(jnp.all((states.episode >= self.config.episodes) | states.failed))
+
+    def train(self, keys: jax.Array) -> RunState:
+        """The whole loop on the device: chunks in a ``lax.while_loop`` until every run is done (jittable)."""
+        def not_done(states):
+            return ~jnp.all((states.episode >= self.config.episodes) | states.failed)
+
+        def body(states):
+            return self._chunk_impl(states, self.inputs)
+
+        return jax.lax.while_loop(not_done, body, self._init(keys, self.inputs))
+
+    def estimate_bytes(self) -> int:
+        """Device bytes for all runs' replay buffers and learner state (what the loop allocates)."""
+        shapes = jax.eval_shape(self._init, jax.ShapeDtypeStruct((self.num_runs, 2), jnp.uint32), self.inputs)
+        per_copy = sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree_util.tree_leaves(shapes))
+        return per_copy
+
+
+def _record_episode(metrics: EpisodeMetrics, index, write, acc: EpisodeAccumulator, final_pose, reason, alpha):
+    """Write the finished episode's record at ``index`` when ``write``."""
+    updates = jnp.maximum(acc.updates, 1).astype(jnp.float32)
+    has_updates = acc.updates > 0
+    row = EpisodeMetrics(
+        episode_return=acc.episode_return, steps=acc.steps, done_reason=reason, final_pose=final_pose,
+        critic_loss=jnp.where(has_updates, acc.critic_loss / updates, jnp.nan),
+        actor_loss=jnp.where(has_updates, acc.actor_loss / updates, jnp.nan),
+        alpha_loss=jnp.where(has_updates, acc.alpha_loss / updates, jnp.nan), alpha=alpha)
+    n = metrics.episode_return.shape[0]
+    index = jnp.minimum(index, n - 1)
+
+    def put(column, value):
+        old = jax.lax.dynamic_index_in_dim(column, index, axis=0, keepdims=False)
+        return jax.lax.dynamic_update_index_in_dim(column, jnp.where(write, value, old).astype(column.dtype),
+                                                   index, axis=0)
+
+    return jax.tree_util.tree_map(put, metrics, row)
+
+
+def _leading_size(x, expected_ndim: int) -> int:
+    x = jnp.asarray(x)
+    if x.ndim != expected_ndim:
+        raise ConfigError(f"env_params must carry a leading runs axis (reward_weights of shape (runs, 6)); "
+                          f"got shape {x.shape}")
+    return int(x.shape[0])
+
+
+def _broadcast_runs(tree, runs: int):
+    return jax.tree_util.tree_map(
+        lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (runs,) + jnp.shape(x))
+        if jnp.ndim(x) == 0 else jnp.asarray(x, jnp.float32), tree)
+
+
+def _runs_sharding(num_runs: int, devices):
+    """A 1-D mesh over the largest number of local devices that divides the run count (None for one)."""
+    devices = list(jax.local_devices() if devices is None else devices)
+    usable = max(d for d in range(1, len(devices) + 1) if num_runs % d == 0)
+    if usable == 1:
+        return None
+    mesh = jax.sharding.Mesh(np.asarray(devices[:usable]), ("runs",))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
+
+
+# ----------------------------------------------------------------------------------------------
+# Runs: reward variants x seeds
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Labels of the runs axis, in order."""
+
+    rewards: tuple[str, ...]
+    seeds: tuple[int, ...]
+    labels: tuple[tuple[str, int], ...] = field(init=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "labels", tuple((r, s) for r in self.rewards for s in self.seeds))
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+
+def build_runs(env_params: EnvParams, rewards: Sequence[str], seeds: Sequence[int]):
+    """Stack ``env_params`` over rewards x seeds (reward-major); returns (batched params, keys, RunSpec)."""
+    from jaxnav.rewards import reward_weights
+
+    rewards = tuple(rewards)
+    seeds = tuple(int(s) for s in seeds)
+    if not rewards:
+        raise ConfigError("at least one reward variant is needed")
+    if not seeds:
+        raise ConfigError("at least one seed is needed")
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"seeds must be distinct, got {list(seeds)}")
+    try:
+        weights = np.stack([reward_weights(r) for r in rewards])
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    spec = RunSpec(rewards, seeds)
+    weights = np.repeat(weights, len(seeds), axis=0)
+    n = len(spec)
+    batched = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n,) + jnp.shape(x)), env_params)
+    batched = batched.replace(reward_weights=jnp.asarray(weights))
+    keys = jnp.stack([jax.random.PRNGKey(seed) for _, seed in spec.labels])
+    return batched, keys, spec
+
+
+def make_train(config: SACConfig, env: NavEnv, env_params: EnvParams, hyper: SACHyperparams | None = None):
+    """PureJaxRL-style constructor: returns ``train(keys) -> RunState``, the whole loop as one function."""
+    return Trainer(config, env, env_params, hyper).train
+
+
+__all__ = ["SACConfig", "SACHyperparams", "Trainer", "RunState", "EpisodeMetrics", "make_train", "build_runs",
+           "RunSpec", "ConfigError"]
