@@ -1,0 +1,131 @@
+"""``NavEnv`` as a single gymnasium environment (needs the ``gym`` extra: ``pip install jaxnav[gym]``).
+
+One jitted ``NavEnv.step_env`` per ``step`` (no auto-reset; gymnasium's caller resets), numpy in and out.
+Terminated and truncated follow SPEC section 5; ``info["done_reason"]`` names the condition.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+from gymnasium import spaces
+
+from jaxnav.env import DONE_REASONS, EnvParams, NavEnv
+from jaxnav.rewards import REWARD_COMPONENTS
+from jaxnav._adapters import build as _build
+from jaxnav._adapters import register_gymnasium
+
+
+def observation_bounds(env: NavEnv, params: EnvParams, slack: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """Finite (low, high) of every observation reachable from a start inside the map and theta limits.
+
+    An episode ends on the first step that leaves the map or the theta range, and one step moves at most
+    dt (|v|, |omega| <= 1), so pose, errors and D_T stay within one step of those limits.
+    """
+    n = env.num_beams
+    dt = float(params.dt)
+    ox, oy = (float(v) for v in np.asarray(params.map.origin))
+    width, height = (float(v) for v in np.asarray(params.map.extent))
+    xlo, xhi, ylo, yhi = ox - dt, ox + width + dt, oy - dt, oy + height + dt
+    theta_max = float(params.theta_limit) + dt
+    tx, ty, tt = (float(v) for v in np.asarray(params.target))
+    sx, sy = (float(v) for v in np.asarray(params.start)[:2])
+    d_ti = float(np.hypot(tx - sx, ty - sy))
+    d_max = max(np.hypot(x - tx, y - ty) for x in (xlo, xhi) for y in (ylo, yhi))
+    e_theta = abs(tt) + theta_max + np.pi  # bounds every case of Table 1 and the wrapped error
+    low = [xlo, ylo, -theta_max] + [0.0] * n + [tx, ty, tt, xlo - tx, ylo - ty, -e_theta, d_ti - d_max]
+    high = [xhi, yhi, theta_max] + [float(params.lidar_range)] * n + [tx, ty, tt, xhi - tx, yhi - ty, e_theta, d_ti]
+    low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
+    pad = slack * np.maximum(1.0, np.abs(np.concatenate([low, high]))).reshape(2, -1).max(0)
+    pad[3:3 + n] = 0.0  # lidar is exactly within [0, range]
+    return (low - pad).astype(np.float32), (high + pad).astype(np.float32)
+
+
+class GymnasiumNavEnv(gymnasium.Env):
+    """The navigation task as a ``gymnasium.Env``: Box(46,) float32 observations, Box(2,) [-1, 1] actions."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # dt = 0.1 s, Table 5
+
+    def __init__(self, env: NavEnv | None = None, params: EnvParams | None = None, render_mode: str | None = None,
+                 **make_kwargs: Any):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                             f"got {render_mode!r}")
+        self.env, self.params = _build(env, params, make_kwargs)
+        self.render_mode = render_mode
+        low, high = observation_bounds(self.env, self.params)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.env.action_size,), dtype=np.float32)
+        self.metadata = dict(self.metadata, render_fps=int(round(1.0 / float(self.params.dt))))
+        self._reset_fn = jax.jit(self.env.reset_to)
+        self._step_fn = jax.jit(self._step_with_key)
+        self._key = None
+        self._state = None
+        self._poses: list[np.ndarray] = []
+
+    def _step_with_key(self, key, state, action, params):
+        key, sub = jax.random.split(key)
+        return key, self.env.step_env(sub, state, action, params)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start at ``params.start`` (or ``options["pose"]``); returns (obs, info)."""
+        super().reset(seed=seed)
+        options = options or {}
+        pose = np.asarray(options.get("pose", self.params.start), np.float32).reshape(3)
+        low = np.asarray(self.params.map.origin, np.float32)
+        high = low + np.asarray(self.params.map.extent, np.float32)
+        if not (np.all(pose[:2] >= low) and np.all(pose[:2] <= high)
+                and abs(float(pose[2])) < float(self.params.theta_limit)):
+            raise ValueError(f"reset pose {pose.tolist()} is outside the map or the theta limits")
+        self._key = jax.random.PRNGKey(int(self.np_random.integers(0, 2 ** 31 - 1)))
+        obs, self._state = self._reset_fn(jnp.asarray(pose), self.params)
+        self._poses = [np.asarray(self._state.pose)]
+        return np.asarray(obs, np.float32).copy(), {"done_reason": DONE_REASONS[0]}
+
+    def step(self, action):
+        """Apply (v, omega); returns (obs, reward, terminated, truncated, info)."""
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        action = jnp.asarray(np.asarray(action, np.float32).reshape(self.env.action_size))
+        self._key, (obs, self._state, reward, terminated, truncated, info) = self._step_fn(
+            self._key, self._state, action, self.params)
+        self._poses.append(np.asarray(self._state.pose))
+        components = np.asarray(info["reward_components"])
+        out_info = {
+            "done_reason": DONE_REASONS[int(info["done_reason"])],
+            "reward_components": {name: float(components[i]) for i, name in enumerate(REWARD_COMPONENTS)},
+            "action_nonfinite": bool(info["action_nonfinite"]),
+            "applied_action": np.asarray(info["applied_action"], np.float32).copy(),
+        }
+        return (np.asarray(obs, np.float32).copy(), float(reward), bool(terminated), bool(truncated), out_info)
+
+    @property
+    def pose(self) -> np.ndarray:
+        """Current robot pose (x, y, theta)."""
+        return np.asarray(self._state.pose).copy()
+
+    @property
+    def trajectory(self) -> np.ndarray:
+        """Poses (T, 3) visited since the last reset, the start included."""
+        return np.stack(self._poses)
+
+    def render(self):
+        """RGB array (H, W, 3) of the map, robot, lidar beams and the episode's path so far."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        if self._state is None:
+            raise RuntimeError("call reset() before render()")
+        from jaxnav.render import render
+
+        return render(self.params, poses=np.asarray(self._state.pose), ranges=np.asarray(self._state.ranges),
+                      trajectory=self.trajectory)
+
+
+register_gymnasium()
+
+__all__ = ["GymnasiumNavEnv", "observation_bounds"]

@@ -1,0 +1,294 @@
+"""Pictures of the task: the occupancy map in world coordinates with start, target, robot, lidar and paths.
+
+- ``draw(ax, params, ...)`` draws onto a matplotlib ``Axes`` (for composing multi-panel figures);
+- ``render(params, ...)`` makes one figure, optionally saves it as a PNG, and returns its RGB array;
+- ``animate(params, trajectories, path, ...)`` writes an animated GIF of one or more episodes.
+
+Everything uses matplotlib's Agg canvas directly (no pyplot, no screen). The map is drawn with y up and
+its true extent, ``[ox, ox + cols * res] x [oy, oy + rows * res]``; occupied cells are dark.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg", force=False)  # no-op if a backend is already chosen; we never use pyplot anyway
+
+import numpy as np  # noqa: E402
+from matplotlib.animation import PillowWriter  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
+from matplotlib.colors import ListedColormap  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.patches import Circle, Rectangle  # noqa: E402
+
+_MAP_CMAP = ListedColormap(["#ffffff", "#2b2b2b"])
+_TRAJ_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
+_START_COLOR, _TARGET_COLOR, _BEAM_COLOR = "#2ca02c", "#d62728", "#ff7f0e"
+
+
+# ------------------------------------------------------------------------------------------------
+# input normalisation
+# ------------------------------------------------------------------------------------------------
+
+
+def _split_params(params) -> tuple[Any, np.ndarray | None, np.ndarray | None, dict]:
+    """(map, start, target, extras) from ``EnvParams`` or a bare ``OccupancyMap``."""
+    occupancy_map = getattr(params, "map", params)
+    if not hasattr(occupancy_map, "grid"):
+        raise TypeError(f"expected EnvParams or OccupancyMap, got {type(params).__name__}")
+    if np.ndim(occupancy_map.grid) != 2:
+        raise ValueError(f"render draws one map, got a batch of grids with shape {np.shape(occupancy_map.grid)}; "
+                         "select one first, e.g. jax.tree_util.tree_map(lambda x: x[i], params)")
+    if occupancy_map is params:
+        return occupancy_map, None, None, {}
+    start, target = np.asarray(params.start, float), np.asarray(params.target, float)
+    if start.shape != (3,) or target.shape != (3,):
+        raise ValueError("render draws one task; params.start and params.target must be single poses")
+    extras = {"lidar_range": float(params.lidar_range), "goal_tolerance_xy": float(params.goal_tolerance_xy)}
+    return occupancy_map, start, target, extras
+
+
+def _map_bounds(occupancy_map) -> tuple[float, float, float, float]:
+    """(x0, x1, y0, y1) of the map in world coordinates."""
+    rows, cols = np.shape(occupancy_map.grid)
+    res = float(occupancy_map.resolution)
+    ox, oy = (float(v) for v in np.asarray(occupancy_map.origin))
+    return ox, ox + cols * res, oy, oy + rows * res
+
+
+def _as_trajectories(trajectory, labels=None) -> list[tuple[str | None, np.ndarray]]:
+    """A (T, >=2) array, a sequence of them, or a {label: array} mapping, as [(label, array)]."""
+    if trajectory is None:
+        return []
+    if isinstance(trajectory, Mapping):
+        items = [(str(k), v) for k, v in trajectory.items()]
+    elif isinstance(trajectory, (list, tuple)) and len(trajectory) and np.ndim(trajectory[0]) >= 2:
+        items = [(None, t) for t in trajectory]  # a list of trajectories
+    else:
+        arr = np.asarray(trajectory, float)  # one (T, k) trajectory, or a (N, T, k) batch
+        items = [(None, a) for a in arr] if arr.ndim == 3 else [(None, arr)]
+    if labels is not None:
+        labels = list(labels)
+        if len(labels) != len(items):
+            raise ValueError(f"{len(labels)} labels for {len(items)} trajectories")
+        items = [(None if lab is None else str(lab), t) for lab, (_, t) in zip(labels, items)]
+    out = []
+    for label, t in items:
+        t = np.asarray(t, float)
+        if t.ndim != 2 or t.shape[1] < 2 or len(t) == 0:
+            raise ValueError(f"a trajectory must be a non-empty (T, 2) or (T, 3) array, got shape {t.shape}")
+        out.append((label, t))
+    return out
+
+
+def _as_poses(poses) -> np.ndarray:
+    """(N, 3) array of poses from one (3,) pose or several."""
+    if poses is None:
+        return np.zeros((0, 3))
+    p = np.asarray(poses, float)
+    p = p.reshape(1, 3) if p.shape == (3,) else p
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"poses must be (3,) or (N, 3), got shape {np.shape(poses)}")
+    return p
+
+
+def _as_ranges(ranges, num_poses: int) -> np.ndarray | None:
+    """(N, B) lidar ranges matching ``num_poses`` poses."""
+    if ranges is None:
+        return None
+    r = np.asarray(ranges, float)
+    r = r.reshape(1, -1) if r.ndim == 1 else r
+    if r.ndim != 2 or r.shape[0] != num_poses:
+        raise ValueError(f"ranges must be (B,) or (N, B) for {num_poses} pose(s), got shape {np.shape(ranges)}")
+    return r
+
+
+def beam_segments(poses: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+    """(N * B, 2, 2) line segments from each pose along its beams (heading + k 2pi/B) to the reading."""
+    poses, ranges = np.asarray(poses, float).reshape(-1, 3), np.asarray(ranges, float)
+    ranges = ranges.reshape(len(poses), -1)
+    num_beams = ranges.shape[1]
+    angles = poses[:, 2:3] + np.arange(num_beams) * (2 * np.pi / num_beams)  # same as lidar.beam_angles
+    ends = poses[:, None, :2] + ranges[..., None] * np.stack([np.cos(angles), np.sin(angles)], -1)
+    starts = np.broadcast_to(poses[:, None, :2], ends.shape)
+    return np.stack([starts, ends], axis=2).reshape(-1, 2, 2)
+
+
+# ------------------------------------------------------------------------------------------------
+# drawing
+# ------------------------------------------------------------------------------------------------
+
+
+def _view_limits(bounds, points: list[np.ndarray], margin: float) -> tuple[float, float, float, float]:
+    """Map bounds grown to include every point, plus a margin."""
+    x0, x1, y0, y1 = bounds
+    for p in points:
+        if len(p):
+            finite = p[np.all(np.isfinite(p[:, :2]), axis=1), :2]
+            if len(finite):
+                x0, y0 = min(x0, finite[:, 0].min()), min(y0, finite[:, 1].min())
+                x1, y1 = max(x1, finite[:, 0].max()), max(y1, finite[:, 1].max())
+    return x0 - margin, x1 + margin, y0 - margin, y1 + margin
+
+
+def _pose_arrows(ax, poses: np.ndarray, length: float, color, zorder=5, **kwargs):
+    """Quiver of heading arrows of ``length`` metres at ``poses``."""
+    return ax.quiver(poses[:, 0], poses[:, 1], np.cos(poses[:, 2]), np.sin(poses[:, 2]), color=color,
+                     angles="xy", scale_units="xy", scale=1.0 / length, width=0.006, zorder=zorder, **kwargs)
+
+
+def draw(ax, params, poses=None, ranges=None, trajectory=None, *, labels: Sequence[str] | None = None,
+         show_start: bool = True, show_target: bool = True, title: str | None = None,
+         arrow_length: float | None = None, legend: bool = True):
+    """Draw map, start/target, robot pose arrows, lidar beams and trajectories onto matplotlib ``ax``."""
+    occupancy_map, start, target, extras = _split_params(params)
+    bounds = _map_bounds(occupancy_map)
+    x0, x1, y0, y1 = bounds
+    size = max(x1 - x0, y1 - y0)
+    arrow_length = 0.04 * size if arrow_length is None else float(arrow_length)
+    poses = _as_poses(poses)
+    ranges = _as_ranges(ranges, len(poses))
+    trajectories = _as_trajectories(trajectory, labels)
+
+    ax.imshow(np.asarray(occupancy_map.grid, np.uint8), cmap=_MAP_CMAP, vmin=0, vmax=1, origin="lower",
+              extent=bounds, interpolation="nearest", zorder=0)
+    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls="--", lw=0.8, ec="0.5", zorder=1))
+
+    for i, (label, traj) in enumerate(trajectories):
+        color = _TRAJ_COLORS[i % len(_TRAJ_COLORS)]
+        ax.plot(traj[:, 0], traj[:, 1], "-", color=color, lw=1.6, label=label, zorder=3)
+        ax.plot(traj[-1, 0], traj[-1, 1], "o", color=color, ms=4, zorder=4)
+
+    if start is not None and show_start:
+        ax.plot(*start[:2], "s", color=_START_COLOR, ms=7, label="start", zorder=4)
+        _pose_arrows(ax, start[None], arrow_length, _START_COLOR)
+    if target is not None and show_target:
+        tol = extras["goal_tolerance_xy"]
+        ax.add_patch(Rectangle((target[0] - tol, target[1] - tol), 2 * tol, 2 * tol, fill=False,
+                               ec=_TARGET_COLOR, lw=1.0, zorder=2))
+        ax.plot(*target[:2], "*", color=_TARGET_COLOR, ms=11, label="target", zorder=4)
+        _pose_arrows(ax, target[None], arrow_length, _TARGET_COLOR)
+
+    if ranges is not None:
+        segs = beam_segments(poses, ranges)
+        ax.add_collection(LineCollection(segs, colors=_BEAM_COLOR, linewidths=0.6, alpha=0.6, zorder=2))
+        max_range = extras.get("lidar_range", np.inf)
+        hits = segs[(ranges.reshape(-1) < max_range), 1]
+        ax.plot(hits[:, 0], hits[:, 1], ".", color=_BEAM_COLOR, ms=3, zorder=3)
+    for pose in poses:
+        ax.add_patch(Circle(pose[:2], 0.25 * arrow_length, color="#1f3b73", zorder=5))
+    if len(poses):
+        _pose_arrows(ax, poses, arrow_length, "#1f3b73", zorder=6)
+
+    lx0, lx1, ly0, ly1 = _view_limits(bounds, [poses] + [t for _, t in trajectories], 0.02 * size)
+    ax.set_xlim(lx0, lx1)
+    ax.set_ylim(ly0, ly1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    if title:
+        ax.set_title(title)
+    if legend and ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
+    return ax
+
+
+def _figure(figsize, dpi) -> Figure:
+    """A pyplot-free figure on an Agg canvas."""
+    fig = Figure(figsize=figsize, dpi=dpi)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _to_rgb(fig: Figure) -> np.ndarray:
+    """The figure rendered as an (H, W, 3) uint8 array."""
+    fig.canvas.draw()
+    return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+
+
+def render(params, poses=None, ranges=None, trajectory=None, path: str | os.PathLike | None = None, *,
+           labels: Sequence[str] | None = None, show_start: bool = True, show_target: bool = True,
+           title: str | None = None, arrow_length: float | None = None, figsize=(6.0, 6.0),
+           dpi: int = 100) -> np.ndarray:
+    """Draw the task (see ``draw``), save a PNG to ``path`` if given, and return the RGB array (H, W, 3).
+
+    ``params`` is an ``EnvParams`` (map, start, target) or an ``OccupancyMap``; ``poses`` one (3,) pose or
+    (N, 3); ``ranges`` their lidar readings (B,) or (N, B); ``trajectory`` a (T, 2|3) array, a list of
+    them, or a {label: array} dict.
+    """
+    fig = _figure(figsize, dpi)
+    ax = fig.add_axes((0.1, 0.08, 0.86, 0.86))
+    draw(ax, params, poses, ranges, trajectory, labels=labels, show_start=show_start, show_target=show_target,
+         title=title, arrow_length=arrow_length)
+    rgb = _to_rgb(fig)
+    if path is not None:
+        fig.savefig(path, format="png", dpi=dpi)
+    return rgb
+
+
+def animate(params, trajectories, path: str | os.PathLike, *, ranges=None, labels: Sequence[str] | None = None,
+            fps: float = 10.0, max_frames: int = 150, hold_s: float = 1.0, title: str | None = None,
+            arrow_length: float | None = None, figsize=(6.0, 6.0), dpi: int = 80) -> int:
+    """Write an animated GIF of one or more (T, 3) pose trajectories on the map; returns the time steps drawn.
+
+    ``trajectories`` as in ``render`` (but with theta); ``ranges`` optionally one (T, B) lidar array per
+    trajectory to draw each robot's beams. Episodes of different lengths stop at their last pose. At most
+    ``max_frames`` evenly spaced time steps are drawn, and the last frame is held ``hold_s`` seconds.
+    """
+    trajs = _as_trajectories(trajectories, labels)
+    if not trajs:
+        raise ValueError("animate needs at least one trajectory")
+    for label, t in trajs:
+        if t.shape[1] < 3:
+            raise ValueError(f"animate needs (T, 3) poses with theta, got shape {t.shape} for {label or 'a path'}")
+    if ranges is not None:
+        ranges = [np.asarray(r, float) for r in (ranges if isinstance(ranges, (list, tuple)) else [ranges])]
+        if len(ranges) != len(trajs) or any(len(r) != len(t) for r, (_, t) in zip(ranges, trajs)):
+            raise ValueError("ranges must hold one (T, B) array per trajectory, with the trajectory's T")
+    occupancy_map, _, _, extras = _split_params(params)
+    x0, x1, y0, y1 = _map_bounds(occupancy_map)
+    arrow_length = 0.04 * max(x1 - x0, y1 - y0) if arrow_length is None else float(arrow_length)
+    horizon = max(len(t) for _, t in trajs)
+    steps = np.unique(np.round(np.linspace(0, horizon - 1, min(horizon, max(int(max_frames), 2)))).astype(int))
+
+    fig = _figure(figsize, dpi)
+    ax = fig.add_axes((0.1, 0.08, 0.86, 0.86))
+    # Static layer: map, start/target, faint full paths (also fixes the view to include them).
+    names = [lab or (f"episode {i}" if len(trajs) > 1 else None) for i, (lab, _) in enumerate(trajs)]
+    draw(ax, params, trajectory=[t for _, t in trajs], labels=names, title=title, arrow_length=arrow_length)
+    for line in ax.lines[: 2 * len(trajs)]:
+        line.set_alpha(0.25)
+    colors = [_TRAJ_COLORS[i % len(_TRAJ_COLORS)] for i in range(len(trajs))]
+    paths = [ax.plot([], [], "-", color=c, lw=2.0, zorder=4)[0] for c in colors]
+    first = np.stack([t[0, :3] for _, t in trajs])
+    arrows = _pose_arrows(ax, first, arrow_length, colors, zorder=7)
+    beams = LineCollection([], linewidths=0.5, alpha=0.45, zorder=2)
+    if ranges is not None:  # each robot's beams in its trajectory's colour
+        beams.set_colors([c for c, r in zip(colors, ranges) for _ in range(r.shape[1])])
+    ax.add_collection(beams)
+    clock = ax.text(0.99, 0.01, "", transform=ax.transAxes, ha="right", va="bottom", fontsize=8)
+
+    writer = PillowWriter(fps=fps)
+    with writer.saving(fig, os.fspath(path), dpi):
+        for k in steps:
+            now = np.stack([t[min(k, len(t) - 1), :3] for _, t in trajs])
+            for line, (_, t) in zip(paths, trajs):
+                seg = t[: min(k, len(t) - 1) + 1]
+                line.set_data(seg[:, 0], seg[:, 1])
+            arrows.set_offsets(now[:, :2])
+            arrows.set_UVC(np.cos(now[:, 2]), np.sin(now[:, 2]))
+            if ranges is not None:
+                scan = np.stack([r[min(k, len(r) - 1)] for r in ranges])
+                beams.set_segments(beam_segments(now, scan))
+            clock.set_text(f"step {k}")
+            writer.grab_frame()
+        for _ in range(int(round(hold_s * fps))):  # pillow merges these repeats into one long frame
+            writer.grab_frame()
+    return len(steps)
+
+
+__all__ = ["render", "draw", "animate", "beam_segments"]
