@@ -28,26 +28,16 @@ _STRAIGHT_OMEGA = 1e-6
 
 def _axis_interval(p, u, lo, hi):
     """Interval of t where p + t u lies in [lo, hi) on one axis, as (lo, lo_closed, hi, hi_closed) arrays."""
-    shape = np.broadcast(p, u, lo, hi).shape
-    t_lo = np.full(shape, -np.inf)
-    t_hi = np.full(shape, np.inf)
-    lo_closed = np.zeros(shape, bool)
-    hi_closed = np.zeros(shape, bool)
-    u = np.broadcast_to(u, shape)
-    lo = np.broadcast_to(lo, shape)
-    hi = np.broadcast_to(hi, shape)
-    pos, neg, zero = u > 0, u < 0, u == 0
     with np.errstate(divide="ignore", invalid="ignore"):
         a = (lo - p) / u  # t at which the coordinate equals lo
         b = (hi - p) / u  # t at which the coordinate equals hi
-    # u > 0: lo <= p + t u < hi  <=>  t in [a, b)
-    t_lo[pos], lo_closed[pos], t_hi[pos], hi_closed[pos] = a[pos], True, b[pos], False
-    # u < 0: lo <= p + t u < hi  <=>  t in (b, a]
-    t_lo[neg], lo_closed[neg], t_hi[neg], hi_closed[neg] = b[neg], False, a[neg], True
-    # u == 0: every t when lo <= p < hi, no t otherwise
-    inside = (lo <= p) & (p < hi)
-    empty = zero & ~inside
-    t_lo[empty], t_hi[empty] = np.inf, -np.inf
+    pos, neg = u > 0, u < 0
+    inside = (lo <= p) & (p < hi)  # decides the u == 0 case: every t, or none
+    # u > 0: t in [a, b);  u < 0: t in (b, a];  u == 0: (-inf, inf) if inside else empty.
+    t_lo = np.where(pos, a, np.where(neg, b, np.where(inside, -np.inf, np.inf)))
+    t_hi = np.where(pos, b, np.where(neg, a, np.where(inside, np.inf, -np.inf)))
+    lo_closed = np.broadcast_to(pos, t_lo.shape)
+    hi_closed = np.broadcast_to(neg, t_hi.shape)
     return t_lo, lo_closed, t_hi, hi_closed
 
 
