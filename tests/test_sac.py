@@ -1,0 +1,358 @@
+"""SAC pieces and the on-device loop: losses by hand, log-prob, buffer, determinism, resume, config errors."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxnav
+from jaxnav.sac import checkpoint, losses
+from jaxnav.sac.buffer import Transition, buffer_add, buffer_init, buffer_sample
+from jaxnav.sac.driver import TrainingDiverged, fit, load_state
+from jaxnav.sac.networks import Actor, TwinCritic, log_prob_tanh_gaussian
+from jaxnav.sac.train import ConfigError, SACConfig, SACHyperparams, Trainer, build_runs
+
+TINY = SACConfig(episodes=3, max_episode_steps=20, hidden=(16, 16), batch_size=8, chunk_steps=10)
+
+
+def tiny_trainer(config=TINY, rewards=("RFAC", "RFWSR"), seeds=(0,), **env_overrides):
+    env, params = jaxnav.make("paper", **env_overrides)
+    batched, keys, spec = build_runs(params, rewards, seeds)
+    return Trainer(config, env, batched), keys, spec
+
+
+# ----------------------------------------------------------------------------------------------
+# Networks and losses against hand computation
+# ----------------------------------------------------------------------------------------------
+
+
+def _np_mlp(layers, x):
+    for i, (w, b) in enumerate(layers):
+        x = x @ w + b
+        if i < len(layers) - 1:
+            x = np.maximum(x, 0.0)
+    return x
+
+
+def _actor_layers(params):
+    p = jax.tree_util.tree_map(np.asarray, params["params"])
+    trunk = [(p["MLP_0"][f"Dense_{i}"]["kernel"], p["MLP_0"][f"Dense_{i}"]["bias"]) for i in range(2)]
+    return trunk, (p["mean"]["kernel"], p["mean"]["bias"]), (p["std"]["kernel"], p["std"]["bias"])
+
+
+def _np_actor(params, obs):
+    trunk, mean_head, std_head = _actor_layers(params)
+    h = obs
+    for w, b in trunk:
+        h = np.maximum(h @ w + b, 0.0)
+    mean = h @ mean_head[0] + mean_head[1]
+    std = np.log1p(np.exp(h @ std_head[0] + std_head[1])) + 1e-6
+    return mean, std
+
+
+def _np_critics(params, obs, action):
+    p = jax.tree_util.tree_map(np.asarray, params["params"]["critics"])
+    out = []
+    for c in range(2):
+        layers = [(p["MLP_0"][f"Dense_{i}"]["kernel"][c], p["MLP_0"][f"Dense_{i}"]["bias"][c]) for i in range(2)]
+        layers.append((p["Dense_0"]["kernel"][c], p["Dense_0"]["bias"][c]))
+        out.append(_np_mlp(layers, np.concatenate([obs, action], axis=-1))[..., 0])
+    return np.stack(out)
+
+
+def _np_log_prob(u, mean, std):
+    a = np.tanh(u)
+    log_normal = -0.5 * ((u - mean) / std) ** 2 - np.log(std) - 0.5 * np.log(2 * np.pi)
+    return np.sum(log_normal - np.log(1 - a * a), axis=-1)
+
+
+@pytest.fixture(scope="module")
+def tiny_nets():
+    actor, critic = Actor(hidden=(3, 3)), TwinCritic(hidden=(3, 3))
+    obs = jax.random.normal(jax.random.PRNGKey(0), (4, 5))
+    act = jnp.tanh(jax.random.normal(jax.random.PRNGKey(1), (4, 2)))
+    a_params = actor.init(jax.random.PRNGKey(2), obs)
+    c_params = critic.init(jax.random.PRNGKey(3), obs, act)
+    t_params = critic.init(jax.random.PRNGKey(4), obs, act)
+    batch = Transition(obs=obs, action=act, reward=jnp.array([1.0, -2.0, 0.5, 3.0]),
+                       next_obs=jax.random.normal(jax.random.PRNGKey(5), (4, 5)),
+                       terminal=jnp.array([0.0, 1.0, 0.0, 0.0]))
+    return actor, critic, a_params, c_params, t_params, batch
+
+
+def test_networks_match_numpy_forward(tiny_nets):
+    actor, critic, a_params, c_params, _, batch = tiny_nets
+    mean, std = actor.apply(a_params, batch.obs)
+    np_mean, np_std = _np_actor(a_params, np.asarray(batch.obs))
+    np.testing.assert_allclose(mean, np_mean, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(std, np_std, rtol=1e-5, atol=1e-6)
+    q = critic.apply(c_params, batch.obs, batch.action)
+    assert q.shape == (2, 4)
+    np.testing.assert_allclose(q, _np_critics(c_params, np.asarray(batch.obs), np.asarray(batch.action)),
+                               rtol=1e-5, atol=1e-6)
+    assert not np.allclose(q[0], q[1]), "the twin critics must be initialised independently"
+
+
+def test_critic_loss_by_hand(tiny_nets):
+    actor, critic, a_params, c_params, t_params, batch = tiny_nets
+    key = jax.random.PRNGKey(7)
+    log_alpha, gamma = jnp.log(0.3), 0.9
+    loss, _ = losses.critic_loss(c_params, t_params, a_params, log_alpha, batch, key, gamma, actor=actor,
+                                 critic=critic)
+    mean, std = _np_actor(a_params, np.asarray(batch.next_obs))
+    eps = np.asarray(jax.random.normal(key, mean.shape))  # the same draw the loss makes
+    u = mean + std * eps
+    a_next = np.tanh(u)
+    logp = _np_log_prob(u, mean, std)
+    q_next = _np_critics(t_params, np.asarray(batch.next_obs), a_next).min(axis=0)
+    y = np.asarray(batch.reward) + gamma * (1 - np.asarray(batch.terminal)) * (q_next - 0.3 * logp)
+    q = _np_critics(c_params, np.asarray(batch.obs), np.asarray(batch.action))
+    expected = sum(0.5 * np.mean((q[i] - y) ** 2) for i in range(2))
+    np.testing.assert_allclose(loss, expected, rtol=1e-4)
+
+
+def test_terminal_does_not_bootstrap():
+    y = losses.soft_target(jnp.array([2.0, 2.0]), jnp.array([1.0, 0.0]), jnp.array([10.0, 10.0]),
+                           jnp.array([-1.0, -1.0]), 0.5, 0.99)
+    np.testing.assert_allclose(y, [2.0, 2.0 + 0.99 * (10.0 + 0.5)], rtol=1e-6)
+
+
+def test_actor_loss_by_hand(tiny_nets):
+    actor, critic, a_params, c_params, _, batch = tiny_nets
+    key = jax.random.PRNGKey(11)
+    loss, aux = losses.actor_loss(a_params, c_params, jnp.log(0.2), batch.obs, key, actor=actor, critic=critic)
+    mean, std = _np_actor(a_params, np.asarray(batch.obs))
+    u = mean + std * np.asarray(jax.random.normal(key, mean.shape))
+    logp = _np_log_prob(u, mean, std)
+    q = _np_critics(c_params, np.asarray(batch.obs), np.tanh(u)).min(axis=0)
+    np.testing.assert_allclose(loss, np.mean(0.2 * logp - q), rtol=1e-4)
+    np.testing.assert_allclose(aux["log_prob"], logp, rtol=1e-4)
+
+
+def test_alpha_loss_and_gradient_by_hand():
+    log_prob = jnp.array([-1.0, 0.5, 2.0])
+    log_alpha = jnp.log(0.5)
+    value, grad = jax.value_and_grad(losses.alpha_loss)(log_alpha, log_prob, -2.0)
+    expected = 0.5 * np.mean(-np.array([-1.0, 0.5, 2.0]) + 2.0)
+    np.testing.assert_allclose(value, expected, rtol=1e-6)
+    np.testing.assert_allclose(grad, expected, rtol=1e-6)  # d/dlog_alpha of exp(log_alpha) c = alpha c
+
+
+def test_polyak():
+    out = losses.polyak({"w": jnp.array([0.0, 10.0])}, {"w": jnp.array([1.0, 0.0])}, 0.1)
+    np.testing.assert_allclose(out["w"], [0.1, 9.0], rtol=1e-6)
+
+
+# ----------------------------------------------------------------------------------------------
+# tanh-Gaussian log-probability
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("u", [-3.0, -0.4, 0.0, 0.7, 2.5])
+def test_log_prob_matches_change_of_variables(u):
+    mean, std = jnp.array([0.3, -0.2]), jnp.array([0.8, 1.7])
+    uu = jnp.array([u, -0.5 * u])
+    a = np.tanh(np.asarray(uu, np.float64))
+    # density of a: p_u(atanh(a)) / prod(1 - a^2), evaluated in float64 from scratch
+    z = (np.arctanh(a) - np.asarray(mean, np.float64)) / np.asarray(std, np.float64)
+    p_u = np.exp(-0.5 * z * z) / (np.asarray(std, np.float64) * math.sqrt(2 * math.pi))
+    expected = np.sum(np.log(p_u / (1 - a * a)))
+    np.testing.assert_allclose(log_prob_tanh_gaussian(uu, mean, std), expected, rtol=1e-5, atol=1e-5)
+
+
+def test_log_prob_integrates_to_one():
+    mean, std = jnp.array([0.4]), jnp.array([0.9])
+    a = np.linspace(-1 + 1e-6, 1 - 1e-6, 200001)
+    u = jnp.asarray(np.arctanh(a), jnp.float32)[:, None]
+    density = np.exp(np.asarray(jax.vmap(lambda x: log_prob_tanh_gaussian(x, mean, std))(u), np.float64))
+    assert abs(np.trapezoid(density, a) - 1.0) < 1e-3
+
+
+def test_log_prob_finite_at_saturation():
+    u = jnp.array([[30.0, -45.0], [1e4, -1e4]])
+    assert np.all(np.tanh(np.asarray(u, np.float32)) ** 2 == 1.0)  # the naive log(1 - tanh^2) is -inf here
+    lp = log_prob_tanh_gaussian(u, jnp.zeros(2), jnp.ones(2))
+    assert np.all(np.isfinite(lp))
+    grad = jax.grad(lambda x: log_prob_tanh_gaussian(x, jnp.zeros(2), jnp.ones(2)).sum())(u)
+    assert np.all(np.isfinite(grad))
+
+
+# ----------------------------------------------------------------------------------------------
+# Replay buffer
+# ----------------------------------------------------------------------------------------------
+
+
+def _transition(i):
+    return Transition(obs=jnp.full((3,), i, jnp.float32), action=jnp.full((2,), i, jnp.float32),
+                      reward=jnp.asarray(i, jnp.float32), next_obs=jnp.full((3,), i + 0.5, jnp.float32),
+                      terminal=jnp.asarray(i % 2, jnp.float32))
+
+
+def test_buffer_wraps_around():
+    buf = buffer_init(4, 3, 2)
+    add = jax.jit(buffer_add)
+    for i in range(6):
+        buf = add(buf, _transition(i))
+    assert int(buf.size) == 4 and int(buf.position) == 2
+    np.testing.assert_array_equal(buf.data.reward, [4, 5, 2, 3])
+    np.testing.assert_array_equal(buf.data.next_obs[:, 0], [4.5, 5.5, 2.5, 3.5])
+
+
+def test_buffer_masked_write_changes_nothing():
+    buf = buffer_add(buffer_init(4, 3, 2), _transition(1))
+    same = buffer_add(buf, _transition(9), jnp.asarray(False))
+    assert int(same.size) == 1 and int(same.position) == 1
+    for a, b in zip(jax.tree_util.tree_leaves(buf), jax.tree_util.tree_leaves(same)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_buffer_samples_only_filled_entries_uniformly():
+    buf = buffer_init(100, 3, 2)
+    for i in range(1, 4):
+        buf = buffer_add(buf, _transition(i))
+    batch = buffer_sample(buf, jax.random.PRNGKey(0), 3000)
+    values, counts = np.unique(np.asarray(batch.reward), return_counts=True)
+    np.testing.assert_array_equal(values, [1, 2, 3])  # never the zero-filled empty slots
+    assert counts.min() > 850  # uniform: about 1000 each
+
+
+# ----------------------------------------------------------------------------------------------
+# Configuration errors
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"episodes": 0}, "episodes must be at least 1"),
+    ({"batch_size": 512, "episodes": 1, "max_episode_steps": 300}, "larger than the replay buffer"),
+    ({"batch_size": 0}, "batch_size"),
+    ({"chunk_steps": 0}, "chunk_steps"),
+    ({"hidden": ()}, "hidden"),
+])
+def test_config_errors(kwargs, message):
+    with pytest.raises(ConfigError, match=message):
+        SACConfig(**kwargs)
+
+
+def test_capacity_is_capped_by_episodes():
+    assert SACConfig().capacity == 300_000
+    assert SACConfig(episodes=10_000).capacity == 1_000_000
+
+
+def test_unknown_reward_and_bad_seeds():
+    _, params = jaxnav.make("paper")
+    with pytest.raises(ConfigError, match="unknown reward 'RFXX'"):
+        build_runs(params, ["RFAC", "RFXX"], [0])
+    with pytest.raises(ConfigError, match="distinct"):
+        build_runs(params, ["RFAC"], [1, 1])
+    with pytest.raises(ConfigError, match="invalid SAC hyperparameters: gamma=1.5"):
+        SACHyperparams(gamma=1.5).validate()
+
+
+# ----------------------------------------------------------------------------------------------
+# The loop
+# ----------------------------------------------------------------------------------------------
+
+
+def _run_to_end(trainer, keys, **kw):
+    states = trainer.init(keys)
+    return fit(trainer, states, progress=False, **kw).states
+
+
+def _assert_trees_equal(a, b):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+@pytest.fixture(scope="module")
+def finished():
+    trainer, keys, spec = tiny_trainer()
+    return trainer, keys, spec, _run_to_end(trainer, keys)
+
+
+def test_runs_stop_after_their_episodes(finished):
+    trainer, _, _, states = finished
+    assert np.all(np.asarray(states.episode) == TINY.episodes)
+    m = jax.device_get(states.metrics)
+    assert np.all(m.steps >= 1) and np.all(m.steps <= TINY.max_episode_steps)
+    assert np.all(np.isfinite(m.episode_return))
+    # steps recorded per episode add up to the env steps the run took: nothing after its last episode
+    np.testing.assert_array_equal(m.steps.sum(axis=1), np.asarray(states.total_steps))
+    assert trainer.trace_count == 1  # the chunk compiled once for every call
+
+
+def test_learning_happens_in_loop(finished):
+    _, _, _, states = finished
+    m = jax.device_get(states.metrics)
+    assert np.all(np.isfinite(m.critic_loss[:, 1:]))  # updates ran once the buffer held a minibatch
+    assert np.all(np.asarray(states.buffer.size) == np.asarray(states.total_steps))
+
+
+def test_same_seed_same_metrics(finished):
+    _, keys, _, states = finished
+    again, _, _ = tiny_trainer()
+    _assert_trees_equal(states.metrics, _run_to_end(again, keys).metrics)
+
+
+def test_seeds_differ():
+    trainer, keys, _ = tiny_trainer(rewards=("RFAC",), seeds=(0, 1))
+    m = jax.device_get(_run_to_end(trainer, keys).metrics)
+    assert not np.array_equal(m.episode_return[0], m.episode_return[1])
+
+
+def test_whole_loop_train_is_jittable():
+    trainer, keys, _ = tiny_trainer(rewards=("RFAC",))
+    states = jax.jit(trainer.train)(keys)
+    assert int(states.episode[0]) == TINY.episodes
+
+
+def test_resume_is_bit_identical(tmp_path):
+    config = SACConfig(episodes=4, max_episode_steps=20, hidden=(16, 16), batch_size=8, chunk_steps=7)
+    trainer, keys, spec = tiny_trainer(config)
+    full = _run_to_end(trainer, keys)
+
+    path = tmp_path / "ckpt.npz"
+    interrupted, keys2, _ = tiny_trainer(config)
+    fit(interrupted, interrupted.init(keys2), progress=False, checkpoint_path=path, max_chunks=3)
+    meta = checkpoint.read_meta(path)
+    assert meta["chunks"] == 3
+    resumed, keys3, _ = tiny_trainer(config)  # a fresh process would rebuild everything
+    states, meta = load_state(resumed, keys3, path)
+    final = fit(resumed, states, progress=False, chunks_done=meta["chunks"]).states
+    _assert_trees_equal(full, final)
+
+
+def test_checkpoint_from_other_config_is_refused(tmp_path):
+    trainer, keys, _ = tiny_trainer()
+    path = tmp_path / "ckpt.npz"
+    checkpoint.save(path, trainer.init(keys))
+    other, keys2, _ = tiny_trainer(SACConfig(episodes=3, max_episode_steps=20, hidden=(8, 8), batch_size=8,
+                                             chunk_steps=10))
+    with pytest.raises(checkpoint.CheckpointError, match="different configuration|another configuration"):
+        load_state(other, keys2, path)
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(checkpoint.CheckpointError, match="corrupt"):
+        load_state(trainer, keys, path)
+
+
+def test_non_finite_loss_stops_with_run_name(tmp_path):
+    trainer, keys, spec = tiny_trainer(rewards=("RFAC", "RFWSR"))
+    weights = np.asarray(trainer.inputs.env_params.reward_weights).copy()
+    weights[1, 1] = np.inf  # RFWSR's straight-line weight: the reward, then the critic loss, go non-finite
+    trainer.inputs = trainer.inputs.replace(
+        env_params=trainer.inputs.env_params.replace(reward_weights=jnp.asarray(weights)))
+    path = tmp_path / "ckpt.npz"
+    with pytest.raises(TrainingDiverged, match=r"reward RFWSR, seed 0 at episode \d+"):
+        fit(trainer, trainer.init(keys), spec=spec, progress=False, checkpoint_path=path, checkpoint_every=1)
+    assert not path.exists() or np.all(np.isfinite(np.asarray(checkpoint.load(path, jax.eval_shape(
+        trainer.init, keys))[0].learner.log_alpha)))
+
+
+def test_memory_estimate_counts_the_buffers():
+    trainer, _, _ = tiny_trainer(SACConfig(episodes=10, max_episode_steps=100, hidden=(16, 16), batch_size=8))
+    per_transition = (46 * 2 + 2 + 1 + 1) * 4
+    buffers = 2 * 1000 * per_transition
+    assert buffers <= trainer.estimate_bytes() < buffers * 1.5
