@@ -1,0 +1,412 @@
+"""Hand-computed observation, reward and isDone values for chosen poses (paper Eq. 3-16, Tables 1, 2, 4)."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxnav
+from jaxnav import maps
+
+PI = math.pi
+N = 36
+# Observation layout (SPEC section 3): pose 0-2, lidar 3-38, target 39-41, Ex 42, Ey 43, Etheta 44, D_T 45.
+LIDAR = slice(3, 3 + N)
+EX, EY, ETHETA, DT = 3 + N + 3, 3 + N + 4, 3 + N + 5, 3 + N + 6
+D_TI = math.hypot(15.0 - 5.0, 15.0 - 5.0)  # Eq. 6 for the paper's start and target (Table 6)
+TARGET_THETA = 3 * PI / 2
+
+# Table 2 written out: weights on (R^2, v^2, omega^2, D_T, P, AC).
+TABLE2 = {
+    "RFAC": (0.01, 1, -1, 1, 2000, 1),
+    "RFWAC": (0.01, 1, -1, 1, 2000, 0),
+    "RFWSR": (0.01, 1, -1, 1, 0, 1),
+    "RFWSRAC": (0.01, 1, -1, 1, 0, 0),
+}
+
+
+@functools.lru_cache(maxsize=None)
+def _jit_step(env: jaxnav.NavEnv):
+    """A jitted ``step_env`` per static env configuration."""
+    return jax.jit(env.step_env)
+
+
+@functools.lru_cache(maxsize=None)
+def _params(map_name="empty", reward="RFAC", **overrides):
+    """``jaxnav.make`` parameters, cached."""
+    return jaxnav.make(map_name, reward=reward, **overrides)[1]
+
+
+def step_from(pose, action, params, env=jaxnav.NavEnv(), time=0):
+    """One ``step_env`` from ``pose`` with step count ``time``; returns (obs, state, reward, term, trunc, info)."""
+    _, state = env.reset_to(jnp.asarray(pose, jnp.float32), params)
+    state = state.replace(time=jnp.asarray(time, jnp.int32))
+    out = _jit_step(env)(jax.random.PRNGKey(0), state, jnp.asarray(action, jnp.float32), params)
+    return jax.tree_util.tree_map(np.asarray, out)
+
+
+def reason_of(info) -> str:
+    """The done reason as its name."""
+    return jaxnav.DONE_REASONS[int(info["done_reason"])]
+
+
+def small_map(block):
+    """A 5 m x 5 m map at 0.1 m with one occupied rectangle ``block`` = (x0, y0, x1, y1) in metres."""
+    return maps.from_grid(maps.rasterize_rectangles([block], 5.0, 0.1), 0.1)
+
+
+def small_params(block, target=(1.0, 4.0, 0.0)):
+    """Params on ``small_map(block)`` with a start and target away from the block."""
+    return jaxnav.make(small_map(block), start=(1.0, 1.0, 0.0), target=target, validate=False)[1]
+
+
+# -- Table 1 ----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("current, target, expected", [
+    (0.0, 1.0, 1.0),  # case 5: c == 0 gives t
+    (0.0, -1.0, -1.0),  # case 5 with a negative target
+    (0.5, 2.0, 1.5),  # case 1: t - c
+    (0.5, -2.0, 2.0 + (PI - 0.5)),  # case 2: -t + (pi - c)
+    (-0.5, 2.0, 2.0 + (PI + 0.5)),  # case 3: t + (pi - c)
+    (-0.5, -2.0, -1.5),  # case 4: t - c
+    (0.5, 0.0, -0.5),  # t == 0, c != 0: t - c (SPEC section 3)
+    (-0.5, 0.0, 0.5),
+    (4.0, TARGET_THETA, TARGET_THETA - 4.0),  # unwrapped theta beyond pi stays case 1
+])
+def test_theta_error_table1(current, target, expected):
+    """Etheta in the observation follows the paper's Table 1 in the SPEC's order, quirks included."""
+    params = _params().replace(target=jnp.array([5.0, 5.0, target], jnp.float32))
+    obs, _ = jaxnav.NavEnv().reset_to(jnp.array([12.0, 12.0, current], jnp.float32), params)
+    np.testing.assert_allclose(float(obs[ETHETA]), expected, atol=2e-6)
+
+
+@pytest.mark.parametrize("current, target, expected", [
+    (0.5, -2.0, -2.5),
+    (3.0, -3.0, 2 * PI - 6.0),
+    (0.0, TARGET_THETA, -PI / 2),
+    (-0.5, 2.0, 2.5),
+    (6.0, 0.1, 0.1 - 6.0 + 2 * PI),
+])
+def test_theta_error_wrapped_option(current, target, expected):
+    """``theta_error="wrapped"`` gives atan2(sin(t - c), cos(t - c)) in the observation."""
+    env = jaxnav.NavEnv(theta_error="wrapped")
+    params = _params().replace(target=jnp.array([5.0, 5.0, target], jnp.float32))
+    obs, _ = env.reset_to(jnp.array([12.0, 12.0, current], jnp.float32), params)
+    np.testing.assert_allclose(float(obs[ETHETA]), expected, atol=2e-6)
+
+
+def test_wrapped_option_feeds_angle_correction():
+    """With the wrapped error, AC (Eq. 13) is pi - |wrapped error|: -pi/2 at heading 0 gives pi/2."""
+    env = jaxnav.NavEnv(theta_error="wrapped")
+    obs, _, reward, _, _, info = step_from((5.3, 5.4, 0.0), (0.0, 0.0), _params(), env)
+    np.testing.assert_allclose(obs[ETHETA], -PI / 2, atol=2e-6)
+    np.testing.assert_allclose(info["reward_components"][5], PI / 2, atol=2e-6)
+    np.testing.assert_allclose(reward, 4.0 + (D_TI - 0.5) + PI / 2, atol=1e-4)
+
+
+# -- Observation, Eq. 3-7 -----------------------------------------------------------------------------
+
+def test_observation_values_on_paper_map():
+    """At (15, 10.5, 0) on the paper map: pose, target, Eq. 3-7 terms and four hand-measured beams."""
+    params = _params("paper")
+    obs, state = jaxnav.NavEnv().reset_to(jnp.array([15.0, 10.5, 0.0]), params)
+    obs = np.asarray(obs)
+    assert obs.shape == (46,) and obs.dtype == np.float32
+    np.testing.assert_allclose(obs[:3], [15.0, 10.5, 0.0])
+    np.testing.assert_allclose(obs[39:42], [5.0, 5.0, TARGET_THETA], rtol=1e-7)
+    np.testing.assert_allclose(obs[EX], 10.0)  # Eq. 3
+    np.testing.assert_allclose(obs[EY], 5.5)  # Eq. 4
+    np.testing.assert_allclose(obs[ETHETA], TARGET_THETA, rtol=1e-7)  # Table 1 case 5
+    np.testing.assert_allclose(obs[DT], D_TI - math.hypot(10.0, 5.5), atol=1e-5)  # Eq. 5-7
+    lidar = obs[LIDAR]
+    np.testing.assert_allclose(lidar[0], 4.0, atol=1e-5)  # +x: wall B's face x = 19
+    np.testing.assert_allclose(lidar[9], 8.5, atol=1e-5)  # +y: wall A's face y = 19
+    np.testing.assert_allclose(lidar[18], 11.0, atol=1e-5)  # -x: block C's face x = 4
+    np.testing.assert_allclose(lidar[27], 20.0)  # -y: nothing below within 20 m
+    np.testing.assert_allclose(lidar.min(), 4.0, atol=1e-5)  # the nearest obstacle is wall B, 4 m away
+    np.testing.assert_array_equal(np.asarray(state.ranges), lidar)
+
+
+def test_distance_term_is_zero_at_start_and_grows_toward_target():
+    """D_T = D_ti - D_ct (Eq. 7): 0 at the start, D_ti at the target."""
+    env, params = jaxnav.NavEnv(), _params("paper")
+    obs_start, _ = env.reset(jax.random.PRNGKey(0), params)
+    np.testing.assert_allclose(obs_start[DT], 0.0, atol=1e-6)
+    obs_target, _ = env.reset_to(jnp.array([5.0, 5.0, 0.0]), params)
+    np.testing.assert_allclose(obs_target[DT], D_TI, rtol=1e-6)
+
+
+# -- Reward, Eq. 9-13 ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("reward", list(TABLE2))
+@pytest.mark.parametrize("pose, d_ct, ac", [
+    ((5.3, 5.4, 4.0), 0.5, PI - abs(TARGET_THETA - 4.0)),  # inside 1 m, case 1
+    ((5.3, 5.4, -0.5), 0.5, PI - (TARGET_THETA + PI + 0.5)),  # inside 1 m, case 3: AC goes negative
+    ((5.0, 5.999, 4.0), 0.999, PI - abs(TARGET_THETA - 4.0)),  # just inside
+    ((6.0, 5.0, 4.0), 1.0, 0.0),  # exactly 1 m: Eq. 13 needs D_ct < 1
+    ((5.9, 5.6, 4.0), math.hypot(0.9, 0.6), 0.0),  # outside 1 m
+])
+def test_reward_and_angle_correction(reward, pose, d_ct, ac):
+    """On the empty map (R = 20 m): r = 0.01 R^2 + v^2 - w^2 + D_T + 2000 P + AC with the Table 2 weights."""
+    _, _, r, term, _, info = step_from(pose, (0.0, 0.0), _params(reward=reward))
+    w = TABLE2[reward]
+    components = info["reward_components"]
+    np.testing.assert_allclose(components, [400.0, 0.0, 0.0, D_TI - d_ct, 0.0, ac], atol=2e-5)
+    expected = w[0] * 400.0 + w[3] * (D_TI - d_ct) + w[5] * ac
+    np.testing.assert_allclose(r, expected, atol=1e-4)
+    assert not term
+
+
+@pytest.mark.parametrize("reward", list(TABLE2))
+def test_reward_uses_applied_action_and_post_step_state(reward):
+    """v^2 and w^2 use the clipped action, R and D_T the pose after the step (paper map)."""
+    # From (15, 10.5, 0) with (3, 0): v is clipped to 1, the robot moves to x = 15.1, 3.9 m from wall B.
+    _, state, r, _, _, info = step_from((15.0, 10.5, 0.0), (3.0, 0.0), _params("paper", reward))
+    np.testing.assert_allclose(state.pose, [15.1, 10.5, 0.0], atol=1e-5)
+    d_t = D_TI - math.hypot(10.1, 5.5)
+    np.testing.assert_allclose(info["reward_components"], [3.9 ** 2, 1.0, 0.0, d_t, 0.0, 0.0], atol=1e-4)
+    w = TABLE2[reward]
+    np.testing.assert_allclose(r, w[0] * 3.9 ** 2 + w[1] * 1.0 + w[3] * d_t, atol=1e-4)
+    # Spinning in place: v = 0, omega clipped to -1, so the spin term is -1.
+    _, _, r, _, _, info = step_from((15.0, 10.5, 0.0), (0.0, -7.0), _params("paper", reward))
+    np.testing.assert_allclose(info["applied_action"], [0.0, -1.0])
+    np.testing.assert_allclose(info["reward_components"][1:3], [0.0, 1.0])
+
+
+# -- isDone, Table 4 ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("reward", list(TABLE2))
+def test_reached_pays_accomplishment(reward):
+    """Inside the Table 4 tolerances the episode ends as reached and P = 1 pays 2000 where Table 2 says so."""
+    pose = (5.2, 4.7, TARGET_THETA + 0.1)
+    _, _, r, term, trunc, info = step_from(pose, (0.0, 0.0), _params(reward=reward))
+    assert reason_of(info) == "reached" and term and not trunc
+    d_ct = math.hypot(0.2, 0.3)
+    ac = PI - 0.1  # Etheta = t - c = -0.1 (case 1)
+    np.testing.assert_allclose(info["reward_components"], [400.0, 0, 0, D_TI - d_ct, 1.0, ac], atol=2e-5)
+    w = TABLE2[reward]
+    np.testing.assert_allclose(r, w[0] * 400 + w[3] * (D_TI - d_ct) + w[4] + w[5] * ac, rtol=1e-6, atol=1e-4)
+    assert float(info["discount"]) == 0.0
+
+
+@pytest.mark.parametrize("pose, reached", [
+    ((5.2, 4.7, TARGET_THETA + 0.1), True),
+    ((4.51, 5.49, TARGET_THETA - 0.24), True),
+    ((5.5, 5.0, TARGET_THETA), False),  # |Ex| = 0.5 is not < 0.5
+    ((5.0, 4.5, TARGET_THETA), False),  # |Ey| = 0.5
+    ((5.0, 5.0, TARGET_THETA + 0.3), False),  # heading off by 0.3 > 0.25
+    ((5.0, 5.0, TARGET_THETA - 2 * PI), False),  # same heading, but theta is not wrapped (SPEC section 2)
+])
+def test_reached_tolerances(pose, reached):
+    """Reached needs |Ex| < 0.5, |Ey| < 0.5 and |theta - t| < 0.25 on the raw (unwrapped) theta."""
+    _, _, _, term, _, info = step_from(pose, (0.0, 0.0), _params())
+    assert (reason_of(info) == "reached") == reached
+    assert bool(term) == reached
+    assert float(info["reward_components"][4]) == float(reached)
+
+
+@pytest.mark.parametrize("x, expected_range, collided", [(2.45, 0.55, False), (2.55, 0.45, True)])
+def test_collision_at_half_a_metre(x, expected_range, collided):
+    """Min lidar < 0.5 m ends the episode as a collision (Table 4); 0.55 m does not."""
+    params = small_params((3.0, 2.0, 3.5, 3.0))
+    obs, _, r, term, _, info = step_from((x, 2.5, 0.0), (0.0, 0.0), params)
+    np.testing.assert_allclose(obs[3], expected_range, atol=1e-5)  # beam 0 faces the block
+    np.testing.assert_allclose(obs[LIDAR].min(), expected_range, atol=1e-5)
+    assert (reason_of(info) == "collision") == collided and bool(term) == collided
+    np.testing.assert_allclose(info["reward_components"][0], expected_range ** 2, atol=1e-5)
+
+
+def test_inside_an_obstacle_reads_zero():
+    """A robot inside an occupied cell reads 0 on every beam and collides."""
+    params = small_params((3.0, 2.0, 3.5, 3.0))
+    obs, _, _, term, _, info = step_from((3.2, 2.5, 0.3), (0.0, 0.0), params)
+    np.testing.assert_array_equal(obs[LIDAR], np.zeros(N, np.float32))
+    assert reason_of(info) == "collision" and term
+
+
+@pytest.mark.parametrize("theta, omega, out", [
+    (2 * PI - 0.05, 1.0, True),  # crosses 2 pi
+    (-2 * PI + 0.05, -1.0, True),  # crosses -2 pi
+    (2 * PI - 0.15, 1.0, False),  # ends at 2 pi - 0.05
+    (-2 * PI + 0.15, -1.0, False),
+])
+def test_theta_limit(theta, omega, out):
+    """Theta must stay inside (-2 pi, 2 pi) (Table 4); theta itself is never wrapped."""
+    _, state, _, term, _, info = step_from((15.0, 15.0, theta), (0.0, omega), _params())
+    np.testing.assert_allclose(state.pose[2], theta + 0.1 * omega, atol=1e-6)
+    assert (reason_of(info) == "theta_limit") == out and bool(term) == out
+
+
+@pytest.mark.parametrize("pose, action, off", [
+    ((24.98, 12.0, 0.0), (1.0, 0.0), True),  # x = 25.08 > 25
+    ((0.05, 12.0, PI), (1.0, 0.0), True),  # x = -0.05 < 0
+    ((12.0, 24.98, PI / 2), (1.0, 0.0), True),  # y > 25
+    ((12.0, 0.05, -PI / 2), (1.0, 0.0), True),  # y < 0
+    ((25.0, 12.0, 0.0), (0.0, 0.0), False),  # on the closed map rectangle's edge
+    ((0.0, 0.0, 0.0), (0.0, 0.0), False),  # the corner
+    ((24.9, 24.9, 0.0), (0.5, 0.0), False),
+])
+def test_off_map(pose, action, off):
+    """Leaving the closed map rectangle [0, 25]^2 ends the episode (Table 4, open border, SPEC section 1)."""
+    _, _, _, term, _, info = step_from(pose, action, _params())
+    assert (reason_of(info) == "off_map") == off and bool(term) == off
+
+
+@pytest.mark.parametrize("pose, action, off", [
+    ((-3.0, 5.0, 0.0), (0.0, 0.0), False),
+    ((12.0, 11.5, 0.0), (0.0, 0.0), False),
+    ((-2.98, 5.0, PI), (1.0, 0.0), True),
+    ((5.0, 1.52, -PI / 2), (1.0, 0.0), True),
+])
+def test_off_map_with_offset_origin(pose, action, off):
+    """The map rectangle is [origin, origin + size]: here x in [-3, 12], y in [1.5, 11.5]."""
+    occ = maps.from_grid(np.zeros((20, 30), bool), 0.5, (-3.0, 1.5))
+    params = jaxnav.make(occ, start=(0.0, 5.0, 0.0), target=(5.0, 5.0, 0.0))[1]
+    _, _, _, term, _, info = step_from(pose, action, params)
+    assert (reason_of(info) == "off_map") == off and bool(term) == off
+
+
+def test_priority_reached_over_collision():
+    """A reached target next to an obstacle is 'reached' (first isDone row) and pays P."""
+    params = small_params((2.9, 2.0, 3.2, 3.0), target=(2.5, 2.5, 0.0))
+    obs, _, _, term, _, info = step_from((2.5, 2.5, 0.0), (0.0, 0.0), params)
+    assert obs[LIDAR].min() < 0.5  # the collision condition holds too
+    assert reason_of(info) == "reached" and term
+    assert float(info["reward_components"][4]) == 1.0
+
+
+def test_priority_collision_over_theta_limit():
+    """Collision and theta limit together report collision."""
+    params = small_params((3.0, 2.0, 3.5, 3.0))
+    _, state, _, term, _, info = step_from((2.55, 2.5, 2 * PI - 0.05), (0.0, 1.0), params)
+    assert state.pose[2] >= 2 * PI
+    assert reason_of(info) == "collision" and term
+
+
+def test_priority_theta_limit_over_off_map():
+    """Theta limit and off map together report theta_limit."""
+    _, state, _, term, _, info = step_from((24.98, 12.0, 2 * PI - 0.05), (1.0, 1.0), _params())
+    assert state.pose[0] > 25.0 and state.pose[2] >= 2 * PI
+    assert reason_of(info) == "theta_limit" and term
+
+
+def test_termination_on_last_step_is_not_truncation():
+    """Leaving the map on step 300 is terminated (no bootstrap), not truncated."""
+    _, _, _, term, trunc, info = step_from((24.98, 12.0, 0.0), (1.0, 0.0), _params(), time=299)
+    assert term and not trunc and reason_of(info) == "off_map"
+
+
+def test_truncation_after_300_steps():
+    """With no termination, step 300 (Table 5) is truncated and the 299 before it are running."""
+    env, params = jaxnav.NavEnv(), _params()
+    _, state = env.reset(jax.random.PRNGKey(0), params)
+
+    def body(state, _):
+        _, state, _, term, trunc, info = env.step_env(jax.random.PRNGKey(0), state, jnp.zeros(2), params)
+        return state, (term, trunc, info["done_reason"], state.time)
+
+    _, (term, trunc, reason, time) = jax.jit(lambda s: jax.lax.scan(body, s, None, length=301))(state)
+    term, trunc, reason, time = map(np.asarray, (term, trunc, reason, time))
+    assert not term.any()
+    np.testing.assert_array_equal(np.nonzero(trunc)[0], [299, 300])  # step_env does not reset
+    np.testing.assert_array_equal(time[:300], np.arange(1, 301))
+    assert {jaxnav.DONE_REASONS[i] for i in reason[:299]} == {"running"}
+    assert jaxnav.DONE_REASONS[int(reason[299])] == "truncated"
+
+
+def test_max_steps_is_a_parameter():
+    """``max_steps`` is data: 5 steps truncates at the fifth."""
+    params = _params().replace(max_steps=5)
+    _, _, _, term, trunc, info = step_from((15.0, 15.0, 0.0), (0.0, 0.0), params, time=4)
+    assert trunc and not term and reason_of(info) == "truncated"
+    _, _, _, _, trunc, info = step_from((15.0, 15.0, 0.0), (0.0, 0.0), params, time=3)
+    assert not trunc and reason_of(info) == "running"
+
+
+# -- Kinematics, Eq. 14-16 ------------------------------------------------------------------------------
+
+def _drive(env, pose, action, steps, params):
+    """Apply ``action`` for ``steps`` steps of ``step_env`` and return the poses."""
+    _, state = env.reset_to(jnp.asarray(pose, jnp.float32), params)
+    step = _jit_step(env)
+    poses = []
+    for _ in range(steps):
+        _, state, *_ = step(jax.random.PRNGKey(0), state, jnp.asarray(action, jnp.float32), params)
+        poses.append(np.asarray(state.pose, np.float64))
+    return np.array(poses)
+
+
+def test_exact_arc_follows_the_circle():
+    """v = 0.5, w = 1 from (10, 10, 0) traces the circle of radius 0.5 about (10, 10.5)."""
+    poses = _drive(jaxnav.NavEnv(), (10.0, 10.0, 0.0), (0.5, 1.0), 20, _params())
+    t = 0.1 * np.arange(1, 21)
+    expected = np.stack([10 + 0.5 * np.sin(t), 10.5 - 0.5 * np.cos(t), t], axis=1)
+    np.testing.assert_allclose(poses, expected, atol=1e-5)
+
+
+def test_exact_arc_quarter_circle_with_long_dt():
+    """With dt = pi/2, v = 1, w = 1 one step is exactly a quarter of the unit circle."""
+    params = _params().replace(dt=PI / 2)
+    poses = _drive(jaxnav.NavEnv(), (10.0, 10.0, 0.0), (1.0, 1.0), 1, params)
+    np.testing.assert_allclose(poses[0], [11.0, 11.0, PI / 2], atol=1e-5)
+    poses = _drive(jaxnav.NavEnv(), (10.0, 10.0, PI / 2), (1.0, -1.0), 1, params)
+    np.testing.assert_allclose(poses[0], [11.0, 11.0, 0.0], atol=1e-5)
+
+
+@pytest.mark.parametrize("omega", [0.0, 1e-7, -1e-7])
+def test_exact_arc_straight_line_limit(omega):
+    """For w = 0 (or tiny) the arc is the straight segment of length v dt along theta."""
+    poses = _drive(jaxnav.NavEnv(), (10.0, 10.0, 0.7), (0.8, omega), 10, _params())
+    np.testing.assert_allclose(poses[-1, :2], [10 + 0.8 * math.cos(0.7), 10 + 0.8 * math.sin(0.7)], atol=2e-5)
+    assert np.all(np.isfinite(poses))
+
+
+def test_euler_option():
+    """``integrator="euler"`` moves along the heading at the start of the step."""
+    env = jaxnav.NavEnv(integrator="euler")
+    poses = _drive(env, (10.0, 10.0, 0.0), (1.0, 1.0), 2, _params())
+    np.testing.assert_allclose(poses[0], [10.1, 10.0, 0.1], atol=1e-6)
+    np.testing.assert_allclose(poses[1], [10.1 + 0.1 * math.cos(0.1), 10.0 + 0.1 * math.sin(0.1), 0.2], atol=1e-6)
+    exact = _drive(jaxnav.NavEnv(), (10.0, 10.0, 0.0), (1.0, 1.0), 1, _params())
+    np.testing.assert_allclose(exact[0], [10 + math.sin(0.1), 10 + 1 - math.cos(0.1), 0.1], atol=1e-6)
+    assert abs(exact[0, 1] - poses[0, 1]) > 4e-3  # the two integrators really differ
+
+
+@pytest.mark.parametrize("limit, action, applied", [
+    (10.0, (1.0, 0.0), (0.5, 0.0)),  # both wheels 20 rad/s, clipped to 10
+    (10.0, (0.0, 1.0), (0.0, 1.0)),  # wheels -2 and +2 rad/s, untouched
+    (10.0, (1.0, 1.0), (0.5, 0.0)),  # wheels 18 and 22, both clipped to 10
+    (8.0, (0.4, 1.0), (0.35, 0.5)),  # wheels 6 and 10 -> 6 and 8
+    (float("inf"), (1.0, 1.0), (1.0, 1.0)),  # the default: unlimited (Table 7)
+])
+def test_wheel_speed_limit(limit, action, applied):
+    """The wheel-speed option clips wL = (v - w d/2)/r, wR = (v + w d/2)/r (r = 0.05, d = 0.2)."""
+    params = _params().replace(max_wheel_speed=limit)
+    _, state, _, _, _, info = step_from((10.0, 10.0, 0.0), action, params)
+    np.testing.assert_allclose(info["applied_action"], applied, atol=1e-6)
+    v, w = applied
+    np.testing.assert_allclose(info["reward_components"][1:3], [v * v, w * w], atol=1e-6)
+    if w == 0.0:
+        expected = [10.0 + v * 0.1, 10.0, 0.0]
+    else:
+        expected = [10.0 + v / w * math.sin(w * 0.1), 10.0 + v / w * (1 - math.cos(w * 0.1)), w * 0.1]
+    np.testing.assert_allclose(state.pose, expected, atol=1e-6)
+
+
+@pytest.mark.parametrize("action, applied, flagged", [
+    ((3.0, -3.0), (1.0, -1.0), False),
+    ((np.nan, 0.5), (0.0, 0.5), True),
+    ((0.5, np.inf), (0.5, 0.0), True),
+    ((-np.inf, np.nan), (0.0, 0.0), True),
+])
+def test_action_sanitising(action, applied, flagged):
+    """Actions are clipped to [-1, 1]; non-finite entries become 0 and are flagged (SPEC section 2)."""
+    _, state, r, _, _, info = step_from((10.0, 10.0, 0.0), action, _params())
+    np.testing.assert_allclose(info["applied_action"], applied)
+    assert bool(info["action_nonfinite"]) == flagged
+    assert np.all(np.isfinite(state.pose)) and np.isfinite(r)
