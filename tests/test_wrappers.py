@@ -1,0 +1,232 @@
+"""Adapters: brax Env (with brax's own SAC trainer), gymnasium Env (with gymnasium's checker), LogWrapper."""
+
+from __future__ import annotations
+
+import functools
+import math
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxnav
+from jaxnav.env import COLLISION, RUNNING, TRUNCATED
+from jaxnav.rewards import REWARD_COMPONENTS
+from jaxnav.wrappers import DONE_METRICS, REWARD_METRICS, BraxNavEnv, LogWrapper, wrap_for_training
+
+KEY = jax.random.PRNGKey(0)
+STRAIGHT = jnp.array([1.0, 0.0])  # from (15, 15, pi/2) straight at wall A (y = 19): collision at step 35
+STILL = jnp.array([0.0, 0.0])  # stands still at the start until the 300-step limit
+
+
+def rollout(env, state, action, steps):
+    """Scan ``env.step`` with a constant action; returns the final state and the per-step states."""
+
+    def body(s, _):
+        s = env.step(s, action)
+        return s, s
+
+    return jax.jit(lambda s: jax.lax.scan(body, s, None, steps))(state)
+
+
+# ------------------------------------------------------------------------------------------------
+# BraxNavEnv
+# ------------------------------------------------------------------------------------------------
+
+
+def test_brax_env_matches_nav_env_step():
+    env, params = jaxnav.make(reward="RFAC")
+    benv = BraxNavEnv(env, params)
+    assert (benv.observation_size, benv.action_size, benv.backend) == (46, 2, "jaxnav")
+    state = jax.jit(benv.reset)(KEY)
+    obs0, env_state = env.reset_env(KEY, params)
+    np.testing.assert_allclose(state.obs, obs0)
+    assert float(state.done) == 0.0 and float(state.info["truncation"]) == 0.0
+
+    action = jnp.array([0.7, -0.4])
+    nxt = jax.jit(benv.step)(state, action)
+    obs1, _, reward, terminated, truncated, info = env.step_env(KEY, env_state, action, params)
+    np.testing.assert_allclose(nxt.obs, obs1, rtol=1e-6)
+    np.testing.assert_allclose(nxt.reward, reward, rtol=1e-6)
+    assert float(nxt.done) == float(terminated | truncated) == 0.0
+    # The weighted reward terms in metrics add up to the reward, and carry the right names.
+    assert set(REWARD_METRICS) | set(DONE_METRICS) <= set(nxt.metrics)
+    terms = np.array([float(nxt.metrics[m]) for m in REWARD_METRICS])
+    np.testing.assert_allclose(terms, np.asarray(params.reward_weights) * np.asarray(info["reward_components"]),
+                               rtol=1e-6)
+    assert math.isclose(terms.sum(), float(nxt.reward), rel_tol=1e-5, abs_tol=1e-6)
+    assert int(nxt.info["done_reason"]) == RUNNING
+    # Structure is stable between reset and step (brax's scans need it).
+    assert jax.tree_util.tree_structure(state) == jax.tree_util.tree_structure(nxt)
+
+
+def test_brax_env_collision_is_terminal_and_not_reset():
+    benv = BraxNavEnv()
+    _, states = rollout(benv, benv.reset(KEY), STRAIGHT, 40)
+    done = np.asarray(states.done)
+    first = int(np.argmax(done))
+    assert first == 34 and done[first] == 1.0  # 35th step: 3.5 m from the start, 0.5 m from the wall
+    assert int(states.info["done_reason"][first]) == COLLISION
+    assert float(states.info["truncation"][first]) == 0.0
+    assert float(states.metrics["collision"][first]) == 1.0
+    # No auto-reset: stepping on keeps driving forward instead of jumping back to the start.
+    y = np.asarray(states.obs[:, 1])
+    assert np.all(np.diff(y) > 0.09)
+
+
+def test_brax_env_time_limit_is_truncation():
+    benv = BraxNavEnv()
+    _, states = rollout(benv, benv.reset(KEY), STILL, 300)
+    done, trunc = np.asarray(states.done), np.asarray(states.info["truncation"])
+    assert done[:299].sum() == 0 and done[299] == 1.0 and trunc[299] == 1.0
+    assert int(states.info["done_reason"][299]) == TRUNCATED
+
+    no_limit = BraxNavEnv(time_limit=False)
+    _, states = rollout(no_limit, no_limit.reset(KEY), STILL, 301)
+    assert np.asarray(states.done).sum() == 0 and np.asarray(states.info["truncation"]).sum() == 0
+    assert np.all(np.asarray(states.info["done_reason"]) == RUNNING)
+
+
+@pytest.mark.parametrize("use_ours", [True, False])
+def test_brax_training_wrappers_see_truncation_and_auto_reset(use_ours):
+    from brax.envs.wrappers.training import wrap
+
+    if use_ours:  # env keeps its own 300-step limit; brax's limit is longer
+        wrapped = wrap_for_training(BraxNavEnv(), episode_length=1000)
+    else:  # brax's own wrap enforces the limit; the env must then not truncate itself
+        wrapped = wrap(BraxNavEnv(time_limit=False), episode_length=300)
+    state = wrapped.reset(jax.random.split(KEY, 2))
+    actions = jnp.stack([STILL, STRAIGHT])  # env 0 runs out of time, env 1 crashes into wall A
+    _, states = rollout(wrapped, state, actions, 301)
+    done, trunc = np.asarray(states.done), np.asarray(states.info["truncation"])
+    assert done[299, 0] == 1.0 and trunc[299, 0] == 1.0  # bootstrap, not terminal
+    assert done[:299, 0].sum() == 0
+    assert done[34, 1] == 1.0 and trunc[34, 1] == 0.0  # collision: terminal
+    # After each end, the auto-reset puts the robot back at the start.
+    start_obs = np.asarray(jax.jit(BraxNavEnv().reset)(KEY).obs)
+    np.testing.assert_allclose(states.obs[34, 1], start_obs, rtol=1e-6)
+    np.testing.assert_allclose(states.obs[299, 0], start_obs, rtol=1e-6)
+    assert float(states.info["episode_metrics"]["length"][299, 0]) == 300
+
+
+def test_brax_sac_train_runs():
+    from brax.training.agents.sac import networks as sac_networks
+    from brax.training.agents.sac import train as sac
+
+    progress = []
+    make_policy, params, metrics = sac.train(
+        BraxNavEnv(reward="RFAC"), num_timesteps=400, episode_length=300, wrap_env_fn=wrap_for_training,
+        num_envs=4, num_eval_envs=2, batch_size=16, min_replay_size=64, max_replay_size=1000, num_evals=1,
+        network_factory=functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=(8, 8)),
+        seed=0, progress_fn=lambda steps, m: progress.append(steps))
+    assert progress[-1] >= 400
+    leaves = jax.tree_util.tree_leaves(params)
+    assert leaves and all(np.all(np.isfinite(np.asarray(x))) for x in leaves
+                          if np.issubdtype(np.asarray(x).dtype, np.floating))
+    for name in ("eval/episode_reward", "training/critic_loss", "training/actor_loss", "training/alpha"):
+        assert np.isfinite(float(metrics[name])), name
+    # Each evaluation episode ends for exactly one reason within the 300-step limit.
+    ends = sum(float(metrics[f"eval/episode_{r}"]) for r in DONE_METRICS)
+    assert math.isclose(ends, 1.0, abs_tol=1e-6)
+    # The trained policy acts in [-1, 1].
+    policy = make_policy(params, deterministic=True)
+    action, _ = policy(jnp.zeros((3, 46)), KEY)
+    assert action.shape == (3, 2) and float(jnp.max(jnp.abs(action))) <= 1.0
+
+
+# ------------------------------------------------------------------------------------------------
+# LogWrapper
+# ------------------------------------------------------------------------------------------------
+
+
+def test_log_wrapper_records_finished_episodes():
+    env, params = jaxnav.make()
+    log = LogWrapper(env)
+    assert log.observation_size == 46
+    obs, state = log.reset(KEY, params)
+
+    def body(s, _):
+        _, s, r, te, tr, info = log.step(KEY, s, STRAIGHT, params)
+        return s, (r, info["returned_episode"], info["returned_episode_return"], info["returned_episode_length"],
+                   info["returned_done_reason"])
+
+    _, (rewards, ended, ret, length, reason) = jax.jit(lambda s: jax.lax.scan(body, s, None, 71))(state)
+    ended = np.asarray(ended)
+    assert np.flatnonzero(ended).tolist() == [34, 69]  # collides every 35 steps after auto-reset
+    np.testing.assert_allclose(ret[34], np.asarray(rewards[:35]).sum(), rtol=1e-5)
+    np.testing.assert_allclose(ret[69], np.asarray(rewards[35:70]).sum(), rtol=1e-5)
+    assert int(length[34]) == 35 and int(length[70]) == 35 and int(reason[70]) == COLLISION
+    assert int(reason[0]) == RUNNING  # nothing finished yet
+
+
+# ------------------------------------------------------------------------------------------------
+# GymnasiumNavEnv
+# ------------------------------------------------------------------------------------------------
+
+
+def test_gymnasium_check_env_and_registration():
+    gymnasium = pytest.importorskip("gymnasium")
+    from gymnasium.utils.env_checker import check_env
+
+    env = gymnasium.make("jaxnav/Nav-v0", reward="RFWSR", render_mode="rgb_array")
+    assert env.observation_space.shape == (46,) and env.observation_space.dtype == np.float32
+    assert env.action_space.shape == (2,) and np.all(env.action_space.low == -1) and np.all(env.action_space.high == 1)
+    np.testing.assert_allclose(env.unwrapped.params.reward_weights, jaxnav.REWARDS["RFWSR"])
+    check_env(env.unwrapped)
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+
+
+def test_gymnasium_episode_matches_nav_env():
+    pytest.importorskip("gymnasium")
+    from jaxnav.wrappers import GymnasiumNavEnv
+
+    env, params = jaxnav.make()
+    genv = GymnasiumNavEnv(env, params)
+    obs, info = genv.reset(seed=3)
+    assert obs.dtype == np.float32 and genv.observation_space.contains(obs)
+    ref_obs, ref_state = env.reset_env(KEY, params)
+    np.testing.assert_allclose(obs, ref_obs)
+    for t in range(40):
+        obs, reward, terminated, truncated, info = genv.step(np.array([1.0, 0.0], np.float32))
+        ref_obs, ref_state, ref_r, ref_te, ref_tr, _ = env.step_env(KEY, ref_state, STRAIGHT, params)
+        np.testing.assert_allclose(obs, ref_obs, rtol=1e-6)
+        assert math.isclose(reward, float(ref_r), rel_tol=1e-6)
+        assert genv.observation_space.contains(obs)
+        if terminated or truncated:
+            break
+    assert t == 34 and terminated and not truncated and info["done_reason"] == "collision"
+    assert set(info["reward_components"]) == set(REWARD_COMPONENTS)
+    assert genv.trajectory.shape == (36, 3)
+
+    # A start pose through options; a pose off the map is refused.
+    obs, _ = genv.reset(options={"pose": [5.0, 20.0, 0.0]})
+    np.testing.assert_allclose(obs[:3], [5.0, 20.0, 0.0])
+    with pytest.raises(ValueError, match="outside"):
+        genv.reset(options={"pose": [-3.0, 20.0, 0.0]})
+    # Non-finite actions are neutralised and flagged.
+    _, _, _, _, info = genv.step(np.array([np.nan, 0.5], np.float32))
+    assert info["action_nonfinite"]
+
+
+def test_gymnasium_time_limit_truncates():
+    pytest.importorskip("gymnasium")
+    from jaxnav.wrappers import GymnasiumNavEnv
+
+    genv = GymnasiumNavEnv(max_steps=12)
+    genv.reset(seed=0)
+    for t in range(12):
+        _, _, terminated, truncated, info = genv.step(np.zeros(2, np.float32))
+    assert truncated and not terminated and info["done_reason"] == "truncated"
+
+
+def test_core_import_does_not_need_gymnasium():
+    code = "import sys, jaxnav, jaxnav.render; assert 'gymnasium' not in sys.modules; print('ok')"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().endswith("ok")
