@@ -20,12 +20,12 @@ import matplotlib
 matplotlib.use("Agg", force=False)  # no-op if a backend is already chosen; we never use pyplot anyway
 
 import numpy as np  # noqa: E402
-from matplotlib.animation import PillowWriter  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
+from PIL import Image  # noqa: E402
 
 _MAP_CMAP = ListedColormap(["#ffffff", "#2b2b2b"])
 _TRAJ_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
@@ -233,7 +233,7 @@ def render(params, poses=None, ranges=None, trajectory=None, path: str | os.Path
 
 
 def animate(params, trajectories, path: str | os.PathLike, *, ranges=None, labels: Sequence[str] | None = None,
-            fps: float = 10.0, max_frames: int = 150, hold_s: float = 1.0, title: str | None = None,
+            fps: float = 10.0, max_frames: int = 100, hold_s: float = 1.0, title: str | None = None,
             arrow_length: float | None = None, figsize=(6.0, 6.0), dpi: int = 80) -> int:
     """Write an animated GIF of one or more (T, 3) pose trajectories on the map; returns the time steps drawn.
 
@@ -274,22 +274,24 @@ def animate(params, trajectories, path: str | os.PathLike, *, ranges=None, label
     ax.add_collection(beams)
     clock = ax.text(0.99, 0.01, "", transform=ax.transAxes, ha="right", va="bottom", fontsize=8)
 
-    writer = PillowWriter(fps=fps)
-    with writer.saving(fig, os.fspath(path), dpi):
-        for k in steps:
-            now = np.stack([t[min(k, len(t) - 1), :3] for _, t in trajs])
-            for line, (_, t) in zip(paths, trajs):
-                seg = t[: min(k, len(t) - 1) + 1]
-                line.set_data(seg[:, 0], seg[:, 1])
-            arrows.set_offsets(now[:, :2])
-            arrows.set_UVC(np.cos(now[:, 2]), np.sin(now[:, 2]))
-            if ranges is not None:
-                scan = np.stack([r[min(k, len(r) - 1)] for r in ranges])
-                beams.set_segments(beam_segments(now, scan))
-            clock.set_text(f"step {k}")
-            writer.grab_frame()
-        for _ in range(int(round(hold_s * fps))):  # pillow merges these repeats into one long frame
-            writer.grab_frame()
+    images = []
+    for k in steps:
+        now = np.stack([t[min(k, len(t) - 1), :3] for _, t in trajs])
+        for line, (_, t) in zip(paths, trajs):
+            seg = t[: min(k, len(t) - 1) + 1]
+            line.set_data(seg[:, 0], seg[:, 1])
+        arrows.set_offsets(now[:, :2])
+        arrows.set_UVC(np.cos(now[:, 2]), np.sin(now[:, 2]))
+        if ranges is not None:
+            scan = np.stack([r[min(k, len(r) - 1)] for r in ranges])
+            beams.set_segments(beam_segments(now, scan))
+        clock.set_text(f"step {k}")
+        images.append(Image.fromarray(_to_rgb(fig)))
+    frame_ms = int(round(1000.0 / fps))
+    durations = [frame_ms] * len(images)
+    durations[-1] += int(round(1000.0 * hold_s))  # hold the final poses
+    images[0].save(os.fspath(path), format="GIF", save_all=True, append_images=images[1:], duration=durations,
+                   loop=0)
     return len(steps)
 
 

@@ -6,9 +6,10 @@
   ``truncation`` from its step counter as ``1 - done`` and so would turn our time-limit ends into
   terminal ones; train with ``wrap_env_fn=wrap_for_training`` (keeps our truncation), or build the
   env with ``time_limit=False`` and pass ``episode_length=params.max_steps`` to brax's default wrap.
-- ``GymnasiumNavEnv`` (``gymnasium.make("jaxnav/Nav-v0")`` once ``jaxnav.wrappers`` is imported, or
-  ``gymnasium.make("jaxnav.wrappers:jaxnav/Nav-v0")``) lives in ``jaxnav.gymnasium_env`` and is
-  imported lazily, so the core package does not need gymnasium.
+- ``GymnasiumNavEnv`` (``gymnasium.make("jaxnav/Nav-v0")`` once ``jaxnav.wrappers`` or
+  ``jaxnav.gymnasium_env`` is imported, or ``gymnasium.make("jaxnav.gymnasium_env:jaxnav/Nav-v0")``,
+  which skips the brax import) lives in ``jaxnav.gymnasium_env`` and is imported lazily, so the core
+  package does not need gymnasium.
 - ``LogWrapper`` adds episode return / length / end-reason bookkeeping to the auto-resetting
   gymnax-style ``NavEnv.step``.
 """

@@ -111,7 +111,9 @@ def test_animate_writes_a_gif(tmp_path, task):
     assert path.stat().st_size > 0
     with Image.open(path) as im:
         assert im.format == "GIF" and im.size == (120, 120)
-        assert im.n_frames == 6  # the held last frame is merged into one
+        assert im.n_frames == 6
+        im.seek(5)
+        assert im.info["duration"] == 200 + 1000  # last frame held hold_s = 1 s
         frames = []
         for k in range(im.n_frames):
             im.seek(k)
