@@ -10,11 +10,14 @@ def clip_wheel_speeds(v, omega, wheel_radius, track_width, max_wheel_speed):
     """Clip (v, omega) through the wheel speeds wL, wR (rad/s), as MATLAB ``differentialDriveKinematics``."""
     w_left = (v - omega * track_width / 2.0) / wheel_radius
     w_right = (v + omega * track_width / 2.0) / wheel_radius
+    # Within the limit (always, for the default unlimited wheels) (v, omega) pass through untouched:
+    # the float32 round trip through the wheel speeds would otherwise turn 1 into 1 + 1 ulp.
+    within = (jnp.abs(w_left) <= max_wheel_speed) & (jnp.abs(w_right) <= max_wheel_speed)
     w_left = jnp.clip(w_left, -max_wheel_speed, max_wheel_speed)
     w_right = jnp.clip(w_right, -max_wheel_speed, max_wheel_speed)
-    v = wheel_radius * (w_right + w_left) / 2.0
-    omega = wheel_radius * (w_right - w_left) / track_width
-    return v, omega
+    v_clipped = wheel_radius * (w_right + w_left) / 2.0  # Eq. 14 with the MATLAB convention
+    omega_clipped = wheel_radius * (w_right - w_left) / track_width
+    return jnp.where(within, v, v_clipped), jnp.where(within, omega, omega_clipped)
 
 
 def unicycle_exact(pose: jax.Array, v, omega, dt) -> jax.Array:

@@ -27,6 +27,7 @@ ANGLE_SLACK = 2e-6  # rad: float32 beam angles are within a few ulps of the floa
 
 ENV = jaxnav.NavEnv()
 STEP = jax.jit(ENV.step_env)  # params are data: one compile per map shape
+RESET = jax.jit(ENV.reset)
 KEY = jax.random.PRNGKey(0)
 
 
@@ -122,7 +123,7 @@ def _run_parity(scenario: str, reward: str, seed: int):
     rng = np.random.default_rng(seed)
     seen = []
     for episode, style in enumerate(plan):
-        obs, state = ENV.reset(KEY, params)
+        obs, state = RESET(KEY, params)
         ref_obs = ref.reset()
         obs = np.asarray(obs, np.float64)
         _assert_lidar(ref, ref.pose, obs[3:3 + n], ref_obs[3:3 + n], f"{scenario} reset")

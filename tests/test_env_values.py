@@ -37,6 +37,12 @@ def _jit_step(env: jaxnav.NavEnv):
 
 
 @functools.lru_cache(maxsize=None)
+def _jit_reset_to(env: jaxnav.NavEnv):
+    """A jitted ``reset_to`` per static env configuration."""
+    return jax.jit(env.reset_to)
+
+
+@functools.lru_cache(maxsize=None)
 def _params(map_name="empty", reward="RFAC", **overrides):
     """``jaxnav.make`` parameters, cached."""
     return jaxnav.make(map_name, reward=reward, **overrides)[1]
@@ -44,7 +50,7 @@ def _params(map_name="empty", reward="RFAC", **overrides):
 
 def step_from(pose, action, params, env=jaxnav.NavEnv(), time=0):
     """One ``step_env`` from ``pose`` with step count ``time``; returns (obs, state, reward, term, trunc, info)."""
-    _, state = env.reset_to(jnp.asarray(pose, jnp.float32), params)
+    _, state = _jit_reset_to(env)(jnp.asarray(pose, jnp.float32), params)
     state = state.replace(time=jnp.asarray(time, jnp.int32))
     out = _jit_step(env)(jax.random.PRNGKey(0), state, jnp.asarray(action, jnp.float32), params)
     return jax.tree_util.tree_map(np.asarray, out)
@@ -81,7 +87,7 @@ def small_params(block, target=(1.0, 4.0, 0.0)):
 def test_theta_error_table1(current, target, expected):
     """Etheta in the observation follows the paper's Table 1 in the SPEC's order, quirks included."""
     params = _params().replace(target=jnp.array([5.0, 5.0, target], jnp.float32))
-    obs, _ = jaxnav.NavEnv().reset_to(jnp.array([12.0, 12.0, current], jnp.float32), params)
+    obs, _ = _jit_reset_to(jaxnav.NavEnv())(jnp.array([12.0, 12.0, current], jnp.float32), params)
     np.testing.assert_allclose(float(obs[ETHETA]), expected, atol=2e-6)
 
 
@@ -96,7 +102,7 @@ def test_theta_error_wrapped_option(current, target, expected):
     """``theta_error="wrapped"`` gives atan2(sin(t - c), cos(t - c)) in the observation."""
     env = jaxnav.NavEnv(theta_error="wrapped")
     params = _params().replace(target=jnp.array([5.0, 5.0, target], jnp.float32))
-    obs, _ = env.reset_to(jnp.array([12.0, 12.0, current], jnp.float32), params)
+    obs, _ = _jit_reset_to(env)(jnp.array([12.0, 12.0, current], jnp.float32), params)
     np.testing.assert_allclose(float(obs[ETHETA]), expected, atol=2e-6)
 
 
@@ -114,7 +120,7 @@ def test_wrapped_option_feeds_angle_correction():
 def test_observation_values_on_paper_map():
     """At (15, 10.5, 0) on the paper map: pose, target, Eq. 3-7 terms and four hand-measured beams."""
     params = _params("paper")
-    obs, state = jaxnav.NavEnv().reset_to(jnp.array([15.0, 10.5, 0.0]), params)
+    obs, state = _jit_reset_to(jaxnav.NavEnv())(jnp.array([15.0, 10.5, 0.0]), params)
     obs = np.asarray(obs)
     assert obs.shape == (46,) and obs.dtype == np.float32
     np.testing.assert_allclose(obs[:3], [15.0, 10.5, 0.0])
@@ -135,9 +141,9 @@ def test_observation_values_on_paper_map():
 def test_distance_term_is_zero_at_start_and_grows_toward_target():
     """D_T = D_ti - D_ct (Eq. 7): 0 at the start, D_ti at the target."""
     env, params = jaxnav.NavEnv(), _params("paper")
-    obs_start, _ = env.reset(jax.random.PRNGKey(0), params)
+    obs_start, _ = _jit_reset_to(env)(params.start, params)
     np.testing.assert_allclose(obs_start[DT], 0.0, atol=1e-6)
-    obs_target, _ = env.reset_to(jnp.array([5.0, 5.0, 0.0]), params)
+    obs_target, _ = _jit_reset_to(env)(jnp.array([5.0, 5.0, 0.0]), params)
     np.testing.assert_allclose(obs_target[DT], D_TI, rtol=1e-6)
 
 
@@ -304,7 +310,7 @@ def test_termination_on_last_step_is_not_truncation():
 def test_truncation_after_300_steps():
     """With no termination, step 300 (Table 5) is truncated and the 299 before it are running."""
     env, params = jaxnav.NavEnv(), _params()
-    _, state = env.reset(jax.random.PRNGKey(0), params)
+    _, state = _jit_reset_to(env)(params.start, params)
 
     def body(state, _):
         _, state, _, term, trunc, info = env.step_env(jax.random.PRNGKey(0), state, jnp.zeros(2), params)
@@ -332,7 +338,7 @@ def test_max_steps_is_a_parameter():
 
 def _drive(env, pose, action, steps, params):
     """Apply ``action`` for ``steps`` steps of ``step_env`` and return the poses."""
-    _, state = env.reset_to(jnp.asarray(pose, jnp.float32), params)
+    _, state = _jit_reset_to(env)(jnp.asarray(pose, jnp.float32), params)
     step = _jit_step(env)
     poses = []
     for _ in range(steps):
@@ -389,6 +395,8 @@ def test_wheel_speed_limit(limit, action, applied):
     params = _params().replace(max_wheel_speed=limit)
     _, state, _, _, _, info = step_from((10.0, 10.0, 0.0), action, params)
     np.testing.assert_allclose(info["applied_action"], applied, atol=1e-6)
+    if math.isinf(limit):  # unlimited wheels apply the action bit for bit (no float32 round trip)
+        np.testing.assert_array_equal(info["applied_action"], np.asarray(action, np.float32))
     v, w = applied
     np.testing.assert_allclose(info["reward_components"][1:3], [v * v, w * w], atol=1e-6)
     if w == 0.0:
