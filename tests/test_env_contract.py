@@ -95,6 +95,7 @@ def test_step_compiles_once_across_rewards_and_maps():
     traces = []
 
     def counted_step(key, state, action, params):
+        """``env.step`` that records each Python-side trace."""
         traces.append(1)  # runs only while tracing
         return env.step(key, state, action, params)
 
@@ -125,6 +126,7 @@ def _rollout(key, env, params, steps=60):
     _, state = env.reset(key, params)
 
     def body(carry, k):
+        """One step with an action drawn from ``k``."""
         state = carry
         k_act, k_step = jax.random.split(k)
         action = jax.random.uniform(k_act, (2,), minval=-1.0, maxval=1.0)

@@ -313,6 +313,7 @@ def test_truncation_after_300_steps():
     _, state = _jit_reset_to(env)(params.start, params)
 
     def body(state, _):
+        """One zero-action step."""
         _, state, _, term, trunc, info = env.step_env(jax.random.PRNGKey(0), state, jnp.zeros(2), params)
         return state, (term, trunc, info["done_reason"], state.time)
 
