@@ -21,7 +21,7 @@ from flax import struct
 DATA_DIR = Path(__file__).parent / "data"
 
 # Padding boxes are degenerate (zero area, far away) so the slab test never reports a hit on them.
-_PAD_BOX = np.array([1e9, 1e9, 1e9, 1e9], dtype=np.float32)
+PAD_BOX = np.array([1e9, 1e9, 1e9, 1e9], dtype=np.float32)
 
 
 class MapError(ValueError):
@@ -87,7 +87,7 @@ def _next_capacity(n: int) -> int:
 
 
 def _pad_boxes(boxes: np.ndarray, capacity: int) -> np.ndarray:
-    out = np.tile(_PAD_BOX, (capacity, 1))
+    out = np.tile(PAD_BOX, (capacity, 1))
     out[: len(boxes)] = boxes
     return out
 
@@ -443,7 +443,7 @@ def random_map(key, shape=(250, 250), resolution: float = 0.1, num_blocks: int =
         dx = jnp.maximum(jnp.maximum(boxes[:, 0] - px, px - boxes[:, 2]), 0.0)
         dy = jnp.maximum(jnp.maximum(boxes[:, 1] - py, py - boxes[:, 3]), 0.0)
         keep &= jnp.sqrt(dx * dx + dy * dy) > clear_radius
-    boxes = jnp.where(keep[:, None], boxes, jnp.asarray(_PAD_BOX))
+    boxes = jnp.where(keep[:, None], boxes, jnp.asarray(PAD_BOX))
     cy = jnp.arange(rows)[None, :, None]
     cx = jnp.arange(cols)[None, None, :]
     inside = ((cx >= lo[:, 0, None, None]) & (cx < hi[:, 0, None, None]) & (cy >= lo[:, 1, None, None])
