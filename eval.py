@@ -1,0 +1,57 @@
+"""Evaluate a trained run directory: Table 8 (Eq. 17, 18), Figures 9-13, an animated GIF and results.json.
+
+    python eval.py runs/paper                 # writes table8.md, results.json, fig9..fig13 PNGs, evaluation.gif
+    python eval.py runs/paper --starts 50     # also: success rate from 50 random collision-free start poses
+    python eval.py runs/smoke --out /tmp/ev   # write the outputs elsewhere
+"""
+
+import argparse
+import sys
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    """The command line of eval.py."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("run_dir", help="run directory written by train.py (config.json, checkpoint.npz, metrics.csv)")
+    parser.add_argument("--starts", type=int, default=0,
+                        help="also evaluate each policy from N random collision-free start poses (0: off)")
+    parser.add_argument("--out", default=None, help="output directory (default: the run directory itself)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random start poses (fixed, reproducible)")
+    parser.add_argument("--margin", type=float, default=0.25,
+                        help="extra clearance in metres beyond the collision distance for random start poses")
+    args = parser.parse_args(argv)
+    if args.starts < 0:
+        parser.error(f"--starts must be >= 0, got {args.starts}")
+    if args.margin < 0:
+        parser.error(f"--margin must be >= 0, got {args.margin}")
+    return args
+
+
+def main(argv=None) -> int:
+    """Parse, build, run, report."""
+    args = parse_args(argv)
+    from jaxnav.experiment.evaluate import evaluate_run_dir
+    from jaxnav.experiment.run import RunDirError
+
+    try:
+        results = evaluate_run_dir(args.run_dir, out=args.out, starts=args.starts, seed=args.seed,
+                                   margin=args.margin)
+    except (RunDirError, ValueError) as err:
+        print(f"eval.py: error: {' '.join(str(err).split())}", file=sys.stderr)
+        return 2
+    for r in results["runs"]:
+        x, y, theta = r["final"]
+        print(f"{r['reward']:>8}/seed{r['seed']}: ended {r['ended']:<11} after {r['steps']:>3} steps at "
+              f"({x:.2f}, {y:.2f}, {theta:.2f}); AE% (Eq. 18) {r['average_error_percent']:.2f}; "
+              f"target {'reached' if r['reached'] else 'not reached'}")
+    for variant, s in results.get("starts", {}).get("variants", {}).items():
+        print(f"{variant:>8}: success from {results['starts']['n']} random starts "
+              f"{100 * s['success_rate']['mean']:.0f} %")
+    out = results["written"][0].rsplit("/", 1)[0] if results["written"] else args.out
+    print(f"wrote {len(results['written'])} files to {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,380 @@
+"""Deterministic evaluation of trained runs (paper section 4.2, SPEC section 7) and the ``eval.py`` pipeline.
+
+Each run's policy drives one episode from the start pose with the deterministic action tanh(mean); the
+episode is one jit-compiled ``lax.scan`` of ``max_steps`` steps with a done mask (the pose is held once
+the episode ends), vmapped over the runs axis (reward variants x seeds). The trajectory of poses, lidar
+scans, actions and rewards is recorded. Optionally each policy also drives episodes from random
+collision-free start poses, to show whether it generalises or memorised one route.
+
+``evaluate_run_dir`` validates the run directory completely before anything is computed, builds every
+output in a temporary folder and only then moves the files into place, so a refused run directory
+leaves no file behind.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import math
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav import maps
+from jaxnav.env import DONE_REASONS, REACHED
+from jaxnav.experiment import table8
+from jaxnav.experiment.run import METRICS_FILE, Experiment, RunDirError, load_trained, read_metrics_csv
+from jaxnav.sac.networks import deterministic_action
+
+# Output files written by ``evaluate_run_dir`` (the starts figure only with ``starts > 0``).
+TABLE_FILE = "table8.md"
+RESULTS_FILE = "results.json"
+TRAJECTORIES_FILE = "trajectories.npz"
+FIGURE_FILES = {
+    "fig9": "fig9_average_reward.png",
+    "fig10": "fig10_average_steps.png",
+    "fig11": "fig11_xy_over_time.png",
+    "fig12": "fig12_theta_over_time.png",
+    "fig13": "fig13_paths.png",
+}
+GIF_FILE = "evaluation.gif"
+STARTS_FIGURE_FILE = "starts_paths.png"
+
+
+@dataclass
+class Rollouts:
+    """Recorded deterministic episodes, one per run (leading axis), time axis of ``max_steps + 1`` poses."""
+
+    labels: tuple[tuple[str, int], ...]
+    poses: np.ndarray  # (R, T + 1, 3): the start pose, then the pose after each step (held after the end)
+    ranges: np.ndarray  # (R, T + 1, B) lidar scan at each pose
+    actions: np.ndarray  # (R, T, 2) applied (v, omega); zero after the end
+    rewards: np.ndarray  # (R, T); zero after the end
+    steps: np.ndarray  # (R,) steps taken until the episode ended
+    done_reason: np.ndarray  # (R,) index into DONE_REASONS
+    dt: float
+
+    @property
+    def final_pose(self) -> np.ndarray:
+        """(R, 3) pose at the end of each episode."""
+        return self.poses[np.arange(len(self.steps)), self.steps]
+
+    @property
+    def episode_return(self) -> np.ndarray:
+        """(R,) undiscounted return of each episode."""
+        return self.rewards.sum(axis=-1)
+
+    def trajectory(self, i: int) -> np.ndarray:
+        """(steps + 1, 3) poses of run ``i`` up to the end of its episode."""
+        return self.poses[i, : int(self.steps[i]) + 1]
+
+
+def make_episode(env, actor, max_steps: int, record: bool = True):
+    """A pure function ``(actor_params, env_params, start_pose) -> dict`` running one deterministic episode.
+
+    The episode is a ``lax.scan`` of ``max_steps`` steps; once it has ended (terminated or truncated) the
+    state is frozen and rewards are masked, so every episode has the same static length. ``env_params.start``
+    is set to ``start_pose`` so that D_ti (Eq. 6) is measured from the episode's own initial position.
+    With ``record=False`` only the outcome (final pose, steps, how it ended) is returned.
+    """
+    key = jax.random.PRNGKey(0)  # step_env is deterministic; the key is unused
+
+    def episode(actor_params, params, start_pose):
+        params = params.replace(start=jnp.asarray(start_pose, jnp.float32))
+        obs, state = env.reset_to(params.start, params)
+
+        def body(carry, _):
+            obs, state, done, reason, steps = carry
+            mean, _ = actor.apply(actor_params, obs)
+            action = deterministic_action(mean)  # SPEC 6: evaluation uses tanh(mean)
+            obs_n, state_n, reward, terminated, truncated, info = env.step_env(key, state, action, params)
+            alive = ~done
+            obs = jnp.where(alive, obs_n, obs)
+            state = jax.tree_util.tree_map(lambda n, o: jnp.where(alive, n, o), state_n, state)
+            ended = alive & (terminated | truncated)
+            reason = jnp.where(ended, info["done_reason"], reason)
+            steps = steps + alive.astype(jnp.int32)
+            done = done | terminated | truncated
+            out = (state.pose, state.ranges, jnp.where(alive, info["applied_action"], 0.0),
+                   jnp.where(alive, reward, 0.0)) if record else None
+            return (obs, state, done, reason, steps), out
+
+        init = (obs, state, jnp.zeros((), bool), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+        (_, last, _, reason, steps), out = jax.lax.scan(body, init, None, length=max_steps)
+        result = {"final_pose": last.pose, "steps": steps, "done_reason": reason}
+        if record:
+            poses, ranges, actions, rewards = out
+            result.update(poses=jnp.concatenate([params.start[None], poses]),
+                          ranges=jnp.concatenate([env.scan(params.start, params)[None], ranges]),
+                          actions=actions, rewards=rewards)
+        return result
+
+    return episode
+
+
+def batched_env_params(exp: Experiment):
+    """The per-run environment parameters the runs trained with (reward weights differ along axis 0)."""
+    return jax.device_get(exp.trainer.inputs.env_params)
+
+
+def evaluate(exp: Experiment, states) -> Rollouts:
+    """One deterministic episode per run from the configured start pose, vmapped over runs (SPEC 7)."""
+    params = batched_env_params(exp)
+    actor_params = jax.device_get(states.learner.actor_params)
+    episode = make_episode(exp.env, exp.trainer.actor, exp.config.max_steps, record=True)
+    run_all = jax.jit(jax.vmap(episode))
+    out = jax.device_get(run_all(actor_params, params, params.start))
+    return Rollouts(labels=tuple(exp.spec.labels), poses=np.asarray(out["poses"], np.float64),
+                    ranges=np.asarray(out["ranges"], np.float64), actions=np.asarray(out["actions"], np.float64),
+                    rewards=np.asarray(out["rewards"], np.float64), steps=np.asarray(out["steps"], np.int64),
+                    done_reason=np.asarray(out["done_reason"], np.int64), dt=float(exp.config.dt))
+
+
+def sample_start_poses(occupancy_map, n: int, seed: int = 0, clearance: float = 0.5, margin: float = 0.25,
+                       avoid=None, avoid_radius: float = 1.0, max_tries: int = 1000) -> np.ndarray:
+    """``n`` random start poses (x, y, theta), uniform over the map with theta uniform in [-pi, pi).
+
+    A pose is rejected when it is within ``clearance + margin`` of an occupied cell, within ``margin`` of
+    the map's edge (leaving the map ends an episode), or within ``avoid_radius`` of the ``avoid`` point
+    (the target, which would make the episode trivial). The generator is seeded, so the poses are fixed.
+    """
+    if n < 0:
+        raise ValueError(f"the number of start poses must be >= 0, got {n}")
+    rng = np.random.default_rng(seed)
+    origin = np.asarray(occupancy_map.origin, float)
+    extent = np.asarray(occupancy_map.extent, float)
+    low, high = origin + margin, origin + extent - margin
+    poses = []
+    tries = 0
+    while len(poses) < n:
+        tries += 1
+        if tries > max_tries * max(n, 1):
+            raise ValueError(f"found only {len(poses)} of {n} collision-free start poses on this map")
+        xy = rng.uniform(low, high)
+        theta = rng.uniform(-math.pi, math.pi)
+        if maps.clearance(occupancy_map, xy) <= clearance + margin:
+            continue
+        if avoid is not None and math.hypot(xy[0] - avoid[0], xy[1] - avoid[1]) < avoid_radius:
+            continue
+        poses.append([xy[0], xy[1], theta])
+    return np.asarray(poses, np.float64).reshape(n, 3)
+
+
+def evaluate_starts(exp: Experiment, states, start_poses: np.ndarray) -> dict:
+    """Deterministic episodes of every run from every pose in ``start_poses`` (vmapped over runs x starts)."""
+    params = batched_env_params(exp)
+    actor_params = jax.device_get(states.learner.actor_params)
+    episode = make_episode(exp.env, exp.trainer.actor, exp.config.max_steps, record=True)
+
+    def per_run(actor_p, run_params, poses):
+        out = jax.vmap(episode, in_axes=(None, None, 0))(actor_p, run_params, poses)
+        return {"paths": out["poses"][..., :2], "final_pose": out["final_pose"], "steps": out["steps"],
+                "done_reason": out["done_reason"]}
+
+    run_all = jax.jit(jax.vmap(per_run, in_axes=(0, 0, None)))
+    out = jax.device_get(run_all(actor_params, params, jnp.asarray(start_poses, jnp.float32)))
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+# ----------------------------------------------------------------------------------------------
+# Validation and the whole pipeline
+# ----------------------------------------------------------------------------------------------
+
+
+def load_run_dir(run_dir) -> tuple[Experiment, object, list[dict]]:
+    """Load and validate everything eval needs (config, checkpoint, metrics); RunDirError with one line otherwise."""
+    run_dir = Path(run_dir)
+    try:
+        exp, states = load_trained(run_dir)
+    except RunDirError as err:
+        raise RunDirError(_one_line(err)) from None
+    except (ValueError, TypeError, KeyError) as err:  # a config.json whose values cannot be built
+        raise RunDirError(f"{run_dir}: cannot rebuild the run from config.json ({_one_line(err)})") from None
+    metrics_path = run_dir / METRICS_FILE
+    if not metrics_path.exists():
+        raise RunDirError(f"{run_dir}: no {METRICS_FILE}; the run is partial (Figures 9 and 10 need it)")
+    try:
+        rows = read_metrics_csv(metrics_path)
+        for row in rows:
+            if row["reward"] is None or not isinstance(row["episode"], int):
+                raise ValueError("short row")
+    except (ValueError, KeyError, TypeError) as err:
+        raise RunDirError(f"{metrics_path}: corrupt metrics ({_one_line(err)})") from None
+    labels = set(exp.spec.labels)
+    found = {(r["reward"], r["seed"]) for r in rows}
+    if not found <= labels:
+        raise RunDirError(f"{metrics_path}: runs {sorted(found - labels)} are not in config.json's runs "
+                          f"{sorted(labels)} (metrics from another configuration?)")
+    return exp, states, rows
+
+
+def _one_line(err) -> str:
+    """An exception's message on one line."""
+    return " ".join(str(err).split())
+
+
+def run_record(exp: Experiment, rollouts: Rollouts, i: int, episodes_done: int, failed: bool) -> dict:
+    """Results of run ``i``: Table 8 measures, how the episode ended, and whether the target was reached."""
+    reward, seed = rollouts.labels[i]
+    target = np.asarray(exp.params.target, float)
+    final = rollouts.final_pose[i]
+    row = table8.table8_row(target, final)
+    reason = int(rollouts.done_reason[i])
+    row.update(reward=reward, seed=int(seed), ended=DONE_REASONS[reason], steps=int(rollouts.steps[i]),
+               time_s=float(rollouts.steps[i] * rollouts.dt), **{"return": float(rollouts.episode_return[i])},
+               reached=reason == REACHED,
+               final_within_tolerance=table8.within_tolerance(
+                   target, final, float(exp.params.goal_tolerance_xy), float(exp.params.goal_tolerance_theta)),
+               episodes_trained=int(episodes_done), training_diverged=bool(failed))
+    return row
+
+
+def starts_summary(exp: Experiment, poses: np.ndarray, out: dict, seed: int, margin: float) -> dict:
+    """Success rate from random start poses per run and per variant (mean and spread over seeds)."""
+    runs = []
+    for i, (reward, s) in enumerate(exp.spec.labels):
+        reasons = out["done_reason"][i]
+        reached = reasons == REACHED
+        counts = collections.Counter(DONE_REASONS[int(r)] for r in reasons)
+        runs.append({"reward": reward, "seed": int(s), "n": int(len(reasons)), "reached": int(reached.sum()),
+                     "success_rate": float(reached.mean()) if len(reasons) else float("nan"),
+                     "endings": dict(counts), "most_common_ending": counts.most_common(1)[0][0] if counts else "–",
+                     "reached_per_start": reached.tolist()})
+    variants = {}
+    for variant in exp.spec.rewards:
+        rates = [r["success_rate"] for r in runs if r["reward"] == variant]
+        variants[variant] = {"success_rate": table8.spread(rates)}
+    return {"n": int(len(poses)), "seed": int(seed), "margin": float(margin),
+            "poses": np.round(poses, 4).tolist(), "runs": runs, "variants": variants}
+
+
+def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: float = 0.25) -> dict:
+    """The whole of ``eval.py``: validate, evaluate, write Table 8, results.json, Figures 9-13 and the GIF.
+
+    Everything is validated and built before the first file is written; the outputs are produced in a
+    temporary folder and moved into ``out`` (default: ``run_dir``) at the end. Returns the results dict.
+    """
+    from jaxnav.experiment import figures  # matplotlib only once the inputs are known to be good
+
+    run_dir = Path(run_dir)
+    out = run_dir if out is None else Path(out)
+    if starts < 0:
+        raise ValueError(f"--starts must be >= 0, got {starts}")
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"{out}: --out exists and is not a directory")
+    exp, states, rows = load_run_dir(run_dir)
+
+    rollouts = evaluate(exp, states)
+    episodes_done = np.asarray(states.episode)
+    failed = np.asarray(states.failed)
+    runs = [run_record(exp, rollouts, i, episodes_done[i], failed[i]) for i in range(len(exp.spec))]
+    per_variant = {v: table8.variant_statistics([r for r in runs if r["reward"] == v]) for v in exp.spec.rewards}
+    cfg = exp.config
+    results = {
+        "run_dir": str(run_dir),
+        "config": {"preset": cfg.preset, "episodes": cfg.episodes, "rewards": exp.spec.rewards,
+                   "seeds": list(exp.spec.seeds), "map": cfg.map, "max_steps": cfg.max_steps, "dt": cfg.dt},
+        "start": np.asarray(exp.params.start, float).tolist(),
+        "target": np.asarray(exp.params.target, float).tolist(),
+        "tolerance": {"xy_m": float(exp.params.goal_tolerance_xy), "theta_rad": float(exp.params.goal_tolerance_theta)},
+        "equations": {"error_percent": "Eq. 17: |tv - av| / |tv| x 100", "average_error_percent":
+                      "Eq. 18: (Ex% + Ey% + Etheta%) / 3"},
+        "runs": runs,
+        "variants": per_variant,
+        "paper_table8": table8.PAPER_TABLE8,
+    }
+    start_poses = start_out = None
+    if starts > 0:
+        start_poses = sample_start_poses(exp.params.map, starts, seed=seed,
+                                         clearance=float(exp.params.collision_distance), margin=margin,
+                                         avoid=np.asarray(exp.params.target, float)[:2])
+        start_out = evaluate_starts(exp, states, start_poses)
+        results["starts"] = starts_summary(exp, start_poses, start_out, seed, margin)
+
+    tmp = Path(tempfile.mkdtemp(prefix="jaxnav-eval-"))
+    try:
+        (tmp / RESULTS_FILE).write_text(json.dumps(_jsonable(results), indent=2, allow_nan=True))
+        (tmp / TABLE_FILE).write_text(markdown_report(results, rollouts.dt))
+        np.savez_compressed(tmp / TRAJECTORIES_FILE, poses=rollouts.poses, ranges=rollouts.ranges,
+                            actions=rollouts.actions, rewards=rollouts.rewards, steps=rollouts.steps,
+                            done_reason=rollouts.done_reason,
+                            labels=np.asarray([f"{r}/seed{s}" for r, s in rollouts.labels]))
+        figures.fig9_average_reward(rows, exp.spec, tmp / FIGURE_FILES["fig9"])
+        figures.fig10_average_steps(rows, exp.spec, tmp / FIGURE_FILES["fig10"], max_steps=cfg.max_steps)
+        figures.fig11_xy_over_time(rollouts, exp.params.target, tmp / FIGURE_FILES["fig11"])
+        figures.fig12_theta_over_time(rollouts, exp.params, tmp / FIGURE_FILES["fig12"])
+        figures.fig13_paths(rollouts, exp.params, tmp / FIGURE_FILES["fig13"])
+        figures.evaluation_gif(rollouts, exp.params, tmp / GIF_FILE)
+        if start_out is not None:
+            figures.starts_paths(exp.spec, start_poses, start_out, exp.params, tmp / STARTS_FIGURE_FILE)
+        out.mkdir(parents=True, exist_ok=True)
+        written = []
+        for path in sorted(tmp.iterdir()):
+            shutil.move(str(path), str(out / path.name))
+            written.append(str(out / path.name))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    results["written"] = written
+    return results
+
+
+def _jsonable(tree):
+    """Tuples to lists and NaN kept as JSON NaN; numpy scalars to Python."""
+    if isinstance(tree, dict):
+        return {str(k): _jsonable(v) for k, v in tree.items()}
+    if isinstance(tree, (list, tuple)):
+        return [_jsonable(v) for v in tree]
+    if isinstance(tree, np.generic):
+        return tree.item()
+    return tree
+
+
+def markdown_report(results: dict, dt: float) -> str:
+    """The ``table8.md`` report: Table 8 beside the paper's, outcomes, success rates and random starts."""
+    cfg = results["config"]
+    seeds = cfg["seeds"]
+    target = results["target"]
+    tol = results["tolerance"]
+    lines = [
+        "# Table 8: result of the simulation (deterministic evaluation)",
+        "",
+        f"Run directory `{results['run_dir']}`: preset `{cfg['preset']}`, {cfg['episodes']} training episodes, "
+        f"map `{cfg['map']}`, seed(s) {', '.join(map(str, seeds))}. One deterministic episode (action tanh(mean)) "
+        f"per run from the start pose ({', '.join(f'{v:.2f}' for v in results['start'])}) to the target "
+        f"({', '.join(f'{v:.2f}' for v in target)}), at most {cfg['max_steps']} steps of {dt:g} s.",
+        "",
+        "Distance error = |tv - av| per axis; error % = |tv - av| / |tv| x 100 (Eq. 17); "
+        "AE % = (Ex % + Ey % + Eθ %) / 3 (Eq. 18). The paper's values are its Table 8 (one run per variant).",
+    ]
+    if len(seeds) > 1:
+        lines += ["", f"With {len(seeds)} seeds each cell reads mean ± std [min, max] over seeds."]
+    lines += ["", table8.markdown_table8(results["variants"]), "",
+              "## How each evaluation episode ended", "",
+              table8.markdown_outcomes(results["runs"], dt), "",
+              f"Target reached = the episode ended on the target-pose condition of Table 4 "
+              f"(|dx| < {tol['xy_m']} m, |dy| < {tol['xy_m']} m, |dθ| < {tol['theta_rad']} rad).", "",
+              "## Success rate per reward variant", "",
+              table8.markdown_success(results["variants"])]
+    undertrained = [r for r in results["runs"] if r["episodes_trained"] < cfg["episodes"] or r["training_diverged"]]
+    if undertrained:
+        lines += ["", "Note: " + "; ".join(
+            f"{r['reward']}/seed{r['seed']} trained {r['episodes_trained']} of {cfg['episodes']} episodes"
+            + (" (training diverged)" if r["training_diverged"] else "") for r in undertrained) + "."]
+    if "starts" in results:
+        s = results["starts"]
+        lines += ["", "## Generalisation: random start poses", "",
+                  f"{s['n']} start poses drawn uniformly on the map (seed {s['seed']}), theta uniform in [-π, π), "
+                  f"rejecting poses within the collision distance + {s['margin']} m of an obstacle, within "
+                  f"{s['margin']} m of the map edge, or within 1 m of the target; same target as above.", "",
+                  table8.markdown_starts(s)]
+    return "\n".join(lines) + "\n"
+
+
+__all__ = ["Rollouts", "make_episode", "evaluate", "sample_start_poses", "evaluate_starts", "load_run_dir",
+           "evaluate_run_dir", "markdown_report", "FIGURE_FILES", "GIF_FILE", "TABLE_FILE", "RESULTS_FILE",
+           "TRAJECTORIES_FILE", "STARTS_FIGURE_FILE"]

@@ -1,0 +1,197 @@
+"""Table 8 of the paper: final pose, distance error, error % (Eq. 17) and average error % (Eq. 18).
+
+Eq. 17: ``Error % = |tv - av| / |tv| x 100`` per axis, with ``tv`` the target value and ``av`` the arrived
+(final) value; Eq. 18: ``AE% = (Ex% + Ey% + Etheta%) / 3``. The paper's own Table 8 is kept here verbatim
+(``PAPER_TABLE8``) so that our numbers can be printed beside it; a test recomputes its percentages from its
+final positions with the functions below.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
+
+import numpy as np
+
+AXES = ("x", "y", "theta")
+AXIS_UNITS = {"x": "m", "y": "m", "theta": "rad"}
+
+# The paper's target pose (Table 6): (5, 5, 3 pi / 2).
+PAPER_TARGET = (5.0, 5.0, 3.0 * math.pi / 2.0)
+
+# Table 8 of the paper, as printed: final position, distance error |tv - av|, error % (Eq. 17) per axis
+# (x, y, theta) and the average error % (Eq. 18). One run per variant.
+PAPER_TABLE8: dict[str, dict] = {
+    "RFAC": {"final": (5.20, 5.48, 4.64), "distance_error": (0.20, 0.48, 0.07),
+             "error_percent": (3.90, 9.54, 1.53), "average_error_percent": 4.99},
+    "RFWAC": {"final": (5.22, 5.49, 4.57), "distance_error": (0.22, 0.49, 0.15),
+              "error_percent": (4.42, 9.80, 3.08), "average_error_percent": 5.77},
+    "RFWSR": {"final": (1.50, 0.10, 3.69), "distance_error": (3.50, 4.90, 1.03),
+              "error_percent": (70.00, 98.04, 21.75), "average_error_percent": 63.26},
+    "RFWSRAC": {"final": (4.11, 2.73, -6.35), "distance_error": (0.89, 2.27, 11.06),
+                "error_percent": (17.74, 45.34, 234.68), "average_error_percent": 99.25},
+}
+
+# The paper prints final positions to 2 decimals, so each is known to +-0.005.
+PAPER_POSITION_ROUNDING = 0.005
+
+
+def distance_error(target, final) -> np.ndarray:
+    """Per-axis distance error |tv - av| (Table 8, "Distance error (m / radians)")."""
+    return np.abs(np.asarray(target, float) - np.asarray(final, float))
+
+
+def error_percent(target, final) -> np.ndarray:
+    """Eq. 17: per-axis error % = |tv - av| / |tv| x 100 (NaN where the target value is 0)."""
+    tv = np.asarray(target, float)
+    av = np.asarray(final, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.abs(tv - av) / np.abs(tv) * 100.0
+    return np.where(tv == 0.0, np.nan, out)
+
+
+def average_error_percent(percents) -> np.ndarray:
+    """Eq. 18: AE% = (s1% + s2% + s3%) / n, the mean of the x, y and theta error % (last axis)."""
+    p = np.asarray(percents, float)
+    return p.sum(axis=-1) / p.shape[-1]
+
+
+def rounding_tolerance(target, decimals: int = 2) -> np.ndarray:
+    """Largest change in Eq. 17's error % that rounding a final value to ``decimals`` places can cause."""
+    return 0.5 * 10.0 ** (-decimals) / np.abs(np.asarray(target, float)) * 100.0
+
+
+def within_tolerance(target, final, tol_xy: float = 0.5, tol_theta: float = 0.25) -> bool:
+    """Whether ``final`` is within the SPEC/Table 4 goal tolerance of ``target`` (|dx|, |dy| < 0.5, |dtheta| < 0.25)."""
+    d = distance_error(target, final)
+    return bool(d[0] < tol_xy and d[1] < tol_xy and d[2] < tol_theta)
+
+
+def table8_row(target, final) -> dict:
+    """One Table 8 block: final pose, distance error, Eq. 17 error % per axis and Eq. 18 AE%."""
+    final = np.asarray(final, float)
+    pct = error_percent(target, final)
+    return {"final": final.tolist(), "distance_error": distance_error(target, final).tolist(),
+            "error_percent": pct.tolist(), "average_error_percent": float(average_error_percent(pct))}
+
+
+def paper_recomputed(target=PAPER_TARGET) -> dict[str, dict]:
+    """Eq. 17/18 applied to the paper's own Table 8 final positions (for checking the printed percentages)."""
+    return {name: table8_row(target, row["final"]) for name, row in PAPER_TABLE8.items()}
+
+
+# ----------------------------------------------------------------------------------------------
+# Statistics over seeds
+# ----------------------------------------------------------------------------------------------
+
+
+def spread(values) -> dict:
+    """mean, std (population, ddof=0), min and max of a 1-D sample (of seeds); n is its size."""
+    v = np.asarray(values, float)
+    return {"n": int(v.size), "mean": float(np.mean(v)), "std": float(np.std(v)), "min": float(np.min(v)),
+            "max": float(np.max(v))}
+
+
+def variant_statistics(rows: Sequence[Mapping]) -> dict:
+    """Per-variant aggregate of per-run Table 8 rows (one per seed): spread of every measure and success rate."""
+    stats: dict = {"seeds": [int(r["seed"]) for r in rows]}
+    for key in ("final", "distance_error", "error_percent"):
+        stats[key] = [spread([r[key][a] for r in rows]) for a in range(len(AXES))]
+    for key in ("average_error_percent", "steps", "return"):
+        stats[key] = spread([r[key] for r in rows])
+    reached = [bool(r["reached"]) for r in rows]
+    stats["reached"] = int(sum(reached))
+    stats["success_rate"] = float(np.mean(reached))
+    return stats
+
+
+# ----------------------------------------------------------------------------------------------
+# Markdown
+# ----------------------------------------------------------------------------------------------
+
+
+def _f(value, digits: int = 2) -> str:
+    """A number to ``digits`` decimals, 'n/a' for NaN/None."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "n/a"
+    return f"{value:.{digits}f}"
+
+
+def _spread_text(s: Mapping, digits: int = 2) -> str:
+    """'mean ± std [min, max]' or just the value for a single seed."""
+    if s["n"] == 1:
+        return _f(s["mean"], digits)
+    return f"{_f(s['mean'], digits)} ± {_f(s['std'], digits)} [{_f(s['min'], digits)}, {_f(s['max'], digits)}]"
+
+
+def _paper_cells(variant: str, axis: int) -> tuple[str, str, str]:
+    """The paper's printed final / distance error / error % for one axis, or dashes for a variant it lacks."""
+    row = PAPER_TABLE8.get(variant)
+    if row is None:
+        return "–", "–", "–"
+    return _f(row["final"][axis]), _f(row["distance_error"][axis]), _f(row["error_percent"][axis])
+
+
+def markdown_table8(per_variant: Mapping[str, Mapping]) -> str:
+    """Table 8 in markdown, ours beside the paper's, one block of three axis rows per reward variant.
+
+    ``per_variant`` maps a variant to ``variant_statistics`` output; with one seed the cells are plain
+    values, with several they read ``mean ± std [min, max]`` over seeds.
+    """
+    lines = ["| Variant | Axis | Final position (ours) | (paper) | Distance error, m / rad (ours) | (paper) "
+             "| Error % Eq. 17 (ours) | (paper) | AE % Eq. 18 (ours) | (paper) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for variant, st in per_variant.items():
+        paper = PAPER_TABLE8.get(variant)
+        for a, axis in enumerate(AXES):
+            pf, pd, pe = _paper_cells(variant, a)
+            first = a == 0
+            ae = _spread_text(st["average_error_percent"]) if first else ""
+            pae = (_f(paper["average_error_percent"]) if paper else "–") if first else ""
+            lines.append(f"| {variant if first else ''} | {axis} | {_spread_text(st['final'][a])} | {pf} "
+                         f"| {_spread_text(st['distance_error'][a])} | {pd} | {_spread_text(st['error_percent'][a])} "
+                         f"| {pe} | {ae} | {pae} |")
+    return "\n".join(lines)
+
+
+def markdown_outcomes(runs: Sequence[Mapping], dt: float) -> str:
+    """Per-run outcome table: how each evaluation episode ended, steps, time, return, target reached."""
+    lines = ["| Variant | Seed | Ended | Steps | Time (s) | Return | Target reached (dx, dy within 0.5 m, "
+             "dθ within 0.25 rad) |", "|---|---|---|---|---|---|---|"]
+    for r in runs:
+        lines.append(f"| {r['reward']} | {r['seed']} | {r['ended']} | {r['steps']} | {r['steps'] * dt:.1f} "
+                     f"| {r['return']:.1f} | {'yes' if r['reached'] else 'no'} |")
+    return "\n".join(lines)
+
+
+def markdown_success(per_variant: Mapping[str, Mapping]) -> str:
+    """Per-variant success rate of the evaluation episode over seeds, beside the paper's one-run outcome."""
+    lines = ["| Variant | Seeds | Reached target | Success rate | Paper's final pose within tolerance |",
+             "|---|---|---|---|---|"]
+    for variant, st in per_variant.items():
+        paper = PAPER_TABLE8.get(variant)
+        paper_ok = "–" if paper is None else ("yes" if within_tolerance(PAPER_TARGET, paper["final"]) else "no")
+        n = len(st["seeds"])
+        lines.append(f"| {variant} | {n} | {st['reached']}/{n} | {100 * st['success_rate']:.0f} % | {paper_ok} |")
+    return "\n".join(lines)
+
+
+def markdown_starts(starts: Mapping) -> str:
+    """Success rate from random start poses, per run and per variant."""
+    lines = ["| Variant | Seed | Reached from random starts | Success rate | Most common ending |",
+             "|---|---|---|---|---|"]
+    for r in starts["runs"]:
+        lines.append(f"| {r['reward']} | {r['seed']} | {r['reached']}/{r['n']} | {100 * r['success_rate']:.0f} % "
+                     f"| {r['most_common_ending']} |")
+    lines += ["", "| Variant | Runs x starts | Success rate (mean over seeds) | Spread over seeds (std, min-max) |",
+              "|---|---|---|---|"]
+    for variant, v in starts["variants"].items():
+        s = v["success_rate"]
+        lines.append(f"| {variant} | {s['n']} x {starts['n']} | {100 * s['mean']:.0f} % "
+                     f"| {100 * s['std']:.0f} %, {100 * s['min']:.0f}-{100 * s['max']:.0f} % |")
+    return "\n".join(lines)
+
+
+__all__ = ["PAPER_TABLE8", "PAPER_TARGET", "AXES", "distance_error", "error_percent", "average_error_percent",
+           "rounding_tolerance", "within_tolerance", "table8_row", "paper_recomputed", "spread",
+           "variant_statistics", "markdown_table8", "markdown_outcomes", "markdown_success", "markdown_starts"]
