@@ -2,8 +2,9 @@
 
 A map is a binary occupancy grid (SPEC section 1) stored with row 0 at the *bottom* (y up), so the cell
 holding world point (x, y) is ``grid[floor((y - oy) / res), floor((x - ox) / res)]``. Next to the grid
-the map carries the same occupied set as a list of axis-aligned boxes (a greedy rectangle cover of the
-occupied cells); the lidar casts against the boxes, which is exact and needs no march over cells.
+the map carries the same occupied set as a list of half-open axis-aligned boxes (a greedy rectangle
+cover of the occupied cells); the lidar casts against the boxes, which is exact and needs no march over
+cells.
 Both are arrays, so a map is data: maps of one shape (grid shape and box capacity) never recompile.
 """
 
@@ -61,11 +62,12 @@ class OccupancyMap:
     def with_box_capacity(self, capacity: int) -> "OccupancyMap":
         """Pad the box list to ``capacity`` slots so several maps share one compiled shape."""
         boxes = np.asarray(self.boxes)
-        n = int(np.sum(boxes[:, 0] < boxes[:, 2]))
-        if capacity < n:
-            raise MapError(f"box capacity {capacity} is smaller than the map's {n} boxes")
+        if boxes.ndim != 2:
+            raise MapError("with_box_capacity works on a single map, not a stacked batch of maps")
         real = boxes[boxes[:, 0] < boxes[:, 2]]
-        return self.replace(boxes=jnp.asarray(_pad_boxes(real, capacity)))
+        if int(capacity) < len(real):
+            raise MapError(f"box capacity {capacity} is smaller than the map's {len(real)} boxes")
+        return self.replace(boxes=jnp.asarray(_pad_boxes(real, int(capacity))))
 
     def is_occupied(self, xy: jax.Array) -> jax.Array:
         """Whether world point(s) ``xy`` (..., 2) lie in an occupied cell; outside the map is free."""
@@ -83,42 +85,65 @@ class OccupancyMap:
 
 
 def _next_capacity(n: int) -> int:
+    """Default box capacity: the next power of two (at least 4), so similar maps share a shape."""
     return max(4, 1 << max(0, math.ceil(math.log2(max(n, 1)))))
 
 
 def _pad_boxes(boxes: np.ndarray, capacity: int) -> np.ndarray:
+    """Boxes followed by degenerate padding boxes, ``capacity`` rows in all."""
     out = np.tile(PAD_BOX, (capacity, 1))
     out[: len(boxes)] = boxes
     return out
 
 
-def rectangle_cover(grid: np.ndarray) -> np.ndarray:
-    """Greedy cover of the occupied cells by disjoint maximal-width rectangles, in cell units.
+def _runs(mask: np.ndarray) -> np.ndarray:
+    """(start, stop) column ranges of the runs of True in a 1-D bool array."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[False], mask, [False]]).astype(np.int8)))
+    return edges.reshape(-1, 2)
 
-    Returns an (N, 4) int array of [col0, row0, col1, row1) half-open cell ranges whose union is
-    exactly the occupied set.
-    """
-    grid = np.asarray(grid, dtype=bool)
-    rows, cols = grid.shape
+
+def _row_major_cover(grid: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Greedy disjoint cover: each run of uncovered cells in a row, grown upward while it stays full."""
+    rows = grid.shape[0]
     used = np.zeros_like(grid)
     rects = []
     for r in range(rows):
-        c = 0
-        row_free = ~grid[r] | used[r]
-        while c < cols:
-            if row_free[c]:
-                c += 1
-                continue
-            c1 = c
-            while c1 < cols and grid[r, c1] and not used[r, c1]:
-                c1 += 1
+        # Runs are computed once per row: rectangles started in this row only cover their own run.
+        for c0, c1 in _runs(grid[r] & ~used[r]):
             r1 = r + 1
-            while r1 < rows and grid[r1, c:c1].all() and not used[r1, c:c1].any():
+            while r1 < rows and grid[r1, c0:c1].all() and not used[r1, c0:c1].any():
                 r1 += 1
-            used[r:r1, c:c1] = True
-            rects.append((c, r, c1, r1))
-            c = c1
+            used[r:r1, c0:c1] = True
+            rects.append((int(c0), r, int(c1), r1))
+    return rects
+
+
+def rectangle_cover(grid: np.ndarray) -> np.ndarray:
+    """Cover of the occupied cells by disjoint rectangles, in cell units.
+
+    Greedy: in row-major order, each maximal run of uncovered occupied cells becomes a rectangle grown
+    upward while the rows stay fully occupied; the same is done column-major (on the transpose) and the
+    cover with fewer rectangles is kept. Returns an (N, 4) int array of [col0, row0, col1, row1)
+    half-open cell ranges whose union is exactly the occupied set.
+    """
+    grid = np.asarray(grid, dtype=bool)
+    by_rows = _row_major_cover(grid)
+    by_cols = [(r0, c0, r1, c1) for c0, r0, c1, r1 in _row_major_cover(np.ascontiguousarray(grid.T))]
+    rects = by_cols if len(by_cols) < len(by_rows) else by_rows
     return np.asarray(rects, dtype=np.int64).reshape(-1, 4)
+
+
+def _check_resolution(resolution, source) -> float:
+    """``resolution`` as a float, or MapError unless it is a finite positive number."""
+    try:
+        value = float(resolution)
+    except (TypeError, ValueError):
+        raise MapError(f"resolution must be a positive number of metres per cell, got {resolution!r}",
+                       source) from None
+    if not math.isfinite(value) or value <= 0:
+        raise MapError(f"resolution must be a positive number of metres per cell, got {resolution!r}",
+                       source)
+    return value
 
 
 def from_grid(grid, resolution: float = 0.1, origin=(0.0, 0.0), box_capacity: int | None = None,
@@ -127,9 +152,9 @@ def from_grid(grid, resolution: float = 0.1, origin=(0.0, 0.0), box_capacity: in
     grid = np.asarray(grid)
     if grid.ndim != 2 or grid.size == 0:
         raise MapError(f"occupancy grid must be a non-empty 2-D array, got shape {grid.shape}", source)
-    if not np.isfinite(resolution) or resolution <= 0:
-        raise MapError(f"resolution must be a positive number of metres per cell, got {resolution}",
-                       source)
+    if not (np.issubdtype(grid.dtype, np.number) or grid.dtype == bool):
+        raise MapError(f"occupancy grid must be bool or numeric, got dtype {grid.dtype}", source)
+    resolution = _check_resolution(resolution, source)
     origin = np.asarray(origin, dtype=np.float64).reshape(-1)
     if origin.shape != (2,) or not np.all(np.isfinite(origin)):
         raise MapError(f"origin must be two finite numbers (x, y), got {origin.tolist()}", source)
@@ -142,7 +167,7 @@ def from_grid(grid, resolution: float = 0.1, origin=(0.0, 0.0), box_capacity: in
     boxes[:, 1] = origin[1] + rects[:, 1] * resolution
     boxes[:, 2] = origin[0] + rects[:, 2] * resolution
     boxes[:, 3] = origin[1] + rects[:, 3] * resolution
-    capacity = _next_capacity(len(rects)) if box_capacity is None else box_capacity
+    capacity = _next_capacity(len(rects)) if box_capacity is None else int(box_capacity)
     if capacity < len(rects):
         raise MapError(f"box capacity {capacity} is smaller than the map's {len(rects)} boxes", source)
     return OccupancyMap(
@@ -178,34 +203,68 @@ ASCII_FREE = set(".0 _")
 def load_ascii(path, resolution: float = 0.1, origin=(0.0, 0.0)) -> OccupancyMap:
     """Load an ASCII grid: one line per row, top row first; '#', 'X', '1', '@' occupied; '.', '0', ' ', '_' free."""
     path = Path(path)
+    resolution = _check_resolution(resolution, path)
     text = _read_text(path)
     lines = [ln.rstrip("\r\n") for ln in text.splitlines()]
     lines = [ln for ln in lines if not ln.startswith(";")]  # ';' starts a comment line
     while lines and not lines[-1].strip():
         lines.pop()
+    while lines and not lines[0].strip():
+        lines.pop(0)
     if not lines:
-        raise MapError("ASCII map is empty", path)
+        raise MapError("ASCII map is empty (no rows of '#' and '.')", path)
     width = max(len(ln) for ln in lines)
-    cells = np.zeros((len(lines), width), dtype=bool)
+    cells = np.zeros((len(lines), width), dtype=bool)  # short lines are padded with free cells
     for r, ln in enumerate(lines):
         for c, ch in enumerate(ln):
             if ch in ASCII_OCCUPIED:
                 cells[r, c] = True
             elif ch not in ASCII_FREE:
-                raise MapError(f"unexpected character {ch!r} at line {r + 1}, column {c + 1} "
-                               f"(use '#' for occupied, '.' for free)", path)
+                raise MapError(f"unexpected character {ch!r} at line {r + 1}, column {c + 1} (occupied: "
+                               f"{' '.join(sorted(ASCII_OCCUPIED))}; free: . 0 _ and space; "
+                               f"lines starting with ';' are comments)", path)
     return from_grid(cells[::-1], resolution, origin, source=str(path))
+
+
+MAP_MODES = ("trinary", "scale", "raw")
+
+
+def _check_pixel_params(negate, occupied_thresh, free_thresh, mode, source) -> tuple[bool, float, float]:
+    """Validate map_server pixel-classification parameters; returns (negate, occupied_thresh, free_thresh)."""
+    if mode not in MAP_MODES:
+        raise MapError(f"unknown map mode {mode!r} (expected 'trinary', 'scale' or 'raw')", source)
+    try:
+        negate_int = int(negate)
+        occupied_thresh, free_thresh = float(occupied_thresh), float(free_thresh)
+    except (TypeError, ValueError):
+        raise MapError(f"negate must be 0 or 1 and the thresholds numbers, got negate={negate!r}, "
+                       f"occupied_thresh={occupied_thresh!r}, free_thresh={free_thresh!r}", source) from None
+    if negate_int not in (0, 1) or isinstance(negate, float) and negate != negate_int:
+        raise MapError(f"negate must be 0 or 1, got {negate!r}", source)
+    if not (0.0 <= free_thresh <= occupied_thresh <= 1.0):
+        raise MapError(f"thresholds must satisfy 0 <= free_thresh ({free_thresh}) <= "
+                       f"occupied_thresh ({occupied_thresh}) <= 1", source)
+    return bool(negate_int), occupied_thresh, free_thresh
 
 
 def load_image(path, resolution: float = 0.1, origin=(0.0, 0.0), negate: bool = False,
                occupied_thresh: float = 0.65, free_thresh: float = 0.196, mode: str = "trinary",
                unknown_as_occupied: bool = False) -> OccupancyMap:
-    """Load a PNG/PGM image with ROS map_server semantics (dark = occupied unless ``negate``)."""
+    """Load a PNG/PGM image with ROS map_server semantics (dark = occupied unless ``negate``).
+
+    The image's top row is the map's top (largest y); ``origin`` is the world position of the
+    lower-left corner of the bottom-left pixel. Unknown pixels are free unless ``unknown_as_occupied``.
+    """
     path = Path(path)
+    resolution = _check_resolution(resolution, path)
+    negate, occupied_thresh, free_thresh = _check_pixel_params(negate, occupied_thresh, free_thresh, mode,
+                                                               path)
     pixels = _read_image(path)
-    grid = _classify_pixels(pixels, negate, occupied_thresh, free_thresh, mode, unknown_as_occupied,
-                            path)
+    grid = _classify_pixels(pixels, negate, occupied_thresh, free_thresh, mode, unknown_as_occupied, path)
     return from_grid(grid[::-1], resolution, origin, source=str(path))
+
+
+_MAP_YAML_KEYS = "image, resolution, origin (and optionally negate, occupied_thresh, free_thresh, mode)"
 
 
 def load_map_server(path, unknown_as_occupied: bool = False) -> OccupancyMap:
@@ -217,41 +276,43 @@ def load_map_server(path, unknown_as_occupied: bool = False) -> OccupancyMap:
     try:
         meta = yaml.safe_load(text)
     except yaml.YAMLError as err:
-        raise MapError(f"not valid YAML ({str(err).splitlines()[0]})", path) from None
+        raise MapError(f"not valid YAML ({' '.join(str(err).split())})", path) from None
     if not isinstance(meta, dict):
-        raise MapError("map YAML must be a mapping with keys image, resolution, origin", path)
+        raise MapError(f"map YAML must be a mapping with keys {_MAP_YAML_KEYS}, got a "
+                       f"{type(meta).__name__}", path)
     missing = [k for k in ("image", "resolution", "origin") if k not in meta]
     if missing:
-        raise MapError(f"map YAML lacks required key(s): {', '.join(missing)}", path)
+        raise MapError(f"map YAML lacks required key(s) {', '.join(missing)}; a map_server YAML has "
+                       f"{_MAP_YAML_KEYS}", path)
+    image = meta["image"]
+    if not isinstance(image, str) or not image.strip():
+        raise MapError(f"'image' must name an image file, got {image!r}", path)
+    resolution = _check_resolution(meta["resolution"], path)
+    origin = meta["origin"]
+    if not isinstance(origin, (list, tuple)) or len(origin) not in (2, 3):
+        raise MapError(f"origin must be [x, y] or [x, y, yaw], got {origin!r}", path)
     try:
-        resolution = float(meta["resolution"])
-        origin = [float(v) for v in meta["origin"]]
-        negate = bool(int(meta.get("negate", 0)))
-        occupied_thresh = float(meta.get("occupied_thresh", 0.65))
-        free_thresh = float(meta.get("free_thresh", 0.196))
-    except (TypeError, ValueError) as err:
-        raise MapError(f"bad value in map YAML ({err})", path) from None
-    mode = str(meta.get("mode", "trinary"))
-    if len(origin) not in (2, 3):
-        raise MapError(f"origin must be [x, y] or [x, y, yaw], got {origin}", path)
+        origin = [float(v) for v in origin]
+    except (TypeError, ValueError):
+        raise MapError(f"origin must be numbers [x, y, yaw], got {meta['origin']!r}", path) from None
+    if not all(math.isfinite(v) for v in origin):
+        raise MapError(f"origin must be finite, got {origin}", path)
     if len(origin) == 3 and abs(origin[2]) > 1e-9:
         raise MapError(f"rotated maps (origin yaw {origin[2]}) are not supported", path)
-    if not (0.0 <= free_thresh <= occupied_thresh <= 1.0):
-        raise MapError(f"thresholds must satisfy 0 <= free_thresh ({free_thresh}) <= "
-                       f"occupied_thresh ({occupied_thresh}) <= 1", path)
-    if not math.isfinite(resolution) or resolution <= 0:
-        raise MapError(f"resolution must be a positive number of metres per cell, got {resolution}",
-                       path)
-    image_path = Path(str(meta["image"]))
+    mode = meta.get("mode", "trinary")
+    negate, occupied_thresh, free_thresh = _check_pixel_params(
+        meta.get("negate", 0), meta.get("occupied_thresh", 0.65), meta.get("free_thresh", 0.196), mode,
+        path)
+    image_path = Path(image).expanduser()
     if not image_path.is_absolute():
         image_path = path.parent / image_path
-    pixels = _read_image(image_path)
-    grid = _classify_pixels(pixels, negate, occupied_thresh, free_thresh, mode, unknown_as_occupied,
-                            path)
+    pixels = _read_image(image_path, named_by=path)
+    grid = _classify_pixels(pixels, negate, occupied_thresh, free_thresh, mode, unknown_as_occupied, path)
     return from_grid(grid[::-1], resolution, origin[:2], source=str(path))
 
 
 def _read_text(path: Path) -> str:
+    """The text of a map file, or MapError naming the file and why it cannot be read."""
     if not path.exists():
         raise MapError("file not found", path)
     if path.is_dir():
@@ -259,52 +320,62 @@ def _read_text(path: Path) -> str:
     try:
         return path.read_text()
     except UnicodeDecodeError:
-        raise MapError("not a text file", path) from None
+        raise MapError("not a text file (cannot decode it as UTF-8)", path) from None
     except OSError as err:
-        raise MapError(f"cannot read ({err.strerror})", path) from None
+        raise MapError(f"cannot read ({err.strerror or err})", path) from None
 
 
-def _read_image(path: Path) -> np.ndarray:
+def _read_image(path: Path, named_by: Path | None = None) -> np.ndarray:
+    """Grey levels 0..255 (float, NaN where transparent) of an image, or MapError naming the file."""
     from PIL import Image, UnidentifiedImageError
 
+    # An image named by a map YAML is reported against the YAML, with the image's path in the message.
+    source = path if named_by is None else named_by
+    what = "" if named_by is None else f"image {str(path)!r} named in the YAML: "
     if not path.exists():
-        raise MapError("image file not found", path)
+        raise MapError(f"{what}image file not found", source)
+    if path.is_dir():
+        raise MapError(f"{what}is a directory, not an image", source)
     try:
         with Image.open(path) as img:
             img.load()
             if img.mode in ("RGBA", "LA", "PA") or "transparency" in img.info:
-                img = img.convert("RGBA")
-                rgba = np.asarray(img, dtype=np.float64)
-                gray = rgba[..., :3].mean(axis=-1)
-                # map_server treats transparent pixels as unknown; mark them with NaN.
+                rgba = np.asarray(img.convert("RGBA"), dtype=np.float64)
+                gray = rgba[..., :3].mean(axis=-1)  # map_server averages the colour channels
+                # Fully transparent pixels are unknown; mark them with NaN.
                 return np.where(rgba[..., 3] == 0, np.nan, gray)
-            if img.mode not in ("L", "1", "I", "I;16", "F"):
-                img = img.convert("RGB")
-                return np.asarray(img, dtype=np.float64).mean(axis=-1)
-            arr = np.asarray(img, dtype=np.float64)
-            if img.mode in ("I", "I;16"):
-                arr = arr * (255.0 / max(arr.max(), 1.0))
+            if img.mode in ("I", "I;16", "I;16B", "I;16L"):
+                # 16-bit images (PIL scales a PGM's maxval to 65535): full scale is 65535.
+                return np.asarray(img, dtype=np.float64) * (255.0 / 65535.0)
             if img.mode == "1":
-                arr = arr * 255.0
-            return arr
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as err:
-        raise MapError(f"not a readable image ({type(err).__name__}: {err})", path) from None
+                return np.asarray(img, dtype=np.float64) * 255.0
+            if img.mode in ("L", "F"):
+                return np.asarray(img, dtype=np.float64)
+            return np.asarray(img.convert("RGB"), dtype=np.float64).mean(axis=-1)
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, Image.DecompressionBombError) as err:
+        reason = " ".join(str(err).split()) or type(err).__name__
+        raise MapError(f"{what}not a readable image ({reason})", source) from None
 
 
 def _classify_pixels(pixels, negate, occupied_thresh, free_thresh, mode, unknown_as_occupied, source):
-    if mode not in ("trinary", "scale", "raw"):
+    """ROS map_server classification of grey levels into an occupied mask (image orientation)."""
+    if mode not in MAP_MODES:
         raise MapError(f"unknown map mode {mode!r} (expected 'trinary', 'scale' or 'raw')", source)
     if pixels.ndim != 2 or pixels.size == 0:
         raise MapError(f"image must be 2-D and non-empty, got shape {pixels.shape}", source)
+    transparent = np.isnan(pixels)
     if mode == "raw":
-        occupied = pixels >= 50  # raw mode: values are occupancy percentages, 0..100
-        unknown = np.isnan(pixels) | (pixels > 100)
+        # Raw: the pixel value is the occupancy in percent (0..100); above 100 (e.g. 255) is unknown.
+        value = 255.0 - pixels if negate else pixels
+        unknown = transparent | (value > 100)
+        occupied = ~unknown & (value > occupied_thresh * 100.0)
     else:
+        # Trinary / scale: p = (255 - v) / 255 (v / 255 when negated) is the occupancy probability;
+        # occupied when p > occupied_thresh, free when p < free_thresh, unknown in between.
         p = pixels / 255.0 if negate else (255.0 - pixels) / 255.0
-        occupied = p > occupied_thresh
-        unknown = np.isnan(pixels) | ((p >= free_thresh) & ~occupied)
-    occupied = np.where(np.isnan(pixels), False, occupied)
-    return occupied | (unknown & unknown_as_occupied)
+        occupied = ~transparent & (p > occupied_thresh)
+        unknown = transparent | ((p >= free_thresh) & ~occupied)
+    return occupied | (unknown & bool(unknown_as_occupied))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -322,59 +393,94 @@ PAPER_OBSTACLES = (
 )
 
 
+def _grid_index(value_m: float, resolution: float, what: str, source) -> int:
+    """``value_m / resolution`` as an int, or MapError unless it is a whole number of cells."""
+    cells = value_m / resolution
+    index = int(round(cells))
+    if abs(cells - index) > 1e-6 * max(1.0, abs(cells)):
+        raise MapError(f"{what} {value_m:g} m is not on the {resolution:g} m grid (not a whole number "
+                       f"of cells); pick a resolution that divides it", source)
+    return index
+
+
 def rasterize_rectangles(rects_m, size_m: float, resolution: float) -> np.ndarray:
-    """Rasterise metre rectangles into a square bool grid (row 0 at the bottom)."""
-    n = int(round(size_m / resolution))
+    """Rasterise metre rectangles [x0, y0, x1, y1] into a square bool grid (row 0 at the bottom).
+
+    Every edge must lie on a grid line and inside [0, size_m], so the grid is exactly the rectangles.
+    """
+    resolution = _check_resolution(resolution, "rectangles")
+    n = _grid_index(float(size_m), resolution, "map size", "rectangles")
+    if n <= 0:
+        raise MapError(f"map size must be positive, got {size_m}", "rectangles")
     grid = np.zeros((n, n), dtype=bool)
-    for x0, y0, x1, y1 in rects_m:
-        c0, c1 = int(round(x0 / resolution)), int(round(x1 / resolution))
-        r0, r1 = int(round(y0 / resolution)), int(round(y1 / resolution))
+    for rect in rects_m:
+        x0, y0, x1, y1 = (float(v) for v in rect)
+        c0, c1 = (_grid_index(v, resolution, "rectangle edge", "rectangles") for v in (x0, x1))
+        r0, r1 = (_grid_index(v, resolution, "rectangle edge", "rectangles") for v in (y0, y1))
+        if not (0 <= c0 <= c1 <= n and 0 <= r0 <= r1 <= n):
+            raise MapError(f"rectangle {tuple(rect)} is not an ordered [x0, y0, x1, y1] inside "
+                           f"[0, {size_m:g}] x [0, {size_m:g}]", "rectangles")
         grid[r0:r1, c0:c1] = True
     return grid
 
 
 def paper_map(resolution: float = 0.1) -> OccupancyMap:
     """The default 25 m x 25 m map (SPEC section 1), loaded from the package's data file at 0.1 m."""
+    resolution = _check_resolution(resolution, "paper")
     if abs(resolution - 0.1) < 1e-12:
         return load_map_server(DATA_DIR / "paper.yaml")
-    if resolution <= 0:
-        raise MapError(f"resolution must be positive, got {resolution}", "paper")
-    cells = PAPER_SIZE_M / resolution
-    if abs(cells - round(cells)) > 1e-6:
-        raise MapError(f"resolution {resolution} does not divide the 25 m map into whole cells", "paper")
-    return from_grid(rasterize_rectangles(PAPER_OBSTACLES, PAPER_SIZE_M, resolution), resolution,
-                     source="paper")
+    try:
+        grid = rasterize_rectangles(PAPER_OBSTACLES, PAPER_SIZE_M, resolution)
+    except MapError as err:
+        raise MapError(f"resolution {resolution:g} m cannot draw the paper map exactly: {err.problem}",
+                       "paper") from None
+    return from_grid(grid, resolution, source="paper")
 
 
 def empty_map(size_m: float = 25.0, resolution: float = 0.1) -> OccupancyMap:
-    """An obstacle-free square map."""
-    n = int(round(size_m / resolution))
-    return from_grid(np.zeros((n, n), dtype=bool), resolution, source="empty")
+    """An obstacle-free square map of side ``size_m`` metres."""
+    resolution = _check_resolution(resolution, "empty")
+    try:
+        size = float(size_m)
+    except (TypeError, ValueError):
+        raise MapError(f"map size must be a positive number of metres, got {size_m!r}", "empty") from None
+    if not math.isfinite(size) or size <= 0:
+        raise MapError(f"map size must be a positive number of metres, got {size_m!r}", "empty")
+    n = _grid_index(size, resolution, "map size", "empty")
+    return from_grid(np.zeros((max(n, 1), max(n, 1)), dtype=bool), resolution, source="empty")
 
 
 NAMED_MAPS = {"paper": paper_map, "empty": empty_map}
+IMAGE_SUFFIXES = (".png", ".pgm", ".ppm", ".bmp", ".jpg", ".jpeg", ".tif", ".tiff")
+ASCII_SUFFIXES = (".txt", ".map", ".ascii")
 
 
 def load(source, **kwargs) -> OccupancyMap:
     """Load a map by name ('paper', 'empty'), file path (.yaml, .png/.pgm/..., .txt/.map) or array."""
     if isinstance(source, OccupancyMap):
+        if kwargs:
+            raise MapError(f"options {sorted(kwargs)} do not apply to an already built OccupancyMap")
         return source
-    if isinstance(source, np.ndarray):
-        return from_array(source, **kwargs)
-    name = str(source)
-    if name in NAMED_MAPS:
+    if not isinstance(source, (str, os.PathLike)):
+        if hasattr(source, "__array__") or isinstance(source, (list, tuple)):
+            return from_array(np.asarray(source), **kwargs)
+        raise MapError(f"a map is a name, a file path, an array or an OccupancyMap, got "
+                       f"{type(source).__name__}")
+    name = os.fspath(source)
+    if isinstance(source, str) and name in NAMED_MAPS:
         return NAMED_MAPS[name](**kwargs)
-    path = Path(name)
+    path = Path(name).expanduser()
     suffix = path.suffix.lower()
     if suffix in (".yaml", ".yml"):
         return load_map_server(path, **kwargs)
-    if suffix in (".png", ".pgm", ".ppm", ".bmp", ".jpg", ".jpeg", ".tif", ".tiff"):
+    if suffix in IMAGE_SUFFIXES:
         return load_image(path, **kwargs)
-    if suffix in (".txt", ".map", ".ascii"):
+    if suffix in ASCII_SUFFIXES:
         return load_ascii(path, **kwargs)
     if not path.exists():
         raise MapError(f"no such map file, and not a named map ({', '.join(NAMED_MAPS)})", name)
-    raise MapError(f"unknown map file type {suffix!r} (expected .yaml, an image, or .txt)", name)
+    raise MapError(f"unknown map file type {suffix!r} (expected .yaml/.yml, an image "
+                   f"({', '.join(IMAGE_SUFFIXES)}) or an ASCII grid ({', '.join(ASCII_SUFFIXES)}))", name)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -395,24 +501,38 @@ def clearance(occupancy_map: OccupancyMap, xy) -> float:
 
 
 def check_pose(occupancy_map: OccupancyMap, pose, what: str, min_clearance: float = 0.5,
-               source: str | None = None) -> None:
-    """Raise MapError unless ``pose`` is finite, inside the map and farther than ``min_clearance`` from obstacles."""
-    pose = np.asarray(pose, dtype=np.float64).reshape(-1)
+               source: str | None = None, theta_limit: float | None = 2 * math.pi) -> None:
+    """Raise MapError unless ``pose`` is finite, inside the map and farther than ``min_clearance`` from obstacles.
+
+    With ``theta_limit`` (default 2 pi, SPEC section 5) the heading must also lie in
+    (-theta_limit, theta_limit), or the episode would end on its first step.
+    """
+    try:
+        pose = np.asarray(pose, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise MapError(f"{what} pose must be three finite numbers (x, y, theta), got {pose!r}",
+                       source) from None
     if pose.shape != (3,) or not np.all(np.isfinite(pose)):
         raise MapError(f"{what} pose must be three finite numbers (x, y, theta), got {pose.tolist()}",
                        source)
+    if np.ndim(occupancy_map.grid) != 2:
+        raise MapError(f"cannot check the {what} pose against a stacked batch of maps; check each map")
     origin = np.asarray(occupancy_map.origin, dtype=np.float64)
     extent = np.asarray(occupancy_map.extent, dtype=np.float64)
-    if not (origin[0] <= pose[0] <= origin[0] + extent[0] and origin[1] <= pose[1] <= origin[1] + extent[1]):
-        raise MapError(f"{what} ({pose[0]:g}, {pose[1]:g}) is outside the map "
+    x, y, theta = pose
+    if not (origin[0] <= x <= origin[0] + extent[0] and origin[1] <= y <= origin[1] + extent[1]):
+        raise MapError(f"{what} ({x:g}, {y:g}) is outside the map "
                        f"[{origin[0]:g}, {origin[0] + extent[0]:g}] x [{origin[1]:g}, {origin[1] + extent[1]:g}]",
                        source)
+    if theta_limit is not None and not -theta_limit < theta < theta_limit:
+        raise MapError(f"{what} heading {theta:g} rad is outside (-{theta_limit:g}, {theta_limit:g}); the "
+                       f"episode would end at once (theta is not wrapped)", source)
     gap = clearance(occupancy_map, pose[:2])
     if gap == 0.0:
-        raise MapError(f"{what} ({pose[0]:g}, {pose[1]:g}) is inside an obstacle", source)
+        raise MapError(f"{what} ({x:g}, {y:g}) is inside (or on the edge of) an obstacle", source)
     if gap <= min_clearance:
-        raise MapError(f"{what} ({pose[0]:g}, {pose[1]:g}) is {gap:.3f} m from an obstacle; "
-                       f"it needs more than {min_clearance} m", source)
+        raise MapError(f"{what} ({x:g}, {y:g}) is {gap:.3f} m from an obstacle; "
+                       f"it needs more than {min_clearance:g} m", source)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -422,24 +542,48 @@ def check_pose(occupancy_map: OccupancyMap, pose, what: str, min_clearance: floa
 
 def random_map(key, shape=(250, 250), resolution: float = 0.1, num_blocks: int = 8,
                min_block_cells: int = 5, max_block_cells: int = 30, keep_clear=(), clear_radius: float = 0.6,
-               ) -> OccupancyMap:
+               origin=(0.0, 0.0)) -> OccupancyMap:
     """Random map of ``num_blocks`` axis-aligned blocks; jittable and vmappable over ``key``.
 
     Blocks whose box comes within ``clear_radius`` metres of any point in ``keep_clear`` (e.g. the start
     and target) are dropped, so those poses stay valid. The box list is the blocks themselves: overlaps
-    are fine, since the first hit on a union of boxes is the first hit on one of them.
+    are fine, since the first hit on a union of boxes is the first hit on one of them. Everything but
+    ``key`` is static (Python numbers). Box edges are the same float32 numbers ``from_grid`` would give.
     """
-    rows, cols = shape
+    try:
+        rows, cols = (int(v) for v in shape)
+    except (TypeError, ValueError):
+        raise MapError(f"shape must be (rows, cols), got {shape!r}", "random_map") from None
+    if rows < 1 or cols < 1:
+        raise MapError(f"shape must be positive (rows, cols), got {shape!r}", "random_map")
+    resolution = _check_resolution(resolution, "random_map")
+    num_blocks, lo_cells, hi_cells = int(num_blocks), int(min_block_cells), int(max_block_cells)
+    if num_blocks < 0:
+        raise MapError(f"num_blocks must be >= 0, got {num_blocks}", "random_map")
+    if not 1 <= lo_cells <= hi_cells <= min(rows, cols):
+        raise MapError(f"block sizes need 1 <= min_block_cells ({lo_cells}) <= max_block_cells "
+                       f"({hi_cells}) <= the smaller grid side ({min(rows, cols)})", "random_map")
+    if not (math.isfinite(float(clear_radius)) and float(clear_radius) >= 0):
+        raise MapError(f"clear_radius must be a finite number >= 0, got {clear_radius!r}", "random_map")
+    origin = np.asarray(origin, dtype=np.float64).reshape(-1)
+    if origin.shape != (2,) or not np.all(np.isfinite(origin)):
+        raise MapError(f"origin must be two finite numbers (x, y), got {origin.tolist()}", "random_map")
+    points = [tuple(float(v) for v in point) for point in keep_clear]
+    if any(len(point) < 2 for point in points):
+        raise MapError(f"keep_clear must hold (x, y) points, got {keep_clear!r}", "random_map")
+
     k_size, k_pos = jax.random.split(key)
-    sizes = jax.random.randint(k_size, (num_blocks, 2), min_block_cells, max_block_cells + 1)
+    sizes = jax.random.randint(k_size, (num_blocks, 2), lo_cells, hi_cells + 1)
     upper = jnp.array([cols, rows]) - sizes
     corner = jnp.floor(jax.random.uniform(k_pos, (num_blocks, 2)) * (upper + 1)).astype(jnp.int32)
     lo, hi = corner, corner + sizes
-    res = jnp.asarray(resolution, jnp.float32)
-    boxes = jnp.concatenate([lo * res, hi * res], axis=-1).astype(jnp.float32)
+    # Grid-line coordinates as from_grid computes them (origin + index * resolution in float64, rounded
+    # once to float32), looked up by index, so both constructions give bit-identical boxes.
+    x_lines = jnp.asarray((origin[0] + np.arange(cols + 1) * resolution).astype(np.float32))
+    y_lines = jnp.asarray((origin[1] + np.arange(rows + 1) * resolution).astype(np.float32))
+    boxes = jnp.stack([x_lines[lo[:, 0]], y_lines[lo[:, 1]], x_lines[hi[:, 0]], y_lines[hi[:, 1]]], axis=-1)
     keep = jnp.ones((num_blocks,), dtype=bool)
-    for point in keep_clear:
-        px, py = float(point[0]), float(point[1])
+    for px, py, *_ in points:
         dx = jnp.maximum(jnp.maximum(boxes[:, 0] - px, px - boxes[:, 2]), 0.0)
         dy = jnp.maximum(jnp.maximum(boxes[:, 1] - py, py - boxes[:, 3]), 0.0)
         keep &= jnp.sqrt(dx * dx + dy * dy) > clear_radius
@@ -449,12 +593,19 @@ def random_map(key, shape=(250, 250), resolution: float = 0.1, num_blocks: int =
     inside = ((cx >= lo[:, 0, None, None]) & (cx < hi[:, 0, None, None]) & (cy >= lo[:, 1, None, None])
               & (cy < hi[:, 1, None, None]) & keep[:, None, None])
     grid = inside.any(axis=0)
-    return OccupancyMap(grid=grid, boxes=boxes, resolution=res, origin=jnp.zeros(2, jnp.float32))
+    return OccupancyMap(grid=grid, boxes=boxes, resolution=jnp.asarray(resolution, jnp.float32),
+                        origin=jnp.asarray(origin, jnp.float32))
 
 
 def stack(maps) -> OccupancyMap:
     """Stack maps of one grid shape into a batched map (leading axis), padding box lists to a common capacity."""
     maps = list(maps)
+    if not maps:
+        raise MapError("no maps to stack")
+    if any(not isinstance(m, OccupancyMap) for m in maps):
+        raise MapError(f"stack takes OccupancyMaps, got {sorted({type(m).__name__ for m in maps})}")
+    if any(np.ndim(m.grid) != 2 for m in maps):
+        raise MapError("stack takes single maps, not already stacked batches")
     shapes = {m.shape for m in maps}
     if len(shapes) != 1:
         raise MapError(f"maps to stack must share one grid shape, got {sorted(shapes)}")
