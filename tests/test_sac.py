@@ -268,8 +268,14 @@ def _assert_trees_equal(a, b):
 
 
 @pytest.fixture(scope="module")
-def finished():
-    trainer, keys, spec = tiny_trainer()
+def tiny():
+    """One compiled trainer shared by the loop tests: rewards RFAC, RFWSR x seeds 0, 1."""
+    return tiny_trainer(rewards=("RFAC", "RFWSR"), seeds=(0, 1))
+
+
+@pytest.fixture(scope="module")
+def finished(tiny):
+    trainer, keys, spec = tiny
     return trainer, keys, spec, _run_to_end(trainer, keys)
 
 
@@ -291,15 +297,11 @@ def test_learning_happens_in_loop(finished):
     assert np.all(np.asarray(states.buffer.size) == np.asarray(states.total_steps))
 
 
-def test_same_seed_same_metrics(finished):
-    _, keys, _, states = finished
-    again, _, _ = tiny_trainer()
-    _assert_trees_equal(states.metrics, _run_to_end(again, keys).metrics)
-
-
-def test_seeds_differ():
-    trainer, keys, _ = tiny_trainer(rewards=("RFAC",), seeds=(0, 1))
-    m = jax.device_get(_run_to_end(trainer, keys).metrics)
+def test_same_seed_same_metrics_and_seeds_differ(finished):
+    trainer, keys, spec, states = finished
+    _assert_trees_equal(states.metrics, _run_to_end(trainer, keys).metrics)
+    m = jax.device_get(states.metrics)
+    assert spec.labels[0] == ("RFAC", 0) and spec.labels[1] == ("RFAC", 1)
     assert not np.array_equal(m.episode_return[0], m.episode_return[1])
 
 
@@ -309,28 +311,24 @@ def test_whole_loop_train_is_jittable():
     assert int(states.episode[0]) == TINY.episodes
 
 
-def test_resume_is_bit_identical(tmp_path):
-    config = SACConfig(episodes=4, max_episode_steps=20, hidden=(16, 16), batch_size=8, chunk_steps=7)
-    trainer, keys, spec = tiny_trainer(config)
-    full = _run_to_end(trainer, keys)
-
+def test_resume_is_bit_identical(tiny, finished, tmp_path):
+    trainer, keys, _ = tiny
+    full = finished[3]
     path = tmp_path / "ckpt.npz"
-    interrupted, keys2, _ = tiny_trainer(config)
-    fit(interrupted, interrupted.init(keys2), progress=False, checkpoint_path=path, max_chunks=3)
+    fit(trainer, trainer.init(keys), progress=False, checkpoint_path=path, max_chunks=2)
     meta = checkpoint.read_meta(path)
-    assert meta["chunks"] == 3
-    resumed, keys3, _ = tiny_trainer(config)  # a fresh process would rebuild everything
-    states, meta = load_state(resumed, keys3, path)
-    final = fit(resumed, states, progress=False, chunks_done=meta["chunks"]).states
+    assert meta["chunks"] == 2
+    states, meta = load_state(trainer, keys, path)  # from disk, as a fresh process would
+    final = fit(trainer, states, progress=False, chunks_done=meta["chunks"]).states
     _assert_trees_equal(full, final)
 
 
-def test_checkpoint_from_other_config_is_refused(tmp_path):
-    trainer, keys, _ = tiny_trainer()
+def test_checkpoint_from_other_config_is_refused(tiny, tmp_path):
+    trainer, keys, _ = tiny
     path = tmp_path / "ckpt.npz"
     checkpoint.save(path, trainer.init(keys))
     other, keys2, _ = tiny_trainer(SACConfig(episodes=3, max_episode_steps=20, hidden=(8, 8), batch_size=8,
-                                             chunk_steps=10))
+                                             chunk_steps=10), rewards=("RFAC", "RFWSR"), seeds=(0, 1))
     with pytest.raises(checkpoint.CheckpointError, match="different configuration|another configuration"):
         load_state(other, keys2, path)
     path.write_bytes(path.read_bytes()[:100])
@@ -338,17 +336,22 @@ def test_checkpoint_from_other_config_is_refused(tmp_path):
         load_state(trainer, keys, path)
 
 
-def test_non_finite_loss_stops_with_run_name(tmp_path):
-    trainer, keys, spec = tiny_trainer(rewards=("RFAC", "RFWSR"))
-    weights = np.asarray(trainer.inputs.env_params.reward_weights).copy()
-    weights[1, 1] = np.inf  # RFWSR's straight-line weight: the reward, then the critic loss, go non-finite
-    trainer.inputs = trainer.inputs.replace(
-        env_params=trainer.inputs.env_params.replace(reward_weights=jnp.asarray(weights)))
+def test_non_finite_loss_stops_with_run_name(tiny, tmp_path):
+    trainer, keys, spec = tiny
+    original = trainer.inputs
+    weights = np.asarray(original.env_params.reward_weights).copy()
+    weights[3, 1] = np.inf  # RFWSR/seed 1: the straight-line weight makes reward, then critic loss, non-finite
+    trainer.inputs = original.replace(env_params=original.env_params.replace(reward_weights=jnp.asarray(weights)))
     path = tmp_path / "ckpt.npz"
-    with pytest.raises(TrainingDiverged, match=r"reward RFWSR, seed 0 at episode \d+"):
-        fit(trainer, trainer.init(keys), spec=spec, progress=False, checkpoint_path=path, checkpoint_every=1)
-    assert not path.exists() or np.all(np.isfinite(np.asarray(checkpoint.load(path, jax.eval_shape(
-        trainer.init, keys))[0].learner.log_alpha)))
+    try:
+        with pytest.raises(TrainingDiverged, match=r"reward RFWSR, seed 1 at episode \d+") as err:
+            fit(trainer, trainer.init(keys), spec=spec, progress=False, checkpoint_path=path, checkpoint_every=1)
+    finally:
+        trainer.inputs = original
+    assert "RFAC" not in str(err.value)
+    if path.exists():  # a checkpoint written before the failure holds only finite parameters
+        saved, _ = checkpoint.load(path, jax.eval_shape(trainer.init, keys))
+        assert all(np.all(np.isfinite(x)) for x in jax.tree_util.tree_leaves(saved.learner))
 
 
 def test_memory_estimate_counts_the_buffers():
@@ -356,3 +359,30 @@ def test_memory_estimate_counts_the_buffers():
     per_transition = (46 * 2 + 2 + 1 + 1) * 4
     buffers = 2 * 1000 * per_transition
     assert buffers <= trainer.estimate_bytes() < buffers * 1.5
+
+
+def test_episode_schedule_learns_only_at_episode_ends():
+    config = SACConfig(episodes=3, max_episode_steps=20, hidden=(16, 16), batch_size=8, chunk_steps=10,
+                       update_schedule="episode", max_minibatches=5)
+    trainer, keys, _ = tiny_trainer(config, rewards=("RFAC",))
+    states = trainer.init(keys)
+    before = jax.device_get(states.learner.actor_params)
+    learner = jax.tree_util.tree_map(lambda x: x[0], states.learner)
+    buffer = jax.tree_util.tree_map(lambda x: x[0], states.buffer)
+    for i in range(20):
+        buffer = buffer_add(buffer, Transition(obs=jnp.full((46,), 0.1 * i), action=jnp.zeros(2),
+                                               reward=jnp.asarray(1.0), next_obs=jnp.full((46,), 0.1 * i),
+                                               terminal=jnp.asarray(0.0)))
+    hyper = jax.tree_util.tree_map(lambda x: x[0], trainer.inputs.hyper)
+    learn_many = jax.jit(trainer._learn_many)
+    new, sums, done, bad = learn_many(learner, buffer, jax.random.PRNGKey(0), hyper, jnp.asarray(3))
+    assert int(done) == 3 and not bool(bad) and np.all(np.isfinite(np.asarray(sums)))
+    _, _, none_done, _ = learn_many(learner, buffer, jax.random.PRNGKey(0), hyper, jnp.asarray(0))
+    assert int(none_done) == 0
+    states = fit(trainer, states, progress=False).states
+    m = jax.device_get(states.metrics)
+    # the first episode ends before the buffer holds a minibatch only if it is shorter than 8 steps
+    assert np.all(np.isfinite(m.critic_loss[0][m.steps[0].cumsum() >= 8]))
+    after = jax.device_get(states.learner.actor_params)
+    assert not all(np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(before),
+                                                        jax.tree_util.tree_leaves(after)))

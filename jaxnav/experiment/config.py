@@ -27,6 +27,7 @@ class ExperimentConfig:
     seeds: str = _opt("1", "seeds: a count N (seeds 0..N-1) or a comma list such as 3,7 ('5,' is seed 5 alone)")
     rewards: str = _opt(",".join(REWARDS), "comma list of reward variants (Table 2)")
     map: str = _opt("paper", "map name (paper, empty) or a .yaml/.png/.pgm/.txt map file")
+    resolution: float = _opt(0.1, "cell size in metres of a named, ASCII or image map (a map_server YAML sets its own)")
     start: str = _opt("15,15,1.5707963267948966", "start pose x,y,theta (Table 6)")
     target: str = _opt("5,5,4.71238898038469", "target pose x,y,theta (Table 6)")
     max_steps: int = _opt(300, "episode maximum step (Table 5)")
@@ -45,6 +46,9 @@ class ExperimentConfig:
     tau: float = _opt(1e-3, "target smooth factor (Table 5)")
     initial_alpha: float = _opt(1.0, "initial entropy weight (MATLAB default)")
     target_entropy: float = _opt(-2.0, "target entropy (-action dims, MATLAB default)")
+    update_schedule: str = _opt("step", "step: one gradient step per env step (MATLAB R2021-22); episode: up to "
+                                "--max-minibatches steps at each episode end (MATLAB R2023)", choices=("step", "episode"))
+    max_minibatches: int = _opt(100, "gradient steps at each episode end under --update-schedule episode")
     chunk_steps: int = _opt(1000, "env steps per compiled chunk between progress updates")
     checkpoint_every: int = _opt(50, "write a checkpoint every N episodes (of the most advanced run)")
     out: str = _opt("", "run directory (default runs/<preset>)")

@@ -53,7 +53,8 @@ class Experiment:
 def sac_config(cfg: ExperimentConfig) -> SACConfig:
     """Static trainer configuration from an experiment config."""
     return SACConfig(episodes=cfg.episodes, max_episode_steps=cfg.max_steps, hidden=cfg.hidden_sizes(),
-                     batch_size=cfg.batch_size, buffer_size=cfg.buffer_size, chunk_steps=cfg.chunk_steps)
+                     batch_size=cfg.batch_size, buffer_size=cfg.buffer_size, chunk_steps=cfg.chunk_steps,
+                     update_schedule=cfg.update_schedule, max_minibatches=cfg.max_minibatches)
 
 
 def hyperparams(cfg: ExperimentConfig) -> SACHyperparams:
@@ -64,7 +65,11 @@ def hyperparams(cfg: ExperimentConfig) -> SACHyperparams:
 
 def make_env(cfg: ExperimentConfig):
     """The environment and unbatched params an experiment config describes."""
-    return jaxnav.make(cfg.map, reward=cfg.reward_list()[0], start=cfg.pose("start"), target=cfg.pose("target"),
+    if str(cfg.map).lower().endswith((".yaml", ".yml")):
+        occupancy_map = jaxnav.maps.load(cfg.map)
+    else:
+        occupancy_map = jaxnav.maps.load(cfg.map, resolution=cfg.resolution)
+    return jaxnav.make(occupancy_map, reward=cfg.reward_list()[0], start=cfg.pose("start"), target=cfg.pose("target"),
                        max_steps=cfg.max_steps, dt=cfg.dt, lidar_range=cfg.lidar_range,
                        theta_error=cfg.theta_error, integrator=cfg.integrator,
                        max_wheel_speed=cfg.max_wheel_speed)

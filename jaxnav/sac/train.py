@@ -41,6 +41,8 @@ class SACConfig:
     buffer_size: int = 1_000_000  # replay buffer size (Table 5); capped at episodes x max steps
     chunk_steps: int = 1000  # env steps per compiled chunk between host syncs
     learning_starts: int | None = None  # buffer fill before the first update; None = one minibatch
+    update_schedule: str = "step"  # "step": one update per env step (MATLAB R2021-22); "episode": R2023
+    max_minibatches: int = 100  # "episode" schedule: gradient steps at each episode end (MaxMiniBatchPerEpoch)
 
     def __post_init__(self):
         problems = []
@@ -54,6 +56,10 @@ class SACConfig:
             problems.append(f"buffer_size must be at least 1, got {self.buffer_size}")
         if self.chunk_steps < 1:
             problems.append(f"chunk_steps must be at least 1, got {self.chunk_steps}")
+        if self.update_schedule not in ("step", "episode"):
+            problems.append(f"update_schedule must be 'step' or 'episode', got {self.update_schedule!r}")
+        if self.max_minibatches < 1:
+            problems.append(f"max_minibatches must be at least 1, got {self.max_minibatches}")
         if not self.hidden or any(int(w) < 1 for w in self.hidden):
             problems.append(f"hidden widths must be positive, got {self.hidden}")
         if not problems and self.batch_size > self.capacity:
@@ -249,6 +255,31 @@ class Trainer:
                       log_alpha=log_alpha, actor_opt=actor_opt, critic_opt=critic_opt, alpha_opt=alpha_opt)
         return new, jnp.stack([c_loss, a_loss, t_loss])
 
+    def _learn_once(self, learner: Learner, buffer: ReplayBuffer, k_batch, k_update, hyper, learn):
+        """One update when ``learn``; a non-finite loss keeps the old learner. Returns losses, count, nonfinite."""
+        batch = buffer_sample(buffer, k_batch, self.config.batch_size)
+        new_learner, loss_values = self.update(learner, batch, k_update, hyper)
+        nonfinite = learn & ~jnp.all(jnp.isfinite(loss_values))
+        keep_new = learn & ~nonfinite
+        learner = jax.tree_util.tree_map(lambda n, o: jnp.where(keep_new, n, o), new_learner, learner)
+        return learner, jnp.where(learn, loss_values, 0.0), learn.astype(jnp.int32), nonfinite
+
+    def _learn_many(self, learner: Learner, buffer: ReplayBuffer, key, hyper, count):
+        """``count`` updates in a while loop (stopping at a non-finite loss); returns summed losses."""
+        def cond(carry):
+            _, _, done, bad, _ = carry
+            return (done < count) & ~bad
+
+        def body(carry):
+            learner, sums, done, _, key = carry
+            key, k_batch, k_update = jax.random.split(key, 3)
+            learner, losses_i, _, bad = self._learn_once(learner, buffer, k_batch, k_update, hyper, jnp.asarray(True))
+            return learner, sums + jnp.where(bad, 0.0, losses_i), done + 1, bad, key
+
+        init = (learner, jnp.zeros(3, jnp.float32), jnp.zeros((), jnp.int32), jnp.zeros((), bool), key)
+        learner, sums, done, bad, _ = jax.lax.while_loop(cond, body, init)
+        return learner, sums, done - bad.astype(jnp.int32), bad
+
     def _step_run(self, state: RunState, inputs: RunInputs) -> RunState:
         cfg = self.config
         active = (state.episode < cfg.episodes) & ~state.failed
@@ -262,20 +293,22 @@ class Trainer:
                                 terminal=terminated.astype(jnp.float32))
         buffer = buffer_add(state.buffer, transition, active)
 
-        learn = active & (buffer.size >= cfg.min_fill)
-        batch = buffer_sample(buffer, k_batch, cfg.batch_size)
-        new_learner, loss_values = self.update(state.learner, batch, k_update, inputs.hyper)
-        nonfinite = learn & ~jnp.all(jnp.isfinite(loss_values))
-        keep_new = learn & ~nonfinite
-        learner = jax.tree_util.tree_map(lambda n, o: jnp.where(keep_new, n, o), new_learner, state.learner)
-        loss_values = jnp.where(learn, loss_values, 0.0)
+        episode_end = active & (terminated | truncated)
+        filled = buffer.size >= cfg.min_fill
+        if cfg.update_schedule == "step":  # MATLAB R2021-R2022: one gradient step per env step
+            learner, loss_sums, updates, nonfinite = self._learn_once(
+                state.learner, buffer, k_batch, k_update, inputs.hyper, active & filled)
+        else:  # MATLAB R2023: at each episode end, up to max_minibatches gradient steps
+            count = jnp.minimum(cfg.max_minibatches, buffer.size // cfg.batch_size)
+            count = jnp.where(episode_end & filled, count, 0)
+            learner, loss_sums, updates, nonfinite = self._learn_many(
+                state.learner, buffer, k_update, inputs.hyper, count)
 
         acc = state.current
         acc = EpisodeAccumulator(
             episode_return=acc.episode_return + reward, steps=acc.steps + 1,
-            critic_loss=acc.critic_loss + loss_values[0], actor_loss=acc.actor_loss + loss_values[1],
-            alpha_loss=acc.alpha_loss + loss_values[2], updates=acc.updates + learn.astype(jnp.int32))
-        episode_end = active & (terminated | truncated)
+            critic_loss=acc.critic_loss + loss_sums[0], actor_loss=acc.actor_loss + loss_sums[1],
+            alpha_loss=acc.alpha_loss + loss_sums[2], updates=acc.updates + updates)
         metrics = _record_episode(state.metrics, state.episode, episode_end, acc, info["final_obs"][:3],
                                   info["done_reason"], jnp.exp(learner.log_alpha))
         acc = jax.tree_util.tree_map(lambda z, a: jnp.where(episode_end, z, a), _zero_accumulator(), acc)
