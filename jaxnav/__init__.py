@@ -1,4 +1,11 @@
-"""jaxnav: the SAC mobile-robot navigation experiment of Jurnal Teknologi 86(2) 2024, in pure JAX."""
+"""jaxnav: the SAC mobile-robot navigation experiment of Jurnal Teknologi 86(2) 2024, in pure JAX.
+
+The world (``maps``, ``lidar``, ``robot``, ``rewards``, ``env``; ``render`` and the brax/gymnasium
+adapters in ``wrappers``/``gymnasium_env``), the learner (``jaxnav.sac``) and the experiment
+(``jaxnav.experiment``) are separate packages; data flows one way through them.
+"""
+
+import importlib
 
 from jaxnav import lidar, maps, rewards, robot
 from jaxnav.env import DONE_REASONS, EnvParams, EnvState, NavEnv, make, validate_params
@@ -7,14 +14,16 @@ from jaxnav.rewards import REWARD_COMPONENTS, REWARDS
 
 __version__ = "0.1.0"
 
+# Modules with heavier optional imports (matplotlib, brax, gymnasium) load on first attribute access.
+_LAZY_MODULES = ("render", "wrappers", "gymnasium_env", "sac", "experiment")
 
-def render(*args, **kwargs):
-    """Draw the map, robot, lidar beams and trajectory to a PNG (see ``jaxnav.render.render``)."""
-    from jaxnav.render import render as _render
 
-    return _render(*args, **kwargs)
+def __getattr__(name: str):
+    if name in _LAZY_MODULES:
+        return importlib.import_module(f"jaxnav.{name}")
+    raise AttributeError(f"module 'jaxnav' has no attribute {name!r}")
 
 
 __all__ = ["make", "NavEnv", "EnvParams", "EnvState", "OccupancyMap", "MapError", "REWARDS",
            "REWARD_COMPONENTS", "DONE_REASONS", "validate_params", "maps", "lidar", "robot", "rewards",
-           "render"]
+           "render", "wrappers", "gymnasium_env", "sac", "experiment"]

@@ -11,8 +11,6 @@ its true extent, ``[ox, ox + cols * res] x [oy, oy + rows * res]``; occupied cel
 from __future__ import annotations
 
 import os
-import sys
-import types
 from typing import Any, Mapping, Sequence
 
 import matplotlib
@@ -294,19 +292,5 @@ def animate(params, trajectories, path: str | os.PathLike, *, ranges=None, label
                    loop=0)
     return len(steps)
 
-
-class _CallableModule(types.ModuleType):
-    """This module, callable as ``render``.
-
-    Importing ``jaxnav.render`` sets the package attribute ``jaxnav.render`` to this module, replacing the
-    forwarding function in ``jaxnav/__init__.py``; being callable keeps ``jaxnav.render(...)`` working.
-    """
-
-    def __call__(self, *args, **kwargs):
-        """Same as ``jaxnav.render.render``."""
-        return render(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
 
 __all__ = ["render", "draw", "animate", "beam_segments"]

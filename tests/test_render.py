@@ -33,7 +33,7 @@ def task():
 def test_render_writes_a_png(tmp_path, task):
     params, poses, ranges = task
     path = tmp_path / "scene.png"
-    rgb = jaxnav.render(params, poses=poses[-1], ranges=ranges[-1], trajectory={"scripted": poses}, path=path,
+    rgb = jaxnav.render.render(params, poses=poses[-1], ranges=ranges[-1], trajectory={"scripted": poses}, path=path,
                         title="paper map", figsize=(4, 4), dpi=50)
     assert rgb.shape == (200, 200, 3) and rgb.dtype == np.uint8
     assert path.stat().st_size > 0
