@@ -131,7 +131,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 def parse_args(argv=None, description: str | None = None) -> ExperimentConfig:
     """Parse ``train.py`` flags into an ExperimentConfig: preset values first, explicit flags on top."""
     parser = argparse.ArgumentParser(description=description,
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                     epilog="Preset values apply first; flags given explicitly override them.")
     for f in fields(ExperimentConfig):
         flag = "--" + f.name.replace("_", "-")
         help_text = f.metadata.get("help", "")
