@@ -1,0 +1,380 @@
+"""The experiment pipeline end to end: train.py --preset smoke, then eval.py (Table 8, Eq. 17/18, Figures 9-13).
+
+One smoke training run (module fixture, subprocess) is shared by every test; eval.py runs once on it as
+a subprocess. Refusals of missing/partial/corrupt run directories are checked for exit code 2, a
+one-line message and no file written; train.py's refusal to overwrite and --resume are checked too.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from PIL import Image
+
+from jaxnav.env import DONE_REASONS
+from jaxnav.experiment import evaluate, figures, table8
+from jaxnav.experiment.run import CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, build, load_trained, read_config
+from jaxnav.sac.driver import fit
+from jaxnav.sac.networks import deterministic_action
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+import eval as eval_cli  # noqa: E402  (the eval.py script, for in-process refusal checks)
+
+VARIANTS = ("RFAC", "RFWAC", "RFWSR", "RFWSRAC")
+STARTS = 3
+EVAL_FILES = [evaluate.TABLE_FILE, evaluate.RESULTS_FILE, evaluate.TRAJECTORIES_FILE, evaluate.GIF_FILE,
+              evaluate.STARTS_FIGURE_FILE, *evaluate.FIGURE_FILES.values()]
+
+
+def run_script(script: str, *args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    """Run one of the repository's scripts with this interpreter."""
+    return subprocess.run([sys.executable, str(REPO / script), *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=REPO)
+
+
+def listing(path: Path) -> dict[str, bytes]:
+    """Every file under ``path`` with its bytes (to prove nothing was written or changed)."""
+    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    """One smoke training run (4 reward variants x 1 seed), shared by the module."""
+    run_dir = tmp_path_factory.mktemp("train") / "smoke"
+    proc = run_script("train.py", "--preset", "smoke", "--out", str(run_dir), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def evaluated(trained, tmp_path_factory):
+    """eval.py on the smoke run, outputs in a temporary --out folder, with random starts."""
+    before = listing(trained)
+    out = tmp_path_factory.mktemp("eval") / "out"
+    proc = run_script("eval.py", str(trained), "--out", str(out), "--starts", str(STARTS), "--seed", "3")
+    return out, proc, before
+
+
+# ----------------------------------------------------------------------------------------------
+# eval.py on a good run directory
+# ----------------------------------------------------------------------------------------------
+
+
+def test_eval_succeeds_and_writes_every_output(evaluated, trained):
+    out, proc, before = evaluated
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in out.iterdir()) == sorted(EVAL_FILES)
+    assert listing(trained) == before  # with --out, the run directory is left untouched
+    for variant in VARIANTS:
+        assert f"{variant}/seed0: ended" in proc.stdout
+
+
+def test_pngs_are_valid_figures(evaluated):
+    out, _, _ = evaluated
+    for name in [*evaluate.FIGURE_FILES.values(), evaluate.STARTS_FIGURE_FILE]:
+        with Image.open(out / name) as im:
+            im.verify()
+        with Image.open(out / name) as im:
+            assert im.format == "PNG"
+            w, h = im.size
+            assert 400 <= w <= 3000 and 300 <= h <= 3000, (name, im.size)
+            pixels = np.asarray(im.convert("L"), float)
+        assert pixels.std() > 5.0, f"{name} looks blank"
+
+
+def test_gif_has_one_frame_per_step(evaluated, trained):
+    out, _, _ = evaluated
+    steps = json.loads((out / evaluate.RESULTS_FILE).read_text())["runs"]
+    longest = max(r["steps"] for r in steps)
+    with Image.open(out / evaluate.GIF_FILE) as im:
+        assert im.format == "GIF"
+        assert im.n_frames == min(longest + 1, 100) and im.n_frames >= 5
+        assert im.size[0] >= 300
+
+
+def test_table8_md_lists_the_variants_beside_the_paper(evaluated):
+    out, _, _ = evaluated
+    text = (out / evaluate.TABLE_FILE).read_text()
+    assert "Eq. 17" in text and "Eq. 18" in text
+    for variant in VARIANTS:
+        assert f"| {variant} | x |" in text
+        assert f"| {variant} | 0 |" in text  # the outcome row of seed 0
+        paper = table8.PAPER_TABLE8[variant]
+        assert f"{paper['average_error_percent']:.2f}" in text  # the paper's AE% beside ours
+    results = json.loads((out / evaluate.RESULTS_FILE).read_text())
+    for r in results["runs"]:
+        assert f"{r['average_error_percent']:.2f}" in text
+        assert f"| {r['reward']} | {r['seed']} | {r['ended']} | {r['steps']} |" in text
+    assert "random start poses" in text and f"/{STARTS} |" in text
+
+
+def test_results_json_is_consistent_with_eq17_eq18_and_the_trajectories(evaluated, trained):
+    out, _, _ = evaluated
+    results = json.loads((out / evaluate.RESULTS_FILE).read_text())
+    cfg = read_config(trained)
+    target = np.array(results["target"])
+    np.testing.assert_allclose(target, cfg.pose("target"), rtol=1e-6)
+    traj = np.load(out / evaluate.TRAJECTORIES_FILE)
+    assert [r["reward"] for r in results["runs"]] == list(VARIANTS)
+    assert traj["poses"].shape == (4, cfg.max_steps + 1, 3) and traj["ranges"].shape == (4, cfg.max_steps + 1, 36)
+    for i, r in enumerate(results["runs"]):
+        final = np.array(r["final"])
+        np.testing.assert_allclose(final, traj["poses"][i, r["steps"]], rtol=1e-6)
+        err = np.abs(target - final) / np.abs(target) * 100  # Eq. 17, by hand
+        np.testing.assert_allclose(r["error_percent"], err, rtol=1e-9)
+        assert r["average_error_percent"] == pytest.approx(err.mean())  # Eq. 18
+        assert r["ended"] in DONE_REASONS and r["ended"] != "running"
+        assert 1 <= r["steps"] <= cfg.max_steps
+        assert r["reached"] == (r["ended"] == "reached")
+        assert r["episodes_trained"] == cfg.episodes
+    assert set(results["variants"]) == set(VARIANTS)
+    for v, st in results["variants"].items():
+        assert 0.0 <= st["success_rate"] <= 1.0 and st["seeds"] == [0]
+    starts = results["starts"]
+    assert starts["n"] == STARTS and len(starts["poses"]) == STARTS and starts["seed"] == 3
+    for r in starts["runs"]:
+        assert r["n"] == STARTS and r["reached"] == sum(r["reached_per_start"])
+
+
+def test_scan_rollout_matches_a_step_by_step_episode(evaluated, trained):
+    """The compiled, vmapped, masked rollout equals a plain Python loop over env.step_env."""
+    out, _, _ = evaluated
+    traj = np.load(out / evaluate.TRAJECTORIES_FILE)
+    exp, states = load_trained(trained)
+    step = jax.jit(exp.env.step_env)
+    policy = jax.jit(lambda p, o: deterministic_action(exp.trainer.actor.apply(p, o)[0]))
+    for i in (0, 3):
+        actor_params = jax.tree_util.tree_map(lambda x: x[i], states.learner.actor_params)
+        params = jax.tree_util.tree_map(lambda x: x[i], exp.trainer.inputs.env_params)
+        obs, state = exp.env.reset_to(params.start, params)
+        poses, total = [np.asarray(state.pose)], 0.0
+        for _ in range(exp.config.max_steps):
+            obs, state, reward, terminated, truncated, info = step(jax.random.PRNGKey(0), state,
+                                                                    policy(actor_params, obs), params)
+            poses.append(np.asarray(state.pose))
+            total += float(reward)
+            if bool(terminated | truncated):
+                break
+        n = len(poses) - 1
+        assert int(traj["steps"][i]) == n
+        assert DONE_REASONS[int(traj["done_reason"][i])] == DONE_REASONS[int(info["done_reason"])]
+        np.testing.assert_allclose(traj["poses"][i, : n + 1], np.stack(poses), atol=1e-5)
+        np.testing.assert_allclose(traj["poses"][i, n:], np.broadcast_to(poses[-1], traj["poses"][i, n:].shape),
+                                   atol=1e-5)  # held after the end
+        assert float(traj["rewards"][i].sum()) == pytest.approx(total, rel=1e-4, abs=1e-3)
+
+
+# ----------------------------------------------------------------------------------------------
+# Eq. 17, Eq. 18 and the paper's Table 8
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_eq17_eq18_reproduce_the_papers_table8(variant):
+    """The paper's own error % and AE % follow from its final positions (rounded to 2 decimals)."""
+    paper = table8.PAPER_TABLE8[variant]
+    target = table8.PAPER_TARGET
+    ours = table8.table8_row(target, paper["final"])
+    printed = 0.005  # the percentages are printed to 2 decimals
+    tol = table8.rounding_tolerance(target) + printed + 1e-9  # e.g. RFAC x: 5.2 -> 4.0 % vs printed 3.9 %
+    np.testing.assert_array_less(np.abs(np.array(ours["error_percent"]) - paper["error_percent"]), tol)
+    np.testing.assert_array_less(np.abs(np.array(ours["distance_error"]) - paper["distance_error"]), 0.0101)
+    # Eq. 18 on the paper's printed per-axis percentages gives its printed AE% to rounding ...
+    assert table8.average_error_percent(paper["error_percent"]) == pytest.approx(
+        paper["average_error_percent"], abs=printed + 1e-9)
+    # ... and on ours, within the propagated rounding of the final positions.
+    assert abs(ours["average_error_percent"] - paper["average_error_percent"]) < tol.mean() + printed
+
+
+def test_eq17_eq18_by_hand_and_edge_cases():
+    assert table8.error_percent([5.0, 5.0, 2.0], [5.2, 4.0, -1.0]).tolist() == pytest.approx([4.0, 20.0, 150.0])
+    assert table8.average_error_percent([4.0, 20.0, 150.0]) == pytest.approx(58.0)
+    assert math.isnan(table8.error_percent([0.0], [1.0])[0])  # Eq. 17 is undefined for a zero target value
+    # The SPEC tolerance: the paper's RFAC and RFWAC final poses are within it, RFWSR and RFWSRAC are not.
+    assert [table8.within_tolerance(table8.PAPER_TARGET, table8.PAPER_TABLE8[v]["final"]) for v in VARIANTS] == [
+        True, True, False, False]
+
+
+def test_variant_statistics_over_seeds():
+    rows = [{"seed": s, "final": [f, 5.0, 4.7], "distance_error": [abs(5 - f), 0.0, 0.01],
+             "error_percent": [abs(5 - f) * 20, 0.0, 0.2], "average_error_percent": abs(5 - f) * 20 / 3 + 0.07,
+             "steps": 100 + s, "return": -1.0 * s, "reached": s != 2} for s, f in ((0, 5.1), (1, 5.3), (2, 6.0))]
+    st = table8.variant_statistics(rows)
+    assert st["final"][0]["mean"] == pytest.approx(5.466666, abs=1e-5)
+    assert st["final"][0]["std"] == pytest.approx(np.std([5.1, 5.3, 6.0]))
+    assert (st["final"][0]["min"], st["final"][0]["max"]) == (5.1, 6.0)
+    assert st["success_rate"] == pytest.approx(2 / 3) and st["reached"] == 2
+    md = table8.markdown_table8({"RFAC": st})
+    assert "5.47 ± 0.39 [5.10, 6.00]" in md and "| 5.20 |" in md  # ours with spread, then the paper's
+
+
+def test_moving_average_is_the_episode_manager_window():
+    values = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 10.0]
+    np.testing.assert_allclose(figures.moving_average(values, 5), [1, 1.5, 2, 2.5, 3, 4, 5.6])
+    np.testing.assert_allclose(figures.moving_average(values, 1), values)
+
+
+def test_training_curves_follow_metrics_csv(trained):
+    exp, _ = load_trained(trained)
+    rows = list(csv.DictReader(open(trained / METRICS_FILE)))
+    from jaxnav.experiment.run import read_metrics_csv
+
+    curves = figures.training_curves(read_metrics_csv(trained / METRICS_FILE), exp.spec, "steps")
+    for variant in VARIANTS:
+        expected = [float(r["steps"]) for r in rows if r["reward"] == variant]
+        np.testing.assert_allclose(curves[variant], [expected])
+
+
+def test_random_start_poses_are_collision_free_and_fixed(trained):
+    exp, _ = load_trained(trained)
+    m = exp.params.map
+    poses = evaluate.sample_start_poses(m, 200, seed=1, clearance=0.5, margin=0.25, avoid=(5.0, 5.0))
+    assert poses.shape == (200, 3)
+    import jaxnav.maps as maps
+
+    assert min(maps.clearance(m, p[:2]) for p in poses) > 0.75
+    assert poses[:, :2].min() >= 0.25 and poses[:, :2].max() <= 25.0 - 0.25
+    assert np.all(np.hypot(poses[:, 0] - 5.0, poses[:, 1] - 5.0) >= 1.0)
+    assert np.all((poses[:, 2] >= -math.pi) & (poses[:, 2] < math.pi))
+    np.testing.assert_array_equal(poses, evaluate.sample_start_poses(m, 200, seed=1, avoid=(5.0, 5.0)))
+    assert not np.allclose(poses, evaluate.sample_start_poses(m, 200, seed=2, avoid=(5.0, 5.0)))
+    occupied = np.asarray(jax.vmap(m.is_occupied)(jnp.asarray(poses[:, :2])))
+    assert not occupied.any()
+
+
+# ----------------------------------------------------------------------------------------------
+# Refusals: exit code 2, one line, nothing written
+# ----------------------------------------------------------------------------------------------
+
+
+def _copy(trained: Path, tmp_path: Path) -> Path:
+    run = tmp_path / "run"
+    shutil.copytree(trained, run)
+    return run
+
+
+def _break_missing(run: Path) -> None:
+    shutil.rmtree(run)
+
+
+def _break_partial(run: Path) -> None:
+    (run / CHECKPOINT_FILE).unlink()
+
+
+def _break_config(run: Path) -> None:
+    (run / CONFIG_FILE).write_text('{"episodes": 3, "seeds": ')
+
+
+def _break_unknown_field(run: Path) -> None:
+    data = json.loads((run / CONFIG_FILE).read_text())
+    data["learning_rate_typo"] = 1.0
+    (run / CONFIG_FILE).write_text(json.dumps(data))
+
+
+def _break_checkpoint(run: Path) -> None:
+    data = (run / CHECKPOINT_FILE).read_bytes()
+    (run / CHECKPOINT_FILE).write_bytes(data[: len(data) // 2])
+
+
+def _break_other_config(run: Path) -> None:
+    data = json.loads((run / CONFIG_FILE).read_text())
+    data["hidden"] = "16,16"  # the checkpoint holds 32-wide networks
+    (run / CONFIG_FILE).write_text(json.dumps(data))
+
+
+def _break_metrics(run: Path) -> None:
+    (run / METRICS_FILE).unlink()
+
+
+def _break_metrics_content(run: Path) -> None:
+    (run / METRICS_FILE).write_text("reward,seed,episode,return\nRFAC,zero,1,2.0\n")
+
+
+REFUSALS = {
+    "missing": (_break_missing, "does not exist"),
+    "partial": (_break_partial, "no checkpoint.npz"),
+    "bad config.json": (_break_config, "corrupt config"),
+    "unknown config field": (_break_unknown_field, "unknown field"),
+    "truncated checkpoint": (_break_checkpoint, "corrupt or truncated"),
+    "checkpoint of another config": (_break_other_config, "configuration"),
+    "no metrics.csv": (_break_metrics, "no metrics.csv"),
+    "corrupt metrics.csv": (_break_metrics_content, "corrupt metrics"),
+}
+
+
+@pytest.mark.parametrize("case", list(REFUSALS))
+def test_eval_refuses_bad_run_dirs_and_writes_nothing(case, trained, tmp_path, capsys):
+    breaker, message = REFUSALS[case]
+    run = _copy(trained, tmp_path)
+    breaker(run)
+    before = listing(run) if run.exists() else None
+    out = tmp_path / "out"
+    assert eval_cli.main([str(run), "--out", str(out), "--starts", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("eval.py: error:") and message in err, err
+    assert "\n" not in err  # one line
+    assert not out.exists()
+    assert (listing(run) if run.exists() else None) == before
+    # without --out the outputs would go into the run directory: still nothing written
+    if run.exists():
+        assert eval_cli.main([str(run)]) == 2
+        capsys.readouterr()
+        assert listing(run) == before
+
+
+def test_eval_refusal_exit_code_from_the_shell(trained, tmp_path):
+    run = _copy(trained, tmp_path)
+    _break_checkpoint(run)
+    before = listing(run)
+    proc = run_script("eval.py", str(run))
+    assert proc.returncode == 2
+    assert proc.stderr.strip().startswith("eval.py: error:") and "corrupt or truncated" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert listing(run) == before
+
+
+# ----------------------------------------------------------------------------------------------
+# train.py: no silent overwrite; --resume continues a run
+# ----------------------------------------------------------------------------------------------
+
+
+def test_train_refuses_to_overwrite_a_run_dir(trained):
+    before = listing(trained)
+    proc = run_script("train.py", "--preset", "smoke", "--out", str(trained), "--no-progress")
+    assert proc.returncode == 2
+    assert "already exists" in proc.stderr and "--resume" in proc.stderr
+    assert listing(trained) == before
+
+
+def test_train_resume_continues_an_interrupted_run(trained, tmp_path):
+    """A run stopped after one chunk and resumed with --resume ends where the uninterrupted run ended."""
+    run = tmp_path / "resumed"
+    run.mkdir()
+    shutil.copy(trained / CONFIG_FILE, run / CONFIG_FILE)
+    exp = build(read_config(run))
+    partial = fit(exp.trainer, exp.trainer.init(exp.keys), spec=exp.spec, checkpoint_path=run / CHECKPOINT_FILE,
+                  max_chunks=1, progress=False)
+    assert partial.chunks == 1 and int(np.asarray(partial.states.episode).max()) < exp.config.episodes
+    proc = run_script("train.py", "--preset", "smoke", "--out", str(run), "--resume", "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["episodes_done"] == [exp.config.episodes] * len(exp.spec)
+    resumed = list(csv.DictReader(open(run / METRICS_FILE)))
+    original = list(csv.DictReader(open(trained / METRICS_FILE)))
+    assert len(resumed) == len(original) == exp.config.episodes * len(exp.spec)
+    for a, b in zip(resumed, original):
+        assert (a["reward"], a["seed"], a["episode"], a["ended"], a["steps"]) == (
+            b["reward"], b["seed"], b["episode"], b["ended"], b["steps"])
+        for key in ("return", "final_x", "final_y", "final_theta"):
+            assert float(a[key]) == pytest.approx(float(b[key]), rel=1e-4, abs=1e-4)
