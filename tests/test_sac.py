@@ -386,3 +386,12 @@ def test_episode_schedule_learns_only_at_episode_ends():
     after = jax.device_get(states.learner.actor_params)
     assert not all(np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(before),
                                                         jax.tree_util.tree_leaves(after)))
+
+
+def test_run_that_cannot_fit_is_refused_before_allocation(monkeypatch):
+    import jaxnav.sac.train as train_module
+
+    trainer, keys, _ = tiny_trainer(SACConfig(episodes=1000, max_episode_steps=100, hidden=(8, 8), batch_size=8))
+    monkeypatch.setattr(train_module, "available_device_bytes", lambda device=None: 10 * 2**20)
+    with pytest.raises(ConfigError, match=r"needs 0\.0\d GiB .* has 0\.01 GiB free"):
+        trainer.init(keys)

@@ -83,34 +83,6 @@ def build(cfg: ExperimentConfig) -> Experiment:
     return Experiment(config=cfg, env=env, params=params, spec=spec, keys=keys, trainer=trainer)
 
 
-def available_device_bytes(device=None) -> int | None:
-    """Memory the device can still allocate (GPU: allocator limit minus in use; CPU: available RAM)."""
-    device = device or jax.local_devices()[0]
-    try:
-        stats = device.memory_stats()
-    except Exception:  # noqa: BLE001 - backends without stats
-        stats = None
-    if stats and "bytes_limit" in stats:
-        return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0))
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
-def check_memory(exp: Experiment) -> int:
-    """Refuse, before allocating, a run whose state would not fit; returns the bytes needed."""
-    # The chunk donates its input, but a checkpoint copies the state to the host, so count it twice.
-    needed = 2 * exp.trainer.estimate_bytes()
-    devices = max(1, len(jax.local_devices()) if exp.trainer._sharding is not None else 1)  # noqa: SLF001
-    free = available_device_bytes()
-    if free is not None and needed / devices > free:
-        raise ConfigError(f"this run needs about {needed / 2**30:.2f} GiB ({len(exp.spec)} runs x replay capacity "
-                          f"{exp.trainer.config.capacity:,}) but the device has {free / 2**30:.2f} GiB free; "
-                          f"use fewer seeds/rewards, fewer episodes, or a smaller --buffer-size")
-    return needed
-
-
 # ----------------------------------------------------------------------------------------------
 # Run directory
 # ----------------------------------------------------------------------------------------------
@@ -233,7 +205,7 @@ def train(cfg: ExperimentConfig) -> tuple[Path, FitResult]:
     """Train every run of ``cfg`` into its run directory; resumable; refuses to overwrite."""
     out, cfg, resuming = prepare_run_dir(cfg)
     exp = build(cfg)
-    needed = check_memory(exp)
+    needed = exp.trainer.check_memory()
     chunks_done = 0
     if resuming:
         try:

@@ -11,6 +11,7 @@ Python driver can run it in pieces with progress, checkpoints and resume (``jaxn
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -337,11 +338,24 @@ class Trainer:
         return states
 
     def init(self, keys: jax.Array) -> RunState:
-        """Fresh state for every run from one PRNG key per run."""
+        """Fresh state for every run from one PRNG key per run; refuses, before allocating, what cannot fit."""
         keys = jnp.asarray(keys)
         if keys.shape[0] != self.num_runs:
             raise ConfigError(f"expected {self.num_runs} run keys, got {keys.shape[0]}")
+        self.check_memory()
         return self._init(keys, self.inputs)
+
+    def check_memory(self) -> int:
+        """Raise ConfigError when the runs' state would not fit in device memory; return the bytes needed."""
+        needed = self.estimate_bytes()
+        devices = 1 if self._sharding is None else len(self._sharding.mesh.devices.flat)
+        free = available_device_bytes()
+        if free is not None and needed / devices > free:
+            raise ConfigError(
+                f"training state needs {needed / 2**30:.2f} GiB ({self.num_runs} runs x replay capacity "
+                f"{self.config.capacity:,}) but the device has {free / 2**30:.2f} GiB free; use fewer runs, "
+                f"fewer episodes or a smaller buffer_size")
+        return needed
 
     def chunk(self, states: RunState) -> RunState:
         """Advance every run by ``config.chunk_steps`` env steps (finished runs stay frozen); donates ``states``."""
@@ -366,6 +380,21 @@ class Trainer:
         shapes = jax.eval_shape(self._init, jax.ShapeDtypeStruct((self.num_runs, 2), jnp.uint32), self.inputs)
         per_copy = sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree_util.tree_leaves(shapes))
         return per_copy
+
+
+def available_device_bytes(device=None) -> int | None:
+    """Memory the device can still allocate (accelerators: allocator limit minus in use; CPU: free RAM)."""
+    device = device or jax.local_devices()[0]
+    try:
+        stats = device.memory_stats()
+    except Exception:  # noqa: BLE001 - backends without memory stats
+        stats = None
+    if stats and "bytes_limit" in stats:
+        return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0))
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 def _record_episode(metrics: EpisodeMetrics, index, write, acc: EpisodeAccumulator, final_pose, reason, alpha):
