@@ -540,13 +540,16 @@ def check_pose(occupancy_map: OccupancyMap, pose, what: str, min_clearance: floa
 # ----------------------------------------------------------------------------------------------
 
 
+_CLEAR_MARGIN = 1e-4  # metres, see random_map
+
+
 def random_map(key, shape=(250, 250), resolution: float = 0.1, num_blocks: int = 8,
                min_block_cells: int = 5, max_block_cells: int = 30, keep_clear=(), clear_radius: float = 0.6,
                origin=(0.0, 0.0)) -> OccupancyMap:
     """Random map of ``num_blocks`` axis-aligned blocks; jittable and vmappable over ``key``.
 
     Blocks whose box comes within ``clear_radius`` metres of any point in ``keep_clear`` (e.g. the start
-    and target) are dropped, so those poses stay valid. The box list is the blocks themselves: overlaps
+    and target) are dropped, so those points keep a clearance of more than ``clear_radius``. The box list is the blocks themselves: overlaps
     are fine, since the first hit on a union of boxes is the first hit on one of them. Everything but
     ``key`` is static (Python numbers). Box edges are the same float32 numbers ``from_grid`` would give.
     """
@@ -586,7 +589,9 @@ def random_map(key, shape=(250, 250), resolution: float = 0.1, num_blocks: int =
     for px, py, *_ in points:
         dx = jnp.maximum(jnp.maximum(boxes[:, 0] - px, px - boxes[:, 2]), 0.0)
         dy = jnp.maximum(jnp.maximum(boxes[:, 1] - py, py - boxes[:, 3]), 0.0)
-        keep &= jnp.sqrt(dx * dx + dy * dy) > clear_radius
+        # float32 box edges are off by up to ~1e-6 m: demand a 1e-4 m margin, so a block exactly
+        # clear_radius away (closer in exact arithmetic than "more than clear_radius") is dropped.
+        keep &= jnp.sqrt(dx * dx + dy * dy) > clear_radius + _CLEAR_MARGIN
     boxes = jnp.where(keep[:, None], boxes, jnp.asarray(PAD_BOX))
     cy = jnp.arange(rows)[None, :, None]
     cx = jnp.arange(cols)[None, None, :]
