@@ -6,20 +6,21 @@
 """
 
 import argparse
+from pathlib import Path
 import sys
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     """The command line of eval.py."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("run_dir", help="run directory written by train.py (config.json, checkpoint.npz, metrics.csv)")
-    parser.add_argument("--starts", type=int, default=0,
-                        help="also evaluate each policy from N random collision-free start poses (0: off)")
-    parser.add_argument("--out", default=None, help="output directory (default: the run directory itself)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the random start poses (fixed, reproducible)")
-    parser.add_argument("--margin", type=float, default=0.25,
-                        help="extra clearance in metres beyond the collision distance for random start poses")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", metavar="RUN_DIR", help="run directory written by train.py (config.json, checkpoint.npz, metrics.csv)")
+    parser.add_argument("--starts", type=int, default=0, metavar="N",
+                        help="also evaluate each policy from N random collision-free start poses (default: 0, off)")
+    parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default: RUN_DIR itself)")
+    parser.add_argument("--seed", type=int, default=0, metavar="S",
+                        help="seed of the random start poses, so they are reproducible (default: 0)")
+    parser.add_argument("--margin", type=float, default=0.25, metavar="M",
+                        help="start poses keep M metres more than the collision distance from obstacles (default: 0.25)")
     args = parser.parse_args(argv)
     if args.starts < 0:
         parser.error(f"--starts must be >= 0, got {args.starts}")
@@ -48,8 +49,8 @@ def main(argv=None) -> int:
     for variant, s in results.get("starts", {}).get("variants", {}).items():
         print(f"{variant:>8}: success from {results['starts']['n']} random starts "
               f"{100 * s['success_rate']['mean']:.0f} %")
-    out = results["written"][0].rsplit("/", 1)[0] if results["written"] else args.out
-    print(f"wrote {len(results['written'])} files to {out}")
+    print(f"wrote {len(results['written'])} files to {results['out']}: "
+          f"{', '.join(Path(p).name for p in results['written'])}")
     return 0
 
 

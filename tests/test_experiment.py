@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -23,8 +24,8 @@ from PIL import Image
 
 from jaxnav.env import DONE_REASONS
 from jaxnav.experiment import evaluate, figures, table8
-from jaxnav.experiment.run import CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, build, load_trained, read_config
-from jaxnav.sac.driver import fit
+from jaxnav.experiment.run import CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, load_trained, read_config
+from jaxnav.sac import checkpoint
 from jaxnav.sac.networks import deterministic_action
 
 REPO = Path(__file__).resolve().parents[1]
@@ -37,10 +38,16 @@ EVAL_FILES = [evaluate.TABLE_FILE, evaluate.RESULTS_FILE, evaluate.TRAJECTORIES_
               evaluate.STARTS_FIGURE_FILE, *evaluate.FIGURE_FILES.values()]
 
 
+# The subprocesses share a persistent compilation cache (fresh per test session), so only the first one
+# compiles the training chunk and the evaluation rollout; the rest load the executables.
+_CACHE_ENV: dict[str, str] = {}
+
+
 def run_script(script: str, *args: str, timeout: int = 600) -> subprocess.CompletedProcess:
-    """Run one of the repository's scripts with this interpreter."""
-    return subprocess.run([sys.executable, str(REPO / script), *args], capture_output=True, text=True,
-                          timeout=timeout, cwd=REPO)
+    """Run one of the repository's scripts (or ``-c CODE``) with this interpreter and the shared cache."""
+    command = [sys.executable, *([script] if script == "-c" else [str(REPO / script)]), *args]
+    return subprocess.run(command, capture_output=True, text=True, timeout=timeout, cwd=REPO,
+                          env=dict(os.environ, **_CACHE_ENV))
 
 
 def listing(path: Path) -> dict[str, bytes]:
@@ -51,6 +58,8 @@ def listing(path: Path) -> dict[str, bytes]:
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> Path:
     """One smoke training run (4 reward variants x 1 seed), shared by the module."""
+    _CACHE_ENV.update(JAX_COMPILATION_CACHE_DIR=str(tmp_path_factory.mktemp("jax-cache")),
+                      JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
     run_dir = tmp_path_factory.mktemp("train") / "smoke"
     proc = run_script("train.py", "--preset", "smoke", "--out", str(run_dir), "--no-progress")
     assert proc.returncode == 0, proc.stderr
@@ -72,6 +81,7 @@ def evaluated(trained, tmp_path_factory):
 
 
 def test_eval_succeeds_and_writes_every_output(evaluated, trained):
+    """eval.py exits 0, writes every output into --out and leaves the run directory untouched."""
     out, proc, before = evaluated
     assert proc.returncode == 0, proc.stderr
     assert sorted(p.name for p in out.iterdir()) == sorted(EVAL_FILES)
@@ -81,6 +91,7 @@ def test_eval_succeeds_and_writes_every_output(evaluated, trained):
 
 
 def test_pngs_are_valid_figures(evaluated):
+    """Figures 9-13 and the starts figure are real, non-blank PNGs of a sane size."""
     out, _, _ = evaluated
     for name in [*evaluate.FIGURE_FILES.values(), evaluate.STARTS_FIGURE_FILE]:
         with Image.open(out / name) as im:
@@ -94,6 +105,7 @@ def test_pngs_are_valid_figures(evaluated):
 
 
 def test_gif_has_one_frame_per_step(evaluated, trained):
+    """The evaluation GIF holds one frame per recorded pose (up to 100)."""
     out, _, _ = evaluated
     steps = json.loads((out / evaluate.RESULTS_FILE).read_text())["runs"]
     longest = max(r["steps"] for r in steps)
@@ -104,6 +116,7 @@ def test_gif_has_one_frame_per_step(evaluated, trained):
 
 
 def test_table8_md_lists_the_variants_beside_the_paper(evaluated):
+    """table8.md has a Table 8 block per variant with the paper's values, outcomes and random starts."""
     out, _, _ = evaluated
     text = (out / evaluate.TABLE_FILE).read_text()
     assert "Eq. 17" in text and "Eq. 18" in text
@@ -120,6 +133,7 @@ def test_table8_md_lists_the_variants_beside_the_paper(evaluated):
 
 
 def test_results_json_is_consistent_with_eq17_eq18_and_the_trajectories(evaluated, trained):
+    """results.json: Eq. 17/18 by hand on the final pose, which is the trajectory's pose at the last step."""
     out, _, _ = evaluated
     results = json.loads((out / evaluate.RESULTS_FILE).read_text())
     cfg = read_config(trained)
@@ -198,6 +212,7 @@ def test_eq17_eq18_reproduce_the_papers_table8(variant):
 
 
 def test_eq17_eq18_by_hand_and_edge_cases():
+    """Eq. 17/18 on hand-computed numbers; a zero target value gives NaN; the SPEC tolerance on the paper's poses."""
     assert table8.error_percent([5.0, 5.0, 2.0], [5.2, 4.0, -1.0]).tolist() == pytest.approx([4.0, 20.0, 150.0])
     assert table8.average_error_percent([4.0, 20.0, 150.0]) == pytest.approx(58.0)
     assert math.isnan(table8.error_percent([0.0], [1.0])[0])  # Eq. 17 is undefined for a zero target value
@@ -207,6 +222,7 @@ def test_eq17_eq18_by_hand_and_edge_cases():
 
 
 def test_variant_statistics_over_seeds():
+    """Per-variant mean, std, min-max and success rate over seeds, and their markdown cells."""
     rows = [{"seed": s, "final": [f, 5.0, 4.7], "distance_error": [abs(5 - f), 0.0, 0.01],
              "error_percent": [abs(5 - f) * 20, 0.0, 0.2], "average_error_percent": abs(5 - f) * 20 / 3 + 0.07,
              "steps": 100 + s, "return": -1.0 * s, "reached": s != 2} for s, f in ((0, 5.1), (1, 5.3), (2, 6.0))]
@@ -220,12 +236,45 @@ def test_variant_statistics_over_seeds():
 
 
 def test_moving_average_is_the_episode_manager_window():
+    """The 5-episode window averages over fewer episodes at the start, like MATLAB's Episode Manager."""
     values = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 10.0]
     np.testing.assert_allclose(figures.moving_average(values, 5), [1, 1.5, 2, 2.5, 3, 4, 5.6])
     np.testing.assert_allclose(figures.moving_average(values, 1), values)
 
 
+def test_figures_draw_several_seeds_and_episodes_of_different_lengths(tmp_path):
+    """Figures 11-13 and the GIF on synthetic rollouts: 2 seeds per variant, episodes ending at different steps."""
+    import jaxnav
+    from jaxnav.sac.train import RunSpec
+
+    _, params = jaxnav.make("paper")
+    spec = RunSpec(VARIANTS, (0, 1))
+    horizon = 60
+    steps = np.array([20, 25, 30, 35, 40, 45, 59, 60])
+    poses = np.zeros((len(spec), horizon + 1, 3))
+    for i, n in enumerate(steps):
+        t = np.linspace(0.0, 1.0, n + 1)[:, None]
+        poses[i, : n + 1] = np.array([15.0, 15.0, np.pi / 2]) * (1 - t) + np.array([5.0 - i, 5.0 - i, 4.7]) * t
+        poses[i, n + 1:] = poses[i, n]
+    rollouts = evaluate.Rollouts(labels=spec.labels, poses=poses, ranges=np.full((len(spec), horizon + 1, 36), 20.0),
+                                 actions=np.zeros((len(spec), horizon, 2)), rewards=np.ones((len(spec), horizon)),
+                                 steps=steps, done_reason=np.array([1, 1, 1, 2, 4, 4, 3, 5]), dt=0.1)
+    np.testing.assert_allclose(rollouts.final_pose[:, 0], 5.0 - np.arange(len(spec)))
+    assert [len(rollouts.trajectory(i)) for i in range(len(spec))] == (steps + 1).tolist()
+    assert figures._variant_label(rollouts, [0, 1]) == "RFAC (2/2 seeds reached)"  # noqa: SLF001
+    figures.fig11_xy_over_time(rollouts, params.target, tmp_path / "f11.png")
+    figures.fig12_theta_over_time(rollouts, params, tmp_path / "f12.png")
+    figures.fig13_paths(rollouts, params, tmp_path / "f13.png")
+    frames = figures.evaluation_gif(rollouts, params, tmp_path / "e.gif", max_frames=8)
+    for name in ("f11.png", "f12.png", "f13.png"):
+        with Image.open(tmp_path / name) as im:
+            assert im.format == "PNG" and im.size[0] > 400
+    with Image.open(tmp_path / "e.gif") as im:
+        assert im.n_frames == frames == 8  # the first seed of each variant, up to its longest episode
+
+
 def test_training_curves_follow_metrics_csv(trained):
+    """Figure 9/10 series are metrics.csv's columns per variant, in episode order."""
     exp, _ = load_trained(trained)
     rows = list(csv.DictReader(open(trained / METRICS_FILE)))
     from jaxnav.experiment.run import read_metrics_csv
@@ -237,6 +286,7 @@ def test_training_curves_follow_metrics_csv(trained):
 
 
 def test_random_start_poses_are_collision_free_and_fixed(trained):
+    """Random starts keep clear of obstacles, the edge and the target, and are fixed by the seed."""
     exp, _ = load_trained(trained)
     m = exp.params.map
     poses = evaluate.sample_start_poses(m, 200, seed=1, clearance=0.5, margin=0.25, avoid=(5.0, 5.0))
@@ -259,45 +309,54 @@ def test_random_start_poses_are_collision_free_and_fixed(trained):
 
 
 def _copy(trained: Path, tmp_path: Path) -> Path:
+    """A private copy of the shared smoke run to break."""
     run = tmp_path / "run"
     shutil.copytree(trained, run)
     return run
 
 
 def _break_missing(run: Path) -> None:
+    """No run directory at all."""
     shutil.rmtree(run)
 
 
 def _break_partial(run: Path) -> None:
+    """A run directory without its checkpoint."""
     (run / CHECKPOINT_FILE).unlink()
 
 
 def _break_config(run: Path) -> None:
+    """A config.json that is not JSON."""
     (run / CONFIG_FILE).write_text('{"episodes": 3, "seeds": ')
 
 
 def _break_unknown_field(run: Path) -> None:
+    """A config.json with a field ExperimentConfig does not know."""
     data = json.loads((run / CONFIG_FILE).read_text())
     data["learning_rate_typo"] = 1.0
     (run / CONFIG_FILE).write_text(json.dumps(data))
 
 
 def _break_checkpoint(run: Path) -> None:
+    """A checkpoint cut in half."""
     data = (run / CHECKPOINT_FILE).read_bytes()
     (run / CHECKPOINT_FILE).write_bytes(data[: len(data) // 2])
 
 
 def _break_other_config(run: Path) -> None:
+    """A config.json whose networks do not match the checkpoint."""
     data = json.loads((run / CONFIG_FILE).read_text())
     data["hidden"] = "16,16"  # the checkpoint holds 32-wide networks
     (run / CONFIG_FILE).write_text(json.dumps(data))
 
 
 def _break_metrics(run: Path) -> None:
+    """A run directory without metrics.csv."""
     (run / METRICS_FILE).unlink()
 
 
 def _break_metrics_content(run: Path) -> None:
+    """A metrics.csv with a non-numeric seed."""
     (run / METRICS_FILE).write_text("reward,seed,episode,return\nRFAC,zero,1,2.0\n")
 
 
@@ -315,6 +374,7 @@ REFUSALS = {
 
 @pytest.mark.parametrize("case", list(REFUSALS))
 def test_eval_refuses_bad_run_dirs_and_writes_nothing(case, trained, tmp_path, capsys):
+    """Each broken run directory: exit code 2, a one-line message, and no file written anywhere."""
     breaker, message = REFUSALS[case]
     run = _copy(trained, tmp_path)
     breaker(run)
@@ -334,6 +394,7 @@ def test_eval_refuses_bad_run_dirs_and_writes_nothing(case, trained, tmp_path, c
 
 
 def test_eval_refusal_exit_code_from_the_shell(trained, tmp_path):
+    """The real process exits with status 2 and one line on stderr."""
     run = _copy(trained, tmp_path)
     _break_checkpoint(run)
     before = listing(run)
@@ -350,6 +411,7 @@ def test_eval_refusal_exit_code_from_the_shell(trained, tmp_path):
 
 
 def test_train_refuses_to_overwrite_a_run_dir(trained):
+    """train.py into an existing run directory exits 2 and changes nothing."""
     before = listing(trained)
     proc = run_script("train.py", "--preset", "smoke", "--out", str(trained), "--no-progress")
     assert proc.returncode == 2
@@ -357,22 +419,38 @@ def test_train_refuses_to_overwrite_a_run_dir(trained):
     assert listing(trained) == before
 
 
+INTERRUPTED_RUN = """
+import sys
+import numpy as np
+from jaxnav.experiment.run import CHECKPOINT_FILE, build, read_config
+from jaxnav.sac.driver import fit
+run = sys.argv[1]
+exp = build(read_config(run))
+r = fit(exp.trainer, exp.trainer.init(exp.keys), spec=exp.spec, checkpoint_path=f"{run}/{CHECKPOINT_FILE}",
+        max_chunks=1, progress=False)
+print(r.chunks, int(np.asarray(r.states.episode).max()))
+"""
+
+
 def test_train_resume_continues_an_interrupted_run(trained, tmp_path):
     """A run stopped after one chunk and resumed with --resume ends where the uninterrupted run ended."""
     run = tmp_path / "resumed"
     run.mkdir()
     shutil.copy(trained / CONFIG_FILE, run / CONFIG_FILE)
-    exp = build(read_config(run))
-    partial = fit(exp.trainer, exp.trainer.init(exp.keys), spec=exp.spec, checkpoint_path=run / CHECKPOINT_FILE,
-                  max_chunks=1, progress=False)
-    assert partial.chunks == 1 and int(np.asarray(partial.states.episode).max()) < exp.config.episodes
+    # Stop after one chunk, as an interrupted train.py would (in a subprocess, to reuse the compiled chunk).
+    proc = run_script("-c", INTERRUPTED_RUN, str(run))
+    assert proc.returncode == 0, proc.stderr
+    chunks, episodes = (int(v) for v in proc.stdout.split())
+    cfg = read_config(run)
+    assert chunks == 1 and checkpoint.read_meta(run / CHECKPOINT_FILE)["chunks"] == 1
+    assert 0 < episodes < cfg.episodes
     proc = run_script("train.py", "--preset", "smoke", "--out", str(run), "--resume", "--no-progress")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["episodes_done"] == [exp.config.episodes] * len(exp.spec)
+    assert summary["episodes_done"] == [cfg.episodes] * len(VARIANTS)
     resumed = list(csv.DictReader(open(run / METRICS_FILE)))
     original = list(csv.DictReader(open(trained / METRICS_FILE)))
-    assert len(resumed) == len(original) == exp.config.episodes * len(exp.spec)
+    assert len(resumed) == len(original) == cfg.episodes * len(VARIANTS)
     for a, b in zip(resumed, original):
         assert (a["reward"], a["seed"], a["episode"], a["ended"], a["steps"]) == (
             b["reward"], b["seed"], b["episode"], b["ended"], b["steps"])

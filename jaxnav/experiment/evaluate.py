@@ -85,10 +85,12 @@ def make_episode(env, actor, max_steps: int, record: bool = True):
     key = jax.random.PRNGKey(0)  # step_env is deterministic; the key is unused
 
     def episode(actor_params, params, start_pose):
+        """One deterministic episode of one run from ``start_pose``."""
         params = params.replace(start=jnp.asarray(start_pose, jnp.float32))
         obs, state = env.reset_to(params.start, params)
 
         def body(carry, _):
+            """One masked step: after the episode has ended the state is held and nothing accumulates."""
             obs, state, done, reason, steps = carry
             mean, _ = actor.apply(actor_params, obs)
             action = deterministic_action(mean)  # SPEC 6: evaluation uses tanh(mean)
@@ -172,6 +174,7 @@ def evaluate_starts(exp: Experiment, states, start_poses: np.ndarray) -> dict:
     episode = make_episode(exp.env, exp.trainer.actor, exp.config.max_steps, record=True)
 
     def per_run(actor_p, run_params, poses):
+        """Every start pose for one run (inner vmap); paths keep x, y only."""
         out = jax.vmap(episode, in_axes=(None, None, 0))(actor_p, run_params, poses)
         return {"paths": out["poses"][..., :2], "final_pose": out["final_pose"], "steps": out["steps"],
                 "done_reason": out["done_reason"]}
@@ -319,6 +322,7 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
             written.append(str(out / path.name))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    results["out"] = str(out)
     results["written"] = written
     return results
 

@@ -74,8 +74,20 @@ def _line_with_band(ax, x, series: np.ndarray, color: str, label: str, **kw) -> 
     if len(series) > 1:
         std = np.nanstd(series, axis=0)
         ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, lw=0)
-        label = f"{label}, mean ± 1 std over {len(series)} seeds"
     ax.plot(x, mean, color=color, label=label, **kw)
+
+
+def _band_title(num_seeds: int) -> str | None:
+    """Legend title explaining the band when lines are means over seeds."""
+    return f"mean ± 1 std over {num_seeds} seeds" if num_seeds > 1 else None
+
+
+def _legend_outside(ax_or_fig, handles=None, title=None, anchor_ax=None) -> None:
+    """A legend to the right of the axes, so it never hides a curve."""
+    ax = anchor_ax or ax_or_fig
+    kw = {"handles": handles} if handles is not None else {}
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title=title, title_fontsize=8,
+              borderaxespad=0.0, **kw)
 
 
 def training_curves(rows: Sequence[dict], spec, column: str) -> dict[str, np.ndarray]:
@@ -121,7 +133,7 @@ def _training_figure(rows, spec, column: str, path, title: str, ylabel: str, hli
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
+    ax.legend(fontsize=8, loc="best", title=_band_title(len(spec.seeds)), title_fontsize=8)
     _save(fig, path)
 
 
@@ -165,17 +177,18 @@ def fig11_xy_over_time(rollouts, target, path) -> None:
     """Figure 11: x and y of the robot against time in the evaluation episode, target values dashed."""
     target = np.asarray(target, float)
     t = _time_axis(rollouts)
-    fig = _figure((8.0, 6.4))
+    fig = _figure((9.5, 6.4))
     axes = [fig.add_subplot(2, 1, k + 1) for k in range(2)]
-    for variant, idx in _by_variant(rollouts).items():
-        color = VARIANT_COLORS[list(_by_variant(rollouts)).index(variant) % len(VARIANT_COLORS)]
+    groups = _by_variant(rollouts)
+    for n, (variant, idx) in enumerate(groups.items()):
+        color = VARIANT_COLORS[n % len(VARIANT_COLORS)]
         for k, ax in enumerate(axes):
             _line_with_band(ax, t, rollouts.poses[idx, : len(t), k], color, _variant_label(rollouts, idx), lw=1.5)
     for k, (ax, name) in enumerate(zip(axes, ("x", "y"))):
         ax.axhline(target[k], color="k", ls="--", lw=1.0, label=f"target {name} = {target[k]:g} m")
         ax.set_ylabel(f"{name} position (m)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="best")
+        _legend_outside(ax, title=_band_title(max(len(i) for i in groups.values())) if k == 0 else None)
     axes[0].set_title("Figure 11: movement of the agent along the x and y axes (evaluation)")
     axes[1].set_xlabel("Time (s)")
     _save(fig, path)
@@ -187,7 +200,7 @@ def fig12_theta_over_time(rollouts, params, path) -> None:
     tol = float(params.goal_tolerance_theta)
     limit = float(params.theta_limit)
     t = _time_axis(rollouts)
-    fig = _figure((8.0, 4.8))
+    fig = _figure((9.5, 4.8))
     ax = fig.add_subplot(1, 1, 1)
     groups = _by_variant(rollouts)
     for n, (variant, idx) in enumerate(groups.items()):
@@ -202,7 +215,7 @@ def fig12_theta_over_time(rollouts, params, path) -> None:
     ax.set_ylabel("θ (rad)")
     ax.set_title("Figure 12: rotation angle of the agent (evaluation)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
+    _legend_outside(ax, title=_band_title(max(len(i) for i in groups.values())))
     _save(fig, path)
 
 
