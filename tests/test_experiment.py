@@ -168,9 +168,13 @@ def test_scan_rollout_matches_a_step_by_step_episode(evaluated, trained):
     exp, states = load_trained(trained)
     step = jax.jit(exp.env.step_env)
     policy = jax.jit(lambda p, o: deterministic_action(exp.trainer.actor.apply(p, o)[0]))
-    for i in (0, 3):
+
+    def loop(i, start=None):
+        """Run ``i``'s episode step by step; returns poses, return and the last info."""
         actor_params = jax.tree_util.tree_map(lambda x: x[i], states.learner.actor_params)
         params = jax.tree_util.tree_map(lambda x: x[i], exp.trainer.inputs.env_params)
+        if start is not None:
+            params = params.replace(start=jnp.asarray(start, jnp.float32))
         obs, state = exp.env.reset_to(params.start, params)
         poses, total = [np.asarray(state.pose)], 0.0
         for _ in range(exp.config.max_steps):
@@ -180,6 +184,10 @@ def test_scan_rollout_matches_a_step_by_step_episode(evaluated, trained):
             total += float(reward)
             if bool(terminated | truncated):
                 break
+        return poses, total, info
+
+    for i in (0, 3):
+        poses, total, info = loop(i)
         n = len(poses) - 1
         assert int(traj["steps"][i]) == n
         assert DONE_REASONS[int(traj["done_reason"][i])] == DONE_REASONS[int(info["done_reason"])]
@@ -187,6 +195,14 @@ def test_scan_rollout_matches_a_step_by_step_episode(evaluated, trained):
         np.testing.assert_allclose(traj["poses"][i, n:], np.broadcast_to(poses[-1], traj["poses"][i, n:].shape),
                                    atol=1e-5)  # held after the end
         assert float(traj["rewards"][i].sum()) == pytest.approx(total, rel=1e-4, abs=1e-3)
+    # The runs x starts rollout (nested vmap) agrees with the loop from a random start too.
+    starts = json.loads((out / evaluate.RESULTS_FILE).read_text())["starts"]
+    for i, k in ((1, 0), (2, STARTS - 1)):
+        poses, _, info = loop(i, starts["poses"][k])
+        run = starts["runs"][i]
+        assert run["steps_per_start"][k] == len(poses) - 1
+        assert run["ended_per_start"][k] == DONE_REASONS[int(info["done_reason"])]
+        np.testing.assert_allclose(run["final_per_start"][k], poses[-1], atol=1e-4)
 
 
 # ----------------------------------------------------------------------------------------------

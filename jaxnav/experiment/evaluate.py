@@ -74,13 +74,14 @@ class Rollouts:
         return self.poses[i, : int(self.steps[i]) + 1]
 
 
-def make_episode(env, actor, max_steps: int, record: bool = True):
+def make_episode(env, actor, max_steps: int, record: bool = True, record_ranges: bool = True):
     """A pure function ``(actor_params, env_params, start_pose) -> dict`` running one deterministic episode.
 
     The episode is a ``lax.scan`` of ``max_steps`` steps; once it has ended (terminated or truncated) the
     state is frozen and rewards are masked, so every episode has the same static length. ``env_params.start``
     is set to ``start_pose`` so that D_ti (Eq. 6) is measured from the episode's own initial position.
-    With ``record=False`` only the outcome (final pose, steps, how it ended) is returned.
+    With ``record=False`` only the outcome (final pose, steps, how it ended) is returned; with
+    ``record_ranges=False`` the trajectory is kept without its lidar scans.
     """
     key = jax.random.PRNGKey(0)  # step_env is deterministic; the key is unused
 
@@ -102,8 +103,8 @@ def make_episode(env, actor, max_steps: int, record: bool = True):
             reason = jnp.where(ended, info["done_reason"], reason)
             steps = steps + alive.astype(jnp.int32)
             done = done | terminated | truncated
-            out = (state.pose, state.ranges, jnp.where(alive, info["applied_action"], 0.0),
-                   jnp.where(alive, reward, 0.0)) if record else None
+            out = (state.pose, state.ranges if record_ranges else None,
+                   jnp.where(alive, info["applied_action"], 0.0), jnp.where(alive, reward, 0.0)) if record else None
             return (obs, state, done, reason, steps), out
 
         init = (obs, state, jnp.zeros((), bool), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
@@ -111,9 +112,9 @@ def make_episode(env, actor, max_steps: int, record: bool = True):
         result = {"final_pose": last.pose, "steps": steps, "done_reason": reason}
         if record:
             poses, ranges, actions, rewards = out
-            result.update(poses=jnp.concatenate([params.start[None], poses]),
-                          ranges=jnp.concatenate([env.scan(params.start, params)[None], ranges]),
-                          actions=actions, rewards=rewards)
+            result.update(poses=jnp.concatenate([params.start[None], poses]), actions=actions, rewards=rewards)
+            if record_ranges:
+                result["ranges"] = jnp.concatenate([env.scan(params.start, params)[None], ranges])
         return result
 
     return episode
@@ -171,7 +172,7 @@ def evaluate_starts(exp: Experiment, states, start_poses: np.ndarray) -> dict:
     """Deterministic episodes of every run from every pose in ``start_poses`` (vmapped over runs x starts)."""
     params = batched_env_params(exp)
     actor_params = jax.device_get(states.learner.actor_params)
-    episode = make_episode(exp.env, exp.trainer.actor, exp.config.max_steps, record=True)
+    episode = make_episode(exp.env, exp.trainer.actor, exp.config.max_steps, record=True, record_ranges=False)
 
     def per_run(actor_p, run_params, poses):
         """Every start pose for one run (inner vmap); paths keep x, y only."""
@@ -247,13 +248,16 @@ def starts_summary(exp: Experiment, poses: np.ndarray, out: dict, seed: int, mar
         runs.append({"reward": reward, "seed": int(s), "n": int(len(reasons)), "reached": int(reached.sum()),
                      "success_rate": float(reached.mean()) if len(reasons) else float("nan"),
                      "endings": dict(counts), "most_common_ending": counts.most_common(1)[0][0] if counts else "–",
-                     "reached_per_start": reached.tolist()})
+                     "reached_per_start": reached.tolist(),
+                     "ended_per_start": [DONE_REASONS[int(r)] for r in reasons],
+                     "steps_per_start": out["steps"][i].tolist(),
+                     "final_per_start": np.round(out["final_pose"][i].astype(float), 6).tolist()})
     variants = {}
     for variant in exp.spec.rewards:
         rates = [r["success_rate"] for r in runs if r["reward"] == variant]
         variants[variant] = {"success_rate": table8.spread(rates)}
     return {"n": int(len(poses)), "seed": int(seed), "margin": float(margin),
-            "poses": np.round(poses, 4).tolist(), "runs": runs, "variants": variants}
+            "poses": poses.tolist(), "runs": runs, "variants": variants}
 
 
 def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: float = 0.25) -> dict:
