@@ -495,6 +495,16 @@ def test_image_loader_negate_and_thresholds(tmp_path):
     # Unknown band [free_thresh, occupied_thresh]: 128 (p = .5) and 200 (p = .22) with the defaults.
     np.testing.assert_array_equal(occupied(unknown_as_occupied=True), p >= 0.196)
     np.testing.assert_array_equal(occupied(unknown_as_occupied=True, free_thresh=0.3), p >= 0.3)
+    # Exactly at a threshold: occupied needs p > occupied_thresh, free needs p < free_thresh (ROS).
+    edge = write_pgm(tmp_path / "edge.pgm", np.array([[102, 204]], dtype=np.uint8))  # p = .6 and .2 exactly
+    np.testing.assert_array_equal(np.asarray(maps.load_image(edge, occupied_thresh=0.6).grid)[0], [False, False])
+    np.testing.assert_array_equal(np.asarray(maps.load_image(edge, occupied_thresh=0.59).grid)[0], [True, False])
+    np.testing.assert_array_equal(
+        np.asarray(maps.load_image(edge, occupied_thresh=0.6, free_thresh=0.2, unknown_as_occupied=True).grid)[0],
+        [True, True])  # both are in the closed unknown band [.2, .6]
+    np.testing.assert_array_equal(
+        np.asarray(maps.load_image(edge, occupied_thresh=0.6, free_thresh=0.21, unknown_as_occupied=True).grid)[0],
+        [True, False])
     raw = write_pgm(tmp_path / "raw.pgm", np.array([[0, 50, 66, 100, 255]], dtype=np.uint8))
     np.testing.assert_array_equal(np.asarray(maps.load_image(raw, mode="raw").grid)[0],
                                   [False, False, True, True, False])  # percent > 65; 255 = unknown
@@ -503,7 +513,7 @@ def test_image_loader_negate_and_thresholds(tmp_path):
 def test_image_loader_colour_alpha_and_16_bit(tmp_path):
     rgb = np.zeros((2, 2, 3), dtype=np.uint8)
     rgb[0, 0] = (255, 255, 255)
-    rgb[0, 1] = (250, 10, 10)  # mean 90: p = .65 exactly is not > .65
+    rgb[0, 1] = (250, 10, 10)  # mean 90: p = .647, not > .65
     rgb[1, 0] = (30, 30, 30)
     rgb[1, 1] = (200, 200, 255)
     Image.fromarray(rgb, mode="RGB").save(tmp_path / "rgb.png")
@@ -655,7 +665,8 @@ def test_stack_pads_to_a_common_capacity():
     assert batch.grid.shape == (2, 50, 50) and batch.boxes.shape == (2, other.box_capacity, 4)
     np.testing.assert_array_equal(np.asarray(batch.grid[0]), np.asarray(small.grid))
     np.testing.assert_array_equal(np.asarray(batch.grid[1]), np.asarray(other.grid))
-    np.testing.assert_array_equal(real_boxes(jax.tree_util.tree_map(lambda x: x[0], batch)), real_boxes(small))
+    np.testing.assert_array_equal(real_boxes(jax.tree_util.tree_map(lambda x: np.asarray(x)[0], batch)),
+                                  real_boxes(small))
     np.testing.assert_array_equal(np.asarray(batch.origin), [[0.0, 0.0], [1.0, 2.0]])
     assert batch.resolution.shape == (2,)
 
@@ -689,7 +700,7 @@ def test_random_map_jit_vmap_shapes_and_keys(random_batch):
 
 def test_random_map_boxes_cover_exactly_the_grid(random_batch):
     for i in range(8):
-        one = jax.tree_util.tree_map(lambda x: x[i], random_batch)
+        one = jax.tree_util.tree_map(lambda x: np.asarray(x)[i], random_batch)
         assert np.asarray(one.grid).any()
         assert_exact_cover(one, disjoint=False)  # blocks may overlap; their union is the grid
 
