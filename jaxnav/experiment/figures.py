@@ -50,6 +50,11 @@ def moving_average(values, window: int = EPISODE_MANAGER_WINDOW) -> np.ndarray:
     return (c[idx] - c[lo]) / (idx - lo)
 
 
+def line_width(index: int, count: int) -> float:
+    """Earlier variants draw wider, so curves that coincide (identical early training) stay visible."""
+    return 1.0 + 0.6 * (count - 1 - index)
+
+
 def color_of(spec, variant: str) -> str:
     """The colour of a reward variant (its position in the run spec)."""
     return VARIANT_COLORS[list(spec.rewards).index(variant) % len(VARIANT_COLORS)]
@@ -120,11 +125,13 @@ def _training_figure(rows, spec, column: str, path, title: str, ylabel: str, hli
     """Figures 9/10: the windowed average of ``column`` per variant against the episode number."""
     fig = _figure((8.0, 4.8))
     ax = fig.add_subplot(1, 1, 1)
-    for variant, arr in training_curves(rows, spec, column).items():
+    curves = training_curves(rows, spec, column)
+    for k, (variant, arr) in enumerate(curves.items()):
         if arr.shape[1] == 0:
             continue
         episodes = np.arange(1, arr.shape[1] + 1)
-        _line_with_band(ax, episodes, _windowed(arr), color_of(spec, variant), variant, lw=1.4,
+        _line_with_band(ax, episodes, _windowed(arr), color_of(spec, variant), variant,
+                        lw=line_width(k, len(curves)),
                         marker="o" if arr.shape[1] < 30 else None, ms=3)
     if hline is not None:
         ax.axhline(hline[0], color="0.4", ls=":", lw=1.0, label=hline[1])
@@ -183,7 +190,8 @@ def fig11_xy_over_time(rollouts, target, path) -> None:
     for n, (variant, idx) in enumerate(groups.items()):
         color = VARIANT_COLORS[n % len(VARIANT_COLORS)]
         for k, ax in enumerate(axes):
-            _line_with_band(ax, t, rollouts.poses[idx, : len(t), k], color, _variant_label(rollouts, idx), lw=1.5)
+            _line_with_band(ax, t, rollouts.poses[idx, : len(t), k], color, _variant_label(rollouts, idx),
+                            lw=line_width(n, len(groups)))
     for k, (ax, name) in enumerate(zip(axes, ("x", "y"))):
         ax.axhline(target[k], color="k", ls="--", lw=1.0, label=f"target {name} = {target[k]:g} m")
         ax.set_ylabel(f"{name} position (m)")
@@ -205,7 +213,7 @@ def fig12_theta_over_time(rollouts, params, path) -> None:
     groups = _by_variant(rollouts)
     for n, (variant, idx) in enumerate(groups.items()):
         _line_with_band(ax, t, rollouts.poses[idx, : len(t), 2], VARIANT_COLORS[n % len(VARIANT_COLORS)],
-                        _variant_label(rollouts, idx), lw=1.5)
+                        _variant_label(rollouts, idx), lw=line_width(n, len(groups)))
     ax.axhline(target, color="k", ls="--", lw=1.0, label=f"target θ = {target:.2f} rad (3π/2)"
                if math.isclose(target, 1.5 * math.pi, abs_tol=1e-4) else f"target θ = {target:.2f} rad")
     ax.axhspan(target - tol, target + tol, color="k", alpha=0.08, lw=0, label=f"target tolerance ± {tol:g} rad")
@@ -227,17 +235,19 @@ def fig13_paths(rollouts, params, path) -> None:
     tol = float(params.goal_tolerance_xy)
     handles = [Line2D([], [], color=START_COLOR, marker="s", ls="", label="start"),
                Line2D([], [], color=TARGET_COLOR, marker="*", ms=10, ls="", label=f"target (± {tol:g} m box)")]
-    for n, (variant, idx) in enumerate(_by_variant(rollouts).items()):
+    groups = _by_variant(rollouts)
+    for n, (variant, idx) in enumerate(groups.items()):
         color = VARIANT_COLORS[n % len(VARIANT_COLORS)]
+        width = line_width(n, len(groups))
         alpha = 1.0 if len(idx) == 1 else 0.6
         for i in idx:
             traj = rollouts.trajectory(i)
-            ax.plot(traj[:, 0], traj[:, 1], "-", color=color, lw=1.6, alpha=alpha, zorder=3)
+            ax.plot(traj[:, 0], traj[:, 1], "-", color=color, lw=width, alpha=alpha, zorder=3)
             end = traj[-1]
             ax.plot(end[0], end[1], "o", color=color, ms=5, zorder=4)
             ax.quiver(end[0], end[1], math.cos(end[2]), math.sin(end[2]), color=color, angles="xy",
                       scale_units="xy", scale=1.0, width=0.005, zorder=5)
-        handles.append(Line2D([], [], color=color, lw=1.6, label=_variant_label(rollouts, idx)))
+        handles.append(Line2D([], [], color=color, lw=width, label=_variant_label(rollouts, idx)))
     # The view must include every path (RFWSR in the paper leaves the map).
     pts = np.concatenate([rollouts.trajectory(i)[:, :2] for i in range(len(rollouts.labels))])
     x0, x1 = ax.get_xlim()
