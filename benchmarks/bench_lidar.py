@@ -1,23 +1,32 @@
 """Throughput of the batched env step (the lidar is its hot path) on the paper and turtlebot3 maps.
 
-    python benchmarks/bench_lidar.py [--envs 1024] [--iters 30] [--maps paper,turtlebot3]
+    python benchmarks/bench_lidar.py [--envs 1024] [--samples 10] [--maps paper,turtlebot3]
+                                     [--variant NAME=path/to/lidar.py ...]
+    python benchmarks/bench_lidar.py --variant before=benchmarks/lidar_variants/broadcast_slab.py \
+                                     --variant fixed=benchmarks/lidar_variants/fixed_trip_count.py
 
-Prints, per map, the number of real boxes in the map's cover, the box capacity, and steps/s of
-``jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))``: batch calls per second and env-steps per second.
+Times ``jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))`` at ``--envs`` envs and prints, per map
+and lidar implementation, the real boxes in the map's cover, the box capacity, and steps/s: batch calls
+per second and env-steps per second. Each ``--variant`` is a Python file defining ``cast_rays`` with
+the signature of ``jaxnav.lidar.cast_rays`` (``benchmarks/lidar_variants/`` holds the original
+broadcast version and a fixed-trip-count one); it replaces the packaged one while that variant is traced. All variants are compiled first, then timed in turn,
+interleaved, ``--samples`` times; the best sample is the figure of merit on a shared machine (the
+median is printed too).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import jaxnav
+from jaxnav import lidar
 
 
 def _shared() -> Path:
@@ -26,51 +35,78 @@ def _shared() -> Path:
     return here if here.exists() else Path(os.environ.get("JAXNAV_SHARED", here))
 
 
+# Inside the turtlebot3 arena no point is 0.5 m from every pillar, so validation is off there; a
+# collision simply auto-resets, and the scan costs the same.
 MAPS = {
     "paper": ("paper", None),
-    # Inside the turtlebot3 arena no point is 0.5 m from every pillar, so validation is off there; a
-    # collision simply auto-resets, and the scan costs the same.
     "turtlebot3": (str(_shared() / "maps" / "turtlebot3_world" / "map.yaml"),
                    ((-2.0, -0.5, 0.0), (0.5, 0.5, 0.0))),
 }
 
 
-def bench(name: str, num_envs: int, iters: int) -> dict:
-    """Time ``iters`` batched steps of ``num_envs`` envs on map ``name``; returns counts and rates."""
-    source, poses = MAPS[name]
+def _load_variant(spec: str):
+    """(name, cast_rays) from ``NAME=path``."""
+    name, _, path = spec.partition("=")
+    module_spec = importlib.util.spec_from_file_location(f"lidar_variant_{name}", path)
+    module = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(module)
+    return name, module.cast_rays
+
+
+def _compiled_step(map_name: str, num_envs: int, cast_rays):
+    """(compiled batched step, its arguments, params) on ``map_name`` with ``cast_rays`` as the lidar."""
+    source, poses = MAPS[map_name]
     kwargs = {} if poses is None else {"start": poses[0], "target": poses[1], "validate": False}
     env, params = jaxnav.make(source, **kwargs)
-    boxes = np.asarray(params.map.boxes)
-    n_real = int(np.sum(boxes[:, 0] < boxes[:, 2]))
     keys = jax.random.split(jax.random.PRNGKey(0), num_envs)
     _, state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
     actions = jax.random.uniform(jax.random.PRNGKey(1), (num_envs, 2), minval=-1.0, maxval=1.0)
-    step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
-    out = step(keys, state, actions, params)
-    jax.block_until_ready(out)
-    state = out[1]
+    packaged = lidar.cast_rays
+    lidar.cast_rays = cast_rays
+    try:
+        step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None))).lower(keys, state, actions, params).compile()
+    finally:
+        lidar.cast_rays = packaged
+    return step, (keys, state, actions, params), params
+
+
+def _time_once(step, args, calls: int = 3) -> float:
+    """Seconds per call of ``step`` over ``calls`` back-to-back calls (after one untimed call)."""
+    jax.block_until_ready(step(*args))
     t0 = time.perf_counter()
-    for _ in range(iters):
-        out = step(keys, state, actions, params)
-        state = out[1]
+    for _ in range(calls):
+        out = step(*args)
     jax.block_until_ready(out)
-    dt = (time.perf_counter() - t0) / iters
-    return {"map": name, "boxes": n_real, "capacity": params.map.box_capacity,
-            "batch_steps_per_s": 1.0 / dt, "env_steps_per_s": num_envs / dt}
+    return (time.perf_counter() - t0) / calls
 
 
 def main() -> None:
-    """Parse the command line and print one line per map."""
+    """Parse the command line, compile every (map, variant), time them interleaved, print a table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", type=int, default=1024)
-    parser.add_argument("--iters", type=int, default=30)
+    parser.add_argument("--samples", type=int, default=10)
     parser.add_argument("--maps", default="paper,turtlebot3")
+    parser.add_argument("--variant", action="append", default=[], help="NAME=path/to/lidar.py")
     args = parser.parse_args()
-    print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {args.envs} envs, {args.iters} iters")
-    for name in args.maps.split(","):
-        r = bench(name, args.envs, args.iters)
-        print(f"{r['map']:>11}: {r['boxes']:4d} boxes (capacity {r['capacity']:4d})  "
-              f"{r['batch_steps_per_s']:8.1f} batch steps/s  {r['env_steps_per_s']:12,.0f} env-steps/s")
+    variants = [("current", lidar.cast_rays)] + [_load_variant(v) for v in args.variant]
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} cpus, {args.envs} envs, "
+          f"load {os.getloadavg()[0]:.1f}")
+    runs = {}
+    for map_name in args.maps.split(","):
+        for name, cast_rays in variants:
+            runs[map_name, name] = _compiled_step(map_name, args.envs, cast_rays)
+    samples = {key: [] for key in runs}
+    for _ in range(args.samples):
+        for key, (step, step_args, _) in runs.items():
+            samples[key].append(_time_once(step, step_args))
+    for (map_name, name), (_, _, params) in runs.items():
+        boxes = np.asarray(params.map.boxes)
+        n_real = int(np.sum(boxes[:, 0] < boxes[:, 2]))
+        best, median = min(samples[map_name, name]), float(np.median(samples[map_name, name]))
+        print(f"{map_name:>11} {name:>10}: {n_real:4d} boxes (capacity {params.map.box_capacity:4d})  "
+              f"best {best * 1e3:7.2f} ms = {1 / best:7.1f} batch steps/s = {args.envs / best:11,.0f} env-steps/s"
+              f"  (median {median * 1e3:7.2f} ms)")
+    print(f"load after {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

@@ -18,11 +18,14 @@ most 4e-5 m over 20 m, below float32 position noise at that range.
 
 The map's occupied set is a union of half-open boxes (``OccupancyMap.boxes``), so the first hit is the
 minimum over boxes of the slab-test entry distance: branch-free and exact. Per beam-box pair that is 4
-multiplies and ~12 compares/selects (per-beam inverse directions and per-box edges relative to the
-robot are computed once). The minimum over boxes runs as a loop over chunks of ``BOX_CHUNK`` boxes
-unrolled into one fused elementwise kernel, keeping a running minimum per beam, so the beams x boxes
-array is never materialised (writing and re-reading it made the plain broadcast version memory-bound,
-about 3x slower on the 213-box turtlebot3 map). The cost is linear in ``OccupancyMap.box_capacity``.
+multiplies and ~15 compares/selects (per-beam inverse directions are computed once). The minimum over
+boxes runs as a loop over chunks of ``BOX_CHUNK`` boxes, each chunk unrolled into one fused elementwise
+kernel that keeps a running minimum per beam, so the beams x boxes array is never written to memory
+(writing and re-reading it made the plain broadcast version memory-bound), and the loop's trip count
+is data: it stops after the last real box, so padding slots cost nothing. The cost is linear in the
+number of real boxes. Measured with ``benchmarks/bench_lidar.py`` (1024 envs, env step, 2 shared CPU
+cores): the broadcast version took 25.5 ms per batched step on the 213-box turtlebot3 map, this one
+8.5 ms; on the 4-box paper map 1.75 ms and 0.68 ms.
 """
 
 from __future__ import annotations
