@@ -9,9 +9,9 @@ Times ``jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))`` at ``--envs`` env
 and lidar implementation, the real boxes in the map's cover, the box capacity, and steps/s: batch calls
 per second and env-steps per second. Each ``--variant`` is a Python file defining ``cast_rays`` with
 the signature of ``jaxnav.lidar.cast_rays`` (``benchmarks/lidar_variants/`` holds the original
-broadcast version and a fixed-trip-count one); it replaces the packaged one while that variant is traced. All variants are compiled first, then timed in turn,
-interleaved, ``--samples`` times; the best sample is the figure of merit on a shared machine (the
-median is printed too).
+broadcast version and a fixed-trip-count one); it replaces the packaged one while that variant is
+traced. All variants are compiled first, then timed in turn, interleaved, ``--samples`` times; the
+best sample is the figure of merit on a shared machine (the median is printed too).
 """
 
 from __future__ import annotations

@@ -549,8 +549,9 @@ def random_map(key, shape=(250, 250), resolution: float = 0.1, num_blocks: int =
     """Random map of ``num_blocks`` axis-aligned blocks; jittable and vmappable over ``key``.
 
     Blocks whose box comes within ``clear_radius`` metres of any point in ``keep_clear`` (e.g. the start
-    and target) are dropped, so those points keep a clearance of more than ``clear_radius``. The box list is the blocks themselves: overlaps
-    are fine, since the first hit on a union of boxes is the first hit on one of them. Everything but
+    and target) are dropped, so those points keep a clearance of more than ``clear_radius``. The box
+    list is the blocks themselves: overlaps are fine, since the first hit on a union of boxes is the
+    first hit on one of them. Everything but
     ``key`` is static (Python numbers). Box edges are the same float32 numbers ``from_grid`` would give.
     """
     try:

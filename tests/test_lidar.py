@@ -73,6 +73,7 @@ def scan(occupancy_map, pose, num_beams=36, max_range=MAX_RANGE) -> np.ndarray:
 
 
 def test_beam_angles_are_heading_plus_k_times_ten_degrees():
+    """Beam k points at heading + k 2pi/36."""
     angles = np.asarray(lidar.beam_angles(jnp.float32(0.3)), np.float64)
     assert angles.shape == (36,)
     np.testing.assert_allclose(angles, 0.3 + np.arange(36) * 2 * np.pi / 36, atol=1e-6)
@@ -81,6 +82,7 @@ def test_beam_angles_are_heading_plus_k_times_ten_degrees():
 
 
 def test_nominal_axis_beams_are_snapped_onto_the_axis():
+    """Beams 0, 9, 18, 27 at heading 0 are exactly axis-aligned."""
     c, s = lidar.beam_directions(lidar.beam_angles(jnp.float32(0.0)))
     c, s = np.asarray(c), np.asarray(s)
     for k, (cx, sy) in {0: (1, 0), 9: (0, 1), 18: (-1, 0), 27: (0, -1)}.items():
@@ -101,6 +103,7 @@ def room():
 
 @pytest.mark.parametrize("pose", [(3.0, 4.0, 0.0), (5.1, 2.3, 0.7), (0.75, 9.2, -2.0), (9.4, 0.6, 6.0)])
 def test_room_readings_are_the_distances_to_the_walls(room, pose):
+    """In a square room every beam reads its distance to the walls."""
     readings = scan(room, pose)
     angles = np.asarray(lidar.beam_angles(jnp.float32(pose[2])), np.float64)
     x, y = np.float32(pose[0]), np.float32(pose[1])
@@ -114,14 +117,16 @@ def test_room_readings_are_the_distances_to_the_walls(room, pose):
 
 
 def test_room_axis_beams(room):
+    """Axis and 40-degree beams in the room read the hand-computed distances."""
     readings = scan(room, (3.0, 4.0, 0.0))
     np.testing.assert_allclose(readings[[0, 9, 18, 27]], [6.5, 5.5, 2.5, 3.5], atol=ATOL)
     # Beam 4 (40 deg) meets the right wall (6.5 / cos 40 < 5.5 / sin 40); beam 22 (220 deg) the left one.
-    np.testing.assert_allclose(readings[[4, 22]], [6.5 / math.cos(math.radians(40)), 2.5 / math.cos(math.radians(40))],
-                               atol=ATOL)
+    cos40 = math.cos(math.radians(40))
+    np.testing.assert_allclose(readings[[4, 22]], [6.5 / cos40, 2.5 / cos40], atol=ATOL)
 
 
 def test_single_block_and_beams_that_miss_it():
+    """One block: beams that hit read the face distance, the rest max range."""
     block = cells_map([(12, 8, 14, 12)])  # x in [6, 7), y in [4, 6)
     readings = scan(block, (2.0, 5.0, 0.0))
     assert readings[0] == pytest.approx(4.0, abs=ATOL)
@@ -135,6 +140,7 @@ def test_single_block_and_beams_that_miss_it():
 
 
 def test_beam_along_a_horizontal_grid_line_belongs_to_the_cell_above():
+    """Along y = const, the cell above is hit, not below."""
     above = cells_map([(12, 10)])  # x in [6, 6.5), y in [5, 5.5): the grid line y = 5 is its bottom edge
     below = cells_map([(12, 9)])  # y in [4.5, 5): y = 5 is its (excluded) top edge
     left_above = cells_map([(1, 10)])  # x in [0.5, 1), y in [5, 5.5)
@@ -147,6 +153,7 @@ def test_beam_along_a_horizontal_grid_line_belongs_to_the_cell_above():
 
 
 def test_beam_along_a_vertical_grid_line_belongs_to_the_cell_right():
+    """Along x = const, the cell right is hit, not left."""
     right = cells_map([(6, 14)])  # x in [3, 3.5), y in [7, 7.5)
     left = cells_map([(5, 14)])  # x in [2.5, 3)
     right_low = cells_map([(6, 2)])  # x in [3, 3.5), y in [1, 1.5)
@@ -160,6 +167,7 @@ def test_beam_along_a_vertical_grid_line_belongs_to_the_cell_right():
 
 def test_beam_along_a_block_face_from_a_rotated_heading():
     # Heading pi/2: beam 27 points along +x (pi/2 + 3pi/2 = 2pi in float32 is not exactly 2pi).
+    """The grid-line rule holds for a beam made axial by rotation."""
     above = cells_map([(12, 10)])
     assert scan(above, (2.0, 5.0, math.pi / 2))[27] == pytest.approx(4.0, abs=ATOL)
     assert scan(cells_map([(12, 9)]), (2.0, 5.0, math.pi / 2))[27] == MAX_RANGE
@@ -170,12 +178,14 @@ DIAGONALS = {"ne": math.pi / 4, "nw": 3 * math.pi / 4, "se": -math.pi / 4}
 
 def test_float32_diagonals_have_equal_components():
     # The corner cases below rely on |cos| == |sin| exactly for these float32 angles.
+    """The float32 diagonals used below have |cos| == |sin| exactly."""
     for angle in DIAGONALS.values():
         c, s = lidar.beam_directions(jnp.float32(angle))
         assert abs(float(c)) == abs(float(s))
 
 
 def test_beams_through_corners():
+    """Corner touches hit only the owned lower-left corner; diagonal gaps let beams pass."""
     box = cells_map([(6, 6)])  # [3, 3.5) x [3, 3.5); of its corners it owns only (3, 3)
     ne, nw, se = DIAGONALS["ne"], DIAGONALS["nw"], DIAGONALS["se"]
     root2 = math.sqrt(2.0)
@@ -195,6 +205,7 @@ def test_beams_through_corners():
 
 
 def test_rays_leaving_the_map_read_max_range():
+    """Outside the map is free: no hit reads max range, even from off the map."""
     empty = cells_map([])
     np.testing.assert_array_equal(scan(empty, (5.0, 5.0, 0.2)), MAX_RANGE)
     # Outside the map every cell is free: a robot off the map sees the map's blocks, and nothing else.
@@ -206,6 +217,7 @@ def test_rays_leaving_the_map_read_max_range():
 
 
 def test_max_range_clipping():
+    """Hits beyond max range read max range; nearer hits read their distance."""
     wide = cells_map([(40, 4)], resolution=0.5, shape=(10, 80))  # x in [20, 20.5), y in [2, 2.5)
     assert cast(wide, (0.5, 2.25), [0.0])[0] == pytest.approx(19.5, abs=ATOL)
     assert cast(wide, (0.0, 2.25), [0.0])[0] == MAX_RANGE  # the hit at exactly 20 m is the range
@@ -215,6 +227,7 @@ def test_max_range_clipping():
 
 
 def test_robot_inside_an_obstacle_reads_zero():
+    """Inside, or on the lower/left edge of, an obstacle reads 0 on every beam."""
     block = cells_map([(4, 4, 8, 8)])  # [2, 4) x [2, 4)
     for pose in [(3.0, 3.0, 0.4), (2.0, 3.0, 0.0), (3.0, 2.0, 1.0), (2.0, 2.0, -2.0)]:
         np.testing.assert_array_equal(scan(block, pose), 0.0)  # inside, or on the lower/left edge
@@ -226,6 +239,7 @@ def test_robot_inside_an_obstacle_reads_zero():
 
 
 def test_readings_stay_in_range_everywhere():
+    """Readings are finite and in [0, max_range] for poses anywhere."""
     rng = np.random.default_rng(3)
     grid = rng.random((20, 20)) < 0.3
     occupancy_map = maps.from_grid(grid, 0.5, (-2.0, -2.0), box_capacity=256)
@@ -243,11 +257,12 @@ def test_readings_stay_in_range_everywhere():
 
 
 def test_vmap_over_beams_poses_and_maps():
+    """vmap over beams, poses and maps agrees with casting each alone."""
     rng = np.random.default_rng(5)
     grids = rng.random((3, 20, 20)) < 0.1
     batch = maps.stack([maps.from_grid(g, 0.5, box_capacity=CAPACITY) for g in grids])
-    poses = jnp.asarray(np.column_stack([rng.uniform(0, 10, 4), rng.uniform(0, 10, 4), rng.uniform(-3, 3, 4)]),
-                        jnp.float32)
+    poses = np.column_stack([rng.uniform(0, 10, 4), rng.uniform(0, 10, 4), rng.uniform(-3, 3, 4)])
+    poses = jnp.asarray(poses, jnp.float32)
     one = lambda i: jax.tree_util.tree_map(lambda x: np.asarray(x)[i], batch)  # noqa: E731  (host slice)
     # Beams: one angle at a time equals all at once.
     angles = lidar.beam_angles(poses[0, 2])
@@ -266,6 +281,7 @@ def test_vmap_over_beams_poses_and_maps():
 
 
 def test_maps_of_one_shape_share_one_compilation():
+    """Two maps of one shape and capacity trace the scan once."""
     traces = []
 
     def counted(occupancy_map, pose):
@@ -284,14 +300,15 @@ def test_maps_of_one_shape_share_one_compilation():
 # ----------------------------------------------------------------------------------------------
 
 
-def reference(occupancy_map, position, angles, max_range=MAX_RANGE, resolution=None, origin=None) -> np.ndarray:
+def reference(occupancy_map, position, angles, max_range=MAX_RANGE, resolution=None,
+              origin=None) -> np.ndarray:
     """The NumPy brute-force reading for the same float32 position and angles, in float64.
 
     ``resolution`` and ``origin`` are the map's true (float64) values where the test knows them; the
     map itself holds their float32 roundings.
     """
     resolution = float(occupancy_map.resolution) if resolution is None else resolution
-    origin = np.asarray(occupancy_map.origin, np.float64) if origin is None else np.asarray(origin, np.float64)
+    origin = np.asarray(occupancy_map.origin if origin is None else origin, np.float64)
     return raycast_bruteforce(np.asarray(occupancy_map.grid), resolution, origin,
                               np.asarray(position, np.float32).astype(np.float64),
                               np.asarray(angles, np.float32).astype(np.float64), max_range)
@@ -299,6 +316,7 @@ def reference(occupancy_map, position, angles, max_range=MAX_RANGE, resolution=N
 
 @pytest.mark.parametrize("seed", range(4))
 def test_matches_bruteforce_on_random_maps(seed):
+    """Random maps, origins, resolutions and poses agree with the reference."""
     rng = np.random.default_rng(seed)
     rows, cols = rng.integers(8, 30, 2)
     resolution = float(rng.choice([0.05, 0.1, 0.25, 0.3]))
@@ -316,6 +334,7 @@ def test_matches_bruteforce_on_random_maps(seed):
 
 
 def test_matches_bruteforce_on_grid_lines_and_cell_corners():
+    """Robots exactly on grid corners agree with the reference."""
     rng = np.random.default_rng(11)
     grid = rng.random((16, 16)) < 0.2
     occupancy_map = maps.from_grid(grid, 0.5, (-1.0, -1.0), box_capacity=256)
@@ -327,6 +346,7 @@ def test_matches_bruteforce_on_grid_lines_and_cell_corners():
 
 
 def test_scan_matches_bruteforce_with_beam_angles():
+    """lidar.scan on the paper map agrees with the reference."""
     rng = np.random.default_rng(2)
     occupancy_map = maps.paper_map()
     for _ in range(5):
@@ -337,6 +357,7 @@ def test_scan_matches_bruteforce_with_beam_angles():
 
 
 def test_matches_bruteforce_on_random_maps_from_random_map():
+    """random_map maps agree with the reference."""
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     batch = jax.jit(jax.vmap(lambda k: maps.random_map(k, shape=(60, 60), num_blocks=10, min_block_cells=2,
                                                        max_block_cells=15)))(keys)
@@ -351,6 +372,7 @@ def test_matches_bruteforce_on_random_maps_from_random_map():
 
 
 def test_matches_bruteforce_on_the_turtlebot3_map():
+    """The real ROS map agrees with the reference, with many hits."""
     occupancy_map = maps.load(shared_dir() / "maps" / "turtlebot3_world" / "map.yaml")
     rng = np.random.default_rng(4)
     hits = 0

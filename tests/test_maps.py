@@ -147,6 +147,7 @@ IMAGE_UNKNOWN = IMAGE == 205
 
 @pytest.mark.parametrize("name", ["absent.yaml", "absent.pgm", "absent.png", "absent.txt"])
 def test_missing_file_names_the_file(tmp_path, name):
+    """A missing map file of any type is a MapError naming the path."""
     path = tmp_path / name
     with pytest.raises(MapError) as excinfo:
         maps.load(path)
@@ -154,12 +155,14 @@ def test_missing_file_names_the_file(tmp_path, name):
 
 
 def test_unknown_name_without_suffix_names_it():
+    """A word that is neither a named map nor a file lists the named maps."""
     with pytest.raises(MapError) as excinfo:
         maps.load("papr")
     assert_map_error(excinfo, "papr", "not a named map", "paper")
 
 
 def test_existing_file_of_unknown_type(tmp_path):
+    """An existing file with an unsupported suffix is refused by suffix."""
     path = tmp_path / "map.csv"
     path.write_text("0,1\n")
     with pytest.raises(MapError) as excinfo:
@@ -170,6 +173,7 @@ def test_existing_file_of_unknown_type(tmp_path):
 @pytest.mark.parametrize("payload", [b"this is not an image", b"\x89PNG\r\n\x1a\n" + b"\x00" * 20,
                                      b"P5\n4 3\n255\n\x00\x01"])
 def test_corrupt_image_bytes(tmp_path, payload):
+    """Garbage, a truncated PNG and a short PGM are unreadable images, named."""
     suffix = ".pgm" if payload.startswith(b"P5") else ".png"
     path = tmp_path / ("broken" + suffix)
     path.write_bytes(payload)
@@ -179,6 +183,7 @@ def test_corrupt_image_bytes(tmp_path, payload):
 
 
 def test_invalid_yaml(tmp_path):
+    """A YAML syntax error is reported against the YAML file."""
     path = write_yaml(tmp_path / "map.yaml", "image: [map.pgm\nresolution: 0.05\n")
     with pytest.raises(MapError) as excinfo:
         maps.load(path)
@@ -186,6 +191,7 @@ def test_invalid_yaml(tmp_path):
 
 
 def test_yaml_that_is_not_a_mapping(tmp_path):
+    """A YAML list instead of a mapping names the keys a map YAML needs."""
     path = write_yaml(tmp_path / "map.yaml", "- image\n- resolution\n")
     with pytest.raises(MapError) as excinfo:
         maps.load(path)
@@ -194,6 +200,7 @@ def test_yaml_that_is_not_a_mapping(tmp_path):
 
 @pytest.mark.parametrize("drop", ["image", "resolution", "origin"])
 def test_yaml_missing_key(tmp_path, drop):
+    """Each required key (image, resolution, origin) is named when absent."""
     write_pgm(tmp_path / "map.pgm", IMAGE)
     keys = {"image": "map.pgm", "resolution": "0.5", "origin": "[0.0, 0.0, 0.0]"}
     del keys[drop]
@@ -204,6 +211,7 @@ def test_yaml_missing_key(tmp_path, drop):
 
 
 def test_yaml_whose_image_is_missing(tmp_path):
+    """A YAML naming an absent image names both the YAML and the image path."""
     path = write_yaml(tmp_path / "map.yaml", "image: gone.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n")
     with pytest.raises(MapError) as excinfo:
         maps.load(path)
@@ -211,6 +219,7 @@ def test_yaml_whose_image_is_missing(tmp_path):
 
 
 def test_yaml_whose_image_is_corrupt(tmp_path):
+    """A YAML naming an unreadable image names both files."""
     (tmp_path / "map.pgm").write_bytes(b"garbage")
     path = write_yaml(tmp_path / "map.yaml", "image: map.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n")
     with pytest.raises(MapError) as excinfo:
@@ -227,6 +236,7 @@ def test_yaml_whose_image_is_corrupt(tmp_path):
     ("image: 7", "'image' must name an image file"),
 ])
 def test_yaml_bad_values(tmp_path, line, problem):
+    """Malformed origin, negate, thresholds or image values are refused with the reason."""
     write_pgm(tmp_path / "map.pgm", IMAGE)
     base = {"image": "map.pgm", "resolution": "0.5", "origin": "[0, 0, 0]"}
     key, value = line.split(": ", 1)
@@ -238,6 +248,7 @@ def test_yaml_bad_values(tmp_path, line, problem):
 
 
 def test_wrong_mode(tmp_path):
+    """An unknown map mode is refused, as an argument and in the YAML."""
     image = write_pgm(tmp_path / "map.pgm", IMAGE)
     with pytest.raises(MapError) as excinfo:
         maps.load_image(image, mode="binary")
@@ -251,6 +262,7 @@ def test_wrong_mode(tmp_path):
 
 @pytest.mark.parametrize("resolution", [0, -0.05, float("nan"), float("inf")])
 def test_non_positive_resolution(tmp_path, resolution):
+    """Zero, negative, NaN and infinite resolutions are refused by every loader."""
     write_pgm(tmp_path / "map.pgm", IMAGE)
     path = write_yaml(tmp_path / "map.yaml", f"image: map.pgm\nresolution: {resolution}\norigin: [0, 0, 0]\n")
     with pytest.raises(MapError) as excinfo:
@@ -270,6 +282,7 @@ def test_non_positive_resolution(tmp_path, resolution):
 
 
 def test_bad_ascii_character(tmp_path):
+    """An unexpected ASCII character is reported with its line and column."""
     path = tmp_path / "map.txt"
     path.write_text("#..#\n.x..\n")
     with pytest.raises(MapError) as excinfo:
@@ -278,6 +291,7 @@ def test_bad_ascii_character(tmp_path):
 
 
 def test_ascii_that_is_empty_or_binary(tmp_path):
+    """An ASCII map with no rows, or with undecodable bytes, is refused."""
     empty = tmp_path / "empty.txt"
     empty.write_text("; only a comment\n\n")
     with pytest.raises(MapError) as excinfo:
@@ -291,6 +305,7 @@ def test_ascii_that_is_empty_or_binary(tmp_path):
 
 
 def test_bad_arrays():
+    """Arrays of the wrong rank or dtype, and a non-finite origin, are refused."""
     with pytest.raises(MapError) as excinfo:
         maps.from_array(np.zeros(5))
     assert_map_error(excinfo, "array", "2-D")
@@ -315,6 +330,7 @@ def test_bad_arrays():
     ("target", (5.0, float("nan"), 0.0), "three finite numbers"),
 ])
 def test_bad_start_or_target(what, pose, problem):
+    """Poses inside, within 0.5 m of an obstacle, off the map or non-finite are refused."""
     with pytest.raises(MapError) as excinfo:
         jaxnav.make("paper", **{what: pose})
     assert_map_error(excinfo, "paper: ", what, problem)
@@ -324,6 +340,7 @@ def test_bad_start_or_target(what, pose, problem):
 
 
 def test_bad_start_names_the_map_file(tmp_path):
+    """A bad start or target on a map file names that file."""
     path = tmp_path / "room.txt"
     path.write_text(("#" * 10 + "." * 40 + "\n") * 50)  # 5 m x 5 m at 0.1 m; x in [0, 1) is a wall
     maps.check_pose(maps.load(path), (3.0, 2.5, 0.0), "start")  # valid
@@ -336,6 +353,7 @@ def test_bad_start_names_the_map_file(tmp_path):
 
 
 def test_valid_poses_pass():
+    """The paper's poses, and one just over 0.5 m from a wall, are accepted."""
     paper = maps.paper_map()
     maps.check_pose(paper, START, "start")
     maps.check_pose(paper, TARGET, "target")
@@ -343,6 +361,7 @@ def test_valid_poses_pass():
 
 
 def test_capacity_and_stack_errors():
+    """Too small a box capacity, mismatched shapes and an empty stack are refused."""
     paper = maps.paper_map()
     with pytest.raises(MapError) as excinfo:
         paper.with_box_capacity(3)
@@ -359,6 +378,7 @@ def test_capacity_and_stack_errors():
 
 
 def test_named_map_errors():
+    """Resolutions that cannot draw the paper or empty map exactly are refused."""
     with pytest.raises(MapError) as excinfo:
         maps.paper_map(0.2)  # 19.5 m / 0.2 m = 97.5 cells
     assert_map_error(excinfo, "paper: ", "resolution 0.2 m cannot draw the paper map exactly", "19.5")
@@ -379,6 +399,7 @@ def test_named_map_errors():
     ({"shape": (0, 5)}, "shape must be positive"),
 ])
 def test_random_map_argument_errors(kwargs, problem):
+    """random_map refuses block sizes, counts, resolutions and shapes that cannot work."""
     with pytest.raises(MapError) as excinfo:
         maps.random_map(jax.random.PRNGKey(0), **kwargs)
     assert_map_error(excinfo, "random_map: ", problem)
@@ -397,6 +418,7 @@ def turtlebot3():
 
 
 def test_turtlebot3_loads_as_it_is(turtlebot3):
+    """The ROS map loads with its shape, resolution, origin and extent."""
     occupancy_map, _ = turtlebot3
     assert occupancy_map.shape == (384, 384)
     assert float(occupancy_map.resolution) == pytest.approx(0.05, abs=1e-9)
@@ -406,6 +428,7 @@ def test_turtlebot3_loads_as_it_is(turtlebot3):
 
 
 def test_turtlebot3_grid_matches_the_pgm(turtlebot3):
+    """The grid is the PGM's black pixels, flipped to row 0 at the bottom."""
     occupancy_map, pixels = turtlebot3
     grid = np.asarray(occupancy_map.grid)
     assert set(np.unique(pixels)) == {0, 205, 254}  # occupied, unknown, free as map_saver writes them
@@ -418,6 +441,7 @@ def test_turtlebot3_grid_matches_the_pgm(turtlebot3):
                                                    (200, 150, 0), (200, 250, 0), (192, 192, 254),
                                                    (0, 0, 205)])
 def test_turtlebot3_known_pixels(turtlebot3, image_row, col, value):
+    """Known pixels are occupied or free at the right grid cell and world point."""
     occupancy_map, pixels = turtlebot3
     assert pixels[image_row, col] == value
     grid_row = 383 - image_row  # images are top row first; the grid has row 0 at the bottom
@@ -427,6 +451,7 @@ def test_turtlebot3_known_pixels(turtlebot3, image_row, col, value):
 
 
 def test_turtlebot3_pixel_world_position(turtlebot3):
+    """The top-most occupied pixel sits at its world coordinates."""
     occupancy_map, _ = turtlebot3
     # Image (row 132, col 184) is the top-most occupied pixel: world x in [-0.8, -0.75), y in [2.55, 2.6).
     assert bool(occupancy_map.is_occupied(jnp.array([-0.78, 2.57])))
@@ -434,12 +459,14 @@ def test_turtlebot3_pixel_world_position(turtlebot3):
 
 
 def test_turtlebot3_cover_reproduces_the_grid(turtlebot3):
+    """The rectangle cover of the ROS map rasterises back to its grid."""
     occupancy_map, _ = turtlebot3
     assert_exact_cover(occupancy_map)
     assert 100 < len(real_boxes(occupancy_map)) <= occupancy_map.box_capacity
 
 
 def test_turtlebot3_unknown_as_occupied(turtlebot3):
+    """With unknown_as_occupied every non-free pixel is occupied."""
     _, pixels = turtlebot3
     occupancy_map = maps.load_map_server(turtlebot3_yaml(), unknown_as_occupied=True)
     np.testing.assert_array_equal(np.asarray(occupancy_map.grid), (pixels != 254)[::-1])
@@ -451,6 +478,7 @@ def test_turtlebot3_unknown_as_occupied(turtlebot3):
 
 
 def test_ascii_loader(tmp_path):
+    """ASCII: comments, CRLF, short rows, every occupied/free character, orientation, origin."""
     path = tmp_path / "room.map"
     path.write_bytes(b"; a comment line\r\n#..X\r\n.@_ \r\n10\r\n\r\n")  # CRLF, short last row
     occupancy_map = maps.load(path, resolution=0.5, origin=(1.0, -2.0))
@@ -468,6 +496,7 @@ def test_ascii_loader(tmp_path):
 
 @pytest.mark.parametrize("suffix", [".png", ".pgm"])
 def test_image_loader_trinary(tmp_path, suffix):
+    """PNG and PGM load with ROS trinary semantics, unknown optionally occupied."""
     path = tmp_path / ("map" + suffix)
     if suffix == ".pgm":
         write_pgm(path, IMAGE)
@@ -481,6 +510,7 @@ def test_image_loader_trinary(tmp_path, suffix):
 
 
 def test_image_loader_negate_and_thresholds(tmp_path):
+    """negate, occupied/free thresholds (and their exact edges) and raw mode."""
     pixels = np.array([[0, 60, 128, 200, 255]], dtype=np.uint8)
     path = write_pgm(tmp_path / "ramp.pgm", pixels)
     p = (255.0 - pixels[0]) / 255.0  # occupancy probability: 1, .76, .50, .22, 0
@@ -497,20 +527,23 @@ def test_image_loader_negate_and_thresholds(tmp_path):
     np.testing.assert_array_equal(occupied(unknown_as_occupied=True, free_thresh=0.3), p >= 0.3)
     # Exactly at a threshold: occupied needs p > occupied_thresh, free needs p < free_thresh (ROS).
     edge = write_pgm(tmp_path / "edge.pgm", np.array([[102, 204]], dtype=np.uint8))  # p = .6 and .2 exactly
-    np.testing.assert_array_equal(np.asarray(maps.load_image(edge, occupied_thresh=0.6).grid)[0], [False, False])
-    np.testing.assert_array_equal(np.asarray(maps.load_image(edge, occupied_thresh=0.59).grid)[0], [True, False])
-    np.testing.assert_array_equal(
-        np.asarray(maps.load_image(edge, occupied_thresh=0.6, free_thresh=0.2, unknown_as_occupied=True).grid)[0],
-        [True, True])  # both are in the closed unknown band [.2, .6]
-    np.testing.assert_array_equal(
-        np.asarray(maps.load_image(edge, occupied_thresh=0.6, free_thresh=0.21, unknown_as_occupied=True).grid)[0],
-        [True, False])
+
+    def edge_occupied(**kwargs):
+        """Occupied cells of the two-pixel threshold image."""
+        return np.asarray(maps.load_image(edge, **kwargs).grid)[0]
+
+    np.testing.assert_array_equal(edge_occupied(occupied_thresh=0.6), [False, False])
+    np.testing.assert_array_equal(edge_occupied(occupied_thresh=0.59), [True, False])
+    both = dict(occupied_thresh=0.6, unknown_as_occupied=True)
+    np.testing.assert_array_equal(edge_occupied(free_thresh=0.2, **both), [True, True])  # unknown: [.2, .6]
+    np.testing.assert_array_equal(edge_occupied(free_thresh=0.21, **both), [True, False])
     raw = write_pgm(tmp_path / "raw.pgm", np.array([[0, 50, 66, 100, 255]], dtype=np.uint8))
     np.testing.assert_array_equal(np.asarray(maps.load_image(raw, mode="raw").grid)[0],
                                   [False, False, True, True, False])  # percent > 65; 255 = unknown
 
 
 def test_image_loader_colour_alpha_and_16_bit(tmp_path):
+    """RGB averages channels, transparent is unknown, 16-bit and 1-bit scale."""
     rgb = np.zeros((2, 2, 3), dtype=np.uint8)
     rgb[0, 0] = (255, 255, 255)
     rgb[0, 1] = (250, 10, 10)  # mean 90: p = .647, not > .65
@@ -534,6 +567,7 @@ def test_image_loader_colour_alpha_and_16_bit(tmp_path):
 
 
 def test_map_server_yaml(tmp_path):
+    """A map_server YAML with a relative or absolute image, origin and negate."""
     (tmp_path / "img").mkdir()
     write_pgm(tmp_path / "img" / "map.pgm", IMAGE)
     path = write_yaml(tmp_path / "map.yml", "image: img/map.pgm\nresolution: 0.5\n"
@@ -552,6 +586,7 @@ def test_map_server_yaml(tmp_path):
 
 
 def test_numpy_array_loader():
+    """Arrays (numpy, lists, jax) with either row order; nonzero is occupied."""
     cells = np.array([[1, 0, 0], [0, 0, 2]])  # nonzero = occupied, top row first by default
     top_first = maps.from_array(cells, resolution=0.5)
     np.testing.assert_array_equal(np.asarray(top_first.grid), (cells != 0)[::-1])
@@ -564,6 +599,7 @@ def test_numpy_array_loader():
 
 
 def test_named_maps_and_passthrough():
+    """Named maps load by name; an OccupancyMap passes through load unchanged."""
     paper = maps.load("paper")
     assert maps.load(paper) is paper
     empty = maps.load("empty", size_m=5.0, resolution=0.5)
@@ -589,6 +625,7 @@ def spec_grid(resolution: float) -> np.ndarray:
 
 @pytest.mark.parametrize("resolution", [0.1, 0.5, 0.05])
 def test_paper_map_is_the_spec_rectangles(resolution):
+    """The paper map is exactly the SPEC rectangles at several resolutions."""
     paper = maps.paper_map(resolution)
     assert paper.shape == (round(25 / resolution),) * 2
     np.testing.assert_array_equal(np.asarray(paper.grid), spec_grid(resolution))
@@ -597,11 +634,13 @@ def test_paper_map_is_the_spec_rectangles(resolution):
 
 
 def test_paper_map_boxes_are_the_four_obstacles():
+    """The paper map's cover is the four SPEC obstacles themselves."""
     boxes = real_boxes(maps.paper_map())
     assert sorted(map(tuple, np.round(boxes, 4))) == sorted(SPEC_RECTANGLES)
 
 
 def test_paper_start_and_target_clearance():
+    """Start and target are more than 0.5 m from every occupied cell."""
     paper = maps.paper_map()
     grid = np.asarray(paper.grid)
     for pose in (START, TARGET):
@@ -614,6 +653,7 @@ def test_paper_start_and_target_clearance():
 
 
 def test_packaged_data_files_exist():
+    """The packaged paper.yaml/paper.pgm exist and the image is the SPEC map."""
     assert (maps.DATA_DIR / "paper.yaml").is_file() and (maps.DATA_DIR / "paper.pgm").is_file()
     np.testing.assert_array_equal(read_pgm(maps.DATA_DIR / "paper.pgm") < 128, spec_grid(0.1)[::-1])
 
@@ -624,6 +664,7 @@ def test_packaged_data_files_exist():
 
 
 def test_rectangle_cover_is_exact_on_random_grids():
+    """The cover is exact and disjoint on random grids of any density."""
     rng = np.random.default_rng(0)
     for density in (0.05, 0.3, 0.7, 1.0):
         grid = rng.random((23, 17)) < density
@@ -637,6 +678,7 @@ def test_rectangle_cover_is_exact_on_random_grids():
 
 
 def test_rectangle_cover_prefers_the_shorter_orientation():
+    """Row- or column-major, whichever needs fewer rectangles."""
     comb = np.zeros((9, 9), dtype=bool)
     comb[:, ::2] = True
     comb[0, :] = True  # a comb: 1 bar + 5 teeth either way round
@@ -645,6 +687,7 @@ def test_rectangle_cover_prefers_the_shorter_orientation():
 
 
 def test_with_box_capacity():
+    """Padding the box list keeps the boxes, the grid and the scan."""
     paper = maps.paper_map()
     assert paper.box_capacity == 4
     wide = paper.with_box_capacity(16)
@@ -658,6 +701,7 @@ def test_with_box_capacity():
 
 
 def test_stack_pads_to_a_common_capacity():
+    """stack pads box lists to the largest capacity and stacks every field."""
     small = maps.from_grid(spec_grid(0.5), 0.5)  # 4 boxes
     other = maps.from_grid(np.random.default_rng(1).random((50, 50)) < 0.05, 0.5, origin=(1.0, 2.0))
     assert other.box_capacity > small.box_capacity
@@ -689,6 +733,7 @@ def random_batch():
 
 
 def test_random_map_jit_vmap_shapes_and_keys(random_batch):
+    """jit(vmap(random_map)) gives one map per key, independent of batch slot."""
     assert random_batch.grid.shape == (8, 250, 250) and random_batch.boxes.shape == (8, 24, 4)
     grids = np.asarray(random_batch.grid)
     assert len({g.tobytes() for g in grids}) == 8  # different keys, different maps
@@ -699,6 +744,7 @@ def test_random_map_jit_vmap_shapes_and_keys(random_batch):
 
 
 def test_random_map_boxes_cover_exactly_the_grid(random_batch):
+    """A random map's boxes rasterise to exactly its grid."""
     for i in range(8):
         one = jax.tree_util.tree_map(lambda x: np.asarray(x)[i], random_batch)
         assert np.asarray(one.grid).any()
@@ -706,6 +752,7 @@ def test_random_map_boxes_cover_exactly_the_grid(random_batch):
 
 
 def test_random_map_keep_clear(random_batch):
+    """keep_clear drops exactly the blocks near the start and target."""
     grids = np.asarray(random_batch.grid)
     dropped = 0
     for i in range(8):
@@ -714,13 +761,16 @@ def test_random_map_keep_clear(random_batch):
         dropped += int(np.sum(np.asarray(random_batch.boxes[i])[:, 0] >= 1e8))
     # The same keys without keep_clear do put blocks near the start or target (so the test can fail).
     free = _random_maps(jax.random.split(jax.random.PRNGKey(7), 8))[1]
-    near = [min(cell_clearance(g, 0.1, (0.0, 0.0), p) for p in (START, TARGET)) for g in np.asarray(free.grid)]
+    near = [min(cell_clearance(g, 0.1, (0.0, 0.0), p) for p in (START, TARGET))
+            for g in np.asarray(free.grid)]
     assert dropped > 0 and min(near) <= 0.6
     kept_blocks = np.asarray(random_batch.boxes)[:, :, 0] < 1e8
-    np.testing.assert_array_equal(np.asarray(random_batch.boxes)[kept_blocks], np.asarray(free.boxes)[kept_blocks])
+    np.testing.assert_array_equal(np.asarray(random_batch.boxes)[kept_blocks],
+                                  np.asarray(free.boxes)[kept_blocks])
 
 
 def test_random_map_edges_match_from_grid():
+    """Random-map box edges are from_grid's float32 grid lines, with an origin."""
     one = jax.jit(lambda k: maps.random_map(k, shape=(40, 30), resolution=0.1, origin=(-1.3, 2.7),
                                             num_blocks=5, min_block_cells=2, max_block_cells=9))(
         jax.random.PRNGKey(3))
