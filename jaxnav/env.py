@@ -7,6 +7,7 @@ build the 46-value observation, score the reward on the post-step state, and eva
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import jax
@@ -16,7 +17,7 @@ from flax import struct
 
 from jaxnav import lidar, maps, robot
 from jaxnav.maps import MapError, OccupancyMap
-from jaxnav.rewards import REWARD_COMPONENTS, THETA_ERRORS, reward_components, reward_weights
+from jaxnav.rewards import REWARD_COMPONENTS, THETA_ERRORS, reward_components, reward_weights, weighted_sum
 
 # How an episode ended, as stored in ``info["done_reason"]`` and in training metrics.
 RUNNING, REACHED, COLLISION, THETA_LIMIT, OFF_MAP, TRUNCATED = range(6)
@@ -167,7 +168,7 @@ class NavEnv:
 
         components = reward_components(min_range, v, omega, obs[-1], reached, etheta, d_ct,
                                        params.angle_radius)
-        reward = jnp.dot(params.reward_weights, components)  # Eq. 9-12
+        reward = weighted_sum(params.reward_weights, components)  # Eq. 9-12
         info = {
             "done_reason": reason.astype(jnp.int32),
             "reward_components": components,
@@ -191,8 +192,9 @@ class NavEnv:
 def validate_params(params: EnvParams, source: str | None = None) -> None:
     """Raise MapError when start or target is outside the map or within the collision distance of an obstacle."""
     clearance = float(params.collision_distance)
-    maps.check_pose(params.map, params.start, "start", clearance, source)
-    maps.check_pose(params.map, params.target, "target", clearance, source)
+    limit = float(params.theta_limit)
+    maps.check_pose(params.map, params.start, "start", clearance, source, theta_limit=limit)
+    maps.check_pose(params.map, params.target, "target", clearance, source, theta_limit=limit)
 
 
 _ENV_OPTIONS = ("num_beams", "theta_error", "integrator")
@@ -214,7 +216,7 @@ def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **over
             overrides[key] = jnp.asarray(overrides[key], jnp.float32).reshape(3)
     params = EnvParams(map=occupancy_map, reward_weights=jnp.asarray(reward_weights(reward)), **overrides)
     if validate:
-        validate_params(params, source=map if isinstance(map, str) else None)
+        validate_params(params, source=str(map) if isinstance(map, (str, os.PathLike)) else None)
     return env, params
 
 

@@ -66,3 +66,17 @@ def reward_components(min_range, v, omega, total_distance, reached, theta_error,
         reached.astype(jnp.float32),  # P
         angle_correction,
     ]).astype(jnp.float32)
+
+
+def weighted_sum(weights, components):
+    """w . c summed left to right in component order (Eq. 9-12).
+
+    A fixed order, unlike ``jnp.dot`` whose reduction order XLA may pick per shape, so variants that
+    differ only in weights on zero terms (RFWSR vs RFWSRAC away from the target) give bit-identical
+    rewards, and with a shared seed identical runs until those terms matter.
+    """
+    terms = weights * components
+    total = terms[..., 0]
+    for i in range(1, components.shape[-1]):
+        total = total + terms[..., i]
+    return total

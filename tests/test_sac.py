@@ -303,6 +303,11 @@ def test_same_seed_same_metrics_and_seeds_differ(finished):
     m = jax.device_get(states.metrics)
     assert spec.labels[0] == ("RFAC", 0) and spec.labels[1] == ("RFAC", 1)
     assert not np.array_equal(m.episode_return[0], m.episode_return[1])
+    # RFAC and RFWSR differ only in the accomplishment weight; 20-step episodes from the start never
+    # reach the target, so with a shared seed (paired comparison) the runs are bit-identical.
+    assert spec.labels[2] == ("RFWSR", 0)
+    _assert_trees_equal(jax.tree_util.tree_map(lambda x: x[0], states.metrics),
+                        jax.tree_util.tree_map(lambda x: x[2], states.metrics))
 
 
 def test_whole_loop_train_is_jittable():
