@@ -255,9 +255,25 @@ def train(cfg: ExperimentConfig) -> tuple[Path, FitResult]:
         "env_steps_per_second": steps / max(wall, 1e-9),
         "devices": [str(d) for d in jax.local_devices()],
         "jax_version": jax.__version__,
+        "jaxnav_commit": code_version(),
     }
     _atomic_write(out / SUMMARY_FILE, json.dumps(summary, indent=2))
     return out, result
+
+
+def code_version() -> str:
+    """The git commit of the jaxnav checkout (with '+dirty' for local changes), or the package version."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                                timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        return commit + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return jaxnav.__version__
 
 
 def load_trained(run_dir) -> tuple[Experiment, object]:
