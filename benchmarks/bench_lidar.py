@@ -2,14 +2,13 @@
 
     python benchmarks/bench_lidar.py [--envs 1024] [--samples 10] [--maps paper,turtlebot3]
                                      [--variant NAME=path/to/lidar.py ...]
-    python benchmarks/bench_lidar.py --variant before=benchmarks/lidar_variants/broadcast_slab.py \
-                                     --variant fixed=benchmarks/lidar_variants/fixed_trip_count.py
+    python benchmarks/bench_lidar.py --variant before=benchmarks/lidar_variants/broadcast_slab.py
 
 Times ``jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))`` at ``--envs`` envs and prints, per map
 and lidar implementation, the real boxes in the map's cover, the box capacity, and steps/s: batch calls
 per second and env-steps per second. Each ``--variant`` is a Python file defining ``cast_rays`` with
 the signature of ``jaxnav.lidar.cast_rays`` (``benchmarks/lidar_variants/`` holds the original
-broadcast version and a fixed-trip-count one); it replaces the packaged one while that variant is
+broadcast version, kept to reproduce the before/after measurement); it replaces the packaged one while that variant is
 traced. All variants are compiled first, then timed in turn, interleaved, ``--samples`` times; the
 best sample is the figure of merit on a shared machine (the median is printed too).
 """

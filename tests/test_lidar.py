@@ -9,7 +9,6 @@ only a cell's lower-left corner is its own) are tested, not float noise.
 from __future__ import annotations
 
 import math
-import os
 import sys
 from pathlib import Path
 
@@ -17,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from shared_files import shared_dir
 
 from jaxnav import lidar, maps
 
@@ -26,17 +26,6 @@ from numpy_reference import raycast_bruteforce  # noqa: E402  (the other worker'
 MAX_RANGE = 20.0
 ATOL = 1e-5
 CAPACITY = 64  # every hand-made map is padded to this, so each jitted function compiles once
-
-
-def shared_dir() -> Path:
-    """The shared/ folder beside the repository checkout, else $JAXNAV_SHARED."""
-    beside = Path(__file__).resolve().parents[2] / "shared"
-    if beside.is_dir():
-        return beside
-    env = os.environ.get("JAXNAV_SHARED")
-    if env and Path(env).is_dir():
-        return Path(env)
-    raise FileNotFoundError(f"shared/ not found at {beside} and $JAXNAV_SHARED is not set to a folder")
 
 
 _cast = jax.jit(lidar.cast_rays)

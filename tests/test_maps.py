@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from shared_files import shared_dir
 from PIL import Image
 
 import jaxnav
@@ -26,17 +27,6 @@ from jaxnav.maps import MapError
 SPEC_RECTANGLES = ((10.0, 19.0, 20.0, 19.5), (19.0, 5.0, 19.5, 14.0), (2.0, 10.0, 4.0, 12.0),
                    (10.0, 2.0, 12.0, 4.0))
 START, TARGET = (15.0, 15.0, math.pi / 2), (5.0, 5.0, 3 * math.pi / 2)  # Table 6
-
-
-def shared_dir() -> Path:
-    """The shared/ folder beside the repository checkout, else $JAXNAV_SHARED."""
-    beside = Path(__file__).resolve().parents[2] / "shared"
-    if beside.is_dir():
-        return beside
-    env = os.environ.get("JAXNAV_SHARED")
-    if env and Path(env).is_dir():
-        return Path(env)
-    raise FileNotFoundError(f"shared/ not found at {beside} and $JAXNAV_SHARED is not set to a folder")
 
 
 def turtlebot3_yaml() -> Path:

@@ -22,7 +22,7 @@ from jaxnav.env import DONE_REASONS
 from jaxnav.experiment.config import ExperimentConfig
 from jaxnav.sac import checkpoint
 from jaxnav.sac.driver import FitResult, TrainingDiverged, fit, load_state, metrics_table
-from jaxnav.sac.train import ConfigError, RunSpec, SACConfig, SACHyperparams, Trainer, build_runs
+from jaxnav.sac.train import RunSpec, SACConfig, SACHyperparams, Trainer, build_runs
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
