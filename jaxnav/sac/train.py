@@ -162,6 +162,17 @@ class RunState:
 
 
 @struct.dataclass
+class UpdateLoop:
+    """Carry of the episode-end update loop (``update_schedule="episode"``)."""
+
+    learner: Learner
+    loss_sums: jax.Array  # (3,) critic, actor, alpha
+    done: jax.Array
+    nonfinite: jax.Array
+    key: jax.Array
+
+
+@struct.dataclass
 class RunInputs:
     """Per-run constants: the environment parameters (reward weights differ) and hyperparameters."""
 
@@ -267,19 +278,20 @@ class Trainer:
 
     def _learn_many(self, learner: Learner, buffer: ReplayBuffer, key, hyper, count):
         """``count`` updates in a while loop (stopping at a non-finite loss); returns summed losses."""
-        def cond(carry):
-            _, _, done, bad, _ = carry
-            return (done < count) & ~bad
+        def cond(loop: UpdateLoop):
+            return (loop.done < count) & ~loop.nonfinite
 
-        def body(carry):
-            learner, sums, done, _, key = carry
-            key, k_batch, k_update = jax.random.split(key, 3)
-            learner, losses_i, _, bad = self._learn_once(learner, buffer, k_batch, k_update, hyper, jnp.asarray(True))
-            return learner, sums + jnp.where(bad, 0.0, losses_i), done + 1, bad, key
+        def body(loop: UpdateLoop):
+            key, k_batch, k_update = jax.random.split(loop.key, 3)
+            learner, losses_i, _, bad = self._learn_once(loop.learner, buffer, k_batch, k_update, hyper,
+                                                         jnp.asarray(True))
+            return UpdateLoop(learner=learner, loss_sums=loop.loss_sums + jnp.where(bad, 0.0, losses_i),
+                              done=loop.done + 1, nonfinite=bad, key=key)
 
-        init = (learner, jnp.zeros(3, jnp.float32), jnp.zeros((), jnp.int32), jnp.zeros((), bool), key)
-        learner, sums, done, bad, _ = jax.lax.while_loop(cond, body, init)
-        return learner, sums, done - bad.astype(jnp.int32), bad
+        init = UpdateLoop(learner=learner, loss_sums=jnp.zeros(3, jnp.float32), done=jnp.zeros((), jnp.int32),
+                          nonfinite=jnp.zeros((), bool), key=key)
+        loop = jax.lax.while_loop(cond, body, init)
+        return loop.learner, loop.loss_sums, loop.done - loop.nonfinite.astype(jnp.int32), loop.nonfinite
 
     def _step_run(self, state: RunState, inputs: RunInputs) -> RunState:
         cfg = self.config
