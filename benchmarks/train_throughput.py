@@ -52,6 +52,7 @@ Usage (from the repository root)::
     python benchmarks/train_throughput.py --record       # ... and update the train section of RESULTS.md
     python benchmarks/train_throughput.py --quick        # smoke test: 1 and 4 runs, short timings
     python benchmarks/train_throughput.py --runs 4 --skip-sb3 --skip-rejax
+    python benchmarks/train_throughput.py --json out.json   # ... later: --report-from out.json --record
 """
 
 from __future__ import annotations
@@ -131,6 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"write/update the train section of {RESULTS_PATH.relative_to(REPO)}")
     p.add_argument("--results", type=Path, default=RESULTS_PATH, help="the file that --record updates")
     p.add_argument("--json", type=Path, default=None, help="also write every raw measurement to this JSON file")
+    p.add_argument("--report-from", type=Path, default=None,
+                   help="measure nothing: print (and with --record, record) the report of a saved --json file")
     # Internal: one measurement in a subprocess.
     p.add_argument("--worker", choices=["peak", "jax", "sb3", "rejax"], default=None, help=argparse.SUPPRESS)
     p.add_argument("--worker-runs", type=int, default=1, help=argparse.SUPPRESS)
@@ -912,6 +915,7 @@ def rows(results: dict) -> list[dict]:
                "sb3_gflops": _get(sb, "per_s") * update_flops / 1e9 if _get(sb, "per_s") else None,
                "rejax_gflops": _get(rj, "rejax", "per_s") * update_flops / 1e9 if _get(rj, "rejax", "per_s") else None,
                "sb3_trials": _get(sb, "thread_trials"),
+               "sb3_per_process": [q.get("per_s") for q in (_get(sb, "per_process") or [])],
                "ours_compile": _get(j, "ours_compile_s"), "floor_compile": _get(j, "floor_compile_s"),
                "rejax_compile": _get(rj, "compile_s"), "jax_rss": _get(j, "peak_rss_mb"),
                "rejax_rss": _get(rj, "peak_rss_mb"), "sb3_rss": _get(sb, "peak_rss_mb_max"),
@@ -937,7 +941,7 @@ def verdicts(table: list[dict]) -> list[str]:
             continue
         ratio = row["ours"] / row[name]
         lines.append(f"ours >= {want:g}x {label} at {TARGET_RUNS} runs: {'MET' if ratio >= want else 'MISSED'} "
-                     f"({ratio:.2f}x)")
+                     f"({ratio:.3f}x)")
     return lines
 
 
@@ -1029,6 +1033,10 @@ def format_record(results: dict) -> str:
         if r["sb3_trials"] and len(r["sb3_trials"]) > 1:
             trials = ", ".join(f"{t} torch thread(s) {v:.1f} steps/s" for t, v in r["sb3_trials"].items())
             lines.append(f"- SB3, {r['runs']} run(s), one process: {trials} (the table keeps the faster).")
+        elif len(r["sb3_per_process"]) > 1:
+            each = " + ".join(f"{v:.1f}" for v in r["sb3_per_process"])
+            lines.append(f"- SB3, {r['runs']} runs: {each} steps/s from its {len(r['sb3_per_process'])} concurrent "
+                         f"processes.")
     for r in table:
         for part, err in r["errors"].items():
             lines.append(f"- {r['runs']} runs, {part}: not measured ({err}).")
@@ -1100,7 +1108,10 @@ def main(argv: list[str] | None = None) -> int:
             print(RESULT_PREFIX + json.dumps(result))
         return 0
 
-    results = measure(args, argv)
+    if args.report_from:
+        results = json.loads(args.report_from.read_text())
+    else:
+        results = measure(args, argv)
     table = rows(results)
     print("\nSAC training throughput (total env steps/s, one update per env step)\n")
     print(format_tables(results))
@@ -1111,7 +1122,7 @@ def main(argv: list[str] | None = None) -> int:
         for part, err in r["errors"].items():
             print(f"{r['runs']} runs, {part}: not measured ({err})")
     print(f"load before: {results['load_before']}\nload after:  {results['load_after']}")
-    if args.json:
+    if args.json and not args.report_from:
         args.json.write_text(json.dumps(results, indent=2))
     if args.record:
         write_record(args.results, format_record(results))
