@@ -11,7 +11,7 @@ import pytest
 
 import jaxnav
 from jaxnav.sac import checkpoint, losses
-from jaxnav.sac.buffer import Transition, buffer_add, buffer_init, buffer_sample
+from jaxnav.sac.buffer import Transition, buffer_add, buffer_add_sample, buffer_init, buffer_sample
 from jaxnav.sac.driver import TrainingDiverged, fit, load_state
 from jaxnav.sac.networks import Actor, TwinCritic, log_prob_tanh_gaussian
 from jaxnav.sac.train import ConfigError, SACConfig, SACHyperparams, Trainer, build_runs
@@ -400,3 +400,18 @@ def test_run_that_cannot_fit_is_refused_before_allocation(monkeypatch):
     monkeypatch.setattr(train_module, "available_device_bytes", lambda device=None: 10 * 2**20)
     with pytest.raises(ConfigError, match=r"needs 0\.0\d GiB .* has 0\.01 GiB free"):
         trainer.init(keys)
+
+
+@pytest.mark.parametrize("write", [True, False])
+def test_fused_add_sample_equals_add_then_sample(write):
+    buf = buffer_init(5, 3, 2)
+    for i in range(7):  # wrapped once
+        buf = buffer_add(buf, _transition(i))
+    key = jax.random.PRNGKey(3)
+    fused_buf, fused_batch = jax.jit(buffer_add_sample, static_argnums=4)(buf, _transition(42), jnp.asarray(write),
+                                                                          key, 400)
+    ref_buf = buffer_add(buf, _transition(42), jnp.asarray(write))
+    ref_batch = buffer_sample(ref_buf, key, 400)
+    _assert_trees_equal(fused_buf, ref_buf)
+    _assert_trees_equal(fused_batch, ref_batch)
+    assert (42.0 in np.asarray(fused_batch.reward)) == write  # the fresh slot is sampled when written

@@ -66,3 +66,31 @@ def buffer_sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int) -> Tran
     """``batch_size`` transitions drawn uniformly (with replacement) from the filled entries."""
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size, 1))
     return jax.tree_util.tree_map(lambda column: jnp.take(column, idx, axis=0), buffer.data)
+
+
+def buffer_add_sample(buffer: ReplayBuffer, transition: Transition, write, key: jax.Array,
+                      batch_size: int) -> tuple[ReplayBuffer, Transition]:
+    """``buffer_add`` then ``buffer_sample`` in one pass, with the same result.
+
+    The minibatch is gathered from the buffer *before* the write (with the slot being written patched
+    in), so the in-place write comes after every read of the old buffer and XLA need not copy it: at
+    one run, add-then-gather made XLA copy whole columns every step.
+    """
+    write = jnp.asarray(write)
+    pos = buffer.position
+    capacity = buffer.data.reward.shape[0]
+    step = write.astype(jnp.int32)
+    size = jnp.minimum(buffer.size + step, capacity)
+    idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(size, 1))
+    rows = jnp.concatenate([idx, pos[None]])
+    fresh = (idx == pos) & write  # sampled the slot written this step
+
+    columns, batch = [], []
+    for column, value in zip(jax.tree_util.tree_leaves(buffer.data), jax.tree_util.tree_leaves(transition)):
+        got = jnp.take(column, rows, axis=0)
+        columns.append(jax.lax.dynamic_update_index_in_dim(column, jnp.where(write, value, got[-1]), pos, axis=0))
+        batch.append(jnp.where(fresh.reshape((-1,) + (1,) * jnp.ndim(value)), value, got[:-1]))
+    treedef = jax.tree_util.tree_structure(buffer.data)
+    new_buffer = ReplayBuffer(data=jax.tree_util.tree_unflatten(treedef, columns), position=(pos + step) % capacity,
+                              size=size)
+    return new_buffer, jax.tree_util.tree_unflatten(treedef, batch)

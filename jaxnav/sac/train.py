@@ -23,7 +23,8 @@ from flax import struct
 
 from jaxnav.env import EnvParams, EnvState, NavEnv
 from jaxnav.sac import losses
-from jaxnav.sac.buffer import ReplayBuffer, Transition, buffer_add, buffer_init, buffer_sample
+from jaxnav.sac.buffer import (ReplayBuffer, Transition, buffer_add, buffer_add_sample, buffer_init,
+                               buffer_sample)
 from jaxnav.sac.networks import Actor, TwinCritic, sample_action
 
 
@@ -267,9 +268,11 @@ class Trainer:
                       log_alpha=log_alpha, actor_opt=actor_opt, critic_opt=critic_opt, alpha_opt=alpha_opt)
         return new, jnp.stack([c_loss, a_loss, t_loss])
 
-    def _learn_once(self, learner: Learner, buffer: ReplayBuffer, k_batch, k_update, hyper, learn):
-        """One update when ``learn``; a non-finite loss keeps the old learner. Returns losses, count, nonfinite."""
-        batch = buffer_sample(buffer, k_batch, self.config.batch_size)
+    def _learn_once(self, learner: Learner, batch: Transition, k_update, hyper, learn):
+        """One update on ``batch`` when ``learn``; a non-finite loss keeps the old learner.
+
+        Returns (learner, losses, update count, nonfinite).
+        """
         new_learner, loss_values = self.update(learner, batch, k_update, hyper)
         nonfinite = learn & ~jnp.all(jnp.isfinite(loss_values))
         keep_new = learn & ~nonfinite
@@ -283,8 +286,8 @@ class Trainer:
 
         def body(loop: UpdateLoop):
             key, k_batch, k_update = jax.random.split(loop.key, 3)
-            learner, losses_i, _, bad = self._learn_once(loop.learner, buffer, k_batch, k_update, hyper,
-                                                         jnp.asarray(True))
+            batch = buffer_sample(buffer, k_batch, self.config.batch_size)
+            learner, losses_i, _, bad = self._learn_once(loop.learner, batch, k_update, hyper, jnp.asarray(True))
             return UpdateLoop(learner=learner, loss_sums=loop.loss_sums + jnp.where(bad, 0.0, losses_i),
                               done=loop.done + 1, nonfinite=bad, key=key)
 
@@ -304,14 +307,14 @@ class Trainer:
             k_env, state.env_state, action, inputs.env_params)
         transition = Transition(obs=state.obs, action=action, reward=reward, next_obs=info["final_obs"],
                                 terminal=terminated.astype(jnp.float32))
-        buffer = buffer_add(state.buffer, transition, active)
-
         episode_end = active & (terminated | truncated)
-        filled = buffer.size >= cfg.min_fill
         if cfg.update_schedule == "step":  # MATLAB R2021-R2022: one gradient step per env step
+            buffer, batch = buffer_add_sample(state.buffer, transition, active, k_batch, cfg.batch_size)
             learner, loss_sums, updates, nonfinite = self._learn_once(
-                state.learner, buffer, k_batch, k_update, inputs.hyper, active & filled)
+                state.learner, batch, k_update, inputs.hyper, active & (buffer.size >= cfg.min_fill))
         else:  # MATLAB R2023: at each episode end, up to max_minibatches gradient steps
+            buffer = buffer_add(state.buffer, transition, active)
+            filled = buffer.size >= cfg.min_fill
             count = jnp.minimum(cfg.max_minibatches, buffer.size // cfg.batch_size)
             count = jnp.where(episode_end & filled, count, 0)
             learner, loss_sums, updates, nonfinite = self._learn_many(
