@@ -268,16 +268,19 @@ class Trainer:
                       log_alpha=log_alpha, actor_opt=actor_opt, critic_opt=critic_opt, alpha_opt=alpha_opt)
         return new, jnp.stack([c_loss, a_loss, t_loss])
 
-    def _learn_once(self, learner: Learner, batch: Transition, k_update, hyper, learn):
+    def _learn_once(self, learner: Learner, batch: Transition, k_update, hyper, learn, select: bool = True):
         """One update on ``batch`` when ``learn``; a non-finite loss keeps the old learner.
 
-        Returns (learner, losses, update count, nonfinite).
+        Returns (learner, losses, update count, nonfinite, keep_new). With ``select=False`` the learner
+        returned is the updated one and the caller applies ``keep_new`` (outside vmap, where a
+        ``lax.cond`` skips the select in the common case that every run keeps its update).
         """
         new_learner, loss_values = self.update(learner, batch, k_update, hyper)
         nonfinite = learn & ~jnp.all(jnp.isfinite(loss_values))
         keep_new = learn & ~nonfinite
-        learner = jax.tree_util.tree_map(lambda n, o: jnp.where(keep_new, n, o), new_learner, learner)
-        return learner, jnp.where(learn, loss_values, 0.0), learn.astype(jnp.int32), nonfinite
+        if select:
+            new_learner = _select(keep_new, new_learner, learner)
+        return new_learner, jnp.where(learn, loss_values, 0.0), learn.astype(jnp.int32), nonfinite, keep_new
 
     def _learn_many(self, learner: Learner, buffer: ReplayBuffer, key, hyper, count):
         """``count`` updates in a while loop (stopping at a non-finite loss); returns summed losses."""
@@ -287,7 +290,7 @@ class Trainer:
         def body(loop: UpdateLoop):
             key, k_batch, k_update = jax.random.split(loop.key, 3)
             batch = buffer_sample(buffer, k_batch, self.config.batch_size)
-            learner, losses_i, _, bad = self._learn_once(loop.learner, batch, k_update, hyper, jnp.asarray(True))
+            learner, losses_i, _, bad, _ = self._learn_once(loop.learner, batch, k_update, hyper, jnp.asarray(True))
             return UpdateLoop(learner=learner, loss_sums=loop.loss_sums + jnp.where(bad, 0.0, losses_i),
                               done=loop.done + 1, nonfinite=bad, key=key)
 
@@ -296,7 +299,11 @@ class Trainer:
         loop = jax.lax.while_loop(cond, body, init)
         return loop.learner, loop.loss_sums, loop.done - loop.nonfinite.astype(jnp.int32), loop.nonfinite
 
-    def _step_run(self, state: RunState, inputs: RunInputs) -> RunState:
+    def _step_run(self, state: RunState, inputs: RunInputs) -> tuple[RunState, jax.Array]:
+        """One env step and its learning for one run; returns the new state and whether to keep its learner.
+
+        The returned state holds the *updated* learner; ``_chunk_impl`` reverts it where the flag is False.
+        """
         cfg = self.config
         active = (state.episode < cfg.episodes) & ~state.failed
         key, k_act, k_env, k_batch, k_update = jax.random.split(state.key, 5)
@@ -310,8 +317,8 @@ class Trainer:
         episode_end = active & (terminated | truncated)
         if cfg.update_schedule == "step":  # MATLAB R2021-R2022: one gradient step per env step
             buffer, batch = buffer_add_sample(state.buffer, transition, active, k_batch, cfg.batch_size)
-            learner, loss_sums, updates, nonfinite = self._learn_once(
-                state.learner, batch, k_update, inputs.hyper, active & (buffer.size >= cfg.min_fill))
+            learner, loss_sums, updates, nonfinite, keep = self._learn_once(
+                state.learner, batch, k_update, inputs.hyper, active & (buffer.size >= cfg.min_fill), select=False)
         else:  # MATLAB R2023: at each episode end, up to max_minibatches gradient steps
             buffer = buffer_add(state.buffer, transition, active)
             filled = buffer.size >= cfg.min_fill
@@ -319,26 +326,29 @@ class Trainer:
             count = jnp.where(episode_end & filled, count, 0)
             learner, loss_sums, updates, nonfinite = self._learn_many(
                 state.learner, buffer, k_update, inputs.hyper, count)
+            keep = jnp.asarray(True)
 
         acc = state.current
         acc = EpisodeAccumulator(
             episode_return=acc.episode_return + reward, steps=acc.steps + 1,
             critic_loss=acc.critic_loss + loss_sums[0], actor_loss=acc.actor_loss + loss_sums[1],
             alpha_loss=acc.alpha_loss + loss_sums[2], updates=acc.updates + updates)
+        alpha = jnp.exp(jnp.where(keep, learner.log_alpha, state.learner.log_alpha))
         metrics = _record_episode(state.metrics, state.episode, episode_end, acc, info["final_obs"][:3],
-                                  info["done_reason"], jnp.exp(learner.log_alpha))
+                                  info["done_reason"], alpha)
         acc = jax.tree_util.tree_map(lambda z, a: jnp.where(episode_end, z, a), _zero_accumulator(), acc)
 
         def frozen(new, old):
             return jax.tree_util.tree_map(lambda n, o: jnp.where(active, n, o), new, old)
 
-        return RunState(
+        new_state = RunState(
             learner=learner, buffer=buffer, env_state=frozen(env_state, state.env_state),
             obs=frozen(obs, state.obs), key=frozen(key, state.key),
             episode=state.episode + episode_end.astype(jnp.int32), current=frozen(acc, state.current),
             metrics=metrics, total_steps=state.total_steps + active.astype(jnp.int32),
             failed=state.failed | nonfinite,
             failed_episode=jnp.where(nonfinite & ~state.failed, state.episode, state.failed_episode))
+        return new_state, keep
 
     # -- all runs -------------------------------------------------------------------------------
 
@@ -347,7 +357,11 @@ class Trainer:
         step = jax.vmap(self._step_run)
 
         def body(carry, _):
-            return step(carry, inputs), None
+            new, keep = step(carry, inputs)
+            # Once learning runs, every run keeps its update; skip the select over all parameters then.
+            learner = jax.lax.cond(jnp.all(keep), lambda: new.learner,
+                                   lambda: _select(keep, new.learner, carry.learner))
+            return new.replace(learner=learner), None
 
         states, _ = jax.lax.scan(body, states, None, length=self.config.chunk_steps)
         return states
@@ -395,6 +409,16 @@ class Trainer:
         shapes = jax.eval_shape(self._init, jax.ShapeDtypeStruct((self.num_runs, 2), jnp.uint32), self.inputs)
         per_copy = sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree_util.tree_leaves(shapes))
         return per_copy
+
+
+def _select(keep, new, old):
+    """``where(keep, new, old)`` leaf by leaf, broadcasting ``keep`` (scalar or (runs,)) over trailing axes."""
+    keep = jnp.asarray(keep)
+
+    def pick(n, o):
+        return jnp.where(keep.reshape(keep.shape + (1,) * (jnp.ndim(n) - keep.ndim)), n, o)
+
+    return jax.tree_util.tree_map(pick, new, old)
 
 
 def available_device_bytes(device=None) -> int | None:
