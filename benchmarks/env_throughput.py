@@ -48,7 +48,6 @@ import json
 import math
 import os
 import platform
-import shlex
 import statistics
 import subprocess
 import sys
@@ -59,7 +58,8 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import REPO, command_line, cpu_model, git_state, write_section  # noqa: E402
 RESULTS_PATH = REPO / "benchmarks" / "RESULTS.md"
 NUMPY_REFERENCE = REPO / "tests" / "numpy_reference.py"
 DEFAULT_JAXMARL_VENV_PYTHON = Path("/work/venvs/jaxmarl/bin/python")
@@ -153,17 +153,6 @@ def resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
 
 # -- machine description --------------------------------------------------------------------------
 
-def cpu_model() -> str:
-    """The CPU model name from /proc/cpuinfo (platform.processor() elsewhere)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def load_average() -> str:
     """The `uptime` line (load averages over 1, 5, 15 min), or /proc/loadavg when uptime is missing."""
     try:
@@ -176,20 +165,6 @@ def load_average() -> str:
         return "loadavg " + Path("/proc/loadavg").read_text().strip()
     except OSError:
         return "unknown"
-
-
-def git_commit() -> str:
-    """Short commit hash, plus the measured code's uncommitted changes (jaxnav/, this script, the reference)."""
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
-                              text=True, timeout=10).stdout.strip() or "unknown"
-        status = subprocess.run(["git", "status", "--porcelain", "--", "jaxnav", "benchmarks/env_throughput.py",
-                                 "tests/numpy_reference.py"], cwd=REPO, capture_output=True, text=True,
-                                timeout=10).stdout.splitlines()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    changed = [line[3:] for line in status if line.strip()]
-    return head + (f" + uncommitted changes in {', '.join(changed)}" if changed else "")
 
 
 def load_note(load: str, cores: int | None) -> str | None:
@@ -634,30 +609,6 @@ def format_record(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_record(path: Path, section: str) -> None:
-    """Replace this benchmark's section of the results file (or append it), keeping everything else."""
-    text = path.read_text() if path.exists() else "# Benchmark results\n\n"
-    if SECTION_BEGIN in text and SECTION_END in text:
-        head, rest = text.split(SECTION_BEGIN, 1)
-        _, tail = rest.split(SECTION_END, 1)
-        text = head + section.rstrip("\n") + tail
-    else:
-        text = text.rstrip("\n") + "\n\n" + section
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
-def command_line(argv: list[str]) -> str:
-    """The command as one would retype it from the repository root."""
-    script = Path(__file__).resolve()
-    try:
-        script = script.relative_to(REPO)
-    except ValueError:
-        pass
-    return shlex.join(["python", str(script), *argv])
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run the measurements, print the tables and optionally record them."""
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -671,7 +622,7 @@ def main(argv: list[str] | None = None) -> int:
     grid = np.asarray(params.map.grid, bool)
     resolution = float(params.map.resolution)
     del env, params
-    results = {"command": command_line(argv), "commit": git_commit(),
+    results = {"command": command_line(__file__, argv), "commit": git_state(["jaxnav", "benchmarks/env_throughput.py", "tests/numpy_reference.py"]),
                "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
                "machine": machine_info(), "load_before": load_before, "batch_sizes": args.batch_sizes,
                "args": {k: v for k, v in vars(args).items() if k in (
@@ -697,7 +648,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     if args.record:
-        write_record(args.results, format_record(results))
+        write_section(args.results, format_record(results), SECTION_BEGIN, SECTION_END)
         log(f"recorded in {args.results}")
     return 0
 

@@ -64,7 +64,6 @@ import math
 import os
 import platform
 import resource
-import shlex
 import statistics
 import subprocess
 import sys
@@ -72,7 +71,8 @@ import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import REPO, command_line, cpu_model, git_state, write_section  # noqa: E402
 RESULTS_PATH = REPO / "benchmarks" / "RESULTS.md"
 SECTION_BEGIN = "<!-- train_throughput:begin (written by benchmarks/train_throughput.py --record) -->"
 SECTION_END = "<!-- train_throughput:end -->"
@@ -172,17 +172,6 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
-def cpu_model() -> str:
-    """The CPU model name (from /proc/cpuinfo on Linux)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def load_average() -> str:
     """The 1, 5 and 15 minute load averages and the time, as one line."""
     try:
@@ -198,19 +187,6 @@ def one_minute_load(line: str) -> float | None:
         return float(line.split("load average:")[1].split(",")[0])
     except (IndexError, ValueError):
         return None
-
-
-def git_state() -> str:
-    """HEAD's short hash, plus the files that differ from it in the measured code."""
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
-                              timeout=10).stdout.strip() or "unknown"
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "jaxnav", "benchmarks/train_throughput.py"],
-                               cwd=REPO, capture_output=True, text=True, timeout=10).stdout.splitlines()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    files = [line[3:] for line in dirty if line.strip()]
-    return head + (f" + uncommitted changes in {', '.join(files)}" if files else "")
 
 
 def peak_rss_mb() -> float:
@@ -834,7 +810,7 @@ def rejax_python(args: argparse.Namespace) -> str | None:
 
 def measure(args: argparse.Namespace, argv: list[str]) -> dict:
     """Run every part in its subprocess; the raw results."""
-    results = {"command": command_line(argv), "commit": git_state(),
+    results = {"command": command_line(__file__, argv), "commit": git_state(["jaxnav", "benchmarks/train_throughput.py"]),
                "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
                "machine": {"cpu": cpu_model(), "logical_cores": os.cpu_count(), "usable_cores": usable_cores(),
                            "python": platform.python_version(), "platform": platform.platform()},
@@ -1069,30 +1045,6 @@ def format_record(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_record(path: Path, section: str) -> None:
-    """Replace this script's section of the results file between its markers (append it if absent)."""
-    text = path.read_text() if path.exists() else "# Benchmark results\n"
-    if SECTION_BEGIN in text and SECTION_END in text:
-        before, rest = text.split(SECTION_BEGIN, 1)
-        after = rest.split(SECTION_END, 1)[1]
-        text = before + section.rstrip("\n") + after
-    else:
-        text = text.rstrip("\n") + "\n\n" + section
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
-def command_line(argv: list[str]) -> str:
-    """The command as typed from the repository root."""
-    script = Path(__file__).resolve()
-    try:
-        script = script.relative_to(REPO)
-    except ValueError:
-        pass
-    return shlex.join(["python", str(script), *argv])
-
-
 def main(argv: list[str] | None = None) -> int:
     """Dispatch a worker, or run every measurement, print the tables and optionally record them."""
     global _ROLE
@@ -1125,7 +1077,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json and not args.report_from:
         args.json.write_text(json.dumps(results, indent=2))
     if args.record:
-        write_record(args.results, format_record(results))
+        write_section(args.results, format_record(results), SECTION_BEGIN, SECTION_END)
         log(f"recorded in {args.results}")
     return 0
 
