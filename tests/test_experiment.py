@@ -472,3 +472,32 @@ def test_train_resume_continues_an_interrupted_run(trained, tmp_path):
             b["reward"], b["seed"], b["episode"], b["ended"], b["steps"])
         for key in ("return", "final_x", "final_y", "final_theta"):
             assert float(a[key]) == pytest.approx(float(b[key]), rel=1e-4, abs=1e-4)
+
+
+def test_sigint_checkpoints_the_chunk_in_flight_and_resume_finishes(tmp_path):
+    """Ctrl-C (SIGINT) during training: the chunk finishes, is checkpointed with metrics.csv, exit 130; --resume completes."""
+    import signal
+    import time
+
+    run = tmp_path / "sigint"
+    command = [sys.executable, str(REPO / "train.py"), "--preset", "smoke", "--episodes", "40", "--rewards", "RFAC",
+               "--out", str(run), "--no-progress"]
+    proc = subprocess.Popen(command, cwd=REPO, env=dict(os.environ, **_CACHE_ENV), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while not (run / CHECKPOINT_FILE).exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, "training ended before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, out + err
+    assert "--resume" in err and "finishing the current chunk" in out
+    chunks = checkpoint.read_meta(run / CHECKPOINT_FILE)["chunks"]
+    rows = list(csv.DictReader(open(run / METRICS_FILE)))
+    assert 0 < len(rows) < 40  # the metrics of the checkpointed state, not of a finished run
+    proc = run_script("train.py", "--preset", "smoke", "--episodes", "40", "--rewards", "RFAC", "--out", str(run),
+                      "--resume", "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    assert checkpoint.read_meta(run / CHECKPOINT_FILE)["chunks"] > chunks
+    rows = list(csv.DictReader(open(run / METRICS_FILE)))
+    assert [int(r["episode"]) for r in rows] == list(range(1, 41))

@@ -21,7 +21,7 @@ import jaxnav
 from jaxnav.env import DONE_REASONS
 from jaxnav.experiment.config import ExperimentConfig
 from jaxnav.sac import checkpoint
-from jaxnav.sac.driver import FitResult, TrainingDiverged, fit, load_state, metrics_table
+from jaxnav.sac.driver import FitResult, TrainingDiverged, TrainingInterrupted, fit, load_state, metrics_table
 from jaxnav.sac.train import RunSpec, SACConfig, SACHyperparams, Trainer, build_runs
 
 CONFIG_FILE = "config.json"
@@ -237,6 +237,11 @@ def train(cfg: ExperimentConfig) -> tuple[Path, FitResult]:
         result = fit(exp.trainer, states, spec=exp.spec, checkpoint_path=out / CHECKPOINT_FILE,
                      checkpoint_every=cfg.checkpoint_every, chunks_done=chunks_done, progress=cfg.progress,
                      on_chunk=on_chunk)
+    except TrainingInterrupted as stopped:
+        logger.log(stopped.states, stopped.chunks)
+        logger.close()
+        save_metrics(stopped.states)
+        raise
     except TrainingDiverged:
         logger.close()
         raise

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -15,6 +17,29 @@ from jaxnav.sac.train import RunSpec, RunState, Trainer
 
 class TrainingDiverged(RuntimeError):
     """A loss went non-finite; names the run(s) and episode; the last good checkpoint is kept."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """SIGINT/SIGTERM arrived: the driver finished the chunk in flight, checkpointed it, and stopped."""
+
+    def __init__(self, states, chunks: int):
+        super().__init__(f"interrupted after chunk {chunks}; state checkpointed")
+        self.states = states
+        self.chunks = chunks
+
+
+class _StopRequest:
+    """Signal handler that asks the loop to stop at the next chunk boundary; a second signal stops at once."""
+
+    def __init__(self):
+        self.requested = False
+
+    def __call__(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        print(f"\n{signal.Signals(signum).name}: finishing the current chunk and checkpointing "
+              f"(send it again to stop at once)", flush=True)
 
 
 @dataclass
@@ -78,8 +103,16 @@ def fit(trainer: Trainer, states: RunState, *, spec: RunSpec | None = None, chec
     start_steps = int(np.asarray(states.total_steps).sum())
     start = time.perf_counter()
     chunks = chunks_done
+    stop = _StopRequest()
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        handlers = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         while not trainer.all_done(states):
+            if stop.requested:
+                if checkpoint_path is not None:
+                    checkpoint.save(checkpoint_path, states, {"chunks": chunks})
+                raise TrainingInterrupted(states, chunks)
             if max_chunks is not None and chunks - chunks_done >= max_chunks:
                 break
             tic = time.perf_counter()
@@ -99,6 +132,8 @@ def fit(trainer: Trainer, states: RunState, *, spec: RunSpec | None = None, chec
                 checkpoint.save(checkpoint_path, states, {"chunks": chunks})
                 last_mark = mark
     finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
         if bar is not None:
             bar.close()
     if checkpoint_path is not None:
