@@ -126,7 +126,7 @@ def wrap_for_training(env: BraxEnv, episode_length: int = 1000, action_repeat: i
                       randomization_fn=None) -> BraxEnv:
     """Drop-in for ``brax.envs.training.wrap`` (pass as ``wrap_env_fn``) that keeps env truncation."""
     if randomization_fn is not None:
-        raise NotImplementedError("jaxnav has no brax System to randomise; vary EnvParams instead")
+        raise ValueError("randomization_fn is not supported: jaxnav has no brax System to randomise; vary EnvParams instead")
     return AutoResetWrapper(NavEpisodeWrapper(VmapWrapper(env), episode_length, action_repeat))
 
 
