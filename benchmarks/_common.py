@@ -56,3 +56,19 @@ def command_line(script: str, argv: list[str]) -> str:
     except ValueError:
         pass
     return shlex.join(["python", str(path), *argv])
+
+
+def positive_int_list(what: str):
+    """An argparse ``type`` parsing a comma-separated list of positive integers (``what`` names it in errors)."""
+    import argparse
+
+    def parse(text: str) -> list[int]:
+        try:
+            values = [int(s) for s in text.split(",") if s.strip()]
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"{what} must be integers: {text!r}") from exc
+        if not values or any(v < 1 for v in values):
+            raise argparse.ArgumentTypeError(f"{what} must be positive integers: {text!r}")
+        return values
+
+    return parse

@@ -59,7 +59,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import REPO, command_line, cpu_model, git_state, write_section  # noqa: E402
+from _common import REPO, command_line, cpu_model, git_state, positive_int_list, write_section  # noqa: E402
 RESULTS_PATH = REPO / "benchmarks" / "RESULTS.md"
 NUMPY_REFERENCE = REPO / "tests" / "numpy_reference.py"
 DEFAULT_JAXMARL_VENV_PYTHON = Path("/work/venvs/jaxmarl/bin/python")
@@ -79,15 +79,7 @@ def log(msg: str) -> None:
     print(f"[env_throughput] {msg}", file=sys.stderr, flush=True)
 
 
-def parse_batch_sizes(text: str) -> list[int]:
-    """Parse a comma-separated list of positive batch sizes."""
-    try:
-        sizes = [int(s) for s in text.split(",") if s.strip()]
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"batch sizes must be integers: {text!r}") from exc
-    if not sizes or any(s < 1 for s in sizes):
-        raise argparse.ArgumentTypeError(f"batch sizes must be positive integers: {text!r}")
-    return sizes
+parse_batch_sizes = positive_int_list("batch sizes")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -72,7 +72,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import REPO, command_line, cpu_model, git_state, write_section  # noqa: E402
+from _common import REPO, command_line, cpu_model, git_state, positive_int_list, write_section  # noqa: E402
 RESULTS_PATH = REPO / "benchmarks" / "RESULTS.md"
 SECTION_BEGIN = "<!-- train_throughput:begin (written by benchmarks/train_throughput.py --record) -->"
 SECTION_END = "<!-- train_throughput:end -->"
@@ -95,15 +95,7 @@ _ROLE = ""
 
 # -- command line -----------------------------------------------------------------------------------
 
-def parse_runs(text: str) -> list[int]:
-    """Comma-separated positive run counts, e.g. ``1,4,16``."""
-    try:
-        runs = [int(s) for s in text.split(",") if s.strip()]
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"--runs must be integers: {text!r}") from exc
-    if not runs or any(r < 1 for r in runs):
-        raise argparse.ArgumentTypeError(f"--runs must be positive integers: {text!r}")
-    return runs
+parse_runs = positive_int_list("--runs")
 
 
 def build_parser() -> argparse.ArgumentParser:
