@@ -130,6 +130,8 @@ def test_table8_md_lists_the_variants_beside_the_paper(evaluated):
         assert f"{r['average_error_percent']:.2f}" in text
         assert f"| {r['reward']} | {r['seed']} | {r['ended']} | {r['steps']} |" in text
     assert "random start poses" in text and f"/{STARTS} |" in text
+    assert "## Training episodes" in text and set(results["training"]) == set(VARIANTS)
+    assert sum(o["episodes"] for o in results["training"].values()) == min(100, results["config"]["episodes"]) * len(VARIANTS)
 
 
 def test_results_json_is_consistent_with_eq17_eq18_and_the_trajectories(evaluated, trained):
@@ -249,6 +251,31 @@ def test_variant_statistics_over_seeds():
     assert st["success_rate"] == pytest.approx(2 / 3) and st["reached"] == 2
     md = table8.markdown_table8({"RFAC": st})
     assert "5.47 ± 0.39 [5.10, 6.00]" in md and "| 5.20 |" in md  # ours with spread, then the paper's
+
+
+def test_training_outcomes_split_the_target_condition_by_hand():
+    """Last-N training episodes per variant: endings, position box and heading counted separately, over seeds."""
+    target = (5.0, 5.0, 4.7)
+
+    def row(seed, episode, x, y, theta, ended="truncated"):
+        return {"reward": "RFAC", "seed": seed, "episode": episode, "final_x": x, "final_y": y,
+                "final_theta": theta, "ended": ended}
+
+    rows = [row(0, 1, 20.0, 20.0, 0.0, "collision"),   # outside the last 2 of seed 0
+            row(0, 3, 5.3, 4.6, 1.0),                   # in the box (0.3, 0.4), heading off by 3.7
+            row(0, 2, 5.0, 6.0, 4.6),                   # out of the box (dy 1.0), heading within (0.1)
+            row(1, 1, 5.1, 5.1, 4.65, "target"),        # both
+            row(1, 2, 5.0, 5.5, 4.7)]                   # dy == 0.5: not strictly inside the box
+    out = table8.training_outcomes(rows, target, tol_xy=0.5, tol_theta=0.25, last=2)
+    o = out["RFAC"]
+    assert (o["episodes"], o["seeds"], o["last"]) == (4, 2, 2)
+    assert o["ended"] == {"truncated": 3, "target": 1}
+    assert (o["in_box"], o["heading_ok"]) == (2, 3)
+    distances = [0.5, 1.0, np.hypot(0.1, 0.1), 0.5]
+    assert o["median_distance_m"] == pytest.approx(np.median(distances))
+    assert o["median_heading_error_rad"] == pytest.approx(np.median([3.7, 0.1, 0.05, 0.0]))
+    md = table8.markdown_training(out)
+    assert "| RFAC | 4 (2 x 2) | truncated 3, target 1 | 2/4 (50 %) | 3/4 (75 %) |" in md
 
 
 def test_moving_average_is_the_episode_manager_window():

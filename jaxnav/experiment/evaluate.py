@@ -294,6 +294,8 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
         "runs": runs,
         "variants": per_variant,
         "paper_table8": table8.PAPER_TABLE8,
+        "training": table8.training_outcomes(rows, exp.params.target, float(exp.params.goal_tolerance_xy),
+                                             float(exp.params.goal_tolerance_theta)),
     }
     start_poses = start_out = None
     if starts > 0:
@@ -373,6 +375,13 @@ def markdown_report(results: dict, dt: float) -> str:
         lines += ["", "Note: " + "; ".join(
             f"{r['reward']}/seed{r['seed']} trained {r['episodes_trained']} of {cfg['episodes']} episodes"
             + (" (training diverged)" if r["training_diverged"] else "") for r in undertrained) + "."]
+    if results.get("training"):
+        last = next(iter(results["training"].values()))["last"]
+        lines += ["", "## Training episodes: where they ended", "",
+                  f"The last {last} training episodes of each run (metrics.csv), with the two halves of the Table 4 "
+                  "target condition counted separately: a policy that parks on the target position but never "
+                  "turns to the target heading is in the box and not within the heading.", "",
+                  table8.markdown_training(results["training"], tol["xy_m"], tol["theta_rad"])]
     if "starts" in results:
         s = results["starts"]
         lines += ["", "## Generalisation: random start poses", "",

@@ -105,6 +105,40 @@ def variant_statistics(rows: Sequence[Mapping]) -> dict:
     return stats
 
 
+def training_outcomes(rows: Sequence[Mapping], target, tol_xy: float = 0.5, tol_theta: float = 0.25,
+                      last: int = 100) -> dict[str, dict]:
+    """Per variant, how its last ``last`` training episodes of each seed ended (metrics.csv rows).
+
+    Besides the endings it separates the two halves of the Table 4 target condition: the position box
+    (|dx|, |dy| < ``tol_xy``) and the heading (|dtheta| < ``tol_theta``), so a policy that parks on the
+    target but never turns to its heading shows as such.
+    """
+    tx, ty, ttheta = (float(v) for v in target)
+    by_run: dict[tuple[str, int], list[Mapping]] = {}
+    for r in rows:
+        by_run.setdefault((r["reward"], int(r["seed"])), []).append(r)
+    out: dict[str, dict] = {}
+    for (variant, _), run_rows in by_run.items():
+        tail = sorted(run_rows, key=lambda r: r["episode"])[-last:]
+        acc = out.setdefault(variant, {"episodes": 0, "seeds": 0, "ended": {}, "in_box": 0, "heading_ok": 0,
+                                       "_distance": [], "_heading": []})
+        acc["seeds"] += 1
+        for r in tail:
+            dx, dy = abs(r["final_x"] - tx), abs(r["final_y"] - ty)
+            dtheta = abs(r["final_theta"] - ttheta)
+            acc["episodes"] += 1
+            acc["ended"][r["ended"]] = acc["ended"].get(r["ended"], 0) + 1
+            acc["in_box"] += int(dx < tol_xy and dy < tol_xy)
+            acc["heading_ok"] += int(dtheta < tol_theta)
+            acc["_distance"].append(math.hypot(dx, dy))
+            acc["_heading"].append(dtheta)
+    for acc in out.values():
+        acc["median_distance_m"] = float(np.median(acc.pop("_distance")))
+        acc["median_heading_error_rad"] = float(np.median(acc.pop("_heading")))
+        acc["last"] = last
+    return out
+
+
 # ----------------------------------------------------------------------------------------------
 # Markdown
 # ----------------------------------------------------------------------------------------------
@@ -192,6 +226,21 @@ def markdown_starts(starts: Mapping) -> str:
     return "\n".join(lines)
 
 
+def markdown_training(outcomes: Mapping[str, Mapping], tol_xy: float = 0.5, tol_theta: float = 0.25) -> str:
+    """Training-episode outcomes per variant: endings, position box and heading reached separately."""
+    lines = ["| Variant | Episodes (last per seed x seeds) | Endings | Final position in the target box "
+             f"(dx, dy < {tol_xy} m) | Final heading within {tol_theta} rad | Median final distance (m) "
+             "| Median final heading error (rad) |", "|---|---|---|---|---|---|---|"]
+    for variant, o in outcomes.items():
+        n = o["episodes"]
+        endings = ", ".join(f"{k} {v}" for k, v in sorted(o["ended"].items(), key=lambda kv: -kv[1]))
+        lines.append(f"| {variant} | {n} ({o['last']} x {o['seeds']}) | {endings} | {o['in_box']}/{n} "
+                     f"({100 * o['in_box'] / n:.0f} %) | {o['heading_ok']}/{n} ({100 * o['heading_ok'] / n:.0f} %) "
+                     f"| {o['median_distance_m']:.2f} | {o['median_heading_error_rad']:.2f} |")
+    return "\n".join(lines)
+
+
 __all__ = ["PAPER_TABLE8", "PAPER_TARGET", "AXES", "distance_error", "error_percent", "average_error_percent",
            "rounding_tolerance", "within_tolerance", "table8_row", "paper_recomputed", "spread",
-           "variant_statistics", "markdown_table8", "markdown_outcomes", "markdown_success", "markdown_starts"]
+           "variant_statistics", "training_outcomes", "markdown_table8", "markdown_outcomes", "markdown_success", "markdown_starts",
+           "markdown_training"]

@@ -91,14 +91,14 @@ def fit(trainer: Trainer, states: RunState, *, spec: RunSpec | None = None, chec
     """
     cfg = trainer.config
     total_episodes = cfg.episodes * trainer.num_runs
+    episodes_now = np.asarray(states.episode)
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=total_episodes, unit="ep", desc="training", dynamic_ncols=True)
-    episodes_now = np.asarray(states.episode)
-    if bar is not None:
-        bar.update(int(np.minimum(episodes_now, cfg.episodes).sum()))
+        # initial= keeps restored episodes out of the rate, so a resumed run's ETA is honest.
+        bar = tqdm(total=total_episodes, initial=int(np.minimum(episodes_now, cfg.episodes).sum()),
+                   unit="ep", desc="training", dynamic_ncols=True)
     last_mark = int(episodes_now.max()) // max(checkpoint_every, 1)
     start_steps = int(np.asarray(states.total_steps).sum())
     start = time.perf_counter()
