@@ -485,12 +485,17 @@ def test_train_resume_continues_an_interrupted_run(trained, tmp_path):
     assert proc.returncode == 0, proc.stderr
     chunks, episodes = (int(v) for v in proc.stdout.split())
     cfg = read_config(run)
-    assert chunks == 1 and checkpoint.read_meta(run / CHECKPOINT_FILE)["chunks"] == 1
+    meta = checkpoint.read_meta(run / CHECKPOINT_FILE)
+    assert chunks == 1 and meta["chunks"] == 1 and meta["wall_seconds"] > 0
     assert 0 < episodes < cfg.episodes
     proc = run_script("train.py", "--preset", "smoke", "--out", str(run), "--resume", "--no-progress")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((run / "summary.json").read_text())
     assert summary["episodes_done"] == [cfg.episodes] * len(VARIANTS)
+    # Totals span both sessions; this_session is the resumed one alone.
+    session = summary["this_session"]
+    assert summary["wall_seconds"] == pytest.approx(meta["wall_seconds"] + session["wall_seconds"])
+    assert 0 < session["env_steps"] < summary["env_steps"]
     resumed = list(csv.DictReader(open(run / METRICS_FILE)))
     original = list(csv.DictReader(open(trained / METRICS_FILE)))
     assert len(resumed) == len(original) == cfg.episodes * len(VARIANTS)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -207,12 +206,14 @@ def train(cfg: ExperimentConfig) -> tuple[Path, FitResult]:
     exp = build(cfg)
     needed = exp.trainer.check_memory()
     chunks_done = 0
+    wall_before = 0.0
     if resuming:
         try:
             states, meta = load_state(exp.trainer, exp.keys, out / CHECKPOINT_FILE)
         except checkpoint.CheckpointError as err:
             raise RunDirError(str(err)) from None
         chunks_done = int(meta.get("chunks", 0))
+        wall_before = float(meta.get("wall_seconds", 0.0))
     else:
         states = exp.trainer.init(exp.keys)
     logger = TensorBoardLogger(out / TB_DIR, exp.spec)
@@ -232,11 +233,10 @@ def train(cfg: ExperimentConfig) -> tuple[Path, FitResult]:
     print(f"jaxnav: {len(exp.spec)} runs ({', '.join(f'{r}/seed{s}' for r, s in exp.spec.labels)}), "
           f"{cfg.episodes} episodes each, ~{needed / 2**20:.0f} MiB state, devices: "
           f"{[str(d) for d in jax.local_devices()]}", flush=True)
-    tic = time.time()
     try:
         result = fit(exp.trainer, states, spec=exp.spec, checkpoint_path=out / CHECKPOINT_FILE,
                      checkpoint_every=cfg.checkpoint_every, chunks_done=chunks_done, progress=cfg.progress,
-                     on_chunk=on_chunk)
+                     on_chunk=on_chunk, wall_seconds_before=wall_before)
     except TrainingInterrupted as stopped:
         logger.log(stopped.states, stopped.chunks)
         logger.close()
@@ -247,17 +247,17 @@ def train(cfg: ExperimentConfig) -> tuple[Path, FitResult]:
         raise
     logger.close()
     save_metrics(result.states)
-    previous = {}
-    if (out / SUMMARY_FILE).exists():
-        previous = json.loads((out / SUMMARY_FILE).read_text())
-    wall = previous.get("wall_seconds", 0.0) + (time.time() - tic)
     steps = int(np.asarray(result.states.total_steps).sum())
+    # Totals cover every session whose work reached a checkpoint (time lost to a hard kill is not counted);
+    # "this_session" is the call that finished the run.
     summary = {
         "runs": [f"{r}/seed{s}" for r, s in exp.spec.labels],
         "episodes_done": np.asarray(result.states.episode).tolist(),
         "env_steps": steps,
-        "wall_seconds": wall,
-        "env_steps_per_second": steps / max(wall, 1e-9),
+        "wall_seconds": result.total_wall_seconds,
+        "env_steps_per_second": steps / max(result.total_wall_seconds, 1e-9),
+        "this_session": {"env_steps": result.env_steps, "wall_seconds": result.wall_seconds,
+                         "env_steps_per_second": result.env_steps / max(result.wall_seconds, 1e-9)},
         "devices": [str(d) for d in jax.local_devices()],
         "jax_version": jax.__version__,
         "jaxnav_commit": code_version(),

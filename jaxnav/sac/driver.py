@@ -44,12 +44,13 @@ class _StopRequest:
 
 @dataclass
 class FitResult:
-    """Final state of every run, with wall time and env steps driven."""
+    """Final state of every run, with wall time and env steps driven by this call, and the run's total time."""
 
     states: RunState
     wall_seconds: float
     env_steps: int
     chunks: int
+    total_wall_seconds: float
 
 
 def state_template(trainer: Trainer, keys) -> RunState:
@@ -82,12 +83,15 @@ def _check_failed(states: RunState, spec: RunSpec | None) -> None:
 
 def fit(trainer: Trainer, states: RunState, *, spec: RunSpec | None = None, checkpoint_path=None,
         checkpoint_every: int = 50, chunks_done: int = 0, progress: bool = True,
-        on_chunk: Callable[[RunState, int], None] | None = None, max_chunks: int | None = None) -> FitResult:
+        on_chunk: Callable[[RunState, int], None] | None = None, max_chunks: int | None = None,
+        wall_seconds_before: float = 0.0) -> FitResult:
     """Run chunks until every run has finished its episodes.
 
     A checkpoint is written atomically whenever the most advanced run passes a multiple of
     ``checkpoint_every`` episodes, and at the end. ``on_chunk(states, chunk_index)`` runs after each
-    chunk (e.g. for logging). ``max_chunks`` stops early (used to simulate an interruption).
+    chunk (e.g. for logging). ``max_chunks`` stops early (used to simulate an interruption). Each
+    checkpoint's metadata holds ``wall_seconds``: ``wall_seconds_before`` (the training time already in the
+    checkpoint resumed from) plus this call's, so a run trained over several sessions knows its total.
     """
     cfg = trainer.config
     total_episodes = cfg.episodes * trainer.num_runs
@@ -104,6 +108,11 @@ def fit(trainer: Trainer, states: RunState, *, spec: RunSpec | None = None, chec
     start = time.perf_counter()
     chunks = chunks_done
     stop = _StopRequest()
+
+    def save():
+        checkpoint.save(checkpoint_path, states,
+                        {"chunks": chunks, "wall_seconds": wall_seconds_before + time.perf_counter() - start})
+
     handlers = {}
     if threading.current_thread() is threading.main_thread():
         handlers = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -111,7 +120,7 @@ def fit(trainer: Trainer, states: RunState, *, spec: RunSpec | None = None, chec
         while not trainer.all_done(states):
             if stop.requested:
                 if checkpoint_path is not None:
-                    checkpoint.save(checkpoint_path, states, {"chunks": chunks})
+                    save()
                 raise TrainingInterrupted(states, chunks)
             if max_chunks is not None and chunks - chunks_done >= max_chunks:
                 break
@@ -129,7 +138,7 @@ def fit(trainer: Trainer, states: RunState, *, spec: RunSpec | None = None, chec
                 on_chunk(states, chunks)
             mark = int(episodes.max()) // max(checkpoint_every, 1)
             if checkpoint_path is not None and mark > last_mark:
-                checkpoint.save(checkpoint_path, states, {"chunks": chunks})
+                save()
                 last_mark = mark
     finally:
         for sig, handler in handlers.items():
@@ -137,9 +146,11 @@ def fit(trainer: Trainer, states: RunState, *, spec: RunSpec | None = None, chec
         if bar is not None:
             bar.close()
     if checkpoint_path is not None:
-        checkpoint.save(checkpoint_path, states, {"chunks": chunks})
+        save()
     steps = int(np.asarray(states.total_steps).sum()) - start_steps
-    return FitResult(states=states, wall_seconds=time.perf_counter() - start, env_steps=steps, chunks=chunks)
+    wall = time.perf_counter() - start
+    return FitResult(states=states, wall_seconds=wall, env_steps=steps, chunks=chunks,
+                     total_wall_seconds=wall_seconds_before + wall)
 
 
 def metrics_table(states: RunState, spec: RunSpec) -> dict[str, np.ndarray]:
