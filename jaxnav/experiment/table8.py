@@ -118,10 +118,12 @@ def training_outcomes(rows: Sequence[Mapping], target, tol_xy: float = 0.5, tol_
     for r in rows:
         by_run.setdefault((r["reward"], int(r["seed"])), []).append(r)
     out: dict[str, dict] = {}
+    distances: dict[str, list[float]] = {}
+    headings: dict[str, list[float]] = {}
     for (variant, _), run_rows in by_run.items():
         tail = sorted(run_rows, key=lambda r: r["episode"])[-last:]
         acc = out.setdefault(variant, {"episodes": 0, "seeds": 0, "ended": {}, "in_box": 0, "heading_ok": 0,
-                                       "_distance": [], "_heading": []})
+                                       "last": last})
         acc["seeds"] += 1
         for r in tail:
             dx, dy = abs(r["final_x"] - tx), abs(r["final_y"] - ty)
@@ -130,12 +132,11 @@ def training_outcomes(rows: Sequence[Mapping], target, tol_xy: float = 0.5, tol_
             acc["ended"][r["ended"]] = acc["ended"].get(r["ended"], 0) + 1
             acc["in_box"] += int(dx < tol_xy and dy < tol_xy)
             acc["heading_ok"] += int(dtheta < tol_theta)
-            acc["_distance"].append(math.hypot(dx, dy))
-            acc["_heading"].append(dtheta)
-    for acc in out.values():
-        acc["median_distance_m"] = float(np.median(acc.pop("_distance")))
-        acc["median_heading_error_rad"] = float(np.median(acc.pop("_heading")))
-        acc["last"] = last
+            distances.setdefault(variant, []).append(math.hypot(dx, dy))
+            headings.setdefault(variant, []).append(dtheta)
+    for variant, acc in out.items():
+        acc["median_distance_m"] = float(np.median(distances[variant]))
+        acc["median_heading_error_rad"] = float(np.median(headings[variant]))
     return out
 
 
@@ -242,5 +243,5 @@ def markdown_training(outcomes: Mapping[str, Mapping], tol_xy: float = 0.5, tol_
 
 __all__ = ["PAPER_TABLE8", "PAPER_TARGET", "AXES", "distance_error", "error_percent", "average_error_percent",
            "rounding_tolerance", "within_tolerance", "table8_row", "paper_recomputed", "spread",
-           "variant_statistics", "training_outcomes", "markdown_table8", "markdown_outcomes", "markdown_success", "markdown_starts",
-           "markdown_training"]
+           "variant_statistics", "training_outcomes", "markdown_table8", "markdown_outcomes", "markdown_success",
+           "markdown_starts", "markdown_training"]
