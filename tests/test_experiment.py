@@ -131,7 +131,8 @@ def test_table8_md_lists_the_variants_beside_the_paper(evaluated):
         assert f"| {r['reward']} | {r['seed']} | {r['ended']} | {r['steps']} |" in text
     assert "random start poses" in text and f"/{STARTS} |" in text
     assert "## Training episodes" in text and set(results["training"]) == set(VARIANTS)
-    assert sum(o["episodes"] for o in results["training"].values()) == min(100, results["config"]["episodes"]) * len(VARIANTS)
+    episodes_counted = sum(o["episodes"] for o in results["training"].values())
+    assert episodes_counted == min(100, results["config"]["episodes"]) * len(VARIANTS)
 
 
 def test_results_json_is_consistent_with_eq17_eq18_and_the_trajectories(evaluated, trained):

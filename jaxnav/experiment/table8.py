@@ -113,7 +113,6 @@ def training_outcomes(rows: Sequence[Mapping], target, tol_xy: float = 0.5, tol_
     (|dx|, |dy| < ``tol_xy``) and the heading (|dtheta| < ``tol_theta``), so a policy that parks on the
     target but never turns to its heading shows as such.
     """
-    tx, ty, ttheta = (float(v) for v in target)
     by_run: dict[tuple[str, int], list[Mapping]] = {}
     for r in rows:
         by_run.setdefault((r["reward"], int(r["seed"])), []).append(r)
@@ -126,8 +125,7 @@ def training_outcomes(rows: Sequence[Mapping], target, tol_xy: float = 0.5, tol_
                                        "last": last})
         acc["seeds"] += 1
         for r in tail:
-            dx, dy = abs(r["final_x"] - tx), abs(r["final_y"] - ty)
-            dtheta = abs(r["final_theta"] - ttheta)
+            dx, dy, dtheta = distance_error(target, (r["final_x"], r["final_y"], r["final_theta"]))
             acc["episodes"] += 1
             acc["ended"][r["ended"]] = acc["ended"].get(r["ended"], 0) + 1
             acc["in_box"] += int(dx < tol_xy and dy < tol_xy)
