@@ -17,13 +17,17 @@ from flax import struct
 
 from jaxnav import lidar, maps, robot
 from jaxnav.maps import MapError, OccupancyMap
-from jaxnav.rewards import REWARD_COMPONENTS, THETA_ERRORS, reward_components, reward_weights, weighted_sum
+from jaxnav.rewards import (REWARD_COMPONENTS, THETA_ERRORS, StepTerms, observation_terms, reward_components,
+                            reward_weights, weighted_sum)
 
 # How an episode ended, as stored in ``info["done_reason"]`` and in training metrics.
 RUNNING, REACHED, COLLISION, THETA_LIMIT, OFF_MAP, TRUNCATED = range(6)
 DONE_REASONS = ("running", "reached", "collision", "theta_limit", "off_map", "truncated")
 
 OBS_SIZE_EXTRA = 10  # pose (3) + target (3) + error vector (3) + D_T (1)
+
+# Random start poses are drawn as this many candidates at once; the first collision-free one is used.
+START_CANDIDATES = 32
 
 
 @struct.dataclass
@@ -45,21 +49,29 @@ class EnvParams:
     wheel_radius: float = 0.05  # Table 7
     track_width: float = 0.2  # Table 7
     max_wheel_speed: float = float("inf")  # Table 7: wheel speed range [-inf, inf]
+    # Not in the paper (docs/SPEC.md section 9): the probability that an episode starts at a random
+    # collision-free pose instead of ``start``, keeping ``start_margin`` m beyond the collision distance
+    # from obstacles and the map edge and ``start_avoid_radius`` m from the target.
+    random_start_prob: float = 0.0
+    start_margin: float = 0.25
+    start_avoid_radius: float = 1.0
 
 
 @struct.dataclass
 class EnvState:
-    """Robot pose, its lidar scan at that pose, and the step count within the episode."""
+    """Robot pose, its lidar scan at that pose, the step count and the pose the episode began at."""
 
     pose: jax.Array  # (3,) x, y, theta (theta unwrapped)
     ranges: jax.Array  # (num_beams,)
     time: jax.Array  # () int32
+    start: jax.Array  # (3,) the episode's initial pose (D_ti of Eq. 6 is measured from it)
 
 
 class NavEnv:
     """Differential-drive robot with a lidar on an occupancy map (the paper's Simulink environment)."""
 
-    def __init__(self, num_beams: int = 36, theta_error: str = "paper", integrator: str = "exact"):
+    def __init__(self, num_beams: int = 36, theta_error: str = "paper", integrator: str = "exact",
+                 random_starts: bool = False):
         if num_beams < 1:
             raise ValueError(f"num_beams must be positive, got {num_beams}")
         if theta_error not in THETA_ERRORS:
@@ -69,20 +81,25 @@ class NavEnv:
         self.num_beams = num_beams
         self.theta_error = theta_error
         self.integrator = integrator
+        # Static: whether resets include the random-start sampler (its cost is paid on every step, as
+        # ``step`` computes the reset of every env). ``params.random_start_prob`` is its traced probability.
+        self.random_starts = bool(random_starts)
         self._theta_error = THETA_ERRORS[theta_error]
         self._integrate = robot.INTEGRATORS[integrator]
 
     def __repr__(self) -> str:
         return (f"NavEnv(num_beams={self.num_beams}, theta_error={self.theta_error!r}, "
-                f"integrator={self.integrator!r})")
+                f"integrator={self.integrator!r}, random_starts={self.random_starts})")
 
     # The static configuration is the object's identity for jit caching.
+    def _static(self):
+        return (self.num_beams, self.theta_error, self.integrator, self.random_starts)
+
     def __hash__(self):
-        return hash((type(self), self.num_beams, self.theta_error, self.integrator))
+        return hash((type(self),) + self._static())
 
     def __eq__(self, other):
-        return (type(self) is type(other) and self.num_beams == other.num_beams
-                and self.theta_error == other.theta_error and self.integrator == other.integrator)
+        return type(self) is type(other) and self._static() == other._static()
 
     @property
     def name(self) -> str:
@@ -112,51 +129,76 @@ class NavEnv:
     def reset_to(self, pose: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
         """Start an episode at ``pose`` (x, y, theta)."""
         pose = jnp.asarray(pose, jnp.float32)
-        state = EnvState(pose=pose, ranges=self.scan(pose, params), time=jnp.zeros((), jnp.int32))
+        state = EnvState(pose=pose, ranges=self.scan(pose, params), time=jnp.zeros((), jnp.int32), start=pose)
         return self.get_obs(state, params), state
 
     def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
-        """Start an episode at ``params.start`` (the paper's fixed start; ``key`` is unused)."""
-        del key
-        return self.reset_to(params.start, params)
+        """Start an episode at ``params.start`` (the paper), or, when the env has ``random_starts``, with
+        probability ``params.random_start_prob`` at a random collision-free pose."""
+        if not self.random_starts:
+            return self.reset_to(params.start, params)
+        k_use, k_pose = jax.random.split(key)
+        use_random = jax.random.uniform(k_use) < params.random_start_prob
+        pose = jnp.where(use_random, self.random_start(k_pose, params), jnp.asarray(params.start, jnp.float32))
+        return self.reset_to(pose, params)
+
+    def random_start(self, key: jax.Array, params: EnvParams) -> jax.Array:
+        """A pose uniform over the map, theta uniform in [-pi, pi), clear of obstacles, map edge and target.
+
+        The same distribution as ``jaxnav.experiment.evaluate.sample_start_poses``; ``params.start`` when
+        none of ``START_CANDIDATES`` candidates is clear (a map with almost no free space).
+        """
+        k_xy, k_theta = jax.random.split(key)
+        occupancy = params.map
+        low = occupancy.origin + params.start_margin
+        high = occupancy.origin + occupancy.extent - params.start_margin
+        xy = jax.random.uniform(k_xy, (START_CANDIDATES, 2), minval=low, maxval=high)
+        theta = jax.random.uniform(k_theta, (START_CANDIDATES,), minval=-jnp.pi, maxval=jnp.pi)
+        clear = maps.box_distance(occupancy.boxes, xy) > params.collision_distance + params.start_margin
+        far = jnp.hypot(xy[:, 0] - params.target[0], xy[:, 1] - params.target[1]) >= params.start_avoid_radius
+        ok = clear & far
+        first = jnp.argmax(ok)
+        pose = jnp.concatenate([xy[first], theta[first, None]])
+        return jnp.where(ok.any(), pose, jnp.asarray(params.start, jnp.float32))
 
     def reset(self, key: jax.Array, params: EnvParams | None = None) -> tuple[jax.Array, EnvState]:
         """gymnax-style reset."""
         return self.reset_env(key, self.default_params() if params is None else params)
 
-    def theta_error_of(self, theta, target_theta):
-        """Etheta of Table 1 (or the wrapped option)."""
-        return self._theta_error(theta, target_theta)
+    def observation_terms(self, pose: jax.Array, start: jax.Array, params: EnvParams):
+        """The Eq. 3-7 terms at ``pose`` for an episode that began at ``start``."""
+        return observation_terms(pose, start, params.target, self._theta_error)
 
     def get_obs(self, state: EnvState, params: EnvParams) -> jax.Array:
         """The 46-value observation [x, y, theta, lidar.., tx, ty, ttheta, Ex, Ey, Etheta, D_T] (Eq. 3-7)."""
-        pose, target = state.pose, params.target
-        ex, ey = pose[0] - target[0], pose[1] - target[1]  # Eq. 3, 4
-        etheta = self._theta_error(pose[2], target[2])  # Table 1
-        d_ct = jnp.hypot(ex, ey)  # Eq. 5
-        d_ti = jnp.hypot(target[0] - params.start[0], target[1] - params.start[1])  # Eq. 6
-        tail = jnp.stack([ex, ey, etheta, d_ti - d_ct])  # Eq. 7
-        return jnp.concatenate([pose, state.ranges, target, tail]).astype(jnp.float32)
+        terms = self.observation_terms(state.pose, state.start, params)
+        return self._obs(state, terms, params)
+
+    def _obs(self, state: EnvState, terms, params: EnvParams) -> jax.Array:
+        return jnp.concatenate([state.pose, state.ranges, params.target, terms.vector()]).astype(jnp.float32)
 
     def step_env(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         """One step without auto-reset: (obs, state, reward, terminated, truncated, info)."""
         del key
-        action, nonfinite = robot.sanitize_action(jnp.asarray(action, jnp.float32))
+        action = jnp.asarray(action, jnp.float32)
+        if action.shape != (self.action_size,):
+            raise ValueError(f"action must have shape ({self.action_size},) = (v, omega), got {action.shape}")
+        action, nonfinite = robot.sanitize_action(action)
         v, omega = robot.clip_wheel_speeds(action[0], action[1], params.wheel_radius, params.track_width,
                                            params.max_wheel_speed)
         pose = self._integrate(state.pose, v, omega, params.dt)
         ranges = self.scan(pose, params)
-        new_state = EnvState(pose=pose, ranges=ranges, time=state.time + 1)
-        obs = self.get_obs(new_state, params)
+        new_state = EnvState(pose=pose, ranges=ranges, time=state.time + 1, start=state.start)
+        before = self.observation_terms(state.pose, state.start, params)
+        after = self.observation_terms(pose, state.start, params)
+        obs = self._obs(new_state, after, params)
 
         target = params.target
-        ex, ey = pose[0] - target[0], pose[1] - target[1]
-        etheta = obs[self.num_beams + 8]
-        d_ct = jnp.hypot(ex, ey)
         min_range = jnp.min(ranges)
+        heading_after = jnp.abs(pose[2] - target[2])
         # isDone, Table 4.
-        reached = ((jnp.abs(ex) < params.goal_tolerance_xy) & (jnp.abs(ey) < params.goal_tolerance_xy)
-                   & (jnp.abs(pose[2] - target[2]) < params.goal_tolerance_theta))
+        reached = ((jnp.abs(after.ex) < params.goal_tolerance_xy) & (jnp.abs(after.ey) < params.goal_tolerance_xy)
+                   & (heading_after < params.goal_tolerance_theta))
         collision = min_range < params.collision_distance
         theta_out = jnp.abs(pose[2]) >= params.theta_limit
         low, high = params.map.origin, params.map.origin + params.map.extent
@@ -166,8 +208,10 @@ class NavEnv:
         reason = jnp.select([reached, collision, theta_out, off_map, truncated],
                             [REACHED, COLLISION, THETA_LIMIT, OFF_MAP, TRUNCATED], RUNNING)
 
-        components = reward_components(min_range, v, omega, obs[-1], reached, etheta, d_ct,
-                                       params.angle_radius)
+        terms = StepTerms(before=before, after=after, heading_before=jnp.abs(state.pose[2] - target[2]),
+                          heading_after=heading_after, min_range=min_range, v=v, omega=omega, reached=reached,
+                          failed=terminated & ~reached, angle_radius=jnp.asarray(params.angle_radius, jnp.float32))
+        components = reward_components(terms)
         reward = weighted_sum(params.reward_weights, components)  # Eq. 9-12
         info = {
             "done_reason": reason.astype(jnp.int32),
@@ -175,14 +219,16 @@ class NavEnv:
             "action_nonfinite": nonfinite,
             "applied_action": jnp.stack([v, omega]),
             "discount": 1.0 - terminated.astype(jnp.float32),
+            "final_pose": pose,
         }
         return obs, new_state, reward.astype(jnp.float32), terminated, truncated, info
 
     def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None):
         """Step with auto-reset; ``info["final_obs"]`` holds the observation that ended the episode."""
         params = self.default_params() if params is None else params
-        obs, state_st, reward, terminated, truncated, info = self.step_env(key, state, action, params)
-        obs_re, state_re = self.reset_env(key, params)
+        key_step, key_reset = jax.random.split(key)
+        obs, state_st, reward, terminated, truncated, info = self.step_env(key_step, state, action, params)
+        obs_re, state_re = self.reset_env(key_reset, params)
         done = terminated | truncated
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state_re, state_st)
         info = dict(info, final_obs=obs)
@@ -204,7 +250,8 @@ def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **over
     """Build ``(env, params)``: ``map`` is a name, file path, array or OccupancyMap; overrides go to
     ``NavEnv`` (num_beams, theta_error, integrator) or to ``EnvParams`` (start, target, dt, ...)."""
     env_kwargs = {k: overrides.pop(k) for k in _ENV_OPTIONS if k in overrides}
-    env = NavEnv(**env_kwargs)
+    # The sampler is compiled in only where it is used, so the paper's fixed start costs nothing extra.
+    env = NavEnv(**env_kwargs, random_starts=float(overrides.get("random_start_prob", 0.0)) > 0)
     occupancy_map = maps.load(map)
     fields = set(EnvParams.__dataclass_fields__) - {"map", "reward_weights"}
     unknown = sorted(set(overrides) - fields)

@@ -488,16 +488,31 @@ def load(source, **kwargs) -> OccupancyMap:
 # ----------------------------------------------------------------------------------------------
 
 
+def box_distances(boxes, xy, xp=jnp):
+    """Euclidean distance (m) from point(s) ``xy`` (..., 2) to each box [x0, y0, x1, y1]: shape (..., B).
+
+    0 inside a box; padding boxes (``PAD_BOX``) are ~1e9 m away. ``xp`` is ``jax.numpy`` (jittable) or
+    ``numpy`` (float64 on the host).
+    """
+    boxes = xp.asarray(boxes)
+    x, y = xp.asarray(xy)[..., 0, None], xp.asarray(xy)[..., 1, None]
+    dx = xp.maximum(xp.maximum(boxes[:, 0] - x, x - boxes[:, 2]), 0.0)
+    dy = xp.maximum(xp.maximum(boxes[:, 1] - y, y - boxes[:, 3]), 0.0)
+    return xp.sqrt(dx * dx + dy * dy)
+
+
+def box_distance(boxes, xy, xp=jnp):
+    """Distance (m) from point(s) ``xy`` (..., 2) to the nearest box (see ``box_distances``)."""
+    return box_distances(boxes, xy, xp).min(axis=-1)
+
+
 def clearance(occupancy_map: OccupancyMap, xy) -> float:
     """Euclidean distance (m) from a point to the nearest occupied cell (0 inside one)."""
     boxes = np.asarray(occupancy_map.boxes, dtype=np.float64)
     boxes = boxes[boxes[:, 0] < boxes[:, 2]]
     if len(boxes) == 0:
         return math.inf
-    x, y = float(xy[0]), float(xy[1])
-    dx = np.maximum(np.maximum(boxes[:, 0] - x, x - boxes[:, 2]), 0.0)
-    dy = np.maximum(np.maximum(boxes[:, 1] - y, y - boxes[:, 3]), 0.0)
-    return float(np.sqrt(dx * dx + dy * dy).min())
+    return float(box_distance(boxes, np.asarray(xy, np.float64)[:2], xp=np))
 
 
 def check_pose(occupancy_map: OccupancyMap, pose, what: str, min_clearance: float = 0.5,
@@ -588,11 +603,9 @@ def random_map(key, shape=(250, 250), resolution: float = 0.1, num_blocks: int =
     boxes = jnp.stack([x_lines[lo[:, 0]], y_lines[lo[:, 1]], x_lines[hi[:, 0]], y_lines[hi[:, 1]]], axis=-1)
     keep = jnp.ones((num_blocks,), dtype=bool)
     for px, py, *_ in points:
-        dx = jnp.maximum(jnp.maximum(boxes[:, 0] - px, px - boxes[:, 2]), 0.0)
-        dy = jnp.maximum(jnp.maximum(boxes[:, 1] - py, py - boxes[:, 3]), 0.0)
         # float32 box edges are off by up to ~1e-6 m: demand a 1e-4 m margin, so a block exactly
         # clear_radius away (closer in exact arithmetic than "more than clear_radius") is dropped.
-        keep &= jnp.sqrt(dx * dx + dy * dy) > clear_radius + _CLEAR_MARGIN
+        keep &= box_distances(boxes, jnp.asarray([px, py], jnp.float32)) > clear_radius + _CLEAR_MARGIN
     boxes = jnp.where(keep[:, None], boxes, jnp.asarray(PAD_BOX))
     cy = jnp.arange(rows)[None, :, None]
     cx = jnp.arange(cols)[None, None, :]

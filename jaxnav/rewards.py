@@ -1,30 +1,112 @@
-"""Observation terms and the four reward functions of the paper (Eq. 3-13, Tables 1-2; SPEC sections 3-4)."""
+"""Observation terms and reward functions (paper Eq. 3-13, Tables 1-2; docs/SPEC.md sections 3-4).
+
+A reward is a weight vector over named terms. Every term is a function of one step's ``StepTerms``
+(the quantities before and after the step), listed once in ``REWARD_TERMS``; a new term is one entry
+there. A reward variant is one row of ``REWARDS`` naming its non-zero weights.
+"""
 
 from __future__ import annotations
+
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
-# Order of the reward components; a reward variant is a weight vector over them (SPEC section 4).
-REWARD_COMPONENTS = ("avoid", "straight", "spin", "distance", "accomplish", "angle")
 
-# Table 2 / Eq. 9-12: weights on (R^2, v^2, omega^2, D_T, P, AC).
-REWARDS: dict[str, np.ndarray] = {
-    "RFAC": np.array([0.01, 1.0, -1.0, 1.0, 2000.0, 1.0], dtype=np.float32),  # Eq. 9
-    "RFWAC": np.array([0.01, 1.0, -1.0, 1.0, 2000.0, 0.0], dtype=np.float32),  # Eq. 10
-    "RFWSR": np.array([0.01, 1.0, -1.0, 1.0, 0.0, 1.0], dtype=np.float32),  # Eq. 11
-    "RFWSRAC": np.array([0.01, 1.0, -1.0, 1.0, 0.0, 0.0], dtype=np.float32),  # Eq. 12
+@struct.dataclass
+class ObsTerms:
+    """The Eq. 3-7 terms of the observation for one pose."""
+
+    ex: jax.Array  # Eq. 3: cx - tx
+    ey: jax.Array  # Eq. 4: cy - ty
+    etheta: jax.Array  # Table 1 (or the wrapped option)
+    d_ct: jax.Array  # Eq. 5: |c_xy - t_xy|
+    d_ti: jax.Array  # Eq. 6: |t_xy - i_xy|, i = the episode's initial position
+    d_t: jax.Array  # Eq. 7: D_ti - D_ct
+
+    def vector(self) -> jax.Array:
+        """The observation tail [Ex, Ey, Etheta, D_T]."""
+        return jnp.stack([self.ex, self.ey, self.etheta, self.d_t])
+
+
+def observation_terms(pose, start, target, theta_error: Callable) -> ObsTerms:
+    """Eq. 3-7 at ``pose`` for an episode that began at ``start``."""
+    ex, ey = pose[0] - target[0], pose[1] - target[1]  # Eq. 3, 4
+    d_ct = jnp.hypot(ex, ey)  # Eq. 5
+    d_ti = jnp.hypot(target[0] - start[0], target[1] - start[1])  # Eq. 6
+    return ObsTerms(ex=ex, ey=ey, etheta=theta_error(pose[2], target[2]), d_ct=d_ct, d_ti=d_ti, d_t=d_ti - d_ct)
+
+
+@struct.dataclass
+class StepTerms:
+    """Everything a reward term may read about one step: before and after, action, outcome."""
+
+    before: ObsTerms
+    after: ObsTerms  # the post-step state, which the paper's terms are computed on (Eq. 9-13)
+    heading_before: jax.Array  # |theta - ttheta| unwrapped, the difference Table 4's target test uses
+    heading_after: jax.Array
+    min_range: jax.Array  # R: minimum lidar reading after the step
+    v: jax.Array  # applied linear velocity
+    omega: jax.Array  # applied angular velocity
+    reached: jax.Array  # the step reached the target pose (Table 4, first row)
+    failed: jax.Array  # the step ended the episode otherwise: collision, theta limit or off the map
+    angle_radius: jax.Array  # Eq. 13: AC is paid within this distance of the target
+
+
+def _angle_correction(t: StepTerms):
+    # Eq. 13. Negative wherever Table 1 gives |Etheta| > pi; kept as the paper writes it.
+    return jnp.where(t.after.d_ct < t.angle_radius, jnp.pi - jnp.abs(t.after.etheta), 0.0)
+
+
+# The terms, in the order of a weight vector. The first six are the paper's (Eq. 9-13); the last three
+# are the shaping terms of the `shaped` remedy (docs/SPEC.md section 9): differences of a potential
+# (Ng, Harada and Russell 1999), so any path that returns to where it began earns nothing from them.
+REWARD_TERMS: dict[str, Callable[[StepTerms], jax.Array]] = {
+    "avoid": lambda t: t.min_range ** 2,  # R^2
+    "straight": lambda t: t.v ** 2,  # v^2
+    "spin": lambda t: t.omega ** 2,  # omega^2
+    "distance": lambda t: t.after.d_t,  # D_T, Eq. 7
+    "accomplish": lambda t: t.reached.astype(jnp.float32),  # P
+    "angle": _angle_correction,  # AC, Eq. 13
+    "progress": lambda t: t.before.d_ct - t.after.d_ct,  # metres gained towards the target position
+    "heading_progress": lambda t: t.heading_before - t.heading_after,  # radians gained towards the target heading
+    "failure": lambda t: t.failed.astype(jnp.float32),  # 1 on a collision, theta-limit or off-map ending
 }
+REWARD_COMPONENTS = tuple(REWARD_TERMS)
+
+# Table 2 / Eq. 9-12, and the remedy: each variant names its non-zero weights.
+REWARD_TABLE: dict[str, dict[str, float]] = {
+    "RFAC": {"avoid": 0.01, "straight": 1, "spin": -1, "distance": 1, "accomplish": 2000, "angle": 1},  # Eq. 9
+    "RFWAC": {"avoid": 0.01, "straight": 1, "spin": -1, "distance": 1, "accomplish": 2000},  # Eq. 10
+    "RFWSR": {"avoid": 0.01, "straight": 1, "spin": -1, "distance": 1, "angle": 1},  # Eq. 11
+    "RFWSRAC": {"avoid": 0.01, "straight": 1, "spin": -1, "distance": 1},  # Eq. 12
+    # Not the paper's: potential-based shaping towards the target pose, the paper's bonus, a failure cost.
+    "SHAPED": {"progress": 10, "heading_progress": 10, "accomplish": 2000, "failure": -100},
+}
+PAPER_REWARDS = ("RFAC", "RFWAC", "RFWSR", "RFWSRAC")
+
+
+def _weight_vector(row: dict[str, float]) -> np.ndarray:
+    return np.array([float(row.get(name, 0.0)) for name in REWARD_COMPONENTS], dtype=np.float32)
+
+
+REWARDS: dict[str, np.ndarray] = {name: _weight_vector(row) for name, row in REWARD_TABLE.items()}
 
 
 def reward_weights(reward) -> np.ndarray:
-    """Weight vector for a reward name (see ``REWARDS``) or a 6-vector of weights."""
+    """Weight vector for a reward name (see ``REWARDS``), a {term: weight} dict, or a full weight vector."""
     if isinstance(reward, str):
         if reward not in REWARDS:
             raise ValueError(f"unknown reward {reward!r}; choose one of {', '.join(REWARDS)} "
                              f"or pass {len(REWARD_COMPONENTS)} weights")
         return REWARDS[reward]
+    if isinstance(reward, dict):
+        unknown = sorted(set(reward) - set(REWARD_COMPONENTS))
+        if unknown:
+            raise ValueError(f"unknown reward term(s) {unknown}; terms are {list(REWARD_COMPONENTS)}")
+        reward = _weight_vector(reward)
     weights = np.asarray(reward, dtype=np.float32).reshape(-1)
     if weights.shape != (len(REWARD_COMPONENTS),) or not np.all(np.isfinite(weights)):
         raise ValueError(f"reward weights must be {len(REWARD_COMPONENTS)} finite numbers for "
@@ -54,18 +136,9 @@ def theta_error_wrapped(current, target):
 THETA_ERRORS = {"paper": theta_error_paper, "wrapped": theta_error_wrapped}
 
 
-def reward_components(min_range, v, omega, total_distance, reached, theta_error, distance_to_target,
-                      angle_radius=1.0) -> jax.Array:
-    """Reward terms (R^2, v^2, omega^2, D_T, P, AC) of Eq. 9-13 on the post-step state."""
-    angle_correction = jnp.where(distance_to_target < angle_radius, jnp.pi - jnp.abs(theta_error), 0.0)  # Eq. 13
-    return jnp.stack([
-        min_range ** 2,
-        v ** 2,
-        omega ** 2,
-        total_distance,  # D_T, Eq. 7
-        reached.astype(jnp.float32),  # P
-        angle_correction,
-    ]).astype(jnp.float32)
+def reward_components(terms: StepTerms) -> jax.Array:
+    """Every reward term of one step, in ``REWARD_COMPONENTS`` order (Eq. 9-13 and the shaping terms)."""
+    return jnp.stack([jnp.asarray(term(terms), jnp.float32) for term in REWARD_TERMS.values()])
 
 
 def weighted_sum(weights, components):

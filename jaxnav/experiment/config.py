@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from jaxnav.rewards import REWARDS
+from jaxnav.rewards import PAPER_REWARDS, REWARDS
 
 
 def _opt(default, doc: str, **kw):
@@ -22,10 +22,11 @@ class ExperimentConfig:
     """Everything needed to rerun an experiment; ``config.json`` in a run directory is this, resolved."""
 
     preset: str = _opt("paper", "preset to start from: paper (4 rewards x 1 seed x 1000 episodes), "
-                                "paper-stats (10 seeds), smoke (whole pipeline in under 2 minutes)")
+                                "paper-stats (10 seeds), shaped (the remedy: SHAPED reward, random starts, 5 seeds; "
+                                "not the paper's), smoke (whole pipeline in under 2 minutes)")
     episodes: int = _opt(1000, "episodes per run (SPEC 7)")
     seeds: str = _opt("1", "seeds: a count N (seeds 0..N-1) or a comma list such as 3,7 ('5,' is seed 5 alone)")
-    rewards: str = _opt(",".join(REWARDS), "comma list of reward variants (Table 2)")
+    rewards: str = _opt(",".join(PAPER_REWARDS), "comma list of reward variants (Table 2; SHAPED is the remedy, not the paper's)")
     map: str = _opt("paper", "map name (paper, empty) or a .yaml/.png/.pgm/.txt map file")
     resolution: float = _opt(0.1, "cell size in metres of a named, ASCII or image map (a map_server YAML sets its own)")
     start: str = _opt("15,15,1.5707963267948966", "start pose x,y,theta (Table 6)")
@@ -36,6 +37,8 @@ class ExperimentConfig:
     theta_error: str = _opt("paper", "theta error rule: paper (Table 1, quirks kept) or wrapped", choices=("paper", "wrapped"))
     integrator: str = _opt("exact", "unicycle integration: exact (closed-form arc) or euler", choices=("exact", "euler"))
     max_wheel_speed: float = _opt(float("inf"), "wheel speed limit in rad/s (Table 7: unlimited)")
+    random_start_prob: float = _opt(0.0, "probability that a training episode starts at a random collision-free pose "
+                                    "instead of --start (not the paper's: 0)")
     hidden: str = _opt("256,256", "hidden layer widths of actor and critics (Figures 3, 4)")
     batch_size: int = _opt(256, "minibatch size (Table 5)")
     buffer_size: int = _opt(1_000_000, "replay buffer size (Table 5); capped at episodes x max steps")
@@ -123,6 +126,9 @@ class ExperimentConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "paper-stats": {"seeds": "10"},
+    # The remedy (not the paper's; docs/SPEC.md section 9): potential-based shaping towards the target
+    # pose with the paper's bonus, and half the episodes from random start poses.
+    "shaped": {"rewards": "SHAPED", "seeds": "5", "random_start_prob": 0.5},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
               "checkpoint_every": 1},
 }
@@ -153,6 +159,8 @@ def parse_args(argv=None, description: str | None = None) -> ExperimentConfig:
         cfg.seed_list(), cfg.reward_list(), cfg.pose("start"), cfg.pose("target"), cfg.hidden_sizes()
     except ValueError as err:
         parser.error(str(err))
+    if not 0.0 <= cfg.random_start_prob <= 1.0:
+        parser.error(f"--random-start-prob must be in [0, 1], got {cfg.random_start_prob}")
     if cfg.episodes < 1:
         parser.error(f"--episodes must be at least 1, got {cfg.episodes}")
     return cfg

@@ -71,7 +71,7 @@ def make_env(cfg: ExperimentConfig):
     return jaxnav.make(occupancy_map, reward=cfg.reward_list()[0], start=cfg.pose("start"), target=cfg.pose("target"),
                        max_steps=cfg.max_steps, dt=cfg.dt, lidar_range=cfg.lidar_range,
                        theta_error=cfg.theta_error, integrator=cfg.integrator,
-                       max_wheel_speed=cfg.max_wheel_speed)
+                       max_wheel_speed=cfg.max_wheel_speed, random_start_prob=cfg.random_start_prob)
 
 
 def build(cfg: ExperimentConfig) -> Experiment:

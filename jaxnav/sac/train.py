@@ -334,7 +334,7 @@ class Trainer:
             critic_loss=acc.critic_loss + loss_sums[0], actor_loss=acc.actor_loss + loss_sums[1],
             alpha_loss=acc.alpha_loss + loss_sums[2], updates=acc.updates + updates)
         alpha = jnp.exp(jnp.where(keep, learner.log_alpha, state.learner.log_alpha))
-        metrics = _record_episode(state.metrics, state.episode, episode_end, acc, info["final_obs"][:3],
+        metrics = _record_episode(state.metrics, state.episode, episode_end, acc, info["final_pose"],
                                   info["done_reason"], alpha)
         acc = jax.tree_util.tree_map(lambda z, a: jnp.where(episode_end, z, a), _zero_accumulator(), acc)
 
