@@ -31,6 +31,26 @@ START_CANDIDATES = 32
 
 
 @struct.dataclass
+class ObsParts:
+    """The observation's layout, named once: [x, y, theta, lidar.., tx, ty, ttheta, Ex, Ey, Etheta, D_T]."""
+
+    pose: jax.Array  # (..., 3)
+    ranges: jax.Array  # (..., num_beams)
+    target: jax.Array  # (..., 3)
+    ex: jax.Array  # Eq. 3
+    ey: jax.Array  # Eq. 4
+    etheta: jax.Array  # Table 1
+    d_t: jax.Array  # Eq. 7
+
+
+def split_obs(obs: jax.Array) -> ObsParts:
+    """Name the parts of an observation (any leading axes); the beam count is what remains of its length."""
+    n = obs.shape[-1] - OBS_SIZE_EXTRA
+    return ObsParts(pose=obs[..., :3], ranges=obs[..., 3:3 + n], target=obs[..., 3 + n:6 + n],
+                    ex=obs[..., 6 + n], ey=obs[..., 7 + n], etheta=obs[..., 8 + n], d_t=obs[..., 9 + n])
+
+
+@struct.dataclass
 class EnvParams:
     """Everything traced about the task: map, poses, reward weights and physical constants."""
 
@@ -267,5 +287,5 @@ def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **over
     return env, params
 
 
-__all__ = ["NavEnv", "EnvParams", "EnvState", "make", "validate_params", "DONE_REASONS", "REWARD_COMPONENTS",
+__all__ = ["NavEnv", "EnvParams", "EnvState", "ObsParts", "split_obs", "make", "validate_params", "DONE_REASONS", "REWARD_COMPONENTS",
            "MapError"]
