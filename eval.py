@@ -21,6 +21,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="seed of the random start poses, so they are reproducible (default: 0)")
     parser.add_argument("--margin", type=float, default=0.25, metavar="M",
                         help="start poses keep M metres more than the collision distance from obstacles (default: 0.25)")
+    parser.add_argument("--export-policies", default=None, metavar="DIR",
+                        help="also write each run's policy as DIR/<reward>-seed<k>.npz (jaxnav.load_policy reads it)")
     args = parser.parse_args(argv)
     if args.starts < 0:
         parser.error(f"--starts must be >= 0, got {args.starts}")
@@ -37,7 +39,7 @@ def main(argv=None) -> int:
 
     try:
         results = evaluate_run_dir(args.run_dir, out=args.out, starts=args.starts, seed=args.seed,
-                                   margin=args.margin)
+                                   margin=args.margin, export_policies=args.export_policies)
     except (RunDirError, ValueError) as err:
         print(f"eval.py: error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2
@@ -46,6 +48,10 @@ def main(argv=None) -> int:
         print(f"{r['reward']:>8}/seed{r['seed']}: ended {r['ended']:<11} after {r['steps']:>3} steps at "
               f"({x:.2f}, {y:.2f}, {theta:.2f}); AE% (Eq. 18) {r['average_error_percent']:.2f}; "
               f"target {'reached' if r['reached'] else 'not reached'}")
+    b = results["baseline"]
+    print(f"{b['reward']:>13} (classical): ended {b['ended']} after {b['steps']} steps; target "
+          f"{'reached' if b['reached'] else 'not reached'}"
+          + (f"; from random starts {100 * b['starts']['success_rate']:.0f} %" if "starts" in b else ""))
     for variant, s in results.get("starts", {}).get("variants", {}).items():
         print(f"{variant:>8}: success from {results['starts']['n']} random starts "
               f"{100 * s['success_rate']['mean']:.0f} %")

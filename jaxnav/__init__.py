@@ -19,6 +19,10 @@ _LAZY_MODULES = ("render", "wrappers", "gymnasium_env", "sac", "experiment")
 
 
 def __getattr__(name: str):
+    if name == "load_policy":  # a trained policy file (jaxnav.experiment.policy), loaded on first use
+        from jaxnav.experiment.policy import load_policy
+
+        return load_policy
     if name in _LAZY_MODULES:
         return importlib.import_module(f"jaxnav.{name}")
     raise AttributeError(f"module 'jaxnav' has no attribute {name!r}")
@@ -26,4 +30,4 @@ def __getattr__(name: str):
 
 __all__ = ["make", "NavEnv", "EnvParams", "EnvState", "OccupancyMap", "MapError", "REWARDS",
            "REWARD_COMPONENTS", "DONE_REASONS", "validate_params", "maps", "lidar", "robot", "rewards",
-           "render", "wrappers", "gymnasium_env", "sac", "experiment"]
+           "render", "wrappers", "gymnasium_env", "sac", "experiment", "load_policy"]

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import maps
+from jaxnav.controller import GoToPose
 from jaxnav.env import DONE_REASONS, REACHED
 from jaxnav.experiment import table8
 from jaxnav.experiment.run import METRICS_FILE, Experiment, RunDirError, load_trained, read_metrics_csv
@@ -44,6 +45,9 @@ FIGURE_FILES = {
 }
 GIF_FILE = "evaluation.gif"
 STARTS_FIGURE_FILE = "starts_paths.png"
+
+# The classical floor evaluated beside the learned policies (jaxnav.controller.GoToPose).
+BASELINE_NAME = "go-to-pose"
 
 
 @dataclass
@@ -74,28 +78,28 @@ class Rollouts:
         return self.poses[i, : int(self.steps[i]) + 1]
 
 
-def make_episode(env, actor, max_steps: int, record: bool = True, record_ranges: bool = True):
-    """A pure function ``(actor_params, env_params, start_pose) -> dict`` running one deterministic episode.
+def make_episode(env, act, max_steps: int, record: bool = True, record_ranges: bool = True):
+    """A pure function ``(policy_params, env_params, start_pose) -> dict`` running one deterministic episode.
 
-    The episode is a ``lax.scan`` of ``max_steps`` steps; once it has ended (terminated or truncated) the
-    state is frozen and rewards are masked, so every episode has the same static length. ``env_params.start``
-    is set to ``start_pose`` so that D_ti (Eq. 6) is measured from the episode's own initial position.
-    With ``record=False`` only the outcome (final pose, steps, how it ended) is returned; with
+    ``act(policy_params, obs) -> action`` is the policy (a learned actor's tanh(mean), or a controller
+    that ignores its params). The episode is a ``lax.scan`` of ``max_steps`` steps; once it has ended
+    (terminated or truncated) the state is frozen and rewards are masked, so every episode has the same
+    static length. The episode begins at ``start_pose``, from which D_ti (Eq. 6) is measured. With
+    ``record=False`` only the outcome (final pose, steps, how it ended) is returned; with
     ``record_ranges=False`` the trajectory is kept without its lidar scans.
     """
     key = jax.random.PRNGKey(0)  # step_env is deterministic; the key is unused
 
-    def episode(actor_params, params, start_pose):
-        """One deterministic episode of one run from ``start_pose``."""
+    def episode(policy_params, params, start_pose):
+        """One deterministic episode of one policy from ``start_pose``."""
         params = params.replace(start=jnp.asarray(start_pose, jnp.float32))
         obs, state = env.reset_to(params.start, params)
 
         def body(carry, _):
             """One masked step: after the episode has ended the state is held and nothing accumulates."""
             obs, state, done, reason, steps = carry
-            mean, _ = actor.apply(actor_params, obs)
-            action = deterministic_action(mean)  # SPEC 6: evaluation uses tanh(mean)
-            obs_n, state_n, reward, terminated, truncated, info = env.step_env(key, state, action, params)
+            obs_n, state_n, reward, terminated, truncated, info = env.step_env(
+                key, state, act(policy_params, obs), params)
             alive = ~done
             obs = jnp.where(alive, obs_n, obs)
             state = jax.tree_util.tree_map(lambda n, o: jnp.where(alive, n, o), state_n, state)
@@ -120,22 +124,64 @@ def make_episode(env, actor, max_steps: int, record: bool = True, record_ranges:
     return episode
 
 
+def actor_policy(actor):
+    """``act(actor_params, obs)``: the deterministic action tanh(mean) of a trained actor (SPEC 6)."""
+    def act(actor_params, obs):
+        """tanh of the actor's mean."""
+        mean, _ = actor.apply(actor_params, obs)
+        return deterministic_action(mean)
+
+    return act
+
+
+def controller_policy(controller):
+    """``act(_, obs)`` for a controller with ``act(obs)``, such as ``jaxnav.controller.GoToPose``."""
+    def act(_params, obs):
+        """The controller's action; it has no parameters."""
+        return controller.act(obs)
+
+    return act
+
+
 def batched_env_params(exp: Experiment):
     """The per-run environment parameters the runs trained with (reward weights differ along axis 0)."""
     return jax.device_get(exp.trainer.inputs.env_params)
+
+
+def rollouts_from(out: dict, labels, dt: float) -> Rollouts:
+    """Rollouts from a vmapped ``make_episode(record=True)`` output."""
+    out = jax.device_get(out)
+    return Rollouts(labels=tuple(labels), poses=np.asarray(out["poses"], np.float64),
+                    ranges=np.asarray(out["ranges"], np.float64), actions=np.asarray(out["actions"], np.float64),
+                    rewards=np.asarray(out["rewards"], np.float64), steps=np.asarray(out["steps"], np.int64),
+                    done_reason=np.asarray(out["done_reason"], np.int64), dt=float(dt))
 
 
 def evaluate(exp: Experiment, states) -> Rollouts:
     """One deterministic episode per run from the configured start pose, vmapped over runs (SPEC 7)."""
     params = batched_env_params(exp)
     actor_params = jax.device_get(states.learner.actor_params)
-    episode = make_episode(exp.env, exp.trainer.actor, exp.config.max_steps, record=True)
-    run_all = jax.jit(jax.vmap(episode))
-    out = jax.device_get(run_all(actor_params, params, params.start))
-    return Rollouts(labels=tuple(exp.spec.labels), poses=np.asarray(out["poses"], np.float64),
-                    ranges=np.asarray(out["ranges"], np.float64), actions=np.asarray(out["actions"], np.float64),
-                    rewards=np.asarray(out["rewards"], np.float64), steps=np.asarray(out["steps"], np.int64),
-                    done_reason=np.asarray(out["done_reason"], np.int64), dt=float(exp.config.dt))
+    episode = make_episode(exp.env, actor_policy(exp.trainer.actor), exp.config.max_steps, record=True)
+    out = jax.jit(jax.vmap(episode))(actor_params, params, params.start)
+    return rollouts_from(out, exp.spec.labels, exp.config.dt)
+
+
+def evaluate_controller(exp: Experiment, controller, start_poses: np.ndarray | None = None):
+    """The controller's episode from the configured start under the first run's reward (a Rollouts of one),
+    and its outcomes from ``start_poses`` in ``evaluate_starts``' layout (None when there are none)."""
+    params = jax.tree_util.tree_map(lambda x: x[0], batched_env_params(exp))
+    act = controller_policy(controller)
+    episode = make_episode(exp.env, act, exp.config.max_steps, record=True)
+    out = jax.jit(jax.vmap(episode, in_axes=(None, None, 0)))(None, params, params.start[None])
+    rollout = rollouts_from(out, [(BASELINE_NAME, 0)], exp.config.dt)
+    if start_poses is None or len(start_poses) == 0:
+        return rollout, None
+    quick = make_episode(exp.env, act, exp.config.max_steps, record=True, record_ranges=False)
+    out = jax.device_get(jax.jit(jax.vmap(quick, in_axes=(None, None, 0)))(
+        None, params, jnp.asarray(start_poses, jnp.float32)))
+    starts = {"paths": out["poses"][..., :2], "final_pose": out["final_pose"], "steps": out["steps"],
+              "done_reason": out["done_reason"]}
+    return rollout, {k: np.asarray(v)[None] for k, v in starts.items()}
 
 
 def sample_start_poses(occupancy_map, n: int, seed: int = 0, clearance: float = 0.5, margin: float = 0.25,
@@ -172,7 +218,8 @@ def evaluate_starts(exp: Experiment, states, start_poses: np.ndarray) -> dict:
     """Deterministic episodes of every run from every pose in ``start_poses`` (vmapped over runs x starts)."""
     params = batched_env_params(exp)
     actor_params = jax.device_get(states.learner.actor_params)
-    episode = make_episode(exp.env, exp.trainer.actor, exp.config.max_steps, record=True, record_ranges=False)
+    episode = make_episode(exp.env, actor_policy(exp.trainer.actor), exp.config.max_steps, record=True,
+                           record_ranges=False)
 
     def per_run(actor_p, run_params, poses):
         """Every start pose for one run (inner vmap); paths keep x, y only."""
@@ -238,29 +285,51 @@ def run_record(exp: Experiment, rollouts: Rollouts, i: int, episodes_done: int, 
     return row
 
 
-def starts_summary(exp: Experiment, poses: np.ndarray, out: dict, seed: int, margin: float) -> dict:
-    """Success rate from random start poses per run and per variant (mean and spread over seeds)."""
+def starts_runs(labels, out: dict) -> list[dict]:
+    """Per-run outcomes from random start poses (``out`` in ``evaluate_starts``' layout, runs first)."""
     runs = []
-    for i, (reward, s) in enumerate(exp.spec.labels):
+    for i, (reward, s) in enumerate(labels):
         reasons = out["done_reason"][i]
         reached = reasons == REACHED
         counts = collections.Counter(DONE_REASONS[int(r)] for r in reasons)
         runs.append({"reward": reward, "seed": int(s), "n": int(len(reasons)), "reached": int(reached.sum()),
                      "success_rate": float(reached.mean()) if len(reasons) else float("nan"),
+                     "success_interval": table8.wilson_interval(int(reached.sum()), int(len(reasons))),
                      "endings": dict(counts), "most_common_ending": counts.most_common(1)[0][0] if counts else "–",
                      "reached_per_start": reached.tolist(),
                      "ended_per_start": [DONE_REASONS[int(r)] for r in reasons],
                      "steps_per_start": out["steps"][i].tolist(),
                      "final_per_start": np.round(out["final_pose"][i].astype(float), 6).tolist()})
+    return runs
+
+
+def starts_summary(exp: Experiment, poses: np.ndarray, out: dict, seed: int, margin: float) -> dict:
+    """Success rate from random start poses per run and per variant (mean and spread over seeds, and the
+    pooled rate over seeds x starts with its 95 % Wilson interval)."""
+    runs = starts_runs(exp.spec.labels, out)
     variants = {}
     for variant in exp.spec.rewards:
-        rates = [r["success_rate"] for r in runs if r["reward"] == variant]
-        variants[variant] = {"success_rate": table8.spread(rates)}
+        mine = [r for r in runs if r["reward"] == variant]
+        k, n = sum(r["reached"] for r in mine), sum(r["n"] for r in mine)
+        variants[variant] = {"success_rate": table8.spread([r["success_rate"] for r in mine]),
+                             "pooled": {"reached": k, "n": n, "interval": table8.wilson_interval(k, n)}}
     return {"n": int(len(poses)), "seed": int(seed), "margin": float(margin),
             "poses": poses.tolist(), "runs": runs, "variants": variants}
 
 
-def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: float = 0.25) -> dict:
+def baseline_record(exp: Experiment, rollout: Rollouts, start_out: dict | None) -> dict:
+    """The classical controller's results: its episode from the start pose, and from the random starts."""
+    record = run_record(exp, rollout, 0, 0, False)
+    record.pop("episodes_trained")
+    record.pop("training_diverged")
+    record.update(reward=BASELINE_NAME, controller=repr(GoToPose()))
+    if start_out is not None:
+        record["starts"] = starts_runs([(BASELINE_NAME, 0)], start_out)[0]
+    return record
+
+
+def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: float = 0.25,
+                     export_policies=None) -> dict:
     """The whole of ``eval.py``: validate, evaluate, write Table 8, results.json, Figures 9-13 and the GIF.
 
     Everything is validated and built before the first file is written; the outputs are produced in a
@@ -277,9 +346,12 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     exp, states, rows = load_run_dir(run_dir)
 
     rollouts = evaluate(exp, states)
+    first_target = table8.first_target_episodes(rows)
     episodes_done = np.asarray(states.episode)
     failed = np.asarray(states.failed)
     runs = [run_record(exp, rollouts, i, episodes_done[i], failed[i]) for i in range(len(exp.spec))]
+    for r in runs:
+        r["first_target_episode"] = first_target.get((r["reward"], r["seed"]))
     per_variant = {v: table8.variant_statistics([r for r in runs if r["reward"] == v]) for v in exp.spec.rewards}
     cfg = exp.config
     results = {
@@ -304,6 +376,8 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
                                          avoid=np.asarray(exp.params.target, float)[:2])
         start_out = evaluate_starts(exp, states, start_poses)
         results["starts"] = starts_summary(exp, start_poses, start_out, seed, margin)
+    baseline_rollout, baseline_starts = evaluate_controller(exp, GoToPose(), start_poses)
+    results["baseline"] = baseline_record(exp, baseline_rollout, baseline_starts)
 
     tmp = Path(tempfile.mkdtemp(prefix="jaxnav-eval-"))
     try:
@@ -328,9 +402,31 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
             written.append(str(out / path.name))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    if export_policies is not None:
+        from jaxnav.experiment.policy import export_run_policies
+
+        written += [str(p) for p in export_run_policies(exp, states, export_policies, meta={
+            "source_run": str(run_dir), "training_command": training_command(cfg),
+            "trained_with": "jaxnav " + str(cfg.preset)})]
     results["out"] = str(out)
     results["written"] = written
     return results
+
+
+def training_command(cfg) -> str:
+    """The train.py command line that reproduces a run's configuration (non-default fields only)."""
+    from dataclasses import fields
+
+    from jaxnav.experiment.config import PRESETS, ExperimentConfig
+
+    base = {**{f.name: f.default for f in fields(ExperimentConfig)}, **PRESETS.get(cfg.preset, {})}
+    skip = {"preset", "out", "resume", "progress"}
+    flags = [f"--preset {cfg.preset}"] if cfg.preset != "paper" else []
+    for f in fields(ExperimentConfig):
+        value = getattr(cfg, f.name)
+        if f.name not in skip and value != base[f.name]:
+            flags.append(f"--{f.name.replace('_', '-')} {value}")
+    return " ".join(["python train.py", *flags])
 
 
 def _jsonable(tree):
@@ -365,7 +461,7 @@ def markdown_report(results: dict, dt: float) -> str:
         lines += ["", f"With {len(seeds)} seeds each cell reads mean ± std [min, max] over seeds."]
     lines += ["", table8.markdown_table8(results["variants"]), "",
               "## How each evaluation episode ended", "",
-              table8.markdown_outcomes(results["runs"], dt), "",
+              table8.markdown_outcomes(results["runs"], dt, results.get("baseline")), "",
               f"Target reached = the episode ended on the target-pose condition of Table 4 "
               f"(|dx| < {tol['xy_m']} m, |dy| < {tol['xy_m']} m, |dθ| < {tol['theta_rad']} rad).", "",
               "## Success rate per reward variant", "",
@@ -388,7 +484,7 @@ def markdown_report(results: dict, dt: float) -> str:
                   f"{s['n']} start poses drawn uniformly on the map (seed {s['seed']}), theta uniform in [-π, π), "
                   f"rejecting poses within the collision distance + {s['margin']} m of an obstacle, within "
                   f"{s['margin']} m of the map edge, or within 1 m of the target; same target as above.", "",
-                  table8.markdown_starts(s)]
+                  table8.markdown_starts(s, results.get("baseline"))]
     return "\n".join(lines) + "\n"
 
 

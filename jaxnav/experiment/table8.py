@@ -92,6 +92,27 @@ def spread(values) -> dict:
             "max": float(np.max(v))}
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> list[float]:
+    """95 % Wilson score interval [low, high] of a success rate k / n ([0, 1] when n is 0)."""
+    if n <= 0:
+        return [0.0, 1.0]
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return [max(0.0, centre - half), min(1.0, centre + half)]
+
+
+def first_target_episodes(rows: Sequence[Mapping]) -> dict[tuple[str, int], int | None]:
+    """Per run (reward, seed), the first training episode that ended on the target pose, or None."""
+    first: dict[tuple[str, int], int | None] = {}
+    for r in rows:
+        key = (r["reward"], int(r["seed"]))
+        first.setdefault(key, None)
+        if r["ended"] == "reached" and (first[key] is None or r["episode"] < first[key]):
+            first[key] = int(r["episode"])
+    return first
+
+
 def variant_statistics(rows: Sequence[Mapping]) -> dict:
     """Per-variant aggregate of per-run Table 8 rows (one per seed): spread of every measure and success rate."""
     stats: dict = {"seeds": [int(r["seed"]) for r in rows]}
@@ -102,6 +123,7 @@ def variant_statistics(rows: Sequence[Mapping]) -> dict:
     reached = [bool(r["reached"]) for r in rows]
     stats["reached"] = int(sum(reached))
     stats["success_rate"] = float(np.mean(reached))
+    stats["success_interval"] = wilson_interval(int(sum(reached)), len(reached))
     return stats
 
 
@@ -129,10 +151,13 @@ def training_outcomes(rows: Sequence[Mapping], target, tol_xy: float = 0.5, tol_
             acc["episodes"] += 1
             acc["ended"][r["ended"]] = acc["ended"].get(r["ended"], 0) + 1
             acc["in_box"] += int(dx < tol_xy and dy < tol_xy)
+            acc["reached"] = acc.get("reached", 0) + int(r["ended"] == "reached")
             acc["heading_ok"] += int(dtheta < tol_theta)
             distances.setdefault(variant, []).append(math.hypot(dx, dy))
             headings.setdefault(variant, []).append(dtheta)
     for variant, acc in out.items():
+        acc.setdefault("reached", 0)
+        acc["reached_interval"] = wilson_interval(acc["reached"], acc["episodes"])
         acc["median_distance_m"] = float(np.median(distances[variant]))
         acc["median_heading_error_rad"] = float(np.median(headings[variant]))
     return out
@@ -187,53 +212,74 @@ def markdown_table8(per_variant: Mapping[str, Mapping]) -> str:
     return "\n".join(lines)
 
 
-def markdown_outcomes(runs: Sequence[Mapping], dt: float) -> str:
-    """Per-run outcome table: how each evaluation episode ended, steps, time, return, target reached."""
+def _interval_text(interval) -> str:
+    return f"[{100 * interval[0]:.0f}, {100 * interval[1]:.0f}] %"
+
+
+def markdown_outcomes(runs: Sequence[Mapping], dt: float, baseline: Mapping | None = None) -> str:
+    """Per-run outcome table: how each evaluation episode ended, steps, time, return, target reached, and
+    the first training episode that ended on the target; the classical baseline's row last."""
     lines = ["| Variant | Seed | Ended | Steps | Time (s) | Return | Target reached (dx, dy within 0.5 m, "
-             "dθ within 0.25 rad) |", "|---|---|---|---|---|---|---|"]
+             "dθ within 0.25 rad) | First training episode on the target |", "|---|---|---|---|---|---|---|---|"]
     for r in runs:
-        lines.append(f"| {r['reward']} | {r['seed']} | {r['ended']} | {r['steps']} | {r['steps'] * dt:.1f} "
-                     f"| {r['return']:.1f} | {'yes' if r['reached'] else 'no'} |")
+        first = r.get("first_target_episode")
+        lines.append(f"| {r['reward']}{' (derived)' if r.get('derived_from') else ''} | {r['seed']} | {r['ended']} "
+                     f"| {r['steps']} | {r['steps'] * dt:.1f} | {r['return']:.1f} | {'yes' if r['reached'] else 'no'} "
+                     f"| {'never' if first is None else first} |")
+    if baseline is not None:
+        b = baseline
+        lines.append(f"| {b['reward']} (classical baseline) | – | {b['ended']} | {b['steps']} | {b['steps'] * dt:.1f} "
+                     f"| {b['return']:.1f} | {'yes' if b['reached'] else 'no'} | (not trained) |")
     return "\n".join(lines)
 
 
 def markdown_success(per_variant: Mapping[str, Mapping]) -> str:
     """Per-variant success rate of the evaluation episode over seeds, beside the paper's one-run outcome."""
-    lines = ["| Variant | Seeds | Reached target | Success rate | Paper's final pose within tolerance |",
-             "|---|---|---|---|---|"]
+    lines = ["| Variant | Seeds | Reached target | Success rate | 95 % Wilson interval | Paper's final pose within "
+             "tolerance |", "|---|---|---|---|---|---|"]
     for variant, st in per_variant.items():
         paper = PAPER_TABLE8.get(variant)
         paper_ok = "–" if paper is None else ("yes" if within_tolerance(PAPER_TARGET, paper["final"]) else "no")
         n = len(st["seeds"])
-        lines.append(f"| {variant} | {n} | {st['reached']}/{n} | {100 * st['success_rate']:.0f} % | {paper_ok} |")
+        lines.append(f"| {variant} | {n} | {st['reached']}/{n} | {100 * st['success_rate']:.0f} % "
+                     f"| {_interval_text(wilson_interval(st['reached'], n))} | {paper_ok} |")
     return "\n".join(lines)
 
 
-def markdown_starts(starts: Mapping) -> str:
-    """Success rate from random start poses, per run and per variant."""
+def markdown_starts(starts: Mapping, baseline: Mapping | None = None) -> str:
+    """Success rate from random start poses, per run and per variant; the classical baseline's row last."""
     lines = ["| Variant | Seed | Reached from random starts | Success rate | Most common ending |",
              "|---|---|---|---|---|"]
-    for r in starts["runs"]:
+    rows = list(starts["runs"])
+    if baseline is not None and "starts" in baseline:
+        rows.append(dict(baseline["starts"], reward=f"{baseline['reward']} (classical baseline)", seed="–"))
+    for r in rows:
         lines.append(f"| {r['reward']} | {r['seed']} | {r['reached']}/{r['n']} | {100 * r['success_rate']:.0f} % "
                      f"| {r['most_common_ending']} |")
-    lines += ["", "| Variant | Runs x starts | Success rate (mean over seeds) | Spread over seeds (std, min-max) |",
-              "|---|---|---|---|"]
+    lines += ["", "| Variant | Runs x starts | Success rate (mean over seeds) | Spread over seeds (std, min-max) "
+              "| Pooled, 95 % Wilson interval |", "|---|---|---|---|---|"]
     for variant, v in starts["variants"].items():
-        s = v["success_rate"]
+        s, pooled = v["success_rate"], v["pooled"]
         lines.append(f"| {variant} | {s['n']} x {starts['n']} | {100 * s['mean']:.0f} % "
-                     f"| {100 * s['std']:.0f} %, {100 * s['min']:.0f}-{100 * s['max']:.0f} % |")
+                     f"| {100 * s['std']:.0f} %, {100 * s['min']:.0f}-{100 * s['max']:.0f} % "
+                     f"| {pooled['reached']}/{pooled['n']}, {_interval_text(pooled['interval'])} |")
+    if baseline is not None and "starts" in baseline:
+        b = baseline["starts"]
+        lines.append(f"| {baseline['reward']} (classical baseline) | 1 x {b['n']} | {100 * b['success_rate']:.0f} % "
+                     f"| – | {b['reached']}/{b['n']}, {_interval_text(b['success_interval'])} |")
     return "\n".join(lines)
 
 
 def markdown_training(outcomes: Mapping[str, Mapping], tol_xy: float = 0.5, tol_theta: float = 0.25) -> str:
     """Training-episode outcomes per variant: endings, position box and heading reached separately."""
-    lines = ["| Variant | Episodes (last per seed x seeds) | Endings | Final position in the target box "
-             f"(dx, dy < {tol_xy} m) | Final heading within {tol_theta} rad | Median final distance (m) "
-             "| Median final heading error (rad) |", "|---|---|---|---|---|---|---|"]
+    lines = ["| Variant | Episodes (last per seed x seeds) | Endings | Ended on the target (95 % Wilson interval) "
+             f"| Final position in the target box (dx, dy < {tol_xy} m) | Final heading within {tol_theta} rad "
+             "| Median final distance (m) | Median final heading error (rad) |", "|---|---|---|---|---|---|---|---|"]
     for variant, o in outcomes.items():
         n = o["episodes"]
         endings = ", ".join(f"{k} {v}" for k, v in sorted(o["ended"].items(), key=lambda kv: -kv[1]))
-        lines.append(f"| {variant} | {n} ({o['last']} x {o['seeds']}) | {endings} | {o['in_box']}/{n} "
+        lines.append(f"| {variant} | {n} ({o['last']} x {o['seeds']}) | {endings} "
+                     f"| {o['reached']}/{n} {_interval_text(o['reached_interval'])} | {o['in_box']}/{n} "
                      f"({100 * o['in_box'] / n:.0f} %) | {o['heading_ok']}/{n} ({100 * o['heading_ok'] / n:.0f} %) "
                      f"| {o['median_distance_m']:.2f} | {o['median_heading_error_rad']:.2f} |")
     return "\n".join(lines)
@@ -241,5 +287,5 @@ def markdown_training(outcomes: Mapping[str, Mapping], tol_xy: float = 0.5, tol_
 
 __all__ = ["PAPER_TABLE8", "PAPER_TARGET", "AXES", "distance_error", "error_percent", "average_error_percent",
            "rounding_tolerance", "within_tolerance", "table8_row", "paper_recomputed", "spread",
-           "variant_statistics", "training_outcomes", "markdown_table8", "markdown_outcomes", "markdown_success",
+           "variant_statistics", "training_outcomes", "wilson_interval", "first_target_episodes", "markdown_table8", "markdown_outcomes", "markdown_success",
            "markdown_starts", "markdown_training"]

@@ -1,0 +1,133 @@
+"""Trained policies as files: the actor's weights with the environment they were trained in.
+
+A policy file (``.npz``) holds the actor parameters, the ``EnvParams`` (map included) and ``NavEnv``
+options of its run, the reward variant and a JSON header (the training command, the source run and
+anything the exporter adds). ``load_policy(path)`` needs nothing else: no run directory, no config.
+
+    policy = jaxnav.load_policy("policies/SHAPED-seed0.npz")
+    obs, state = policy.env.reset(key, policy.params)
+    action = policy.act(obs)        # deterministic tanh(mean); jit and vmap as you like
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav.env import EnvParams, NavEnv
+from jaxnav.maps import OccupancyMap
+from jaxnav.sac.networks import Actor, deterministic_action
+
+FORMAT = "jaxnav-policy/1"
+
+
+class PolicyError(ValueError):
+    """A policy file that is missing, corrupt or of an unknown format."""
+
+
+@dataclass(frozen=True)
+class Policy:
+    """A trained actor with its environment: ``.env``, ``.params`` and a deterministic ``.act(obs)``."""
+
+    env: NavEnv
+    params: EnvParams
+    actor_params: dict
+    hidden: tuple[int, ...]
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def actor(self) -> Actor:
+        """The flax actor module (Figure 3)."""
+        return Actor(action_size=self.env.action_size, hidden=self.hidden)
+
+    def act(self, obs: jax.Array) -> jax.Array:
+        """Deterministic action tanh(mean) for one observation or a batch (SPEC 6)."""
+        mean, _ = self.actor.apply(self.actor_params, jnp.asarray(obs, jnp.float32))
+        return deterministic_action(mean)
+
+
+def _flatten(tree, prefix: str) -> dict[str, np.ndarray]:
+    flat = flax.traverse_util.flatten_dict(flax.serialization.to_state_dict(tree), sep="/")
+    return {f"{prefix}/{k}": np.asarray(v) for k, v in flat.items()}
+
+
+def _unflatten(arrays, prefix: str) -> dict:
+    flat = {k[len(prefix) + 1:]: np.asarray(arrays[k]) for k in arrays.files if k.startswith(prefix + "/")}
+    return flax.traverse_util.unflatten_dict(flat, sep="/")
+
+
+def save_policy(path, env: NavEnv, params: EnvParams, actor_params, hidden, meta: dict | None = None) -> Path:
+    """Write a policy file atomically; ``params`` and ``actor_params`` are one run's (no runs axis)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    header = {"format": FORMAT, "env": {"num_beams": env.num_beams, "theta_error": env.theta_error,
+                                        "integrator": env.integrator, "random_starts": env.random_starts},
+              "hidden": [int(h) for h in hidden], "meta": meta or {}}
+    arrays = {**_flatten(jax.device_get(params), "env_params"), **_flatten(jax.device_get(actor_params), "actor")}
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez_compressed(f, __header__=np.frombuffer(json.dumps(header).encode(), np.uint8), **arrays)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_policy(path) -> Policy:
+    """Load a policy file written by ``save_policy`` (``eval.py --export-policies``)."""
+    path = Path(path)
+    if not path.is_file():
+        raise PolicyError(f"{path}: no such policy file")
+    try:
+        with np.load(path, allow_pickle=False) as arrays:
+            header = json.loads(bytes(arrays["__header__"]).decode())
+            if header.get("format") != FORMAT:
+                raise PolicyError(f"{path}: not a jaxnav policy file (format {header.get('format')!r})")
+            env_state = _unflatten(arrays, "env_params")
+            actor_state = _unflatten(arrays, "actor")
+    except PolicyError:
+        raise
+    except Exception as err:  # noqa: BLE001 - any failure here means the file is unusable
+        raise PolicyError(f"{path}: corrupt policy file ({type(err).__name__}: {err})") from None
+    env = NavEnv(**header["env"])
+    m = env_state["map"]
+    template = EnvParams(map=OccupancyMap(grid=m["grid"], boxes=m["boxes"], resolution=m["resolution"],
+                                          origin=m["origin"]))
+    params = flax.serialization.from_state_dict(template, env_state)
+    params = jax.tree_util.tree_map(jnp.asarray, params)
+    hidden = tuple(header["hidden"])
+    actor = Actor(action_size=env.action_size, hidden=hidden)
+    actor_template = actor.init(jax.random.PRNGKey(0), jnp.zeros((env.observation_size,), jnp.float32))
+    actor_params = jax.tree_util.tree_map(jnp.asarray, flax.serialization.from_state_dict(actor_template, actor_state))
+    return Policy(env=env, params=params, actor_params=actor_params, hidden=hidden, meta=header["meta"])
+
+
+def export_run_policies(exp, states, out_dir, labels=None, meta: dict | None = None) -> list[Path]:
+    """One policy file ``<reward>-seed<k>.npz`` per run of a trained experiment (or the runs in ``labels``)."""
+    params = jax.device_get(exp.trainer.inputs.env_params)
+    actor_params = jax.device_get(states.learner.actor_params)
+    written = []
+    for i, (reward, seed) in enumerate(exp.spec.labels):
+        if labels is not None and (reward, seed) not in labels:
+            continue
+        take = lambda x: x[i]  # noqa: E731 - one run's slice of the runs axis
+        run_params = jax.tree_util.tree_map(take, params)
+        run_meta = {"reward": reward, "seed": int(seed), "episodes_trained": int(np.asarray(states.episode)[i]),
+                    **(meta or {})}
+        written.append(save_policy(Path(out_dir) / f"{reward}-seed{seed}.npz", exp.env, run_params,
+                                   jax.tree_util.tree_map(take, actor_params), exp.config.hidden_sizes(), run_meta))
+    return written
+
+
+__all__ = ["Policy", "PolicyError", "save_policy", "load_policy", "export_run_policies"]
