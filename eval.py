@@ -23,7 +23,17 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="start poses keep M metres more than the collision distance from obstacles (default: 0.25)")
     parser.add_argument("--export-policies", default=None, metavar="DIR",
                         help="also write each run's policy as DIR/<reward>-seed<k>.npz (jaxnav.load_policy reads it)")
+    parser.add_argument("--derive", default="", metavar="V1,V2",
+                        help="reward variants to derive, not train: each from the trained variant that differs from "
+                             "it only in the bonus weight, for every seed whose bonus never fired (else refused, "
+                             "naming the runs to train)")
     args = parser.parse_args(argv)
+    args.derive = [v.strip() for v in args.derive.split(",") if v.strip()]
+    from jaxnav.rewards import REWARDS
+
+    unknown = [v for v in args.derive if v not in REWARDS]
+    if unknown:
+        parser.error(f"--derive: unknown reward variant(s) {unknown}; choose from {', '.join(REWARDS)}")
     if args.starts < 0:
         parser.error(f"--starts must be >= 0, got {args.starts}")
     if args.margin < 0:
@@ -39,7 +49,8 @@ def main(argv=None) -> int:
 
     try:
         results = evaluate_run_dir(args.run_dir, out=args.out, starts=args.starts, seed=args.seed,
-                                   margin=args.margin, export_policies=args.export_policies)
+                                   margin=args.margin, export_policies=args.export_policies,
+                                   derive=args.derive)
     except (RunDirError, ValueError) as err:
         print(f"eval.py: error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2

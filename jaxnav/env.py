@@ -147,20 +147,26 @@ class NavEnv:
         return lidar.scan(params.map, pose, self.num_beams, params.lidar_range)
 
     def reset_to(self, pose: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
-        """Start an episode at ``pose`` (x, y, theta)."""
-        pose = jnp.asarray(pose, jnp.float32)
-        state = EnvState(pose=pose, ranges=self.scan(pose, params), time=jnp.zeros((), jnp.int32), start=pose)
-        return self.get_obs(state, params), state
+        """Place the robot at ``pose`` (x, y, theta) for a new episode of the task that starts at
+        ``params.start`` (D_ti of Eq. 6 stays measured from ``params.start``)."""
+        return self._begin(pose, params.start, params)
 
     def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
         """Start an episode at ``params.start`` (the paper), or, when the env has ``random_starts``, with
-        probability ``params.random_start_prob`` at a random collision-free pose."""
+        probability ``params.random_start_prob`` at a random collision-free pose (which is then the
+        episode's initial position of Eq. 6)."""
         if not self.random_starts:
-            return self.reset_to(params.start, params)
+            return self._begin(params.start, params.start, params)
         k_use, k_pose = jax.random.split(key)
         use_random = jax.random.uniform(k_use) < params.random_start_prob
         pose = jnp.where(use_random, self.random_start(k_pose, params), jnp.asarray(params.start, jnp.float32))
-        return self.reset_to(pose, params)
+        return self._begin(pose, pose, params)
+
+    def _begin(self, pose, start, params: EnvParams) -> tuple[jax.Array, EnvState]:
+        pose = jnp.asarray(pose, jnp.float32)
+        state = EnvState(pose=pose, ranges=self.scan(pose, params), time=jnp.zeros((), jnp.int32),
+                         start=jnp.asarray(start, jnp.float32))
+        return self.get_obs(state, params), state
 
     def random_start(self, key: jax.Array, params: EnvParams) -> jax.Array:
         """A pose uniform over the map, theta uniform in [-pi, pi), clear of obstacles, map edge and target.

@@ -13,11 +13,14 @@ import math
 import numpy as np
 
 # Table 2: weights on (R^2, v^2, omega^2, D_T, P, AC) for Eq. 9-12, written out from the paper.
+# Weights on (R^2, v^2, omega^2, D_T, P, AC) and the remedy's shaping terms (distance gained, unwrapped
+# heading error gained, failure).
 REFERENCE_REWARDS = {
-    "RFAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 1.0),  # Eq. 9
-    "RFWAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0),  # Eq. 10
-    "RFWSR": (0.01, 1.0, -1.0, 1.0, 0.0, 1.0),  # Eq. 11
-    "RFWSRAC": (0.01, 1.0, -1.0, 1.0, 0.0, 0.0),  # Eq. 12
+    "RFAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 1.0, 0.0, 0.0, 0.0),  # Eq. 9
+    "RFWAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 10
+    "RFWSR": (0.01, 1.0, -1.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0),  # Eq. 11
+    "RFWSRAC": (0.01, 1.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 12
+    "SHAPED": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 10.0, 10.0, -100.0),  # docs/SPEC.md section 9
 }
 
 DONE_REASONS = ("running", "reached", "collision", "theta_limit", "off_map", "truncated")
@@ -140,7 +143,7 @@ class NumpyNavEnv:
         if isinstance(reward, str):
             self.weights = np.asarray(REFERENCE_REWARDS[reward], np.float64)
         else:
-            self.weights = np.asarray(reward, np.float64).reshape(6)
+            self.weights = np.asarray(reward, np.float64).reshape(9)
         self.start = np.asarray(start, np.float64).reshape(3)
         self.target = np.asarray(target, np.float64).reshape(3)
         self.num_beams = int(num_beams)
@@ -192,6 +195,7 @@ class NumpyNavEnv:
     def step(self, action):
         """Advance one dt: (obs, reward, terminated, truncated, info); never resets by itself."""
         action = np.asarray(action, np.float64).reshape(2)
+        before = self.pose.copy()
         finite = np.isfinite(action)
         v, omega = np.clip(np.where(finite, action, 0.0), -1.0, 1.0)  # SPEC section 2, Eq. 8
         x, y, theta = self.integrate(self.pose[0], self.pose[1], self.pose[2], float(v), float(omega),
@@ -226,10 +230,13 @@ class NumpyNavEnv:
         else:
             reason = "running"
 
-        # Eq. 9-13: r = w . (R^2, v^2, omega^2, D_T, P, AC).
+        # Eq. 9-13: r = w . (R^2, v^2, omega^2, D_T, P, AC), then the shaping terms.
         angle_correction = math.pi - abs(etheta) if d_ct < self.angle_radius else 0.0  # Eq. 13
+        d_before = math.hypot(before[0] - self.target[0], before[1] - self.target[1])
+        heading_gain = abs(before[2] - self.target[2]) - abs(theta - self.target[2])
+        failed = terminated and not reached
         components = np.array([min_range ** 2, v ** 2, omega ** 2, d_t, 1.0 if reached else 0.0,
-                               angle_correction])
+                               angle_correction, d_before - d_ct, heading_gain, 1.0 if failed else 0.0])
         reward = float(self.weights @ components)
         info = {
             "done_reason": reason,

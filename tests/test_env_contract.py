@@ -74,7 +74,7 @@ def test_jit_vmap_step_4096_envs():
 
 
 def test_reward_variants_vmap_as_data():
-    """The four Table 2 weight vectors vmap as one batched parameter (SPEC section 4)."""
+    """Every reward variant (Table 2 and the remedy) vmaps as one batched parameter (SPEC section 4)."""
     env, params = ENV, PAPER
     weights = jnp.stack([jnp.asarray(w) for w in jaxnav.REWARDS.values()])
     batched = params.replace(reward_weights=weights)
@@ -86,7 +86,7 @@ def test_reward_variants_vmap_as_data():
     for i, name in enumerate(jaxnav.REWARDS):
         single = STEP_ENV(KEY, state, action, params.replace(reward_weights=jnp.asarray(jaxnav.REWARDS[name])))
         np.testing.assert_allclose(rewards[i], float(single[2]), rtol=1e-6)
-    assert len(set(np.round(rewards, 3).tolist())) == 4  # P and AC are both nonzero: four distinct values
+    assert len(set(np.round(rewards, 3).tolist())) == len(jaxnav.REWARDS)  # P and AC nonzero: all distinct
 
 
 def test_step_compiles_once_across_rewards_and_maps():

@@ -162,7 +162,7 @@ def test_reward_and_angle_correction(reward, pose, d_ct, ac):
     _, _, r, term, _, info = step_from(pose, (0.0, 0.0), _params(reward=reward))
     w = TABLE2[reward]
     components = info["reward_components"]
-    np.testing.assert_allclose(components, [400.0, 0.0, 0.0, D_TI - d_ct, 0.0, ac], atol=2e-5)
+    np.testing.assert_allclose(components[:6], [400.0, 0.0, 0.0, D_TI - d_ct, 0.0, ac], atol=2e-5)
     expected = w[0] * 400.0 + w[3] * (D_TI - d_ct) + w[5] * ac
     np.testing.assert_allclose(r, expected, atol=1e-4)
     assert not term
@@ -175,7 +175,7 @@ def test_reward_uses_applied_action_and_post_step_state(reward):
     _, state, r, _, _, info = step_from((15.0, 10.5, 0.0), (3.0, 0.0), _params("paper", reward))
     np.testing.assert_allclose(state.pose, [15.1, 10.5, 0.0], atol=1e-5)
     d_t = D_TI - math.hypot(10.1, 5.5)
-    np.testing.assert_allclose(info["reward_components"], [3.9 ** 2, 1.0, 0.0, d_t, 0.0, 0.0], atol=1e-4)
+    np.testing.assert_allclose(info["reward_components"][:6], [3.9 ** 2, 1.0, 0.0, d_t, 0.0, 0.0], atol=1e-4)
     w = TABLE2[reward]
     np.testing.assert_allclose(r, w[0] * 3.9 ** 2 + w[1] * 1.0 + w[3] * d_t, atol=1e-4)
     # Spinning in place: v = 0, omega clipped to -1, so the spin term is -1.
@@ -194,7 +194,7 @@ def test_reached_pays_accomplishment(reward):
     assert reason_of(info) == "reached" and term and not trunc
     d_ct = math.hypot(0.2, 0.3)
     ac = PI - 0.1  # Etheta = t - c = -0.1 (case 1)
-    np.testing.assert_allclose(info["reward_components"], [400.0, 0, 0, D_TI - d_ct, 1.0, ac], atol=2e-5)
+    np.testing.assert_allclose(info["reward_components"][:6], [400.0, 0, 0, D_TI - d_ct, 1.0, ac], atol=2e-5)
     w = TABLE2[reward]
     np.testing.assert_allclose(r, w[0] * 400 + w[3] * (D_TI - d_ct) + w[4] + w[5] * ac, rtol=1e-6, atol=1e-4)
     assert float(info["discount"]) == 0.0

@@ -534,3 +534,84 @@ def test_sigint_checkpoints_the_chunk_in_flight_and_resume_finishes(tmp_path):
     assert checkpoint.read_meta(run / CHECKPOINT_FILE)["chunks"] > chunks
     rows = list(csv.DictReader(open(run / METRICS_FILE)))
     assert [int(r["episode"]) for r in rows] == list(range(1, 41))
+
+
+# ----------------------------------------------------------------------------------------------
+# Derived runs, the classical baseline and exported policies
+# ----------------------------------------------------------------------------------------------
+
+
+def _copy_run(trained: Path, tmp_path: Path, rewards: str) -> Path:
+    """A copy of the smoke run restricted to ``rewards`` (same seed): config, checkpoint and metrics."""
+    from jaxnav.experiment.run import build
+
+    exp, states = load_trained(trained)
+    keep = [i for i, (r, _) in enumerate(exp.spec.labels) if r in rewards.split(",")]
+    run = tmp_path / "sub"
+    run.mkdir()
+    cfg = read_config(trained)
+    cfg.rewards = rewards
+    (run / CONFIG_FILE).write_text(cfg.to_json())
+    sub = jax.tree_util.tree_map(lambda x: np.asarray(x)[np.asarray(keep)], jax.device_get(states))
+    assert len(build(cfg).spec) == len(keep)
+    checkpoint.save(run / CHECKPOINT_FILE, sub, checkpoint.read_meta(trained / CHECKPOINT_FILE))
+    with open(trained / METRICS_FILE) as f:
+        lines = f.readlines()
+    (run / METRICS_FILE).write_text(lines[0] + "".join(l for l in lines[1:] if l.split(",")[0] in rewards.split(",")))
+    return run
+
+
+def test_derived_runs_match_trained_runs(trained, evaluated, tmp_path):
+    """RFWSR and RFWSRAC derived from RFAC and RFWAC give the results of the trained runs, and are marked."""
+    out, proc, _ = evaluated
+    assert proc.returncode == 0, proc.stderr
+    full = {(r["reward"], r["seed"]): r for r in json.loads((out / evaluate.RESULTS_FILE).read_text())["runs"]}
+    run = _copy_run(trained, tmp_path, "RFAC,RFWAC")
+    results = evaluate.evaluate_run_dir(run, out=tmp_path / "ev", derive=["RFWSR", "RFWSRAC"])
+    got = {(r["reward"], r["seed"]): r for r in results["runs"]}
+    assert set(got) == set(full)
+    for label, row in got.items():
+        assert row["final"] == full[label]["final"] and row["return"] == full[label]["return"], label
+        assert row["derived_from"] == {"RFWSR": "RFAC", "RFWSRAC": "RFWAC"}.get(label[0])
+    assert "RFWSR (derived)" in (tmp_path / "ev" / evaluate.TABLE_FILE).read_text()
+
+
+def test_derivation_refused_where_the_bonus_fired(trained, tmp_path):
+    """A twin run whose training reached the target cannot stand in for the bonus-free variant."""
+    run = _copy_run(trained, tmp_path, "RFAC,RFWAC")
+    lines = (run / METRICS_FILE).read_text().splitlines(keepends=True)
+    header = lines[0].strip().split(",")
+    fields = lines[1].strip().split(",")
+    fields[header.index("ended")] = "reached"
+    (run / METRICS_FILE).write_text(lines[0] + ",".join(fields) + "\n" + "".join(lines[2:]))
+    with pytest.raises(evaluate.RunDirError, match=r"cannot derive RFWSR/seed0 .*bonus fired.*python train.py "
+                                                   r"--rewards RFWSR --seeds 0,"):
+        evaluate.evaluate_run_dir(run, out=tmp_path / "ev", derive=["RFWSR"])
+    (tmp_path / "b").mkdir()
+    only_rfac = _copy_run(trained, tmp_path / "b", "RFAC")
+    with pytest.raises(evaluate.RunDirError, match="no trained variant"):
+        evaluate.evaluate_run_dir(only_rfac, out=tmp_path / "ev", derive=["RFWSRAC"])
+
+
+def test_baseline_and_policy_export(trained, evaluated, tmp_path):
+    """The controller's row is in results.json and table8.md; exported policies act as the trained actors."""
+    import jaxnav
+
+    out, proc, _ = evaluated
+    results = json.loads((out / evaluate.RESULTS_FILE).read_text())
+    base = results["baseline"]
+    assert base["reward"] == evaluate.BASELINE_NAME and base["starts"]["n"] == STARTS
+    assert "go-to-pose (classical baseline)" in (out / evaluate.TABLE_FILE).read_text()
+    proc = run_script("eval.py", str(trained), "--out", str(tmp_path / "ev"), "--export-policies",
+                      str(tmp_path / "pol"))
+    assert proc.returncode == 0, proc.stderr
+    exp, states = load_trained(trained)
+    for i, (reward, seed) in enumerate(exp.spec.labels):
+        policy = jaxnav.load_policy(tmp_path / "pol" / f"{reward}-seed{seed}.npz")
+        assert policy.meta["training_command"] == "python train.py --preset smoke"
+        np.testing.assert_array_equal(np.asarray(policy.params.reward_weights),
+                                      np.asarray(exp.trainer.inputs.env_params.reward_weights[i]))
+        obs, _ = policy.env.reset(jax.random.PRNGKey(0), policy.params)
+        actor_params = jax.tree_util.tree_map(lambda x: x[i], states.learner.actor_params)
+        mean, _ = exp.trainer.actor.apply(actor_params, obs)
+        np.testing.assert_array_equal(np.asarray(policy.act(obs)), np.asarray(deterministic_action(mean)))

@@ -24,7 +24,7 @@ SHARDED_SCRIPT = textwrap.dedent("""
     assert len(jax.devices()) == 4, jax.devices()
     env, params = jaxnav.make("paper")
     cfg = SACConfig(episodes=2, max_episode_steps=15, hidden=(8, 8), batch_size=8, chunk_steps=10)
-    batched, keys, spec = build_runs(params, list(jaxnav.REWARDS), [0, 1])
+    batched, keys, spec = build_runs(params, list(jaxnav.rewards.PAPER_REWARDS), [0, 1])
     assert len(spec) == 8
     sharded = Trainer(cfg, env, batched)
     assert sharded._sharding is not None and len(sharded._sharding.mesh.devices.flat) == 4

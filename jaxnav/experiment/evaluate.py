@@ -329,7 +329,7 @@ def baseline_record(exp: Experiment, rollout: Rollouts, start_out: dict | None) 
 
 
 def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: float = 0.25,
-                     export_policies=None) -> dict:
+                     export_policies=None, derive=()) -> dict:
     """The whole of ``eval.py``: validate, evaluate, write Table 8, results.json, Figures 9-13 and the GIF.
 
     Everything is validated and built before the first file is written; the outputs are produced in a
@@ -344,6 +344,9 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     if out.exists() and not out.is_dir():
         raise RunDirError(f"{out}: --out exists and is not a directory")
     exp, states, rows = load_run_dir(run_dir)
+    from jaxnav.experiment.derive import derive_runs
+
+    exp, states, rows, derived = derive_runs(exp, states, rows, derive)
 
     rollouts = evaluate(exp, states)
     first_target = table8.first_target_episodes(rows)
@@ -352,6 +355,7 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     runs = [run_record(exp, rollouts, i, episodes_done[i], failed[i]) for i in range(len(exp.spec))]
     for r in runs:
         r["first_target_episode"] = first_target.get((r["reward"], r["seed"]))
+        r["derived_from"] = derived.get((r["reward"], r["seed"]))
     per_variant = {v: table8.variant_statistics([r for r in runs if r["reward"] == v]) for v in exp.spec.rewards}
     cfg = exp.config
     results = {
@@ -413,6 +417,17 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     return results
 
 
+def derived_note(runs) -> str:
+    """The sentence naming the rows derived rather than trained (empty when there are none)."""
+    derived = sorted({(r["reward"], r["derived_from"]) for r in runs if r.get("derived_from")})
+    if not derived:
+        return ""
+    pairs = ", ".join(f"{v} from {twin}" for v, twin in derived)
+    return (f" Rows marked (derived) were not trained: {pairs}, seed by seed; the two differ only in the "
+            "accomplishment weight and the trained run's bonus never fired, so the runs are bit-identical "
+            "(jaxnav.experiment.derive).")
+
+
 def training_command(cfg) -> str:
     """The train.py command line that reproduces a run's configuration (non-default fields only)."""
     from dataclasses import fields
@@ -463,7 +478,8 @@ def markdown_report(results: dict, dt: float) -> str:
               "## How each evaluation episode ended", "",
               table8.markdown_outcomes(results["runs"], dt, results.get("baseline")), "",
               f"Target reached = the episode ended on the target-pose condition of Table 4 "
-              f"(|dx| < {tol['xy_m']} m, |dy| < {tol['xy_m']} m, |dθ| < {tol['theta_rad']} rad).", "",
+              f"(|dx| < {tol['xy_m']} m, |dy| < {tol['xy_m']} m, |dθ| < {tol['theta_rad']} rad)."
+              + derived_note(results["runs"]), "",
               "## Success rate per reward variant", "",
               table8.markdown_success(results["variants"])]
     undertrained = [r for r in results["runs"] if r["episodes_trained"] < cfg["episodes"] or r["training_diverged"]]

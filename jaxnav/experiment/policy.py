@@ -104,8 +104,11 @@ def load_policy(path) -> Policy:
     m = env_state["map"]
     template = EnvParams(map=OccupancyMap(grid=m["grid"], boxes=m["boxes"], resolution=m["resolution"],
                                           origin=m["origin"]))
+    # Scalars come back as the Python numbers EnvParams holds by default; arrays (the map, poses,
+    # weights) as the device arrays they were.
+    env_state = {k: (v.item() if k != "map" and np.ndim(v) == 0 else v) for k, v in env_state.items()}
     params = flax.serialization.from_state_dict(template, env_state)
-    params = jax.tree_util.tree_map(jnp.asarray, params)
+    params = jax.tree_util.tree_map(lambda x: x if isinstance(x, (int, float)) else jnp.asarray(x), params)
     hidden = tuple(header["hidden"])
     actor = Actor(action_size=env.action_size, hidden=hidden)
     actor_template = actor.init(jax.random.PRNGKey(0), jnp.zeros((env.observation_size,), jnp.float32))

@@ -1,0 +1,191 @@
+"""The remedy's pieces: shaping terms, random starts, the go-to-pose controller, policy files, statistics."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxnav
+from jaxnav import maps
+from jaxnav.controller import GoToPose
+from jaxnav.experiment import table8
+from jaxnav.experiment.evaluate import controller_policy, make_episode
+from jaxnav.experiment.policy import PolicyError, load_policy, save_policy
+from jaxnav.rewards import REWARD_COMPONENTS, REWARD_TABLE, reward_weights
+from jaxnav.sac.networks import Actor, deterministic_action
+
+PI = math.pi
+TARGET_THETA = 3 * PI / 2
+SHAPING = slice(6, 9)  # progress, heading_progress, failure
+
+
+def _step(pose, action, reward="SHAPED", map_name="empty"):
+    env, params = jaxnav.make(map_name, reward=reward)
+    _, state = env.reset_to(jnp.asarray(pose, jnp.float32), params)
+    return jax.tree_util.tree_map(np.asarray, env.step_env(None, state, jnp.asarray(action, jnp.float32), params))
+
+
+def test_shaping_terms_by_hand():
+    """Driving 0.1 m straight at the target gains 0.1 m; turning 0.1 rad towards 3pi/2 gains 0.1 rad."""
+    _, _, r, term, _, info = _step((8.0, 5.0, PI), (1.0, 0.0))
+    np.testing.assert_allclose(info["reward_components"][SHAPING], [0.1, 0.0, 0.0], atol=1e-5)
+    np.testing.assert_allclose(r, 10 * 0.1, atol=1e-4)
+    assert not term
+    _, _, r, _, _, info = _step((8.0, 5.0, PI), (0.0, 1.0))
+    np.testing.assert_allclose(info["reward_components"][SHAPING], [0.0, 0.1, 0.0], atol=1e-5)
+    np.testing.assert_allclose(r, 10 * 0.1, atol=1e-4)
+    # Away from the target heading (unwrapped, as Table 4 compares): a loss.
+    _, _, _, _, _, info = _step((8.0, 5.0, PI), (0.0, -1.0))
+    np.testing.assert_allclose(info["reward_components"][7], -0.1, atol=1e-5)
+
+
+def test_failure_term_and_bonus():
+    """Leaving the map costs the failure weight; reaching the target pays the bonus and no failure."""
+    _, _, r, term, _, info = _step((24.95, 12.0, 0.0), (1.0, 0.0))
+    assert term and jaxnav.DONE_REASONS[int(info["done_reason"])] == "off_map"
+    assert info["reward_components"][8] == 1.0
+    np.testing.assert_allclose(r, 10 * float(info["reward_components"][6]) - 100, atol=1e-4)
+    _, _, r, term, _, info = _step((5.2, 4.8, TARGET_THETA + 0.1), (0.0, 0.0))
+    assert term and jaxnav.DONE_REASONS[int(info["done_reason"])] == "reached"
+    assert info["reward_components"][8] == 0.0 and info["reward_components"][4] == 1.0
+    np.testing.assert_allclose(r, 2000.0, atol=1e-3)
+
+
+def test_potential_terms_cancel_on_a_closed_path():
+    """Potential-based shaping: a path that comes back to its pose earns nothing from progress and heading."""
+    env, params = jaxnav.make("empty", reward="SHAPED")
+    _, state = env.reset_to(jnp.asarray([12.0, 9.0, 0.3]), params)
+    total = np.zeros(2)
+    # Out along an arc, turn around, back along it, turn back: the pose returns to where it began.
+    plan = [(1.0, 0.3)] * 20 + [(0.0, 1.0)] * 31 + [(1.0, -0.3)] * 20 + [(0.0, -1.0)] * 31
+    for action in plan:
+        _, state, _, term, _, info = env.step_env(None, state, jnp.asarray(action), params)
+        assert not term
+        total += np.asarray(info["reward_components"][6:8], np.float64)
+    back = np.asarray(state.pose)
+    expected = [math.hypot(7.0, 4.0) - math.hypot(back[0] - 5, back[1] - 5),
+                abs(0.3 - TARGET_THETA) - abs(back[2] - TARGET_THETA)]
+    np.testing.assert_allclose(total, expected, atol=1e-4)  # telescoping: only the end points count
+
+
+def test_reward_table_rows_are_weight_vectors():
+    """A reward variant is one table row; a dict of terms gives the same vector, unknown terms are refused."""
+    for name, row in REWARD_TABLE.items():
+        vec = reward_weights(name)
+        assert vec.shape == (len(REWARD_COMPONENTS),)
+        assert {REWARD_COMPONENTS[i]: float(v) for i, v in enumerate(vec) if v} == pytest.approx(
+            {k: float(v) for k, v in row.items()})
+        np.testing.assert_array_equal(reward_weights(dict(row)), vec)
+    with pytest.raises(ValueError, match="unknown reward term"):
+        reward_weights({"speed": 1.0})
+
+
+def test_random_starts_are_clear_and_prob_zero_is_the_start():
+    """Random starts keep the clearance, the map margin and 1 m from the target; probability 0 is the start."""
+    env, params = jaxnav.make("paper", reward="SHAPED", random_start_prob=1.0)
+    assert env.random_starts
+    keys = jax.random.split(jax.random.PRNGKey(0), 256)
+    _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
+    poses = np.asarray(states.pose, np.float64)
+    assert len(np.unique(poses[:, 0])) == 256
+    clear = [maps.clearance(params.map, p[:2]) for p in poses]
+    assert min(clear) > 0.75
+    assert poses[:, :2].min() >= 0.25 and poses[:, :2].max() <= 24.75
+    assert np.hypot(poses[:, 0] - 5, poses[:, 1] - 5).min() >= 1.0
+    assert np.abs(poses[:, 2]).max() <= PI
+    np.testing.assert_array_equal(np.asarray(states.start), poses)  # D_ti is measured from the episode's start
+    never = params.replace(random_start_prob=0.0)
+    _, states = jax.vmap(env.reset, in_axes=(0, None))(keys[:8], never)
+    np.testing.assert_array_equal(np.asarray(states.pose), np.broadcast_to(np.asarray(params.start), (8, 3)))
+    half = params.replace(random_start_prob=0.5)
+    _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, half)
+    at_start = np.all(np.asarray(states.pose) == np.asarray(params.start), axis=1).mean()
+    assert 0.35 < at_start < 0.65
+
+
+def test_fixed_start_env_has_no_sampler():
+    """Without a random-start probability the env compiles no sampler (the paper's fixed start)."""
+    env, params = jaxnav.make("paper")
+    assert not env.random_starts
+    _, a = env.reset(jax.random.PRNGKey(0), params)
+    _, b = env.reset(jax.random.PRNGKey(1), params)
+    np.testing.assert_array_equal(a.pose, b.pose)
+
+
+def _controller_outcomes(starts):
+    env, params = jaxnav.make("paper")
+    episode = make_episode(env, controller_policy(GoToPose()), 300, record=False)
+    out = jax.jit(jax.vmap(episode, in_axes=(None, None, 0)))(None, params, jnp.asarray(starts, jnp.float32))
+    return jax.device_get(out)
+
+
+def test_controller_reaches_the_target_from_the_paper_start():
+    """Turn, drive, turn: the go-to-pose controller ends on the Table 4 target condition from (15, 15, pi/2)."""
+    out = _controller_outcomes([[15.0, 15.0, PI / 2]])
+    assert jaxnav.DONE_REASONS[int(out["done_reason"][0])] == "reached"
+    assert table8.within_tolerance(table8.PAPER_TARGET, out["final_pose"][0])
+
+
+def test_controller_avoids_a_wall_between_start_and_target():
+    """From behind wall A the direct line to the target is blocked; the controller goes around it."""
+    out = _controller_outcomes([[15.0, 21.0, -PI / 2], [3.0, 13.0, -PI / 2]])
+    assert [jaxnav.DONE_REASONS[int(r)] for r in out["done_reason"]] == ["reached", "reached"]
+
+
+def test_controller_is_pure_and_bounded():
+    """act(obs) jits and vmaps, and its actions lie in [-1, 1]^2."""
+    env, params = jaxnav.make("paper", random_start_prob=1.0)
+    obs, _ = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(2), 64), params)
+    actions = np.asarray(jax.jit(jax.vmap(GoToPose().act))(obs))
+    assert actions.shape == (64, 2) and np.abs(actions).max() <= 1.0
+    np.testing.assert_array_equal(actions[3], np.asarray(GoToPose().act(obs[3])))
+
+
+def test_policy_file_round_trip(tmp_path):
+    """save_policy/load_policy keep env, params and the actor: the loaded act equals tanh(mean) of the original."""
+    env, params = jaxnav.make("paper", reward="SHAPED", random_start_prob=0.5, theta_error="wrapped")
+    actor = Actor(action_size=2, hidden=(16, 8))
+    actor_params = actor.init(jax.random.PRNGKey(0), jnp.zeros((env.observation_size,)))
+    path = save_policy(tmp_path / "p.npz", env, params, actor_params, (16, 8), {"seed": 3})
+    policy = load_policy(path)
+    assert policy.env == env and policy.meta == {"seed": 3} and policy.hidden == (16, 8)
+    for a, b in zip(jax.tree_util.tree_leaves(policy.params), jax.tree_util.tree_leaves(params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    obs, _ = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(1), 5), params)
+    expected = deterministic_action(actor.apply(actor_params, obs)[0])
+    np.testing.assert_array_equal(np.asarray(jax.jit(jax.vmap(policy.act))(obs)), np.asarray(expected))
+    assert (path.stat().st_mode & 0o777) == 0o644
+
+
+def test_policy_file_errors(tmp_path):
+    """A missing, corrupt or foreign file is a PolicyError naming the file."""
+    with pytest.raises(PolicyError, match="no such policy file"):
+        load_policy(tmp_path / "missing.npz")
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip file")
+    with pytest.raises(PolicyError, match="corrupt"):
+        load_policy(bad)
+    other = tmp_path / "other.npz"
+    np.savez(other, __header__=np.frombuffer(b'{"format": "x"}', np.uint8))
+    with pytest.raises(PolicyError, match="not a jaxnav policy"):
+        load_policy(other)
+
+
+def test_wilson_interval_by_hand():
+    """95 % Wilson intervals: 0/10 -> [0, 0.2775], 5/10 -> [0.2366, 0.7634], 10/10 -> [0.7225, 1]."""
+    np.testing.assert_allclose(table8.wilson_interval(0, 10), [0.0, 0.27753], atol=1e-5)
+    np.testing.assert_allclose(table8.wilson_interval(5, 10), [0.23659, 0.76341], atol=1e-5)
+    np.testing.assert_allclose(table8.wilson_interval(10, 10), [0.72247, 1.0], atol=1e-5)
+    assert table8.wilson_interval(0, 0) == [0.0, 1.0]
+
+
+def test_first_target_episodes():
+    """The first training episode per run that ended on the target, None when it never did."""
+    rows = [{"reward": "A", "seed": 0, "episode": e, "ended": end}
+            for e, end in [(1, "collision"), (2, "reached"), (3, "reached")]]
+    rows += [{"reward": "A", "seed": 1, "episode": 1, "ended": "truncated"}]
+    assert table8.first_target_episodes(rows) == {("A", 0): 2, ("A", 1): None}
