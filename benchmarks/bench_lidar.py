@@ -28,17 +28,15 @@ import jaxnav
 from jaxnav import lidar
 
 
-def _shared() -> Path:
-    """The shared/ folder beside the repository, or $JAXNAV_SHARED."""
-    here = Path(__file__).resolve().parents[2] / "shared"
-    return here if here.exists() else Path(os.environ.get("JAXNAV_SHARED", here))
+# The TurtleBot3 map vendored with the tests (Apache-2.0, tests/data/turtlebot3_world/README.md).
+TURTLEBOT3_MAP = Path(__file__).resolve().parents[1] / "tests" / "data" / "turtlebot3_world" / "map.yaml"
 
 
 # Inside the turtlebot3 arena no point is 0.5 m from every pillar, so validation is off there; a
 # collision simply auto-resets, and the scan costs the same.
 MAPS = {
     "paper": ("paper", None),
-    "turtlebot3": (str(_shared() / "maps" / "turtlebot3_world" / "map.yaml"),
+    "turtlebot3": (str(TURTLEBOT3_MAP),
                    ((-2.0, -0.5, 0.0), (0.5, 0.5, 0.0))),
 }
 

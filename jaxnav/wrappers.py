@@ -20,9 +20,15 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import Env as BraxEnv
-from brax.envs.base import State as BraxState
-from brax.envs.wrappers.training import AutoResetWrapper, EpisodeWrapper, VmapWrapper
+import contextlib
+import io
+
+# brax imports mujoco.mjx, which prints "Failed to import warp" when the optional warp GPU package is
+# absent; that line is noise for a CPU or CUDA user of this env, so it is kept off stdout.
+with contextlib.redirect_stdout(io.StringIO()):
+    from brax.envs.base import Env as BraxEnv
+    from brax.envs.base import State as BraxState
+    from brax.envs.wrappers.training import AutoResetWrapper, EpisodeWrapper, VmapWrapper
 from flax import struct
 
 from jaxnav._compat import ensure_brax_compat

@@ -1,17 +1,12 @@
-"""Locating the project's shared/ folder (real map files) from any working directory."""
+"""Test data shipped with the repository (real map files), found from any working directory."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
+DATA = Path(__file__).resolve().parent / "data"
 
-def shared_dir() -> Path:
-    """The shared/ folder beside the repository checkout, else $JAXNAV_SHARED."""
-    beside = Path(__file__).resolve().parents[2] / "shared"
-    if beside.is_dir():
-        return beside
-    env = os.environ.get("JAXNAV_SHARED")
-    if env and Path(env).is_dir():
-        return Path(env)
-    raise FileNotFoundError(f"shared/ not found at {beside} and $JAXNAV_SHARED is not set to a folder")
+
+def turtlebot3_map() -> Path:
+    """The TurtleBot3 world map.yaml vendored under tests/data (Apache-2.0, see its README)."""
+    return DATA / "turtlebot3_world" / "map.yaml"

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from shared_files import shared_dir
+from shared_files import turtlebot3_map
 
 from jaxnav import lidar, maps
 
@@ -362,7 +362,7 @@ def test_matches_bruteforce_on_random_maps_from_random_map():
 
 def test_matches_bruteforce_on_the_turtlebot3_map():
     """The real ROS map agrees with the reference, with many hits."""
-    occupancy_map = maps.load(shared_dir() / "maps" / "turtlebot3_world" / "map.yaml")
+    occupancy_map = maps.load(turtlebot3_map())
     rng = np.random.default_rng(4)
     hits = 0
     for _ in range(8):

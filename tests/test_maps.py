@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from shared_files import shared_dir
+from shared_files import turtlebot3_map
 from PIL import Image
 
 import jaxnav
@@ -31,7 +31,7 @@ START, TARGET = (15.0, 15.0, math.pi / 2), (5.0, 5.0, 3 * math.pi / 2)  # Table 
 
 def turtlebot3_yaml() -> Path:
     """The real ROS map_server map of the TurtleBot3 world (map.yaml + map.pgm)."""
-    return shared_dir() / "maps" / "turtlebot3_world" / "map.yaml"
+    return turtlebot3_map()
 
 
 def read_pgm(path: Path) -> np.ndarray:

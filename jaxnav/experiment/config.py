@@ -134,9 +134,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def parse_args(argv=None, description: str | None = None) -> ExperimentConfig:
+def parse_args(argv=None, description: str | None = None, prog: str | None = None) -> ExperimentConfig:
     """Parse ``train.py`` flags into an ExperimentConfig: preset values first, explicit flags on top."""
-    parser = argparse.ArgumentParser(description=description,
+    parser = argparse.ArgumentParser(prog=prog, description=description,
                                      epilog="Preset values apply first; flags given explicitly override them.")
     for f in fields(ExperimentConfig):
         flag = "--" + f.name.replace("_", "-")

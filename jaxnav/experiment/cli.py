@@ -1,0 +1,140 @@
+"""The command lines of the experiment: ``train.py`` / ``jaxnav-train`` and ``eval.py`` / ``jaxnav-eval``.
+
+``python -m jaxnav train ...`` and ``python -m jaxnav eval ...`` run the same. The scripts at the
+repository's top are thin wrappers, so a pip-installed package has the whole experiment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+TRAIN_DOC = """Train SAC on the paper's navigation task: four reward variants x seeds in one compiled program.
+
+    python train.py                      # preset paper: RFAC, RFWAC, RFWSR, RFWSRAC x 1 seed x 1000 episodes
+    python train.py --preset smoke       # the whole pipeline in under two minutes
+    python train.py --preset shaped      # the remedy (not the paper's): SHAPED reward, random starts, 5 seeds
+    python train.py --out runs/x --resume
+"""
+
+EVAL_DOC = """Evaluate a trained run directory: Table 8 (Eq. 17, 18), Figures 9-13, an animated GIF and results.json.
+
+    python eval.py runs/paper                 # writes table8.md, results.json, fig9..fig13 PNGs, evaluation.gif
+    python eval.py runs/paper --starts 50     # also: success rate from 50 random collision-free start poses
+    python eval.py runs/smoke --out /tmp/ev   # write the outputs elsewhere
+    python eval.py runs/x --export-policies policies/   # one policy file per run (jaxnav.load_policy)
+"""
+
+
+def _prog(which: str) -> str:
+    """How the user called us, for messages: ``python train.py``, ``jaxnav-train`` or ``python -m jaxnav train``."""
+    invoked = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    if invoked in ("train.py", "eval.py"):
+        return f"python {which}.py"
+    if invoked.startswith("jaxnav-"):
+        return f"jaxnav-{which}"
+    if invoked == "__main__.py":
+        return f"python -m jaxnav {which}"
+    return f"python {which}.py"
+
+
+def train_main(argv=None) -> int:
+    """train.py: parse, build, run, report."""
+    from jaxnav.experiment.config import parse_args
+    from jaxnav.experiment.run import RunDirError, train
+    from jaxnav.maps import MapError
+    from jaxnav.sac.checkpoint import CheckpointError
+    from jaxnav.sac.driver import TrainingDiverged
+    from jaxnav.sac.train import ConfigError
+
+    cfg = parse_args(argv, description=TRAIN_DOC.splitlines()[0], prog=_prog("train"))
+    try:
+        out, result = train(cfg)
+    except (RunDirError, ConfigError, MapError, CheckpointError, TrainingDiverged) as err:
+        print(f"{_prog('train')}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\n{_prog('train')}: interrupted; continue from the last checkpoint with "
+              f"`{_prog('train')} --out {cfg.out or 'runs/' + cfg.preset} --resume`", file=sys.stderr)
+        return 130
+    rate = result.env_steps / max(result.wall_seconds, 1e-9)
+    print(f"done: {out} ({result.env_steps:,} env steps in {result.wall_seconds:,.0f} s, {rate:,.1f} steps/s)")
+    print(f"next: {_prog('eval')} {out}")
+    return 0
+
+
+def eval_args(argv=None) -> argparse.Namespace:
+    """The command line of eval.py / jaxnav-eval."""
+    parser = argparse.ArgumentParser(prog=_prog("eval"), description=EVAL_DOC.splitlines()[0],
+                                     epilog=EVAL_DOC.split("\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run_dir", metavar="RUN_DIR", help="run directory written by train.py (config.json, checkpoint.npz, metrics.csv)")
+    parser.add_argument("--starts", type=int, default=0, metavar="N",
+                        help="also evaluate each policy from N random collision-free start poses (default: 0, off)")
+    parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default: RUN_DIR itself)")
+    parser.add_argument("--seed", type=int, default=0, metavar="S",
+                        help="seed of the random start poses, so they are reproducible (default: 0)")
+    parser.add_argument("--margin", type=float, default=0.25, metavar="M",
+                        help="start poses keep M metres more than the collision distance from obstacles (default: 0.25)")
+    parser.add_argument("--export-policies", default=None, metavar="DIR",
+                        help="also write each run's policy as DIR/<reward>-seed<k>.npz (jaxnav.load_policy reads it)")
+    parser.add_argument("--derive", default="", metavar="V1,V2",
+                        help="reward variants to derive, not train: each from the trained variant that differs from "
+                             "it only in the bonus weight, for every seed whose bonus never fired (else refused, "
+                             "naming the runs to train)")
+    args = parser.parse_args(argv)
+    args.derive = [v.strip() for v in args.derive.split(",") if v.strip()]
+    from jaxnav.rewards import REWARDS
+
+    unknown = [v for v in args.derive if v not in REWARDS]
+    if unknown:
+        parser.error(f"--derive: unknown reward variant(s) {unknown}; choose from {', '.join(REWARDS)}")
+    if args.starts < 0:
+        parser.error(f"--starts must be >= 0, got {args.starts}")
+    if args.margin < 0:
+        parser.error(f"--margin must be >= 0, got {args.margin}")
+    return args
+
+
+def eval_main(argv=None) -> int:
+    """eval.py: parse, build, run, report."""
+    args = eval_args(argv)
+    from jaxnav.experiment.evaluate import evaluate_run_dir
+    from jaxnav.experiment.run import RunDirError
+
+    try:
+        results = evaluate_run_dir(args.run_dir, out=args.out, starts=args.starts, seed=args.seed,
+                                   margin=args.margin, export_policies=args.export_policies,
+                                   derive=args.derive)
+    except (RunDirError, ValueError) as err:
+        print(f"{_prog('eval')}: error: {' '.join(str(err).split())}", file=sys.stderr)
+        return 2
+    for r in results["runs"]:
+        x, y, theta = r["final"]
+        print(f"{r['reward']:>8}/seed{r['seed']}: ended {r['ended']:<11} after {r['steps']:>3} steps at "
+              f"({x:.2f}, {y:.2f}, {theta:.2f}); AE% (Eq. 18) {r['average_error_percent']:.2f}; "
+              f"target {'reached' if r['reached'] else 'not reached'}")
+    b = results["baseline"]
+    print(f"{b['reward']:>13} (classical): ended {b['ended']} after {b['steps']} steps; target "
+          f"{'reached' if b['reached'] else 'not reached'}"
+          + (f"; from random starts {100 * b['starts']['success_rate']:.0f} %" if "starts" in b else ""))
+    for variant, s in results.get("starts", {}).get("variants", {}).items():
+        print(f"{variant:>8}: success from {results['starts']['n']} random starts "
+              f"{100 * s['success_rate']['mean']:.0f} %")
+    print(f"wrote {len(results['written'])} files to {results['out']}: "
+          f"{', '.join(Path(p).name for p in results['written'])}")
+    return 0
+
+
+def main(argv=None) -> int:
+    """``python -m jaxnav {train,eval} ...``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    commands = {"train": train_main, "eval": eval_main}
+    if not argv or argv[0] not in commands:
+        print("usage: python -m jaxnav {train,eval} [options]   (each command has --help)", file=sys.stderr)
+        return 2
+    return commands[argv[0]](argv[1:])
+
+
+__all__ = ["train_main", "eval_main", "main"]
