@@ -7,6 +7,7 @@ build the 46-value observation, score the reward on the post-step state, and eva
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any
 
@@ -272,6 +273,50 @@ def validate_params(params: EnvParams, source: str | None = None) -> None:
 _ENV_OPTIONS = ("num_beams", "theta_error", "integrator")
 
 
+# Scalar params and the ranges they must lie in: (low, high, low inclusive).
+_SCALAR_RANGES = {
+    "dt": (0.0, math.inf, False), "lidar_range": (0.0, math.inf, False),
+    "collision_distance": (0.0, math.inf, True), "goal_tolerance_xy": (0.0, math.inf, False),
+    "goal_tolerance_theta": (0.0, math.inf, False), "theta_limit": (0.0, math.inf, False),
+    "angle_radius": (0.0, math.inf, True), "wheel_radius": (0.0, math.inf, False),
+    "track_width": (0.0, math.inf, False), "random_start_prob": (0.0, 1.0, True),
+    "start_margin": (0.0, math.inf, True), "start_avoid_radius": (0.0, math.inf, True),
+}
+
+
+def _pose_array(value, what: str) -> jax.Array:
+    """A pose as a (3,) float32 array, or ValueError naming what is wrong."""
+    try:
+        pose = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a pose (x, y, theta): three finite numbers, got {value!r}") from None
+    if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+        raise ValueError(f"{what} must be a pose (x, y, theta): three finite numbers, got {pose.tolist()}")
+    return jnp.asarray(pose, jnp.float32)
+
+
+def _check_scalars(values: dict) -> None:
+    """ValueError for a scalar env parameter out of range (dt = 0 would train a robot that never moves)."""
+    for name, (low, high, closed) in _SCALAR_RANGES.items():
+        if name not in values:
+            continue
+        try:
+            v = float(values[name])
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be a number, got {values[name]!r}") from None
+        ok = (v >= low if closed else v > low) and v <= high and not math.isnan(v)
+        if not ok or (name != "max_wheel_speed" and math.isinf(v)):
+            raise ValueError(f"{name} must be {'>=' if closed else '>'} {low:g}"
+                             + (f" and <= {high:g}" if math.isfinite(high) else " and finite") + f", got {v}")
+    if "max_steps" in values:
+        steps = values["max_steps"]
+        if isinstance(steps, bool) or not float(steps).is_integer() or int(steps) < 1:
+            raise ValueError(f"max_steps must be a positive integer, got {steps!r}")
+        values["max_steps"] = int(steps)
+    if "max_wheel_speed" in values and not float(values["max_wheel_speed"]) > 0:
+        raise ValueError(f"max_wheel_speed must be > 0 (inf: unlimited), got {values['max_wheel_speed']!r}")
+
+
 def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **overrides):
     """Build ``(env, params)``: ``map`` is a name, file path, array or OccupancyMap; overrides go to
     ``NavEnv`` (num_beams, theta_error, integrator) or to ``EnvParams`` (start, target, dt, ...)."""
@@ -286,7 +331,8 @@ def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **over
                         f"params are {sorted(fields)}")
     for key in ("start", "target"):
         if key in overrides:
-            overrides[key] = jnp.asarray(overrides[key], jnp.float32).reshape(3)
+            overrides[key] = _pose_array(overrides[key], key)
+    _check_scalars(overrides)
     params = EnvParams(map=occupancy_map, reward_weights=jnp.asarray(reward_weights(reward)), **overrides)
     if validate:
         validate_params(params, source=str(map) if isinstance(map, (str, os.PathLike)) else None)

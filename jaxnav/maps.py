@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from pathlib import Path
 
 import jax
@@ -133,6 +134,20 @@ def rectangle_cover(grid: np.ndarray) -> np.ndarray:
     return np.asarray(rects, dtype=np.int64).reshape(-1, 4)
 
 
+# Above this many boxes a map warns of its cost (a 1 % noise map of 10,000 x 10,000 cells ran at ~9 env
+# steps/s on a 2-core CPU).
+MANY_BOXES = 100_000
+
+
+def _check_cells(cells: np.ndarray, source) -> None:
+    """MapError unless the cells are bool or real numbers, all finite (NaN is not 'occupied')."""
+    if not (cells.dtype == bool or np.issubdtype(cells.dtype, np.integer) or np.issubdtype(cells.dtype, np.floating)):
+        raise MapError(f"occupancy cells must be bool, integer or real, got dtype {cells.dtype}", source)
+    if np.issubdtype(cells.dtype, np.floating) and not np.all(np.isfinite(cells)):
+        bad = int(np.size(cells) - np.isfinite(cells).sum())
+        raise MapError(f"occupancy cells must be finite, got {bad} NaN or infinite value(s)", source)
+
+
 def _check_resolution(resolution, source) -> float:
     """``resolution`` as a float, or MapError unless it is a finite positive number."""
     try:
@@ -152,8 +167,7 @@ def from_grid(grid, resolution: float = 0.1, origin=(0.0, 0.0), box_capacity: in
     grid = np.asarray(grid)
     if grid.ndim != 2 or grid.size == 0:
         raise MapError(f"occupancy grid must be a non-empty 2-D array, got shape {grid.shape}", source)
-    if not (np.issubdtype(grid.dtype, np.number) or grid.dtype == bool):
-        raise MapError(f"occupancy grid must be bool or numeric, got dtype {grid.dtype}", source)
+    _check_cells(grid, source)
     resolution = _check_resolution(resolution, source)
     origin = np.asarray(origin, dtype=np.float64).reshape(-1)
     if origin.shape != (2,) or not np.all(np.isfinite(origin)):
@@ -167,6 +181,10 @@ def from_grid(grid, resolution: float = 0.1, origin=(0.0, 0.0), box_capacity: in
     boxes[:, 1] = origin[1] + rects[:, 1] * resolution
     boxes[:, 2] = origin[0] + rects[:, 2] * resolution
     boxes[:, 3] = origin[1] + rects[:, 3] * resolution
+    if len(rects) > MANY_BOXES:
+        warnings.warn(f"{source or 'map'}: its occupied cells need {len(rects):,} boxes; every lidar scan tests each "
+                      f"beam against every box, so each env step costs ~{len(rects) // MANY_BOXES}x that of a "
+                      f"{MANY_BOXES:,}-box map (a coarser resolution or a cleaned map is faster)", stacklevel=2)
     capacity = _next_capacity(len(rects)) if box_capacity is None else int(box_capacity)
     if capacity < len(rects):
         raise MapError(f"box capacity {capacity} is smaller than the map's {len(rects)} boxes", source)
@@ -184,8 +202,7 @@ def from_array(cells, resolution: float = 0.1, origin=(0.0, 0.0), top_row_first:
     cells = np.asarray(cells)
     if cells.ndim != 2 or cells.size == 0:
         raise MapError(f"occupancy array must be 2-D and non-empty, got shape {cells.shape}", "array")
-    if not np.issubdtype(cells.dtype, np.number) and cells.dtype != bool:
-        raise MapError(f"occupancy array must be numeric or bool, got dtype {cells.dtype}", "array")
+    _check_cells(cells, "array")
     grid = cells != 0
     if top_row_first:
         grid = grid[::-1]

@@ -35,30 +35,45 @@ def _prog(which: str) -> str:
         return f"python {which}.py"
     if invoked.startswith("jaxnav-"):
         return f"jaxnav-{which}"
-    if invoked == "__main__.py":
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    if spec is not None and spec.name == "jaxnav.__main__":
         return f"python -m jaxnav {which}"
     return f"python {which}.py"
 
 
+def _os_error(err: OSError) -> str:
+    """An OSError as one line: what failed, on which file."""
+    where = f": {err.filename}" if getattr(err, "filename", None) else ""
+    return f"{err.strerror or type(err).__name__}{where}"
+
+
 def train_main(argv=None) -> int:
     """train.py: parse, build, run, report."""
-    from jaxnav.experiment.config import parse_args
+    from jaxnav.experiment.config import parse_command_line
     from jaxnav.experiment.run import RunDirError, train
     from jaxnav.maps import MapError
     from jaxnav.sac.checkpoint import CheckpointError
     from jaxnav.sac.driver import TrainingDiverged
     from jaxnav.sac.train import ConfigError
 
-    cfg = parse_args(argv, description=TRAIN_DOC.splitlines()[0], prog=_prog("train"))
+    cfg, explicit = parse_command_line(argv, description=TRAIN_DOC.splitlines()[0], prog=_prog("train"))
     try:
-        out, result = train(cfg)
+        out, result = train(cfg, explicit)
     except (RunDirError, ConfigError, MapError, CheckpointError, TrainingDiverged) as err:
         print(f"{_prog('train')}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # full disk, unwritable directory: checkpoints are written atomically, so the last one is intact
+        print(f"{_prog('train')}: error: cannot write the run directory ({_os_error(err)}); the last checkpoint is "
+              f"kept, continue with `{_prog('train')} --out {cfg.out or 'runs/' + cfg.preset} --resume`",
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"\n{_prog('train')}: interrupted; continue from the last checkpoint with "
               f"`{_prog('train')} --out {cfg.out or 'runs/' + cfg.preset} --resume`", file=sys.stderr)
         return 130
+    if result is None:  # the run had already finished
+        print(f"next: {_prog('eval')} {out}")
+        return 0
     rate = result.env_steps / max(result.wall_seconds, 1e-9)
     print(f"done: {out} ({result.env_steps:,} env steps in {result.wall_seconds:,.0f} s, {rate:,.1f} steps/s)")
     print(f"next: {_prog('eval')} {out}")
@@ -109,6 +124,9 @@ def eval_main(argv=None) -> int:
                                    derive=args.derive)
     except (RunDirError, ValueError) as err:
         print(f"{_prog('eval')}: error: {' '.join(str(err).split())}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"{_prog('eval')}: error: cannot write the outputs ({_os_error(err)})", file=sys.stderr)
         return 2
     for r in results["runs"]:
         x, y, theta = r["final"]

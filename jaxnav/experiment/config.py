@@ -79,6 +79,9 @@ class ExperimentConfig:
         unknown = [r for r in names if r not in REWARDS]
         if unknown or not names:
             raise ValueError(f"unknown reward variant(s) {unknown or [self.rewards]}; choose from {', '.join(REWARDS)}")
+        twice = sorted({r for r in names if names.count(r) > 1})
+        if twice:
+            raise ValueError(f"--rewards lists {', '.join(twice)} more than once")
         return names
 
     def pose(self, which: str) -> list[float]:
@@ -99,6 +102,14 @@ class ExperimentConfig:
         except ValueError:
             raise ValueError(f"--hidden must be comma-separated integers, got {self.hidden!r}") from None
         return sizes
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first field that cannot be used (parsed lists, ranges)."""
+        self.seed_list(), self.reward_list(), self.pose("start"), self.pose("target"), self.hidden_sizes()
+        if not 0.0 <= self.random_start_prob <= 1.0:
+            raise ValueError(f"--random-start-prob must be in [0, 1], got {self.random_start_prob}")
+        if self.episodes < 1:
+            raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
 
     def to_json(self) -> str:
         """Serialise (infinite wheel speed as the string 'inf')."""
@@ -134,33 +145,52 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def parse_args(argv=None, description: str | None = None, prog: str | None = None) -> ExperimentConfig:
-    """Parse ``train.py`` flags into an ExperimentConfig: preset values first, explicit flags on top."""
+def _preset_of(argv) -> str:
+    """The --preset on a command line (before the full parse, so --help can show that preset's values)."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--preset", default="paper")
+    known, _ = pre.parse_known_args(argv)
+    return known.preset if known.preset in PRESETS else "paper"
+
+
+def _default_text(name: str, value) -> str:
+    if name == "out":
+        return "runs/<preset>"
+    return str(value)
+
+
+def parse_command_line(argv=None, description: str | None = None,
+                       prog: str | None = None) -> tuple[ExperimentConfig, set[str]]:
+    """Parse ``train.py`` flags: preset values first, explicit flags on top; also return the explicit flags."""
+    preset_defaults = {**{f.name: f.default for f in fields(ExperimentConfig)}, **PRESETS[_preset_of(argv)]}
     parser = argparse.ArgumentParser(prog=prog, description=description,
-                                     epilog="Preset values apply first; flags given explicitly override them.")
+                                     epilog="Preset values apply first; flags given explicitly override them. "
+                                            "Defaults shown are those of the preset on the command line.")
     for f in fields(ExperimentConfig):
         flag = "--" + f.name.replace("_", "-")
-        help_text = f.metadata.get("help", "")
+        help_text = f"{f.metadata.get('help', '')} (default: {_default_text(f.name, preset_defaults[f.name])})"
         if f.type in ("bool", bool):
             parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None,
-                                help=f"{help_text} (default: {f.default})")
+                                help=help_text)
             continue
         kind = {"int": int, "float": float, "str": str}.get(f.type if isinstance(f.type, str) else f.type.__name__, str)
         parser.add_argument(flag, dest=f.name, type=kind, default=None, choices=f.metadata.get("choices"),
-                            help=f"{help_text} (default: {f.default})")
+                            help=help_text)
     ns = parser.parse_args(argv)
     preset = ns.preset or "paper"
     if preset not in PRESETS:
         parser.error(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
+    explicit = {k for k, v in vars(ns).items() if v is not None}
     values = dict(PRESETS[preset], preset=preset)
     values.update({k: v for k, v in vars(ns).items() if v is not None})
     cfg = ExperimentConfig(**values)
     try:
-        cfg.seed_list(), cfg.reward_list(), cfg.pose("start"), cfg.pose("target"), cfg.hidden_sizes()
+        cfg.validate()
     except ValueError as err:
         parser.error(str(err))
-    if not 0.0 <= cfg.random_start_prob <= 1.0:
-        parser.error(f"--random-start-prob must be in [0, 1], got {cfg.random_start_prob}")
-    if cfg.episodes < 1:
-        parser.error(f"--episodes must be at least 1, got {cfg.episodes}")
-    return cfg
+    return cfg, explicit
+
+
+def parse_args(argv=None, description: str | None = None, prog: str | None = None) -> ExperimentConfig:
+    """Parse ``train.py`` flags into an ExperimentConfig (see ``parse_command_line``)."""
+    return parse_command_line(argv, description, prog)[0]

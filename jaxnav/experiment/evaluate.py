@@ -29,7 +29,8 @@ from jaxnav import maps
 from jaxnav.controller import GoToPose
 from jaxnav.env import DONE_REASONS, REACHED
 from jaxnav.experiment import table8
-from jaxnav.experiment.run import METRICS_FILE, Experiment, RunDirError, load_trained, read_metrics_csv
+from jaxnav.experiment.run import (CHECKPOINT_FILE, METRICS_FILE, Experiment, RunDirError, load_trained,
+                                   read_metrics_csv)
 from jaxnav.sac.networks import deterministic_action
 
 # Output files written by ``evaluate_run_dir`` (the starts figure only with ``starts > 0``).
@@ -261,6 +262,14 @@ def load_run_dir(run_dir) -> tuple[Experiment, object, list[dict]]:
     if not found <= labels:
         raise RunDirError(f"{metrics_path}: runs {sorted(found - labels)} are not in config.json's runs "
                           f"{sorted(labels)} (metrics from another configuration?)")
+    counts = collections.Counter((r["reward"], r["seed"]) for r in rows)
+    done = np.minimum(np.asarray(states.episode), exp.config.episodes)
+    short = [f"{r}/seed{s} {counts[(r, s)]} of {int(n)}" for (r, s), n in zip(exp.spec.labels, done)
+             if counts[(r, s)] != int(n)]
+    if short:
+        raise RunDirError(f"{metrics_path}: does not match {CHECKPOINT_FILE} (episodes in metrics.csv of those in the "
+                          f"checkpoint: {', '.join(short)}); it was cut or is stale. `jaxnav-train --out {run_dir} "
+                          f"--resume` rewrites it from the checkpoint")
     return exp, states, rows
 
 

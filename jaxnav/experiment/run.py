@@ -8,6 +8,7 @@ in ``tb/``. It is never overwritten silently: ``--resume`` continues it, anythin
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import os
 from dataclasses import dataclass
@@ -21,7 +22,7 @@ from jaxnav.env import DONE_REASONS
 from jaxnav.experiment.config import ExperimentConfig
 from jaxnav.sac import checkpoint
 from jaxnav.sac.driver import FitResult, TrainingDiverged, TrainingInterrupted, fit, load_state, metrics_table
-from jaxnav.sac.train import RunSpec, SACConfig, SACHyperparams, Trainer, build_runs
+from jaxnav.sac.train import ConfigError, RunSpec, SACConfig, SACHyperparams, Trainer, build_runs
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
@@ -31,6 +32,13 @@ TB_DIR = "tb"
 
 # Fields that may differ when resuming: they do not change what is computed.
 RESUME_FREE_FIELDS = {"resume", "progress", "out", "preset"}
+
+
+def config_fingerprint(cfg: ExperimentConfig) -> str:
+    """sha256 of everything in the config that changes what is computed (kept in every checkpoint)."""
+    data = json.loads(cfg.to_json())
+    kept = {k: v for k, v in data.items() if k not in RESUME_FREE_FIELDS}
+    return hashlib.sha256(json.dumps(kept, sort_keys=True).encode()).hexdigest()
 
 
 class RunDirError(RuntimeError):
@@ -75,8 +83,14 @@ def make_env(cfg: ExperimentConfig):
 
 
 def build(cfg: ExperimentConfig) -> Experiment:
-    """Build env, runs and trainer (no device allocation of the training state yet)."""
-    env, params = make_env(cfg)
+    """Build env, runs and trainer (no device allocation of the training state yet); ConfigError or
+    MapError name what cannot be built."""
+    try:
+        env, params = make_env(cfg)
+    except jaxnav.MapError:
+        raise
+    except (ValueError, TypeError) as err:
+        raise ConfigError(str(err)) from None
     batched, keys, spec = build_runs(params, cfg.reward_list(), cfg.seed_list())
     trainer = Trainer(sac_config(cfg), env, batched, hyperparams(cfg))
     return Experiment(config=cfg, env=env, params=params, spec=spec, keys=keys, trainer=trainer)
@@ -92,27 +106,59 @@ def default_out(cfg: ExperimentConfig) -> Path:
     return Path(cfg.out) if cfg.out else Path("runs") / cfg.preset
 
 
-def prepare_run_dir(cfg: ExperimentConfig) -> tuple[Path, ExperimentConfig, bool]:
-    """Create a new run directory, or validate one for --resume; returns (dir, config to use, resuming)."""
+def check_out_dir(out: Path) -> None:
+    """Refuse an --out that is a file, before anything is built."""
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"{out}: --out is a file, not a directory")
+
+
+def resume_config(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
+    """The stored config of ``cfg.out`` to resume, refusing explicitly given flags that differ from it.
+
+    ``explicit`` names the fields given on the command line (None: every field counts, for API callers).
+    """
     out = default_out(cfg)
-    config_path = out / CONFIG_FILE
+    check_out_dir(out)
+    if not (out / CONFIG_FILE).exists():
+        raise RunDirError(f"{out}: nothing to resume (no {CONFIG_FILE}); drop --resume to start a new run")
+    stored = read_config(out)
+    names = [f for f in vars(stored) if f not in {"resume", "progress", "out"}]
+    if explicit is not None:
+        names = [f for f in names if f in explicit]
+    elif "preset" in names:
+        names.remove("preset")
+    diffs = []
+    for k in names:
+        ours, theirs = getattr(cfg, k), getattr(stored, k)
+        if ours == theirs:
+            continue
+        line = f"{k}: run has {theirs!r}, command line has {ours!r}"
+        if k == "episodes" and ours > theirs:
+            line += (" (a run cannot be extended: its replay buffer and per-episode records were sized for "
+                     f"{theirs} episodes; train a new run with --episodes {ours})")
+        diffs.append(line)
+    if diffs:
+        raise RunDirError(f"{out}: --resume with a different configuration (drop these flags, --resume reads "
+                          f"{CONFIG_FILE}):\n  " + "\n  ".join(diffs))
+    stored.progress = cfg.progress
+    stored.out = str(out)
+    stored.resume = True
+    return stored
+
+
+def prepare_run_dir(cfg: ExperimentConfig) -> tuple[Path, ExperimentConfig, bool]:
+    """Create a new run directory (config.json written), or validate one for --resume; returns
+    (dir, config to use, whether a checkpoint exists to resume from). Call after the config is known to build."""
+    out = default_out(cfg)
+    check_out_dir(out)
     if cfg.resume:
-        if not config_path.exists():
-            raise RunDirError(f"{out}: nothing to resume (no {CONFIG_FILE}); drop --resume to start a new run")
-        stored = read_config(out)
-        diffs = [f"{k}: run has {getattr(stored, k)!r}, command line has {getattr(cfg, k)!r}"
-                 for k in vars(stored) if k not in RESUME_FREE_FIELDS and getattr(stored, k) != getattr(cfg, k)]
-        if diffs:
-            raise RunDirError(f"{out}: --resume with a different configuration:\n  " + "\n  ".join(diffs))
-        stored.progress = cfg.progress
-        stored.out = str(out)
-        return out, stored, (out / CHECKPOINT_FILE).exists()
+        return out, cfg, (out / CHECKPOINT_FILE).exists()
     if out.exists() and any(out.iterdir()):
         raise RunDirError(f"{out} already exists and is not empty; pass --resume to continue it or --out to "
                           f"choose another directory (nothing was overwritten)")
     out.mkdir(parents=True, exist_ok=True)
     cfg.out = str(out)
-    _atomic_write(config_path, cfg.to_json())
+    _atomic_write(out / CONFIG_FILE, cfg.to_json())
     return out, cfg, False
 
 
@@ -170,12 +216,13 @@ def read_metrics_csv(path) -> list[dict]:
 class TensorBoardLogger:
     """Per-run episode scalars to ``tb/`` (tensorboardX), written as episodes finish."""
 
-    def __init__(self, log_dir: Path, spec: RunSpec):
+    def __init__(self, log_dir: Path, spec: RunSpec, already=None):
         from tensorboardX import SummaryWriter
 
         self.writer = SummaryWriter(str(log_dir))
         self.spec = spec
-        self.written = np.zeros(len(spec), dtype=np.int64)
+        # Episodes a resumed run logged before its checkpoint are not logged again.
+        self.written = np.zeros(len(spec), dtype=np.int64) if already is None else np.asarray(already, np.int64)
 
     def log(self, states, _chunk: int) -> None:
         """Write every episode finished since the last call."""
@@ -200,53 +247,66 @@ class TensorBoardLogger:
         self.writer.close()
 
 
-def train(cfg: ExperimentConfig) -> tuple[Path, FitResult]:
-    """Train every run of ``cfg`` into its run directory; resumable; refuses to overwrite."""
-    out, cfg, resuming = prepare_run_dir(cfg)
+def train(cfg: ExperimentConfig, explicit=None) -> tuple[Path, FitResult | None]:
+    """Train every run of ``cfg`` into its run directory; resumable; refuses to overwrite.
+
+    Everything is validated (the config builds: map, env, trainer) before the run directory is created.
+    With ``cfg.resume`` the run's own config.json is used; ``explicit`` (the fields given on the command
+    line) may not contradict it. A finished run is left as it is (None is returned for its result).
+    """
+    if cfg.resume:
+        cfg = resume_config(cfg, explicit)
+    check_out_dir(default_out(cfg))
     exp = build(cfg)
     needed = exp.trainer.check_memory()
+    out, cfg, resuming = prepare_run_dir(cfg)
+    fingerprint = config_fingerprint(cfg)
     chunks_done = 0
     wall_before = 0.0
+    if cfg.resume and not resuming:
+        print(f"jaxnav: {out} has no checkpoint yet (it was stopped before its first one); training from the "
+              f"start", flush=True)
     if resuming:
         try:
             states, meta = load_state(exp.trainer, exp.keys, out / CHECKPOINT_FILE)
         except checkpoint.CheckpointError as err:
             raise RunDirError(str(err)) from None
+        check_fingerprint(out, meta, fingerprint)
         chunks_done = int(meta.get("chunks", 0))
         wall_before = float(meta.get("wall_seconds", 0.0))
+        if exp.trainer.all_done(states):
+            write_metrics_csv(out / METRICS_FILE, metrics_table(states, exp.spec))
+            print(f"jaxnav: {out} has finished all {cfg.episodes} episodes; nothing to train (checkpoint "
+                  f"left as it is, {METRICS_FILE} rewritten from it)", flush=True)
+            return out, None
     else:
         states = exp.trainer.init(exp.keys)
-    logger = TensorBoardLogger(out / TB_DIR, exp.spec)
+    logger = TensorBoardLogger(out / TB_DIR, exp.spec, already=np.asarray(states.episode))
     metrics_path = out / METRICS_FILE
 
     def save_metrics(s):
         write_metrics_csv(metrics_path, metrics_table(s, exp.spec))
 
-    # metrics.csv is refreshed every ~20k steps so a partial run can be inspected while it trains.
-    metrics_every = max(1, 20000 // max(cfg.chunk_steps, 1))
-
     def on_chunk(s, k):
         logger.log(s, k)
-        if k % metrics_every == 0:
-            save_metrics(s)
 
     print(f"jaxnav: {len(exp.spec)} runs ({', '.join(f'{r}/seed{s}' for r, s in exp.spec.labels)}), "
           f"{cfg.episodes} episodes each, ~{needed / 2**20:.0f} MiB state, devices: "
           f"{[str(d) for d in jax.local_devices()]}", flush=True)
     try:
+        # metrics.csv is written with every checkpoint, so the two always describe the same episodes.
         result = fit(exp.trainer, states, spec=exp.spec, checkpoint_path=out / CHECKPOINT_FILE,
                      checkpoint_every=cfg.checkpoint_every, chunks_done=chunks_done, progress=cfg.progress,
-                     on_chunk=on_chunk, wall_seconds_before=wall_before)
+                     on_chunk=on_chunk, wall_seconds_before=wall_before, on_checkpoint=save_metrics,
+                     meta={"config_fingerprint": fingerprint})
     except TrainingInterrupted as stopped:
         logger.log(stopped.states, stopped.chunks)
         logger.close()
-        save_metrics(stopped.states)
         raise
     except TrainingDiverged:
         logger.close()
         raise
     logger.close()
-    save_metrics(result.states)
     steps = int(np.asarray(result.states.total_steps).sum())
     # Totals cover every session whose work reached a checkpoint (time lost to a hard kill is not counted);
     # "this_session" is the call that finished the run.
@@ -281,6 +341,14 @@ def code_version() -> str:
         return jaxnav.__version__
 
 
+def check_fingerprint(run_dir, meta: dict, fingerprint: str) -> None:
+    """Refuse a checkpoint trained under another config.json (one edited after training)."""
+    stored = meta.get("config_fingerprint")
+    if stored is not None and stored != fingerprint:
+        raise RunDirError(f"{run_dir}: {CONFIG_FILE} does not match the configuration {CHECKPOINT_FILE} was trained "
+                          f"with (was it edited?); restore the original {CONFIG_FILE}")
+
+
 def load_trained(run_dir) -> tuple[Experiment, object]:
     """Rebuild the experiment of a run directory and load its checkpointed state (clear errors otherwise)."""
     run_dir = Path(run_dir)
@@ -293,7 +361,8 @@ def load_trained(run_dir) -> tuple[Experiment, object]:
     if not path.exists():
         raise RunDirError(f"{run_dir}: no {CHECKPOINT_FILE}; the run is partial or never started training")
     try:
-        states, _ = load_state(exp.trainer, exp.keys, path)
+        states, meta = load_state(exp.trainer, exp.keys, path)
     except checkpoint.CheckpointError as err:
         raise RunDirError(str(err)) from None
+    check_fingerprint(run_dir, meta, config_fingerprint(cfg))
     return exp, states

@@ -28,6 +28,7 @@ def save(path, tree, meta: dict | None = None) -> None:
             np.savez(f, __header__=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8), **arrays)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it 0600; a checkpoint is as readable as the run's other files
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -49,7 +50,10 @@ def load(path, template):
                               f"(structure does not match this run's state)")
     out = []
     for i, ref in enumerate(leaves):
-        arr = data[f"leaf_{i:05d}"]
+        try:
+            arr = data[f"leaf_{i:05d}"]
+        except Exception as err:  # noqa: BLE001 - a bad CRC or a cut file shows only when a leaf is read
+            raise CheckpointError(f"{path}: checkpoint is corrupt or truncated ({type(err).__name__} in leaf {i})") from None
         if tuple(arr.shape) != tuple(ref.shape) or arr.dtype != np.dtype(ref.dtype):
             raise CheckpointError(f"{path}: checkpoint leaf {i} has shape {arr.shape} {arr.dtype}, this run "
                                   f"expects {tuple(ref.shape)} {np.dtype(ref.dtype)} (another configuration?)")

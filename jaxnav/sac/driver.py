@@ -84,14 +84,16 @@ def _check_failed(states: RunState, spec: RunSpec | None) -> None:
 def fit(trainer: Trainer, states: RunState, *, spec: RunSpec | None = None, checkpoint_path=None,
         checkpoint_every: int = 50, chunks_done: int = 0, progress: bool = True,
         on_chunk: Callable[[RunState, int], None] | None = None, max_chunks: int | None = None,
-        wall_seconds_before: float = 0.0) -> FitResult:
+        wall_seconds_before: float = 0.0, on_checkpoint: Callable[[RunState], None] | None = None,
+        meta: dict | None = None) -> FitResult:
     """Run chunks until every run has finished its episodes.
 
     A checkpoint is written atomically whenever the most advanced run passes a multiple of
     ``checkpoint_every`` episodes, and at the end. ``on_chunk(states, chunk_index)`` runs after each
     chunk (e.g. for logging). ``max_chunks`` stops early (used to simulate an interruption). Each
     checkpoint's metadata holds ``wall_seconds``: ``wall_seconds_before`` (the training time already in the
-    checkpoint resumed from) plus this call's, so a run trained over several sessions knows its total.
+    checkpoint resumed from) plus this call's, so a run trained over several sessions knows its total,
+    and whatever ``meta`` holds. ``on_checkpoint(states)`` runs after each checkpoint is written.
     """
     cfg = trainer.config
     total_episodes = cfg.episodes * trainer.num_runs
@@ -110,8 +112,10 @@ def fit(trainer: Trainer, states: RunState, *, spec: RunSpec | None = None, chec
     stop = _StopRequest()
 
     def save():
-        checkpoint.save(checkpoint_path, states,
-                        {"chunks": chunks, "wall_seconds": wall_seconds_before + time.perf_counter() - start})
+        checkpoint.save(checkpoint_path, states, {**(meta or {}), "chunks": chunks,
+                                                  "wall_seconds": wall_seconds_before + time.perf_counter() - start})
+        if on_checkpoint is not None:
+            on_checkpoint(states)
 
     handlers = {}
     if threading.current_thread() is threading.main_thread():

@@ -1,0 +1,256 @@
+"""What a stranger meets: the command lines, their refusals, resume from config.json, packaging and input checks."""
+
+from __future__ import annotations
+
+import errno
+import json
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxnav
+from jaxnav.experiment import cli, evaluate
+from jaxnav.experiment.run import CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, TensorBoardLogger
+from jaxnav.sac import checkpoint
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _train(*args: str) -> int:
+    """train.py --preset smoke in this process; its exit code, whether returned or raised by argparse."""
+    try:
+        return cli.train_main(["--preset", "smoke", "--no-progress", *args])
+    except SystemExit as stop:
+        return stop.code
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory) -> Path:
+    """A finished two-episode smoke run, trained in this process."""
+    run = tmp_path_factory.mktemp("cli") / "run"
+    assert _train("--episodes", "2", "--out", str(run)) == 0
+    return run
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--batch-size", "0"], "batch_size must be at least 1"),
+    (["--gamma", "1.5"], "gamma=1.5"),
+    (["--map", "/nope.yaml"], "not found"),
+    (["--dt", "0"], "dt must be > 0"),
+    (["--max-steps", "0"], "max_steps must be a positive integer"),
+    (["--rewards", "RFAC,RFAC"], "RFAC more than once"),
+    (["--random-start-prob", "2"], "random-start-prob must be in [0, 1]"),
+])
+def test_a_refused_configuration_creates_nothing(tmp_path, capsys, flags, message):
+    """Every refusal comes before the run directory is made, so the corrected command just works."""
+    run = tmp_path / "run"
+    assert _train("--out", str(run), *flags) == 2
+    assert message in capsys.readouterr().err
+    assert not run.exists()
+
+
+def test_out_pointing_at_a_file_is_one_line(tmp_path, capsys):
+    """--out naming a file is refused with exit 2 and one line, for train and eval."""
+    target = tmp_path / "a-file"
+    target.write_text("x")
+    assert _train("--out", str(target)) == 2
+    err = capsys.readouterr().err.strip()
+    assert "is a file" in err and len(err.splitlines()) == 1
+
+
+def test_resume_reads_config_json(finished, capsys):
+    """`--out DIR --resume` alone continues the run with its own config; a finished run is left as it is."""
+    before = (finished / CHECKPOINT_FILE).read_bytes()
+    assert cli.train_main(["--out", str(finished), "--resume"]) == 0
+    assert "nothing to train" in capsys.readouterr().out
+    assert (finished / CHECKPOINT_FILE).read_bytes() == before
+
+
+def test_resume_refuses_only_explicit_flags_that_differ(finished, capsys):
+    """A flag given with --resume must agree with config.json; more episodes are refused with the reason."""
+    assert cli.train_main(["--out", str(finished), "--resume", "--preset", "smoke", "--episodes", "2"]) == 0
+    capsys.readouterr()
+    assert cli.train_main(["--out", str(finished), "--resume", "--episodes", "5"]) == 2
+    err = capsys.readouterr().err
+    assert "episodes: run has 2, command line has 5" in err and "cannot be extended" in err
+    assert cli.train_main(["--out", str(finished), "--resume", "--dt", "0.2"]) == 2
+    assert "dt: run has 0.1" in capsys.readouterr().err
+
+
+def test_resume_without_a_checkpoint_says_so(tmp_path, capsys):
+    """A run directory stopped before its first checkpoint trains from the start, and says why."""
+    run = tmp_path / "early"
+    run.mkdir()
+    from jaxnav.experiment.config import parse_args
+
+    cfg = parse_args(["--preset", "smoke", "--episodes", "1", "--rewards", "RFAC"])
+    cfg.out = str(run)
+    (run / CONFIG_FILE).write_text(cfg.to_json())
+    assert cli.train_main(["--out", str(run), "--resume", "--no-progress"]) == 0
+    assert "no checkpoint yet" in capsys.readouterr().out
+    assert (run / CHECKPOINT_FILE).exists()
+
+
+def test_checkpoint_mode_and_fingerprint(finished):
+    """checkpoint.npz is 0644 like the other files and carries the config's fingerprint."""
+    assert (finished / CHECKPOINT_FILE).stat().st_mode & 0o777 == 0o644
+    assert len(checkpoint.read_meta(finished / CHECKPOINT_FILE)["config_fingerprint"]) == 64
+
+
+def _copy(run: Path, dest: Path) -> Path:
+    dest.mkdir()
+    for name in (CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE):
+        (dest / name).write_bytes((run / name).read_bytes())
+    return dest
+
+
+def test_eval_refuses_edited_config_cut_and_empty_metrics(finished, tmp_path, capsys):
+    """An edited config.json, a metrics.csv cut at a line boundary and a 0-byte one are one-line refusals."""
+    edited = _copy(finished, tmp_path / "edited")
+    text = (edited / CONFIG_FILE).read_text().replace('"dt": 0.1', '"dt": 0.2')
+    (edited / CONFIG_FILE).write_text(text)
+    cut = _copy(finished, tmp_path / "cut")
+    lines = (cut / METRICS_FILE).read_text().splitlines(keepends=True)
+    (cut / METRICS_FILE).write_text("".join(lines[:-2]))
+    empty = _copy(finished, tmp_path / "empty")
+    (empty / METRICS_FILE).write_text("")
+    for run, message in ((edited, "does not match the configuration"), (cut, "cut or is stale"),
+                         (empty, "cut or is stale")):
+        assert cli.eval_main([str(run), "--out", str(tmp_path / "ev")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "ev").exists()
+
+
+def test_bad_crc_is_one_line_in_eval_and_resume(finished, tmp_path, capsys):
+    """A checkpoint with a flipped byte (bad CRC) is a one-line error with exit 2 for eval and --resume."""
+    bad = _copy(finished, tmp_path / "bad")
+    data = bytearray((bad / CHECKPOINT_FILE).read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (bad / CHECKPOINT_FILE).write_bytes(bytes(data))
+    assert cli.eval_main([str(bad)]) == 2
+    assert "corrupt or truncated" in capsys.readouterr().err
+    assert cli.train_main(["--out", str(bad), "--resume"]) == 2
+    assert "corrupt or truncated" in capsys.readouterr().err
+
+
+def test_full_disk_keeps_the_last_checkpoint(tmp_path, capsys, monkeypatch):
+    """ENOSPC while writing a checkpoint: exit 2 with one line naming --resume; the earlier checkpoint is intact."""
+    run = tmp_path / "full"
+    real_save = checkpoint.save
+    calls = []
+
+    def save(path, tree, meta=None):
+        calls.append(path)
+        if len(calls) == 2:
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        real_save(path, tree, meta)
+
+    monkeypatch.setattr(checkpoint, "save", save)
+    assert _train("--episodes", "3", "--rewards", "RFAC", "--out", str(run)) == 2
+    err = capsys.readouterr().err.strip()
+    assert "No space left on device" in err and "--resume" in err and len(err.splitlines()) == 1
+    meta = checkpoint.read_meta(run / CHECKPOINT_FILE)
+    assert meta["chunks"] >= 1
+    monkeypatch.setattr(checkpoint, "save", real_save)
+    assert cli.train_main(["--out", str(run), "--resume", "--no-progress"]) == 0
+
+
+def test_tensorboard_does_not_relog_restored_episodes(tmp_path):
+    """After a resume the logger starts at the restored episode counts."""
+    from jaxnav.sac.train import RunSpec
+
+    logger = TensorBoardLogger(tmp_path / "tb", RunSpec(("RFAC",), (0, 1)), already=np.array([7, 9]))
+    assert logger.written.tolist() == [7, 9]
+    logger.close()
+
+
+def test_help_shows_the_presets_values():
+    """--help under --preset smoke shows smoke's values, and no empty '(default: )'."""
+    proc = subprocess.run([sys.executable, str(REPO / "train.py"), "--preset", "smoke", "--help"],
+                          capture_output=True, text=True, timeout=120)
+    text = " ".join(proc.stdout.split())
+    assert proc.returncode == 0
+    assert "episodes per run (SPEC 7) (default: 3)" in text
+    assert "(default: )" not in text and "(default: runs/<preset>)" in text
+
+
+def test_console_scripts_and_module_entry():
+    """`python -m jaxnav` dispatches train/eval; the console scripts are declared."""
+    proc = subprocess.run([sys.executable, "-m", "jaxnav", "eval", "--help"], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0 and "usage: python -m jaxnav eval" in proc.stdout
+    proc = subprocess.run([sys.executable, "-m", "jaxnav"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "{train,eval}" in proc.stderr
+    text = (REPO / "pyproject.toml").read_text()
+    assert 'jaxnav-train = "jaxnav.experiment.cli:train_main"' in text
+    assert 'jaxnav-eval = "jaxnav.experiment.cli:eval_main"' in text
+
+
+def test_imports_are_quiet_and_register_gymnasium():
+    """`import jaxnav.wrappers` prints nothing; gymnasium.make('jaxnav/Nav-v0') works after `import jaxnav`."""
+    code = ("import jaxnav, jaxnav.wrappers, gymnasium; env = gymnasium.make('jaxnav/Nav-v0'); "
+            "obs, _ = env.reset(seed=0); assert obs.shape == (46,)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == ""
+
+
+@pytest.mark.parametrize("overrides, message", [
+    ({"dt": 0}, "dt must be > 0"), ({"dt": float("nan")}, "dt must be > 0"), ({"dt": -1}, "dt must be > 0"),
+    ({"max_steps": 0}, "max_steps must be a positive integer"), ({"start": [1, 2]}, "start must be a pose"),
+    ({"target": "x"}, "target must be a pose"), ({"random_start_prob": 1.5}, "random_start_prob"),
+])
+def test_env_parameters_are_validated(overrides, message):
+    """jaxnav.make refuses parameters that would silently break the task."""
+    with pytest.raises(ValueError, match=message):
+        jaxnav.make("paper", **overrides)
+
+
+@pytest.mark.parametrize("shape", [(1,), (3,), (2, 2)])
+def test_action_shape_is_checked_at_trace_time(shape):
+    """An action that is not (v, omega) is a ValueError naming the expected shape, not a silent broadcast."""
+    env, params = jaxnav.make("paper")
+    _, state = env.reset(jax.random.PRNGKey(0), params)
+    with pytest.raises(ValueError, match=r"shape \(2,\)"):
+        jax.jit(env.step)(jax.random.PRNGKey(0), state, jnp.zeros(shape), params)
+
+
+def test_maps_refuse_nan_and_complex_cells():
+    """NaN cells are not 'occupied' and complex cells are not a map: both are MapErrors."""
+    cells = np.zeros((20, 20))
+    cells[3, 4] = np.nan
+    with pytest.raises(jaxnav.MapError, match="finite"):
+        jaxnav.maps.load(cells)
+    with pytest.raises(jaxnav.MapError, match="dtype complex"):
+        jaxnav.maps.load(np.zeros((20, 20), complex))
+
+
+def test_a_map_of_many_boxes_warns(monkeypatch):
+    """A map whose cover needs more than MANY_BOXES boxes warns of the cost."""
+    monkeypatch.setattr(jaxnav.maps, "MANY_BOXES", 50)
+    grid = np.zeros((20, 20), bool)
+    grid[::2, ::2] = True  # 100 isolated cells: 100 boxes
+    with pytest.warns(UserWarning, match="100 boxes"):
+        jaxnav.maps.from_grid(grid, 0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        jaxnav.maps.from_grid(grid[:10, :10], 0.1)  # 25 boxes: quiet
+
+
+def test_eval_export_writes_loadable_policies(finished, tmp_path):
+    """eval.py --export-policies writes one file per run; the files need no run directory."""
+    assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev"), "--export-policies",
+                          str(tmp_path / "pol")]) == 0
+    files = sorted(p.name for p in (tmp_path / "pol").iterdir())
+    assert files == [f"{r}-seed0.npz" for r in ("RFAC", "RFWAC", "RFWSR", "RFWSRAC")]
+    results = json.loads((tmp_path / "ev" / evaluate.RESULTS_FILE).read_text())
+    assert {r["reward"] for r in results["runs"]} == {"RFAC", "RFWAC", "RFWSR", "RFWSRAC"}
+    policy = jaxnav.load_policy(tmp_path / "pol" / "RFAC-seed0.npz")
+    assert policy.act(jnp.zeros((46,))).shape == (2,)
