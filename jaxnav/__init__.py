@@ -14,11 +14,11 @@ from jaxnav.rewards import REWARD_COMPONENTS, REWARDS
 
 __version__ = "0.1.0"
 
-# gymnasium.make("jaxnav/Nav-v0") works after `import jaxnav` when gymnasium is installed (the env
-# class itself is imported only when made).
-from jaxnav._adapters import register_gymnasium as _register_gymnasium  # noqa: E402
+# gymnasium.make("jaxnav/Nav-v0") works after `import jaxnav` when gymnasium is installed; gymnasium
+# itself is not imported until the user imports it.
+from jaxnav._adapters import register_gymnasium_on_import as _register_gymnasium_on_import  # noqa: E402
 
-_register_gymnasium()
+_register_gymnasium_on_import()
 
 # Modules with heavier optional imports (matplotlib, brax, gymnasium) load on first attribute access.
 _LAZY_MODULES = ("render", "wrappers", "gymnasium_env", "sac", "experiment")

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.abc
 import importlib.util
+import sys
 
 from jaxnav.env import EnvParams, NavEnv, make
 
@@ -29,3 +31,35 @@ def register_gymnasium(env_id: str = GYMNASIUM_ID) -> bool:
     if env_id not in gymnasium.registry:
         gymnasium.register(id=env_id, entry_point="jaxnav.gymnasium_env:GymnasiumNavEnv")
     return True
+
+
+class _RegisterAfterImport(importlib.abc.MetaPathFinder):
+    """Registers the gymnasium id right after gymnasium itself is imported, so ``import jaxnav`` stays
+    free of gymnasium and ``gymnasium.make("jaxnav/Nav-v0")`` still works whenever gymnasium is used."""
+
+    def find_spec(self, fullname, path=None, target=None):
+        """Wrap gymnasium's loader; every other import passes through untouched."""
+        if fullname != "gymnasium":
+            return None
+        sys.meta_path.remove(self)  # find the real spec, and never intercept again
+        spec = importlib.util.find_spec(fullname)
+        if spec is None or spec.loader is None:
+            return spec
+        exec_module = spec.loader.exec_module
+
+        def exec_then_register(module):
+            """Run gymnasium's own import, then register our id."""
+            exec_module(module)
+            if GYMNASIUM_ID not in module.registry:
+                module.register(id=GYMNASIUM_ID, entry_point="jaxnav.gymnasium_env:GymnasiumNavEnv")
+
+        spec.loader.exec_module = exec_then_register
+        return spec
+
+
+def register_gymnasium_on_import() -> None:
+    """Make ``jaxnav/Nav-v0`` known to gymnasium: now if gymnasium is loaded, else as soon as it is."""
+    if "gymnasium" in sys.modules:
+        register_gymnasium()
+    elif not any(isinstance(f, _RegisterAfterImport) for f in sys.meta_path):
+        sys.meta_path.insert(0, _RegisterAfterImport())

@@ -28,17 +28,25 @@ EVAL_DOC = """Evaluate a trained run directory: Table 8 (Eq. 17, 18), Figures 9-
 """
 
 
-def _prog(which: str) -> str:
-    """How the user called us, for messages: ``python train.py``, ``jaxnav-train`` or ``python -m jaxnav train``."""
-    invoked = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
-    if invoked in ("train.py", "eval.py"):
-        return f"python {which}.py"
-    if invoked.startswith("jaxnav-"):
-        return f"jaxnav-{which}"
+def _invocation() -> str:
+    """How the user called us: 'script', 'console' (jaxnav-train) or 'module' (python -m jaxnav)."""
     spec = getattr(sys.modules.get("__main__"), "__spec__", None)
     if spec is not None and spec.name == "jaxnav.__main__":
-        return f"python -m jaxnav {which}"
-    return f"python {which}.py"
+        return "module"
+    invoked = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    return "console" if invoked.startswith("jaxnav-") else "script"
+
+
+def _prog(which: str) -> str:
+    """The program name for usage lines and error prefixes: ``train.py``, ``jaxnav-train`` or
+    ``python -m jaxnav train``."""
+    return {"script": f"{which}.py", "console": f"jaxnav-{which}", "module": f"python -m jaxnav {which}"}[_invocation()]
+
+
+def _command(which: str) -> str:
+    """The command to type for a follow-up step, in the form the user called us."""
+    return {"script": f"python {which}.py", "console": f"jaxnav-{which}",
+            "module": f"python -m jaxnav {which}"}[_invocation()]
 
 
 def _os_error(err: OSError) -> str:
@@ -64,19 +72,19 @@ def train_main(argv=None) -> int:
         return 2
     except OSError as err:  # full disk, unwritable directory: checkpoints are written atomically, so the last one is intact
         print(f"{_prog('train')}: error: cannot write the run directory ({_os_error(err)}); the last checkpoint is "
-              f"kept, continue with `{_prog('train')} --out {cfg.out or 'runs/' + cfg.preset} --resume`",
+              f"kept, continue with `{_command('train')} --out {cfg.out or 'runs/' + cfg.preset} --resume`",
               file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"\n{_prog('train')}: interrupted; continue from the last checkpoint with "
-              f"`{_prog('train')} --out {cfg.out or 'runs/' + cfg.preset} --resume`", file=sys.stderr)
+              f"`{_command('train')} --out {cfg.out or 'runs/' + cfg.preset} --resume`", file=sys.stderr)
         return 130
     if result is None:  # the run had already finished
-        print(f"next: {_prog('eval')} {out}")
+        print(f"next: {_command('eval')} {out}")
         return 0
     rate = result.env_steps / max(result.wall_seconds, 1e-9)
     print(f"done: {out} ({result.env_steps:,} env steps in {result.wall_seconds:,.0f} s, {rate:,.1f} steps/s)")
-    print(f"next: {_prog('eval')} {out}")
+    print(f"next: {_command('eval')} {out}")
     return 0
 
 

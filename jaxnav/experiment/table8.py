@@ -272,16 +272,17 @@ def markdown_starts(starts: Mapping, baseline: Mapping | None = None) -> str:
 
 def markdown_training(outcomes: Mapping[str, Mapping], tol_xy: float = 0.5, tol_theta: float = 0.25) -> str:
     """Training-episode outcomes per variant: endings, position box and heading reached separately."""
-    lines = ["| Variant | Episodes (last per seed x seeds) | Endings | Ended on the target (95 % Wilson interval) "
+    lines = ["| Variant | Episodes (last per seed x seeds) | Endings "
              f"| Final position in the target box (dx, dy < {tol_xy} m) | Final heading within {tol_theta} rad "
-             "| Median final distance (m) | Median final heading error (rad) |", "|---|---|---|---|---|---|---|---|"]
+             "| Median final distance (m) | Median final heading error (rad) | Ended on the target (95 % Wilson "
+             "interval) |", "|---|---|---|---|---|---|---|---|"]
     for variant, o in outcomes.items():
         n = o["episodes"]
         endings = ", ".join(f"{k} {v}" for k, v in sorted(o["ended"].items(), key=lambda kv: -kv[1]))
-        lines.append(f"| {variant} | {n} ({o['last']} x {o['seeds']}) | {endings} "
-                     f"| {o['reached']}/{n} {_interval_text(o['reached_interval'])} | {o['in_box']}/{n} "
+        lines.append(f"| {variant} | {n} ({o['last']} x {o['seeds']}) | {endings} | {o['in_box']}/{n} "
                      f"({100 * o['in_box'] / n:.0f} %) | {o['heading_ok']}/{n} ({100 * o['heading_ok'] / n:.0f} %) "
-                     f"| {o['median_distance_m']:.2f} | {o['median_heading_error_rad']:.2f} |")
+                     f"| {o['median_distance_m']:.2f} | {o['median_heading_error_rad']:.2f} "
+                     f"| {o['reached']}/{n} {_interval_text(o['reached_interval'])} |")
     return "\n".join(lines)
 
 
