@@ -76,6 +76,7 @@ class EnvParams:
     random_start_prob: float = 0.0
     start_margin: float = 0.25
     start_avoid_radius: float = 1.0
+    shaping_radius: float = 2.0  # docs/SPEC.md section 9: where the heading potential of SHAPED begins
 
 
 @struct.dataclass
@@ -237,7 +238,8 @@ class NavEnv:
 
         terms = StepTerms(before=before, after=after, heading_before=jnp.abs(state.pose[2] - target[2]),
                           heading_after=heading_after, min_range=min_range, v=v, omega=omega, reached=reached,
-                          failed=terminated & ~reached, angle_radius=jnp.asarray(params.angle_radius, jnp.float32))
+                          failed=terminated & ~reached, angle_radius=jnp.asarray(params.angle_radius, jnp.float32),
+                          shaping_radius=jnp.asarray(params.shaping_radius, jnp.float32))
         components = reward_components(terms)
         reward = weighted_sum(params.reward_weights, components)  # Eq. 9-12
         info = {
@@ -281,6 +283,7 @@ _SCALAR_RANGES = {
     "angle_radius": (0.0, math.inf, True), "wheel_radius": (0.0, math.inf, False),
     "track_width": (0.0, math.inf, False), "random_start_prob": (0.0, 1.0, True),
     "start_margin": (0.0, math.inf, True), "start_avoid_radius": (0.0, math.inf, True),
+    "shaping_radius": (0.0, math.inf, False),
 }
 
 

@@ -47,12 +47,20 @@ class StepTerms:
     after: ObsTerms  # the post-step state, which the paper's terms are computed on (Eq. 9-13)
     heading_before: jax.Array  # |theta - ttheta| unwrapped, the difference Table 4's target test uses
     heading_after: jax.Array
+    shaping_radius: jax.Array  # the heading potential grows from 0 at this distance to full at the target
     min_range: jax.Array  # R: minimum lidar reading after the step
     v: jax.Array  # applied linear velocity
     omega: jax.Array  # applied angular velocity
     reached: jax.Array  # the step reached the target pose (Table 4, first row)
     failed: jax.Array  # the step ended the episode otherwise: collision, theta limit or off the map
     angle_radius: jax.Array  # Eq. 13: AC is paid within this distance of the target
+
+
+def _heading_potential(obs: ObsTerms, heading_error, radius):
+    # -|dtheta| weighted by closeness: zero beyond ``radius``, so far from the target only the distance
+    # shapes the route (the robot must face the bearing to drive), and fully at the target.
+    closeness = jnp.clip(1.0 - obs.d_ct / radius, 0.0, 1.0)
+    return -heading_error * closeness
 
 
 def _angle_correction(t: StepTerms):
@@ -71,7 +79,8 @@ REWARD_TERMS: dict[str, Callable[[StepTerms], jax.Array]] = {
     "accomplish": lambda t: t.reached.astype(jnp.float32),  # P
     "angle": _angle_correction,  # AC, Eq. 13
     "progress": lambda t: t.before.d_ct - t.after.d_ct,  # metres gained towards the target position
-    "heading_progress": lambda t: t.heading_before - t.heading_after,  # radians gained towards the target heading
+    "heading_progress": lambda t: _heading_potential(t.after, t.heading_after, t.shaping_radius)
+    - _heading_potential(t.before, t.heading_before, t.shaping_radius),  # radians gained towards the target heading
     "failure": lambda t: t.failed.astype(jnp.float32),  # 1 on a collision, theta-limit or off-map ending
 }
 REWARD_COMPONENTS = tuple(REWARD_TERMS)

@@ -233,7 +233,12 @@ class NumpyNavEnv:
         # Eq. 9-13: r = w . (R^2, v^2, omega^2, D_T, P, AC), then the shaping terms.
         angle_correction = math.pi - abs(etheta) if d_ct < self.angle_radius else 0.0  # Eq. 13
         d_before = math.hypot(before[0] - self.target[0], before[1] - self.target[1])
-        heading_gain = abs(before[2] - self.target[2]) - abs(theta - self.target[2])
+        # The heading potential -|dtheta| x max(0, 1 - D_ct / 2 m) (docs/SPEC.md section 9).
+        def heading_potential(pose):
+            d = math.hypot(pose[0] - self.target[0], pose[1] - self.target[1])
+            return -abs(pose[2] - self.target[2]) * min(max(1.0 - d / 2.0, 0.0), 1.0)
+
+        heading_gain = heading_potential((x, y, theta)) - heading_potential(before)
         failed = terminated and not reached
         components = np.array([min_range ** 2, v ** 2, omega ** 2, d_t, 1.0 if reached else 0.0,
                                angle_correction, d_before - d_ct, heading_gain, 1.0 if failed else 0.0])

@@ -30,17 +30,23 @@ def _step(pose, action, reward="SHAPED", map_name="empty"):
 
 
 def test_shaping_terms_by_hand():
-    """Driving 0.1 m straight at the target gains 0.1 m; turning 0.1 rad towards 3pi/2 gains 0.1 rad."""
+    """Driving 0.1 m straight at the target gains 0.1 m; within 2 m, turning 0.1 rad towards 3pi/2 gains
+    0.1 rad x (1 - D_ct / 2 m); beyond 2 m the heading is not shaped."""
     _, _, r, term, _, info = _step((8.0, 5.0, PI), (1.0, 0.0))
     np.testing.assert_allclose(info["reward_components"][SHAPING], [0.1, 0.0, 0.0], atol=1e-5)
     np.testing.assert_allclose(r, 10 * 0.1, atol=1e-4)
     assert not term
-    _, _, r, _, _, info = _step((8.0, 5.0, PI), (0.0, 1.0))
-    np.testing.assert_allclose(info["reward_components"][SHAPING], [0.0, 0.1, 0.0], atol=1e-5)
-    np.testing.assert_allclose(r, 10 * 0.1, atol=1e-4)
+    _, _, _, _, _, info = _step((8.0, 5.0, PI), (0.0, 1.0))
+    np.testing.assert_allclose(info["reward_components"][SHAPING], [0.0, 0.0, 0.0], atol=1e-6)
+    _, _, r, _, _, info = _step((5.5, 5.0, PI), (0.0, 1.0))
+    np.testing.assert_allclose(info["reward_components"][SHAPING], [0.0, 0.075, 0.0], atol=1e-5)
+    np.testing.assert_allclose(r, 10 * 0.075, atol=1e-4)
     # Away from the target heading (unwrapped, as Table 4 compares): a loss.
-    _, _, _, _, _, info = _step((8.0, 5.0, PI), (0.0, -1.0))
-    np.testing.assert_allclose(info["reward_components"][7], -0.1, atol=1e-5)
+    _, _, _, _, _, info = _step((5.5, 5.0, PI), (0.0, -1.0))
+    np.testing.assert_allclose(info["reward_components"][7], -0.075, atol=1e-5)
+    # Driving into the 2 m circle with the wrong heading costs its potential: from 2.05 m to 1.95 m.
+    _, _, _, _, _, info = _step((7.05, 5.0, PI), (1.0, 0.0))
+    np.testing.assert_allclose(info["reward_components"][7], -(TARGET_THETA - PI) * 0.05 / 2.0, atol=1e-5)
 
 
 def test_failure_term_and_bonus():
@@ -55,21 +61,27 @@ def test_failure_term_and_bonus():
     np.testing.assert_allclose(r, 2000.0, atol=1e-3)
 
 
+def _potentials(pose):
+    """(-D_ct, -|dtheta| x max(0, 1 - D_ct / 2)): the potentials of the progress and heading terms."""
+    d = math.hypot(pose[0] - 5.0, pose[1] - 5.0)
+    return np.array([-d, -abs(pose[2] - TARGET_THETA) * max(0.0, 1.0 - d / 2.0)])
+
+
 def test_potential_terms_cancel_on_a_closed_path():
     """Potential-based shaping: a path that comes back to its pose earns nothing from progress and heading."""
     env, params = jaxnav.make("empty", reward="SHAPED")
-    _, state = env.reset_to(jnp.asarray([12.0, 9.0, 0.3]), params)
+    start = np.array([5.8, 5.3, 0.3])
+    _, state = env.reset_to(jnp.asarray(start), params)
     total = np.zeros(2)
-    # Out along an arc, turn around, back along it, turn back: the pose returns to where it began.
-    plan = [(1.0, 0.3)] * 20 + [(0.0, 1.0)] * 31 + [(1.0, -0.3)] * 20 + [(0.0, -1.0)] * 31
+    # Out along an arc, turn around, back along it, turn back, all within 2 m of the target.
+    plan = [(1.0, 0.3)] * 5 + [(0.0, 1.0)] * 31 + [(1.0, -0.3)] * 5 + [(0.0, -1.0)] * 31
     for action in plan:
         _, state, _, term, _, info = env.step_env(None, state, jnp.asarray(action), params)
         assert not term
         total += np.asarray(info["reward_components"][6:8], np.float64)
-    back = np.asarray(state.pose)
-    expected = [math.hypot(7.0, 4.0) - math.hypot(back[0] - 5, back[1] - 5),
-                abs(0.3 - TARGET_THETA) - abs(back[2] - TARGET_THETA)]
-    np.testing.assert_allclose(total, expected, atol=1e-4)  # telescoping: only the end points count
+    back = np.asarray(state.pose, np.float64)
+    assert np.abs(back - start).max() < 0.1
+    np.testing.assert_allclose(total, _potentials(back) - _potentials(start), atol=1e-4)  # telescoping
 
 
 def test_reward_table_rows_are_weight_vectors():
