@@ -302,7 +302,8 @@ def worker_peak(args: argparse.Namespace) -> dict:
     import jax
     import jax.numpy as jnp
     import jaxnav
-    from jaxnav.sac import SACConfig, Trainer, build_runs, sample_action
+    from jaxnav.experiment.runs import build_runs
+    from jaxnav.sac import SACConfig, Trainer, sample_action
 
     out = {"versions": jax_versions()}
     n = 1024 if args.quick else 2048
@@ -326,8 +327,8 @@ def worker_peak(args: argparse.Namespace) -> dict:
     log(f"fp32 matmul: {out['matmul_large']['gflops']:.1f} GFLOP/s at {n}^3, "
         f"{out['matmul_256']['gflops']:.1f} GFLOP/s at 256^3")
 
-    env, params = jaxnav.make("paper")
     config = SACConfig()
+    env, params = jaxnav.make("paper", max_steps=config.batch_size)
     batched, keys, _ = build_runs(params, ["RFAC"], [0])
     # Only the learner's shapes matter here: a one-episode config keeps the buffer small.
     trainer = Trainer(SACConfig(episodes=1, max_episode_steps=config.batch_size, hidden=config.hidden,
@@ -377,7 +378,8 @@ def worker_jax(args: argparse.Namespace) -> dict:
     import jax
     import jax.numpy as jnp
     import jaxnav
-    from jaxnav.sac import SACConfig, Trainer, build_runs
+    from jaxnav.experiment.runs import build_runs
+    from jaxnav.sac import SACConfig, Trainer
 
     runs, steps, chunks = args.worker_runs, args.steps, args.chunks
     rewards, seeds = run_layout(runs)
@@ -620,7 +622,8 @@ def worker_rejax(args: argparse.Namespace) -> dict:
     from gymnax.environments import environment, spaces
 
     import jaxnav
-    from jaxnav.sac import SACConfig, build_runs
+    from jaxnav.experiment.runs import build_runs
+    from jaxnav.sac import SACConfig
 
     class GymnaxNav(environment.Environment):
         """``NavEnv`` with gymnax's pre-1.0 API: step_env returns (obs, state, reward, done, info)."""

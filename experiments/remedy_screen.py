@@ -20,8 +20,9 @@ import numpy as np
 import jaxnav
 from jaxnav.experiment.run import write_metrics_csv
 from jaxnav.sac import checkpoint
-from jaxnav.sac.driver import fit, load_state, metrics_table
-from jaxnav.sac.train import RunSpec, SACConfig, Trainer, build_runs
+from jaxnav.experiment.runs import RunSpec, build_runs, metrics_table
+from jaxnav.sac.driver import fit, load_state
+from jaxnav.sac.train import SACConfig, Trainer
 
 
 def main(argv=None) -> int:
@@ -59,7 +60,7 @@ def main(argv=None) -> int:
         if k % 20 == 0:
             write_metrics_csv(out / "metrics.csv", metrics_table(s, spec))
 
-    result = fit(trainer, states, spec=spec, checkpoint_path=path, checkpoint_every=25,
+    result = fit(trainer, states, labels=spec.names, checkpoint_path=path, checkpoint_every=25,
                  chunks_done=int(meta.get("chunks", 0)), progress=False, on_chunk=on_chunk,
                  wall_seconds_before=float(meta.get("wall_seconds", 0.0)))
     table = metrics_table(result.states, spec)

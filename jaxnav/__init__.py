@@ -9,6 +9,7 @@ import importlib
 
 from jaxnav import lidar, maps, rewards, robot
 from jaxnav.env import DONE_REASONS, EnvParams, EnvState, NavEnv, make, validate_params
+from jaxnav.errors import JaxnavError
 from jaxnav.maps import MapError, OccupancyMap
 from jaxnav.rewards import REWARD_COMPONENTS, REWARDS
 
@@ -34,6 +35,6 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'jaxnav' has no attribute {name!r}")
 
 
-__all__ = ["make", "NavEnv", "EnvParams", "EnvState", "OccupancyMap", "MapError", "REWARDS",
+__all__ = ["JaxnavError", "make", "NavEnv", "EnvParams", "EnvState", "OccupancyMap", "MapError", "REWARDS",
            "REWARD_COMPONENTS", "DONE_REASONS", "validate_params", "maps", "lidar", "robot", "rewards",
            "render", "wrappers", "gymnasium_env", "sac", "experiment", "load_policy"]

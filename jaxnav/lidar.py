@@ -23,9 +23,8 @@ boxes runs as a loop over chunks of ``BOX_CHUNK`` boxes, each chunk unrolled int
 kernel that keeps a running minimum per beam, so the beams x boxes array is never written to memory
 (writing and re-reading it made the plain broadcast version memory-bound), and the loop's trip count
 is data: it stops after the last real box, so padding slots cost nothing. The cost is linear in the
-number of real boxes. Measured with ``benchmarks/bench_lidar.py`` (1024 envs, env step, 2 shared CPU
-cores): the broadcast version took 25.5 ms per batched step on the 213-box turtlebot3 map, this one
-8.5 ms; on the 4-box paper map 1.75 ms and 0.68 ms.
+number of real boxes; ``benchmarks/bench_lidar.py`` compares it with the broadcast version
+(benchmarks/RESULTS.md has the figures and the machine).
 """
 
 from __future__ import annotations

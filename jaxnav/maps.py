@@ -20,13 +20,15 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxnav.errors import JaxnavError
+
 DATA_DIR = Path(__file__).parent / "data"
 
 # Padding boxes are degenerate (zero area, far away) so the slab test never reports a hit on them.
 PAD_BOX = np.array([1e9, 1e9, 1e9, 1e9], dtype=np.float32)
 
 
-class MapError(ValueError):
+class MapError(JaxnavError, ValueError):
     """A map file or map configuration that cannot be used, with the file and the problem named."""
 
     def __init__(self, problem: str, source: str | os.PathLike | None = None):

@@ -25,8 +25,10 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 from PIL import Image  # noqa: E402
 
+from jaxnav import lidar  # noqa: E402
+
 _MAP_CMAP = ListedColormap(["#ffffff", "#2b2b2b"])
-_TRAJ_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
+PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
 _START_COLOR, _TARGET_COLOR, _BEAM_COLOR = "#2ca02c", "#d62728", "#ff7f0e"
 
 
@@ -112,7 +114,7 @@ def beam_segments(poses: np.ndarray, ranges: np.ndarray) -> np.ndarray:
     poses, ranges = np.asarray(poses, float).reshape(-1, 3), np.asarray(ranges, float)
     ranges = ranges.reshape(len(poses), -1)
     num_beams = ranges.shape[1]
-    angles = poses[:, 2:3] + np.arange(num_beams) * (2 * np.pi / num_beams)  # same as lidar.beam_angles
+    angles = poses[:, 2:3] + lidar.beam_offsets(num_beams).astype(float)
     ends = poses[:, None, :2] + ranges[..., None] * np.stack([np.cos(angles), np.sin(angles)], -1)
     starts = np.broadcast_to(poses[:, None, :2], ends.shape)
     return np.stack([starts, ends], axis=2).reshape(-1, 2, 2)
@@ -159,7 +161,7 @@ def draw(ax, params, poses=None, ranges=None, trajectory=None, *, labels: Sequen
     ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls="--", lw=0.8, ec="0.5", zorder=1))
 
     for i, (label, traj) in enumerate(trajectories):
-        color = _TRAJ_COLORS[i % len(_TRAJ_COLORS)]
+        color = PALETTE[i % len(PALETTE)]
         ax.plot(traj[:, 0], traj[:, 1], "-", color=color, lw=1.6, label=label, zorder=3)
         ax.plot(traj[-1, 0], traj[-1, 1], "o", color=color, ms=4, zorder=4)
 
@@ -197,7 +199,7 @@ def draw(ax, params, poses=None, ranges=None, trajectory=None, *, labels: Sequen
     return ax
 
 
-def _figure(figsize, dpi) -> Figure:
+def figure(figsize, dpi) -> Figure:
     """A pyplot-free figure on an Agg canvas."""
     fig = Figure(figsize=figsize, dpi=dpi)
     FigureCanvasAgg(fig)
@@ -220,7 +222,7 @@ def render(params, poses=None, ranges=None, trajectory=None, path: str | os.Path
     (N, 3); ``ranges`` their lidar readings (B,) or (N, B); ``trajectory`` a (T, 2|3) array, a list of
     them, or a {label: array} dict.
     """
-    fig = _figure(figsize, dpi)
+    fig = figure(figsize, dpi)
     ax = fig.add_axes((0.1, 0.08, 0.86, 0.86))
     draw(ax, params, poses, ranges, trajectory, labels=labels, show_start=show_start, show_target=show_target,
          title=title, arrow_length=arrow_length)
@@ -255,14 +257,14 @@ def animate(params, trajectories, path: str | os.PathLike, *, ranges=None, label
     horizon = max(len(t) for _, t in trajs)
     steps = np.unique(np.round(np.linspace(0, horizon - 1, min(horizon, max(int(max_frames), 2)))).astype(int))
 
-    fig = _figure(figsize, dpi)
+    fig = figure(figsize, dpi)
     ax = fig.add_axes((0.1, 0.08, 0.86, 0.86))
     # Static layer: map, start/target, faint full paths (also fixes the view to include them).
     names = [lab or (f"episode {i}" if len(trajs) > 1 else None) for i, (lab, _) in enumerate(trajs)]
     draw(ax, params, trajectory=[t for _, t in trajs], labels=names, title=title, arrow_length=arrow_length)
     for line in ax.lines[: 2 * len(trajs)]:
         line.set_alpha(0.25)
-    colors = [_TRAJ_COLORS[i % len(_TRAJ_COLORS)] for i in range(len(trajs))]
+    colors = [PALETTE[i % len(PALETTE)] for i in range(len(trajs))]
     paths = [ax.plot([], [], "-", color=c, lw=2.0, zorder=4)[0] for c in colors]
     first = np.stack([t[0, :3] for _, t in trajs])
     arrows = _pose_arrows(ax, first, arrow_length, colors, zorder=7)

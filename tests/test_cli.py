@@ -164,7 +164,7 @@ def test_full_disk_keeps_the_last_checkpoint(tmp_path, capsys, monkeypatch):
 
 def test_tensorboard_does_not_relog_restored_episodes(tmp_path):
     """After a resume the logger starts at the restored episode counts."""
-    from jaxnav.sac.train import RunSpec
+    from jaxnav.experiment.runs import RunSpec
 
     logger = TensorBoardLogger(tmp_path / "tb", RunSpec(("RFAC",), (0, 1)), already=np.array([7, 9]))
     assert logger.written.tolist() == [7, 9]

@@ -289,7 +289,7 @@ def test_moving_average_is_the_episode_manager_window():
 def test_figures_draw_several_seeds_and_episodes_of_different_lengths(tmp_path):
     """Figures 11-13 and the GIF on synthetic rollouts: 2 seeds per variant, episodes ending at different steps."""
     import jaxnav
-    from jaxnav.sac.train import RunSpec
+    from jaxnav.experiment.runs import RunSpec
 
     _, params = jaxnav.make("paper")
     spec = RunSpec(VARIANTS, (0, 1))
@@ -470,7 +470,7 @@ from jaxnav.experiment.run import CHECKPOINT_FILE, build, read_config
 from jaxnav.sac.driver import fit
 run = sys.argv[1]
 exp = build(read_config(run))
-r = fit(exp.trainer, exp.trainer.init(exp.keys), spec=exp.spec, checkpoint_path=f"{run}/{CHECKPOINT_FILE}",
+r = fit(exp.trainer, exp.trainer.init(exp.keys), labels=exp.spec.names, checkpoint_path=f"{run}/{CHECKPOINT_FILE}",
         max_chunks=1, progress=False)
 print(r.chunks, int(np.asarray(r.states.episode).max()))
 """

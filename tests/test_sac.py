@@ -14,13 +14,14 @@ from jaxnav.sac import checkpoint, losses
 from jaxnav.sac.buffer import Transition, buffer_add, buffer_add_sample, buffer_init, buffer_sample
 from jaxnav.sac.driver import TrainingDiverged, fit, load_state
 from jaxnav.sac.networks import Actor, TwinCritic, log_prob_tanh_gaussian
-from jaxnav.sac.train import ConfigError, SACConfig, SACHyperparams, Trainer, build_runs
+from jaxnav.experiment.runs import build_runs
+from jaxnav.sac.train import ConfigError, SACConfig, SACHyperparams, Trainer
 
 TINY = SACConfig(episodes=3, max_episode_steps=20, hidden=(16, 16), batch_size=8, chunk_steps=10)
 
 
 def tiny_trainer(config=TINY, rewards=("RFAC", "RFWSR"), seeds=(0,), **env_overrides):
-    env, params = jaxnav.make("paper", **env_overrides)
+    env, params = jaxnav.make("paper", max_steps=config.max_episode_steps, **env_overrides)
     batched, keys, spec = build_runs(params, rewards, seeds)
     return Trainer(config, env, batched), keys, spec
 
@@ -350,7 +351,7 @@ def test_non_finite_loss_stops_with_run_name(tiny, tmp_path):
     path = tmp_path / "ckpt.npz"
     try:
         with pytest.raises(TrainingDiverged, match=r"reward RFWSR, seed 1 at episode \d+") as err:
-            fit(trainer, trainer.init(keys), spec=spec, progress=False, checkpoint_path=path, checkpoint_every=1)
+            fit(trainer, trainer.init(keys), labels=spec.names, progress=False, checkpoint_path=path, checkpoint_every=1)
     finally:
         trainer.inputs = original
     assert "RFAC" not in str(err.value)
@@ -415,3 +416,13 @@ def test_fused_add_sample_equals_add_then_sample(write):
     _assert_trees_equal(fused_buf, ref_buf)
     _assert_trees_equal(fused_batch, ref_batch)
     assert (42.0 in np.asarray(fused_batch.reward)) == write  # the fresh slot is sampled when written
+
+
+def test_episode_length_has_one_source():
+    """The trainer takes the env's max_steps; a SACConfig that disagrees is refused, not silently applied."""
+    env, params = jaxnav.make("paper", max_steps=100)
+    batched, _, _ = build_runs(params, ["RFAC"], [0])
+    with pytest.raises(ConfigError, match="max_steps 100 differs from SACConfig.max_episode_steps 300"):
+        Trainer(SACConfig(), env, batched)
+    trainer = Trainer(SACConfig(max_episode_steps=100), env, batched)
+    assert np.asarray(trainer.inputs.env_params.max_steps).tolist() == [100]

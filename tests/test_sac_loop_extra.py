@@ -12,17 +12,19 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.sac import SACConfig, Trainer, build_runs
+from jaxnav.experiment.runs import build_runs
+from jaxnav.sac import SACConfig, Trainer
 from jaxnav.sac.driver import fit
 
 SHARDED_SCRIPT = textwrap.dedent("""
     import os
     os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
     import jax, numpy as np, jaxnav
-    from jaxnav.sac import SACConfig, Trainer, build_runs
+    from jaxnav.experiment.runs import build_runs
+    from jaxnav.sac import SACConfig, Trainer
     from jaxnav.sac.driver import fit
     assert len(jax.devices()) == 4, jax.devices()
-    env, params = jaxnav.make("paper")
+    env, params = jaxnav.make("paper", max_steps=15)
     cfg = SACConfig(episodes=2, max_episode_steps=15, hidden=(8, 8), batch_size=8, chunk_steps=10)
     batched, keys, spec = build_runs(params, list(jaxnav.rewards.PAPER_REWARDS), [0, 1])
     assert len(spec) == 8

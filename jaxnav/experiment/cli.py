@@ -57,17 +57,14 @@ def _os_error(err: OSError) -> str:
 
 def train_main(argv=None) -> int:
     """train.py: parse, build, run, report."""
+    from jaxnav.errors import JaxnavError
     from jaxnav.experiment.config import parse_command_line
-    from jaxnav.experiment.run import RunDirError, train
-    from jaxnav.maps import MapError
-    from jaxnav.sac.checkpoint import CheckpointError
-    from jaxnav.sac.driver import TrainingDiverged
-    from jaxnav.sac.train import ConfigError
+    from jaxnav.experiment.run import train
 
     cfg, explicit = parse_command_line(argv, description=TRAIN_DOC.splitlines()[0], prog=_prog("train"))
     try:
         out, result = train(cfg, explicit)
-    except (RunDirError, ConfigError, MapError, CheckpointError, TrainingDiverged) as err:
+    except JaxnavError as err:
         print(f"{_prog('train')}: error: {err}", file=sys.stderr)
         return 2
     except OSError as err:  # full disk, unwritable directory: checkpoints are written atomically, so the last one is intact
@@ -123,14 +120,14 @@ def eval_args(argv=None) -> argparse.Namespace:
 def eval_main(argv=None) -> int:
     """eval.py: parse, build, run, report."""
     args = eval_args(argv)
+    from jaxnav.errors import JaxnavError
     from jaxnav.experiment.evaluate import evaluate_run_dir
-    from jaxnav.experiment.run import RunDirError
 
     try:
         results = evaluate_run_dir(args.run_dir, out=args.out, starts=args.starts, seed=args.seed,
                                    margin=args.margin, export_policies=args.export_policies,
                                    derive=args.derive)
-    except (RunDirError, ValueError) as err:
+    except (JaxnavError, ValueError) as err:
         print(f"{_prog('eval')}: error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2
     except OSError as err:

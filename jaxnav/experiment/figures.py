@@ -22,17 +22,16 @@ import matplotlib
 matplotlib.use("Agg", force=False)
 
 import numpy as np  # noqa: E402
-from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-from jaxnav.render import animate, draw  # noqa: E402
+from jaxnav.render import PALETTE, animate, draw, figure  # noqa: E402
 from jaxnav.env import DONE_REASONS, REACHED  # noqa: E402
 
 EPISODE_MANAGER_WINDOW = 5  # MATLAB rlTrainingOptions ScoreAveragingWindowLength default
 # Same order as jaxnav.render's trajectory colours, so the GIF and the figures agree per variant.
-VARIANT_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
+VARIANT_COLORS = PALETTE
 DPI = 120
 START_COLOR, TARGET_COLOR = "#2ca02c", "#d62728"  # the markers jaxnav.render.draw uses
 
@@ -61,10 +60,8 @@ def color_of(spec, variant: str) -> str:
 
 
 def _figure(figsize) -> Figure:
-    """A pyplot-free figure on an Agg canvas."""
-    fig = Figure(figsize=figsize, dpi=DPI)
-    FigureCanvasAgg(fig)
-    return fig
+    """A pyplot-free figure at the figures' resolution."""
+    return figure(figsize, DPI)
 
 
 def _save(fig: Figure, path) -> None:

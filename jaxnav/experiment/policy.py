@@ -12,8 +12,6 @@ anything the exporter adds). ``load_policy(path)`` needs nothing else: no run di
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,14 +20,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxnav._files import atomic_write
 from jaxnav.env import EnvParams, NavEnv
+from jaxnav.errors import JaxnavError
 from jaxnav.maps import OccupancyMap
 from jaxnav.sac.networks import Actor, deterministic_action
 
 FORMAT = "jaxnav-policy/1"
 
 
-class PolicyError(ValueError):
+class PolicyError(JaxnavError, ValueError):
     """A policy file that is missing, corrupt or of an unknown format."""
 
 
@@ -72,15 +72,8 @@ def save_policy(path, env: NavEnv, params: EnvParams, actor_params, hidden, meta
                                         "integrator": env.integrator, "random_starts": env.random_starts},
               "hidden": [int(h) for h in hidden], "meta": meta or {}}
     arrays = {**_flatten(jax.device_get(params), "env_params"), **_flatten(jax.device_get(actor_params), "actor")}
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, __header__=np.frombuffer(json.dumps(header).encode(), np.uint8), **arrays)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    payload = np.frombuffer(json.dumps(header).encode(), np.uint8)
+    atomic_write(path, lambda f: np.savez_compressed(f, __header__=payload, **arrays), binary=True)
     return path
 
 

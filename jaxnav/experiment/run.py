@@ -10,7 +10,6 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,11 +17,14 @@ import jax
 import numpy as np
 
 import jaxnav
+from jaxnav._files import atomic_write
 from jaxnav.env import DONE_REASONS
+from jaxnav.errors import JaxnavError
 from jaxnav.experiment.config import ExperimentConfig
 from jaxnav.sac import checkpoint
-from jaxnav.sac.driver import FitResult, TrainingDiverged, TrainingInterrupted, fit, load_state, metrics_table
-from jaxnav.sac.train import ConfigError, RunSpec, SACConfig, SACHyperparams, Trainer, build_runs
+from jaxnav.sac.driver import FitResult, TrainingDiverged, TrainingInterrupted, fit, load_state
+from jaxnav.experiment.runs import RunSpec, build_runs, metrics_table
+from jaxnav.sac.train import ConfigError, SACConfig, SACHyperparams, Trainer
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
@@ -41,7 +43,7 @@ def config_fingerprint(cfg: ExperimentConfig) -> str:
     return hashlib.sha256(json.dumps(kept, sort_keys=True).encode()).hexdigest()
 
 
-class RunDirError(RuntimeError):
+class RunDirError(JaxnavError, RuntimeError):
     """A run directory that is missing, partial, corrupt or would be overwritten."""
 
 
@@ -176,16 +178,14 @@ def read_config(run_dir) -> ExperimentConfig:
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: f.write(text))
 
 
 def write_metrics_csv(path: Path, table: dict[str, np.ndarray]) -> None:
     """metrics.csv: one row per run and episode (reward, seed, episode, return, steps, how it ended, ...)."""
-    tmp = path.with_name(path.name + ".tmp")
     names = list(table)
-    with open(tmp, "w", newline="") as f:
+
+    def write(f):
         writer = csv.writer(f)
         writer.writerow([n if n != "done_reason" else "ended" for n in names])
         for i in range(len(table["episode"])):
@@ -198,7 +198,8 @@ def write_metrics_csv(path: Path, table: dict[str, np.ndarray]) -> None:
                     v = f"{float(v):.6g}"
                 row.append(v)
             writer.writerow(row)
-    os.replace(tmp, path)
+
+    atomic_write(path, write)
 
 
 def read_metrics_csv(path) -> list[dict]:
@@ -295,7 +296,7 @@ def train(cfg: ExperimentConfig, explicit=None) -> tuple[Path, FitResult | None]
           f"{[str(d) for d in jax.local_devices()]}", flush=True)
     try:
         # metrics.csv is written with every checkpoint, so the two always describe the same episodes.
-        result = fit(exp.trainer, states, spec=exp.spec, checkpoint_path=out / CHECKPOINT_FILE,
+        result = fit(exp.trainer, states, labels=exp.spec.names, checkpoint_path=out / CHECKPOINT_FILE,
                      checkpoint_every=cfg.checkpoint_every, chunks_done=chunks_done, progress=cfg.progress,
                      on_chunk=on_chunk, wall_seconds_before=wall_before, on_checkpoint=save_metrics,
                      meta={"config_fingerprint": fingerprint})

@@ -14,7 +14,6 @@ from typing import Mapping, Sequence
 import numpy as np
 
 AXES = ("x", "y", "theta")
-AXIS_UNITS = {"x": "m", "y": "m", "theta": "rad"}
 
 # The paper's target pose (Table 6): (5, 5, 3 pi / 2).
 PAPER_TARGET = (5.0, 5.0, 3.0 * math.pi / 2.0)
@@ -31,10 +30,6 @@ PAPER_TABLE8: dict[str, dict] = {
     "RFWSRAC": {"final": (4.11, 2.73, -6.35), "distance_error": (0.89, 2.27, 11.06),
                 "error_percent": (17.74, 45.34, 234.68), "average_error_percent": 99.25},
 }
-
-# The paper prints final positions to 2 decimals, so each is known to +-0.005.
-PAPER_POSITION_ROUNDING = 0.005
-
 
 def distance_error(target, final) -> np.ndarray:
     """Per-axis distance error |tv - av| (Table 8, "Distance error (m / radians)")."""
@@ -73,11 +68,6 @@ def table8_row(target, final) -> dict:
     pct = error_percent(target, final)
     return {"final": final.tolist(), "distance_error": distance_error(target, final).tolist(),
             "error_percent": pct.tolist(), "average_error_percent": float(average_error_percent(pct))}
-
-
-def paper_recomputed(target=PAPER_TARGET) -> dict[str, dict]:
-    """Eq. 17/18 applied to the paper's own Table 8 final positions (for checking the printed percentages)."""
-    return {name: table8_row(target, row["final"]) for name, row in PAPER_TABLE8.items()}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -287,6 +277,6 @@ def markdown_training(outcomes: Mapping[str, Mapping], tol_xy: float = 0.5, tol_
 
 
 __all__ = ["PAPER_TABLE8", "PAPER_TARGET", "AXES", "distance_error", "error_percent", "average_error_percent",
-           "rounding_tolerance", "within_tolerance", "table8_row", "paper_recomputed", "spread",
+           "rounding_tolerance", "within_tolerance", "table8_row", "spread",
            "variant_statistics", "training_outcomes", "wilson_interval", "first_target_episodes", "markdown_table8", "markdown_outcomes", "markdown_success",
            "markdown_starts", "markdown_training"]

@@ -2,9 +2,8 @@
 
 from jaxnav.sac.buffer import ReplayBuffer, Transition, buffer_add, buffer_init, buffer_sample
 from jaxnav.sac.networks import Actor, TwinCritic, deterministic_action, log_prob_tanh_gaussian, sample_action
-from jaxnav.sac.train import (ConfigError, EpisodeMetrics, RunSpec, RunState, SACConfig, SACHyperparams, Trainer,
-                              build_runs, make_train)
+from jaxnav.sac.train import ConfigError, EpisodeMetrics, RunState, SACConfig, SACHyperparams, Trainer, make_train
 
 __all__ = ["Actor", "TwinCritic", "ReplayBuffer", "Transition", "buffer_add", "buffer_init", "buffer_sample",
            "deterministic_action", "log_prob_tanh_gaussian", "sample_action", "ConfigError", "EpisodeMetrics",
-           "RunSpec", "RunState", "SACConfig", "SACHyperparams", "Trainer", "build_runs", "make_train"]
+           "RunState", "SACConfig", "SACHyperparams", "Trainer", "make_train"]

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import jax
 import numpy as np
 
+from jaxnav._files import atomic_write
+from jaxnav.errors import JaxnavError
 
-class CheckpointError(ValueError):
+
+class CheckpointError(JaxnavError, ValueError):
     """A checkpoint that is missing, unreadable or does not match the expected structure."""
 
 
@@ -22,17 +23,8 @@ def save(path, tree, meta: dict | None = None) -> None:
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     arrays = {f"leaf_{i:05d}": np.asarray(jax.device_get(leaf)) for i, leaf in enumerate(leaves)}
     header = {"treedef": str(treedef), "num_leaves": len(leaves), "meta": meta or {}}
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, __header__=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8), **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it 0600; a checkpoint is as readable as the run's other files
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    payload = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    atomic_write(path, lambda f: np.savez(f, __header__=payload, **arrays), binary=True)
 
 
 def read_meta(path) -> dict:

@@ -6,16 +6,17 @@ import signal
 import threading
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Sequence
 
 import jax
 import numpy as np
 
+from jaxnav.errors import JaxnavError
 from jaxnav.sac import checkpoint
-from jaxnav.sac.train import RunSpec, RunState, Trainer
+from jaxnav.sac.train import RunState, Trainer
 
 
-class TrainingDiverged(RuntimeError):
+class TrainingDiverged(JaxnavError, RuntimeError):
     """A loss went non-finite; names the run(s) and episode; the last good checkpoint is kept."""
 
 
@@ -68,27 +69,27 @@ def load_state(trainer: Trainer, keys, path) -> tuple[RunState, dict]:
     return tree, meta
 
 
-def _check_failed(states: RunState, spec: RunSpec | None) -> None:
+def _check_failed(states: RunState, labels: Sequence[str] | None) -> None:
     failed = np.asarray(states.failed)
     if not failed.any():
         return
     episodes = np.asarray(states.failed_episode)
     names = []
     for i in np.flatnonzero(failed):
-        label = f"run {i}" if spec is None else f"reward {spec.labels[i][0]}, seed {spec.labels[i][1]}"
+        label = f"run {i}" if labels is None else labels[i]
         names.append(f"{label} at episode {int(episodes[i]) + 1}")
     raise TrainingDiverged("non-finite loss in " + "; ".join(names) + ". Training stopped; the last good "
                            "checkpoint is kept.")
 
 
-def fit(trainer: Trainer, states: RunState, *, spec: RunSpec | None = None, checkpoint_path=None,
+def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = None, checkpoint_path=None,
         checkpoint_every: int = 50, chunks_done: int = 0, progress: bool = True,
         on_chunk: Callable[[RunState, int], None] | None = None, max_chunks: int | None = None,
         wall_seconds_before: float = 0.0, on_checkpoint: Callable[[RunState], None] | None = None,
         meta: dict | None = None) -> FitResult:
     """Run chunks until every run has finished its episodes.
 
-    A checkpoint is written atomically whenever the most advanced run passes a multiple of
+    ``labels`` name the runs in messages (a run that diverged). A checkpoint is written atomically whenever the most advanced run passes a multiple of
     ``checkpoint_every`` episodes, and at the end. ``on_chunk(states, chunk_index)`` runs after each
     chunk (e.g. for logging). ``max_chunks`` stops early (used to simulate an interruption). Each
     checkpoint's metadata holds ``wall_seconds``: ``wall_seconds_before`` (the training time already in the
@@ -132,7 +133,7 @@ def fit(trainer: Trainer, states: RunState, *, spec: RunSpec | None = None, chec
             states = trainer.chunk(states)
             episodes = np.asarray(states.episode)  # host sync
             chunks += 1
-            _check_failed(states, spec)
+            _check_failed(states, labels)
             if bar is not None:
                 done = int(np.minimum(episodes, cfg.episodes).sum())
                 bar.update(done - bar.n)
@@ -155,28 +156,3 @@ def fit(trainer: Trainer, states: RunState, *, spec: RunSpec | None = None, chec
     wall = time.perf_counter() - start
     return FitResult(states=states, wall_seconds=wall, env_steps=steps, chunks=chunks,
                      total_wall_seconds=wall_seconds_before + wall)
-
-
-def metrics_table(states: RunState, spec: RunSpec) -> dict[str, np.ndarray]:
-    """Flatten per-run, per-episode metrics into columns (one row per run and finished episode)."""
-    m = jax.device_get(states.metrics)
-    done = np.asarray(states.episode)
-    cols: dict[str, list] = {k: [] for k in ("reward", "seed", "episode", "return", "steps", "done_reason",
-                                             "final_x", "final_y", "final_theta", "critic_loss", "actor_loss",
-                                             "alpha_loss", "alpha")}
-    for i, (reward, seed) in enumerate(spec.labels):
-        n = int(min(done[i], m.steps.shape[1]))
-        cols["reward"] += [reward] * n
-        cols["seed"] += [seed] * n
-        cols["episode"] += list(range(1, n + 1))
-        cols["return"] += m.episode_return[i, :n].tolist()
-        cols["steps"] += m.steps[i, :n].tolist()
-        cols["done_reason"] += m.done_reason[i, :n].tolist()
-        cols["final_x"] += m.final_pose[i, :n, 0].tolist()
-        cols["final_y"] += m.final_pose[i, :n, 1].tolist()
-        cols["final_theta"] += m.final_pose[i, :n, 2].tolist()
-        cols["critic_loss"] += m.critic_loss[i, :n].tolist()
-        cols["actor_loss"] += m.actor_loss[i, :n].tolist()
-        cols["alpha_loss"] += m.alpha_loss[i, :n].tolist()
-        cols["alpha"] += m.alpha[i, :n].tolist()
-    return {k: np.asarray(v) for k, v in cols.items()}

@@ -1,6 +1,6 @@
 """The SAC training loop on the device: env, replay buffer and updates inside ``lax.scan``.
 
-A *run* is one reward variant x one seed (SPEC section 7). Runs are a leading array axis: every
+A *run* is one set of env params and one PRNG key. Runs are a leading array axis: every
 function here is written for one run and ``vmap``-ed over runs, so the four rewards x any number of
 seeds train in one compiled program, sharded over the local devices along that axis.
 
@@ -12,7 +12,7 @@ Python driver can run it in pieces with progress, checkpoints and resume (``jaxn
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Sequence
 
 import jax
@@ -22,13 +22,14 @@ import optax
 from flax import struct
 
 from jaxnav.env import EnvParams, EnvState, NavEnv
+from jaxnav.errors import JaxnavError
 from jaxnav.sac import losses
 from jaxnav.sac.buffer import (ReplayBuffer, Transition, buffer_add, buffer_add_sample, buffer_init,
                                buffer_sample)
 from jaxnav.sac.networks import Actor, TwinCritic, sample_action
 
 
-class ConfigError(ValueError):
+class ConfigError(JaxnavError, ValueError):
     """A training configuration that cannot run, with the reason."""
 
 
@@ -201,9 +202,14 @@ class Trainer:
         self.actor = Actor(action_size=env.action_size, hidden=tuple(config.hidden))
         self.critic = TwinCritic(hidden=tuple(config.hidden))
         self.num_runs = _leading_size(env_params.reward_weights, 2)
-        # The config's episode length is the one the buffer was sized for; the env follows it.
-        env_params = env_params.replace(
-            max_steps=jnp.full((self.num_runs,), config.max_episode_steps, jnp.int32))
+        # One truth for the episode length: the env's, which must be the one the buffer is sized for.
+        steps = sorted({int(v) for v in np.asarray(env_params.max_steps).reshape(-1)})
+        if steps != [config.max_episode_steps]:
+            raise ConfigError(f"the env's max_steps {steps[0] if len(steps) == 1 else steps} differs from "
+                              f"SACConfig.max_episode_steps {config.max_episode_steps}, which sizes the replay "
+                              f"buffer; set both from one value")
+        env_params = env_params.replace(max_steps=jnp.broadcast_to(
+            jnp.asarray(env_params.max_steps, jnp.int32), (self.num_runs,)))
         hyper = SACHyperparams() if hyper is None else hyper
         hyper.validate()
         self.inputs = RunInputs(env_params=env_params, hyper=_broadcast_runs(hyper, self.num_runs))
@@ -480,55 +486,9 @@ def _runs_sharding(num_runs: int, devices):
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
 
 
-# ----------------------------------------------------------------------------------------------
-# Runs: reward variants x seeds
-# ----------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """Labels of the runs axis, in order."""
-
-    rewards: tuple[str, ...]
-    seeds: tuple[int, ...]
-    labels: tuple[tuple[str, int], ...] = field(init=False)
-
-    def __post_init__(self):
-        object.__setattr__(self, "labels", tuple((r, s) for r in self.rewards for s in self.seeds))
-
-    def __len__(self) -> int:
-        return len(self.labels)
-
-
-def build_runs(env_params: EnvParams, rewards: Sequence[str], seeds: Sequence[int]):
-    """Stack ``env_params`` over rewards x seeds (reward-major); returns (batched params, keys, RunSpec)."""
-    from jaxnav.rewards import reward_weights
-
-    rewards = tuple(rewards)
-    seeds = tuple(int(s) for s in seeds)
-    if not rewards:
-        raise ConfigError("at least one reward variant is needed")
-    if not seeds:
-        raise ConfigError("at least one seed is needed")
-    if len(set(seeds)) != len(seeds):
-        raise ConfigError(f"seeds must be distinct, got {list(seeds)}")
-    try:
-        weights = np.stack([reward_weights(r) for r in rewards])
-    except ValueError as err:
-        raise ConfigError(str(err)) from None
-    spec = RunSpec(rewards, seeds)
-    weights = np.repeat(weights, len(seeds), axis=0)
-    n = len(spec)
-    batched = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n,) + jnp.shape(x)), env_params)
-    batched = batched.replace(reward_weights=jnp.asarray(weights))
-    keys = jnp.stack([jax.random.PRNGKey(seed) for _, seed in spec.labels])
-    return batched, keys, spec
-
-
 def make_train(config: SACConfig, env: NavEnv, env_params: EnvParams, hyper: SACHyperparams | None = None):
     """PureJaxRL-style constructor: returns ``train(keys) -> RunState``, the whole loop as one function."""
     return Trainer(config, env, env_params, hyper).train
 
 
-__all__ = ["SACConfig", "SACHyperparams", "Trainer", "RunState", "EpisodeMetrics", "make_train", "build_runs",
-           "RunSpec", "ConfigError"]
+__all__ = ["SACConfig", "SACHyperparams", "Trainer", "RunState", "EpisodeMetrics", "make_train", "ConfigError"]

@@ -1,0 +1,89 @@
+"""The runs axis of an experiment: reward variants x seeds, their labels and their per-episode table.
+
+The learner knows runs only as a leading array axis of env params and keys; which reward variant and
+seed each run is, and how its episodes are tabulated, is the experiment's business.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav.env import EnvParams
+from jaxnav.rewards import reward_weights
+from jaxnav.sac.train import ConfigError, RunState
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Labels of the runs axis, in order."""
+
+    rewards: tuple[str, ...]
+    seeds: tuple[int, ...]
+    labels: tuple[tuple[str, int], ...] = field(init=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "labels", tuple((r, s) for r in self.rewards for s in self.seeds))
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Each run named for messages: 'reward RFAC, seed 0'."""
+        return tuple(f"reward {r}, seed {s}" for r, s in self.labels)
+
+
+def build_runs(env_params: EnvParams, rewards: Sequence[str], seeds: Sequence[int]):
+    """Stack ``env_params`` over rewards x seeds (reward-major); returns (batched params, keys, RunSpec)."""
+    rewards = tuple(rewards)
+    seeds = tuple(int(s) for s in seeds)
+    if not rewards:
+        raise ConfigError("at least one reward variant is needed")
+    if not seeds:
+        raise ConfigError("at least one seed is needed")
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"seeds must be distinct, got {list(seeds)}")
+    try:
+        weights = np.stack([reward_weights(r) for r in rewards])
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    spec = RunSpec(rewards, seeds)
+    weights = np.repeat(weights, len(seeds), axis=0)
+    n = len(spec)
+    batched = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n,) + jnp.shape(x)), env_params)
+    batched = batched.replace(reward_weights=jnp.asarray(weights))
+    keys = jnp.stack([jax.random.PRNGKey(seed) for _, seed in spec.labels])
+    return batched, keys, spec
+
+
+def metrics_table(states: RunState, spec: RunSpec) -> dict[str, np.ndarray]:
+    """Flatten per-run, per-episode metrics into columns (one row per run and finished episode)."""
+    m = jax.device_get(states.metrics)
+    done = np.asarray(states.episode)
+    cols: dict[str, list] = {k: [] for k in ("reward", "seed", "episode", "return", "steps", "done_reason",
+                                             "final_x", "final_y", "final_theta", "critic_loss", "actor_loss",
+                                             "alpha_loss", "alpha")}
+    for i, (reward, seed) in enumerate(spec.labels):
+        n = int(min(done[i], m.steps.shape[1]))
+        cols["reward"] += [reward] * n
+        cols["seed"] += [seed] * n
+        cols["episode"] += list(range(1, n + 1))
+        cols["return"] += m.episode_return[i, :n].tolist()
+        cols["steps"] += m.steps[i, :n].tolist()
+        cols["done_reason"] += m.done_reason[i, :n].tolist()
+        cols["final_x"] += m.final_pose[i, :n, 0].tolist()
+        cols["final_y"] += m.final_pose[i, :n, 1].tolist()
+        cols["final_theta"] += m.final_pose[i, :n, 2].tolist()
+        cols["critic_loss"] += m.critic_loss[i, :n].tolist()
+        cols["actor_loss"] += m.actor_loss[i, :n].tolist()
+        cols["alpha_loss"] += m.alpha_loss[i, :n].tolist()
+        cols["alpha"] += m.alpha[i, :n].tolist()
+    return {k: np.asarray(v) for k, v in cols.items()}
+
+
+__all__ = ["RunSpec", "build_runs", "metrics_table"]
