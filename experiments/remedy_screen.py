@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     batched = jax_tree_repeat(batched, len(probs))
     batched = batched.replace(random_start_prob=jnp.repeat(jnp.asarray(probs, jnp.float32), len(seeds)))
     keys = jnp.concatenate([keys] * len(probs))
-    spec = RunSpec(tuple(label for label, _ in labels[::len(seeds)]), tuple(seeds))
+    spec = RunSpec(tuple(labels))
     trainer = Trainer(SACConfig(episodes=args.episodes), env, batched)
     path = out / "checkpoint.npz"
     if args.resume and path.exists():

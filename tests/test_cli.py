@@ -120,8 +120,8 @@ def test_eval_refuses_edited_config_cut_and_empty_metrics(finished, tmp_path, ca
     (cut / METRICS_FILE).write_text("".join(lines[:-2]))
     empty = _copy(finished, tmp_path / "empty")
     (empty / METRICS_FILE).write_text("")
-    for run, message in ((edited, "does not match the configuration"), (cut, "cut or is stale"),
-                         (empty, "cut or is stale")):
+    for run, message in ((edited, "does not match the configuration"), (cut, "was cut, emptied or is stale"),
+                         (empty, "was cut, emptied or is stale")):
         assert cli.eval_main([str(run), "--out", str(tmp_path / "ev")]) == 2
         err = capsys.readouterr().err.strip()
         assert message in err and len(err.splitlines()) == 1, err
@@ -166,7 +166,7 @@ def test_tensorboard_does_not_relog_restored_episodes(tmp_path):
     """After a resume the logger starts at the restored episode counts."""
     from jaxnav.experiment.runs import RunSpec
 
-    logger = TensorBoardLogger(tmp_path / "tb", RunSpec(("RFAC",), (0, 1)), already=np.array([7, 9]))
+    logger = TensorBoardLogger(tmp_path / "tb", RunSpec.product(("RFAC",), (0, 1)), already=np.array([7, 9]))
     assert logger.written.tolist() == [7, 9]
     logger.close()
 

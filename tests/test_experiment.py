@@ -292,7 +292,7 @@ def test_figures_draw_several_seeds_and_episodes_of_different_lengths(tmp_path):
     from jaxnav.experiment.runs import RunSpec
 
     _, params = jaxnav.make("paper")
-    spec = RunSpec(VARIANTS, (0, 1))
+    spec = RunSpec.product(VARIANTS, (0, 1))
     horizon = 60
     steps = np.array([20, 25, 30, 35, 40, 45, 59, 60])
     poses = np.zeros((len(spec), horizon + 1, 3))

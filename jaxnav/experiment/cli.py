@@ -55,6 +55,22 @@ def _os_error(err: OSError) -> str:
     return f"{err.strerror or type(err).__name__}{where}"
 
 
+def _train_all(cfg, explicit):
+    """Every run of the config, in this process or in one worker process per core."""
+    from jaxnav.experiment import workers
+    from jaxnav.experiment.run import resume_config, train
+
+    view = resume_config(cfg, explicit) if cfg.resume else cfg
+    count = workers.resolve_workers(view.workers, len(view.seed_list()) * len(view.reward_list()))
+    if count == 1:
+        return train(cfg, explicit)
+    out, summary = workers.train_workers(cfg, count, explicit)
+    print(f"done: {out} ({summary['this_session']['env_steps']:,} env steps in "
+          f"{summary['this_session']['wall_seconds']:,.0f} s on {count} workers, "
+          f"{summary['this_session']['env_steps_per_second']:,.1f} steps/s)")
+    return out, None
+
+
 def train_main(argv=None) -> int:
     """train.py: parse, build, run, report."""
     from jaxnav.errors import JaxnavError
@@ -63,7 +79,13 @@ def train_main(argv=None) -> int:
 
     cfg, explicit = parse_command_line(argv, description=TRAIN_DOC.splitlines()[0], prog=_prog("train"))
     try:
-        out, result = train(cfg, explicit)
+        if cfg.worker:  # one worker's share (started by --workers, or by hand on one of several hosts)
+            from jaxnav.experiment import workers
+
+            workers.pin_to_assigned_core()
+            out, result = train(cfg, explicit, worker=workers.parse_worker(cfg.worker))
+        else:
+            out, result = _train_all(cfg, explicit)
     except JaxnavError as err:
         print(f"{_prog('train')}: error: {err}", file=sys.stderr)
         return 2

@@ -54,6 +54,11 @@ class ExperimentConfig:
     max_minibatches: int = _opt(100, "gradient steps at each episode end under --update-schedule episode")
     chunk_steps: int = _opt(1000, "env steps per compiled chunk between progress updates")
     checkpoint_every: int = _opt(50, "write a checkpoint every N episodes (of the most advanced run)")
+    workers: str = _opt("auto", "training processes, each on its own core with single-threaded XLA, splitting the "
+                                "runs (auto: one per usable core on a CPU, one on an accelerator); results do not "
+                                "depend on it")
+    worker: str = _opt("", "k/n: train only worker k's share of n (what --workers starts; on several hosts, "
+                           "host k runs --worker k/n)")
     out: str = _opt("", "run directory (default runs/<preset>)")
     resume: bool = _opt(False, "continue the run directory's last checkpoint instead of refusing to overwrite it")
     progress: bool = _opt(True, "show a progress bar")
@@ -141,7 +146,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     # pose with the paper's bonus, and half the episodes from random start poses.
     "shaped": {"rewards": "SHAPED", "seeds": "5", "random_start_prob": 0.5},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
-              "checkpoint_every": 1},
+              "checkpoint_every": 1, "workers": "1"},
 }
 
 

@@ -29,8 +29,7 @@ from jaxnav import maps
 from jaxnav.controller import GoToPose
 from jaxnav.env import DONE_REASONS, REACHED
 from jaxnav.experiment import table8
-from jaxnav.experiment.run import (CHECKPOINT_FILE, METRICS_FILE, Experiment, RunDirError, load_trained,
-                                   read_metrics_csv)
+from jaxnav.experiment.run import METRICS_FILE, Experiment, RunDirError, load_trained
 from jaxnav.sac.networks import deterministic_action
 
 # Output files written by ``evaluate_run_dir`` (the starts figure only with ``starts > 0``).
@@ -239,37 +238,27 @@ def evaluate_starts(exp: Experiment, states, start_poses: np.ndarray) -> dict:
 
 
 def load_run_dir(run_dir) -> tuple[Experiment, object, list[dict]]:
-    """Load and validate everything eval needs (config, checkpoint, metrics); RunDirError with one line otherwise."""
+    """Load and validate everything eval needs (config, checkpoints, metrics); RunDirError with one line otherwise.
+
+    The metrics rows of each run come from the metrics file written with the checkpoint its state came
+    from (``metrics.csv``, or a worker's ``metrics-w<k>of<n>.csv``), and must cover exactly the episodes
+    that checkpoint holds.
+    """
     run_dir = Path(run_dir)
     try:
-        exp, states = load_trained(run_dir)
+        exp, states, rows = load_trained(run_dir, with_rows=True)
     except RunDirError as err:
         raise RunDirError(_one_line(err)) from None
-    except (ValueError, TypeError, KeyError) as err:  # a config.json whose values cannot be built
-        raise RunDirError(f"{run_dir}: cannot rebuild the run from config.json ({_one_line(err)})") from None
-    metrics_path = run_dir / METRICS_FILE
-    if not metrics_path.exists():
-        raise RunDirError(f"{run_dir}: no {METRICS_FILE}; the run is partial (Figures 9 and 10 need it)")
-    try:
-        rows = read_metrics_csv(metrics_path)
-        for row in rows:
-            if row["reward"] is None or not isinstance(row["episode"], int):
-                raise ValueError("short row")
-    except (ValueError, KeyError, TypeError) as err:
-        raise RunDirError(f"{metrics_path}: corrupt metrics ({_one_line(err)})") from None
-    labels = set(exp.spec.labels)
-    found = {(r["reward"], r["seed"]) for r in rows}
-    if not found <= labels:
-        raise RunDirError(f"{metrics_path}: runs {sorted(found - labels)} are not in config.json's runs "
-                          f"{sorted(labels)} (metrics from another configuration?)")
+    except (ValueError, TypeError, KeyError) as err:  # a config.json or metrics file whose values cannot be read
+        raise RunDirError(f"{run_dir}: cannot rebuild the run ({_one_line(err)})") from None
     counts = collections.Counter((r["reward"], r["seed"]) for r in rows)
     done = np.minimum(np.asarray(states.episode), exp.config.episodes)
     short = [f"{r}/seed{s} {counts[(r, s)]} of {int(n)}" for (r, s), n in zip(exp.spec.labels, done)
              if counts[(r, s)] != int(n)]
     if short:
-        raise RunDirError(f"{metrics_path}: does not match {CHECKPOINT_FILE} (episodes in metrics.csv of those in the "
-                          f"checkpoint: {', '.join(short)}); it was cut or is stale. `jaxnav-train --out {run_dir} "
-                          f"--resume` rewrites it from the checkpoint")
+        raise RunDirError(f"{run_dir}: its metrics do not match its checkpoints (episodes in {METRICS_FILE} of those "
+                          f"in the checkpoint: {', '.join(short)}); the file was cut, emptied or is stale. "
+                          f"`jaxnav-train --out {run_dir} --resume` rewrites it from the checkpoint")
     return exp, states, rows
 
 

@@ -8,12 +8,14 @@ in ``tb/``. It is never overwritten silently: ``--resume`` continues it, anythin
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import jaxnav
@@ -22,7 +24,7 @@ from jaxnav.env import DONE_REASONS
 from jaxnav.errors import JaxnavError
 from jaxnav.experiment.config import ExperimentConfig
 from jaxnav.sac import checkpoint
-from jaxnav.sac.driver import FitResult, TrainingDiverged, TrainingInterrupted, fit, load_state
+from jaxnav.sac.driver import FitResult, TrainingDiverged, TrainingInterrupted, fit, state_template
 from jaxnav.experiment.runs import RunSpec, build_runs, metrics_table
 from jaxnav.sac.train import ConfigError, SACConfig, SACHyperparams, Trainer
 
@@ -33,7 +35,7 @@ SUMMARY_FILE = "summary.json"
 TB_DIR = "tb"
 
 # Fields that may differ when resuming: they do not change what is computed.
-RESUME_FREE_FIELDS = {"resume", "progress", "out", "preset"}
+RESUME_FREE_FIELDS = {"resume", "progress", "out", "preset", "workers", "worker"}
 
 
 def config_fingerprint(cfg: ExperimentConfig) -> str:
@@ -124,7 +126,7 @@ def resume_config(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
     if not (out / CONFIG_FILE).exists():
         raise RunDirError(f"{out}: nothing to resume (no {CONFIG_FILE}); drop --resume to start a new run")
     stored = read_config(out)
-    names = [f for f in vars(stored) if f not in {"resume", "progress", "out"}]
+    names = [f for f in vars(stored) if f not in {"resume", "progress", "out", "workers", "worker"}]
     if explicit is not None:
         names = [f for f in names if f in explicit]
     elif "preset" in names:
@@ -142,19 +144,29 @@ def resume_config(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
     if diffs:
         raise RunDirError(f"{out}: --resume with a different configuration (drop these flags, --resume reads "
                           f"{CONFIG_FILE}):\n  " + "\n  ".join(diffs))
-    stored.progress = cfg.progress
+    stored.progress, stored.workers, stored.worker = cfg.progress, cfg.workers, cfg.worker
     stored.out = str(out)
     stored.resume = True
     return stored
 
 
-def prepare_run_dir(cfg: ExperimentConfig) -> tuple[Path, ExperimentConfig, bool]:
+def prepare_run_dir(cfg: ExperimentConfig, shared: bool = False) -> tuple[Path, ExperimentConfig, bool]:
     """Create a new run directory (config.json written), or validate one for --resume; returns
-    (dir, config to use, whether a checkpoint exists to resume from). Call after the config is known to build."""
+    (dir, config to use, whether a checkpoint exists to resume from). Call after the config is known to build.
+    ``shared``: a worker (or host) of several, which may find the directory made by another with the same
+    config."""
     out = default_out(cfg)
     check_out_dir(out)
     if cfg.resume:
-        return out, cfg, (out / CHECKPOINT_FILE).exists()
+        return out, cfg, bool(checkpoint_sources(out))
+    if shared:  # hosts may start together: the first writes config.json, the others must agree with it
+        out.mkdir(parents=True, exist_ok=True)
+        cfg.out = str(out)
+        if not (out / CONFIG_FILE).exists():
+            _atomic_write(out / CONFIG_FILE, cfg.to_json())
+        if config_fingerprint(read_config(out)) != config_fingerprint(cfg):
+            raise RunDirError(f"{out}: another configuration is training there (config.json differs)")
+        return out, cfg, bool(checkpoint_sources(out))
     if out.exists() and any(out.iterdir()):
         raise RunDirError(f"{out} already exists and is not empty; pass --resume to continue it or --out to "
                           f"choose another directory (nothing was overwritten)")
@@ -203,10 +215,12 @@ def write_metrics_csv(path: Path, table: dict[str, np.ndarray]) -> None:
 
 
 def read_metrics_csv(path) -> list[dict]:
-    """Rows of metrics.csv as dicts with numeric fields converted."""
+    """Rows of metrics.csv as dicts with numeric fields converted (ValueError for a corrupt file)."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     for row in rows:
+        if None in row or None in row.values():
+            raise ValueError(f"{path}: a short or long row (corrupt metrics)")
         for k, v in row.items():
             if k in ("reward", "ended"):
                 continue
@@ -248,58 +262,175 @@ class TensorBoardLogger:
         self.writer.close()
 
 
-def train(cfg: ExperimentConfig, explicit=None) -> tuple[Path, FitResult | None]:
-    """Train every run of ``cfg`` into its run directory; resumable; refuses to overwrite.
+def shard_files(worker: int, workers: int) -> tuple[str, str]:
+    """The checkpoint and metrics file names of worker ``worker`` of ``workers`` (one process: the plain names)."""
+    if workers == 1:
+        return CHECKPOINT_FILE, METRICS_FILE
+    return f"checkpoint-w{worker}of{workers}.npz", f"metrics-w{worker}of{workers}.csv"
+
+
+def shard_indices(num_runs: int, worker: int, workers: int) -> np.ndarray:
+    """The runs worker ``worker`` of ``workers`` trains: a contiguous, balanced block of the runs axis."""
+    return np.array_split(np.arange(num_runs), workers)[worker]
+
+
+def checkpoint_sources(run_dir) -> list[tuple[Path, Path]]:
+    """Every (checkpoint, its metrics file) in a run directory: the single-process pair and any workers'."""
+    run_dir = Path(run_dir)
+    pairs = [(run_dir / CHECKPOINT_FILE, run_dir / METRICS_FILE)] if (run_dir / CHECKPOINT_FILE).exists() else []
+    for path in sorted(run_dir.glob("checkpoint-w*of*.npz")):
+        pairs.append((path, path.with_name(path.name.replace("checkpoint-", "metrics-").replace(".npz", ".csv"))))
+    return pairs
+
+
+@dataclass
+class Restored:
+    """Runs found in a run directory's checkpoints: the most advanced copy of each, and where it came from."""
+
+    states: object  # RunState over the requested runs (fresh where a run has no checkpoint yet)
+    found: np.ndarray  # (runs,) whether a checkpoint held the run
+    sources: list  # per run: the (checkpoint, metrics) pair it came from, or None
+    wall_seconds: float  # training time already spent (the longest of the sources: workers run in parallel)
+    chunks: int
+
+
+def sub_experiment(exp: Experiment, indices) -> Experiment:
+    """The experiment restricted to the runs at ``indices`` (a worker's share)."""
+    indices = np.asarray(indices)
+    take = lambda x: jnp.asarray(np.asarray(x)[indices])  # noqa: E731 - one slice of the runs axis
+    env_params = jax.tree_util.tree_map(take, jax.device_get(exp.trainer.inputs.env_params))
+    trainer = Trainer(exp.trainer.config, exp.env, env_params, hyperparams(exp.config))
+    return dataclasses.replace(exp, spec=exp.spec.subset(indices), keys=take(exp.keys), trainer=trainer)
+
+
+def restore(exp: Experiment, run_dir, fingerprint: str, fresh=None) -> Restored:
+    """Gather ``exp``'s runs from every checkpoint in ``run_dir`` (any worker layout), most advanced copy first.
+
+    Runs without a checkpoint come from ``fresh`` (a RunState over ``exp``'s runs) when given. Raises
+    RunDirError for a corrupt checkpoint, one trained under another config, or a run that is missing
+    when there is no ``fresh`` state to start it from.
+    """
+    full_template = state_template(exp.trainer, exp.keys)
+    want = {label: i for i, label in enumerate(exp.spec.labels)}
+    best: dict[int, tuple] = {}
+    wall, chunks = 0.0, 0
+    for path, metrics_path in checkpoint_sources(run_dir):
+        try:
+            meta = checkpoint.read_meta(path)
+            labels = [tuple(x) for x in meta.get("labels", exp.spec.labels if path.name == CHECKPOINT_FILE else [])]
+            labels = [(str(r), int(s)) for r, s in labels]
+            template = jax.tree_util.tree_map(
+                lambda t: jax.ShapeDtypeStruct((len(labels),) + tuple(t.shape[1:]), t.dtype), full_template)
+            tree, _ = checkpoint.load(path, template)
+        except checkpoint.CheckpointError as err:
+            raise RunDirError(str(err)) from None
+        check_fingerprint(run_dir, meta, fingerprint)
+        wall = max(wall, float(meta.get("wall_seconds", 0.0)))
+        chunks = max(chunks, int(meta.get("chunks", 0)))
+        episodes = np.asarray(tree.episode)
+        leaves = jax.tree_util.tree_leaves(tree)
+        for j, label in enumerate(labels):
+            i = want.get(label)
+            if i is not None and (i not in best or episodes[j] > best[i][0]):
+                best[i] = (int(episodes[j]), leaves, j, (path, metrics_path))
+    found = np.array([i in best for i in range(len(exp.spec))])
+    if not found.all() and fresh is None:
+        missing = [f"{r}/seed{s}" for (r, s), ok in zip(exp.spec.labels, found) if not ok]
+        if not found.any():
+            raise RunDirError(f"{run_dir}: no {CHECKPOINT_FILE}; the run is partial or never started training")
+        raise RunDirError(f"{run_dir}: no checkpoint holds {', '.join(missing)} (a worker that has not "
+                          f"checkpointed yet?)")
+    fresh_leaves = None if fresh is None else [np.asarray(x) for x in jax.tree_util.tree_leaves(jax.device_get(fresh))]
+
+    def pick(i, leaf):
+        if i in best:
+            _, leaves, j, _ = best[i]
+            return np.asarray(leaves[leaf][j])
+        return fresh_leaves[leaf][i]
+
+    treedef = jax.tree_util.tree_structure(full_template)
+    leaves = [np.stack([pick(i, leaf) for i in range(len(exp.spec))]) for leaf in range(treedef.num_leaves)]
+    states = jax.tree_util.tree_unflatten(treedef, leaves)
+    sources = [best[i][3] if i in best else None for i in range(len(exp.spec))]
+    return Restored(states=states, found=found, sources=sources, wall_seconds=wall, chunks=chunks)
+
+
+def restored_rows(exp: Experiment, restored: Restored) -> list[dict]:
+    """metrics rows of every run, each from the metrics file written with the checkpoint it was restored from."""
+    cache: dict[Path, list[dict]] = {}
+    rows = []
+    for label, source in zip(exp.spec.labels, restored.sources):
+        if source is None:
+            continue
+        path = source[1]
+        if path not in cache:
+            cache[path] = read_metrics_csv(path) if path.exists() else []
+        rows += [r for r in cache[path] if (r["reward"], r["seed"]) == label]
+    return rows
+
+
+def train(cfg: ExperimentConfig, explicit=None, worker: tuple[int, int] | None = None,
+          ) -> tuple[Path, FitResult | None]:
+    """Train the runs of ``cfg`` (or worker ``k`` of ``n``'s share) into its run directory; resumable.
 
     Everything is validated (the config builds: map, env, trainer) before the run directory is created.
     With ``cfg.resume`` the run's own config.json is used; ``explicit`` (the fields given on the command
     line) may not contradict it. A finished run is left as it is (None is returned for its result).
+    A worker finds its runs in whatever checkpoints the directory holds (any earlier worker count) and
+    writes its own checkpoint and metrics file; ``jaxnav.experiment.workers`` runs the workers.
     """
+    k, n = worker if worker is not None else (0, 1)
     if cfg.resume:
         cfg = resume_config(cfg, explicit)
     check_out_dir(default_out(cfg))
-    exp = build(cfg)
+    full = build(cfg)
+    exp = full if n == 1 else sub_experiment(full, shard_indices(len(full.spec), k, n))
     needed = exp.trainer.check_memory()
-    out, cfg, resuming = prepare_run_dir(cfg)
+    out, cfg, has_checkpoint = prepare_run_dir(cfg, shared=n > 1)
     fingerprint = config_fingerprint(cfg)
-    chunks_done = 0
-    wall_before = 0.0
-    if cfg.resume and not resuming:
+    ckpt_name, metrics_name = shard_files(k, n)
+    has_checkpoint = bool(checkpoint_sources(out))
+    if cfg.resume and not has_checkpoint:
         print(f"jaxnav: {out} has no checkpoint yet (it was stopped before its first one); training from the "
               f"start", flush=True)
-    if resuming:
-        try:
-            states, meta = load_state(exp.trainer, exp.keys, out / CHECKPOINT_FILE)
-        except checkpoint.CheckpointError as err:
-            raise RunDirError(str(err)) from None
-        check_fingerprint(out, meta, fingerprint)
-        chunks_done = int(meta.get("chunks", 0))
-        wall_before = float(meta.get("wall_seconds", 0.0))
+    chunks_done, wall_before = 0, 0.0
+    states = exp.trainer.init(exp.keys)
+    if has_checkpoint:
+        restored = restore(exp, out, fingerprint, fresh=states)
+        states, chunks_done, wall_before = restored.states, restored.chunks, restored.wall_seconds
         if exp.trainer.all_done(states):
-            write_metrics_csv(out / METRICS_FILE, metrics_table(states, exp.spec))
-            print(f"jaxnav: {out} has finished all {cfg.episodes} episodes; nothing to train (checkpoint "
-                  f"left as it is, {METRICS_FILE} rewritten from it)", flush=True)
+            write_metrics_csv(out / metrics_name, metrics_table(states, exp.spec))
+            if n > 1:
+                done = FitResult(states=states, wall_seconds=0.0, env_steps=0, chunks=chunks_done,
+                                 total_wall_seconds=wall_before)
+                _atomic_write(out / f"status-w{k}of{n}.json", json.dumps(_status(states, exp, k, n, done)))
+            print(f"jaxnav: {out} has finished all {cfg.episodes} episodes{'' if n == 1 else f' of worker {k}'}; "
+                  f"nothing to train (checkpoint left as it is, {metrics_name} rewritten from it)", flush=True)
             return out, None
-    else:
-        states = exp.trainer.init(exp.keys)
-    logger = TensorBoardLogger(out / TB_DIR, exp.spec, already=np.asarray(states.episode))
-    metrics_path = out / METRICS_FILE
+        states = jax.device_put(states)
+    logger = TensorBoardLogger(out / TB_DIR / (f"w{k}of{n}" if n > 1 else ""), exp.spec,
+                               already=np.asarray(states.episode))
 
     def save_metrics(s):
-        write_metrics_csv(metrics_path, metrics_table(s, exp.spec))
+        write_metrics_csv(out / metrics_name, metrics_table(s, exp.spec))
+        if n > 1:
+            _atomic_write(out / f"status-w{k}of{n}.json", json.dumps(_status(s, exp, k, n)))
 
-    def on_chunk(s, k):
-        logger.log(s, k)
+    def on_chunk(s, c):
+        logger.log(s, c)
+        if n > 1:
+            _atomic_write(out / f"status-w{k}of{n}.json", json.dumps(_status(s, exp, k, n)))
 
     print(f"jaxnav: {len(exp.spec)} runs ({', '.join(f'{r}/seed{s}' for r, s in exp.spec.labels)}), "
           f"{cfg.episodes} episodes each, ~{needed / 2**20:.0f} MiB state, devices: "
           f"{[str(d) for d in jax.local_devices()]}", flush=True)
     try:
         # metrics.csv is written with every checkpoint, so the two always describe the same episodes.
-        result = fit(exp.trainer, states, labels=exp.spec.names, checkpoint_path=out / CHECKPOINT_FILE,
+        result = fit(exp.trainer, states, labels=exp.spec.names, checkpoint_path=out / ckpt_name,
                      checkpoint_every=cfg.checkpoint_every, chunks_done=chunks_done, progress=cfg.progress,
                      on_chunk=on_chunk, wall_seconds_before=wall_before, on_checkpoint=save_metrics,
-                     meta={"config_fingerprint": fingerprint})
+                     meta={"config_fingerprint": fingerprint, "labels": [list(x) for x in exp.spec.labels],
+                           "worker": [k, n]})
     except TrainingInterrupted as stopped:
         logger.log(stopped.states, stopped.chunks)
         logger.close()
@@ -308,6 +439,9 @@ def train(cfg: ExperimentConfig, explicit=None) -> tuple[Path, FitResult | None]
         logger.close()
         raise
     logger.close()
+    if n > 1:  # the parent writes the run's summary from every worker's status
+        _atomic_write(out / f"status-w{k}of{n}.json", json.dumps(_status(result.states, exp, k, n, result)))
+        return out, result
     steps = int(np.asarray(result.states.total_steps).sum())
     # Totals cover every session whose work reached a checkpoint (time lost to a hard kill is not counted);
     # "this_session" is the call that finished the run.
@@ -317,6 +451,8 @@ def train(cfg: ExperimentConfig, explicit=None) -> tuple[Path, FitResult | None]
         "env_steps": steps,
         "wall_seconds": result.total_wall_seconds,
         "env_steps_per_second": steps / max(result.total_wall_seconds, 1e-9),
+        "compile_seconds": result.compile_seconds,
+        "workers": 1,
         "this_session": {"env_steps": result.env_steps, "wall_seconds": result.wall_seconds,
                          "env_steps_per_second": result.env_steps / max(result.wall_seconds, 1e-9)},
         "devices": [str(d) for d in jax.local_devices()],
@@ -325,6 +461,17 @@ def train(cfg: ExperimentConfig, explicit=None) -> tuple[Path, FitResult | None]
     }
     _atomic_write(out / SUMMARY_FILE, json.dumps(summary, indent=2))
     return out, result
+
+
+def _status(states, exp: Experiment, k: int, n: int, result: FitResult | None = None) -> dict:
+    """What a worker reports to the parent (a small JSON file beside its checkpoint)."""
+    status = {"worker": k, "workers": n, "runs": [f"{r}/seed{s}" for r, s in exp.spec.labels],
+              "episodes": np.asarray(states.episode).tolist(), "env_steps": int(np.asarray(states.total_steps).sum()),
+              "finished": result is not None}
+    if result is not None:
+        status.update(wall_seconds=result.total_wall_seconds, session_wall_seconds=result.wall_seconds,
+                      session_env_steps=result.env_steps, compile_seconds=result.compile_seconds)
+    return status
 
 
 def code_version() -> str:
@@ -350,20 +497,18 @@ def check_fingerprint(run_dir, meta: dict, fingerprint: str) -> None:
                           f"with (was it edited?); restore the original {CONFIG_FILE}")
 
 
-def load_trained(run_dir) -> tuple[Experiment, object]:
-    """Rebuild the experiment of a run directory and load its checkpointed state (clear errors otherwise)."""
+def load_trained(run_dir, with_rows: bool = False):
+    """Rebuild the experiment of a run directory and load its checkpointed state, from one process's
+    checkpoint or any workers' (clear errors otherwise); with ``with_rows`` also the metrics rows written
+    with those checkpoints."""
     run_dir = Path(run_dir)
     cfg = read_config(run_dir)
     try:
         exp = build(cfg)
     except (ValueError, jaxnav.MapError) as err:
         raise RunDirError(f"{run_dir}: config.json cannot be built ({err})") from None
-    path = run_dir / CHECKPOINT_FILE
-    if not path.exists():
-        raise RunDirError(f"{run_dir}: no {CHECKPOINT_FILE}; the run is partial or never started training")
-    try:
-        states, meta = load_state(exp.trainer, exp.keys, path)
-    except checkpoint.CheckpointError as err:
-        raise RunDirError(str(err)) from None
-    check_fingerprint(run_dir, meta, config_fingerprint(cfg))
+    restored = restore(exp, run_dir, config_fingerprint(cfg))
+    states = jax.device_put(restored.states)
+    if with_rows:
+        return exp, states, restored_rows(exp, restored)
     return exp, states

@@ -6,7 +6,7 @@ seed each run is, and how its episodes are tabulated, is the experiment's busine
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Sequence
 
 import jax
@@ -20,14 +20,24 @@ from jaxnav.sac.train import ConfigError, RunState
 
 @dataclass(frozen=True)
 class RunSpec:
-    """Labels of the runs axis, in order."""
+    """Labels (reward variant, seed) of the runs axis, in order."""
 
-    rewards: tuple[str, ...]
-    seeds: tuple[int, ...]
-    labels: tuple[tuple[str, int], ...] = field(init=False)
+    labels: tuple[tuple[str, int], ...]
 
-    def __post_init__(self):
-        object.__setattr__(self, "labels", tuple((r, s) for r in self.rewards for s in self.seeds))
+    @classmethod
+    def product(cls, rewards: Sequence[str], seeds: Sequence[int]) -> "RunSpec":
+        """Every reward variant x every seed, reward-major."""
+        return cls(tuple((r, int(s)) for r in rewards for s in seeds))
+
+    @property
+    def rewards(self) -> tuple[str, ...]:
+        """The reward variants, in order of first appearance."""
+        return tuple(dict.fromkeys(r for r, _ in self.labels))
+
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        """The seeds, in order of first appearance."""
+        return tuple(dict.fromkeys(s for _, s in self.labels))
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -36,6 +46,10 @@ class RunSpec:
     def names(self) -> tuple[str, ...]:
         """Each run named for messages: 'reward RFAC, seed 0'."""
         return tuple(f"reward {r}, seed {s}" for r, s in self.labels)
+
+    def subset(self, indices) -> "RunSpec":
+        """The runs at ``indices``, in that order."""
+        return RunSpec(tuple(self.labels[int(i)] for i in indices))
 
 
 def build_runs(env_params: EnvParams, rewards: Sequence[str], seeds: Sequence[int]):
@@ -52,7 +66,7 @@ def build_runs(env_params: EnvParams, rewards: Sequence[str], seeds: Sequence[in
         weights = np.stack([reward_weights(r) for r in rewards])
     except ValueError as err:
         raise ConfigError(str(err)) from None
-    spec = RunSpec(rewards, seeds)
+    spec = RunSpec.product(rewards, seeds)
     weights = np.repeat(weights, len(seeds), axis=0)
     n = len(spec)
     batched = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n,) + jnp.shape(x)), env_params)

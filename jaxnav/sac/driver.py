@@ -48,10 +48,11 @@ class FitResult:
     """Final state of every run, with wall time and env steps driven by this call, and the run's total time."""
 
     states: RunState
-    wall_seconds: float
+    wall_seconds: float  # training time of this call, compilation excluded
     env_steps: int
     chunks: int
-    total_wall_seconds: float
+    total_wall_seconds: float  # training time over every session (from the checkpoints), compilation excluded
+    compile_seconds: float = 0.0  # compiling the chunk in this call
 
 
 def state_template(trainer: Trainer, keys) -> RunState:
@@ -108,6 +109,8 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
                    unit="ep", desc="training", dynamic_ncols=True)
     last_mark = int(episodes_now.max()) // max(checkpoint_every, 1)
     start_steps = int(np.asarray(states.total_steps).sum())
+    # Compiled before the clock starts, so rates and the checkpoints' wall time are training alone.
+    compile_seconds = 0.0 if trainer.all_done(states) else trainer.compile(states)
     start = time.perf_counter()
     chunks = chunks_done
     stop = _StopRequest()
@@ -155,4 +158,4 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
     steps = int(np.asarray(states.total_steps).sum()) - start_steps
     wall = time.perf_counter() - start
     return FitResult(states=states, wall_seconds=wall, env_steps=steps, chunks=chunks,
-                     total_wall_seconds=wall_seconds_before + wall)
+                     total_wall_seconds=wall_seconds_before + wall, compile_seconds=compile_seconds)

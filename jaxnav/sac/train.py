@@ -12,6 +12,7 @@ Python driver can run it in pieces with progress, checkpoints and resume (``jaxn
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -221,6 +222,7 @@ class Trainer:
         chunk_shard = {} if self._sharding is None else {
             "in_shardings": (self._sharding, self._sharding), "out_shardings": self._sharding}
         self._chunk = jax.jit(self._chunk_impl, donate_argnums=0, **chunk_shard)
+        self._compiled = None  # the chunk compiled ahead of time by ``compile``
         self.trace_count = 0  # Python-side traces of the chunk; a test asserts it stays at 1
 
     # -- one run --------------------------------------------------------------------------------
@@ -392,8 +394,18 @@ class Trainer:
                 f"fewer episodes or a smaller buffer_size")
         return needed
 
+    def compile(self, states: RunState) -> float:
+        """Compile the chunk for ``states``' shapes ahead of time; returns the seconds it took (0 if done)."""
+        if self._compiled is not None:
+            return 0.0
+        tic = time.perf_counter()
+        self._compiled = self._chunk.lower(states, self.inputs).compile()
+        return time.perf_counter() - tic
+
     def chunk(self, states: RunState) -> RunState:
         """Advance every run by ``config.chunk_steps`` env steps (finished runs stay frozen); donates ``states``."""
+        if self._compiled is not None:
+            return self._compiled(states, self.inputs)
         return self._chunk(states, self.inputs)
 
     def all_done(self, states: RunState) -> bool:

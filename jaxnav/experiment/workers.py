@@ -1,0 +1,249 @@
+"""One training process per core: the runs axis split over worker processes (and, the same way, over hosts).
+
+Runs never interact, so a run directory's runs can be trained by several processes, each owning a
+contiguous block of the runs axis (``run.shard_indices``). Worker k of n is the ordinary command line
+``jaxnav-train --out DIR --worker k/n``: it trains its block with single-threaded XLA and writes
+``checkpoint-w<k>of<n>.npz``, ``metrics-w<k>of<n>.csv`` and a small ``status-w<k>of<n>.json``. With
+``--workers n`` the parent starts the n workers with the standard library's ``subprocess``, each pinned to
+its own core, shows one progress bar, forwards Ctrl-C (each worker finishes its chunk and checkpoints),
+stops all of them when one dies, and at the end writes the run's ``metrics.csv`` and ``summary.json``.
+
+Several hosts are the same mechanism without the parent: host k runs ``--worker k/n`` into a directory
+of its own (or a shared one); copy the workers' files into one directory and ``--resume`` it with
+``--workers n`` to merge (a finished run only writes its metrics and summary). Any process finds its runs
+in whatever checkpoints the directory holds, so a run trained with one worker count resumes with another.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from jaxnav.experiment.config import ExperimentConfig
+from jaxnav.experiment.run import (METRICS_FILE, SUMMARY_FILE, RunDirError, _atomic_write, build, checkpoint_sources,
+                                   code_version, default_out, prepare_run_dir, resume_config, shard_files,
+                                   shard_indices, write_metrics_csv)
+
+# What makes a worker's XLA single-threaded; results are identical to the multi-threaded default
+# (tests/test_workers.py checks metrics.csv byte for byte), only the cores are shared differently.
+SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+CORE_ENV = "JAXNAV_WORKER_CORE"
+
+
+class WorkerFailed(RunDirError):
+    """A worker process died; names it and its runs. Every worker's last checkpoint is kept."""
+
+
+def usable_cores() -> list[int]:
+    """The CPU cores this process may run on."""
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return list(range(os.cpu_count() or 1))
+
+
+def resolve_workers(value, num_runs: int) -> int:
+    """``auto``: one worker per usable core on a CPU backend, one on an accelerator.
+
+    Every worker gets at least two runs (one worker for fewer than four): XLA compiles a runs axis of
+    size 1 differently (its float results differ in the last bits), so a run alone in a worker would not
+    reproduce the same run trained beside others; from two runs up the results do not depend on the
+    split (tests/test_workers.py).
+    """
+    if str(value) == "auto":
+        import jax
+
+        n = len(usable_cores()) if jax.default_backend() == "cpu" else 1
+    else:
+        try:
+            n = int(value)
+        except ValueError:
+            raise RunDirError(f"--workers must be a positive integer or auto, got {value!r}") from None
+        if n < 1:
+            raise RunDirError(f"--workers must be a positive integer or auto, got {value!r}")
+    return max(1, min(n, num_runs // 2))
+
+
+def pin_to_assigned_core() -> None:
+    """In a worker started by ``train_workers``: run on the core it was given (before jax starts threads)."""
+    core = os.environ.get(CORE_ENV)
+    if core is not None and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {int(core)})
+
+
+def parse_worker(value: str) -> tuple[int, int]:
+    """``k/n`` -> (k, n) with 0 <= k < n."""
+    try:
+        k, n = (int(v) for v in str(value).split("/"))
+    except ValueError:
+        raise RunDirError(f"--worker must be k/n (worker k of n, counted from 0), got {value!r}") from None
+    if not 0 <= k < n:
+        raise RunDirError(f"--worker must be k/n with 0 <= k < n, got {value!r}")
+    return k, n
+
+
+def _read_status(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def merge_metrics(run_dir: Path, workers: int, labels) -> None:
+    """The run's metrics.csv from the workers' files, in runs-axis order."""
+    from jaxnav.experiment.run import read_metrics_csv
+    from jaxnav.env import DONE_REASONS
+
+    rows = []
+    for k in range(workers):
+        path = run_dir / shard_files(k, workers)[1]
+        if path.exists():
+            rows += read_metrics_csv(path)
+    order = {label: i for i, label in enumerate(labels)}
+    rows.sort(key=lambda r: (order.get((r["reward"], r["seed"]), len(order)), r["episode"]))
+    if not rows:
+        return
+    table = {k: np.asarray([r[k] for r in rows]) for k in rows[0]}
+    table = {("done_reason" if k == "ended" else k): v for k, v in table.items()}
+    table["done_reason"] = np.asarray([DONE_REASONS.index(v) for v in table["done_reason"]])
+    write_metrics_csv(run_dir / METRICS_FILE, table)
+
+
+def train_workers(cfg: ExperimentConfig, workers: int, explicit=None) -> tuple[Path, dict]:
+    """Train ``cfg``'s runs with ``workers`` processes, one per core; returns (run dir, summary)."""
+    if cfg.resume:
+        cfg = resume_config(cfg, explicit)
+    exp = build(cfg)  # validate everything before the directory exists
+    out, cfg, _ = prepare_run_dir(cfg)
+    labels = exp.spec.labels
+    cores = usable_cores()
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + SINGLE_THREAD_XLA).strip()
+    procs, logs = [], []
+    for k in range(workers):
+        runs = [f"{r}/seed{s}" for r, s in (labels[i] for i in shard_indices(len(labels), k, workers))]
+        status = out / f"status-w{k}of{workers}.json"
+        status.unlink(missing_ok=True)
+        log = open(out / f"worker-w{k}of{workers}.log", "a")
+        logs.append(log)
+        command = [sys.executable, "-m", "jaxnav", "train", "--out", str(out), "--resume", "--no-progress",
+                   "--worker", f"{k}/{workers}"]
+        procs.append((k, runs, subprocess.Popen(command, env=dict(env, **{CORE_ENV: str(cores[k % len(cores)])}),
+                                                 stdout=log, stderr=subprocess.STDOUT, start_new_session=True)))
+    print(f"jaxnav: {len(labels)} runs on {workers} worker processes ("
+          + "; ".join(f"worker {k}: {', '.join(runs)}" for k, runs, _ in procs) + f"), logs in {out}", flush=True)
+
+    stopping = {"signal": None}
+
+    def forward(signum, _frame):
+        if stopping["signal"] is not None:  # a second Ctrl-C: stop at once
+            for _, _, p in procs:
+                p.send_signal(signal.SIGKILL)
+            return
+        stopping["signal"] = signum
+        print(f"\n{signal.Signals(signum).name}: each worker finishes its chunk and checkpoints (again to stop "
+              f"at once)", flush=True)
+        for _, _, p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+
+    handlers = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
+    bar = None
+    if cfg.progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=cfg.episodes * len(labels), unit="ep", desc="training", dynamic_ncols=True)
+    failed = None
+    try:
+        while any(p.poll() is None for _, _, p in procs):
+            time.sleep(1.0)
+            if bar is not None:
+                done = 0
+                for k in range(workers):
+                    st = _read_status(out / f"status-w{k}of{workers}.json")
+                    if st:
+                        done += int(np.minimum(st["episodes"], cfg.episodes).sum())
+                bar.update(done - bar.n)
+            for k, runs, p in procs:
+                code = p.poll()
+                if failed is None and code not in (None, 0, 130) and stopping["signal"] is None:
+                    failed = (k, runs, code)
+                    for _, _, other in procs:
+                        if other.poll() is None:
+                            other.send_signal(signal.SIGINT)
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+        if bar is not None:
+            bar.close()
+        for log in logs:
+            log.close()
+    merge_metrics(out, workers, labels)
+    codes = {k: p.returncode for k, _, p in procs}
+    if failed is not None:
+        k, runs, code = failed
+        how = f"signal {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
+        tail = _log_tail(out / f"worker-w{k}of{workers}.log") if code > 0 else ""  # an exception's message
+        raise WorkerFailed(f"worker {k} (runs {', '.join(runs)}) died ({how}){': ' + tail if tail else ''}; the "
+                           f"other workers checkpointed and stopped, every last checkpoint is kept; continue with "
+                           f"--out {out} --resume")
+    if stopping["signal"] is not None or any(c == 130 for c in codes.values()):
+        raise KeyboardInterrupt
+    summary = write_summary(out, workers, labels)
+    for path in stale_checkpoints(out, workers):  # every run now has a newer copy in this layout's files
+        path.unlink(missing_ok=True)
+        path.with_name(path.name.replace("checkpoint", "metrics").replace(".npz", ".csv")).unlink(missing_ok=True)
+    return out, summary
+
+
+def _log_tail(path: Path) -> str:
+    """The last non-empty line a worker printed (its error), on one line."""
+    try:
+        lines = [line.strip() for line in path.read_text(errors="replace").splitlines() if line.strip()]
+    except OSError:
+        return ""
+    return lines[-1][:300] if lines else ""
+
+
+def write_summary(out: Path, workers: int, labels) -> dict:
+    """summary.json over every worker: env steps, training wall time (compilation excluded), the rate."""
+    import jax
+
+    statuses = [_read_status(out / f"status-w{k}of{workers}.json") or {} for k in range(workers)]
+    steps = sum(int(s.get("env_steps", 0)) for s in statuses)
+    wall = max((float(s.get("wall_seconds", 0.0)) for s in statuses), default=0.0)  # workers run side by side
+    session_steps = sum(int(s.get("session_env_steps", 0)) for s in statuses)
+    session_wall = max((float(s.get("session_wall_seconds", 0.0)) for s in statuses), default=0.0)
+    summary = {
+        "runs": [f"{r}/seed{s}" for r, s in labels],
+        "episodes_done": [e for s in statuses for e in s.get("episodes", [])],
+        "env_steps": steps,
+        "wall_seconds": wall,
+        "env_steps_per_second": steps / max(wall, 1e-9),
+        "compile_seconds": [float(s.get("compile_seconds", 0.0)) for s in statuses],
+        "workers": workers,
+        "this_session": {"env_steps": session_steps, "wall_seconds": session_wall,
+                         "env_steps_per_second": session_steps / max(session_wall, 1e-9)},
+        "devices": [str(d) for d in jax.local_devices()],
+        "jax_version": jax.__version__,
+        "jaxnav_commit": code_version(),
+    }
+    _atomic_write(out / SUMMARY_FILE, json.dumps(summary, indent=2))
+    return summary
+
+
+def stale_checkpoints(run_dir: Path, workers: int) -> list[Path]:
+    """Checkpoints of another worker layout than ``workers`` (superseded once every worker has checkpointed)."""
+    mine = {shard_files(k, workers)[0] for k in range(workers)}
+    return [path for path, _ in checkpoint_sources(run_dir) if path.name not in mine]
+
+
+__all__ = ["train_workers", "resolve_workers", "parse_worker", "pin_to_assigned_core", "usable_cores",
+           "merge_metrics", "write_summary", "WorkerFailed", "SINGLE_THREAD_XLA"]
