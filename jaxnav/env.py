@@ -293,9 +293,9 @@ def _pose_array(value, what: str) -> jax.Array:
         pose = np.asarray(value, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):
         raise ValueError(f"{what} must be a pose (x, y, theta): three finite numbers, got {value!r}") from None
-    if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+    if pose.shape != (3,):
         raise ValueError(f"{what} must be a pose (x, y, theta): three finite numbers, got {pose.tolist()}")
-    return jnp.asarray(pose, jnp.float32)
+    return jnp.asarray(pose, jnp.float32)  # non-finite values are the map check's to refuse (validate_params)
 
 
 def _check_scalars(values: dict) -> None:

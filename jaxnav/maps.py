@@ -144,7 +144,7 @@ MANY_BOXES = 100_000
 def _check_cells(cells: np.ndarray, source) -> None:
     """MapError unless the cells are bool or real numbers, all finite (NaN is not 'occupied')."""
     if not (cells.dtype == bool or np.issubdtype(cells.dtype, np.integer) or np.issubdtype(cells.dtype, np.floating)):
-        raise MapError(f"occupancy cells must be bool, integer or real, got dtype {cells.dtype}", source)
+        raise MapError(f"occupancy cells must be numeric or bool (integer or real), got dtype {cells.dtype}", source)
     if np.issubdtype(cells.dtype, np.floating) and not np.all(np.isfinite(cells)):
         bad = int(np.size(cells) - np.isfinite(cells).sum())
         raise MapError(f"occupancy cells must be finite, got {bad} NaN or infinite value(s)", source)

@@ -228,7 +228,7 @@ def test_maps_refuse_nan_and_complex_cells():
     cells[3, 4] = np.nan
     with pytest.raises(jaxnav.MapError, match="finite"):
         jaxnav.maps.load(cells)
-    with pytest.raises(jaxnav.MapError, match="dtype complex"):
+    with pytest.raises(jaxnav.MapError, match="numeric or bool .* dtype complex"):
         jaxnav.maps.load(np.zeros((20, 20), complex))
 
 

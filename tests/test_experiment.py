@@ -24,7 +24,8 @@ from PIL import Image
 
 from jaxnav.env import DONE_REASONS
 from jaxnav.experiment import evaluate, figures, table8
-from jaxnav.experiment.run import CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, load_trained, read_config
+from jaxnav.experiment.run import (CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, config_fingerprint, load_trained,
+                                   read_config)
 from jaxnav.sac import checkpoint
 from jaxnav.sac.networks import deterministic_action
 
@@ -553,8 +554,11 @@ def _copy_run(trained: Path, tmp_path: Path, rewards: str) -> Path:
     cfg.rewards = rewards
     (run / CONFIG_FILE).write_text(cfg.to_json())
     sub = jax.tree_util.tree_map(lambda x: np.asarray(x)[np.asarray(keep)], jax.device_get(states))
-    assert len(build(cfg).spec) == len(keep)
-    checkpoint.save(run / CHECKPOINT_FILE, sub, checkpoint.read_meta(trained / CHECKPOINT_FILE))
+    spec = build(cfg).spec
+    assert len(spec) == len(keep)
+    meta = dict(checkpoint.read_meta(trained / CHECKPOINT_FILE), config_fingerprint=config_fingerprint(cfg),
+                labels=[list(label) for label in spec.labels])
+    checkpoint.save(run / CHECKPOINT_FILE, sub, meta)
     with open(trained / METRICS_FILE) as f:
         lines = f.readlines()
     (run / METRICS_FILE).write_text(lines[0] + "".join(l for l in lines[1:] if l.split(",")[0] in rewards.split(",")))

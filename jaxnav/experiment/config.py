@@ -54,6 +54,9 @@ class ExperimentConfig:
     max_minibatches: int = _opt(100, "gradient steps at each episode end under --update-schedule episode")
     chunk_steps: int = _opt(1000, "env steps per compiled chunk between progress updates")
     checkpoint_every: int = _opt(50, "write a checkpoint every N episodes (of the most advanced run)")
+    run_group: int = _opt(-1, "runs vmapped together (a run's float results depend on its group's size, never on "
+                              "--workers); -1: decided when the run is created, recorded in config.json (on a CPU, "
+                              "runs / cores when that leaves groups of 2 or more; on an accelerator 0 = all runs)")
     workers: str = _opt("auto", "training processes, each on its own core with single-threaded XLA, splitting the "
                                 "runs (auto: one per usable core on a CPU, one on an accelerator); results do not "
                                 "depend on it")
@@ -115,6 +118,9 @@ class ExperimentConfig:
             raise ValueError(f"--random-start-prob must be in [0, 1], got {self.random_start_prob}")
         if self.episodes < 1:
             raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
+        runs = len(self.seed_list()) * len(self.reward_list())
+        if self.run_group < -1 or (self.run_group > 0 and runs % self.run_group):
+            raise ValueError(f"--run-group must be -1, 0 or a divisor of the {runs} runs, got {self.run_group}")
 
     def to_json(self) -> str:
         """Serialise (infinite wheel speed as the string 'inf')."""
@@ -135,6 +141,7 @@ class ExperimentConfig:
         for name, value in list(data.items()):
             if known[name].type in ("float", float) and isinstance(value, str):
                 data[name] = float(value)
+        data.setdefault("run_group", 0)  # run directories from before groups: all runs in one vmap
         return cls(**data)
 
 
@@ -146,7 +153,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     # pose with the paper's bonus, and half the episodes from random start poses.
     "shaped": {"rewards": "SHAPED", "seeds": "5", "random_start_prob": 0.5},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
-              "checkpoint_every": 1, "workers": "1"},
+              "checkpoint_every": 1, "workers": "1", "run_group": 0},
 }
 
 
@@ -156,6 +163,23 @@ def _preset_of(argv) -> str:
     pre.add_argument("--preset", default="paper")
     known, _ = pre.parse_known_args(argv)
     return known.preset if known.preset in PRESETS else "paper"
+
+
+def resolve_run_group(cfg: "ExperimentConfig") -> "ExperimentConfig":
+    """A copy of ``cfg`` with ``run_group`` -1 decided for this machine (see the field's help)."""
+    if cfg.run_group != -1:
+        return cfg
+    import jax
+
+    from jaxnav.experiment.workers import usable_cores
+
+    runs = len(cfg.seed_list()) * len(cfg.reward_list())
+    group = 0
+    if jax.default_backend() == "cpu":
+        cores = len(usable_cores())
+        split = max(w for w in range(1, runs + 1) if runs % w == 0 and w <= cores and (runs // w >= 2 or w == 1))
+        group = runs // split
+    return dataclasses.replace(cfg, run_group=group)
 
 
 def _default_text(name: str, value) -> str:

@@ -62,7 +62,7 @@ def derive_runs(exp: Experiment, states, rows: list[dict], variants: Sequence[st
                                          f"the bonus fired)" for v, s, e in fired)
             + ". Train those runs: " + "; ".join(
                 f"python train.py --rewards {v} --seeds {s}, --out {cfg.out}-{v}-seed{s}" for v, s, _ in fired))
-    cfg = dataclasses.replace(exp.config, rewards=",".join(trained + new))
+    cfg = dataclasses.replace(exp.config, rewards=",".join(trained + new), run_group=0)  # evaluated, not trained
     extended = build(cfg)
     index = {label: i for i, label in enumerate(exp.spec.labels)}
     source = [index[(twins.get(r, r), s)] for r, s in extended.spec.labels]

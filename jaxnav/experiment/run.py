@@ -22,7 +22,7 @@ import jaxnav
 from jaxnav._files import atomic_write
 from jaxnav.env import DONE_REASONS
 from jaxnav.errors import JaxnavError
-from jaxnav.experiment.config import ExperimentConfig
+from jaxnav.experiment.config import ExperimentConfig, resolve_run_group
 from jaxnav.sac import checkpoint
 from jaxnav.sac.driver import FitResult, TrainingDiverged, TrainingInterrupted, fit, state_template
 from jaxnav.experiment.runs import RunSpec, build_runs, metrics_table
@@ -65,7 +65,8 @@ def sac_config(cfg: ExperimentConfig) -> SACConfig:
     """Static trainer configuration from an experiment config."""
     return SACConfig(episodes=cfg.episodes, max_episode_steps=cfg.max_steps, hidden=cfg.hidden_sizes(),
                      batch_size=cfg.batch_size, buffer_size=cfg.buffer_size, chunk_steps=cfg.chunk_steps,
-                     update_schedule=cfg.update_schedule, max_minibatches=cfg.max_minibatches)
+                     update_schedule=cfg.update_schedule, max_minibatches=cfg.max_minibatches,
+                     run_group=max(cfg.run_group, 0))
 
 
 def hyperparams(cfg: ExperimentConfig) -> SACHyperparams:
@@ -269,9 +270,11 @@ def shard_files(worker: int, workers: int) -> tuple[str, str]:
     return f"checkpoint-w{worker}of{workers}.npz", f"metrics-w{worker}of{workers}.csv"
 
 
-def shard_indices(num_runs: int, worker: int, workers: int) -> np.ndarray:
-    """The runs worker ``worker`` of ``workers`` trains: a contiguous, balanced block of the runs axis."""
-    return np.array_split(np.arange(num_runs), workers)[worker]
+def shard_indices(num_runs: int, worker: int, workers: int, group: int = 0) -> np.ndarray:
+    """The runs worker ``worker`` of ``workers`` trains: a contiguous, balanced block of whole groups."""
+    size = group if group else num_runs
+    groups = np.array_split(np.arange(num_runs // size), workers)[worker]
+    return (groups[:, None] * size + np.arange(size)[None, :]).reshape(-1)
 
 
 def checkpoint_sources(run_dir) -> list[tuple[Path, Path]]:
@@ -380,11 +383,14 @@ def train(cfg: ExperimentConfig, explicit=None, worker: tuple[int, int] | None =
     writes its own checkpoint and metrics file; ``jaxnav.experiment.workers`` runs the workers.
     """
     k, n = worker if worker is not None else (0, 1)
-    if cfg.resume:
-        cfg = resume_config(cfg, explicit)
+    cfg = resume_config(cfg, explicit) if cfg.resume else resolve_run_group(cfg)
     check_out_dir(default_out(cfg))
     full = build(cfg)
-    exp = full if n == 1 else sub_experiment(full, shard_indices(len(full.spec), k, n))
+    groups = len(full.spec) // cfg.run_group if cfg.run_group else 1
+    if n > groups:
+        raise RunDirError(f"{n} workers for {groups} group(s) of runs (run_group {cfg.run_group}): a worker trains whole "
+                          f"groups; use at most {groups} workers or a smaller --run-group")
+    exp = full if n == 1 else sub_experiment(full, shard_indices(len(full.spec), k, n, cfg.run_group))
     needed = exp.trainer.check_memory()
     out, cfg, has_checkpoint = prepare_run_dir(cfg, shared=n > 1)
     fingerprint = config_fingerprint(cfg)

@@ -49,14 +49,10 @@ def usable_cores() -> list[int]:
         return list(range(os.cpu_count() or 1))
 
 
-def resolve_workers(value, num_runs: int) -> int:
-    """``auto``: one worker per usable core on a CPU backend, one on an accelerator.
-
-    Every worker gets at least two runs (one worker for fewer than four): XLA compiles a runs axis of
-    size 1 differently (its float results differ in the last bits), so a run alone in a worker would not
-    reproduce the same run trained beside others; from two runs up the results do not depend on the
-    split (tests/test_workers.py).
-    """
+def resolve_workers(value, num_runs: int, group: int = 0) -> int:
+    """``auto``: one worker per usable core on a CPU backend, one on an accelerator; never more workers
+    than groups of runs (``run_group``; 0 = one group), since a worker trains whole groups: a run's float
+    results depend on its group's size, and so never on the worker count."""
     if str(value) == "auto":
         import jax
 
@@ -68,7 +64,8 @@ def resolve_workers(value, num_runs: int) -> int:
             raise RunDirError(f"--workers must be a positive integer or auto, got {value!r}") from None
         if n < 1:
             raise RunDirError(f"--workers must be a positive integer or auto, got {value!r}")
-    return max(1, min(n, num_runs // 2))
+    groups = num_runs // group if group else 1
+    return max(1, min(n, groups))
 
 
 def pin_to_assigned_core() -> None:
@@ -118,8 +115,9 @@ def merge_metrics(run_dir: Path, workers: int, labels) -> None:
 
 def train_workers(cfg: ExperimentConfig, workers: int, explicit=None) -> tuple[Path, dict]:
     """Train ``cfg``'s runs with ``workers`` processes, one per core; returns (run dir, summary)."""
-    if cfg.resume:
-        cfg = resume_config(cfg, explicit)
+    from jaxnav.experiment.config import resolve_run_group
+
+    cfg = resume_config(cfg, explicit) if cfg.resume else resolve_run_group(cfg)
     exp = build(cfg)  # validate everything before the directory exists
     out, cfg, _ = prepare_run_dir(cfg)
     labels = exp.spec.labels
@@ -128,7 +126,8 @@ def train_workers(cfg: ExperimentConfig, workers: int, explicit=None) -> tuple[P
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + SINGLE_THREAD_XLA).strip()
     procs, logs = [], []
     for k in range(workers):
-        runs = [f"{r}/seed{s}" for r, s in (labels[i] for i in shard_indices(len(labels), k, workers))]
+        runs = [f"{r}/seed{s}" for r, s in (labels[i] for i in shard_indices(len(labels), k, workers,
+                                                                              cfg.run_group))]
         status = out / f"status-w{k}of{workers}.json"
         status.unlink(missing_ok=True)
         log = open(out / f"worker-w{k}of{workers}.log", "a")

@@ -47,6 +47,11 @@ class SACConfig:
     learning_starts: int | None = None  # buffer fill before the first update; None = one minibatch
     update_schedule: str = "step"  # "step": one update per env step (MATLAB R2021-22); "episode": R2023
     max_minibatches: int = 100  # "episode" schedule: gradient steps at each episode end (MaxMiniBatchPerEpoch)
+    # Runs vmapped together; groups run one after another (lax.map). XLA compiles a vmap's arithmetic
+    # per batch size, so a run's float results depend on its group's size (never on other runs' data):
+    # the same group size gives the same bits whatever the number of groups, and so whatever the
+    # number of processes the groups are split over. 0: all runs in one vmap, no groups.
+    run_group: int = 0
 
     def __post_init__(self):
         problems = []
@@ -64,6 +69,8 @@ class SACConfig:
             problems.append(f"update_schedule must be 'step' or 'episode', got {self.update_schedule!r}")
         if self.max_minibatches < 1:
             problems.append(f"max_minibatches must be at least 1, got {self.max_minibatches}")
+        if self.run_group < 0:
+            problems.append(f"run_group must be >= 0 (0: all runs in one vmap), got {self.run_group}")
         if not self.hidden or any(int(w) < 1 for w in self.hidden):
             problems.append(f"hidden widths must be positive, got {self.hidden}")
         if not problems and self.batch_size > self.capacity:
@@ -203,6 +210,8 @@ class Trainer:
         self.actor = Actor(action_size=env.action_size, hidden=tuple(config.hidden))
         self.critic = TwinCritic(hidden=tuple(config.hidden))
         self.num_runs = _leading_size(env_params.reward_weights, 2)
+        if config.run_group and self.num_runs % config.run_group:
+            raise ConfigError(f"{self.num_runs} runs do not split into groups of run_group={config.run_group}")
         # One truth for the episode length: the env's, which must be the one the buffer is sized for.
         steps = sorted({int(v) for v in np.asarray(env_params.max_steps).reshape(-1)})
         if steps != [config.max_episode_steps]:
@@ -362,6 +371,17 @@ class Trainer:
 
     def _chunk_impl(self, states: RunState, inputs: RunInputs) -> RunState:
         self.trace_count += 1
+        size = self.config.run_group
+        if not size:
+            return self._chunk_group(states, inputs)
+        # Always through lax.map, one group or many, so a group compiles to the same code either way.
+        groups = self.num_runs // size
+        split = lambda x: x.reshape((groups, size) + x.shape[1:])  # noqa: E731
+        grouped = jax.lax.map(lambda g: self._chunk_group(*g), jax.tree_util.tree_map(split, (states, inputs)))
+        return jax.tree_util.tree_map(lambda x: x.reshape((self.num_runs,) + x.shape[2:]), grouped)
+
+    def _chunk_group(self, states: RunState, inputs: RunInputs) -> RunState:
+        """``chunk_steps`` steps of every run in one vmapped group."""
         step = jax.vmap(self._step_run)
 
         def body(carry, _):
