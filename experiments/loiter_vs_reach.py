@@ -1,0 +1,78 @@
+"""Why SAC loiters under the paper's rewards: the return of loitering against the return of reaching.
+
+    python experiments/loiter_vs_reach.py            # prints a markdown table
+
+Two scripted policies drive from the paper's start (15, 15, pi/2) on the paper map, with no learning:
+*reach* is the go-to-pose controller (jaxnav.controller.GoToPose), which ends on the target pose; *park*
+is the same controller without its final turn, so it stops in the 0.5 m target box with the wrong
+heading and stays there until the 300-step limit, which is what the faithful runs learned. Each episode's
+reward sequence is scored under every reward variant, undiscounted and discounted with gamma = 0.99
+(SAC's objective; a truncated episode is worth its discounted sum plus gamma^300 V(s_300), which the
+bootstrap gives a loiterer and which this table leaves out, so it understates loitering).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxnav
+from jaxnav.controller import GoToPose
+from jaxnav.env import split_obs
+from jaxnav.rewards import REWARD_COMPONENTS, REWARDS
+
+
+@dataclass(frozen=True)
+class Park:
+    """GoToPose without the final turn: within the arrive radius it stands still."""
+
+    controller: GoToPose = GoToPose()
+
+    def act(self, obs):
+        """The controller's drive, and (0, 0) once in the arrive radius."""
+        parts = split_obs(obs)
+        near = jnp.hypot(parts.ex, parts.ey) < self.controller.arrive_radius
+        return jnp.where(near, jnp.zeros(2), self.controller.act(obs))
+
+
+def components(policy, steps: int = 300):
+    """Per-step reward components of one deterministic episode from the paper start, and how it ended."""
+    env, params = jaxnav.make("paper")
+    obs, state = env.reset(jax.random.PRNGKey(0), params)
+    rows, reason = [], "running"
+    for _ in range(steps):
+        obs, state, _, terminated, truncated, info = env.step_env(None, state, policy.act(obs), params)
+        rows.append(np.asarray(info["reward_components"], np.float64))
+        if terminated or truncated:
+            reason = jaxnav.DONE_REASONS[int(info["done_reason"])]
+            break
+    return np.stack(rows), reason
+
+
+def main(argv=None) -> int:
+    """Score both scripted episodes under every reward variant."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--gamma", type=float, default=0.99)
+    args = parser.parse_args(argv)
+    episodes = {"reach (go-to-pose)": components(GoToPose()), "park in the box (no final turn)": components(Park())}
+    print(f"| reward | {' | '.join(f'{name}: return / discounted' for name in episodes)} |")
+    print("|---|" + "---|" * len(episodes))
+    for variant, weights in REWARDS.items():
+        cells = []
+        for comps, _ in episodes.values():
+            r = comps @ np.asarray(weights, np.float64)
+            discounted = float(np.sum(r * args.gamma ** np.arange(len(r))))
+            cells.append(f"{r.sum():,.0f} / {discounted:,.0f}")
+        print(f"| {variant} | {' | '.join(cells)} |")
+    for name, (comps, reason) in episodes.items():
+        print(f"\n{name}: {len(comps)} steps, ended {reason}; terms summed: "
+              + ", ".join(f"{t} {v:,.1f}" for t, v in zip(REWARD_COMPONENTS, comps.sum(axis=0)) if abs(v) > 1e-9))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
