@@ -1,0 +1,80 @@
+"""Training throughput of one process against one worker process per core, for the four paper runs.
+
+    python benchmarks/workers_throughput.py                 # 1 and 2 workers, 20 episodes each, prints a table
+    python benchmarks/workers_throughput.py --record        # also writes the section into benchmarks/RESULTS.md
+
+Each configuration is a real ``train.py`` run (paper preset, ``--run-group 2``, so both layouts compute the
+same bits) into a temporary directory; its ``summary.json`` gives env steps over the training wall time
+with compilation excluded. The metrics of the layouts are compared byte for byte, and the paper preset's
+projected wall time on this machine is the measured rate applied to the paper run's 1,188,338 env steps
+(docs/paper_run). Run it on a quiet machine: every core is used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from _common import REPO, command_line, cpu_model, git_state, positive_int_list, write_section
+
+PAPER_RUN_STEPS = 1_188_338  # the 1000-episode paper run's env steps (README, docs/paper_run)
+BEGIN, END = "<!-- workers:begin -->", "<!-- workers:end -->"
+
+
+def run(workers: int, episodes: int, out: Path) -> dict:
+    """One training run; its summary.json."""
+    command = [sys.executable, str(REPO / "train.py"), "--episodes", str(episodes), "--run-group", "2",
+               "--workers", str(workers), "--no-progress", "--out", str(out)]
+    proc = subprocess.run(command, cwd=REPO, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise SystemExit(f"train.py failed ({workers} workers): {proc.stderr.strip()[-500:]}")
+    return json.loads((out / "summary.json").read_text())
+
+
+def main(argv=None) -> int:
+    """Measure, compare, print, and optionally record."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=20, help="episodes per run (default 20)")
+    parser.add_argument("--workers", type=positive_int_list("--workers"), default=[1, 2],
+                        help="worker counts to measure, comma list (default 1,2)")
+    parser.add_argument("--record", action="store_true", help="write the table into benchmarks/RESULTS.md")
+    args = parser.parse_args(argv)
+    results = {}
+    with tempfile.TemporaryDirectory(prefix="jaxnav-workers-") as tmp:
+        for n in args.workers:
+            results[n] = run(n, args.episodes, Path(tmp) / f"w{n}")
+            results[n]["metrics"] = (Path(tmp) / f"w{n}" / "metrics.csv").read_bytes()
+    base = results[args.workers[0]]
+    load = os.getloadavg()[0]
+    lines = [BEGIN, "## Training throughput: one process per core (`--workers`)", "",
+             f"`{command_line(__file__, argv if argv is not None else sys.argv[1:])}` on {cpu_model()}, "
+             f"{os.cpu_count()} cores, load {load:.1f} when done, jaxnav {git_state(['jaxnav'])}. Four paper runs "
+             f"(RFAC, RFWAC, RFWSR, RFWSRAC x seed 0), {args.episodes} episodes each, `--run-group 2`; rates over "
+             "the training wall time, compilation excluded (`summary.json`).", "",
+             "| workers | env steps | wall (s) | compile (s) | env steps/s | vs first | metrics.csv identical | "
+             "paper preset projected |", "|---|---|---|---|---|---|---|---|"]
+    for n, s in results.items():
+        rate = s["env_steps_per_second"]
+        compile_s = s["compile_seconds"]
+        compile_text = f"{max(compile_s):.1f}" if isinstance(compile_s, list) else f"{compile_s:.1f}"
+        same = "yes" if s["metrics"] == base["metrics"] else "NO"
+        lines.append(f"| {n} | {s['env_steps']:,} | {s['wall_seconds']:.1f} | {compile_text} | {rate:,.1f} | "
+                     f"{rate / base['env_steps_per_second']:.2f}x | {same} | "
+                     f"{PAPER_RUN_STEPS / rate / 3600:.2f} h |")
+    lines += ["", f"Projected: the paper run's {PAPER_RUN_STEPS:,} env steps at the measured rate (the rate early "
+              "in training, when episodes are short and the buffer small, is close to the late rate, since every "
+              "env step costs one SAC update).", END]
+    table = "\n".join(lines)
+    print(table)
+    if args.record:
+        write_section(REPO / "benchmarks" / "RESULTS.md", table + "\n", BEGIN, END)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
