@@ -1,0 +1,49 @@
+"""The classical floor: the go-to-pose controller from the paper start and from random start poses.
+
+    python experiments/controller_baseline.py --starts 50
+
+The same episodes as ``eval.py --starts N`` runs for the learned policies (the seeded start poses of
+``jaxnav.experiment.evaluate.sample_start_poses``, paper map, 300 steps), without a run directory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxnav
+from jaxnav.controller import GoToPose
+from jaxnav.experiment.evaluate import controller_policy, make_episode, sample_start_poses
+from jaxnav.experiment.table8 import wilson_interval
+
+
+def main(argv=None) -> int:
+    """Run the controller and print its outcomes."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--starts", type=int, default=50, help="random start poses (default 50)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the start poses (default 0, as eval.py)")
+    args = parser.parse_args(argv)
+    env, params = jaxnav.make("paper")
+    poses = sample_start_poses(params.map, args.starts, seed=args.seed, clearance=float(params.collision_distance),
+                               margin=0.25, avoid=np.asarray(params.target)[:2])
+    starts = np.concatenate([np.asarray(params.start, np.float64)[None], poses])
+    episode = make_episode(env, controller_policy(GoToPose()), int(params.max_steps), record=False)
+    out = jax.device_get(jax.jit(jax.vmap(episode, in_axes=(None, None, 0)))(None, params,
+                                                                             jnp.asarray(starts, jnp.float32)))
+    endings = [jaxnav.DONE_REASONS[int(r)] for r in out["done_reason"]]
+    print(f"paper start (15, 15, pi/2): {endings[0]} after {int(out['steps'][0])} steps at "
+          f"({', '.join(f'{v:.2f}' for v in out['final_pose'][0])})")
+    reached = sum(e == "reached" for e in endings[1:])
+    low, high = wilson_interval(reached, args.starts)
+    print(f"{args.starts} random starts (seed {args.seed}): reached {reached}/{args.starts} = "
+          f"{100 * reached / args.starts:.0f} % (95 % Wilson interval {100 * low:.0f}-{100 * high:.0f} %); endings "
+          + ", ".join(f"{k} {v}" for k, v in collections.Counter(endings[1:]).most_common()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
