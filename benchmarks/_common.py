@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import platform
+import resource
 import shlex
 import subprocess
+import sys
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -43,9 +47,9 @@ def write_section(path: Path, section: str, begin: str, end: str) -> None:
         text = before + section.rstrip("\n") + after
     else:
         text = text.rstrip("\n") + "\n\n" + section
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    from jaxnav._files import atomic_write
+
+    atomic_write(path, lambda f: f.write(text))
 
 
 def command_line(script: str, argv: list[str]) -> str:
@@ -72,3 +76,63 @@ def positive_int_list(what: str):
         return values
 
     return parse
+
+
+# -- machine ----------------------------------------------------------------------------------------
+
+def usable_cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+def load_average() -> str:
+    """The 1, 5 and 15 minute load averages and the time, as one line."""
+    try:
+        one, five, fifteen = os.getloadavg()
+    except OSError:
+        return "unknown"
+    return f"{time.strftime('%H:%M:%S')} load average: {one:.2f}, {five:.2f}, {fifteen:.2f}"
+
+
+def one_minute_load(line: str) -> float | None:
+    """The 1-minute figure of a ``load_average()`` line."""
+    try:
+        return float(line.split("load average:")[1].split(",")[0])
+    except (IndexError, ValueError):
+        return None
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident set size in MiB (ru_maxrss is KiB on Linux, bytes on macOS)."""
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / (1024 * 1024) if sys.platform == "darwin" else rss / 1024
+
+
+def versions(*names: str) -> dict:
+    """Installed versions of the named distributions (None when missing)."""
+    from importlib import metadata
+
+    out = {}
+    for name in names:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+_ROLE = {"name": "", "role": ""}
+
+
+def set_log_role(name: str, role: str = "") -> None:
+    """Tag later ``log`` lines with the script's name and the process role (a worker subprocess)."""
+    _ROLE.update(name=name, role=role)
+
+
+def log(msg: str) -> None:
+    """Progress line on stderr, tagged with the script and process role."""
+    tag = _ROLE["name"] + ("/" + _ROLE["role"] if _ROLE["role"] else "")
+    print(f"[{tag}] {msg}", file=sys.stderr, flush=True)

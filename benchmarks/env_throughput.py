@@ -25,11 +25,11 @@ jaxmarl is not a dependency of the package: jaxmarl 0.2.0 needs gymnax, which pi
 jax<0.12, so installing it into the main environment would replace its gymnasium. It lives in a venv
 that reuses the main environment's jax/jaxlib/flax (same XLA build for both measurements)::
 
-    python -m venv --system-site-packages /work/venvs/jaxmarl
-    /work/venvs/jaxmarl/bin/pip install jaxmarl==0.2.0
+    python -m venv --system-site-packages ~/venvs/jaxmarl
+    ~/venvs/jaxmarl/bin/pip install jaxmarl==0.2.0
 
 If ``jaxmarl`` is importable by this interpreter the JaxNav part runs in-process; otherwise it runs
-in a subprocess of ``--jaxmarl-python`` (default: ``$JAXMARL_PYTHON``, then the venv above).
+in a subprocess of ``--jaxmarl-python`` (default: ``$JAXMARL_PYTHON``).
 
 Usage::
 
@@ -59,10 +59,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import REPO, command_line, cpu_model, git_state, positive_int_list, write_section  # noqa: E402
+from _common import (REPO, command_line, cpu_model, git_state, load_average, positive_int_list,  # noqa: E402
+                     write_section)
 RESULTS_PATH = REPO / "benchmarks" / "RESULTS.md"
 NUMPY_REFERENCE = REPO / "tests" / "numpy_reference.py"
-DEFAULT_JAXMARL_VENV_PYTHON = Path("/work/venvs/jaxmarl/bin/python")
 SECTION_BEGIN = "<!-- env_throughput:begin (written by benchmarks/env_throughput.py --record) -->"
 SECTION_END = "<!-- env_throughput:end -->"
 TARGET_RATIO, TARGET_BATCH = 100.0, 1024  # the issue's target: ours >= 100x JaxNav at 1024 envs
@@ -103,8 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--skip-numpy", action="store_true", help="do not measure the NumPy reference")
     p.add_argument("--jaxmarl-python", default=None,
                    help="interpreter with jaxmarl installed; the JaxNav part runs in a subprocess of it "
-                        "(default: in-process if jaxmarl is importable, else $JAXMARL_PYTHON, else "
-                        f"{DEFAULT_JAXMARL_VENV_PYTHON})")
+                        "(default: in-process if jaxmarl is importable, else $JAXMARL_PYTHON)")
     p.add_argument("--jaxmarl-timeout", type=float, default=3600.0,
                    help="seconds before the JaxNav subprocess is abandoned (default 3600)")
     p.add_argument("--quick", action="store_true", help="smoke-test mode: small batches, few steps, 1 repeat")
@@ -144,20 +143,6 @@ def resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
 
 
 # -- machine description --------------------------------------------------------------------------
-
-def load_average() -> str:
-    """The `uptime` line (load averages over 1, 5, 15 min), or /proc/loadavg when uptime is missing."""
-    try:
-        out = subprocess.run(["uptime"], capture_output=True, text=True, timeout=5)
-        if out.returncode == 0 and out.stdout.strip():
-            return out.stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        pass
-    try:
-        return "loadavg " + Path("/proc/loadavg").read_text().strip()
-    except OSError:
-        return "unknown"
-
 
 def load_note(load: str, cores: int | None) -> str | None:
     """A warning when the 1-minute load average exceeds half the cores (other work was running)."""
@@ -388,8 +373,6 @@ def jaxmarl_python(args: argparse.Namespace) -> str | None:
         return None
     if os.environ.get("JAXMARL_PYTHON"):
         return os.environ["JAXMARL_PYTHON"]
-    if DEFAULT_JAXMARL_VENV_PYTHON.exists():
-        return str(DEFAULT_JAXMARL_VENV_PYTHON)
     raise RuntimeError("jaxmarl is not importable here and no --jaxmarl-python / $JAXMARL_PYTHON was given; "
                        "see the docstring of benchmarks/env_throughput.py for the venv command")
 
@@ -588,7 +571,7 @@ def format_record(results: dict) -> str:
             f"no acceleration limit, dt {c['dt']}, {c['max_steps']} steps, {c['reset']}.")
         lines.append("  jaxmarl is not a package dependency (its gymnax pins gymnasium<1.4); it is installed "
                      "in a venv sharing the main jax: `python -m venv --system-site-packages "
-                     "/work/venvs/jaxmarl && /work/venvs/jaxmarl/bin/pip install jaxmarl==0.2.0`, used via "
+                     "~/venvs/jaxmarl && ~/venvs/jaxmarl/bin/pip install jaxmarl==0.2.0`, used via "
                      "`--jaxmarl-python` (default: that venv).")
     elif "error" in jm:
         lines.append(f"- JaxNav: not measured ({jm['error']}).")

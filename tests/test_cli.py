@@ -191,6 +191,12 @@ def test_console_scripts_and_module_entry():
     text = (REPO / "pyproject.toml").read_text()
     assert 'jaxnav-train = "jaxnav.experiment.cli:train_main"' in text
     assert 'jaxnav-eval = "jaxnav.experiment.cli:eval_main"' in text
+    # SPDX licence metadata (no setuptools deprecation), the licence files, and an sdist that carries the
+    # tests' helpers and data.
+    assert 'license = "Apache-2.0"' in text and (REPO / "LICENSE").is_file()
+    manifest = (REPO / "MANIFEST.in").read_text()
+    assert "recursive-include tests *.py *.md *.yaml *.pgm LICENSE" in manifest
+    assert (REPO / "tests" / "data" / "turtlebot3_world" / "LICENSE").is_file()
 
 
 def test_imports_are_quiet_and_register_gymnasium():
