@@ -97,8 +97,13 @@ def train_main(argv=None) -> int:
               file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"\n{_prog('train')}: interrupted; continue from the last checkpoint with "
-              f"`{_command('train')} --out {cfg.out or 'runs/' + cfg.preset} --resume`", file=sys.stderr)
+        from jaxnav.experiment.run import checkpoint_sources
+
+        out_dir = cfg.out or "runs/" + cfg.preset
+        where = ("from the last checkpoint" if Path(out_dir).is_dir() and checkpoint_sources(out_dir)
+                 else "(no checkpoint was written yet, so it starts from the beginning)")
+        print(f"\n{_prog('train')}: interrupted; continue {where} with "
+              f"`{_command('train')} --out {out_dir} --resume`", file=sys.stderr)
         return 130
     if result is None:  # the run had already finished
         print(f"next: {_command('eval')} {out}")

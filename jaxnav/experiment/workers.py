@@ -28,7 +28,7 @@ import numpy as np
 
 from jaxnav.experiment.config import ExperimentConfig
 from jaxnav.experiment.run import (METRICS_FILE, SUMMARY_FILE, RunDirError, _atomic_write, build, checkpoint_sources,
-                                   code_version, default_out, prepare_run_dir, resume_config, shard_files,
+                                   code_version, prepare_run_dir, resume_config, shard_files,
                                    shard_indices, write_metrics_csv)
 
 # What makes a worker's XLA single-threaded; results are identical to the multi-threaded default
