@@ -87,7 +87,7 @@ def test_a_killed_worker_stops_the_run_and_resume_finishes(two_workers, tmp_path
     status = run / "status-w1of2.json"
     deadline = time.time() + 300
     while time.time() < deadline and parent.poll() is None:
-        if (run / "checkpoint-w1of2.npz").exists() and status.exists():
+        if all((run / f"checkpoint-w{k}of2.npz").exists() for k in range(2)) and status.exists():
             break
         time.sleep(0.1)
     assert parent.poll() is None, "the run ended before a worker could be killed"

@@ -185,7 +185,7 @@ def resolve_run_group(cfg: "ExperimentConfig") -> "ExperimentConfig":
 def _default_text(name: str, value) -> str:
     if name == "out":
         return "runs/<preset>"
-    return str(value)
+    return "none" if value == "" else str(value)
 
 
 def parse_command_line(argv=None, description: str | None = None,

@@ -367,7 +367,12 @@ def restored_rows(exp: Experiment, restored: Restored) -> list[dict]:
             continue
         path = source[1]
         if path not in cache:
-            cache[path] = read_metrics_csv(path) if path.exists() else []
+            if not path.exists():
+                raise RunDirError(f"{path.parent}: no {path.name}; the run is partial (Figures 9 and 10 need it)")
+            try:
+                cache[path] = read_metrics_csv(path)
+            except (ValueError, KeyError, TypeError) as err:
+                raise RunDirError(f"{path}: corrupt metrics ({' '.join(str(err).split())})") from None
         rows += [r for r in cache[path] if (r["reward"], r["seed"]) == label]
     return rows
 
