@@ -1,11 +1,11 @@
 """Screen the remedy: the SHAPED reward with different random-start probabilities, in one compiled program.
 
-    python experiments/remedy_screen.py --out /work/runs/screen --episodes 300 --probs 0.5,1.0 --seeds 0,1
+    python experiments/remedy_screen.py --out runs/screen --episodes 300 --rewards SHAPED --probs 0.5,1.0 --seeds 0
 
-Each run is (random_start_prob, seed); the probability is a traced EnvParams field, so all runs share one
-program. Writes metrics.csv (one row per run and episode, the ``reward`` column holding
-``SHAPED-p<prob>``) and checkpoint.npz into --out, resumable with --resume, and prints per-run success
-counts over the last 100 training episodes.
+Each run is (reward variant, random_start_prob, seed); the probability and the weights are traced
+EnvParams fields, so all runs share one program. Writes metrics.csv (one row per run and episode, the
+``reward`` column holding ``<variant>-p<prob>``) and checkpoint.npz into --out, resumable with --resume,
+and prints per-run success counts over the last 100 training episodes.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ import numpy as np
 
 import jaxnav
 from jaxnav.experiment.run import write_metrics_csv
-from jaxnav.sac import checkpoint
 from jaxnav.experiment.runs import RunSpec, build_runs, metrics_table
 from jaxnav.sac.driver import fit, load_state
 from jaxnav.sac.train import SACConfig, Trainer
@@ -32,7 +31,7 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=300)
     parser.add_argument("--probs", default="0.5,1.0", help="comma list of random_start_prob values")
     parser.add_argument("--seeds", default="0,1")
-    parser.add_argument("--reward", default="SHAPED")
+    parser.add_argument("--rewards", default="SHAPED", help="comma list of reward variants")
     parser.add_argument("--resume", action="store_true")
     args = parser.parse_args(argv)
     probs = [float(p) for p in args.probs.split(",")]
@@ -40,14 +39,12 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=args.resume)
 
-    env, params = jaxnav.make("paper", reward=args.reward, random_start_prob=1.0)
-    batched, keys, _ = build_runs(params, [args.reward] * 1, seeds)
-    labels = [(f"{args.reward}-p{p:g}", s) for p in probs for s in seeds]
-    n = len(labels)
-    batched = build_runs(params, [args.reward], seeds)[0]
-    batched = jax_tree_repeat(batched, len(probs))
-    batched = batched.replace(random_start_prob=jnp.repeat(jnp.asarray(probs, jnp.float32), len(seeds)))
-    keys = jnp.concatenate([keys] * len(probs))
+    rewards = [r.strip() for r in args.rewards.split(",") if r.strip()]
+    env, params = jaxnav.make("paper", random_start_prob=1.0)
+    labels = [(f"{r}-p{p:g}", s) for r in rewards for p in probs for s in seeds]
+    base, keys, _ = build_runs(params, [r for r in rewards for _ in probs], seeds)
+    batched = base.replace(random_start_prob=jnp.asarray([p for _ in rewards for p in probs for _ in seeds],
+                                                         jnp.float32))
     spec = RunSpec(tuple(labels))
     trainer = Trainer(SACConfig(episodes=args.episodes), env, batched)
     path = out / "checkpoint.npz"
@@ -74,13 +71,6 @@ def main(argv=None) -> int:
               f"{int(first[0]) + 1 if len(first) else '-'}")
     print(f"{result.env_steps:,} env steps in {result.wall_seconds:,.0f} s")
     return 0
-
-
-def jax_tree_repeat(tree, times: int):
-    """Tile every leaf's leading (runs) axis ``times`` times."""
-    import jax
-
-    return jax.tree_util.tree_map(lambda x: jnp.concatenate([x] * times), tree)
 
 
 if __name__ == "__main__":
