@@ -260,3 +260,21 @@ def test_eval_export_writes_loadable_policies(finished, tmp_path):
     assert {r["reward"] for r in results["runs"]} == {"RFAC", "RFWAC", "RFWSR", "RFWSRAC"}
     policy = jaxnav.load_policy(tmp_path / "pol" / "RFAC-seed0.npz")
     assert policy.act(jnp.zeros((46,))).shape == (2,)
+
+
+def test_config_written_before_a_field_existed_still_resumes_and_evaluates(tmp_path, capsys):
+    """A config.json without a field added later (here random_start_prob) trains, resumes and evaluates:
+    the fingerprint is of the file as written, so the new field's default changes nothing."""
+    from jaxnav.experiment.config import parse_args
+
+    run = tmp_path / "older"
+    run.mkdir()
+    cfg = parse_args(["--preset", "smoke", "--episodes", "1", "--rewards", "RFAC,RFWAC"])
+    cfg.out = str(run)
+    data = json.loads(cfg.to_json())
+    del data["random_start_prob"]
+    (run / CONFIG_FILE).write_text(json.dumps(data, indent=2))
+    assert cli.train_main(["--out", str(run), "--resume", "--no-progress"]) == 0
+    assert cli.train_main(["--out", str(run), "--resume"]) == 0
+    assert "nothing to train" in capsys.readouterr().out
+    assert cli.eval_main([str(run), "--out", str(tmp_path / "ev")]) == 0

@@ -24,7 +24,7 @@ from PIL import Image
 
 from jaxnav.env import DONE_REASONS
 from jaxnav.experiment import evaluate, figures, table8
-from jaxnav.experiment.run import (CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, config_fingerprint, load_trained,
+from jaxnav.experiment.run import (CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, load_trained, stored_fingerprint,
                                    read_config)
 from jaxnav.sac import checkpoint
 from jaxnav.sac.networks import deterministic_action
@@ -556,7 +556,7 @@ def _copy_run(trained: Path, tmp_path: Path, rewards: str) -> Path:
     sub = jax.tree_util.tree_map(lambda x: np.asarray(x)[np.asarray(keep)], jax.device_get(states))
     spec = build(cfg).spec
     assert len(spec) == len(keep)
-    meta = dict(checkpoint.read_meta(trained / CHECKPOINT_FILE), config_fingerprint=config_fingerprint(cfg),
+    meta = dict(checkpoint.read_meta(trained / CHECKPOINT_FILE), config_fingerprint=stored_fingerprint(run),
                 labels=[list(label) for label in spec.labels])
     checkpoint.save(run / CHECKPOINT_FILE, sub, meta)
     with open(trained / METRICS_FILE) as f:

@@ -10,11 +10,20 @@ from typing import Any
 
 import numpy as np
 
+from jaxnav.env import EnvParams
 from jaxnav.rewards import PAPER_REWARDS, REWARDS
+from jaxnav.sac.train import SACConfig, SACHyperparams
 
 
 def _opt(default, doc: str, **kw):
     return field(default=default, metadata={"help": doc, **kw})
+
+
+# Each default is declared once, where it is used: the trainer's shapes (SACConfig), its traced scalars
+# (SACHyperparams) and the task (EnvParams); the experiment config adds the command line and the docs.
+_SAC, _HYPER = SACConfig(), SACHyperparams()
+_SAC_HIDDEN = ",".join(str(w) for w in _SAC.hidden)
+_ENV = {name: f.default for name, f in EnvParams.__dataclass_fields__.items()}
 
 
 @dataclass
@@ -24,35 +33,35 @@ class ExperimentConfig:
     preset: str = _opt("paper", "preset to start from: paper (4 rewards x 1 seed x 1000 episodes), "
                                 "paper-stats (10 seeds), shaped (the remedy: SHAPED reward, random starts, 5 seeds; "
                                 "not the paper's), smoke (whole pipeline in under 2 minutes)")
-    episodes: int = _opt(1000, "episodes per run (SPEC 7)")
+    episodes: int = _opt(_SAC.episodes, "episodes per run (SPEC 7)")
     seeds: str = _opt("1", "seeds: a count N (seeds 0..N-1) or a comma list such as 3,7 ('5,' is seed 5 alone)")
     rewards: str = _opt(",".join(PAPER_REWARDS), "comma list of reward variants (Table 2; SHAPED is the remedy, not the paper's)")
     map: str = _opt("paper", "map name (paper, empty) or a .yaml/.png/.pgm/.txt map file")
     resolution: float = _opt(0.1, "cell size in metres of a named, ASCII or image map (a map_server YAML sets its own)")
     start: str = _opt("15,15,1.5707963267948966", "start pose x,y,theta (Table 6)")
     target: str = _opt("5,5,4.71238898038469", "target pose x,y,theta (Table 6)")
-    max_steps: int = _opt(300, "episode maximum step (Table 5)")
-    dt: float = _opt(0.1, "sample time in seconds (Table 5)")
-    lidar_range: float = _opt(20.0, "lidar maximum range in metres (MATLAB rangeSensor default)")
+    max_steps: int = _opt(_ENV["max_steps"], "episode maximum step (Table 5)")
+    dt: float = _opt(_ENV["dt"], "sample time in seconds (Table 5)")
+    lidar_range: float = _opt(_ENV["lidar_range"], "lidar maximum range in metres (MATLAB rangeSensor default)")
     theta_error: str = _opt("paper", "theta error rule: paper (Table 1, quirks kept) or wrapped", choices=("paper", "wrapped"))
     integrator: str = _opt("exact", "unicycle integration: exact (closed-form arc) or euler", choices=("exact", "euler"))
-    max_wheel_speed: float = _opt(float("inf"), "wheel speed limit in rad/s (Table 7: unlimited)")
-    random_start_prob: float = _opt(0.0, "probability that a training episode starts at a random collision-free pose "
+    max_wheel_speed: float = _opt(_ENV["max_wheel_speed"], "wheel speed limit in rad/s (Table 7: unlimited)")
+    random_start_prob: float = _opt(_ENV["random_start_prob"], "probability that a training episode starts at a random collision-free pose "
                                     "instead of --start (not the paper's: 0)")
-    hidden: str = _opt("256,256", "hidden layer widths of actor and critics (Figures 3, 4)")
-    batch_size: int = _opt(256, "minibatch size (Table 5)")
-    buffer_size: int = _opt(1_000_000, "replay buffer size (Table 5); capped at episodes x max steps")
-    actor_lr: float = _opt(1e-3, "actor learning rate (Table 5)")
-    critic_lr: float = _opt(1e-3, "critic learning rate (Table 5)")
-    alpha_lr: float = _opt(3e-4, "entropy weight learning rate (MATLAB EntropyWeightOptions)")
-    gamma: float = _opt(0.99, "discount factor (Table 5)")
-    tau: float = _opt(1e-3, "target smooth factor (Table 5)")
-    initial_alpha: float = _opt(1.0, "initial entropy weight (MATLAB default)")
-    target_entropy: float = _opt(-2.0, "target entropy (-action dims, MATLAB default)")
-    update_schedule: str = _opt("step", "step: one gradient step per env step (MATLAB R2021-22); episode: up to "
+    hidden: str = _opt(_SAC_HIDDEN, "hidden layer widths of actor and critics (Figures 3, 4)")
+    batch_size: int = _opt(_SAC.batch_size, "minibatch size (Table 5)")
+    buffer_size: int = _opt(_SAC.buffer_size, "replay buffer size (Table 5); capped at episodes x max steps")
+    actor_lr: float = _opt(_HYPER.actor_lr, "actor learning rate (Table 5)")
+    critic_lr: float = _opt(_HYPER.critic_lr, "critic learning rate (Table 5)")
+    alpha_lr: float = _opt(_HYPER.alpha_lr, "entropy weight learning rate (MATLAB EntropyWeightOptions)")
+    gamma: float = _opt(_HYPER.gamma, "discount factor (Table 5)")
+    tau: float = _opt(_HYPER.tau, "target smooth factor (Table 5)")
+    initial_alpha: float = _opt(_HYPER.initial_alpha, "initial entropy weight (MATLAB default)")
+    target_entropy: float = _opt(_HYPER.target_entropy, "target entropy (-action dims, MATLAB default)")
+    update_schedule: str = _opt(_SAC.update_schedule, "step: one gradient step per env step (MATLAB R2021-22); episode: up to "
                                 "--max-minibatches steps at each episode end (MATLAB R2023)", choices=("step", "episode"))
-    max_minibatches: int = _opt(100, "gradient steps at each episode end under --update-schedule episode")
-    chunk_steps: int = _opt(1000, "env steps per compiled chunk between progress updates")
+    max_minibatches: int = _opt(_SAC.max_minibatches, "gradient steps at each episode end under --update-schedule episode")
+    chunk_steps: int = _opt(_SAC.chunk_steps, "env steps per compiled chunk between progress updates")
     checkpoint_every: int = _opt(50, "write a checkpoint every N episodes (of the most advanced run)")
     run_group: int = _opt(-1, "runs vmapped together (a run's float results depend on its group's size, never on "
                               "--workers); -1: decided when the run is created, recorded in config.json (on a CPU, "

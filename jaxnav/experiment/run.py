@@ -39,8 +39,20 @@ RESUME_FREE_FIELDS = {"resume", "progress", "out", "preset", "workers", "worker"
 
 
 def config_fingerprint(cfg: ExperimentConfig) -> str:
-    """sha256 of everything in the config that changes what is computed (kept in every checkpoint)."""
-    data = json.loads(cfg.to_json())
+    """sha256 of everything in the config that changes what is computed."""
+    return _fingerprint(json.loads(cfg.to_json()))
+
+
+def stored_fingerprint(run_dir) -> str:
+    """The fingerprint of a run directory's config.json as written (kept in every checkpoint). Taken from
+    the file, so a field that a later version of jaxnav adds, with its default, changes nothing."""
+    try:
+        return _fingerprint(json.loads((Path(run_dir) / CONFIG_FILE).read_text()))
+    except (OSError, ValueError) as err:
+        raise RunDirError(f"{run_dir}: unreadable {CONFIG_FILE} ({err})") from None
+
+
+def _fingerprint(data: dict) -> str:
     kept = {k: v for k, v in data.items() if k not in RESUME_FREE_FIELDS}
     return hashlib.sha256(json.dumps(kept, sort_keys=True).encode()).hexdigest()
 
@@ -71,8 +83,7 @@ def sac_config(cfg: ExperimentConfig) -> SACConfig:
 
 def hyperparams(cfg: ExperimentConfig) -> SACHyperparams:
     """Traced SAC hyperparameters from an experiment config."""
-    return SACHyperparams(actor_lr=cfg.actor_lr, critic_lr=cfg.critic_lr, alpha_lr=cfg.alpha_lr, gamma=cfg.gamma,
-                          tau=cfg.tau, initial_alpha=cfg.initial_alpha, target_entropy=cfg.target_entropy)
+    return SACHyperparams(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(SACHyperparams)})
 
 
 def make_env(cfg: ExperimentConfig):
@@ -398,7 +409,7 @@ def train(cfg: ExperimentConfig, explicit=None, worker: tuple[int, int] | None =
     exp = full if n == 1 else sub_experiment(full, shard_indices(len(full.spec), k, n, cfg.run_group))
     needed = exp.trainer.check_memory()
     out, cfg, has_checkpoint = prepare_run_dir(cfg, shared=n > 1)
-    fingerprint = config_fingerprint(cfg)
+    fingerprint = stored_fingerprint(out)
     ckpt_name, metrics_name = shard_files(k, n)
     has_checkpoint = bool(checkpoint_sources(out))
     if cfg.resume and not has_checkpoint:
@@ -518,7 +529,7 @@ def load_trained(run_dir, with_rows: bool = False):
         exp = build(cfg)
     except (ValueError, jaxnav.MapError) as err:
         raise RunDirError(f"{run_dir}: config.json cannot be built ({err})") from None
-    restored = restore(exp, run_dir, config_fingerprint(cfg))
+    restored = restore(exp, run_dir, stored_fingerprint(run_dir))
     states = jax.device_put(restored.states)
     if with_rows:
         return exp, states, restored_rows(exp, restored)
