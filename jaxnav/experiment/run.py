@@ -512,9 +512,12 @@ def code_version() -> str:
 
 
 def check_fingerprint(run_dir, meta: dict, fingerprint: str) -> None:
-    """Refuse a checkpoint trained under another config.json (one edited after training)."""
+    """Refuse a checkpoint trained under another config.json (one edited after training).
+
+    ``fingerprint`` is the file's (``stored_fingerprint``); checkpoints written by jaxnav versions that
+    hashed the parsed config instead (December 2026, before file fingerprints) match that hash."""
     stored = meta.get("config_fingerprint")
-    if stored is not None and stored != fingerprint:
+    if stored is not None and stored != fingerprint and stored != config_fingerprint(read_config(run_dir)):
         raise RunDirError(f"{run_dir}: {CONFIG_FILE} does not match the configuration {CHECKPOINT_FILE} was trained "
                           f"with (was it edited?); restore the original {CONFIG_FILE}")
 
