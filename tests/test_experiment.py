@@ -580,6 +580,14 @@ def test_derived_runs_match_trained_runs(trained, evaluated, tmp_path):
     assert "RFWSR (derived)" in (tmp_path / "ev" / evaluate.TABLE_FILE).read_text()
 
 
+def evaluate_outputs(run: Path, tmp_path: Path) -> Path:
+    """eval of ``run`` into a fresh folder (its outputs' folder)."""
+    out = tmp_path / "reference-eval"
+    if not out.exists():
+        evaluate.evaluate_run_dir(run, out=out)
+    return out
+
+
 def test_derivation_refused_where_the_bonus_fired(trained, tmp_path):
     """A twin run whose training reached the target cannot stand in for the bonus-free variant."""
     run = _copy_run(trained, tmp_path, "RFAC,RFWAC")
@@ -591,6 +599,13 @@ def test_derivation_refused_where_the_bonus_fired(trained, tmp_path):
     with pytest.raises(evaluate.RunDirError, match=r"cannot derive RFWSR/seed0 .*bonus fired.*python train.py "
                                                    r"--rewards RFWSR --seeds 0,"):
         evaluate.evaluate_run_dir(run, out=tmp_path / "ev", derive=["RFWSR"])
+    # With a run directory of the same task that trained RFWSR/seed0, that run stands in (not derived).
+    results = evaluate.evaluate_run_dir(run, out=tmp_path / "ev2", derive=["RFWSR", "RFWSRAC"], supplies=[trained])
+    got = {r["reward"]: r for r in results["runs"]}
+    assert got["RFWSR"]["derived_from"] is None and got["RFWSRAC"]["derived_from"] == "RFWAC"
+    full = {r["reward"]: r for r in json.loads((evaluate_outputs(trained, tmp_path) / evaluate.RESULTS_FILE)
+                                                .read_text())["runs"]}
+    assert got["RFWSR"]["final"] == full["RFWSR"]["final"]
     (tmp_path / "b").mkdir()
     only_rfac = _copy_run(trained, tmp_path / "b", "RFAC")
     with pytest.raises(evaluate.RunDirError, match="no trained variant"):

@@ -132,6 +132,9 @@ def eval_args(argv=None) -> argparse.Namespace:
                         help="reward variants to derive, not train: each from the trained variant that differs from "
                              "it only in the bonus weight, for every seed whose bonus never fired (else refused, "
                              "naming the runs to train)")
+    parser.add_argument("--with", dest="supplies", action="append", default=[], metavar="RUN_DIR",
+                        help="another run directory of the same task whose trained runs stand in where --derive "
+                             "cannot derive (repeatable)")
     args = parser.parse_args(argv)
     args.derive = [v.strip() for v in args.derive.split(",") if v.strip()]
     from jaxnav.rewards import REWARDS
@@ -155,7 +158,7 @@ def eval_main(argv=None) -> int:
     try:
         results = evaluate_run_dir(args.run_dir, out=args.out, starts=args.starts, seed=args.seed,
                                    margin=args.margin, export_policies=args.export_policies,
-                                   derive=args.derive)
+                                   derive=args.derive, supplies=args.supplies)
     except (JaxnavError, ValueError) as err:
         print(f"{_prog('eval')}: error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2

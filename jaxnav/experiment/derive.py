@@ -33,13 +33,26 @@ def bonus_twin(variant: str, trained: Sequence[str]) -> str | None:
     return None
 
 
-def derive_runs(exp: Experiment, states, rows: list[dict], variants: Sequence[str]):
+# Fields that may differ between a run directory and one that supplies trained runs to it (``--with``).
+RUN_SET_FIELDS = {"rewards", "seeds", "out", "resume", "progress", "preset", "workers", "worker", "run_group",
+                  "checkpoint_every", "chunk_steps"}
+
+
+def _same_task(a, b) -> list[str]:
+    """The config fields, other than which runs and how they were scheduled, in which two configs differ."""
+    da, db = dataclasses.asdict(a), dataclasses.asdict(b)
+    return [k for k in da if k not in RUN_SET_FIELDS and da[k] != db.get(k)]
+
+
+def derive_runs(exp: Experiment, states, rows: list[dict], variants: Sequence[str], supplies=()):
     """Extend a trained experiment by ``variants`` derived from their bonus twins.
 
     Returns ``(experiment, states, rows, derived)``: the experiment and a light state (actor parameters,
     episodes, failure flags) over the extended runs, the metrics rows with the derived runs' rows (the
-    twin's, relabelled), and ``derived`` mapping each derived (variant, seed) to its twin. Raises
-    RunDirError when a variant has no twin or a twin's bonus fired, naming the command that trains it.
+    twin's, relabelled), and ``derived`` mapping each derived (variant, seed) to its twin. Where a twin's
+    bonus fired, the run is taken from ``supplies`` (``(experiment, states, rows)`` of other run
+    directories of the same task that trained it); RunDirError when a variant has no twin, or a run
+    that cannot be derived is in no supply, naming the command that trains it.
     """
     trained = list(exp.spec.rewards)
     new = [v for v in variants if v not in trained]
@@ -52,27 +65,47 @@ def derive_runs(exp: Experiment, states, rows: list[dict], variants: Sequence[st
             raise RunDirError(f"cannot derive {variant}: no trained variant in {trained} differs from it only in "
                               f"the accomplishment weight; train it")
         twins[variant] = twin
+    supplied = {}
+    for other, other_states, other_rows in supplies:
+        differ = _same_task(exp.config, other.config)
+        if differ:
+            raise RunDirError(f"{other.config.out}: not the same task as {exp.config.out} (differs in "
+                              f"{', '.join(differ)})")
+        for i, label in enumerate(other.spec.labels):
+            supplied.setdefault(label, (other_states, i, [r for r in other_rows if (r["reward"], r["seed"]) == label]))
     first = first_target_episodes(rows)
     fired = [(v, s, first[(twins[v], s)]) for v in new for s in exp.spec.seeds
              if first.get((twins[v], s)) is not None]
-    if fired:
+    missing = [(v, s, e) for v, s, e in fired if (v, s) not in supplied]
+    if missing:
         cfg = exp.config
         raise RunDirError(
             "cannot derive " + "; ".join(f"{v}/seed{s} ({twins[v]}/seed{s} reached the target in episode {e}, so "
-                                         f"the bonus fired)" for v, s, e in fired)
-            + ". Train those runs: " + "; ".join(
-                f"python train.py --rewards {v} --seeds {s}, --out {cfg.out}-{v}-seed{s}" for v, s, _ in fired))
+                                         f"the bonus fired)" for v, s, e in missing)
+            + ". Train those runs and pass their directory with --with: " + "; ".join(
+                f"python train.py --rewards {v} --seeds {s}, --out {cfg.out}-{v}-seed{s}" for v, s, _ in missing))
     cfg = dataclasses.replace(exp.config, rewards=",".join(trained + new), run_group=0)  # evaluated, not trained
     extended = build(cfg)
-    index = {label: i for i, label in enumerate(exp.spec.labels)}
-    source = [index[(twins.get(r, r), s)] for r, s in extended.spec.labels]
-    take = np.asarray(source)
-    light = SimpleNamespace(
-        learner=SimpleNamespace(actor_params=jax.tree_util.tree_map(
-            lambda x: np.asarray(x)[take], jax.device_get(states.learner.actor_params))),
-        episode=np.asarray(states.episode)[take], failed=np.asarray(states.failed)[take])
-    derived = {(v, s): twins[v] for v in new for s in exp.spec.seeds}
-    extra = [dict(r, reward=v) for v in new for r in rows if r["reward"] == twins[v]]
+    own = {label: i for i, label in enumerate(exp.spec.labels)}
+    fired_labels = {(v, s) for v, s, _ in fired}
+    mine = jax.device_get((states.learner.actor_params, states.episode, states.failed))
+
+    def pick(label):
+        """(actor params, episodes, failed) of one run of the extended experiment, and where it came from."""
+        if label in fired_labels:
+            other_states, i, _ = supplied[label]
+            tree = jax.device_get((other_states.learner.actor_params, other_states.episode, other_states.failed))
+            return jax.tree_util.tree_map(lambda x: np.asarray(x)[i], tree)
+        i = own[(twins.get(label[0], label[0]), label[1])]
+        return jax.tree_util.tree_map(lambda x: np.asarray(x)[i], mine)
+
+    per_run = [pick(label) for label in extended.spec.labels]
+    actor, episode, failed = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *per_run)
+    light = SimpleNamespace(learner=SimpleNamespace(actor_params=actor), episode=episode, failed=failed)
+    derived = {(v, s): twins[v] for v in new for s in exp.spec.seeds if (v, s) not in fired_labels}
+    extra = [dict(r, reward=v) for v in new for r in rows if r["reward"] == twins[v]
+             if (v, r["seed"]) not in fired_labels]
+    extra += [r for label in sorted(fired_labels) for r in supplied[label][2]]
     return extended, light, rows + extra, derived
 
 

@@ -327,7 +327,7 @@ def baseline_record(exp: Experiment, rollout: Rollouts, start_out: dict | None) 
 
 
 def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: float = 0.25,
-                     export_policies=None, derive=()) -> dict:
+                     export_policies=None, derive=(), supplies=()) -> dict:
     """The whole of ``eval.py``: validate, evaluate, write Table 8, results.json, Figures 9-13 and the GIF.
 
     Everything is validated and built before the first file is written; the outputs are produced in a
@@ -344,7 +344,8 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     exp, states, rows = load_run_dir(run_dir)
     from jaxnav.experiment.derive import derive_runs
 
-    exp, states, rows, derived = derive_runs(exp, states, rows, derive)
+    others = [load_run_dir(d) for d in supplies]
+    exp, states, rows, derived = derive_runs(exp, states, rows, derive, others)
 
     rollouts = evaluate(exp, states)
     first_target = table8.first_target_episodes(rows)
