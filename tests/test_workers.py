@@ -29,6 +29,15 @@ def train(*args: str, timeout: int = 600, wait: bool = True):
     return subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
 
 
+def copy_run(source: Path, dest: Path) -> Path:
+    """A copy of a run directory's files (not tb/)."""
+    dest.mkdir()
+    for p in source.iterdir():
+        if p.is_file():
+            (dest / p.name).write_bytes(p.read_bytes())
+    return dest
+
+
 @pytest.fixture(scope="module")
 def one_process(tmp_path_factory) -> Path:
     """The four smoke runs in one process (the reference for every split)."""
@@ -110,11 +119,7 @@ def test_a_killed_worker_stops_the_run_and_resume_finishes(two_workers, tmp_path
 
 def test_a_failing_worker_names_its_error(two_workers, tmp_path):
     """A worker that stops on an error (a corrupt checkpoint) ends the run with its message, exit 2."""
-    run = tmp_path / "failing"
-    run.mkdir()
-    for p in two_workers.iterdir():
-        if p.is_file():
-            (run / p.name).write_bytes(p.read_bytes())
+    run = copy_run(two_workers, tmp_path / "failing")
     (run / "checkpoint-w1of2.npz").write_bytes(b"broken")
     proc = train("--out", str(run), "--resume", "--workers", "2")
     assert proc.returncode == 2
@@ -138,11 +143,7 @@ def test_two_hosts_then_merge(two_workers, tmp_path):
 
 def test_resume_with_another_worker_count(two_workers, tmp_path):
     """A run checkpointed by 2 workers resumes in one process (its runs are found in the workers' files)."""
-    run = tmp_path / "recount"
-    run.mkdir()
-    for p in two_workers.iterdir():
-        if p.is_file():
-            (run / p.name).write_bytes(p.read_bytes())
+    run = copy_run(two_workers, tmp_path / "recount")
     proc = train("--out", str(run), "--resume", "--workers", "1")
     assert proc.returncode == 0, proc.stderr
     assert "nothing to train" in proc.stdout
