@@ -205,7 +205,7 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-register_gymnasium()
+# The gymnasium id is registered by `import jaxnav` (as soon as gymnasium is imported), not here.
 
 __all__ = ["BraxNavEnv", "NavEpisodeWrapper", "wrap_for_training", "LogWrapper", "LogEnvState",
            "GymnasiumNavEnv", "register_gymnasium", "GYMNASIUM_ID", "REWARD_METRICS", "DONE_METRICS"]
