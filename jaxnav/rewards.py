@@ -94,8 +94,9 @@ REWARD_TABLE: dict[str, dict[str, float]] = {
     # Not the paper's: potential-based shaping towards the target pose, the paper's bonus, a failure cost.
     "SHAPED": {"progress": 10, "heading_progress": 10, "accomplish": 2000, "failure": -100},
     # Not the paper's: RFWAC (Eq. 10) plus the heading potential within 2 m of the target, which points the
-    # parked robot to the final turn that earns the bonus (README, "A policy that navigates").
-    "GUIDED": {"avoid": 0.01, "straight": 1, "spin": -1, "distance": 1, "accomplish": 2000, "heading_progress": 10},
+    # parked robot to the final turn that earns the bonus (README, "A policy that navigates"). Its weight
+    # outbids the spin term: turning at 1 rad/s costs omega^2 = 1 per step and gains 30 x 0.1 rad.
+    "GUIDED": {"avoid": 0.01, "straight": 1, "spin": -1, "distance": 1, "accomplish": 2000, "heading_progress": 30},
 }
 PAPER_REWARDS = ("RFAC", "RFWAC", "RFWSR", "RFWSRAC")
 

@@ -21,7 +21,7 @@ REFERENCE_REWARDS = {
     "RFWSR": (0.01, 1.0, -1.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0),  # Eq. 11
     "RFWSRAC": (0.01, 1.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 12
     "SHAPED": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 10.0, 10.0, -100.0),  # docs/SPEC.md section 9
-    "GUIDED": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 10.0, 0.0),  # docs/SPEC.md section 9
+    "GUIDED": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 30.0, 0.0),  # docs/SPEC.md section 9
 }
 
 DONE_REASONS = ("running", "reached", "collision", "theta_limit", "off_map", "truncated")
