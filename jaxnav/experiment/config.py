@@ -35,7 +35,7 @@ class ExperimentConfig:
                                 "not the paper's), smoke (whole pipeline in under 2 minutes)")
     episodes: int = _opt(_SAC.episodes, "episodes per run (SPEC 7)")
     seeds: str = _opt("1", "seeds: a count N (seeds 0..N-1) or a comma list such as 3,7 ('5,' is seed 5 alone)")
-    rewards: str = _opt(",".join(PAPER_REWARDS), "comma list of reward variants (Table 2; SHAPED is the remedy, not the paper's)")
+    rewards: str = _opt(",".join(PAPER_REWARDS), "comma list of reward variants (Table 2; SHAPED and GUIDED are remedy candidates, not the paper's)")
     map: str = _opt("paper", "map name (paper, empty) or a .yaml/.png/.pgm/.txt map file")
     resolution: float = _opt(0.1, "cell size in metres of a named, ASCII or image map (a map_server YAML sets its own)")
     start: str = _opt("15,15,1.5707963267948966", "start pose x,y,theta (Table 6)")
