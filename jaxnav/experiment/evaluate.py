@@ -176,12 +176,8 @@ def evaluate_controller(exp: Experiment, controller, start_poses: np.ndarray | N
     rollout = rollouts_from(out, [(BASELINE_NAME, 0)], exp.config.dt)
     if start_poses is None or len(start_poses) == 0:
         return rollout, None
-    quick = make_episode(exp.env, act, exp.config.max_steps, record=True, record_ranges=False)
-    out = jax.device_get(jax.jit(jax.vmap(quick, in_axes=(None, None, 0)))(
-        None, params, jnp.asarray(start_poses, jnp.float32)))
-    starts = {"paths": out["poses"][..., :2], "final_pose": out["final_pose"], "steps": out["steps"],
-              "done_reason": out["done_reason"]}
-    return rollout, {k: np.asarray(v)[None] for k, v in starts.items()}
+    one_run = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], params)
+    return rollout, _starts_outcomes(exp, act, None, one_run, start_poses, policy_axis=None)
 
 
 def sample_start_poses(occupancy_map, n: int, seed: int = 0, clearance: float = 0.5, margin: float = 0.25,
@@ -216,19 +212,24 @@ def sample_start_poses(occupancy_map, n: int, seed: int = 0, clearance: float = 
 
 def evaluate_starts(exp: Experiment, states, start_poses: np.ndarray) -> dict:
     """Deterministic episodes of every run from every pose in ``start_poses`` (vmapped over runs x starts)."""
-    params = batched_env_params(exp)
-    actor_params = jax.device_get(states.learner.actor_params)
-    episode = make_episode(exp.env, actor_policy(exp.trainer.actor), exp.config.max_steps, record=True,
-                           record_ranges=False)
+    return _starts_outcomes(exp, actor_policy(exp.trainer.actor), jax.device_get(states.learner.actor_params),
+                            batched_env_params(exp), start_poses, policy_axis=0)
 
-    def per_run(actor_p, run_params, poses):
+
+def _starts_outcomes(exp: Experiment, act, policy_params, params, start_poses, policy_axis) -> dict:
+    """Outcomes of ``act`` from every start pose for every run of ``params`` (leading runs axis): paths
+    (x, y), final poses, steps and endings, each (runs, starts, ...). ``policy_axis`` is 0 for per-run
+    parameters, None for one set shared by all runs (a controller's)."""
+    episode = make_episode(exp.env, act, exp.config.max_steps, record=True, record_ranges=False)
+
+    def per_run(policy_p, run_params, poses):
         """Every start pose for one run (inner vmap); paths keep x, y only."""
-        out = jax.vmap(episode, in_axes=(None, None, 0))(actor_p, run_params, poses)
+        out = jax.vmap(episode, in_axes=(None, None, 0))(policy_p, run_params, poses)
         return {"paths": out["poses"][..., :2], "final_pose": out["final_pose"], "steps": out["steps"],
                 "done_reason": out["done_reason"]}
 
-    run_all = jax.jit(jax.vmap(per_run, in_axes=(0, 0, None)))
-    out = jax.device_get(run_all(actor_params, params, jnp.asarray(start_poses, jnp.float32)))
+    run_all = jax.jit(jax.vmap(per_run, in_axes=(policy_axis, 0, None)))
+    out = jax.device_get(run_all(policy_params, params, jnp.asarray(start_poses, jnp.float32)))
     return {k: np.asarray(v) for k, v in out.items()}
 
 

@@ -302,8 +302,7 @@ class Restored:
     """Runs found in a run directory's checkpoints: the most advanced copy of each, and where it came from."""
 
     states: object  # RunState over the requested runs (fresh where a run has no checkpoint yet)
-    found: np.ndarray  # (runs,) whether a checkpoint held the run
-    sources: list  # per run: the (checkpoint, metrics) pair it came from, or None
+    sources: list  # per run: the (checkpoint, metrics) pair it came from, or None (no checkpoint held it)
     wall_seconds: float  # training time already spent (the longest of the sources: workers run in parallel)
     chunks: int
 
@@ -366,7 +365,7 @@ def restore(exp: Experiment, run_dir, fingerprint: str, fresh=None) -> Restored:
     leaves = [np.stack([pick(i, leaf) for i in range(len(exp.spec))]) for leaf in range(treedef.num_leaves)]
     states = jax.tree_util.tree_unflatten(treedef, leaves)
     sources = [best[i][3] if i in best else None for i in range(len(exp.spec))]
-    return Restored(states=states, found=found, sources=sources, wall_seconds=wall, chunks=chunks)
+    return Restored(states=states, sources=sources, wall_seconds=wall, chunks=chunks)
 
 
 def restored_rows(exp: Experiment, restored: Restored) -> list[dict]:
@@ -411,7 +410,6 @@ def train(cfg: ExperimentConfig, explicit=None, worker: tuple[int, int] | None =
     out, cfg, has_checkpoint = prepare_run_dir(cfg, shared=n > 1)
     fingerprint = stored_fingerprint(out)
     ckpt_name, metrics_name = shard_files(k, n)
-    has_checkpoint = bool(checkpoint_sources(out))
     if cfg.resume and not has_checkpoint:
         print(f"jaxnav: {out} has no checkpoint yet (it was stopped before its first one); training from the "
               f"start", flush=True)
