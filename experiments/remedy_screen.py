@@ -20,7 +20,7 @@ import numpy as np
 import jaxnav
 from jaxnav.experiment.run import write_metrics_csv
 from jaxnav.experiment.runs import RunSpec, build_runs, metrics_table
-from jaxnav.sac.driver import fit, load_state
+from jaxnav.sac.driver import TrainingInterrupted, fit, load_state
 from jaxnav.sac.train import SACConfig, Trainer
 
 
@@ -57,9 +57,14 @@ def main(argv=None) -> int:
         if k % 20 == 0:
             write_metrics_csv(out / "metrics.csv", metrics_table(s, spec))
 
-    result = fit(trainer, states, labels=spec.names, checkpoint_path=path, checkpoint_every=25,
-                 chunks_done=int(meta.get("chunks", 0)), progress=False, on_chunk=on_chunk,
-                 wall_seconds_before=float(meta.get("wall_seconds", 0.0)))
+    try:
+        result = fit(trainer, states, labels=spec.names, checkpoint_path=path, checkpoint_every=25,
+                     chunks_done=int(meta.get("chunks", 0)), progress=False, on_chunk=on_chunk,
+                     wall_seconds_before=float(meta.get("wall_seconds", 0.0)))
+    except TrainingInterrupted as stopped:
+        write_metrics_csv(out / "metrics.csv", metrics_table(stopped.states, spec))
+        print(f"interrupted after chunk {stopped.chunks}; checkpointed, continue with --resume")
+        return 130
     table = metrics_table(result.states, spec)
     write_metrics_csv(out / "metrics.csv", table)
     for reward, seed in spec.labels:

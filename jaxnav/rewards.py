@@ -63,13 +63,25 @@ def _heading_potential(obs: ObsTerms, heading_error, radius):
     return -heading_error * closeness
 
 
+# No unwrapped difference inside the theta limits (-2pi, 2pi) of Table 4 exceeds 2pi + |ttheta| <= 4pi.
+HEADING_SPAN = 4 * np.pi
+
+
+def _approach_potential(obs: ObsTerms, heading_error, radius):
+    # closeness x (4pi - |dtheta|): never negative, so driving towards the target gains at any heading
+    # (the negative potential above charges for it, and a screen parked at the 2 m edge), and turning
+    # towards the target heading gains more the closer the robot is.
+    closeness = jnp.clip(1.0 - obs.d_ct / radius, 0.0, 1.0)
+    return (HEADING_SPAN - heading_error) * closeness
+
+
 def _angle_correction(t: StepTerms):
     # Eq. 13. Negative wherever Table 1 gives |Etheta| > pi; kept as the paper writes it.
     return jnp.where(t.after.d_ct < t.angle_radius, jnp.pi - jnp.abs(t.after.etheta), 0.0)
 
 
-# The terms, in the order of a weight vector. The first six are the paper's (Eq. 9-13); the last three
-# are the shaping terms of the `shaped` remedy (docs/SPEC.md section 9): differences of a potential
+# The terms, in the order of a weight vector. The first six are the paper's (Eq. 9-13); the others are
+# the shaping terms of the remedy candidates (docs/SPEC.md section 9): differences of a potential
 # (Ng, Harada and Russell 1999), so any path that returns to where it began earns nothing from them.
 REWARD_TERMS: dict[str, Callable[[StepTerms], jax.Array]] = {
     "avoid": lambda t: t.min_range ** 2,  # R^2
@@ -82,6 +94,8 @@ REWARD_TERMS: dict[str, Callable[[StepTerms], jax.Array]] = {
     "heading_progress": lambda t: _heading_potential(t.after, t.heading_after, t.shaping_radius)
     - _heading_potential(t.before, t.heading_before, t.shaping_radius),  # radians gained towards the target heading
     "failure": lambda t: t.failed.astype(jnp.float32),  # 1 on a collision, theta-limit or off-map ending
+    "approach_heading": lambda t: _approach_potential(t.after, t.heading_after, t.shaping_radius)
+    - _approach_potential(t.before, t.heading_before, t.shaping_radius),  # gain of the never-negative heading potential
 }
 REWARD_COMPONENTS = tuple(REWARD_TERMS)
 
@@ -97,6 +111,13 @@ REWARD_TABLE: dict[str, dict[str, float]] = {
     # parked robot to the final turn that earns the bonus (README, "A policy that navigates"). Its weight
     # outbids the spin term: turning at 1 rad/s costs omega^2 = 1 per step and gains 30 x 0.1 rad.
     "GUIDED": {"avoid": 0.01, "straight": 1, "spin": -1, "distance": 1, "accomplish": 2000, "heading_progress": 30},
+    # Not the paper's: RFWAC plus the never-negative heading potential. GUIDED's potential is negative
+    # while the heading is wrong, so entering the 2 m circle cost up to 30 x 5 rad and its screen parked
+    # at the circle's edge (median final distance 2.16 m); this one pays for entering, and for the turn.
+    "HOMING": {"avoid": 0.01, "straight": 1, "spin": -1, "distance": 1, "accomplish": 2000, "approach_heading": 30},
+    # Not the paper's: potentials only, scaled so that a step at 1 m/s earns 10 (SHAPED paid 1, and its
+    # screens did not learn to approach), with a failure cost that outweighs the approach it cuts short.
+    "POTENTIAL": {"progress": 100, "approach_heading": 30, "accomplish": 2000, "failure": -1000},
 }
 PAPER_REWARDS = ("RFAC", "RFWAC", "RFWSR", "RFWSRAC")
 

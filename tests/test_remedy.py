@@ -49,6 +49,26 @@ def test_shaping_terms_by_hand():
     np.testing.assert_allclose(info["reward_components"][7], -(TARGET_THETA - PI) * 0.05 / 2.0, atol=1e-5)
 
 
+APPROACH = 9  # approach_heading
+
+
+def test_approach_heading_by_hand():
+    """The never-negative heading potential closeness x (4pi - |dtheta|): entering the 2 m circle gains at
+    any heading, turning towards 3pi/2 gains 0.1 rad x closeness, turning away loses it."""
+    assert jaxnav.REWARD_COMPONENTS[APPROACH] == "approach_heading"
+    _, _, _, _, _, info = _step((7.05, 5.0, PI), (1.0, 0.0), reward="HOMING")
+    np.testing.assert_allclose(info["reward_components"][APPROACH], (4 * PI - (TARGET_THETA - PI)) * 0.05 / 2.0,
+                               atol=1e-5)
+    _, _, r_turn, _, _, info = _step((5.5, 5.0, PI), (0.0, 1.0), reward="HOMING")
+    np.testing.assert_allclose(info["reward_components"][APPROACH], 0.075, atol=1e-5)
+    _, _, r_away, _, _, info = _step((5.5, 5.0, PI), (0.0, -1.0), reward="HOMING")
+    np.testing.assert_allclose(info["reward_components"][APPROACH], -0.075, atol=1e-5)
+    np.testing.assert_allclose(r_turn - r_away, 30 * 0.15, atol=1e-3)  # spin costs the same either way
+    _, _, r, _, _, info = _step((8.0, 5.0, PI), (0.0, 1.0), reward="POTENTIAL")
+    np.testing.assert_allclose(info["reward_components"][APPROACH], 0.0, atol=1e-6)  # beyond 2 m: unshaped
+    np.testing.assert_allclose(r, 0.0, atol=1e-4)
+
+
 def test_failure_term_and_bonus():
     """Leaving the map costs the failure weight; reaching the target pays the bonus and no failure."""
     _, _, r, term, _, info = _step((24.95, 12.0, 0.0), (1.0, 0.0))
@@ -62,23 +82,24 @@ def test_failure_term_and_bonus():
 
 
 def _potentials(pose):
-    """(-D_ct, -|dtheta| x max(0, 1 - D_ct / 2)): the potentials of the progress and heading terms."""
+    """The potentials of progress, heading_progress and approach_heading, written from docs/SPEC.md section 9."""
     d = math.hypot(pose[0] - 5.0, pose[1] - 5.0)
-    return np.array([-d, -abs(pose[2] - TARGET_THETA) * max(0.0, 1.0 - d / 2.0)])
+    closeness, error = max(0.0, 1.0 - d / 2.0), abs(pose[2] - TARGET_THETA)
+    return np.array([-d, -error * closeness, (4 * PI - error) * closeness])
 
 
 def test_potential_terms_cancel_on_a_closed_path():
-    """Potential-based shaping: a path that comes back to its pose earns nothing from progress and heading."""
+    """Potential-based shaping: a path that comes back to its pose earns nothing from the three potential terms."""
     env, params = jaxnav.make("empty", reward="SHAPED")
     start = np.array([5.8, 5.3, 0.3])
     _, state = env.reset_to(jnp.asarray(start), params)
-    total = np.zeros(2)
+    total = np.zeros(3)
     # Out along an arc, turn around, back along it, turn back, all within 2 m of the target.
     plan = [(1.0, 0.3)] * 5 + [(0.0, 1.0)] * 31 + [(1.0, -0.3)] * 5 + [(0.0, -1.0)] * 31
     for action in plan:
         _, state, _, term, _, info = env.step_env(None, state, jnp.asarray(action), params)
         assert not term
-        total += np.asarray(info["reward_components"][6:8], np.float64)
+        total += np.asarray(np.asarray(info["reward_components"])[[6, 7, APPROACH]], np.float64)
     back = np.asarray(state.pose, np.float64)
     assert np.abs(back - start).max() < 0.1
     np.testing.assert_allclose(total, _potentials(back) - _potentials(start), atol=1e-4)  # telescoping
