@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxnav
+from jaxnav.experiment.config import parse_rewards
 from jaxnav.experiment.run import write_metrics_csv
 from jaxnav.experiment.runs import RunSpec, build_runs, metrics_table
 from jaxnav.sac.driver import TrainingInterrupted, fit, load_state
@@ -30,16 +31,16 @@ def main(argv=None) -> int:
     parser.add_argument("--out", required=True)
     parser.add_argument("--episodes", type=int, default=300)
     parser.add_argument("--probs", default="0.5,1.0", help="comma list of random_start_prob values")
-    parser.add_argument("--seeds", default="0,1")
+    parser.add_argument("--seeds", default="0,1", help="comma list of seeds (0 is seed 0)")
     parser.add_argument("--rewards", default="SHAPED", help="comma list of reward variants")
     parser.add_argument("--resume", action="store_true")
     args = parser.parse_args(argv)
     probs = [float(p) for p in args.probs.split(",")]
-    seeds = [int(s) for s in args.seeds.split(",")]
+    seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=args.resume)
 
-    rewards = [r.strip() for r in args.rewards.split(",") if r.strip()]
+    rewards = list(parse_rewards(args.rewards))
     env, params = jaxnav.make("paper", random_start_prob=1.0)
     labels = [(f"{r}-p{p:g}", s) for r in rewards for p in probs for s in seeds]
     base, keys, _ = build_runs(params, [r for r in rewards for _ in probs], seeds)

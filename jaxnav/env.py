@@ -51,13 +51,17 @@ def split_obs(obs: jax.Array) -> ObsParts:
                     ex=obs[..., 6 + n], ey=obs[..., 7 + n], etheta=obs[..., 8 + n], d_t=obs[..., 9 + n])
 
 
+TABLE6_START = (15.0, 15.0, math.pi / 2)  # Table 6: initial pose x, y, theta
+TABLE6_TARGET = (5.0, 5.0, 3 * math.pi / 2)  # Table 6: target pose
+
+
 @struct.dataclass
 class EnvParams:
     """Everything traced about the task: map, poses, reward weights and physical constants."""
 
     map: OccupancyMap
-    start: jax.Array = struct.field(default_factory=lambda: jnp.array([15.0, 15.0, jnp.pi / 2]))  # Table 6
-    target: jax.Array = struct.field(default_factory=lambda: jnp.array([5.0, 5.0, 3 * jnp.pi / 2]))  # Table 6
+    start: jax.Array = struct.field(default_factory=lambda: jnp.array(TABLE6_START))
+    target: jax.Array = struct.field(default_factory=lambda: jnp.array(TABLE6_TARGET))
     reward_weights: jax.Array = struct.field(default_factory=lambda: jnp.asarray(reward_weights("RFAC")))
     dt: float = 0.1  # sample time, Table 5
     max_steps: int = 300  # episode maximum step, Table 5

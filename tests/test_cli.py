@@ -46,6 +46,11 @@ def finished(tmp_path_factory) -> Path:
     (["--max-steps", "0"], "max_steps must be a positive integer"),
     (["--rewards", "RFAC,RFAC"], "RFAC more than once"),
     (["--random-start-prob", "2"], "random-start-prob must be in [0, 1]"),
+    (["--seeds", "0"], "--seeds must be at least 1"),
+    (["--seeds", "a,b"], "--seeds must be a count or a comma list"),
+    (["--start", "1,2"], "--start must be x,y,theta"),
+    (["--hidden", "32,0"], "--hidden must be positive integers"),
+    (["--rewards", "RFAC,NOPE"], "unknown reward variant(s) ['NOPE']"),
 ])
 def test_a_refused_configuration_creates_nothing(tmp_path, capsys, flags, message):
     """Every refusal comes before the run directory is made, so the corrected command just works."""
@@ -262,9 +267,27 @@ def test_eval_export_writes_loadable_policies(finished, tmp_path):
     assert policy.act(jnp.zeros((46,))).shape == (2,)
 
 
+def test_list_fields_are_parsed_once_into_typed_values():
+    """seeds, rewards, start, target and hidden are typed from the moment the config exists, whether
+    from the command line, a preset, config.json's list form or its older text form."""
+    from jaxnav.experiment.config import ExperimentConfig, parse_args
+
+    cfg = parse_args(["--seeds", "3", "--rewards", "RFAC, RFWAC", "--start", "14,15,1.5", "--hidden", "64,32"])
+    assert (cfg.seeds, cfg.rewards, cfg.start, cfg.hidden) == ((0, 1, 2), ("RFAC", "RFWAC"), (14.0, 15.0, 1.5), (64, 32))
+    assert parse_args(["--seeds", "5,"]).seeds == (5,) and parse_args(["--seeds", "3,7"]).seeds == (3, 7)
+    assert parse_args(["--preset", "paper-stats"]).seeds == tuple(range(10))
+    assert ExperimentConfig().target == pytest.approx((5.0, 5.0, 3 * np.pi / 2))
+    data = json.loads(cfg.to_json())
+    assert data["seeds"] == [0, 1, 2] and data["hidden"] == [64, 32]
+    assert ExperimentConfig.from_json(cfg.to_json()) == cfg
+    old = dict(data, seeds="0,1,2", rewards="RFAC,RFWAC", start="14,15,1.5", hidden="64,32")  # before Dec 2026
+    assert ExperimentConfig.from_json(json.dumps(old)) == cfg
+
+
 def test_config_written_before_a_field_existed_still_resumes_and_evaluates(tmp_path, capsys):
-    """A config.json without a field added later (here random_start_prob) trains, resumes and evaluates:
-    the fingerprint is of the file as written, so the new field's default changes nothing."""
+    """A config.json without a field added later (here random_start_prob), and with the list fields in
+    their older text form, trains, resumes and evaluates: the fingerprint is of the file as written, so
+    the new field's default changes nothing."""
     from jaxnav.experiment.config import parse_args
 
     run = tmp_path / "older"
@@ -272,6 +295,8 @@ def test_config_written_before_a_field_existed_still_resumes_and_evaluates(tmp_p
     cfg = parse_args(["--preset", "smoke", "--episodes", "1", "--rewards", "RFAC,RFWAC"])
     cfg.out = str(run)
     data = json.loads(cfg.to_json())
+    data.update(seeds="1", rewards="RFAC,RFWAC", hidden="32,32", start="15,15,1.5707963267948966",
+                target="5,5,4.71238898038469")
     del data["random_start_prob"]
     (run / CONFIG_FILE).write_text(json.dumps(data, indent=2))
     assert cli.train_main(["--out", str(run), "--resume", "--no-progress"]) == 0

@@ -8,6 +8,7 @@ one-line message and no file written; train.py's refusal to overwrite and --resu
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -142,7 +143,7 @@ def test_results_json_is_consistent_with_eq17_eq18_and_the_trajectories(evaluate
     results = json.loads((out / evaluate.RESULTS_FILE).read_text())
     cfg = read_config(trained)
     target = np.array(results["target"])
-    np.testing.assert_allclose(target, cfg.pose("target"), rtol=1e-6)
+    np.testing.assert_allclose(target, cfg.target, rtol=1e-6)
     traj = np.load(out / evaluate.TRAJECTORIES_FILE)
     assert [r["reward"] for r in results["runs"]] == list(VARIANTS)
     assert traj["poses"].shape == (4, cfg.max_steps + 1, 3) and traj["ranges"].shape == (4, cfg.max_steps + 1, 36)
@@ -550,8 +551,7 @@ def _copy_run(trained: Path, tmp_path: Path, rewards: str) -> Path:
     keep = [i for i, (r, _) in enumerate(exp.spec.labels) if r in rewards.split(",")]
     run = tmp_path / "sub"
     run.mkdir()
-    cfg = read_config(trained)
-    cfg.rewards = rewards
+    cfg = dataclasses.replace(read_config(trained), rewards=rewards)
     (run / CONFIG_FILE).write_text(cfg.to_json())
     sub = jax.tree_util.tree_map(lambda x: np.asarray(x)[np.asarray(keep)], jax.device_get(states))
     spec = build(cfg).spec

@@ -63,7 +63,7 @@ def _train_all(cfg, explicit):
     from jaxnav.experiment.config import resolve_run_group
 
     view = resume_config(cfg, explicit) if cfg.resume else resolve_run_group(cfg)
-    count = workers.resolve_workers(view.workers, len(view.seed_list()) * len(view.reward_list()), view.run_group)
+    count = workers.resolve_workers(view.workers, view.num_runs, view.run_group)
     if count == 1:
         return train(cfg, explicit)
     out, summary = workers.train_workers(cfg, count, explicit)

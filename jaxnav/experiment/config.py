@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from jaxnav.env import EnvParams
+from jaxnav.env import TABLE6_START, TABLE6_TARGET, EnvParams
 from jaxnav.rewards import PAPER_REWARDS, REWARDS
 from jaxnav.sac.train import SACConfig, SACHyperparams
 
@@ -19,10 +19,84 @@ def _opt(default, doc: str, **kw):
     return field(default=default, metadata={"help": doc, **kw})
 
 
+# Parsers of the fields that are lists on the command line. Each takes the text a user types (or what
+# config.json holds: that text in files written before December 2026, a JSON list after) and returns
+# the typed value; ExperimentConfig applies them once, when it is made, so code reads typed fields.
+
+
+def parse_seeds(value, flag: str = "--seeds") -> tuple[int, ...]:
+    """Seeds from a count N (seeds 0..N-1), a comma list ('5,' is seed 5 alone) or a sequence of ints."""
+    if isinstance(value, (list, tuple)):
+        seeds = value
+    else:
+        text = str(value).strip()
+        try:
+            if "," not in text:
+                n = int(text)
+                if n < 1:
+                    raise ValueError(f"{flag} must be at least 1, got {n}")
+                return tuple(range(n))
+            seeds = [s for s in text.split(",") if s.strip()]
+        except ValueError as err:
+            if "at least" in str(err):
+                raise
+            raise ValueError(f"{flag} must be a count or a comma list of integers, got {value!r}") from None
+    try:
+        out = tuple(int(s) for s in seeds)
+    except (TypeError, ValueError):
+        raise ValueError(f"{flag} must be a count or a comma list of integers, got {value!r}") from None
+    if not out:
+        raise ValueError(f"{flag} must name at least one seed, got {value!r}")
+    return out
+
+
+def parse_rewards(value, flag: str = "--rewards") -> tuple[str, ...]:
+    """Reward variants from a comma list or a sequence of names, validated against the reward table."""
+    items = value if isinstance(value, (list, tuple)) else str(value).split(",")
+    names = tuple(str(r).strip() for r in items if str(r).strip())
+    unknown = [r for r in names if r not in REWARDS]
+    if unknown or not names:
+        raise ValueError(f"unknown reward variant(s) {unknown or [value]}; choose from {', '.join(REWARDS)}")
+    twice = sorted({r for r in names if names.count(r) > 1})
+    if twice:
+        raise ValueError(f"{flag} lists {', '.join(twice)} more than once")
+    return names
+
+
+def parse_pose(value, flag: str) -> tuple[float, float, float]:
+    """A pose x,y,theta from its text or a sequence of three numbers."""
+    items = value if isinstance(value, (list, tuple)) else str(value).split(",")
+    try:
+        pose = tuple(float(v) for v in items)
+    except (TypeError, ValueError):
+        pose = ()
+    if len(pose) != 3 or not all(np.isfinite(pose)):
+        raise ValueError(f"{flag} must be x,y,theta (three numbers), got {value!r}")
+    return pose
+
+
+def parse_widths(value, flag: str = "--hidden") -> tuple[int, ...]:
+    """Hidden layer widths from a comma list or a sequence of positive ints."""
+    items = value if isinstance(value, (list, tuple)) else str(value).split(",")
+    try:
+        widths = tuple(int(v) for v in items)
+    except (TypeError, ValueError):
+        raise ValueError(f"{flag} must be comma-separated integers, got {value!r}") from None
+    if not widths or min(widths) < 1:
+        raise ValueError(f"{flag} must be positive integers, got {value!r}")
+    return widths
+
+
+def format_value(value) -> str:
+    """A field value as it is typed on the command line (a one-element seed list keeps its comma)."""
+    if isinstance(value, tuple):
+        return ",".join(f"{v}" for v in value) + ("," if len(value) == 1 and isinstance(value[0], int) else "")
+    return str(value)
+
+
 # Each default is declared once, where it is used: the trainer's shapes (SACConfig), its traced scalars
 # (SACHyperparams) and the task (EnvParams); the experiment config adds the command line and the docs.
 _SAC, _HYPER = SACConfig(), SACHyperparams()
-_SAC_HIDDEN = ",".join(str(w) for w in _SAC.hidden)
 _ENV = {name: f.default for name, f in EnvParams.__dataclass_fields__.items()}
 
 
@@ -34,12 +108,16 @@ class ExperimentConfig:
                                 "paper-stats (10 seeds), shaped (the remedy: SHAPED reward, random starts, 5 seeds; "
                                 "not the paper's), smoke (whole pipeline in under 2 minutes)")
     episodes: int = _opt(_SAC.episodes, "episodes per run (SPEC 7)")
-    seeds: str = _opt("1", "seeds: a count N (seeds 0..N-1) or a comma list such as 3,7 ('5,' is seed 5 alone)")
-    rewards: str = _opt(",".join(PAPER_REWARDS), "comma list of reward variants (Table 2; SHAPED and GUIDED are remedy candidates, not the paper's)")
+    seeds: tuple[int, ...] = _opt((0,), "seeds: a count N (seeds 0..N-1) or a comma list such as 3,7 ('5,' is seed "
+                                        "5 alone)", parse=parse_seeds)
+    rewards: tuple[str, ...] = _opt(PAPER_REWARDS, "comma list of reward variants (Table 2; SHAPED, GUIDED, HOMING and "
+                                                   "POTENTIAL are remedy candidates, not the paper's)", parse=parse_rewards)
     map: str = _opt("paper", "map name (paper, empty) or a .yaml/.png/.pgm/.txt map file")
     resolution: float = _opt(0.1, "cell size in metres of a named, ASCII or image map (a map_server YAML sets its own)")
-    start: str = _opt("15,15,1.5707963267948966", "start pose x,y,theta (Table 6)")
-    target: str = _opt("5,5,4.71238898038469", "target pose x,y,theta (Table 6)")
+    start: tuple[float, float, float] = _opt(TABLE6_START, "start pose x,y,theta (Table 6)",
+                                             parse=parse_pose)
+    target: tuple[float, float, float] = _opt(TABLE6_TARGET, "target pose x,y,theta (Table 6)",
+                                              parse=parse_pose)
     max_steps: int = _opt(_ENV["max_steps"], "episode maximum step (Table 5)")
     dt: float = _opt(_ENV["dt"], "sample time in seconds (Table 5)")
     lidar_range: float = _opt(_ENV["lidar_range"], "lidar maximum range in metres (MATLAB rangeSensor default)")
@@ -48,7 +126,8 @@ class ExperimentConfig:
     max_wheel_speed: float = _opt(_ENV["max_wheel_speed"], "wheel speed limit in rad/s (Table 7: unlimited)")
     random_start_prob: float = _opt(_ENV["random_start_prob"], "probability that a training episode starts at a random collision-free pose "
                                     "instead of --start (not the paper's: 0)")
-    hidden: str = _opt(_SAC_HIDDEN, "hidden layer widths of actor and critics (Figures 3, 4)")
+    hidden: tuple[int, ...] = _opt(tuple(_SAC.hidden), "hidden layer widths of actor and critics (Figures 3, 4)",
+                                   parse=parse_widths)
     batch_size: int = _opt(_SAC.batch_size, "minibatch size (Table 5)")
     buffer_size: int = _opt(_SAC.buffer_size, "replay buffer size (Table 5); capped at episodes x max steps")
     actor_lr: float = _opt(_HYPER.actor_lr, "actor learning rate (Table 5)")
@@ -75,59 +154,26 @@ class ExperimentConfig:
     resume: bool = _opt(False, "continue the run directory's last checkpoint instead of refusing to overwrite it")
     progress: bool = _opt(True, "show a progress bar")
 
-    # -- derived views ---------------------------------------------------------------------------
+    def __post_init__(self):
+        # The one place the list-valued fields are parsed: from the command line's text, config.json's
+        # text or list, or an API caller's sequence.
+        for f in fields(self):
+            parse = f.metadata.get("parse")
+            if parse is not None:
+                setattr(self, f.name, parse(getattr(self, f.name), "--" + f.name.replace("_", "-")))
 
-    def seed_list(self) -> list[int]:
-        """The seeds, expanded from a count or a comma list."""
-        text = str(self.seeds).strip()
-        try:
-            if "," in text:
-                return [int(s) for s in text.split(",") if s.strip()]
-            n = int(text)
-        except ValueError:
-            raise ValueError(f"--seeds must be a count or a comma list of integers, got {self.seeds!r}") from None
-        if n < 1:
-            raise ValueError(f"--seeds must be at least 1, got {n}")
-        return list(range(n))
-
-    def reward_list(self) -> list[str]:
-        """The reward variants, validated against Table 2."""
-        names = [r.strip() for r in str(self.rewards).split(",") if r.strip()]
-        unknown = [r for r in names if r not in REWARDS]
-        if unknown or not names:
-            raise ValueError(f"unknown reward variant(s) {unknown or [self.rewards]}; choose from {', '.join(REWARDS)}")
-        twice = sorted({r for r in names if names.count(r) > 1})
-        if twice:
-            raise ValueError(f"--rewards lists {', '.join(twice)} more than once")
-        return names
-
-    def pose(self, which: str) -> list[float]:
-        """Start or target pose as three floats."""
-        text = getattr(self, which)
-        try:
-            values = [float(v) for v in str(text).split(",")]
-        except ValueError:
-            values = []
-        if len(values) != 3 or not all(np.isfinite(values)):
-            raise ValueError(f"--{which} must be x,y,theta (three numbers), got {text!r}")
-        return values
-
-    def hidden_sizes(self) -> tuple[int, ...]:
-        """Hidden widths as ints."""
-        try:
-            sizes = tuple(int(v) for v in str(self.hidden).split(","))
-        except ValueError:
-            raise ValueError(f"--hidden must be comma-separated integers, got {self.hidden!r}") from None
-        return sizes
+    @property
+    def num_runs(self) -> int:
+        """Reward variants x seeds."""
+        return len(self.seeds) * len(self.rewards)
 
     def validate(self) -> None:
         """Raise ValueError naming the first field that cannot be used (parsed lists, ranges)."""
-        self.seed_list(), self.reward_list(), self.pose("start"), self.pose("target"), self.hidden_sizes()
         if not 0.0 <= self.random_start_prob <= 1.0:
             raise ValueError(f"--random-start-prob must be in [0, 1], got {self.random_start_prob}")
         if self.episodes < 1:
             raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
-        runs = len(self.seed_list()) * len(self.reward_list())
+        runs = self.num_runs
         if self.run_group < -1 or (self.run_group > 0 and runs % self.run_group):
             raise ValueError(f"--run-group must be -1, 0 or a divisor of the {runs} runs, got {self.run_group}")
 
@@ -182,7 +228,7 @@ def resolve_run_group(cfg: "ExperimentConfig") -> "ExperimentConfig":
 
     from jaxnav.experiment.workers import usable_cores
 
-    runs = len(cfg.seed_list()) * len(cfg.reward_list())
+    runs = cfg.num_runs
     group = 0
     if jax.default_backend() == "cpu":
         cores = len(usable_cores())
@@ -194,7 +240,7 @@ def resolve_run_group(cfg: "ExperimentConfig") -> "ExperimentConfig":
 def _default_text(name: str, value) -> str:
     if name == "out":
         return "runs/<preset>"
-    return "none" if value == "" else str(value)
+    return "none" if value == "" else format_value(value)
 
 
 def parse_command_line(argv=None, description: str | None = None,
@@ -221,8 +267,8 @@ def parse_command_line(argv=None, description: str | None = None,
     explicit = {k for k, v in vars(ns).items() if v is not None}
     values = dict(PRESETS[preset], preset=preset)
     values.update({k: v for k, v in vars(ns).items() if v is not None})
-    cfg = ExperimentConfig(**values)
     try:
+        cfg = ExperimentConfig(**values)
         cfg.validate()
     except ValueError as err:
         parser.error(str(err))

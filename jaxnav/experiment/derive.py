@@ -84,7 +84,7 @@ def derive_runs(exp: Experiment, states, rows: list[dict], variants: Sequence[st
                                          f"the bonus fired)" for v, s, e in missing)
             + ". Train those runs and pass their directory with --with: " + "; ".join(
                 f"python train.py --rewards {v} --seeds {s}, --out {cfg.out}-{v}-seed{s}" for v, s, _ in missing))
-    cfg = dataclasses.replace(exp.config, rewards=",".join(trained + new), run_group=0)  # evaluated, not trained
+    cfg = dataclasses.replace(exp.config, rewards=tuple(trained + new), run_group=0)  # evaluated, not trained
     extended = build(cfg)
     own = {label: i for i, label in enumerate(exp.spec.labels)}
     fired_labels = {(v, s) for v, s, _ in fired}

@@ -432,15 +432,15 @@ def training_command(cfg) -> str:
     """The train.py command line that reproduces a run's configuration (non-default fields only)."""
     from dataclasses import fields
 
-    from jaxnav.experiment.config import PRESETS, ExperimentConfig
+    from jaxnav.experiment.config import PRESETS, ExperimentConfig, format_value
 
-    base = {**{f.name: f.default for f in fields(ExperimentConfig)}, **PRESETS.get(cfg.preset, {})}
+    base = ExperimentConfig(**PRESETS.get(cfg.preset, {}))
     skip = {"preset", "out", "resume", "progress"}
     flags = [f"--preset {cfg.preset}"] if cfg.preset != "paper" else []
     for f in fields(ExperimentConfig):
         value = getattr(cfg, f.name)
-        if f.name not in skip and value != base[f.name]:
-            flags.append(f"--{f.name.replace('_', '-')} {value}")
+        if f.name not in skip and value != getattr(base, f.name):
+            flags.append(f"--{f.name.replace('_', '-')} {format_value(value)}")
     return " ".join(["python train.py", *flags])
 
 

@@ -122,7 +122,7 @@ def export_run_policies(exp, states, out_dir, labels=None, meta: dict | None = N
         run_meta = {"reward": reward, "seed": int(seed), "episodes_trained": int(np.asarray(states.episode)[i]),
                     **(meta or {})}
         written.append(save_policy(Path(out_dir) / f"{reward}-seed{seed}.npz", exp.env, run_params,
-                                   jax.tree_util.tree_map(take, actor_params), exp.config.hidden_sizes(), run_meta))
+                                   jax.tree_util.tree_map(take, actor_params), exp.config.hidden, run_meta))
     return written
 
 

@@ -75,7 +75,7 @@ class Experiment:
 
 def sac_config(cfg: ExperimentConfig) -> SACConfig:
     """Static trainer configuration from an experiment config."""
-    return SACConfig(episodes=cfg.episodes, max_episode_steps=cfg.max_steps, hidden=cfg.hidden_sizes(),
+    return SACConfig(episodes=cfg.episodes, max_episode_steps=cfg.max_steps, hidden=cfg.hidden,
                      batch_size=cfg.batch_size, buffer_size=cfg.buffer_size, chunk_steps=cfg.chunk_steps,
                      update_schedule=cfg.update_schedule, max_minibatches=cfg.max_minibatches,
                      run_group=max(cfg.run_group, 0))
@@ -92,7 +92,7 @@ def make_env(cfg: ExperimentConfig):
         occupancy_map = jaxnav.maps.load(cfg.map)
     else:
         occupancy_map = jaxnav.maps.load(cfg.map, resolution=cfg.resolution)
-    return jaxnav.make(occupancy_map, reward=cfg.reward_list()[0], start=cfg.pose("start"), target=cfg.pose("target"),
+    return jaxnav.make(occupancy_map, reward=cfg.rewards[0], start=cfg.start, target=cfg.target,
                        max_steps=cfg.max_steps, dt=cfg.dt, lidar_range=cfg.lidar_range,
                        theta_error=cfg.theta_error, integrator=cfg.integrator,
                        max_wheel_speed=cfg.max_wheel_speed, random_start_prob=cfg.random_start_prob)
@@ -107,7 +107,7 @@ def build(cfg: ExperimentConfig) -> Experiment:
         raise
     except (ValueError, TypeError) as err:
         raise ConfigError(str(err)) from None
-    batched, keys, spec = build_runs(params, cfg.reward_list(), cfg.seed_list())
+    batched, keys, spec = build_runs(params, cfg.rewards, cfg.seeds)
     trainer = Trainer(sac_config(cfg), env, batched, hyperparams(cfg))
     return Experiment(config=cfg, env=env, params=params, spec=spec, keys=keys, trainer=trainer)
 

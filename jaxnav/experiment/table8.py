@@ -13,10 +13,12 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from jaxnav.env import TABLE6_TARGET
+
 AXES = ("x", "y", "theta")
 
 # The paper's target pose (Table 6): (5, 5, 3 pi / 2).
-PAPER_TARGET = (5.0, 5.0, 3.0 * math.pi / 2.0)
+PAPER_TARGET = TABLE6_TARGET
 
 # Table 8 of the paper, as printed: final position, distance error |tv - av|, error % (Eq. 17) per axis
 # (x, y, theta) and the average error % (Eq. 18). One run per variant.
