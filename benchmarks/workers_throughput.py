@@ -5,7 +5,10 @@
 
 Each configuration is a real ``train.py`` run (paper preset, ``--run-group 2``, so both layouts compute the
 same bits) into a temporary directory; its ``summary.json`` gives env steps over the training wall time
-with compilation excluded. The metrics of the layouts are compared byte for byte, and the paper preset's
+with compilation excluded. Beside it, at the same layout (n processes, each pinned to its own core with
+single-threaded XLA, the four runs split over them), the floor (the bare vmapped update, from
+train_throughput.py's measuring worker) and stable-baselines3 (one learner per process, one torch thread),
+their rates summed over the processes. The metrics of the layouts are compared byte for byte, and the paper preset's
 projected wall time on this machine is the measured rate applied to the paper run's 1,188,338 env steps
 (docs/paper_run). Run it on a quiet machine: every core is used.
 """
@@ -18,9 +21,12 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 from _common import REPO, command_line, cpu_model, git_state, positive_int_list, write_section
+
+RUNS = 4  # the four paper runs
 
 PAPER_RUN_STEPS = 1_188_338  # the 1000-episode paper run's env steps (README, docs/paper_run)
 BEGIN, END = "<!-- workers:begin -->", "<!-- workers:end -->"
@@ -36,19 +42,59 @@ def run(workers: int, episodes: int, out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
+def concurrent_workers(kind: str, workers: int, tmp: Path, extra: list[str]) -> list[dict]:
+    """``workers`` train_throughput.py measuring processes of ``kind`` started together, process k pinned to
+    core k with single-threaded XLA and given RUNS / workers runs; their JSON results."""
+    from jaxnav.experiment.workers import SINGLE_THREAD_XLA, usable_cores
+
+    cores = usable_cores()
+    env = dict(os.environ, XLA_FLAGS=SINGLE_THREAD_XLA)
+    barrier = Path(tempfile.mkdtemp(prefix=f"{kind}-{workers}-", dir=tmp))
+    children = []
+    for k in range(workers):
+        out = barrier / f"out-{k}.json"
+        command = [sys.executable, str(REPO / "benchmarks" / "train_throughput.py"), "--worker", kind,
+                   "--worker-runs", str(RUNS // workers if kind == "jax" else RUNS), "--worker-index", str(k),
+                   "--worker-threads", "1", "--worker-out", str(out), *extra]
+        if kind == "sb3":
+            command += ["--barrier", str(barrier)]
+        core = cores[k % len(cores)]
+        children.append((subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+                                          preexec_fn=lambda core=core: os.sched_setaffinity(0, {core})), out))
+    if kind == "sb3":  # open the shared timing window once every learner is warm
+        while len(list(barrier.glob("ready-*"))) < workers and all(p.poll() is None for p, _ in children):
+            time.sleep(0.05)
+        (barrier / "go").touch()
+    results = []
+    for proc, out in children:
+        if proc.wait() != 0 or not out.exists():
+            raise SystemExit(f"train_throughput.py --worker {kind} failed with exit status {proc.returncode}")
+        results.append(json.loads(out.read_text()))
+    return results
+
+
 def main(argv=None) -> int:
     """Measure, compare, print, and optionally record."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=20, help="episodes per run (default 20)")
     parser.add_argument("--workers", type=positive_int_list("--workers"), default=[1, 2],
                         help="worker counts to measure, comma list (default 1,2)")
+    parser.add_argument("--peers", action=argparse.BooleanOptionalAction, default=True,
+                        help="also measure the floor and SB3 at each layout (default: yes)")
+    parser.add_argument("--sb3-seconds", type=float, default=20.0, help="SB3's timed window in seconds (default 20)")
     parser.add_argument("--record", action="store_true", help="write the table into benchmarks/RESULTS.md")
     args = parser.parse_args(argv)
-    results = {}
+    results, peers = {}, {}
     with tempfile.TemporaryDirectory(prefix="jaxnav-workers-") as tmp:
         for n in args.workers:
             results[n] = run(n, args.episodes, Path(tmp) / f"w{n}")
             results[n]["metrics"] = (Path(tmp) / f"w{n}" / "metrics.csv").read_bytes()
+            if args.peers:
+                floor = concurrent_workers("jax", n, Path(tmp), ["--skip-pieces", "--steps", "64", "--chunks", "3"])
+                sb3 = concurrent_workers("sb3", n, Path(tmp), ["--sb3-seconds", str(args.sb3_seconds)])
+                peers[n] = {"floor": sum(r["floor"]["per_s"] for r in floor),
+                            "chunk": sum(r["ours"]["per_s"] for r in floor),
+                            "sb3": sum(r["per_s"] for r in sb3)}
     base = results[args.workers[0]]
     load = os.getloadavg()[0]
     lines = [BEGIN, "## Training throughput: one process per core (`--workers`)", "",
@@ -68,7 +114,18 @@ def main(argv=None) -> int:
                      f"{PAPER_RUN_STEPS / rate / 3600:.2f} h |")
     lines += ["", f"Projected: the paper run's {PAPER_RUN_STEPS:,} env steps at the measured rate (the rate early "
               "in training, when episodes are short and the buffer small, is close to the late rate, since every "
-              "env step costs one SAC update).", END]
+              "env step costs one SAC update)."]
+    if peers:
+        lines += ["", "At the same layouts (total over the processes; ours' compiled chunk and the floor alternate in "
+                      "each jax process, `python benchmarks/train_throughput.py --worker jax`; SB3 runs one learner "
+                      f"per process, one torch thread, over a shared {args.sb3_seconds:g} s window):", "",
+                  "| workers | ours train.py env steps/s | ours chunk steps/s | floor updates/s | SB3 steps/s | "
+                  "train.py / floor | train.py / SB3 |", "|---|---|---|---|---|---|---|"]
+        for n, p in peers.items():
+            rate = results[n]["env_steps_per_second"]
+            lines.append(f"| {n} | {rate:,.1f} | {p['chunk']:,.1f} | {p['floor']:,.1f} | {p['sb3']:,.1f} | "
+                         f"{rate / p['floor']:.2f}x | {rate / p['sb3']:.2f}x |")
+    lines.append(END)
     table = "\n".join(lines)
     print(table)
     if args.record:
