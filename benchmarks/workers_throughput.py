@@ -43,12 +43,14 @@ def run(workers: int, episodes: int, out: Path) -> dict:
 
 
 def concurrent_workers(kind: str, workers: int, tmp: Path, extra: list[str]) -> list[dict]:
-    """``workers`` train_throughput.py measuring processes of ``kind`` started together, process k pinned to
-    core k with single-threaded XLA and given RUNS / workers runs; their JSON results."""
+    """``workers`` train_throughput.py measuring processes of ``kind`` started together, given RUNS / workers
+    runs each and set up as ``train.py --workers`` sets up its processes: one process keeps XLA's default
+    threads on every core; several are pinned, process k to core k, with single-threaded XLA. Their JSON
+    results."""
     from jaxnav.experiment.workers import SINGLE_THREAD_XLA, usable_cores
 
     cores = usable_cores()
-    env = dict(os.environ, XLA_FLAGS=SINGLE_THREAD_XLA)
+    env = dict(os.environ, XLA_FLAGS=SINGLE_THREAD_XLA) if workers > 1 else dict(os.environ)
     barrier = Path(tempfile.mkdtemp(prefix=f"{kind}-{workers}-", dir=tmp))
     children = []
     for k in range(workers):
@@ -58,9 +60,9 @@ def concurrent_workers(kind: str, workers: int, tmp: Path, extra: list[str]) -> 
                    "--worker-threads", "1", "--worker-out", str(out), *extra]
         if kind == "sb3":
             command += ["--barrier", str(barrier)]
-        core = cores[k % len(cores)]
+        pin = {cores[k % len(cores)]} if workers > 1 else set(cores)
         children.append((subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.DEVNULL,
-                                          preexec_fn=lambda core=core: os.sched_setaffinity(0, {core})), out))
+                                          preexec_fn=lambda pin=pin: os.sched_setaffinity(0, pin)), out))
     if kind == "sb3":  # open the shared timing window once every learner is warm
         while len(list(barrier.glob("ready-*"))) < workers and all(p.poll() is None for p, _ in children):
             time.sleep(0.05)
