@@ -139,27 +139,6 @@ def resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
     return args
 
 
-# -- machine ----------------------------------------------------------------------------------------
-
-
-# -- FLOPs ------------------------------------------------------------------------------------------
-
-
-# -- JAX helpers (imported lazily: the orchestrator and the SB3 worker never need them) --------------
-
-
-# -- worker: machine peak and FLOPs -----------------------------------------------------------------
-
-
-# -- worker: ours and the floor (same process, alternating) ------------------------------------------
-
-
-# -- worker: stable-baselines3 ---------------------------------------------------------------------
-
-
-# -- worker: rejax ---------------------------------------------------------------------------------
-
-
 # -- orchestration ----------------------------------------------------------------------------------
 
 def worker_command(python: str, kind: str, args: argparse.Namespace, out: Path, **extra) -> list[str]:
