@@ -14,14 +14,16 @@ import numpy as np
 
 # Table 2: weights on (R^2, v^2, omega^2, D_T, P, AC) for Eq. 9-12, written out from the paper.
 # Weights on (R^2, v^2, omega^2, D_T, P, AC) and the remedy's shaping terms (distance gained, unwrapped
-# heading error gained, failure).
+# heading error gained, failure, never-negative heading potential gained).
 REFERENCE_REWARDS = {
-    "RFAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 1.0, 0.0, 0.0, 0.0),  # Eq. 9
-    "RFWAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 10
-    "RFWSR": (0.01, 1.0, -1.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0),  # Eq. 11
-    "RFWSRAC": (0.01, 1.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 12
-    "SHAPED": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 10.0, 10.0, -100.0),  # docs/SPEC.md section 9
-    "GUIDED": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 30.0, 0.0),  # docs/SPEC.md section 9
+    "RFAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 1.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 9
+    "RFWAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 10
+    "RFWSR": (0.01, 1.0, -1.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 11
+    "RFWSRAC": (0.01, 1.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 12
+    "SHAPED": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 10.0, 10.0, -100.0, 0.0),  # docs/SPEC.md section 9
+    "GUIDED": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 30.0, 0.0, 0.0),  # docs/SPEC.md section 9
+    "HOMING": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 0.0, 0.0, 30.0),  # docs/SPEC.md section 9
+    "POTENTIAL": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 100.0, 0.0, -1000.0, 30.0),  # docs/SPEC.md section 9
 }
 
 DONE_REASONS = ("running", "reached", "collision", "theta_limit", "off_map", "truncated")
@@ -240,9 +242,17 @@ class NumpyNavEnv:
             return -abs(pose[2] - self.target[2]) * min(max(1.0 - d / 2.0, 0.0), 1.0)
 
         heading_gain = heading_potential((x, y, theta)) - heading_potential(before)
+
+        # The never-negative one, (4pi - |dtheta|) x max(0, 1 - D_ct / 2 m) (docs/SPEC.md section 9).
+        def approach_potential(pose):
+            d = math.hypot(pose[0] - self.target[0], pose[1] - self.target[1])
+            return (4 * math.pi - abs(pose[2] - self.target[2])) * min(max(1.0 - d / 2.0, 0.0), 1.0)
+
+        approach_gain = approach_potential((x, y, theta)) - approach_potential(before)
         failed = terminated and not reached
         components = np.array([min_range ** 2, v ** 2, omega ** 2, d_t, 1.0 if reached else 0.0,
-                               angle_correction, d_before - d_ct, heading_gain, 1.0 if failed else 0.0])
+                               angle_correction, d_before - d_ct, heading_gain, 1.0 if failed else 0.0,
+                               approach_gain])
         reward = float(self.weights @ components)
         info = {
             "done_reason": reason,

@@ -80,7 +80,7 @@ def test_reward_variants_vmap_as_data():
     batched = params.replace(reward_weights=weights)
     axes = jax.tree_util.tree_map(lambda _: None, params).replace(reward_weights=0)
     _, state = RESET_TO(jnp.array([5.2, 4.8, 3 * math.pi / 2 - 0.1]), params)  # reached, AC active
-    action = jnp.array([0.0, 0.5])
+    action = jnp.array([0.5, 0.5])  # moving and turning: every potential term changes
     out = jax.jit(jax.vmap(env.step_env, in_axes=(None, None, None, axes)))(KEY, state, action, batched)
     rewards = np.asarray(out[2])
     for i, name in enumerate(jaxnav.REWARDS):

@@ -110,8 +110,9 @@ class ExperimentConfig:
     episodes: int = _opt(_SAC.episodes, "episodes per run (SPEC 7)")
     seeds: tuple[int, ...] = _opt((0,), "seeds: a count N (seeds 0..N-1) or a comma list such as 3,7 ('5,' is seed "
                                         "5 alone)", parse=parse_seeds)
-    rewards: tuple[str, ...] = _opt(PAPER_REWARDS, "comma list of reward variants (Table 2; SHAPED, GUIDED, HOMING and "
-                                                   "POTENTIAL are remedy candidates, not the paper's)", parse=parse_rewards)
+    rewards: tuple[str, ...] = _opt(PAPER_REWARDS, "comma list of reward variants (Table 2; "
+                                    + ", ".join(r for r in REWARDS if r not in PAPER_REWARDS)
+                                    + " are remedy candidates, not the paper's)", parse=parse_rewards)
     map: str = _opt("paper", "map name (paper, empty) or a .yaml/.png/.pgm/.txt map file")
     resolution: float = _opt(0.1, "cell size in metres of a named, ASCII or image map (a map_server YAML sets its own)")
     start: tuple[float, float, float] = _opt(TABLE6_START, "start pose x,y,theta (Table 6)",
