@@ -141,6 +141,8 @@ def main(argv=None) -> int:
                         help="vmapped runs to measure, comma list (default 1,2,4,16)")
     parser.add_argument("--updates", type=int, default=800, help="updates per timed chunk over all runs (default 800)")
     parser.add_argument("--chunks", type=int, default=5, help="timed chunks per variant (default 5)")
+    parser.add_argument("--core", type=int, default=None,
+                        help="the core to pin to (default: the first usable one); name a quiet one")
     parser.add_argument("--record", action="store_true", help="write the table into benchmarks/RESULTS.md")
     args = parser.parse_args(argv)
     from jaxnav.experiment.workers import SINGLE_THREAD_XLA
@@ -148,9 +150,13 @@ def main(argv=None) -> int:
     if os.environ.get("XLA_FLAGS") != SINGLE_THREAD_XLA:  # the worker layout: one core, one XLA thread
         os.environ["XLA_FLAGS"] = SINGLE_THREAD_XLA
         os.execv(sys.executable, [sys.executable, *sys.argv])
-    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    usable = sorted(os.sched_getaffinity(0))
+    if args.core is not None and args.core not in usable:
+        parser.error(f"--core {args.core} is not one of the usable cores {usable}")
+    core = usable[0] if args.core is None else args.core
+    os.sched_setaffinity(0, {core})
     rows = []
-    for runs in args.runs:
+    for runs in args.runs:  # the losses are only checked to be finite: bf16 changes the arithmetic
         steps = max(args.updates // runs, 25)
         m = measure(runs, steps, args.chunks)
         ratio, ratio_median = m["bf16"]["best"] / m["f32"]["best"], m["bf16"]["median"] / m["f32"]["median"]
@@ -161,8 +167,8 @@ def main(argv=None) -> int:
     load = os.getloadavg()[0]
     held = all(min(r[3], r[4]) >= TARGET for r in rows)
     lines = [BEGIN, "## A bf16 compute dtype (issue 8)", "",
-             f"`{command_line(__file__, argv if argv is not None else sys.argv[1:])}` on {cpu_model()}, one pinned "
-             f"core with single-threaded XLA, load {load:.1f} when done, jaxnav {git_state(['jaxnav', 'benchmarks'])}. "
+             f"`{command_line(__file__, argv if argv is not None else sys.argv[1:])}` on {cpu_model()}, pinned to "
+             f"core {core} with single-threaded XLA, load {load:.1f} when done, jaxnav {git_state(['jaxnav', 'benchmarks'])}. "
              "The bare SAC update (paper widths, batch 256) vmapped over the runs; bf16 matmul inputs with f32 "
              "accumulation, parameters and optimizer (the script's docstring gives the construction); the two "
              "variants' timed chunks alternate in one process.", "",

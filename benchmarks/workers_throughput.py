@@ -42,7 +42,7 @@ def run(workers: int, episodes: int, out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-def concurrent_workers(kind: str, workers: int, tmp: Path, extra: list[str]) -> list[dict]:
+def concurrent_workers(kind: str, workers: int, tmp: Path, extra: list[str], threads: int = 1) -> list[dict]:
     """``workers`` train_throughput.py measuring processes of ``kind`` started together, given RUNS / workers
     runs each and set up as ``train.py --workers`` sets up its processes: one process keeps XLA's default
     threads on every core; several are pinned, process k to core k, with single-threaded XLA. Their JSON
@@ -57,7 +57,7 @@ def concurrent_workers(kind: str, workers: int, tmp: Path, extra: list[str]) -> 
         out = barrier / f"out-{k}.json"
         command = [sys.executable, str(REPO / "benchmarks" / "train_throughput.py"), "--worker", kind,
                    "--worker-runs", str(RUNS // workers if kind == "jax" else RUNS), "--worker-index", str(k),
-                   "--worker-threads", "1", "--worker-out", str(out), *extra]
+                   "--worker-threads", str(threads), "--worker-out", str(out), *extra]
         if kind == "sb3":
             command += ["--barrier", str(barrier)]
         pin = {cores[k % len(cores)]} if workers > 1 else set(cores)
@@ -93,7 +93,13 @@ def main(argv=None) -> int:
             results[n]["metrics"] = (Path(tmp) / f"w{n}" / "metrics.csv").read_bytes()
             if args.peers:
                 floor = concurrent_workers("jax", n, Path(tmp), ["--skip-pieces", "--steps", "64", "--chunks", "3"])
-                sb3 = concurrent_workers("sb3", n, Path(tmp), ["--sb3-seconds", str(args.sb3_seconds)])
+                # SB3 in one process: the faster of one torch thread and one per core (its thread pool can
+                # lose to a single thread here), as train_throughput.py does; several processes: one each.
+                from jaxnav.experiment.workers import usable_cores
+
+                sb3 = max((concurrent_workers("sb3", n, Path(tmp), ["--sb3-seconds", str(args.sb3_seconds)], t)
+                           for t in sorted({1, len(usable_cores()) if n == 1 else 1})),
+                          key=lambda group: sum(r["per_s"] for r in group))
                 peers[n] = {"floor": sum(r["floor"]["per_s"] for r in floor),
                             "chunk": sum(r["ours"]["per_s"] for r in floor),
                             "sb3": sum(r["per_s"] for r in sb3)}
@@ -120,7 +126,9 @@ def main(argv=None) -> int:
     if peers:
         lines += ["", "At the same layouts (total over the processes; ours' compiled chunk and the floor alternate in "
                       "each jax process, `python benchmarks/train_throughput.py --worker jax`; SB3 runs one learner "
-                      f"per process, one torch thread, over a shared {args.sb3_seconds:g} s window):", "",
+                      f"per process over a shared {args.sb3_seconds:g} s window, with one torch thread, or in one "
+                      "process the faster of one thread and one per core; at one process the floor is one vmap of "
+                      "the four runs, train.py two groups of two):", "",
                   "| workers | ours train.py env steps/s | ours chunk steps/s | floor updates/s | SB3 steps/s | "
                   "train.py / floor | train.py / SB3 |", "|---|---|---|---|---|---|---|"]
         for n, p in peers.items():

@@ -37,10 +37,13 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     probs = [float(p) for p in args.probs.split(",")]
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    try:
+        rewards = list(parse_rewards(args.rewards))
+    except ValueError as err:
+        parser.error(str(err))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=args.resume)
 
-    rewards = list(parse_rewards(args.rewards))
     env, params = jaxnav.make("paper", random_start_prob=1.0)
     labels = [(f"{r}-p{p:g}", s) for r in rewards for p in probs for s in seeds]
     base, keys, _ = build_runs(params, [r for r in rewards for _ in probs], seeds)

@@ -282,6 +282,32 @@ def test_list_fields_are_parsed_once_into_typed_values():
     assert ExperimentConfig.from_json(cfg.to_json()) == cfg
     old = dict(data, seeds="0,1,2", rewards="RFAC,RFWAC", start="14,15,1.5", hidden="64,32")  # before Dec 2026
     assert ExperimentConfig.from_json(json.dumps(old)) == cfg
+    cfg.seeds, cfg.hidden = "2", "16"  # assignment parses too
+    assert (cfg.seeds, cfg.hidden, cfg.num_runs) == ((0, 1), (16,), 4)
+    with pytest.raises(ValueError, match="--seeds must be at least 1"):
+        cfg.seeds = "0"
+    from jaxnav.experiment.evaluate import training_command
+
+    command = training_command(parse_args(["--seeds", "4,", "--hidden", "64"]))
+    assert command == "python train.py --seeds 4, --hidden 64"
+    assert parse_args(command.split()[2:]).seeds == (4,)
+
+
+def test_checkpoints_of_parsed_config_fingerprints_still_match(tmp_path):
+    """Checkpoints from the versions that hashed the parsed config, list fields then strings, still resume;
+    another hash is refused."""
+    from jaxnav.experiment.config import parse_args
+    from jaxnav.experiment.run import RunDirError, _fingerprint, check_fingerprint, stored_fingerprint
+
+    data = json.loads(parse_args(["--preset", "smoke"]).to_json())
+    data.update(seeds="1", rewards="RFAC,RFWAC,RFWSR,RFWSRAC", hidden="32,32", start="15,15,1.5707963267948966",
+                target="5,5,4.71238898038469")
+    then = _fingerprint(data)  # what that version hashed: every field, the list fields as text
+    del data["random_start_prob"]  # a config.json written before the field existed
+    (tmp_path / CONFIG_FILE).write_text(json.dumps(data))
+    check_fingerprint(tmp_path, {"config_fingerprint": then}, stored_fingerprint(tmp_path))
+    with pytest.raises(RunDirError, match="does not match"):
+        check_fingerprint(tmp_path, {"config_fingerprint": "0" * 64}, stored_fingerprint(tmp_path))
 
 
 def test_config_written_before_a_field_existed_still_resumes_and_evaluates(tmp_path, capsys):

@@ -194,6 +194,18 @@ def test_policy_file_round_trip(tmp_path):
     assert (path.stat().st_mode & 0o777) == 0o644
 
 
+def test_policy_file_from_before_a_reward_term_loads(tmp_path):
+    """A policy file whose weight vector predates a term (terms are only appended) loads with weight 0 on it."""
+    env, params = jaxnav.make("paper", reward="RFWAC")
+    actor = Actor(action_size=2, hidden=(8,))
+    actor_params = actor.init(jax.random.PRNGKey(0), jnp.zeros((env.observation_size,)))
+    older = params.replace(reward_weights=params.reward_weights[:-1])
+    policy = load_policy(save_policy(tmp_path / "old.npz", env, older, actor_params, (8,), {}))
+    np.testing.assert_array_equal(np.asarray(policy.params.reward_weights), reward_weights("RFWAC"))
+    obs, state = env.reset(jax.random.PRNGKey(0), policy.params)
+    env.step(jax.random.PRNGKey(1), state, policy.act(obs), policy.params)
+
+
 def test_policy_file_errors(tmp_path):
     """A missing, corrupt or foreign file is a PolicyError naming the file."""
     with pytest.raises(PolicyError, match="no such policy file"):

@@ -87,10 +87,11 @@ def parse_widths(value, flag: str = "--hidden") -> tuple[int, ...]:
     return widths
 
 
-def format_value(value) -> str:
-    """A field value as it is typed on the command line (a one-element seed list keeps its comma)."""
+def format_value(name: str, value) -> str:
+    """Field ``name``'s value as it is typed on the command line (one seed keeps its comma: '5,' is seed 5,
+    '5' five seeds)."""
     if isinstance(value, tuple):
-        return ",".join(f"{v}" for v in value) + ("," if len(value) == 1 and isinstance(value[0], int) else "")
+        return ",".join(f"{v}" for v in value) + ("," if name == "seeds" and len(value) == 1 else "")
     return str(value)
 
 
@@ -155,13 +156,11 @@ class ExperimentConfig:
     resume: bool = _opt(False, "continue the run directory's last checkpoint instead of refusing to overwrite it")
     progress: bool = _opt(True, "show a progress bar")
 
-    def __post_init__(self):
-        # The one place the list-valued fields are parsed: from the command line's text, config.json's
-        # text or list, or an API caller's sequence.
-        for f in fields(self):
-            parse = f.metadata.get("parse")
-            if parse is not None:
-                setattr(self, f.name, parse(getattr(self, f.name), "--" + f.name.replace("_", "-")))
+    def __setattr__(self, name, value):
+        # The one place the list-valued fields are parsed, on every assignment (the generated __init__
+        # included): from the command line's text, config.json's text or list, or a caller's sequence.
+        parse = _PARSERS.get(name)
+        super().__setattr__(name, value if parse is None else parse(value, "--" + name.replace("_", "-")))
 
     @property
     def num_runs(self) -> int:
@@ -200,6 +199,8 @@ class ExperimentConfig:
         data.setdefault("run_group", 0)  # run directories from before groups: all runs in one vmap
         return cls(**data)
 
+
+_PARSERS = {f.name: f.metadata["parse"] for f in fields(ExperimentConfig) if "parse" in f.metadata}
 
 # Presets override the defaults; flags given on the command line override presets.
 PRESETS: dict[str, dict[str, Any]] = {
@@ -241,7 +242,7 @@ def resolve_run_group(cfg: "ExperimentConfig") -> "ExperimentConfig":
 def _default_text(name: str, value) -> str:
     if name == "out":
         return "runs/<preset>"
-    return "none" if value == "" else format_value(value)
+    return "none" if value == "" else format_value(name, value)
 
 
 def parse_command_line(argv=None, description: str | None = None,

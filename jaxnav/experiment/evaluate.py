@@ -440,7 +440,7 @@ def training_command(cfg) -> str:
     for f in fields(ExperimentConfig):
         value = getattr(cfg, f.name)
         if f.name not in skip and value != getattr(base, f.name):
-            flags.append(f"--{f.name.replace('_', '-')} {format_value(value)}")
+            flags.append(f"--{f.name.replace('_', '-')} {format_value(f.name, value)}")
     return " ".join(["python train.py", *flags])
 
 

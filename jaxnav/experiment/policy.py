@@ -24,6 +24,7 @@ from jaxnav._files import atomic_write
 from jaxnav.env import EnvParams, NavEnv
 from jaxnav.errors import JaxnavError
 from jaxnav.maps import OccupancyMap
+from jaxnav.rewards import REWARD_COMPONENTS
 from jaxnav.sac.networks import Actor, deterministic_action
 
 FORMAT = "jaxnav-policy/1"
@@ -100,6 +101,10 @@ def load_policy(path) -> Policy:
     # Scalars come back as the Python numbers EnvParams holds by default; arrays (the map, poses,
     # weights) as the device arrays they were.
     env_state = {k: (v.item() if k != "map" and np.ndim(v) == 0 else v) for k, v in env_state.items()}
+    # Reward terms are only ever appended (jaxnav.rewards), so a file from before a term existed gives
+    # it weight 0, which leaves its reward bit-identical.
+    weights = np.asarray(env_state["reward_weights"], np.float32)
+    env_state["reward_weights"] = np.pad(weights, (0, len(REWARD_COMPONENTS) - weights.shape[-1]))
     params = flax.serialization.from_state_dict(template, env_state)
     params = jax.tree_util.tree_map(lambda x: x if isinstance(x, (int, float)) else jnp.asarray(x), params)
     hidden = tuple(header["hidden"])

@@ -509,13 +509,22 @@ def code_version() -> str:
         return jaxnav.__version__
 
 
+def _parsed_config_fingerprint(run_dir) -> str:
+    """The hash those versions took: the parsed config (fields missing from the file at their defaults),
+    with the list fields as the text the file holds, since they were strings then."""
+    data = json.loads(read_config(run_dir).to_json())
+    written = json.loads((Path(run_dir) / CONFIG_FILE).read_text())
+    data.update({k: v for k, v in written.items() if isinstance(v, str) and isinstance(data.get(k), list)})
+    return _fingerprint(data)
+
+
 def check_fingerprint(run_dir, meta: dict, fingerprint: str) -> None:
     """Refuse a checkpoint trained under another config.json (one edited after training).
 
     ``fingerprint`` is the file's (``stored_fingerprint``); checkpoints written by jaxnav versions that
     hashed the parsed config instead (December 2026, before file fingerprints) match that hash."""
     stored = meta.get("config_fingerprint")
-    if stored is not None and stored != fingerprint and stored != config_fingerprint(read_config(run_dir)):
+    if stored is not None and stored != fingerprint and stored != _parsed_config_fingerprint(run_dir):
         raise RunDirError(f"{run_dir}: {CONFIG_FILE} does not match the configuration {CHECKPOINT_FILE} was trained "
                           f"with (was it edited?); restore the original {CONFIG_FILE}")
 
