@@ -47,7 +47,7 @@ def concurrent_workers(kind: str, workers: int, tmp: Path, extra: list[str], thr
     runs each and set up as ``train.py --workers`` sets up its processes: one process keeps XLA's default
     threads on every core; several are pinned, process k to core k, with single-threaded XLA. Their JSON
     results."""
-    from jaxnav.experiment.workers import SINGLE_THREAD_XLA, popen_pinned, usable_cores
+    from jaxnav.experiment.workers import SINGLE_THREAD_XLA, usable_cores
 
     cores = usable_cores()
     env = dict(os.environ, XLA_FLAGS=SINGLE_THREAD_XLA) if workers > 1 else dict(os.environ)
@@ -61,7 +61,8 @@ def concurrent_workers(kind: str, workers: int, tmp: Path, extra: list[str], thr
         if kind == "sb3":
             command += ["--barrier", str(barrier)]
         pin = {cores[k % len(cores)]} if workers > 1 else set(cores)
-        children.append((popen_pinned(pin, command, cwd=REPO, env=env, stdout=subprocess.DEVNULL), out))
+        children.append((subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+                                          preexec_fn=lambda pin=pin: os.sched_setaffinity(0, pin)), out))
     if kind == "sb3":  # open the shared timing window once every learner is warm
         while len(list(barrier.glob("ready-*"))) < workers and all(p.poll() is None for p, _ in children):
             time.sleep(0.05)

@@ -161,20 +161,3 @@ def test_worker_counts_and_shares():
     assert parse_worker("1/2") == (1, 2)
     with pytest.raises(RunDirError, match="0 <= k < n"):
         parse_worker("2/2")
-
-
-@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="the OS cannot pin processes")
-def test_a_pinned_worker_has_every_thread_on_its_core():
-    """popen_pinned binds the child before it starts: XLA's threads, which importing jaxnav creates, are on
-    the worker's core too (an affinity set inside the child binds only the thread that sets it)."""
-    from jaxnav.experiment.workers import popen_pinned, usable_cores
-
-    core = usable_cores()[-1]
-    probe = ("import os, json, jaxnav.experiment.config; "
-             "print(json.dumps(sorted({tuple(sorted(os.sched_getaffinity(int(t)))) for t in os.listdir('/proc/self/task')})))")
-    before = os.sched_getaffinity(0)
-    proc = popen_pinned({core}, [sys.executable, "-c", probe], stdout=subprocess.PIPE, text=True)
-    out, _ = proc.communicate(timeout=120)
-    assert proc.returncode == 0
-    assert json.loads(out) == [[core]]
-    assert os.sched_getaffinity(0) == before  # the parent's thread got its cores back

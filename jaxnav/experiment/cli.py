@@ -84,6 +84,7 @@ def train_main(argv=None) -> int:
         if cfg.worker:  # one worker's share (started by --workers, or by hand on one of several hosts)
             from jaxnav.experiment import workers
 
+            workers.pin_to_assigned_core()
             out, result = train(cfg, explicit, worker=workers.parse_worker(cfg.worker))
         else:
             out, result = _train_all(cfg, explicit)

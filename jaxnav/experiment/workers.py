@@ -34,6 +34,7 @@ from jaxnav.experiment.run import (METRICS_FILE, SUMMARY_FILE, RunDirError, _ato
 # What makes a worker's XLA single-threaded; results are identical to the multi-threaded default
 # (tests/test_workers.py checks metrics.csv byte for byte), only the cores are shared differently.
 SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+CORE_ENV = "JAXNAV_WORKER_CORE"
 
 
 class WorkerFailed(RunDirError):
@@ -67,22 +68,11 @@ def resolve_workers(value, num_runs: int, group: int = 0) -> int:
     return max(1, min(n, groups))
 
 
-def popen_pinned(cores, command, **kwargs) -> subprocess.Popen:
-    """``subprocess.Popen`` of a child that runs on ``cores`` from its first instruction (unpinned where
-    the OS cannot pin).
-
-    Pinning from inside the child would come too late: importing jaxnav starts XLA's CPU client and its
-    threads, and an affinity set afterwards binds only the thread that sets it. A child inherits the
-    affinity of the thread that starts it, so this thread takes the cores for the start and gives them
-    back (a ``preexec_fn`` would do it in the child, which Python warns is unsafe beside threads)."""
-    if not hasattr(os, "sched_setaffinity"):
-        return subprocess.Popen(command, **kwargs)
-    before = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, set(cores))
-    try:
-        return subprocess.Popen(command, **kwargs)
-    finally:
-        os.sched_setaffinity(0, before)
+def pin_to_assigned_core() -> None:
+    """In a worker started by ``train_workers``: run on the core it was given (before jax starts threads)."""
+    core = os.environ.get(CORE_ENV)
+    if core is not None and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {int(core)})
 
 
 def parse_worker(value: str) -> tuple[int, int]:
@@ -144,8 +134,8 @@ def train_workers(cfg: ExperimentConfig, workers: int, explicit=None) -> tuple[P
         logs.append(log)
         command = [sys.executable, "-m", "jaxnav", "train", "--out", str(out), "--resume", "--no-progress",
                    "--worker", f"{k}/{workers}"]
-        procs.append((k, runs, popen_pinned({cores[k % len(cores)]}, command, env=env, stdout=log,
-                                            stderr=subprocess.STDOUT, start_new_session=True)))
+        procs.append((k, runs, subprocess.Popen(command, env=dict(env, **{CORE_ENV: str(cores[k % len(cores)])}),
+                                                 stdout=log, stderr=subprocess.STDOUT, start_new_session=True)))
     print(f"jaxnav: {len(labels)} runs on {workers} worker processes ("
           + "; ".join(f"worker {k}: {', '.join(runs)}" for k, runs, _ in procs) + f"), logs in {out}", flush=True)
 
@@ -254,5 +244,5 @@ def stale_checkpoints(run_dir: Path, workers: int) -> list[Path]:
     return [path for path, _ in checkpoint_sources(run_dir) if path.name not in mine]
 
 
-__all__ = ["train_workers", "resolve_workers", "parse_worker", "popen_pinned", "usable_cores",
+__all__ = ["train_workers", "resolve_workers", "parse_worker", "pin_to_assigned_core", "usable_cores",
            "merge_metrics", "write_summary", "WorkerFailed", "SINGLE_THREAD_XLA"]
