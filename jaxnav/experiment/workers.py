@@ -69,7 +69,12 @@ def resolve_workers(value, num_runs: int, group: int = 0) -> int:
 
 
 def pin_to_assigned_core() -> None:
-    """In a worker started by ``train_workers``: run on the core it was given (before jax starts threads)."""
+    """In a worker started by ``train_workers``: run its main thread on the core it was given.
+
+    Only the main thread: importing jaxnav has started XLA's CPU client by now, and its threads keep every
+    core. Pinning the whole process before it starts was tried and reverted (benchmarks/RESULTS.md,
+    "Workers, measured again"): XLA then sees one core, compiles other arithmetic, and the workers' metrics
+    differ from one process's, for no measured gain in speed."""
     core = os.environ.get(CORE_ENV)
     if core is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {int(core)})
