@@ -73,8 +73,8 @@ def pin_to_assigned_core() -> None:
 
     Only the main thread: importing jaxnav has started XLA's CPU client by now, and its threads keep every
     core. Pinning the whole process before it starts was tried and reverted (benchmarks/RESULTS.md,
-    "Workers, measured again"): the workers' metrics then differed from one process's (presumably XLA
-    sizes its code by the cores it sees), for no measured gain in speed."""
+    "Workers, measured again"): the workers' metrics then differed from one process's (why is not
+    known), for no measured gain in speed."""
     core = os.environ.get(CORE_ENV)
     if core is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {int(core)})
