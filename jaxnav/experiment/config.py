@@ -106,8 +106,8 @@ class ExperimentConfig:
     """Everything needed to rerun an experiment; ``config.json`` in a run directory is this, resolved."""
 
     preset: str = _opt("paper", "preset to start from: paper (4 rewards x 1 seed x 1000 episodes), "
-                                "paper-stats (10 seeds), shaped (the remedy: SHAPED reward, random starts, 5 seeds; "
-                                "not the paper's), smoke (whole pipeline in under 2 minutes)")
+                                "paper-stats (10 seeds), shaped (the remedy candidate: POTENTIAL reward, random starts, 5 "
+                                "seeds; not the paper's), smoke (whole pipeline in under 2 minutes)")
     episodes: int = _opt(_SAC.episodes, "episodes per run (SPEC 7)")
     seeds: tuple[int, ...] = _opt((0,), "seeds: a count N (seeds 0..N-1) or a comma list such as 3,7 ('5,' is seed "
                                         "5 alone)", parse=parse_seeds)
@@ -206,9 +206,10 @@ _PARSERS = {f.name: f.metadata["parse"] for f in fields(ExperimentConfig) if "pa
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "paper-stats": {"seeds": "10"},
-    # The remedy (not the paper's; docs/SPEC.md section 9): potential-based shaping towards the target
-    # pose with the paper's bonus, and half the episodes from random start poses.
-    "shaped": {"rewards": "SHAPED", "seeds": "5", "random_start_prob": 0.5},
+    # The remedy candidate (not the paper's; docs/SPEC.md section 9): potential-based shaping towards the
+    # target pose with the paper's bonus, and half the episodes from random start poses. POTENTIAL, the
+    # only screened reward that reached the target (docs/remedy, screen 5).
+    "shaped": {"rewards": "POTENTIAL", "seeds": "5", "random_start_prob": 0.5},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
               "checkpoint_every": 1, "workers": "1", "run_group": 0},
 }
