@@ -5,7 +5,9 @@
 Each run is (reward variant, random_start_prob, seed); the probability and the weights are traced
 EnvParams fields, so all runs share one program. Writes metrics.csv (one row per run and episode, the
 ``reward`` column holding ``<variant>-p<prob>``) and checkpoint.npz into --out, resumable with --resume,
-and prints per-run success counts over the last 100 training episodes.
+and prints per-run success counts over the last 100 training episodes, then each run's deterministic
+episodes (tanh of the mean) from the paper start and from ``--starts`` seeded random collision-free starts
+(the generalisation test of docs/SPEC.md section 7). A finished screen with ``--resume`` only reports.
 """
 
 from __future__ import annotations
@@ -14,11 +16,13 @@ import argparse
 import collections
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 import jaxnav
 from jaxnav.experiment.config import parse_rewards
+from jaxnav.experiment.evaluate import actor_policy, make_episode, sample_start_poses
 from jaxnav.experiment.run import write_metrics_csv
 from jaxnav.experiment.runs import RunSpec, build_runs, metrics_table
 from jaxnav.sac.driver import TrainingInterrupted, fit, load_state
@@ -34,6 +38,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", default="0,1", help="comma list of seeds (0 is seed 0)")
     parser.add_argument("--rewards", default="SHAPED", help="comma list of reward variants")
     parser.add_argument("--resume", action="store_true")
+    parser.add_argument("--starts", type=int, default=50, help="random start poses of the final evaluation (0: none)")
     args = parser.parse_args(argv)
     probs = [float(p) for p in args.probs.split(",")]
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
@@ -79,7 +84,27 @@ def main(argv=None) -> int:
         print(f"{reward}/seed{seed}: last 100 {dict(counts)}; first target episode "
               f"{int(first[0]) + 1 if len(first) else '-'}")
     print(f"{result.env_steps:,} env steps in {result.wall_seconds:,.0f} s")
+    report_deterministic(trainer, result.states, batched, spec, args.starts)
     return 0
+
+
+def report_deterministic(trainer, states, batched, spec, n_starts: int) -> None:
+    """Each run's deterministic episode from the paper start, and its outcomes from seeded random starts."""
+    params = jax.tree_util.tree_map(lambda x: x[0], batched)
+    starts = np.asarray(params.start, np.float64)[None]
+    if n_starts:
+        starts = np.concatenate([starts, sample_start_poses(params.map, n_starts, seed=0,
+                                                            avoid=np.asarray(params.target)[:2])])
+    episode = make_episode(trainer.env, actor_policy(trainer.actor), trainer.config.max_episode_steps, record=False)
+    run_all = jax.jit(jax.vmap(jax.vmap(episode, in_axes=(None, None, 0)), in_axes=(0, 0, None)))
+    out = jax.device_get(run_all(states.learner.actor_params, batched, jnp.asarray(starts, jnp.float32)))
+    for i, (reward, seed) in enumerate(spec.labels):
+        endings = [jaxnav.DONE_REASONS[int(r)] for r in out["done_reason"][i]]
+        line = (f"{reward}/seed{seed} deterministic: paper start -> {endings[0]} "
+                f"(final pose {np.round(np.asarray(out['final_pose'][i, 0], np.float64), 2).tolist()})")
+        if n_starts:
+            line += f"; {n_starts} random starts: {dict(collections.Counter(endings[1:]))}"
+        print(line)
 
 
 if __name__ == "__main__":
