@@ -234,3 +234,27 @@ def test_first_target_episodes():
             for e, end in [(1, "collision"), (2, "reached"), (3, "reached")]]
     rows += [{"reward": "A", "seed": 1, "episode": 1, "ended": "truncated"}]
     assert table8.first_target_episodes(rows) == {("A", 0): 2, ("A", 1): None}
+
+
+def test_remedy_screen_trains_resumes_and_reports(tmp_path):
+    """experiments/remedy_screen.py: one episode of one run, then --resume on the finished screen only
+    reports, with the same deterministic outcomes."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "experiments" / "remedy_screen.py"
+    command = [sys.executable, str(script), "--out", str(tmp_path / "s"), "--episodes", "1", "--rewards", "POTENTIAL",
+               "--probs", "0.5", "--seeds", "0", "--starts", "2"]
+    first = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert first.returncode == 0, first.stderr[-2000:]
+    assert (tmp_path / "s" / "metrics.csv").read_text().count("\n") == 2  # header + one episode
+    report = [line for line in first.stdout.splitlines() if "deterministic: paper start ->" in line]
+    assert len(report) == 1 and "2 random starts" in report[0]
+    again = subprocess.run(command + ["--resume"], capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert [line for line in again.stdout.splitlines() if "deterministic" in line] == report
+    refused = subprocess.run(command[:-10] + ["--out", str(tmp_path / "t"), "--rewards", "NOPE"],
+                             capture_output=True, text=True, timeout=120)
+    assert refused.returncode == 2 and "unknown reward variant" in refused.stderr
+    assert not (tmp_path / "t").exists()
