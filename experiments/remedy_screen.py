@@ -1,10 +1,12 @@
 """Screen the remedy: the SHAPED reward with different random-start probabilities, in one compiled program.
 
     python experiments/remedy_screen.py --out runs/screen --episodes 300 --rewards SHAPED --probs 0.5,1.0 --seeds 0
+    python experiments/remedy_screen.py --out runs/screen6 --episodes 300 --seeds 0 \
+        --variants POTENTIAL:0.5:0,TURNING:0.5:-1,TURNING:0.5:0,RFWAC:0:0
 
-Each run is (reward variant, random_start_prob, seed); the probability and the weights are traced
+Each run is (reward variant, random_start_prob, min_linear_velocity, seed); all three are traced
 EnvParams fields, so all runs share one program. Writes metrics.csv (one row per run and episode, the
-``reward`` column holding ``<variant>-p<prob>``) and checkpoint.npz into --out, resumable with --resume,
+``reward`` column holding ``<variant>-p<prob>``, then ``-v<min_v>`` for a robot limited to v >= min_v) and checkpoint.npz into --out, resumable with --resume,
 and prints per-run success counts over the last 100 training episodes, then each run's deterministic
 episodes (tanh of the mean) from the paper start and from ``--starts`` seeded random collision-free starts
 (the generalisation test of docs/SPEC.md section 7). A finished screen with ``--resume`` only reports.
@@ -37,23 +39,27 @@ def main(argv=None) -> int:
     parser.add_argument("--probs", default="0.5,1.0", help="comma list of random_start_prob values")
     parser.add_argument("--seeds", default="0,1", help="comma list of seeds (0 is seed 0)")
     parser.add_argument("--rewards", default="SHAPED", help="comma list of reward variants")
+    parser.add_argument("--variants", default="",
+                        help="comma list of REWARD:PROB:MIN_V runs (reward variant, random_start_prob, "
+                             "min_linear_velocity) instead of the --rewards x --probs grid, e.g. TURNING:0.5:0")
     parser.add_argument("--resume", action="store_true")
     parser.add_argument("--starts", type=int, default=50, help="random start poses of the final evaluation (0: none)")
     args = parser.parse_args(argv)
-    probs = [float(p) for p in args.probs.split(",")]
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     try:
-        rewards = list(parse_rewards(args.rewards))
+        variants = parse_variants(args.variants) if args.variants else [
+            (r, float(p), -1.0) for r in parse_rewards(args.rewards) for p in args.probs.split(",")]
     except ValueError as err:
         parser.error(str(err))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=args.resume)
 
     env, params = jaxnav.make("paper", random_start_prob=1.0)
-    labels = [(f"{r}-p{p:g}", s) for r in rewards for p in probs for s in seeds]
-    base, keys, _ = build_runs(params, [r for r in rewards for _ in probs], seeds)
-    batched = base.replace(random_start_prob=jnp.asarray([p for _ in rewards for p in probs for _ in seeds],
-                                                         jnp.float32))
+    labels = [(variant_label(*v), s) for v in variants for s in seeds]
+    base, keys, _ = build_runs(params, [r for r, _, _ in variants], seeds)
+    per_run = [v for v in variants for _ in seeds]
+    batched = base.replace(random_start_prob=jnp.asarray([p for _, p, _ in per_run], jnp.float32),
+                           min_linear_velocity=jnp.asarray([m for _, _, m in per_run], jnp.float32))
     spec = RunSpec(tuple(labels))
     trainer = Trainer(SACConfig(episodes=args.episodes), env, batched)
     path = out / "checkpoint.npz"
@@ -86,6 +92,27 @@ def main(argv=None) -> int:
     print(f"{result.env_steps:,} env steps in {result.wall_seconds:,.0f} s")
     report_deterministic(trainer, result.states, batched, spec, args.starts)
     return 0
+
+
+def parse_variants(text: str) -> list[tuple[str, float, float]]:
+    """``REWARD:PROB:MIN_V,...`` as (reward, random_start_prob, min_linear_velocity) triples, checked."""
+    variants = []
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        fields = item.split(":")
+        if len(fields) != 3:
+            raise ValueError(f"--variants: {item!r} is not REWARD:PROB:MIN_V")
+        (reward,), prob, min_v = parse_rewards(fields[0]), float(fields[1]), float(fields[2])
+        if not (0.0 <= prob <= 1.0 and -1.0 <= min_v <= 1.0):
+            raise ValueError(f"--variants: {item!r} needs PROB in [0, 1] and MIN_V in [-1, 1]")
+        variants.append((reward, prob, min_v))
+    if not variants:
+        raise ValueError("--variants names no run")
+    return variants
+
+
+def variant_label(reward: str, prob: float, min_v: float) -> str:
+    """The metrics ``reward`` column of a run: ``<variant>-p<prob>``, with ``-v<min_v>`` unless it is -1."""
+    return f"{reward}-p{prob:g}" + ("" if min_v == -1.0 else f"-v{min_v:g}")
 
 
 def report_deterministic(trainer, states, batched, spec, n_starts: int) -> None:

@@ -74,6 +74,9 @@ class EnvParams:
     wheel_radius: float = 0.05  # Table 7
     track_width: float = 0.2  # Table 7
     max_wheel_speed: float = float("inf")  # Table 7: wheel speed range [-inf, inf]
+    # Not in the paper (docs/SPEC.md section 9): the lowest applied linear velocity. -1 is Eq. 8's range
+    # (the robot may reverse at full speed); 0 is a robot that only drives forwards, negative v stopping it.
+    min_linear_velocity: float = -1.0
     # Not in the paper (docs/SPEC.md section 9): the probability that an episode starts at a random
     # collision-free pose instead of ``start``, keeping ``start_margin`` m beyond the collision distance
     # from obstacles and the map edge and ``start_avoid_radius`` m from the target.
@@ -216,7 +219,9 @@ class NavEnv:
         if action.shape != (self.action_size,):
             raise ValueError(f"action must have shape ({self.action_size},) = (v, omega), got {action.shape}")
         action, nonfinite = robot.sanitize_action(action)
-        v, omega = robot.clip_wheel_speeds(action[0], action[1], params.wheel_radius, params.track_width,
+        # max(v, -1) is v itself inside Eq. 8's box, so the paper's default changes no bit.
+        v = jnp.maximum(action[0], params.min_linear_velocity)
+        v, omega = robot.clip_wheel_speeds(v, action[1], params.wheel_radius, params.track_width,
                                            params.max_wheel_speed)
         pose = self._integrate(state.pose, v, omega, params.dt)
         ranges = self.scan(pose, params)
@@ -287,7 +292,7 @@ _SCALAR_RANGES = {
     "angle_radius": (0.0, math.inf, True), "wheel_radius": (0.0, math.inf, False),
     "track_width": (0.0, math.inf, False), "random_start_prob": (0.0, 1.0, True),
     "start_margin": (0.0, math.inf, True), "start_avoid_radius": (0.0, math.inf, True),
-    "shaping_radius": (0.0, math.inf, False),
+    "shaping_radius": (0.0, math.inf, False), "min_linear_velocity": (-1.0, 1.0, True),
 }
 
 

@@ -121,6 +121,10 @@ REWARD_TABLE: dict[str, dict[str, float]] = {
     # Not the paper's: potentials only, scaled so that a step at 1 m/s earns 10 (SHAPED paid 1, and its
     # screens did not learn to approach), with a failure cost that outweighs the approach it cuts short.
     "POTENTIAL": {"progress": 100, "approach_heading": 30, "accomplish": 2000, "failure": -1000},
+    # Not the paper's: POTENTIAL with the heading potential ten times stronger, so a step of the final
+    # turn at 1 rad/s earns 30 x closeness, three times a step of the approach (POTENTIAL runs parked
+    # in the target box without turning, where each such step earned 3 x closeness).
+    "TURNING": {"progress": 100, "approach_heading": 300, "accomplish": 2000, "failure": -1000},
 }
 PAPER_REWARDS = ("RFAC", "RFWAC", "RFWSR", "RFWSRAC")
 

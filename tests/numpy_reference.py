@@ -24,6 +24,7 @@ REFERENCE_REWARDS = {
     "GUIDED": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 30.0, 0.0, 0.0),  # docs/SPEC.md section 9
     "HOMING": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 0.0, 0.0, 30.0),  # docs/SPEC.md section 9
     "POTENTIAL": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 100.0, 0.0, -1000.0, 30.0),  # docs/SPEC.md section 9
+    "TURNING": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 100.0, 0.0, -1000.0, 300.0),  # docs/SPEC.md section 9
 }
 
 DONE_REASONS = ("running", "reached", "collision", "theta_limit", "off_map", "truncated")
@@ -139,7 +140,8 @@ class NumpyNavEnv:
 
     def __init__(self, occupied, resolution=0.1, origin=(0.0, 0.0), reward="RFAC",
                  start=(15.0, 15.0, math.pi / 2), target=(5.0, 5.0, 3 * math.pi / 2), num_beams=36,
-                 max_range=20.0, dt=0.1, max_steps=300, theta_error="paper", integrator="exact"):
+                 max_range=20.0, dt=0.1, max_steps=300, theta_error="paper", integrator="exact",
+                 min_v=-1.0):
         self.occupied = np.asarray(occupied, bool)
         self.resolution = float(resolution)
         self.origin = np.asarray(origin, np.float64).reshape(2)
@@ -153,6 +155,7 @@ class NumpyNavEnv:
         self.max_range = float(max_range)
         self.dt = float(dt)
         self.max_steps = int(max_steps)
+        self.min_v = float(min_v)  # SPEC section 9: the lowest applied linear velocity (-1: Eq. 8 as is)
         if theta_error not in ("paper", "wrapped"):
             raise ValueError(f"unknown theta_error {theta_error!r}")
         if integrator not in ("exact", "euler"):
@@ -201,6 +204,7 @@ class NumpyNavEnv:
         before = self.pose.copy()
         finite = np.isfinite(action)
         v, omega = np.clip(np.where(finite, action, 0.0), -1.0, 1.0)  # SPEC section 2, Eq. 8
+        v = max(v, self.min_v)
         x, y, theta = self.integrate(self.pose[0], self.pose[1], self.pose[2], float(v), float(omega),
                                      self.dt)
         self.pose = np.array([x, y, theta])

@@ -110,15 +110,16 @@ def _assert_lidar(ref: NumpyNavEnv, pose: np.ndarray, got: np.ndarray, want: np.
                       f"reference {want[k][~ok].tolist()}")
 
 
-def _run_parity(scenario: str, reward: str, seed: int):
+def _run_parity(scenario: str, reward: str, seed: int, min_v: float = -1.0):
     """Drive both environments through the scenario's episode plan; return the done reasons seen."""
     occ_map, grid, res, origin, start, target, max_steps, plan, _ = _scenario(scenario)
-    env, params = jaxnav.make(occ_map, reward=reward, start=start, target=target, max_steps=max_steps)
+    env, params = jaxnav.make(occ_map, reward=reward, start=start, target=target, max_steps=max_steps,
+                              min_linear_velocity=min_v)
     assert env == ENV
     # The reference gets exactly the float32 poses the JAX side stores.
     ref = NumpyNavEnv(grid, resolution=res, origin=origin, reward=reward,
                       start=np.asarray(params.start, np.float64), target=np.asarray(params.target, np.float64),
-                      max_steps=max_steps)
+                      max_steps=max_steps, min_v=min_v)
     n = ENV.num_beams
     rng = np.random.default_rng(seed)
     seen = []
@@ -174,6 +175,13 @@ def test_parity_random_episodes(scenario, reward):
     seen = _run_parity(scenario, reward, seed)
     required = _scenario(scenario)[-1]
     assert required <= set(seen), f"episodes ended by {seen}; the plan must exercise {sorted(required)}"
+
+
+@pytest.mark.parametrize("scenario", ["paper", "hand"])
+def test_parity_forward_only_robot(scenario):
+    """With ``min_linear_velocity=0`` (a robot that cannot reverse) the JAX env still matches the reference."""
+    seen = _run_parity(scenario, "POTENTIAL", 7, min_v=0.0)
+    assert seen, "no episode ended"
 
 
 def test_reference_maps_match_jaxnav_grids():

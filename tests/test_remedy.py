@@ -70,6 +70,23 @@ def test_approach_heading_by_hand():
     np.testing.assert_allclose(r, 0.0, atol=1e-4)
 
 
+def test_forward_only_robot_stops_instead_of_reversing():
+    """``min_linear_velocity=0``: a reverse command stops the robot (applied v = 0, pose unchanged but for
+    the turn), a forward one is applied as given; the default -1 reverses as Eq. 8 allows."""
+    env, params = jaxnav.make("empty", reward="POTENTIAL", min_linear_velocity=0.0)
+    pose = jnp.asarray((8.0, 5.0, PI), jnp.float32)
+    _, state = env.reset_to(pose, params)
+    _, moved, _, _, _, info = env.step_env(None, state, jnp.asarray((-0.7, 0.5)), params)
+    np.testing.assert_allclose(np.asarray(info["applied_action"]), [0.0, 0.5], atol=0)
+    np.testing.assert_allclose(np.asarray(moved.pose), [8.0, 5.0, PI + 0.05], atol=1e-6)
+    _, moved, _, _, _, info = env.step_env(None, state, jnp.asarray((0.4, 0.0)), params)
+    np.testing.assert_allclose(np.asarray(moved.pose)[:2], [7.96, 5.0], atol=1e-5)
+    _, _, _, _, _, info = _step((8.0, 5.0, PI), (-0.7, 0.5), reward="POTENTIAL")
+    np.testing.assert_allclose(info["applied_action"], [-0.7, 0.5], atol=1e-7)
+    with pytest.raises(ValueError, match="min_linear_velocity"):
+        jaxnav.make("empty", min_linear_velocity=-2.0)
+
+
 def test_failure_term_and_bonus():
     """Leaving the map costs the failure weight; reaching the target pays the bonus and no failure."""
     _, _, r, term, _, info = _step((24.95, 12.0, 0.0), (1.0, 0.0))

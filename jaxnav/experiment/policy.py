@@ -126,6 +126,9 @@ def load_policy(path) -> Policy:
     # Scalars come back as the Python numbers EnvParams holds by default; arrays (the map, poses,
     # weights) as the device arrays they were.
     env_state = {k: (v.item() if k != "map" and np.ndim(v) == 0 else v) for k, v in env_state.items()}
+    # A field added to EnvParams after the file was written takes its default, the value the file's
+    # policy was trained under.
+    env_state = {**flax.serialization.to_state_dict(template), **env_state}
     # Reward terms are only ever appended (jaxnav.rewards), so a file from before a term existed gives
     # it weight 0, which leaves its reward bit-identical.
     weights = np.asarray(env_state["reward_weights"], np.float32)

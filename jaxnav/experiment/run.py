@@ -97,7 +97,8 @@ def make_env(cfg: ExperimentConfig):
     return jaxnav.make(occupancy_map, reward=cfg.rewards[0], start=cfg.start, target=cfg.target,
                        max_steps=cfg.max_steps, dt=cfg.dt, lidar_range=cfg.lidar_range,
                        theta_error=cfg.theta_error, integrator=cfg.integrator,
-                       max_wheel_speed=cfg.max_wheel_speed, random_start_prob=cfg.random_start_prob)
+                       max_wheel_speed=cfg.max_wheel_speed, random_start_prob=cfg.random_start_prob,
+                       min_linear_velocity=cfg.min_linear_velocity)
 
 
 def build(cfg: ExperimentConfig) -> Experiment:
