@@ -302,3 +302,26 @@ def test_study_queue_plans_valid_runs_and_resumes_existing_ones(tmp_path):
             assert cfg.episodes == 1000 and cfg.workers == "1" and not cfg.resume
             assert cfg.run_group == (0 if name == "faithful" else 2)
     assert {"faithful", "faithful-s34", "choice-episode", "choice-wrapped", "choice-empty", "remedy"} <= names
+
+
+def test_driving_direction_rows_by_hand():
+    """experiments/driving_direction.py: the mean early v, the heading on first entering 2 m of the
+    target and the unwrapped turn left there, from an eval.py trajectories record."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "driving_direction.py"
+    spec = importlib.util.spec_from_file_location("driving_direction", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    poses = np.zeros((1, 4, 3))
+    poses[0, :, 0] = [9.0, 7.5, 6.5, 5.2]  # 4 m, 2.5 m, 1.5 m, 0.2 m from the target along x
+    poses[0, :, 1] = 5.0
+    poses[0, :, 2] = [1.0, 0.9, 0.8, 4.6]
+    record = {"labels": np.array(["RFAC/seed0"]), "steps": np.array([3]), "poses": poses,
+              "actions": np.array([[[-1.0, 0.0], [-0.5, 0.0], [0.0, 3.8]]]), "done_reason": np.array([1])}
+    (row,) = module.direction_rows(record, (5.0, 5.0, TARGET_THETA))
+    assert row["policy"] == "RFAC/seed0" and row["ended"] == "reached"
+    np.testing.assert_allclose(row["mean_v_early"], -0.5)
+    np.testing.assert_allclose([row["heading_at_2m"], row["turn_left_at_2m"], row["final_heading"]],
+                               [0.8, TARGET_THETA - 0.8, 4.6])
+    assert "| RFAC/seed0 | -0.50 | 0.80 | +3.91 | 4.60 | reached |" in module.markdown([row])

@@ -1,0 +1,74 @@
+"""Which way the learned policies drive: forwards or in reverse, and the turn left when they arrive.
+
+    python eval.py runs/study --out /tmp/study-eval          # writes trajectories.npz (paper start)
+    python experiments/driving_direction.py /tmp/study-eval  # prints a markdown table
+
+For each policy of an eval.py output directory (its deterministic episode from the paper start): the
+mean applied linear velocity over the first 100 steps (negative: reversing), the heading when the robot
+first comes within 2 m of the target position, the unwrapped turn it still needs there to reach the
+target heading of Table 4, the final heading, and how the episode ended. A unicycle that drives forwards
+arrives facing its bearing; one that reverses arrives facing away from it, pi further from 3pi/2 on the
+paper's route.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import jaxnav
+
+NEAR = 2.0  # metres: the shaping radius, where the heading potentials begin (docs/SPEC.md section 9)
+EARLY_STEPS = 100
+
+
+def direction_rows(trajectories: dict, target) -> list[dict]:
+    """One row per policy of an eval.py ``trajectories.npz``: driving direction and the turn left on arrival."""
+    tx, ty, ttheta = (float(t) for t in target)
+    rows = []
+    for i, label in enumerate(trajectories["labels"]):
+        steps = int(trajectories["steps"][i])
+        poses = np.asarray(trajectories["poses"][i, : steps + 1], np.float64)
+        v = np.asarray(trajectories["actions"][i, :steps, 0], np.float64)
+        near = np.flatnonzero(np.hypot(poses[:, 0] - tx, poses[:, 1] - ty) < NEAR)
+        arrival = float(poses[near[0], 2]) if len(near) else float("nan")
+        rows.append({"policy": str(label), "mean_v_early": float(v[:EARLY_STEPS].mean()) if steps else float("nan"),
+                     "heading_at_2m": arrival, "turn_left_at_2m": ttheta - arrival,
+                     "final_heading": float(poses[-1, 2]),
+                     "ended": jaxnav.DONE_REASONS[int(trajectories["done_reason"][i])]})
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    """The rows as a markdown table."""
+    lines = [f"| policy | mean v, first {EARLY_STEPS} steps (m/s) | heading within {NEAR:g} m (rad) | "
+             "turn left there (rad) | final heading (rad) | ended |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['policy']} | {r['mean_v_early']:+.2f} | {r['heading_at_2m']:.2f} | "
+                     f"{r['turn_left_at_2m']:+.2f} | {r['final_heading']:.2f} | {r['ended']} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    """Print the table for each eval.py output directory given."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("eval_dirs", nargs="+", type=Path, help="eval.py output directories (trajectories.npz)")
+    parser.add_argument("--target", default="5,5,4.71238898038469", help="target pose x,y,theta (Table 6)")
+    args = parser.parse_args(argv)
+    target = [float(t) for t in args.target.split(",")]
+    if len(target) != 3:
+        parser.error("--target needs x,y,theta")
+    for d in args.eval_dirs:
+        path = d / "trajectories.npz"
+        if not path.is_file():
+            parser.error(f"{path}: not found (run eval.py with --out {d} first)")
+        with np.load(path, allow_pickle=False) as data:
+            print(f"{d}:\n\n{markdown(direction_rows(dict(data), target))}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
