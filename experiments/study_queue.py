@@ -1,16 +1,19 @@
-"""The study's trainings (issues 11 and 12), one after another on one core, each resumed where it stopped.
+"""The study's trainings (issues 11 and 12) as one shared queue: each core trains the next run nobody is training.
 
-    nohup python experiments/study_queue.py --core 0 >> logs/queue0.log 2>&1 &
-    nohup python experiments/study_queue.py --core 1 >> logs/queue1.log 2>&1 &
+    nohup python experiments/study_queue.py --core 0 --runs /work/runs >> logs/queue0.log 2>&1 &
+    nohup python experiments/study_queue.py --core 1 --runs /work/runs >> logs/queue1.log 2>&1 &
     pkill -INT -f study_queue.py       # before a session ends: the running train.py checkpoints, the queue stops
 
-Each queue is the list below, in order. A run directory that holds a config.json is resumed (a finished
-run returns at once), any other is started with the command written here. Every run trains in a process
-started on its core alone with single-threaded XLA (what ``taskset -c K python train.py`` does), so XLA
-compiles it for one core, and a resume computes the same bits as an uninterrupted run (benchmarks/
-RESULTS.md, "Why workers fall short of the floor"). Runs created here vmap their runs in groups of 2, the
-fastest on one core ("What the run group costs on one core"); the two that started earlier keep their
-groups. ``--dry-run`` prints the commands.
+``QUEUE`` is the study's plan, in order of priority. A queue process takes the first run that has not
+finished (no summary.json) and that no live process is training (train.py holds a lock in its run
+directory, released however it ends), trains it, and takes the next, until none is left; so the cores
+stay busy however long each run takes. A run directory that holds a config.json is resumed, any other is
+started with the command written here. Every run trains in a process started on its core alone with
+single-threaded XLA (what ``taskset -c K python train.py`` does), so XLA compiles it for one core, and a
+resume, on either core, computes the same bits as an uninterrupted run (benchmarks/RESULTS.md, "Why
+workers fall short of the floor"). Runs created here vmap their runs in groups of 2, the fastest on one
+core ("What the run group costs on one core"); the two that started earlier keep their groups.
+``--dry-run`` prints what this core would train next.
 """
 
 from __future__ import annotations
@@ -23,37 +26,42 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+from jaxnav.experiment.run import SUMMARY_FILE, training_elsewhere  # noqa: E402
+
 ONE_CORE = ["--workers", "1", "--no-progress", "--checkpoint-every", "25"]
 FAITHFUL = ["--rewards", "RFAC,RFWAC", "--seeds", "0,1,2,3,4"]  # SPEC defaults, 5 seeds (issue 12, item 1)
 CHOICE = ["--rewards", "RFAC,RFWAC", "--seeds", "2", "--run-group", "2"]  # seeds 0, 1 (issue 12, item 2)
 
-QUEUES = {
-    0: [("faithful", [*FAITHFUL, "--run-group", "0"]),
-        ("faithful-s34", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "3,4", "--run-group", "2"]),
-        ("choice-episode", [*CHOICE, "--update-schedule", "episode"])],
-    1: [("remedy", ["--preset", "shaped", "--run-group", "5"]),  # issue 11's remedy
-        ("choice-wrapped", [*CHOICE, "--theta-error", "wrapped"]),
-        ("choice-empty", [*CHOICE, "--map", "empty"])],
-}
+QUEUE = [
+    ("faithful", [*FAITHFUL, "--run-group", "0"]),
+    ("remedy", ["--preset", "shaped", "--run-group", "5"]),  # issue 11's remedy
+    ("faithful-s34", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "3,4", "--run-group", "2"]),
+    ("choice-wrapped", [*CHOICE, "--theta-error", "wrapped"]),
+    ("choice-episode", [*CHOICE, "--update-schedule", "episode"]),
+    ("choice-empty", [*CHOICE, "--map", "empty"]),
+]
 
 
-def plan(core: int, runs: Path) -> list[tuple[str, list[str]]]:
-    """(name, train.py arguments) of each run of ``core``'s queue: resume where a config.json exists,
-    else the creation command."""
-    steps = []
-    for name, creation in QUEUES[core]:
-        out = runs / name
-        args = ["--resume", *ONE_CORE[:3]] if (out / "config.json").exists() else [*creation, *ONE_CORE]
-        steps.append((name, ["--out", str(out), *args]))
-    return steps
+def train_args(name: str, creation: list[str], runs: Path) -> list[str]:
+    """train.py's arguments for one queued run: resume where a config.json exists, else the creation command."""
+    out = runs / name
+    args = ["--resume", *ONE_CORE[:3]] if (out / "config.json").exists() else [*creation, *ONE_CORE]
+    return ["--out", str(out), *args]
+
+
+def pending(runs: Path) -> list[tuple[str, list[str]]]:
+    """(name, train.py arguments) of every queued run not finished and not being trained now, in order."""
+    return [(name, train_args(name, creation, runs)) for name, creation in QUEUE
+            if not (runs / name / SUMMARY_FILE).exists() and not training_elsewhere(runs / name)]
 
 
 def main(argv=None) -> int:
-    """Run one core's queue; stop at the first run that does not finish (Ctrl-C, an error)."""
+    """Train queued runs on one core until none is left; stop at a run that does not finish (Ctrl-C, an error)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--core", type=int, required=True, choices=sorted(QUEUES), help="which queue, on that core")
+    parser.add_argument("--core", type=int, required=True, help="the core this queue's trainings run on")
     parser.add_argument("--runs", type=Path, default=REPO / "runs", help="folder of the run directories (default runs/)")
-    parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    parser.add_argument("--dry-run", action="store_true", help="print the next command, run nothing")
     args = parser.parse_args(argv)
     from jaxnav.experiment.workers import SINGLE_THREAD_XLA
 
@@ -72,16 +80,23 @@ def main(argv=None) -> int:
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, forward)
-    for name, train_args in plan(args.core, args.runs):
-        if running["stop"]:
+    tried = set()
+    while not running["stop"]:
+        todo = [(name, a) for name, a in pending(args.runs) if name not in tried]
+        if not todo:
+            print(f"study_queue core {args.core}: nothing left to train", flush=True)
             break
-        print(f"study_queue core {args.core}: {name}: taskset -c {args.core} python train.py {' '.join(train_args)}",
-              flush=True)
+        name, command_args = todo[0]
+        tried.add(name)
+        print(f"study_queue core {args.core}: {name}: taskset -c {args.core} python train.py "
+              f"{' '.join(command_args)}", flush=True)
         if args.dry_run:
-            continue
-        cmd = started_on_core(args.core, [str(REPO / "train.py"), *train_args])
+            break
+        cmd = started_on_core(args.core, [str(REPO / "train.py"), *command_args])
         running["proc"] = subprocess.Popen(cmd, cwd=REPO, env=env, start_new_session=True)
         code = running["proc"].wait()
+        if code == 2 and training_elsewhere(args.runs / name):  # the other core took it first
+            continue
         if code != 0 or running["stop"]:
             print(f"study_queue core {args.core}: {name} stopped with exit code {code}; the queue stops here "
                   f"(run it again to resume)", flush=True)

@@ -25,3 +25,31 @@ def atomic_write(path, write: Callable[[IO], None], binary: bool = False, mode: 
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def try_lock(path):
+    """Open ``path`` and take an exclusive advisory lock on it (``fcntl.flock``); the open file holds it
+    until closed or until the process ends, however it ends. None when another process holds it. Where
+    ``fcntl`` is missing (Windows) the file is opened unlocked."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows
+        return open(path, "a")
+    f = open(path, "a")
+    try:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        return None
+    return f
+
+
+def is_locked(path) -> bool:
+    """Whether another process holds ``try_lock(path)`` now (False for a missing file)."""
+    if not Path(path).exists():
+        return False
+    held = try_lock(path)
+    if held is None:
+        return True
+    held.close()
+    return False

@@ -482,6 +482,26 @@ def test_train_refuses_to_overwrite_a_run_dir(trained):
     assert listing(trained) == before
 
 
+def test_train_refuses_a_run_dir_another_process_is_training(trained, tmp_path):
+    """While a process holds a run directory's training lock, train.py --resume there exits 2 and changes
+    nothing; the lock goes with the process that held it."""
+    from jaxnav._files import try_lock
+    from jaxnav.experiment.run import lock_name, training_elsewhere
+
+    run = _copy(trained, tmp_path)
+    assert not training_elsewhere(run)
+    held = try_lock(run / lock_name(0, 1))
+    assert held is not None and training_elsewhere(run)
+    before = listing(run)
+    proc = run_script("train.py", "--out", str(run), "--resume", "--no-progress")
+    assert proc.returncode == 2 and "being trained by another process" in proc.stderr
+    assert listing(run) == before
+    held.close()
+    assert not training_elsewhere(run)
+    proc = run_script("train.py", "--out", str(run), "--resume", "--no-progress")
+    assert proc.returncode == 0 and "finished all" in proc.stdout, proc.stderr
+
+
 INTERRUPTED_RUN = """
 import sys
 import numpy as np

@@ -277,12 +277,15 @@ def test_remedy_screen_trains_resumes_and_reports(tmp_path):
     assert not (tmp_path / "t").exists()
 
 
-def test_study_queue_plans_valid_runs_and_resumes_existing_ones(tmp_path):
+def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path):
     """experiments/study_queue.py: every queued creation command is a valid train.py config (runs created
-    there vmap groups of 2); a directory with a config.json is resumed instead, with no creation flags."""
+    there vmap groups of 2); a directory with a config.json is resumed instead, with no creation flags;
+    a finished run (summary.json) and one another process is training (its lock held) are skipped."""
     import importlib.util
 
+    from jaxnav._files import try_lock
     from jaxnav.experiment.config import parse_command_line
+    from jaxnav.experiment.run import lock_name
 
     path = Path(__file__).resolve().parents[1] / "experiments" / "study_queue.py"
     spec = importlib.util.spec_from_file_location("study_queue", path)
@@ -290,18 +293,25 @@ def test_study_queue_plans_valid_runs_and_resumes_existing_ones(tmp_path):
     spec.loader.exec_module(queue)
     (tmp_path / "remedy").mkdir()
     (tmp_path / "remedy" / "config.json").write_text("{}")
-    names = set()
-    for core in queue.QUEUES:
-        for name, args in queue.plan(core, tmp_path):
-            names.add(name)
-            assert args[:2] == ["--out", str(tmp_path / name)]
-            if name == "remedy":
-                assert args[2:] == ["--resume", "--workers", "1", "--no-progress"]
-                continue
-            cfg, _ = parse_command_line(args)
-            assert cfg.episodes == 1000 and cfg.workers == "1" and not cfg.resume
-            assert cfg.run_group == (0 if name == "faithful" else 2)
-    assert {"faithful", "faithful-s34", "choice-episode", "choice-wrapped", "choice-empty", "remedy"} <= names
+    names = [name for name, _ in queue.QUEUE]
+    assert len(set(names)) == len(names)
+    assert {"faithful", "faithful-s34", "choice-episode", "choice-wrapped", "choice-empty", "remedy"} <= set(names)
+    planned = queue.pending(tmp_path)
+    assert [name for name, _ in planned] == names
+    for name, args in planned:
+        assert args[:2] == ["--out", str(tmp_path / name)]
+        if name == "remedy":
+            assert args[2:] == ["--resume", "--workers", "1", "--no-progress"]
+            continue
+        cfg, _ = parse_command_line(args)
+        assert cfg.episodes == 1000 and cfg.workers == "1" and not cfg.resume
+        assert cfg.run_group == (0 if name == "faithful" else 2)
+    (tmp_path / names[0]).mkdir()
+    (tmp_path / names[0] / "summary.json").write_text("{}")
+    held = try_lock(tmp_path / "remedy" / lock_name(0, 1))
+    assert [name for name, _ in queue.pending(tmp_path)] == [n for n in names if n not in (names[0], "remedy")]
+    held.close()
+    assert "remedy" in [name for name, _ in queue.pending(tmp_path)]
 
 
 def test_driving_direction_rows_by_hand():

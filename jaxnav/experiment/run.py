@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxnav
-from jaxnav._files import atomic_write
+from jaxnav._files import atomic_write, is_locked, try_lock
 from jaxnav.env import DONE_REASONS
 from jaxnav.errors import JaxnavError
 from jaxnav.experiment.config import ExperimentConfig, resolve_run_group
@@ -284,6 +284,17 @@ def shard_files(worker: int, workers: int) -> tuple[str, str]:
     return f"checkpoint-w{worker}of{workers}.npz", f"metrics-w{worker}of{workers}.csv"
 
 
+def lock_name(worker: int, workers: int) -> str:
+    """The lock file a training process holds in its run directory while it trains (hidden, empty)."""
+    return ".train.lock" if workers == 1 else f".train-w{worker}of{workers}.lock"
+
+
+def training_elsewhere(run_dir) -> bool:
+    """Whether a live process is training ``run_dir`` now (it holds one of the directory's locks)."""
+    run_dir = Path(run_dir)
+    return run_dir.is_dir() and any(is_locked(p) for p in run_dir.glob(".train*.lock"))
+
+
 def shard_indices(num_runs: int, worker: int, workers: int, group: int = 0) -> np.ndarray:
     """The runs worker ``worker`` of ``workers`` trains: a contiguous, balanced block of whole groups."""
     size = group if group else num_runs
@@ -411,79 +422,84 @@ def train(cfg: ExperimentConfig, explicit=None, worker: tuple[int, int] | None =
     exp = full if n == 1 else sub_experiment(full, shard_indices(len(full.spec), k, n, cfg.run_group))
     needed = exp.trainer.check_memory()
     out, cfg, has_checkpoint = prepare_run_dir(cfg, shared=n > 1)
-    fingerprint = stored_fingerprint(out)
-    ckpt_name, metrics_name = shard_files(k, n)
-    if cfg.resume and not has_checkpoint:
-        print(f"jaxnav: {out} has no checkpoint yet (it was stopped before its first one); training from the "
-              f"start", flush=True)
-    chunks_done, wall_before = 0, 0.0
-    states = exp.trainer.init(exp.keys)
-    if has_checkpoint:
-        restored = restore(exp, out, fingerprint, fresh=states)
-        states, chunks_done, wall_before = restored.states, restored.chunks, restored.wall_seconds
-        if exp.trainer.all_done(states):
-            write_metrics_csv(out / metrics_name, metrics_table(states, exp.spec))
+    lock = try_lock(out / lock_name(k, n))
+    if lock is None:
+        raise RunDirError(f"{out} is being trained by another process now (it holds {out / lock_name(k, n)}); "
+                          f"wait for it to finish or stop it first")
+    with lock:  # released when training ends, however it ends
+        fingerprint = stored_fingerprint(out)
+        ckpt_name, metrics_name = shard_files(k, n)
+        if cfg.resume and not has_checkpoint:
+            print(f"jaxnav: {out} has no checkpoint yet (it was stopped before its first one); training from the "
+                  f"start", flush=True)
+        chunks_done, wall_before = 0, 0.0
+        states = exp.trainer.init(exp.keys)
+        if has_checkpoint:
+            restored = restore(exp, out, fingerprint, fresh=states)
+            states, chunks_done, wall_before = restored.states, restored.chunks, restored.wall_seconds
+            if exp.trainer.all_done(states):
+                write_metrics_csv(out / metrics_name, metrics_table(states, exp.spec))
+                if n > 1:
+                    done = FitResult(states=states, wall_seconds=0.0, env_steps=0, chunks=chunks_done,
+                                     total_wall_seconds=wall_before)
+                    _atomic_write(out / f"status-w{k}of{n}.json", json.dumps(_status(states, exp, k, n, done)))
+                print(f"jaxnav: {out} has finished all {cfg.episodes} episodes{'' if n == 1 else f' of worker {k}'}; "
+                      f"nothing to train (checkpoint left as it is, {metrics_name} rewritten from it)", flush=True)
+                return out, None
+            states = jax.device_put(states)
+        logger = TensorBoardLogger(out / TB_DIR / (f"w{k}of{n}" if n > 1 else ""), exp.spec,
+                                   already=np.asarray(states.episode))
+
+        def save_metrics(s):
+            write_metrics_csv(out / metrics_name, metrics_table(s, exp.spec))
             if n > 1:
-                done = FitResult(states=states, wall_seconds=0.0, env_steps=0, chunks=chunks_done,
-                                 total_wall_seconds=wall_before)
-                _atomic_write(out / f"status-w{k}of{n}.json", json.dumps(_status(states, exp, k, n, done)))
-            print(f"jaxnav: {out} has finished all {cfg.episodes} episodes{'' if n == 1 else f' of worker {k}'}; "
-                  f"nothing to train (checkpoint left as it is, {metrics_name} rewritten from it)", flush=True)
-            return out, None
-        states = jax.device_put(states)
-    logger = TensorBoardLogger(out / TB_DIR / (f"w{k}of{n}" if n > 1 else ""), exp.spec,
-                               already=np.asarray(states.episode))
+                _atomic_write(out / f"status-w{k}of{n}.json", json.dumps(_status(s, exp, k, n)))
 
-    def save_metrics(s):
-        write_metrics_csv(out / metrics_name, metrics_table(s, exp.spec))
-        if n > 1:
-            _atomic_write(out / f"status-w{k}of{n}.json", json.dumps(_status(s, exp, k, n)))
+        def on_chunk(s, c):
+            logger.log(s, c)
+            if n > 1:
+                _atomic_write(out / f"status-w{k}of{n}.json", json.dumps(_status(s, exp, k, n)))
 
-    def on_chunk(s, c):
-        logger.log(s, c)
-        if n > 1:
-            _atomic_write(out / f"status-w{k}of{n}.json", json.dumps(_status(s, exp, k, n)))
-
-    print(f"jaxnav: {len(exp.spec)} runs ({', '.join(f'{r}/seed{s}' for r, s in exp.spec.labels)}), "
-          f"{cfg.episodes} episodes each, ~{needed / 2**20:.0f} MiB state, devices: "
-          f"{[str(d) for d in jax.local_devices()]}", flush=True)
-    try:
-        # metrics.csv is written with every checkpoint, so the two always describe the same episodes.
-        result = fit(exp.trainer, states, labels=exp.spec.names, checkpoint_path=out / ckpt_name,
-                     checkpoint_every=cfg.checkpoint_every, chunks_done=chunks_done, progress=cfg.progress,
-                     on_chunk=on_chunk, wall_seconds_before=wall_before, on_checkpoint=save_metrics,
-                     meta={"config_fingerprint": fingerprint, "labels": [list(x) for x in exp.spec.labels],
-                           "worker": [k, n]})
-    except TrainingInterrupted as stopped:
-        logger.log(stopped.states, stopped.chunks)
+        print(f"jaxnav: {len(exp.spec)} runs ({', '.join(f'{r}/seed{s}' for r, s in exp.spec.labels)}), "
+              f"{cfg.episodes} episodes each, ~{needed / 2**20:.0f} MiB state, devices: "
+              f"{[str(d) for d in jax.local_devices()]}", flush=True)
+        try:
+            # metrics.csv is written with every checkpoint, so the two always describe the same episodes.
+            result = fit(exp.trainer, states, labels=exp.spec.names, checkpoint_path=out / ckpt_name,
+                         checkpoint_every=cfg.checkpoint_every, chunks_done=chunks_done, progress=cfg.progress,
+                         on_chunk=on_chunk, wall_seconds_before=wall_before, on_checkpoint=save_metrics,
+                         meta={"config_fingerprint": fingerprint, "labels": [list(x) for x in exp.spec.labels],
+                               "worker": [k, n]})
+        except TrainingInterrupted as stopped:
+            logger.log(stopped.states, stopped.chunks)
+            logger.close()
+            raise
+        except TrainingDiverged:
+            logger.close()
+            raise
         logger.close()
-        raise
-    except TrainingDiverged:
-        logger.close()
-        raise
-    logger.close()
-    if n > 1:  # the parent writes the run's summary from every worker's status
-        _atomic_write(out / f"status-w{k}of{n}.json", json.dumps(_status(result.states, exp, k, n, result)))
+        if n > 1:  # the parent writes the run's summary from every worker's status
+            _atomic_write(out / f"status-w{k}of{n}.json", json.dumps(_status(result.states, exp, k, n, result)))
+            return out, result
+        steps = int(np.asarray(result.states.total_steps).sum())
+        # Totals cover every session whose work reached a checkpoint (time lost to a hard kill is not counted);
+        # "this_session" is the call that finished the run.
+        summary = {
+            "runs": [f"{r}/seed{s}" for r, s in exp.spec.labels],
+            "episodes_done": np.asarray(result.states.episode).tolist(),
+            "env_steps": steps,
+            "wall_seconds": result.total_wall_seconds,
+            "env_steps_per_second": steps / max(result.total_wall_seconds, 1e-9),
+            "compile_seconds": result.compile_seconds,
+            "workers": 1,
+            "this_session": {"env_steps": result.env_steps, "wall_seconds": result.wall_seconds,
+                             "env_steps_per_second": result.env_steps / max(result.wall_seconds, 1e-9)},
+            "devices": [str(d) for d in jax.local_devices()],
+            "jax_version": jax.__version__,
+            "jaxnav_commit": code_version(),
+        }
+        _atomic_write(out / SUMMARY_FILE, json.dumps(summary, indent=2))
         return out, result
-    steps = int(np.asarray(result.states.total_steps).sum())
-    # Totals cover every session whose work reached a checkpoint (time lost to a hard kill is not counted);
-    # "this_session" is the call that finished the run.
-    summary = {
-        "runs": [f"{r}/seed{s}" for r, s in exp.spec.labels],
-        "episodes_done": np.asarray(result.states.episode).tolist(),
-        "env_steps": steps,
-        "wall_seconds": result.total_wall_seconds,
-        "env_steps_per_second": steps / max(result.total_wall_seconds, 1e-9),
-        "compile_seconds": result.compile_seconds,
-        "workers": 1,
-        "this_session": {"env_steps": result.env_steps, "wall_seconds": result.wall_seconds,
-                         "env_steps_per_second": result.env_steps / max(result.wall_seconds, 1e-9)},
-        "devices": [str(d) for d in jax.local_devices()],
-        "jax_version": jax.__version__,
-        "jaxnav_commit": code_version(),
-    }
-    _atomic_write(out / SUMMARY_FILE, json.dumps(summary, indent=2))
-    return out, result
 
 
 def _status(states, exp: Experiment, k: int, n: int, result: FitResult | None = None) -> dict:
