@@ -671,3 +671,29 @@ def test_baseline_and_policy_export(trained, evaluated, tmp_path):
         actor_params = jax.tree_util.tree_map(lambda x: x[i], states.learner.actor_params)
         mean, _ = exp.trainer.actor.apply(actor_params, obs)
         np.testing.assert_array_equal(np.asarray(policy.act(obs)), np.asarray(deterministic_action(mean)))
+
+
+def test_publish_run_copies_the_small_outputs_only(trained, evaluated, tmp_path):
+    """experiments/publish_run.py: a finished run's config, metrics and summary, and its evaluation's
+    tables, trajectories and figures (no checkpoint, no GIF); an unfinished run is refused."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("publish_run", REPO / "experiments" / "publish_run.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out, _, _ = evaluated
+    dest = tmp_path / "docs" / "smoke"
+    dest.mkdir(parents=True)
+    (dest / "stale.txt").write_text("from an older run")
+    written = module.publish(trained, dest, out)
+    names = sorted(p.name for p in dest.iterdir())
+    assert names == sorted(p.name for p in written)
+    assert {CONFIG_FILE, METRICS_FILE, "summary.json", evaluate.TABLE_FILE, evaluate.RESULTS_FILE} <= set(names)
+    assert CHECKPOINT_FILE not in names and evaluate.GIF_FILE not in names and "stale.txt" not in names
+    assert (dest / METRICS_FILE).read_bytes() == (trained / METRICS_FILE).read_bytes()
+    run = _copy(trained, tmp_path)
+    (run / "summary.json").unlink()
+    with pytest.raises(ValueError, match="not finished"):
+        module.publish(run, tmp_path / "x")
+    assert not (tmp_path / "x").exists()
+    assert module.publish(run, tmp_path / "x", unfinished=True)
