@@ -456,6 +456,28 @@ def test_eval_refuses_bad_run_dirs_and_writes_nothing(case, trained, tmp_path, c
         assert listing(run) == before
 
 
+def test_eval_reads_a_live_runs_metrics_ahead_of_its_checkpoint_but_refuses_stale_ones(trained, evaluated, tmp_path):
+    """Metrics written after the checkpoint eval read (a run still training) hold extra episodes: eval
+    uses the checkpoint's and gives the same results; metrics with fewer episodes are refused."""
+    run = _copy(trained, tmp_path)
+    rows = list(csv.DictReader(open(trained / METRICS_FILE)))
+    extra = [dict(r, episode=str(int(r["episode"]) + 100)) for r in rows]
+    with open(run / METRICS_FILE, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows + extra)
+    ahead = evaluate.load_run_dir(run)[2]
+    assert len(ahead) == len(rows)
+    assert [(r["reward"], r["seed"], r["episode"]) for r in ahead] == [
+        (r["reward"], int(r["seed"]), int(r["episode"])) for r in rows]
+    with open(run / METRICS_FILE, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows[:-1])
+    with pytest.raises(evaluate.RunDirError, match="do not match its checkpoints"):
+        evaluate.load_run_dir(run)
+
+
 def test_eval_refusal_exit_code_from_the_shell(trained, tmp_path):
     """The real process exits with status 2 and one line on stderr."""
     run = _copy(trained, tmp_path)

@@ -242,8 +242,8 @@ def load_run_dir(run_dir) -> tuple[Experiment, object, list[dict]]:
     """Load and validate everything eval needs (config, checkpoints, metrics); RunDirError with one line otherwise.
 
     The metrics rows of each run come from the metrics file written with the checkpoint its state came
-    from (``metrics.csv``, or a worker's ``metrics-w<k>of<n>.csv``), and must cover exactly the episodes
-    that checkpoint holds.
+    from (``metrics.csv``, or a worker's ``metrics-w<k>of<n>.csv``), and must cover every episode that
+    checkpoint holds (later rows, which a run still training may have appended, are left out).
     """
     run_dir = Path(run_dir)
     try:
@@ -252,8 +252,13 @@ def load_run_dir(run_dir) -> tuple[Experiment, object, list[dict]]:
         raise RunDirError(_one_line(err)) from None
     except (ValueError, TypeError, KeyError) as err:  # a config.json or metrics file whose values cannot be read
         raise RunDirError(f"{run_dir}: cannot rebuild the run ({_one_line(err)})") from None
-    counts = collections.Counter((r["reward"], r["seed"]) for r in rows)
     done = np.minimum(np.asarray(states.episode), exp.config.episodes)
+    # A run that is still training writes a checkpoint and then its metrics: read between the two, the
+    # metrics are ahead of the checkpoint. Rows are only ever appended, so the checkpoint's episodes are
+    # the first rows of each run.
+    held = {label: int(n) for label, n in zip(exp.spec.labels, done)}
+    rows = [r for r in rows if r["episode"] <= held.get((r["reward"], r["seed"]), 0)]
+    counts = collections.Counter((r["reward"], r["seed"]) for r in rows)
     short = [f"{r}/seed{s} {counts[(r, s)]} of {int(n)}" for (r, s), n in zip(exp.spec.labels, done)
              if counts[(r, s)] != int(n)]
     if short:
