@@ -35,11 +35,13 @@ CHOICE = ["--rewards", "RFAC,RFWAC", "--seeds", "2", "--run-group", "2"]  # seed
 
 QUEUE = [
     ("faithful", [*FAITHFUL, "--run-group", "0"]),
-    ("remedy", ["--preset", "shaped", "--run-group", "5"]),  # issue 11's remedy
+    ("remedy-forward", ["--preset", "shaped-forward", "--run-group", "5"]),  # issue 11's remedy, forward robot
     ("faithful-s34", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "3,4", "--run-group", "2"]),
     ("choice-wrapped", [*CHOICE, "--theta-error", "wrapped"]),
     ("choice-episode", [*CHOICE, "--update-schedule", "episode"]),
     ("choice-empty", [*CHOICE, "--map", "empty"]),
+    # The first remedy run: paused at episodes 645-675 with no target reached; finished last.
+    ("remedy", ["--preset", "shaped", "--run-group", "5"]),
 ]
 
 
