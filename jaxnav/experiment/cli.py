@@ -15,7 +15,8 @@ TRAIN_DOC = """Train SAC on the paper's navigation task: four reward variants x 
 
     python train.py                      # preset paper: RFAC, RFWAC, RFWSR, RFWSRAC x 1 seed x 1000 episodes
     python train.py --preset smoke       # the whole pipeline in under two minutes
-    python train.py --preset shaped      # the remedy candidate (not the paper's): POTENTIAL reward, random starts, 5 seeds
+    python train.py --preset shaped      # a remedy candidate (not the paper's): POTENTIAL reward, random starts, 5 seeds
+    python train.py --preset shaped-forward   # the remedy being tested: shaped on a robot that cannot reverse
     python train.py --out runs/x --resume
 """
 
