@@ -14,6 +14,7 @@ paper's route.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -56,15 +57,12 @@ def main(argv=None) -> int:
     """Print the table for each eval.py output directory given."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("eval_dirs", nargs="+", type=Path, help="eval.py output directories (trajectories.npz)")
-    parser.add_argument("--target", default="5,5,4.71238898038469", help="target pose x,y,theta (Table 6)")
     args = parser.parse_args(argv)
-    target = [float(t) for t in args.target.split(",")]
-    if len(target) != 3:
-        parser.error("--target needs x,y,theta")
     for d in args.eval_dirs:
-        path = d / "trajectories.npz"
-        if not path.is_file():
-            parser.error(f"{path}: not found (run eval.py with --out {d} first)")
+        path, results = d / "trajectories.npz", d / "results.json"
+        if not (path.is_file() and results.is_file()):
+            parser.error(f"{d}: no trajectories.npz and results.json (run eval.py with --out {d} first)")
+        target = json.loads(results.read_text())["target"]  # the task the run was trained on
         with np.load(path, allow_pickle=False) as data:
             print(f"{d}:\n\n{markdown(direction_rows(dict(data), target))}\n")
     return 0

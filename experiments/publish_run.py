@@ -36,6 +36,9 @@ def publish(run_dir: Path, dest: Path, eval_dir: Path | None = None, unfinished:
         raise ValueError(f"{run_dir}: not finished (no {SUMMARY_FILE}); pass --unfinished to publish it anyway")
     if eval_dir is not None and not (Path(eval_dir) / evaluate.RESULTS_FILE).is_file():
         raise ValueError(f"{eval_dir}: not an eval.py output directory (no {evaluate.RESULTS_FILE})")
+    for source in filter(None, (run_dir, eval_dir)):
+        if Path(source).resolve().is_relative_to(dest.resolve()):
+            raise ValueError(f"{dest} holds {source}, and publishing replaces it whole; choose another destination")
     sources = [run_dir / name for name in RUN_FILES if (run_dir / name).is_file()]
     if eval_dir is not None:
         sources += [Path(eval_dir) / name for name in EVAL_FILES if (Path(eval_dir) / name).is_file()]

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxnav
+from jaxnav.env import SCALAR_RANGES
 from jaxnav.experiment.config import parse_rewards
 from jaxnav.experiment.evaluate import actor_policy, make_episode, sample_start_poses
 from jaxnav.experiment.run import write_metrics_csv
@@ -65,6 +66,9 @@ def main(argv=None) -> int:
     path = out / "checkpoint.npz"
     if args.resume and path.exists():
         states, meta = load_state(trainer, keys, path)
+        if meta.get("labels", [list(x) for x in labels]) != [list(x) for x in labels]:
+            parser.error(f"{path} was trained with the runs {meta['labels']}, not {[list(x) for x in labels]}; "
+                         f"resume with that screen's --rewards/--probs/--variants and --seeds")
     else:
         states, meta = trainer.init(keys), {}
 
@@ -75,6 +79,7 @@ def main(argv=None) -> int:
     try:
         result = fit(trainer, states, labels=spec.names, checkpoint_path=path, checkpoint_every=25,
                      chunks_done=int(meta.get("chunks", 0)), progress=False, on_chunk=on_chunk,
+                     meta={"labels": [list(x) for x in labels]},
                      wall_seconds_before=float(meta.get("wall_seconds", 0.0)))
     except TrainingInterrupted as stopped:
         write_metrics_csv(out / "metrics.csv", metrics_table(stopped.states, spec))
@@ -102,8 +107,10 @@ def parse_variants(text: str) -> list[tuple[str, float, float]]:
         if len(fields) != 3:
             raise ValueError(f"--variants: {item!r} is not REWARD:PROB:MIN_V")
         (reward,), prob, min_v = parse_rewards(fields[0]), float(fields[1]), float(fields[2])
-        if not (0.0 <= prob <= 1.0 and -1.0 <= min_v <= 1.0):
-            raise ValueError(f"--variants: {item!r} needs PROB in [0, 1] and MIN_V in [-1, 1]")
+        (p_low, p_high, _), (v_low, v_high, _) = SCALAR_RANGES["random_start_prob"], SCALAR_RANGES["min_linear_velocity"]
+        if not (p_low <= prob <= p_high and v_low <= min_v <= v_high):
+            raise ValueError(f"--variants: {item!r} needs PROB in [{p_low:g}, {p_high:g}] and MIN_V in "
+                             f"[{v_low:g}, {v_high:g}]")
         variants.append((reward, prob, min_v))
     if not variants:
         raise ValueError("--variants names no run")

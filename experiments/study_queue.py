@@ -27,6 +27,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+from jaxnav.experiment.cli import BUSY_EXIT_CODE  # noqa: E402
 from jaxnav.experiment.run import SUMMARY_FILE, training_elsewhere  # noqa: E402
 
 ONE_CORE = ["--workers", "1", "--no-progress", "--checkpoint-every", "25"]
@@ -92,12 +93,12 @@ def main(argv=None) -> int:
         tried.add(name)
         print(f"study_queue core {args.core}: {name}: taskset -c {args.core} python train.py "
               f"{' '.join(command_args)}", flush=True)
-        if args.dry_run:
+        if args.dry_run or running["stop"]:
             break
         cmd = started_on_core(args.core, [str(REPO / "train.py"), *command_args])
         running["proc"] = subprocess.Popen(cmd, cwd=REPO, env=env, start_new_session=True)
         code = running["proc"].wait()
-        if code == 2 and training_elsewhere(args.runs / name):  # the other core took it first
+        if code == BUSY_EXIT_CODE and not running["stop"]:  # another queue took it first
             continue
         if code != 0 or running["stop"]:
             print(f"study_queue core {args.core}: {name} stopped with exit code {code}; the queue stops here "

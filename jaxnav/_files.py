@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
+import time
 from pathlib import Path
 from typing import Callable, IO
 
@@ -27,28 +29,40 @@ def atomic_write(path, write: Callable[[IO], None], binary: bool = False, mode: 
     return path
 
 
-def try_lock(path):
-    """Open ``path`` and take an exclusive advisory lock on it (``fcntl.flock``); the open file holds it
-    until closed or until the process ends, however it ends. None when another process holds it. Where
-    ``fcntl`` is missing (Windows) the file is opened unlocked."""
+def try_lock(path, shared: bool = False, wait: float = 1.0):
+    """Open ``path`` and take an advisory lock on it (``fcntl.flock``; exclusive, or ``shared``), retrying
+    for ``wait`` seconds; the open file holds it until closed or until the process ends, however it ends.
+    None when another process holds a conflicting lock. Where locks do not exist (Windows, a file system
+    without flock) the file is opened unlocked, so nothing is refused there."""
     try:
         import fcntl
     except ImportError:  # pragma: no cover - Windows
         return open(path, "a")
     f = open(path, "a")
-    try:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        f.close()
-        return None
-    return f
+    mode = (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB
+    deadline = time.monotonic() + wait
+    while True:
+        try:
+            fcntl.flock(f.fileno(), mode)
+            return f
+        except BlockingIOError:
+            if time.monotonic() >= deadline:
+                f.close()
+                return None
+            time.sleep(0.05)  # is_locked's probe holds a lock for microseconds
+        except OSError as err:
+            if err.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
+                return f  # no locks on this file system
+            f.close()
+            raise
 
 
 def is_locked(path) -> bool:
-    """Whether another process holds ``try_lock(path)`` now (False for a missing file)."""
+    """Whether another process holds a lock on ``path`` now (False for a missing file). The probe takes
+    the exclusive lock for an instant, which ``try_lock``'s retries ride out."""
     if not Path(path).exists():
         return False
-    held = try_lock(path)
+    held = try_lock(path, wait=0.0)
     if held is None:
         return True
     held.close()

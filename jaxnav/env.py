@@ -74,8 +74,9 @@ class EnvParams:
     wheel_radius: float = 0.05  # Table 7
     track_width: float = 0.2  # Table 7
     max_wheel_speed: float = float("inf")  # Table 7: wheel speed range [-inf, inf]
-    # Not in the paper (docs/SPEC.md section 9): the lowest applied linear velocity. -1 is Eq. 8's range
-    # (the robot may reverse at full speed); 0 is a robot that only drives forwards, negative v stopping it.
+    # Not in the paper (docs/SPEC.md section 9): the lowest applied linear velocity, in [-1, 0]. -1 is
+    # Eq. 8's range (the robot may reverse at full speed); 0 is a robot that only drives forwards, negative
+    # v stopping it. (Never above 0: the wheel-speed clip after it scales v towards 0.)
     min_linear_velocity: float = -1.0
     # Not in the paper (docs/SPEC.md section 9): the probability that an episode starts at a random
     # collision-free pose instead of ``start``, keeping ``start_margin`` m beyond the collision distance
@@ -285,14 +286,14 @@ _ENV_OPTIONS = ("num_beams", "theta_error", "integrator")
 
 
 # Scalar params and the ranges they must lie in: (low, high, low inclusive).
-_SCALAR_RANGES = {
+SCALAR_RANGES = {
     "dt": (0.0, math.inf, False), "lidar_range": (0.0, math.inf, False),
     "collision_distance": (0.0, math.inf, True), "goal_tolerance_xy": (0.0, math.inf, False),
     "goal_tolerance_theta": (0.0, math.inf, False), "theta_limit": (0.0, math.inf, False),
     "angle_radius": (0.0, math.inf, True), "wheel_radius": (0.0, math.inf, False),
     "track_width": (0.0, math.inf, False), "random_start_prob": (0.0, 1.0, True),
     "start_margin": (0.0, math.inf, True), "start_avoid_radius": (0.0, math.inf, True),
-    "shaping_radius": (0.0, math.inf, False), "min_linear_velocity": (-1.0, 1.0, True),
+    "shaping_radius": (0.0, math.inf, False), "min_linear_velocity": (-1.0, 0.0, True),
 }
 
 
@@ -307,9 +308,9 @@ def _pose_array(value, what: str) -> jax.Array:
     return jnp.asarray(pose, jnp.float32)  # non-finite values are the map check's to refuse (validate_params)
 
 
-def _check_scalars(values: dict) -> None:
+def check_scalars(values: dict) -> None:
     """ValueError for a scalar env parameter out of range (dt = 0 would train a robot that never moves)."""
-    for name, (low, high, closed) in _SCALAR_RANGES.items():
+    for name, (low, high, closed) in SCALAR_RANGES.items():
         if name not in values:
             continue
         try:
@@ -344,7 +345,7 @@ def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **over
     for key in ("start", "target"):
         if key in overrides:
             overrides[key] = _pose_array(overrides[key], key)
-    _check_scalars(overrides)
+    check_scalars(overrides)
     params = EnvParams(map=occupancy_map, reward_weights=jnp.asarray(reward_weights(reward)), **overrides)
     if validate:
         validate_params(params, source=str(map) if isinstance(map, (str, os.PathLike)) else None)

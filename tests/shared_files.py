@@ -10,3 +10,16 @@ DATA = Path(__file__).resolve().parent / "data"
 def turtlebot3_map() -> Path:
     """The TurtleBot3 world map.yaml vendored under tests/data (Apache-2.0, see its README)."""
     return DATA / "turtlebot3_world" / "map.yaml"
+
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+
+
+def load_experiment(name: str):
+    """Import ``experiments/<name>.py`` (a script folder, not a package) as a module."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

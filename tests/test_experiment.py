@@ -29,6 +29,7 @@ from jaxnav.experiment.run import (CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, l
                                    read_config)
 from jaxnav.sac import checkpoint
 from jaxnav.sac.networks import deterministic_action
+from tests.shared_files import load_experiment
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -476,6 +477,21 @@ def test_eval_reads_a_live_runs_metrics_ahead_of_its_checkpoint_but_refuses_stal
         writer.writerows(rows[:-1])
     with pytest.raises(evaluate.RunDirError, match="do not match its checkpoints"):
         evaluate.load_run_dir(run)
+    # While a process trains the directory, a moment of disagreement is waited out: here the metrics
+    # "catch up" after 0.5 s, as a live trainer's do right after its checkpoint.
+    import threading
+
+    from jaxnav._files import try_lock
+    from jaxnav.experiment.run import DIR_LOCK
+
+    held = try_lock(run / DIR_LOCK)
+    catch_up = threading.Timer(0.5, shutil.copy, (trained / METRICS_FILE, run / METRICS_FILE))
+    catch_up.start()
+    try:
+        assert len(evaluate.load_run_dir(run)[2]) == len(rows)
+    finally:
+        catch_up.join()
+        held.close()
 
 
 def test_eval_refusal_exit_code_from_the_shell(trained, tmp_path):
@@ -508,15 +524,15 @@ def test_train_refuses_a_run_dir_another_process_is_training(trained, tmp_path):
     """While a process holds a run directory's training lock, train.py --resume there exits 2 and changes
     nothing; the lock goes with the process that held it."""
     from jaxnav._files import try_lock
-    from jaxnav.experiment.run import lock_name, training_elsewhere
+    from jaxnav.experiment.run import DIR_LOCK, training_elsewhere
 
     run = _copy(trained, tmp_path)
     assert not training_elsewhere(run)
-    held = try_lock(run / lock_name(0, 1))
+    held = try_lock(run / DIR_LOCK)
     assert held is not None and training_elsewhere(run)
     before = listing(run)
     proc = run_script("train.py", "--out", str(run), "--resume", "--no-progress")
-    assert proc.returncode == 2 and "being trained by another process" in proc.stderr
+    assert proc.returncode == 75 and "being trained by another process" in proc.stderr
     assert listing(run) == before
     held.close()
     assert not training_elsewhere(run)
@@ -698,11 +714,7 @@ def test_baseline_and_policy_export(trained, evaluated, tmp_path):
 def test_publish_run_copies_the_small_outputs_only(trained, evaluated, tmp_path):
     """experiments/publish_run.py: a finished run's config, metrics and summary, and its evaluation's
     tables, trajectories and figures (no checkpoint, no GIF); an unfinished run is refused."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("publish_run", REPO / "experiments" / "publish_run.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_experiment("publish_run")
     out, _, _ = evaluated
     dest = tmp_path / "docs" / "smoke"
     dest.mkdir(parents=True)
@@ -719,3 +731,6 @@ def test_publish_run_copies_the_small_outputs_only(trained, evaluated, tmp_path)
         module.publish(run, tmp_path / "x")
     assert not (tmp_path / "x").exists()
     assert module.publish(run, tmp_path / "x", unfinished=True)
+    with pytest.raises(ValueError, match="publishing replaces it whole"):
+        module.publish(run, tmp_path, unfinished=True)  # the destination holds the run itself
+    assert (run / CHECKPOINT_FILE).exists()

@@ -18,6 +18,7 @@ from jaxnav.experiment.evaluate import controller_policy, make_episode
 from jaxnav.experiment.policy import PolicyError, load_policy, save_policy
 from jaxnav.rewards import REWARD_COMPONENTS, REWARD_TABLE, reward_weights
 from jaxnav.sac.networks import Actor, deterministic_action
+from tests.shared_files import EXPERIMENTS, load_experiment
 
 PI = math.pi
 TARGET_THETA = 3 * PI / 2
@@ -224,6 +225,23 @@ def test_policy_file_from_before_a_reward_term_loads(tmp_path):
     env.step(jax.random.PRNGKey(1), state, policy.act(obs), policy.params)
 
 
+def test_policy_file_from_before_an_env_field_loads_and_bad_values_are_refused(tmp_path):
+    """A policy file written before an EnvParams field existed loads it at its default (the value that
+    policy trained under); a file whose env scalars are out of range is a PolicyError."""
+    env, params = jaxnav.make("paper", reward="POTENTIAL", min_linear_velocity=0.0)
+    actor = Actor(action_size=2, hidden=(8,))
+    actor_params = actor.init(jax.random.PRNGKey(0), jnp.zeros((env.observation_size,)))
+    path = save_policy(tmp_path / "new.npz", env, params, actor_params, (8,), {})
+    assert load_policy(path).params.min_linear_velocity == 0.0
+    with np.load(path) as arrays:
+        kept = {k: arrays[k] for k in arrays.files if k != "env_params/min_linear_velocity"}
+    np.savez(tmp_path / "old.npz", **kept)
+    assert load_policy(tmp_path / "old.npz").params.min_linear_velocity == -1.0
+    np.savez(tmp_path / "nan.npz", **dict(kept, **{"env_params/min_linear_velocity": np.float32("nan")}))
+    with pytest.raises(PolicyError, match="out of range"):
+        load_policy(tmp_path / "nan.npz")
+
+
 def test_policy_file_errors(tmp_path):
     """A missing, corrupt or foreign file is a PolicyError naming the file."""
     with pytest.raises(PolicyError, match="no such policy file"):
@@ -260,7 +278,7 @@ def test_remedy_screen_trains_resumes_and_reports(tmp_path):
     import subprocess
     import sys
 
-    script = Path(__file__).resolve().parents[1] / "experiments" / "remedy_screen.py"
+    script = EXPERIMENTS / "remedy_screen.py"
     command = [sys.executable, str(script), "--out", str(tmp_path / "s"), "--episodes", "1", "--rewards", "POTENTIAL",
                "--probs", "0.5", "--seeds", "0", "--starts", "2"]
     first = subprocess.run(command, capture_output=True, text=True, timeout=600)
@@ -271,6 +289,9 @@ def test_remedy_screen_trains_resumes_and_reports(tmp_path):
     again = subprocess.run(command + ["--resume"], capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-2000:]
     assert [line for line in again.stdout.splitlines() if "deterministic" in line] == report
+    other = subprocess.run(command + ["--resume", "--variants", "POTENTIAL:0.5:0"], capture_output=True, text=True,
+                           timeout=600)
+    assert other.returncode == 2 and "was trained with the runs" in other.stderr, other.stderr[-2000:]
     refused = subprocess.run(command[:-10] + ["--out", str(tmp_path / "t"), "--rewards", "NOPE"],
                              capture_output=True, text=True, timeout=120)
     assert refused.returncode == 2 and "unknown reward variant" in refused.stderr
@@ -281,16 +302,11 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
     """experiments/study_queue.py: every queued creation command is a valid train.py config (runs created
     there vmap groups of 2); a directory with a config.json is resumed instead, with no creation flags;
     a finished run (summary.json) and one another process is training (its lock held) are skipped."""
-    import importlib.util
-
     from jaxnav._files import try_lock
     from jaxnav.experiment.config import parse_command_line
-    from jaxnav.experiment.run import lock_name
+    from jaxnav.experiment.run import DIR_LOCK
 
-    path = Path(__file__).resolve().parents[1] / "experiments" / "study_queue.py"
-    spec = importlib.util.spec_from_file_location("study_queue", path)
-    queue = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(queue)
+    queue = load_experiment("study_queue")
     (tmp_path / "remedy").mkdir()
     (tmp_path / "remedy" / "config.json").write_text("{}")
     names = [name for name, _ in queue.QUEUE]
@@ -310,7 +326,7 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
             assert cfg.min_linear_velocity == 0.0 and cfg.rewards == ("POTENTIAL",) and len(cfg.seeds) == 5
     (tmp_path / names[0]).mkdir()
     (tmp_path / names[0] / "summary.json").write_text("{}")
-    held = try_lock(tmp_path / "remedy" / lock_name(0, 1))
+    held = try_lock(tmp_path / "remedy" / DIR_LOCK)
     assert [name for name, _ in queue.pending(tmp_path)] == [n for n in names if n not in (names[0], "remedy")]
     held.close()
     assert "remedy" in [name for name, _ in queue.pending(tmp_path)]
@@ -319,12 +335,7 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
 def test_driving_direction_rows_by_hand():
     """experiments/driving_direction.py: the mean early v, the heading on first entering 2 m of the
     target and the unwrapped turn left there, from an eval.py trajectories record."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "experiments" / "driving_direction.py"
-    spec = importlib.util.spec_from_file_location("driving_direction", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_experiment("driving_direction")
     poses = np.zeros((1, 4, 3))
     poses[0, :, 0] = [9.0, 7.5, 6.5, 5.2]  # 4 m, 2.5 m, 1.5 m, 0.2 m from the target along x
     poses[0, :, 1] = 5.0

@@ -193,3 +193,33 @@ def test_one_core_workers_refuse_a_single_worker(tmp_path):
     proc = train("--episodes", "1", "--workers", "1", "--one-core-workers", "--out", str(tmp_path / "x"))
     assert proc.returncode == 2 and "--one-core-workers needs 2 or more workers" in proc.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_training_lock_admits_one_trainer_or_one_worker_layout(tmp_path, monkeypatch):
+    """A run directory is trained by one process, or by the workers of one layout, never by both: a second
+    process, a worker beside a process, the same worker twice and a worker of another layout are refused;
+    the workers that --workers starts run under their parent's lock."""
+    from jaxnav.experiment.run import PARENT_LOCK_ENV, RunDirBusy, training_elsewhere, training_lock
+
+    def refused(worker=(0, 1)):
+        with pytest.raises(RunDirBusy):
+            with training_lock(tmp_path, worker):
+                pass
+
+    monkeypatch.delenv(PARENT_LOCK_ENV, raising=False)
+    with training_lock(tmp_path):
+        assert training_elsewhere(tmp_path)
+        refused()
+        refused((0, 2))
+    assert not training_elsewhere(tmp_path)
+    with training_lock(tmp_path, (0, 2)):
+        with training_lock(tmp_path, (1, 2)):
+            refused((1, 2))
+        refused((0, 2))
+        refused((0, 3))
+        refused()
+    monkeypatch.setenv(PARENT_LOCK_ENV, str(tmp_path.resolve()))
+    with training_lock(tmp_path):  # the parent of --workers
+        with training_lock(tmp_path, (0, 2)), training_lock(tmp_path, (1, 2)):
+            refused((0, 3))
+    assert not training_elsewhere(tmp_path)

@@ -79,11 +79,14 @@ def _train_all(cfg, explicit):
     return out, None
 
 
+BUSY_EXIT_CODE = 75  # EX_TEMPFAIL: another process trains the run directory now; try again later
+
+
 def train_main(argv=None) -> int:
     """train.py: parse, build, run, report."""
     from jaxnav.errors import JaxnavError
     from jaxnav.experiment.config import parse_command_line
-    from jaxnav.experiment.run import train
+    from jaxnav.experiment.run import RunDirBusy, train
 
     cfg, explicit = parse_command_line(argv, description=TRAIN_DOC.splitlines()[0], prog=_prog("train"))
     try:
@@ -94,6 +97,9 @@ def train_main(argv=None) -> int:
             out, result = train(cfg, explicit, worker=workers.parse_worker(cfg.worker))
         else:
             out, result = _train_all(cfg, explicit)
+    except RunDirBusy as err:
+        print(f"{_prog('train')}: error: {err}", file=sys.stderr)
+        return BUSY_EXIT_CODE
     except JaxnavError as err:
         print(f"{_prog('train')}: error: {err}", file=sys.stderr)
         return 2

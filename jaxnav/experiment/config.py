@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from jaxnav.env import TABLE6_START, TABLE6_TARGET, EnvParams
+from jaxnav.env import SCALAR_RANGES, TABLE6_START, TABLE6_TARGET, EnvParams
 from jaxnav.rewards import PAPER_REWARDS, REWARDS
 from jaxnav.sac.train import SACConfig, SACHyperparams
 
@@ -127,8 +127,8 @@ class ExperimentConfig:
     max_wheel_speed: float = _opt(_ENV["max_wheel_speed"], "wheel speed limit in rad/s (Table 7: unlimited)")
     random_start_prob: float = _opt(_ENV["random_start_prob"], "probability that a training episode starts at a random collision-free pose "
                                     "instead of --start (not the paper's: 0)")
-    min_linear_velocity: float = _opt(_ENV["min_linear_velocity"], "lowest applied linear velocity in m/s: -1 lets the "
-                                      "robot reverse (Eq. 8), 0 drives forwards only (not the paper's)")
+    min_linear_velocity: float = _opt(_ENV["min_linear_velocity"], "lowest applied linear velocity in m/s, in [-1, 0]: -1 "
+                                      "lets the robot reverse (Eq. 8), 0 drives forwards only (not the paper's)")
     hidden: tuple[int, ...] = _opt(tuple(_SAC.hidden), "hidden layer widths of actor and critics (Figures 3, 4)",
                                    parse=parse_widths)
     batch_size: int = _opt(_SAC.batch_size, "minibatch size (Table 5)")
@@ -173,10 +173,10 @@ class ExperimentConfig:
 
     def validate(self) -> None:
         """Raise ValueError naming the first field that cannot be used (parsed lists, ranges)."""
-        if not 0.0 <= self.random_start_prob <= 1.0:
-            raise ValueError(f"--random-start-prob must be in [0, 1], got {self.random_start_prob}")
-        if not -1.0 <= self.min_linear_velocity <= 1.0:
-            raise ValueError(f"--min-linear-velocity must be in [-1, 1], got {self.min_linear_velocity}")
+        for name in ("random_start_prob", "min_linear_velocity"):
+            low, high, _ = SCALAR_RANGES[name]
+            if not low <= getattr(self, name) <= high:
+                raise ValueError(f"--{name.replace('_', '-')} must be in [{low:g}, {high:g}], got {getattr(self, name)}")
         if self.episodes < 1:
             raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
         runs = self.num_runs

@@ -18,6 +18,7 @@ import json
 import math
 import shutil
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,7 +30,7 @@ from jaxnav import maps
 from jaxnav.controller import GoToPose
 from jaxnav.env import DONE_REASONS, REACHED
 from jaxnav.experiment import table8
-from jaxnav.experiment.run import METRICS_FILE, Experiment, RunDirError, load_trained
+from jaxnav.experiment.run import METRICS_FILE, Experiment, RunDirError, load_trained, training_elsewhere
 from jaxnav.sac.networks import deterministic_action
 
 # Output files written by ``evaluate_run_dir`` (the starts figure only with ``starts > 0``).
@@ -238,7 +239,7 @@ def _starts_outcomes(exp: Experiment, act, policy_params, params, start_poses, p
 # ----------------------------------------------------------------------------------------------
 
 
-def load_run_dir(run_dir) -> tuple[Experiment, object, list[dict]]:
+def load_run_dir(run_dir, attempts: int = 3) -> tuple[Experiment, object, list[dict]]:
     """Load and validate everything eval needs (config, checkpoints, metrics); RunDirError with one line otherwise.
 
     The metrics rows of each run come from the metrics file written with the checkpoint its state came
@@ -246,6 +247,17 @@ def load_run_dir(run_dir) -> tuple[Experiment, object, list[dict]]:
     checkpoint holds (later rows, which a run still training may have appended, are left out).
     """
     run_dir = Path(run_dir)
+    for attempt in range(attempts):
+        try:
+            return _load_run_dir_once(run_dir)
+        except RunDirError:
+            # A live run writes its checkpoint, then its metrics: read in between, they disagree for a moment.
+            if attempt == attempts - 1 or not training_elsewhere(run_dir):
+                raise
+            time.sleep(2.0)
+
+
+def _load_run_dir_once(run_dir: Path) -> tuple[Experiment, object, list[dict]]:
     try:
         exp, states, rows = load_trained(run_dir, with_rows=True)
     except RunDirError as err:
@@ -253,9 +265,9 @@ def load_run_dir(run_dir) -> tuple[Experiment, object, list[dict]]:
     except (ValueError, TypeError, KeyError) as err:  # a config.json or metrics file whose values cannot be read
         raise RunDirError(f"{run_dir}: cannot rebuild the run ({_one_line(err)})") from None
     done = np.minimum(np.asarray(states.episode), exp.config.episodes)
-    # A run that is still training writes a checkpoint and then its metrics: read between the two, the
-    # metrics are ahead of the checkpoint. Rows are only ever appended, so the checkpoint's episodes are
-    # the first rows of each run.
+    # A run that is still training may write its next checkpoint and metrics after this process read the
+    # checkpoint: the metrics are then ahead of it. Rows are only ever appended, so the checkpoint's
+    # episodes are the first rows of each run.
     held = {label: int(n) for label, n in zip(exp.spec.labels, done)}
     rows = [r for r in rows if r["episode"] <= held.get((r["reward"], r["seed"]), 0)]
     counts = collections.Counter((r["reward"], r["seed"]) for r in rows)

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav._files import atomic_write
-from jaxnav.env import DONE_REASONS, EnvParams, NavEnv
+from jaxnav.env import DONE_REASONS, SCALAR_RANGES, EnvParams, NavEnv, check_scalars
 from jaxnav.errors import JaxnavError
 from jaxnav.maps import OccupancyMap
 from jaxnav.rewards import REWARD_COMPONENTS
@@ -129,6 +129,10 @@ def load_policy(path) -> Policy:
     # A field added to EnvParams after the file was written takes its default, the value the file's
     # policy was trained under.
     env_state = {**flax.serialization.to_state_dict(template), **env_state}
+    try:
+        check_scalars({k: v for k, v in env_state.items() if k in SCALAR_RANGES or k == "max_steps"})
+    except ValueError as err:
+        raise PolicyError(f"{path}: its environment is out of range ({err})") from None
     # Reward terms are only ever appended (jaxnav.rewards), so a file from before a term existed gives
     # it weight 0, which leaves its reward bit-identical.
     weights = np.asarray(env_state["reward_weights"], np.float32)

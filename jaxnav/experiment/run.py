@@ -7,10 +7,12 @@ in ``tb/``. It is never overwritten silently: ``--resume`` continues it, anythin
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import hashlib
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -284,9 +286,53 @@ def shard_files(worker: int, workers: int) -> tuple[str, str]:
     return f"checkpoint-w{worker}of{workers}.npz", f"metrics-w{worker}of{workers}.csv"
 
 
-def lock_name(worker: int, workers: int) -> str:
-    """The lock file a training process holds in its run directory while it trains (hidden, empty)."""
-    return ".train.lock" if workers == 1 else f".train-w{worker}of{workers}.lock"
+DIR_LOCK = ".train.lock"
+# Set by train_workers for the workers it starts: the parent holds DIR_LOCK for them (its value: the run dir).
+PARENT_LOCK_ENV = "JAXNAV_TRAIN_LOCK_HELD_FOR"
+
+
+class RunDirBusy(RunDirError):
+    """A run directory that another live process is training now."""
+
+
+def worker_lock_name(worker: int, workers: int) -> str:
+    """The lock a worker holds in its run directory while it trains (hidden, empty)."""
+    return f".train-w{worker}of{workers}.lock"
+
+
+@contextlib.contextmanager
+def training_lock(out, worker: tuple[int, int] = (0, 1)):
+    """Hold a run directory's locks for the block; RunDirBusy where another live process trains it.
+
+    One process (or the parent of --workers) holds ``DIR_LOCK`` exclusively. A worker holds its own lock
+    exclusively, and ``DIR_LOCK`` shared unless its parent holds it, so workers of one layout run
+    together, and nothing else does: no second process, and no worker of another layout.
+    """
+    out = Path(out)
+    k, n = worker
+    held = []
+
+    def take(name: str, shared: bool = False):
+        lock = try_lock(out / name, shared=shared)
+        if lock is None:
+            raise RunDirBusy(f"{out} is being trained by another process now (it holds {out / name}); wait for "
+                             f"it to finish or stop it first")
+        held.append(lock)
+
+    try:
+        if n == 1 or os.environ.get(PARENT_LOCK_ENV) != str(out.resolve()):
+            take(DIR_LOCK, shared=n > 1)
+        if n > 1:
+            other = [p for p in sorted(out.glob(".train-w*of*.lock"))
+                     if not p.name.endswith(f"of{n}.lock") and is_locked(p)]
+            if other:
+                raise RunDirBusy(f"{out} is being trained by workers of another layout now (one holds {other[0]}); "
+                                 f"wait for them to finish or stop them first")
+            take(worker_lock_name(k, n))
+        yield
+    finally:
+        for lock in held:
+            lock.close()
 
 
 def training_elsewhere(run_dir) -> bool:
@@ -422,11 +468,8 @@ def train(cfg: ExperimentConfig, explicit=None, worker: tuple[int, int] | None =
     exp = full if n == 1 else sub_experiment(full, shard_indices(len(full.spec), k, n, cfg.run_group))
     needed = exp.trainer.check_memory()
     out, cfg, has_checkpoint = prepare_run_dir(cfg, shared=n > 1)
-    lock = try_lock(out / lock_name(k, n))
-    if lock is None:
-        raise RunDirError(f"{out} is being trained by another process now (it holds {out / lock_name(k, n)}); "
-                          f"wait for it to finish or stop it first")
-    with lock:  # released when training ends, however it ends
+    with training_lock(out, (k, n)):  # released when training ends, however it ends
+        has_checkpoint = bool(checkpoint_sources(out))  # as the lock found it: the last holder may just have written one
         fingerprint = stored_fingerprint(out)
         ckpt_name, metrics_name = shard_files(k, n)
         if cfg.resume and not has_checkpoint:

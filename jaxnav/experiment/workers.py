@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from jaxnav.experiment.config import ExperimentConfig
-from jaxnav.experiment.run import (METRICS_FILE, SUMMARY_FILE, RunDirError, _atomic_write, build, checkpoint_sources,
-                                   code_version, prepare_run_dir, resume_config, shard_files,
-                                   shard_indices, write_metrics_csv)
+from jaxnav.experiment.run import (METRICS_FILE, PARENT_LOCK_ENV, SUMMARY_FILE, RunDirError, _atomic_write, build,
+                                   checkpoint_sources, code_version, prepare_run_dir, resume_config, shard_files,
+                                   shard_indices, training_lock, write_metrics_csv)
 
 # What makes a worker's XLA single-threaded; results are identical to the multi-threaded default
 # (tests/test_workers.py checks metrics.csv byte for byte), only the cores are shared differently.
@@ -162,10 +162,16 @@ def train_workers(cfg: ExperimentConfig, workers: int, explicit=None) -> tuple[P
     cfg = resume_config(cfg, explicit) if cfg.resume else resolve_run_group(cfg)
     exp = build(cfg)  # validate everything before the directory exists
     out, cfg, _ = prepare_run_dir(cfg)
+    with training_lock(out):  # for the workers too (PARENT_LOCK_ENV), until their files are merged
+        return _train_workers_holding_lock(cfg, exp, out, workers)
+
+
+def _train_workers_holding_lock(cfg: ExperimentConfig, exp, out: Path, workers: int) -> tuple[Path, dict]:
     labels = exp.spec.labels
     cores = usable_cores()
     env = dict(os.environ)
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + SINGLE_THREAD_XLA).strip()
+    env[PARENT_LOCK_ENV] = str(out.resolve())
     procs, logs = [], []
     for k in range(workers):
         runs = [f"{r}/seed{s}" for r, s in (labels[i] for i in shard_indices(len(labels), k, workers,
