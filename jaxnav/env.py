@@ -74,9 +74,10 @@ class EnvParams:
     wheel_radius: float = 0.05  # Table 7
     track_width: float = 0.2  # Table 7
     max_wheel_speed: float = float("inf")  # Table 7: wheel speed range [-inf, inf]
-    # Not in the paper (docs/SPEC.md section 9): the lowest applied linear velocity, in [-1, 0]. -1 is
-    # Eq. 8's range (the robot may reverse at full speed); 0 is a robot that only drives forwards, negative
-    # v stopping it. (Never above 0: the wheel-speed clip after it scales v towards 0.)
+    # Not in the paper (docs/SPEC.md section 9): the lowest linear velocity, in [-1, 0]; the action's v in
+    # [-1, 1] maps linearly onto [min_linear_velocity, 1]. -1 is Eq. 8 (the robot may reverse at full
+    # speed); 0 is a robot that only drives forwards, action -1 stopping it. (Never above 0: the
+    # wheel-speed clip after it scales v towards 0.)
     min_linear_velocity: float = -1.0
     # Not in the paper (docs/SPEC.md section 9): the probability that an episode starts at a random
     # collision-free pose instead of ``start``, keeping ``start_margin`` m beyond the collision distance
@@ -220,8 +221,12 @@ class NavEnv:
         if action.shape != (self.action_size,):
             raise ValueError(f"action must have shape ({self.action_size},) = (v, omega), got {action.shape}")
         action, nonfinite = robot.sanitize_action(action)
-        # max(v, -1) is v itself inside Eq. 8's box, so the paper's default changes no bit.
-        v = jnp.maximum(action[0], params.min_linear_velocity)
+        # Eq. 8's [-1, 1] maps linearly onto [min_linear_velocity, 1]; at the paper's -1 the action is v
+        # itself (selected, so no bit changes). Linear, not clipped: under a clip at 0 every command below 0
+        # stops the robot alike, so the critic is flat there and the actor gets no gradient out of it (a
+        # 5-seed run with the clip had 3 seeds making no progress after 125 episodes; docs/remedy).
+        low = params.min_linear_velocity
+        v = jnp.where(low == -1.0, action[0], low + 0.5 * (action[0] + 1.0) * (1.0 - low))
         v, omega = robot.clip_wheel_speeds(v, action[1], params.wheel_radius, params.track_width,
                                            params.max_wheel_speed)
         pose = self._integrate(state.pose, v, omega, params.dt)

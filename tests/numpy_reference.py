@@ -155,7 +155,7 @@ class NumpyNavEnv:
         self.max_range = float(max_range)
         self.dt = float(dt)
         self.max_steps = int(max_steps)
-        self.min_v = float(min_v)  # SPEC section 9: the lowest applied linear velocity (-1: Eq. 8 as is)
+        self.min_v = float(min_v)  # SPEC section 9: the lowest linear velocity (-1: Eq. 8 as is)
         if theta_error not in ("paper", "wrapped"):
             raise ValueError(f"unknown theta_error {theta_error!r}")
         if integrator not in ("exact", "euler"):
@@ -204,7 +204,8 @@ class NumpyNavEnv:
         before = self.pose.copy()
         finite = np.isfinite(action)
         v, omega = np.clip(np.where(finite, action, 0.0), -1.0, 1.0)  # SPEC section 2, Eq. 8
-        v = max(v, self.min_v)
+        if self.min_v != -1.0:  # SPEC section 9: [-1, 1] onto [min_v, 1]
+            v = self.min_v + (v + 1.0) / 2.0 * (1.0 - self.min_v)
         x, y, theta = self.integrate(self.pose[0], self.pose[1], self.pose[2], float(v), float(omega),
                                      self.dt)
         self.pose = np.array([x, y, theta])

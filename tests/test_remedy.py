@@ -71,19 +71,22 @@ def test_approach_heading_by_hand():
     np.testing.assert_allclose(r, 0.0, atol=1e-4)
 
 
-def test_forward_only_robot_stops_instead_of_reversing():
-    """``min_linear_velocity=0``: a reverse command stops the robot (applied v = 0, pose unchanged but for
-    the turn), a forward one is applied as given; the default -1 reverses as Eq. 8 allows."""
+def test_forward_only_robot_maps_the_action_onto_forward_speeds():
+    """``min_linear_velocity=0``: the action's v in [-1, 1] maps linearly onto [0, 1] m/s (-1 stops the
+    robot, 0 drives at 0.5 m/s); the default -1 applies the action as Eq. 8 gives it, reversing included."""
     env, params = jaxnav.make("empty", reward="POTENTIAL", min_linear_velocity=0.0)
     pose = jnp.asarray((8.0, 5.0, PI), jnp.float32)
     _, state = env.reset_to(pose, params)
-    _, moved, _, _, _, info = env.step_env(None, state, jnp.asarray((-0.7, 0.5)), params)
-    np.testing.assert_allclose(np.asarray(info["applied_action"]), [0.0, 0.5], atol=0)
-    np.testing.assert_allclose(np.asarray(moved.pose), [8.0, 5.0, PI + 0.05], atol=1e-6)
-    _, moved, _, _, _, info = env.step_env(None, state, jnp.asarray((0.4, 0.0)), params)
-    np.testing.assert_allclose(np.asarray(moved.pose)[:2], [7.96, 5.0], atol=1e-5)
-    _, _, _, _, _, info = _step((8.0, 5.0, PI), (-0.7, 0.5), reward="POTENTIAL")
-    np.testing.assert_allclose(info["applied_action"], [-0.7, 0.5], atol=1e-7)
+    for command, applied in ((-1.0, 0.0), (-0.7, 0.15), (0.0, 0.5), (0.4, 0.7), (1.0, 1.0), (-3.0, 0.0)):
+        _, _, _, _, _, info = env.step_env(None, state, jnp.asarray((command, 0.5)), params)
+        np.testing.assert_allclose(np.asarray(info["applied_action"]), [applied, 0.5], atol=1e-7)
+    _, stopped, _, _, _, _ = env.step_env(None, state, jnp.asarray((-1.0, 0.5)), params)
+    np.testing.assert_allclose(np.asarray(stopped.pose), [8.0, 5.0, PI + 0.05], atol=1e-6)
+    _, moved, _, _, _, _ = env.step_env(None, state, jnp.asarray((-0.2, 0.0)), params)
+    np.testing.assert_allclose(np.asarray(moved.pose)[:2], [7.96, 5.0], atol=1e-5)  # 0.4 m/s for 0.1 s
+    for command in (-0.7, 0.3):
+        _, _, _, _, _, info = _step((8.0, 5.0, PI), (command, 0.5), reward="POTENTIAL")
+        assert info["applied_action"][0] == np.float32(command)  # the default: exactly the action
     with pytest.raises(ValueError, match="min_linear_velocity"):
         jaxnav.make("empty", min_linear_velocity=-2.0)
 

@@ -127,8 +127,9 @@ class ExperimentConfig:
     max_wheel_speed: float = _opt(_ENV["max_wheel_speed"], "wheel speed limit in rad/s (Table 7: unlimited)")
     random_start_prob: float = _opt(_ENV["random_start_prob"], "probability that a training episode starts at a random collision-free pose "
                                     "instead of --start (not the paper's: 0)")
-    min_linear_velocity: float = _opt(_ENV["min_linear_velocity"], "lowest applied linear velocity in m/s, in [-1, 0]: -1 "
-                                      "lets the robot reverse (Eq. 8), 0 drives forwards only (not the paper's)")
+    min_linear_velocity: float = _opt(_ENV["min_linear_velocity"], "lowest linear velocity in m/s, in [-1, 0]; the action "
+                                      "[-1, 1] maps linearly onto [this, 1]: -1 is Eq. 8 (the robot may reverse), "
+                                      "0 drives forwards only (not the paper's)")
     hidden: tuple[int, ...] = _opt(tuple(_SAC.hidden), "hidden layer widths of actor and critics (Figures 3, 4)",
                                    parse=parse_widths)
     batch_size: int = _opt(_SAC.batch_size, "minibatch size (Table 5)")
