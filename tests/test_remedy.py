@@ -351,3 +351,19 @@ def test_driving_direction_rows_by_hand():
     np.testing.assert_allclose([row["heading_at_2m"], row["turn_left_at_2m"], row["final_heading"]],
                                [0.8, TARGET_THETA - 0.8, 4.6])
     assert "| RFAC/seed0 | -0.50 | 0.80 | +3.91 | 4.60 | reached |" in module.markdown([row])
+
+
+def test_training_status_counts_target_endings_by_hand():
+    """experiments/training_status.py: per run its episodes, target endings, the first one and those of
+    the last 100, and the env steps, from metrics rows alone."""
+    module = load_experiment("training_status")
+    ended = ["truncated"] * 3 + ["reached"] + ["collision"] * 100 + ["reached"]
+    rows = [{"reward": "RFAC", "seed": 3, "episode": i + 1, "ended": e, "steps": 10} for i, e in enumerate(ended)]
+    rows += [{"reward": "RFWAC", "seed": 0, "episode": 1, "ended": "truncated", "steps": 300}]
+    status = module.status_rows(rows)
+    assert status == [
+        {"run": "RFAC/seed3", "episodes": 105, "reached": 2, "first": 4, "reached_last": 1, "env_steps": 1050},
+        {"run": "RFWAC/seed0", "episodes": 1, "reached": 0, "first": None, "reached_last": 0, "env_steps": 300}]
+    text = module.markdown(status)
+    assert text.startswith("1,350 env steps, episodes 1-105")
+    assert "| RFAC/seed3 | 105 | 2 | 4 | 1 |" in text and "| RFWAC/seed0 | 1 | 0 | - | 0 |" in text

@@ -1,0 +1,68 @@
+"""Where a run directory's training stands, from its metrics alone (it may still be training).
+
+    python experiments/training_status.py /work/runs/faithful     # prints a markdown table
+
+Reads metrics.csv (and any worker's metrics-w<k>of<n>.csv) and prints the env steps so far, the range of
+episodes the runs have finished, and per run: its episodes, how many training episodes ended on the
+target pose (Table 4), the first such episode, and how many of its last 100 did. Loads no checkpoint,
+so it costs nothing beside a training that writes the directory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+from jaxnav.experiment.run import METRICS_FILE, read_metrics_csv  # noqa: E402
+from jaxnav.experiment.table8 import first_target_episodes  # noqa: E402
+
+LAST = 100
+
+
+def status_rows(rows: list[dict]) -> list[dict]:
+    """Per run (reward, seed), in order of appearance: episodes, target endings, first one, of the last 100."""
+    by_run: dict[tuple[str, int], list[dict]] = {}
+    for r in rows:
+        by_run.setdefault((r["reward"], int(r["seed"])), []).append(r)
+    first = first_target_episodes(rows)
+    out = []
+    for (reward, seed), run_rows in by_run.items():
+        run_rows = sorted(run_rows, key=lambda r: r["episode"])
+        out.append({"run": f"{reward}/seed{seed}", "episodes": len(run_rows),
+                    "reached": sum(r["ended"] == "reached" for r in run_rows), "first": first[(reward, seed)],
+                    "reached_last": sum(r["ended"] == "reached" for r in run_rows[-LAST:]),
+                    "env_steps": sum(int(r["steps"]) for r in run_rows)})
+    return out
+
+
+def markdown(status: list[dict]) -> str:
+    """The header line (env steps, episode range) and the per-run table."""
+    episodes = [s["episodes"] for s in status]
+    head = (f"{sum(s['env_steps'] for s in status):,} env steps, episodes {min(episodes)}-{max(episodes)}"
+            if status else "no episode finished yet")
+    lines = [head, "", f"| run | episodes | training episodes ended on the target | first such episode | of the last {LAST} |",
+             "|---|---|---|---|---|"]
+    for s in status:
+        lines.append(f"| {s['run']} | {s['episodes']} | {s['reached']} | {s['first'] or '-'} | {s['reached_last']} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    """Print each run directory's status."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dirs", nargs="+", type=Path, help="run directories written by train.py")
+    args = parser.parse_args(argv)
+    for run_dir in args.run_dirs:
+        files = sorted(run_dir.glob("metrics*.csv"))
+        if not files:
+            parser.error(f"{run_dir}: no {METRICS_FILE} (not a run directory, or no checkpoint yet)")
+        rows = [r for f in files for r in read_metrics_csv(f)]
+        print(f"{run_dir}: {markdown(status_rows(rows))}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
