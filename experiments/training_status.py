@@ -2,8 +2,8 @@
 
     python experiments/training_status.py /work/runs/faithful     # prints a markdown table
 
-Reads metrics.csv (and any worker's metrics-w<k>of<n>.csv) and prints the env steps so far, the range of
-episodes the runs have finished, and per run: its episodes, how many training episodes ended on the
+Reads metrics.csv (and any worker's metrics-w<k>of<n>.csv, each run from the file with most of its
+episodes) and prints the env steps of the finished episodes, the range of episodes the runs have finished, and per run: its episodes, how many training episodes ended on the
 target pose (Table 4), the first such episode, and how many of its last 100 did. Loads no checkpoint,
 so it costs nothing beside a training that writes the directory.
 """
@@ -20,6 +20,20 @@ from jaxnav.experiment.run import METRICS_FILE, read_metrics_csv  # noqa: E402
 from jaxnav.experiment.table8 import first_target_episodes  # noqa: E402
 
 LAST = 100
+
+
+def latest_rows(tables: list[list[dict]]) -> list[dict]:
+    """Each run's rows from the metrics file that holds the most of its episodes: after --workers, a run
+    is in metrics.csv (merged) and in its worker's file, and after a change of layout in older files too."""
+    best: dict[tuple[str, int], list[dict]] = {}
+    for table in tables:
+        by_run: dict[tuple[str, int], list[dict]] = {}
+        for r in table:
+            by_run.setdefault((r["reward"], int(r["seed"])), []).append(r)
+        for key, run_rows in by_run.items():
+            if len(run_rows) > len(best.get(key, [])):
+                best[key] = run_rows
+    return [r for run_rows in best.values() for r in run_rows]
 
 
 def status_rows(rows: list[dict]) -> list[dict]:
@@ -59,8 +73,7 @@ def main(argv=None) -> int:
         files = sorted(run_dir.glob("metrics*.csv"))
         if not files:
             parser.error(f"{run_dir}: no {METRICS_FILE} (not a run directory, or no checkpoint yet)")
-        rows = [r for f in files for r in read_metrics_csv(f)]
-        print(f"{run_dir}: {markdown(status_rows(rows))}\n")
+        print(f"{run_dir}: {markdown(status_rows(latest_rows([read_metrics_csv(f) for f in files])))}\n")
     return 0
 
 

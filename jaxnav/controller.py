@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxnav.env import split_obs
+from jaxnav.robot import linear_command
 
 
 def _wrap(angle):
@@ -22,7 +23,7 @@ def _wrap(angle):
 
 @dataclass(frozen=True)
 class GoToPose:
-    """Go-to-pose controller with lidar obstacle avoidance; ``act(obs) -> (v, omega)`` in [-1, 1]^2."""
+    """Go-to-pose controller with lidar obstacle avoidance; ``act(obs) -> (v, omega)`` commands in [-1, 1]^2."""
 
     arrive_radius: float = 0.2  # m: within this distance only the final turn remains
     lookahead: float = 1.5  # m: a direction is free when this much (or the target distance) is clear within 30 deg
@@ -30,6 +31,9 @@ class GoToPose:
     clearance: float = 0.9  # m: slow down when the nearest return ahead is this close
     turn_gain: float = 2.0  # rad/s per rad of heading error
     speed_gain: float = 1.0  # m/s per m of distance to the target
+    # The robot's lowest linear velocity (EnvParams.min_linear_velocity): the controller plans in m/s and
+    # sends the command that drives at that speed, so it turns in place on a forward-only robot too.
+    min_linear_velocity: float = -1.0
 
     def act(self, obs: jax.Array) -> jax.Array:
         """The action for one observation (vmap for a batch)."""
@@ -59,7 +63,8 @@ class GoToPose:
         drive = jnp.stack([v_drive * slow, jnp.clip(self.turn_gain * heading_error, -1.0, 1.0)])
         # Table 4 compares headings unwrapped, so the final turn closes the unwrapped difference.
         turn = jnp.stack([0.0, jnp.clip(self.turn_gain * (ttheta - theta), -1.0, 1.0)])
-        return jnp.where(distance < self.arrive_radius, turn, drive)
+        velocities = jnp.where(distance < self.arrive_radius, turn, drive)
+        return velocities.at[0].set(linear_command(velocities[0], self.min_linear_velocity))
 
 
 __all__ = ["GoToPose"]

@@ -221,12 +221,10 @@ class NavEnv:
         if action.shape != (self.action_size,):
             raise ValueError(f"action must have shape ({self.action_size},) = (v, omega), got {action.shape}")
         action, nonfinite = robot.sanitize_action(action)
-        # Eq. 8's [-1, 1] maps linearly onto [min_linear_velocity, 1]; at the paper's -1 the action is v
-        # itself (selected, so no bit changes). Linear, not clipped: under a clip at 0 every command below 0
-        # stops the robot alike, so the critic is flat there and the actor gets no gradient out of it (a
-        # 5-seed run with the clip had 3 seeds making no progress after 125 episodes; docs/remedy).
-        low = params.min_linear_velocity
-        v = jnp.where(low == -1.0, action[0], low + 0.5 * (action[0] + 1.0) * (1.0 - low))
+        # Linear, not clipped: under a clip at 0 every command below 0 stops the robot alike, which leaves
+        # the critic nothing to tell them apart by (a 5-seed run with the clip had 3 seeds without progress
+        # at episodes 124-130; docs/remedy).
+        v = robot.linear_velocity(action[0], params.min_linear_velocity)
         v, omega = robot.clip_wheel_speeds(v, action[1], params.wheel_radius, params.track_width,
                                            params.max_wheel_speed)
         pose = self._integrate(state.pose, v, omega, params.dt)

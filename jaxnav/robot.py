@@ -6,6 +6,20 @@ import jax
 import jax.numpy as jnp
 
 
+def linear_velocity(command, min_linear_velocity):
+    """The linear velocity (m/s) a command v in [-1, 1] (Eq. 8) drives at when the robot's lowest is
+    ``min_linear_velocity``: [-1, 1] maps linearly onto [min, 1], and at -1 the command is v itself, bit
+    for bit (SPEC section 9)."""
+    low = min_linear_velocity
+    return jnp.where(low == -1.0, command, low + 0.5 * (command + 1.0) * (1.0 - low))
+
+
+def linear_command(velocity, min_linear_velocity):
+    """The inverse of ``linear_velocity``: the command in [-1, 1] that drives at ``velocity`` m/s."""
+    low = min_linear_velocity
+    return jnp.where(low == -1.0, velocity, 2.0 * (velocity - low) / (1.0 - low) - 1.0)
+
+
 def clip_wheel_speeds(v, omega, wheel_radius, track_width, max_wheel_speed):
     """Clip (v, omega) through the wheel speeds wL, wR (rad/s), as MATLAB ``differentialDriveKinematics``."""
     w_left = (v - omega * track_width / 2.0) / wheel_radius

@@ -171,11 +171,34 @@ def test_fixed_start_env_has_no_sampler():
     np.testing.assert_array_equal(a.pose, b.pose)
 
 
-def _controller_outcomes(starts):
-    env, params = jaxnav.make("paper")
-    episode = make_episode(env, controller_policy(GoToPose()), 300, record=False)
+def _controller_outcomes(starts, min_linear_velocity=-1.0):
+    env, params = jaxnav.make("paper", min_linear_velocity=min_linear_velocity)
+    controller = GoToPose(min_linear_velocity=min_linear_velocity)
+    episode = make_episode(env, controller_policy(controller), 300, record=False)
     out = jax.jit(jax.vmap(episode, in_axes=(None, None, 0)))(None, params, jnp.asarray(starts, jnp.float32))
     return jax.device_get(out)
+
+
+def test_controller_drives_a_forward_only_robot_alike():
+    """Told the robot's lowest speed, the controller sends the commands that give its planned velocities,
+    so on a forward-only robot (command -1 stops it) it reaches the same outcomes, here from 20 starts."""
+    from jaxnav.experiment.evaluate import sample_start_poses
+    from jaxnav.robot import linear_command, linear_velocity
+
+    v = jnp.asarray([0.0, 0.25, 0.5, 1.0])
+    np.testing.assert_allclose(linear_velocity(linear_command(v, 0.0), 0.0), v, atol=1e-7)
+    np.testing.assert_array_equal(linear_command(v, -1.0), v)
+    starts = np.concatenate([[[15.0, 15.0, PI / 2]], sample_start_poses(maps.load("paper"), 19, seed=0,
+                                                                         avoid=(5.0, 5.0))])
+    paper, forward = _controller_outcomes(starts), _controller_outcomes(starts, min_linear_velocity=0.0)
+    np.testing.assert_array_equal(forward["done_reason"], paper["done_reason"])
+    np.testing.assert_allclose(forward["final_pose"], paper["final_pose"], atol=1e-3)
+    # Not told, it would send its planned stop (v = 0) as a command, which drives the robot at 0.5 m/s.
+    env, params = jaxnav.make("paper", min_linear_velocity=0.0)
+    blind = make_episode(env, controller_policy(GoToPose()), 300, record=False)
+    out = jax.device_get(jax.jit(jax.vmap(blind, in_axes=(None, None, 0)))(None, params,
+                                                                           jnp.asarray(starts, jnp.float32)))
+    assert not np.allclose(out["final_pose"], paper["final_pose"], atol=1e-3)
 
 
 def test_controller_reaches_the_target_from_the_paper_start():
@@ -366,4 +389,6 @@ def test_training_status_counts_target_endings_by_hand():
         {"run": "RFWAC/seed0", "episodes": 1, "reached": 0, "first": None, "reached_last": 0, "env_steps": 300}]
     text = module.markdown(status)
     assert text.startswith("1,350 env steps, episodes 1-105")
+    # After --workers a run is in metrics.csv and in its worker's file: counted once, from the fuller one.
+    assert module.status_rows(module.latest_rows([rows, rows[:50], rows[-1:]])) == status
     assert "| RFAC/seed3 | 105 | 2 | 4 | 1 |" in text and "| RFWAC/seed0 | 1 | 0 | - | 0 |" in text

@@ -167,6 +167,11 @@ def evaluate(exp: Experiment, states) -> Rollouts:
     return rollouts_from(out, exp.spec.labels, exp.config.dt)
 
 
+def baseline_controller(exp: Experiment) -> GoToPose:
+    """The go-to-pose controller for the robot the runs trained (it commands a forward-only one too)."""
+    return GoToPose(min_linear_velocity=float(exp.params.min_linear_velocity))
+
+
 def evaluate_controller(exp: Experiment, controller, start_poses: np.ndarray | None = None):
     """The controller's episode from the configured start under the first run's reward (a Rollouts of one),
     and its outcomes from ``start_poses`` in ``evaluate_starts``' layout (None when there are none)."""
@@ -338,7 +343,7 @@ def baseline_record(exp: Experiment, rollout: Rollouts, start_out: dict | None) 
     record = run_record(exp, rollout, 0, 0, False)
     record.pop("episodes_trained")
     record.pop("training_diverged")
-    record.update(reward=BASELINE_NAME, controller=repr(GoToPose()))
+    record.update(reward=BASELINE_NAME, controller=repr(baseline_controller(exp)))
     if start_out is not None:
         record["starts"] = starts_runs([(BASELINE_NAME, 0)], start_out)[0]
     return record
@@ -406,7 +411,7 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
                                          avoid=np.asarray(exp.params.target, float)[:2])
         start_out = evaluate_starts(exp, states, start_poses)
         results["starts"] = starts_summary(exp, start_poses, start_out, seed, margin)
-    baseline_rollout, baseline_starts = evaluate_controller(exp, GoToPose(), start_poses)
+    baseline_rollout, baseline_starts = evaluate_controller(exp, baseline_controller(exp), start_poses)
     results["baseline"] = baseline_record(exp, baseline_rollout, baseline_starts)
 
     tmp = Path(tempfile.mkdtemp(prefix="jaxnav-eval-"))
