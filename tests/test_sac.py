@@ -426,3 +426,17 @@ def test_episode_length_has_one_source():
         Trainer(SACConfig(), env, batched)
     trainer = Trainer(SACConfig(max_episode_steps=100), env, batched)
     assert np.asarray(trainer.inputs.env_params.max_steps).tolist() == [100]
+
+
+def test_checkpoint_marks_follow_the_runs_still_training():
+    """A checkpoint when the most advanced run still training passes a multiple of N episodes; a run that
+    finished (1000) no longer counts, so the others keep checkpointing; none once all are done."""
+    from jaxnav.sac.driver import passes_checkpoint_mark
+
+    assert passes_checkpoint_mark([24, 10], [26, 11], 1000, 25)
+    assert not passes_checkpoint_mark([26, 10], [30, 11], 1000, 25)
+    assert passes_checkpoint_mark([990, 10], [1000, 11], 1000, 25)  # the fast run finishing is a mark
+    assert not passes_checkpoint_mark([1000, 740], [1000, 749], 1000, 25)
+    assert passes_checkpoint_mark([1000, 749], [1000, 751], 1000, 25)  # the finished run left out
+    assert not passes_checkpoint_mark([1000, 1000], [1000, 1000], 1000, 25)
+    assert passes_checkpoint_mark([0], [3], 1000, 1)

@@ -145,7 +145,7 @@ class ExperimentConfig:
                                 "--max-minibatches steps at each episode end (MATLAB R2023)", choices=("step", "episode"))
     max_minibatches: int = _opt(_SAC.max_minibatches, "gradient steps at each episode end under --update-schedule episode")
     chunk_steps: int = _opt(_SAC.chunk_steps, "env steps per compiled chunk between progress updates")
-    checkpoint_every: int = _opt(50, "write a checkpoint every N episodes (of the most advanced run)")
+    checkpoint_every: int = _opt(50, "write a checkpoint every N episodes (of the most advanced run still training)")
     run_group: int = _opt(-1, "runs vmapped together (a run's float results depend on its group's size, never on "
                               "--workers); -1: decided when the run is created, recorded in config.json (on a CPU, "
                               "runs / cores when that leaves groups of 2 or more; on an accelerator 0 = all runs)")

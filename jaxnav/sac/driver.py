@@ -83,6 +83,22 @@ def _check_failed(states: RunState, labels: Sequence[str] | None) -> None:
                            "checkpoint is kept.")
 
 
+def passes_checkpoint_mark(before, after, episodes: int, every: int) -> bool:
+    """Whether a chunk took the most advanced run still training past a multiple of ``every`` episodes.
+
+    Counted among the runs that had not finished before the chunk, so a run group keeps checkpointing
+    after its fastest run is done (counting every run, the finished one's 1000 would never pass again).
+    """
+    before, after = np.asarray(before), np.asarray(after)
+    training = before < episodes
+    if not training.any():
+        return False
+    every = max(int(every), 1)
+    most_before = int(np.minimum(before[training], episodes).max())
+    most_after = int(np.minimum(after[training], episodes).max())
+    return most_after // every > most_before // every
+
+
 def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = None, checkpoint_path=None,
         checkpoint_every: int = 50, chunks_done: int = 0, progress: bool = True,
         on_chunk: Callable[[RunState, int], None] | None = None, max_chunks: int | None = None,
@@ -90,8 +106,8 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
         meta: dict | None = None) -> FitResult:
     """Run chunks until every run has finished its episodes.
 
-    ``labels`` name the runs in messages (a run that diverged). A checkpoint is written atomically whenever the most advanced run passes a multiple of
-    ``checkpoint_every`` episodes, and at the end. ``on_chunk(states, chunk_index)`` runs after each
+    ``labels`` name the runs in messages (a run that diverged). A checkpoint is written atomically whenever the most advanced run still
+    training passes a multiple of ``checkpoint_every`` episodes (``passes_checkpoint_mark``), and at the end. ``on_chunk(states, chunk_index)`` runs after each
     chunk (e.g. for logging). ``max_chunks`` stops early (used to simulate an interruption). Each
     checkpoint's metadata holds ``wall_seconds``: ``wall_seconds_before`` (the training time already in the
     checkpoint resumed from) plus this call's, so a run trained over several sessions knows its total,
@@ -107,7 +123,6 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
         # initial= keeps restored episodes out of the rate, so a resumed run's ETA is honest.
         bar = tqdm(total=total_episodes, initial=int(np.minimum(episodes_now, cfg.episodes).sum()),
                    unit="ep", desc="training", dynamic_ncols=True)
-    last_mark = int(episodes_now.max()) // max(checkpoint_every, 1)
     start_steps = int(np.asarray(states.total_steps).sum())
     # Compiled before the clock starts, so rates and the checkpoints' wall time are training alone.
     compile_seconds = 0.0 if trainer.all_done(states) else trainer.compile(states)
@@ -144,10 +159,10 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
                 bar.set_postfix_str(f"min ep {int(episodes.min())}/{cfg.episodes}, {rate:,.0f} env steps/s")
             if on_chunk is not None:
                 on_chunk(states, chunks)
-            mark = int(episodes.max()) // max(checkpoint_every, 1)
-            if checkpoint_path is not None and mark > last_mark:
+            if checkpoint_path is not None and passes_checkpoint_mark(episodes_now, episodes, cfg.episodes,
+                                                                      checkpoint_every):
                 save()
-                last_mark = mark
+            episodes_now = episodes
     finally:
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
