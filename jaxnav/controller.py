@@ -34,10 +34,12 @@ class GoToPose:
     # The robot's lowest linear velocity (EnvParams.min_linear_velocity): the controller plans in m/s and
     # sends the command that drives at that speed, so it turns in place on a forward-only robot too.
     min_linear_velocity: float = -1.0
+    # The observation's layout (NavEnv.target_frame): the controller reads the paper's parts only.
+    target_frame: bool = False
 
     def act(self, obs: jax.Array) -> jax.Array:
         """The action for one observation (vmap for a batch)."""
-        parts = split_obs(jnp.asarray(obs, jnp.float32))
+        parts = split_obs(jnp.asarray(obs, jnp.float32), self.target_frame)
         x, y, theta = parts.pose[0], parts.pose[1], parts.pose[2]
         tx, ty, ttheta = parts.target[0], parts.target[1], parts.target[2]
         ranges = parts.ranges

@@ -26,6 +26,9 @@ RUNNING, REACHED, COLLISION, THETA_LIMIT, OFF_MAP, TRUNCATED = range(6)
 DONE_REASONS = ("running", "reached", "collision", "theta_limit", "off_map", "truncated")
 
 OBS_SIZE_EXTRA = 10  # pose (3) + target (3) + error vector (3) + D_T (1)
+# Not the paper's (docs/SPEC.md section 9): with ``NavEnv(target_frame=True)`` the observation ends with
+# the target as the robot sees it: [D_ct, cos b, sin b, dtheta, cos dtheta, sin dtheta].
+TARGET_FRAME_SIZE = 6
 
 # Random start poses are drawn as this many candidates at once; the first collision-free one is used.
 START_CANDIDATES = 32
@@ -33,7 +36,8 @@ START_CANDIDATES = 32
 
 @struct.dataclass
 class ObsParts:
-    """The observation's layout, named once: [x, y, theta, lidar.., tx, ty, ttheta, Ex, Ey, Etheta, D_T]."""
+    """The observation's layout, named once: [x, y, theta, lidar.., tx, ty, ttheta, Ex, Ey, Etheta, D_T,
+    target_frame..] (the last part empty unless the env has ``target_frame``)."""
 
     pose: jax.Array  # (..., 3)
     ranges: jax.Array  # (..., num_beams)
@@ -42,13 +46,31 @@ class ObsParts:
     ey: jax.Array  # Eq. 4
     etheta: jax.Array  # Table 1
     d_t: jax.Array  # Eq. 7
+    target_frame: jax.Array  # (..., 0) or (..., TARGET_FRAME_SIZE): ``target_frame_features``
 
 
-def split_obs(obs: jax.Array) -> ObsParts:
-    """Name the parts of an observation (any leading axes); the beam count is what remains of its length."""
-    n = obs.shape[-1] - OBS_SIZE_EXTRA
+def split_obs(obs: jax.Array, target_frame: bool = False) -> ObsParts:
+    """Name the parts of an observation (any leading axes) of an env with or without ``target_frame``;
+    the beam count is what remains of its length."""
+    extra = TARGET_FRAME_SIZE if target_frame else 0
+    n = obs.shape[-1] - OBS_SIZE_EXTRA - extra
+    if n < 1:
+        raise ValueError(f"an observation of length {obs.shape[-1]} has no lidar beams "
+                         f"(target_frame={bool(target_frame)})")
     return ObsParts(pose=obs[..., :3], ranges=obs[..., 3:3 + n], target=obs[..., 3 + n:6 + n],
-                    ex=obs[..., 6 + n], ey=obs[..., 7 + n], etheta=obs[..., 8 + n], d_t=obs[..., 9 + n])
+                    ex=obs[..., 6 + n], ey=obs[..., 7 + n], etheta=obs[..., 8 + n], d_t=obs[..., 9 + n],
+                    target_frame=obs[..., 10 + n:10 + n + extra])
+
+
+def target_frame_features(pose: jax.Array, target: jax.Array) -> jax.Array:
+    """The target in the robot's frame: [D_ct (Eq. 5), cos b, sin b, dtheta, cos dtheta, sin dtheta], b the
+    target position's bearing from the robot's heading, dtheta = ttheta - theta unwrapped (as Table 4
+    compares headings). Not the paper's: every value is a function of its observation, precomputed."""
+    dx, dy = target[0] - pose[0], target[1] - pose[1]
+    bearing = jnp.arctan2(dy, dx) - pose[2]
+    dtheta = target[2] - pose[2]
+    return jnp.stack([jnp.hypot(dx, dy), jnp.cos(bearing), jnp.sin(bearing), dtheta, jnp.cos(dtheta),
+                      jnp.sin(dtheta)])
 
 
 TABLE6_START = (15.0, 15.0, math.pi / 2)  # Table 6: initial pose x, y, theta
@@ -102,7 +124,7 @@ class NavEnv:
     """Differential-drive robot with a lidar on an occupancy map (the paper's Simulink environment)."""
 
     def __init__(self, num_beams: int = 36, theta_error: str = "paper", integrator: str = "exact",
-                 random_starts: bool = False):
+                 random_starts: bool = False, target_frame: bool = False):
         if num_beams < 1:
             raise ValueError(f"num_beams must be positive, got {num_beams}")
         if theta_error not in THETA_ERRORS:
@@ -115,16 +137,19 @@ class NavEnv:
         # Static: whether resets include the random-start sampler (its cost is paid on every step, as
         # ``step`` computes the reset of every env). ``params.random_start_prob`` is its traced probability.
         self.random_starts = bool(random_starts)
+        # Static (it sets the observation's length): append ``target_frame_features`` (SPEC section 9).
+        self.target_frame = bool(target_frame)
         self._theta_error = THETA_ERRORS[theta_error]
         self._integrate = robot.INTEGRATORS[integrator]
 
     def __repr__(self) -> str:
         return (f"NavEnv(num_beams={self.num_beams}, theta_error={self.theta_error!r}, "
-                f"integrator={self.integrator!r}, random_starts={self.random_starts})")
+                f"integrator={self.integrator!r}, random_starts={self.random_starts}, "
+                f"target_frame={self.target_frame})")
 
     # The static configuration is the object's identity for jit caching.
     def _static(self):
-        return (self.num_beams, self.theta_error, self.integrator, self.random_starts)
+        return (self.num_beams, self.theta_error, self.integrator, self.random_starts, self.target_frame)
 
     def __hash__(self):
         return hash((type(self),) + self._static())
@@ -139,8 +164,8 @@ class NavEnv:
 
     @property
     def observation_size(self) -> int:
-        """Observation length: 46 for 36 beams (SPEC section 3)."""
-        return self.num_beams + OBS_SIZE_EXTRA
+        """Observation length: 46 for 36 beams (SPEC section 3), 6 more with ``target_frame``."""
+        return self.num_beams + OBS_SIZE_EXTRA + (TARGET_FRAME_SIZE if self.target_frame else 0)
 
     @property
     def action_size(self) -> int:
@@ -207,12 +232,20 @@ class NavEnv:
         return observation_terms(pose, start, params.target, self._theta_error)
 
     def get_obs(self, state: EnvState, params: EnvParams) -> jax.Array:
-        """The 46-value observation [x, y, theta, lidar.., tx, ty, ttheta, Ex, Ey, Etheta, D_T] (Eq. 3-7)."""
+        """The 46-value observation [x, y, theta, lidar.., tx, ty, ttheta, Ex, Ey, Etheta, D_T] (Eq. 3-7),
+        then ``target_frame_features`` when the env has ``target_frame``."""
         terms = self.observation_terms(state.pose, state.start, params)
         return self._obs(state, terms, params)
 
+    def split_obs(self, obs: jax.Array) -> ObsParts:
+        """Name the parts of this env's observations (any leading axes)."""
+        return split_obs(obs, self.target_frame)
+
     def _obs(self, state: EnvState, terms, params: EnvParams) -> jax.Array:
-        return jnp.concatenate([state.pose, state.ranges, params.target, terms.vector()]).astype(jnp.float32)
+        parts = [state.pose, state.ranges, params.target, terms.vector()]
+        if self.target_frame:
+            parts.append(target_frame_features(state.pose, params.target))
+        return jnp.concatenate(parts).astype(jnp.float32)
 
     def step_env(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         """One step without auto-reset: (obs, state, reward, terminated, truncated, info)."""
@@ -285,7 +318,7 @@ def validate_params(params: EnvParams, source: str | None = None) -> None:
     maps.check_pose(params.map, params.target, "target", clearance, source, theta_limit=limit)
 
 
-_ENV_OPTIONS = ("num_beams", "theta_error", "integrator")
+_ENV_OPTIONS = ("num_beams", "theta_error", "integrator", "target_frame")
 
 
 # Scalar params and the ranges they must lie in: (low, high, low inclusive).
@@ -335,7 +368,7 @@ def check_scalars(values: dict) -> None:
 
 def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **overrides):
     """Build ``(env, params)``: ``map`` is a name, file path, array or OccupancyMap; overrides go to
-    ``NavEnv`` (num_beams, theta_error, integrator) or to ``EnvParams`` (start, target, dt, ...)."""
+    ``NavEnv`` (num_beams, theta_error, integrator, target_frame) or to ``EnvParams`` (start, target, dt, ...)."""
     env_kwargs = {k: overrides.pop(k) for k in _ENV_OPTIONS if k in overrides}
     # The sampler is compiled in only where it is used, so the paper's fixed start costs nothing extra.
     env = NavEnv(**env_kwargs, random_starts=float(overrides.get("random_start_prob", 0.0)) > 0)
@@ -355,5 +388,5 @@ def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **over
     return env, params
 
 
-__all__ = ["NavEnv", "EnvParams", "EnvState", "ObsParts", "split_obs", "make", "validate_params", "DONE_REASONS", "REWARD_COMPONENTS",
+__all__ = ["NavEnv", "EnvParams", "EnvState", "ObsParts", "split_obs", "target_frame_features", "make", "validate_params", "DONE_REASONS", "REWARD_COMPONENTS",
            "MapError"]

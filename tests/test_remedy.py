@@ -13,6 +13,7 @@ import pytest
 import jaxnav
 from jaxnav import maps
 from jaxnav.controller import GoToPose
+from jaxnav.env import split_obs, target_frame_features
 from jaxnav.experiment import table8
 from jaxnav.experiment.evaluate import controller_policy, make_episode
 from jaxnav.experiment.policy import PolicyError, load_policy, save_policy
@@ -179,6 +180,44 @@ def _controller_outcomes(starts, min_linear_velocity=-1.0):
     return jax.device_get(out)
 
 
+def test_target_frame_features_by_hand():
+    """``target_frame=True`` appends [D_ct, cos b, sin b, dtheta, cos dtheta, sin dtheta] after the paper's
+    46 values, which stay as they were, at the reset and after a step."""
+    paper_env, params = jaxnav.make("paper")
+    env, _ = jaxnav.make("paper", target_frame=True)
+    assert (paper_env.observation_size, env.observation_size) == (46, 52) and env != paper_env
+    pose = jnp.asarray([12.0, 12.0, 0.0])
+    obs, state = env.reset_to(pose, params)
+    paper_obs, paper_state = paper_env.reset_to(pose, params)
+    np.testing.assert_array_equal(obs[:46], paper_obs)
+    # Target (5, 5) from (12, 12) facing +x: 7 sqrt 2 m away at bearing -3pi/4; heading to gain 3pi/2.
+    expected = [7 * math.sqrt(2), -math.sqrt(0.5), -math.sqrt(0.5), TARGET_THETA, 0.0, -1.0]
+    np.testing.assert_allclose(obs[46:], expected, atol=1e-5)
+    parts = env.split_obs(obs)
+    np.testing.assert_array_equal(parts.target_frame, obs[46:])
+    np.testing.assert_array_equal(parts.pose, pose)
+    assert parts.ranges.shape == (36,) and split_obs(paper_obs).target_frame.shape == (0,)
+    action = jnp.asarray([0.5, 0.3])
+    after = env.step_env(None, state, action, params)
+    paper_after = paper_env.step_env(None, paper_state, action, params)
+    np.testing.assert_array_equal(after[0][:46], paper_after[0])
+    np.testing.assert_array_equal(after[2], paper_after[2])
+    np.testing.assert_allclose(after[0][46:], target_frame_features(after[1].pose, params.target), atol=1e-6)
+    with pytest.raises(ValueError, match="no lidar beams"):
+        split_obs(jnp.zeros(15), target_frame=True)
+
+
+def test_controller_reads_the_paper_parts_of_a_target_frame_observation():
+    """Told the layout, the controller acts on a target-frame observation as on the paper's."""
+    paper_env, params = jaxnav.make("paper", random_start_prob=1.0)
+    env, _ = jaxnav.make("paper", random_start_prob=1.0, target_frame=True)
+    keys = jax.random.split(jax.random.PRNGKey(3), 16)
+    obs, _ = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    paper_obs, _ = jax.vmap(paper_env.reset, in_axes=(0, None))(keys, params)
+    np.testing.assert_array_equal(jax.vmap(GoToPose(target_frame=True).act)(obs),
+                                  jax.vmap(GoToPose().act)(paper_obs))
+
+
 def test_controller_drives_a_forward_only_robot_alike():
     """Told the robot's lowest speed, the controller sends the commands that give its planned velocities,
     so on a forward-only robot (command -1 stops it) it reaches the same outcomes, here from 20 starts."""
@@ -225,7 +264,8 @@ def test_controller_is_pure_and_bounded():
 
 def test_policy_file_round_trip(tmp_path):
     """save_policy/load_policy keep env, params and the actor: the loaded act equals tanh(mean) of the original."""
-    env, params = jaxnav.make("paper", reward="SHAPED", random_start_prob=0.5, theta_error="wrapped")
+    env, params = jaxnav.make("paper", reward="SHAPED", random_start_prob=0.5, theta_error="wrapped",
+                              target_frame=True)
     actor = Actor(action_size=2, hidden=(16, 8))
     actor_params = actor.init(jax.random.PRNGKey(0), jnp.zeros((env.observation_size,)))
     path = save_policy(tmp_path / "p.npz", env, params, actor_params, (16, 8), {"seed": 3})

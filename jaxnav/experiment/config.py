@@ -130,6 +130,8 @@ class ExperimentConfig:
     min_linear_velocity: float = _opt(_ENV["min_linear_velocity"], "lowest linear velocity in m/s, in [-1, 0]; the action "
                                       "[-1, 1] maps linearly onto [this, 1]: -1 is Eq. 8 (the robot may reverse), "
                                       "0 drives forwards only (not the paper's)")
+    target_frame: bool = _opt(False, "append the target in the robot's frame to the observation: distance, cos/sin of "
+                              "its bearing, heading difference and its cos/sin (6 values; not the paper's)")
     hidden: tuple[int, ...] = _opt(tuple(_SAC.hidden), "hidden layer widths of actor and critics (Figures 3, 4)",
                                    parse=parse_widths)
     batch_size: int = _opt(_SAC.batch_size, "minibatch size (Table 5)")

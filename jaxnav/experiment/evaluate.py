@@ -168,8 +168,9 @@ def evaluate(exp: Experiment, states) -> Rollouts:
 
 
 def baseline_controller(exp: Experiment) -> GoToPose:
-    """The go-to-pose controller for the robot the runs trained (it commands a forward-only one too)."""
-    return GoToPose(min_linear_velocity=float(exp.params.min_linear_velocity))
+    """The go-to-pose controller for the robot and observation the runs trained (it commands a forward-only
+    robot too)."""
+    return GoToPose(min_linear_velocity=float(exp.params.min_linear_velocity), target_frame=exp.env.target_frame)
 
 
 def evaluate_controller(exp: Experiment, controller, start_poses: np.ndarray | None = None):

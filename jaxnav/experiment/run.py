@@ -100,7 +100,7 @@ def make_env(cfg: ExperimentConfig):
                        max_steps=cfg.max_steps, dt=cfg.dt, lidar_range=cfg.lidar_range,
                        theta_error=cfg.theta_error, integrator=cfg.integrator,
                        max_wheel_speed=cfg.max_wheel_speed, random_start_prob=cfg.random_start_prob,
-                       min_linear_velocity=cfg.min_linear_velocity)
+                       min_linear_velocity=cfg.min_linear_velocity, target_frame=cfg.target_frame)
 
 
 def build(cfg: ExperimentConfig) -> Experiment:
