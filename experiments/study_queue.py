@@ -36,9 +36,9 @@ CHOICE = ["--rewards", "RFAC,RFWAC", "--seeds", "2", "--run-group", "2"]  # seed
 
 QUEUE = [
     ("faithful", [*FAITHFUL, "--run-group", "0"]),
-    # shaped-forward, seeds 0 and 1, seeing the target in the robot's frame (--target-frame): 3 of
-    # remedy-forward's 5 seeds (0, 2, 3) ended their last 50 of 333-368 episodes a median 12.7-16.1 m away.
-    ("remedy-frame", ["--preset", "shaped-forward", "--target-frame", "--seeds", "2", "--run-group", "2"]),
+    # shaped-forward seeing the target in the robot's frame: 3 of remedy-forward's 5 seeds (0, 2, 3) ended
+    # their last 50 of 333-368 episodes a median 12.7-16.1 m away.
+    ("remedy-frame", ["--preset", "shaped-frame", "--run-group", "5"]),
     ("faithful-s34", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "3,4", "--run-group", "2"]),
     ("remedy-forward", ["--preset", "shaped-forward", "--run-group", "5"]),  # issue 11's remedy, forward robot
     ("choice-wrapped", [*CHOICE, "--theta-error", "wrapped"]),

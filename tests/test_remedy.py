@@ -387,9 +387,10 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
             continue
         cfg, _ = parse_command_line(args)
         assert cfg.episodes == 1000 and cfg.workers == "1" and not cfg.resume
-        assert cfg.run_group == {"faithful": 0, "remedy-forward": 5}.get(name, 2)
-        if name == "remedy-forward":
+        assert cfg.run_group == {"faithful": 0, "remedy-forward": 5, "remedy-frame": 5}.get(name, 2)
+        if name in ("remedy-forward", "remedy-frame"):
             assert cfg.min_linear_velocity == 0.0 and cfg.rewards == ("POTENTIAL",) and len(cfg.seeds) == 5
+            assert cfg.target_frame == (name == "remedy-frame")
     (tmp_path / names[0]).mkdir()
     (tmp_path / names[0] / "summary.json").write_text("{}")
     held = try_lock(tmp_path / "remedy" / DIR_LOCK)

@@ -106,7 +106,7 @@ class ExperimentConfig:
 
     preset: str = _opt("paper", "preset to start from: paper (4 rewards x 1 seed x 1000 episodes), "
                                 "paper-stats (10 seeds), shaped (the remedy candidate: POTENTIAL reward, random starts, 5 "
-                                "seeds; not the paper's), shaped-forward (shaped on a robot that cannot reverse), smoke (whole pipeline in under 2 minutes)")
+                                "seeds; not the paper's), shaped-forward (shaped on a robot that cannot reverse), shaped-frame (shaped-forward seeing the target in the robot's frame), smoke (whole pipeline in under 2 minutes)")
     episodes: int = _opt(_SAC.episodes, "episodes per run (SPEC 7)")
     seeds: tuple[int, ...] = _opt((0,), "seeds: a count N (seeds 0..N-1) or a comma list such as 3,7 ('5,' is seed "
                                         "5 alone)", parse=parse_seeds)
@@ -222,6 +222,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     # shaped on a robot that only drives forwards (docs/SPEC.md section 9): every reversing policy came
     # within 2 m of the target ~4 rad short of its heading; screen 6's forward robot reached it (docs/remedy).
     "shaped-forward": {"rewards": "POTENTIAL", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0},
+    # shaped-forward seeing the target in the robot's frame (docs/SPEC.md section 9): 3 of shaped-forward's
+    # 5 seeds made no net progress from random starts in 330 episodes (README, "A policy that navigates").
+    "shaped-frame": {"rewards": "POTENTIAL", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0,
+                     "target_frame": True},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
               "checkpoint_every": 1, "workers": "1", "run_group": 0},
 }
