@@ -131,7 +131,9 @@ def test_table8_md_lists_the_variants_beside_the_paper(evaluated):
     results = json.loads((out / evaluate.RESULTS_FILE).read_text())
     for r in results["runs"]:
         assert f"{r['average_error_percent']:.2f}" in text
-        assert f"| {r['reward']} | {r['seed']} | {r['ended']} | {r['steps']} |" in text
+        x, y, theta = r["final"]
+        assert (f"| {r['reward']} | {r['seed']} | ({x:.2f}, {y:.2f}, {theta:.2f}) | {r['average_error_percent']:.2f} "
+                f"| {r['ended']} | {r['steps']} |") in text  # Table 8 per seed
     assert "random start poses" in text and f"/{STARTS} |" in text
     assert "## Training episodes" in text and set(results["training"]) == set(VARIANTS)
     episodes_counted = sum(o["episodes"] for o in results["training"].values())

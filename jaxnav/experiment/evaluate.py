@@ -531,7 +531,7 @@ def markdown_report(results: dict, dt: float) -> str:
     if len(seeds) > 1:
         lines += ["", f"With {len(seeds)} seeds each cell reads mean ± std [min, max] over seeds."]
     lines += ["", table8.markdown_table8(results["variants"]), "",
-              "## How each evaluation episode ended", "",
+              "## Each run: Table 8 per seed, and how its evaluation episode ended", "",
               table8.markdown_outcomes(results["runs"], dt, results.get("baseline")), "",
               f"Target reached = the episode ended on the target-pose condition of Table 4 "
               f"(|dx| < {tol['xy_m']} m, |dy| < {tol['xy_m']} m, |dθ| < {tol['theta_rad']} rad)."

@@ -208,20 +208,27 @@ def _interval_text(interval) -> str:
     return f"[{100 * interval[0]:.0f}, {100 * interval[1]:.0f}] %"
 
 
+def _pose_cells(r: Mapping) -> str:
+    x, y, theta = r["final"]
+    return f"({x:.2f}, {y:.2f}, {theta:.2f}) | {r['average_error_percent']:.2f}"
+
+
 def markdown_outcomes(runs: Sequence[Mapping], dt: float, baseline: Mapping | None = None) -> str:
-    """Per-run outcome table: how each evaluation episode ended, steps, time, return, target reached, and
-    the first training episode that ended on the target; the classical baseline's row last."""
-    lines = ["| Variant | Seed | Ended | Steps | Time (s) | Return | Target reached (dx, dy within 0.5 m, "
-             "dθ within 0.25 rad) | First training episode on the target |", "|---|---|---|---|---|---|---|---|"]
+    """Per-run outcome table, Table 8 per seed: the evaluation episode's final pose and AE % (Eq. 18), how
+    it ended, steps, time, return, target reached, and the first training episode that ended on the
+    target; the classical baseline's row last."""
+    lines = ["| Variant | Seed | Final pose (x, y, θ) | AE % (Eq. 18) | Ended | Steps | Time (s) | Return "
+             "| Target reached (dx, dy within 0.5 m, dθ within 0.25 rad) | First training episode on the target |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
         first = r.get("first_target_episode")
-        lines.append(f"| {r['reward']}{' (derived)' if r.get('derived_from') else ''} | {r['seed']} | {r['ended']} "
-                     f"| {r['steps']} | {r['steps'] * dt:.1f} | {r['return']:.1f} | {'yes' if r['reached'] else 'no'} "
-                     f"| {'never' if first is None else first} |")
+        lines.append(f"| {r['reward']}{' (derived)' if r.get('derived_from') else ''} | {r['seed']} | {_pose_cells(r)} "
+                     f"| {r['ended']} | {r['steps']} | {r['steps'] * dt:.1f} | {r['return']:.1f} "
+                     f"| {'yes' if r['reached'] else 'no'} | {'never' if first is None else first} |")
     if baseline is not None:
         b = baseline
-        lines.append(f"| {b['reward']} (classical baseline) | – | {b['ended']} | {b['steps']} | {b['steps'] * dt:.1f} "
-                     f"| {b['return']:.1f} | {'yes' if b['reached'] else 'no'} | (not trained) |")
+        lines.append(f"| {b['reward']} (classical baseline) | – | {_pose_cells(b)} | {b['ended']} | {b['steps']} "
+                     f"| {b['steps'] * dt:.1f} | {b['return']:.1f} | {'yes' if b['reached'] else 'no'} | (not trained) |")
     return "\n".join(lines)
 
 
