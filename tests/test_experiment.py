@@ -334,6 +334,25 @@ def test_training_curves_follow_metrics_csv(trained):
         np.testing.assert_allclose(curves[variant], [expected])
 
 
+def test_training_success_counts_target_endings_per_seed(monkeypatch, tmp_path):
+    """The success figure's series are 1 where an episode ended on the target; the bold mean stops at the
+    last episode every seed has."""
+    from types import SimpleNamespace
+
+    ended = {0: ["truncated", "reached", "reached", "collision"], 1: ["reached", "truncated"]}
+    rows = [{"reward": "RFAC", "seed": s, "episode": e + 1, "ended": how} for s, hows in ended.items()
+            for e, how in enumerate(hows)]
+    spec = SimpleNamespace(rewards=("RFAC",), seeds=(0, 1))
+    np.testing.assert_array_equal(figures.target_endings(rows, spec)["RFAC"], [[0, 1, 1, 0], [1, 0, np.nan, np.nan]])
+    captured = []
+    monkeypatch.setattr(figures, "_save", lambda fig, path: captured.append(fig))
+    figures.training_success(rows, spec, tmp_path / "s.png", window=2)
+    lines = captured[0].axes[0].get_lines()
+    np.testing.assert_allclose(lines[0].get_ydata(), [0, 0.5, 1, 0.5])  # seed 0, 2-episode window
+    np.testing.assert_allclose(lines[1].get_ydata(), [1, 0.5])
+    np.testing.assert_allclose(lines[2].get_ydata(), [0.5, 0.5])  # the mean, over episodes 1-2 only
+
+
 def test_training_figures_mark_where_seeds_stop_contributing(monkeypatch, tmp_path):
     """With seeds at different episode counts (a run still training), Figures 9/10 mark the last episode
     every seed reached; with equal counts they do not."""

@@ -43,6 +43,7 @@ FIGURE_FILES = {
     "fig11": "fig11_xy_over_time.png",
     "fig12": "fig12_theta_over_time.png",
     "fig13": "fig13_paths.png",
+    "success": "training_success.png",  # not the paper's: target endings per seed over training
 }
 GIF_FILE = "evaluation.gif"
 STARTS_FIGURE_FILE = "starts_paths.png"
@@ -428,6 +429,7 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
         figures.fig11_xy_over_time(rollouts, exp.params.target, tmp / FIGURE_FILES["fig11"])
         figures.fig12_theta_over_time(rollouts, exp.params, tmp / FIGURE_FILES["fig12"])
         figures.fig13_paths(rollouts, exp.params, tmp / FIGURE_FILES["fig13"])
+        figures.training_success(rows, exp.spec, tmp / FIGURE_FILES["success"])
         figures.evaluation_gif(rollouts, exp.params, tmp / GIF_FILE)
         if start_out is not None:
             figures.starts_paths(exp.spec, start_poses, start_out, exp.params, tmp / STARTS_FIGURE_FILE)

@@ -5,6 +5,8 @@
   reward variant; with several seeds the line is the mean over seeds and the band +-1 std.
 - Figure 11: x and y over time; Figure 12: theta over time with the target line; Figure 13: paths on
   the map. With several seeds: mean over seeds with a +-1 std band (a finished episode holds its pose).
+- Not the paper's: the share of each seed's training episodes that ended on the target pose, over a
+  50-episode window, a line per seed (``training_success``).
 - An animated GIF of the evaluation episodes (the first seed of each variant) and, for random start
   poses, a panel per variant of the paths from every start.
 
@@ -156,6 +158,44 @@ def fig10_average_steps(rows, spec, path, max_steps: int | None = None) -> None:
     hline = None if max_steps is None else (max_steps, f"episode maximum ({max_steps} steps, Table 5)")
     _training_figure(rows, spec, "steps", path, "Figure 10: average steps per episode during training",
                      f"Average steps per episode ({EPISODE_MANAGER_WINDOW}-episode window)", hline)
+
+
+SUCCESS_WINDOW = 50  # training episodes per point of the success figure
+
+
+def target_endings(rows: Sequence[dict], spec) -> dict[str, np.ndarray]:
+    """Per variant, a (seeds, episodes) array: 1 where a training episode ended on the target, else 0
+    (NaN where a seed has fewer episodes)."""
+    marked = [dict(r, reached=float(r["ended"] == DONE_REASONS[REACHED])) for r in rows]
+    return training_curves(marked, spec, "reached")
+
+
+def training_success(rows, spec, path, window: int = SUCCESS_WINDOW) -> None:
+    """Not in the paper: the fraction of each seed's last ``window`` training episodes that ended on the
+    target pose, one thin line per seed and the mean over seeds in bold, a panel per variant; a claim
+    that rests on some seeds shows as lines that rise while others stay at 0."""
+    curves = target_endings(rows, spec)
+    fig = _figure((4.2 * len(curves), 3.6))
+    for k, (variant, arr) in enumerate(curves.items()):
+        ax = fig.add_subplot(1, len(curves), k + 1, sharey=fig.axes[0] if k else None)
+        color = color_of(spec, variant)
+        rates = np.full_like(arr, np.nan)
+        for j, row in enumerate(arr):
+            n = int(np.sum(~np.isnan(row)))
+            rates[j, :n] = moving_average(row[:n], window)
+            ax.plot(np.arange(1, n + 1), rates[j, :n], color=color, lw=0.8, alpha=0.6)
+        common = int(np.min(np.sum(~np.isnan(arr), axis=1))) if arr.size else 0  # episodes every seed has
+        if common:
+            ax.plot(np.arange(1, common + 1), rates[:, :common].mean(axis=0), color=color, lw=2.2,
+                    label=f"mean of {len(arr)} seed{'s' if len(arr) > 1 else ''}")
+            ax.legend(fontsize=8, loc="center left")
+        ax.set_title(variant, fontsize=10)
+        ax.set_xlabel("Episode")
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    fig.axes[0].set_ylabel(f"Ended on the target (last {window} episodes)")
+    fig.suptitle("Training episodes that ended on the target pose, per seed", fontsize=11, y=1.03)
+    _save(fig, path)
 
 
 def _by_variant(rollouts) -> dict[str, list[int]]:
