@@ -44,6 +44,7 @@ def publish(run_dir: Path, dest: Path, eval_dir: Path | None = None, unfinished:
         sources += [Path(eval_dir) / name for name in EVAL_FILES if (Path(eval_dir) / name).is_file()]
     dest.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=dest.name + ".", dir=dest.parent))
+    staging.chmod(0o755)  # mkdtemp makes it private; the published folder is for everyone
     try:
         for source in sources:
             shutil.copy2(source, staging / source.name)
