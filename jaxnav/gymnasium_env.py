@@ -39,6 +39,9 @@ def observation_bounds(env: NavEnv, params: EnvParams, slack: float = 1e-3) -> t
     e_theta = abs(tt) + theta_max + np.pi  # bounds every case of Table 1 and the wrapped error
     low = [xlo, ylo, -theta_max] + [0.0] * n + [tx, ty, tt, xlo - tx, ylo - ty, -e_theta, d_ti - d_max]
     high = [xhi, yhi, theta_max] + [float(params.lidar_range)] * n + [tx, ty, tt, xhi - tx, yhi - ty, e_theta, d_ti]
+    if env.target_frame:  # [D_ct, cos b, sin b, dtheta, cos dtheta, sin dtheta] (jaxnav.env.target_frame_features)
+        low += [0.0, -1.0, -1.0, tt - theta_max, -1.0, -1.0]
+        high += [d_max, 1.0, 1.0, tt + theta_max, 1.0, 1.0]
     low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
     pad = slack * np.maximum(1.0, np.abs(np.concatenate([low, high]))).reshape(2, -1).max(0)
     pad[3:3 + n] = 0.0  # lidar is exactly within [0, range]
@@ -46,7 +49,8 @@ def observation_bounds(env: NavEnv, params: EnvParams, slack: float = 1e-3) -> t
 
 
 class GymnasiumNavEnv(gymnasium.Env):
-    """The navigation task as a ``gymnasium.Env``: Box(46,) float32 observations, Box(2,) [-1, 1] actions."""
+    """The navigation task as a ``gymnasium.Env``: Box(46,) float32 observations (52 with ``target_frame``),
+    Box(2,) [-1, 1] actions."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # dt = 0.1 s, Table 5
 

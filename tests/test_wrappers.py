@@ -214,6 +214,26 @@ def test_gymnasium_episode_matches_nav_env():
     assert info["action_nonfinite"]
 
 
+def test_gymnasium_target_frame_observation_space():
+    """With ``target_frame`` the space is 52 values long, and random-start episodes driving in circles
+    stay inside it."""
+    gymnasium = pytest.importorskip("gymnasium")
+    from gymnasium.utils.env_checker import check_env
+
+    env = gymnasium.make("jaxnav/Nav-v0", target_frame=True, min_linear_velocity=0.0)
+    assert env.observation_space.shape == (52,)
+    check_env(env.unwrapped)
+    rng = np.random.default_rng(0)
+    for episode in range(3):
+        pose = [rng.uniform(6, 9), rng.uniform(6, 9), rng.uniform(-np.pi, np.pi)]
+        obs, _ = env.reset(options={"pose": pose})
+        for _ in range(60):
+            assert env.observation_space.contains(obs)
+            obs, _, terminated, truncated, _ = env.step(np.array([1.0, 1.0], np.float32))
+            if terminated or truncated:
+                break
+
+
 def test_gymnasium_time_limit_truncates():
     pytest.importorskip("gymnasium")
     from jaxnav.wrappers import GymnasiumNavEnv
