@@ -398,7 +398,7 @@ def worker_rejax(args: argparse.Namespace) -> dict:
             return self.nav.reset_env(key, params)
 
         def observation_space(self, params):
-            """Box(46,) float32."""
+            """Box(observation_size,) float32 (46 for the paper's env)."""
             return spaces.Box(-jnp.inf, jnp.inf, (self.nav.observation_size,), jnp.float32)
 
         def action_space(self, params):

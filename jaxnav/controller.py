@@ -2,8 +2,8 @@
 
 Turn towards the target, drive, then turn in place to the target heading; obstacles are avoided with
 the lidar by steering towards the free beam direction nearest the target bearing (a memoryless
-vector-field-histogram rule). It acts on the 46-value observation alone, like a learned policy, and is
-jittable and vmappable.
+vector-field-histogram rule). It acts on the observation alone (the paper's 46 values of it), like a
+learned policy, and is jittable and vmappable.
 """
 
 from __future__ import annotations

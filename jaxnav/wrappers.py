@@ -58,7 +58,7 @@ class BraxNavEnv(BraxEnv):
 
     @property
     def observation_size(self) -> int:
-        """Observation length (46 for 36 beams)."""
+        """Observation length (46 for 36 beams; 52 with the target frame)."""
         return self.env.observation_size
 
     @property

@@ -353,6 +353,11 @@ def test_list_fields_are_parsed_once_into_typed_values():
     command = training_command(parse_args(["--seeds", "4,", "--hidden", "64"]))
     assert command == "python train.py --seeds 4, --hidden 64"
     assert parse_args(command.split()[2:]).seeds == (4,)
+    for argv in (["--preset", "shaped-forward", "--target-frame", "--one-core-workers"],
+                 ["--preset", "shaped-frame", "--no-target-frame", "--random-start-prob", "0.25"]):
+        cfg = parse_args(argv)
+        command = training_command(cfg)  # switches come back as --flag / --no-flag
+        assert parse_args(command.split()[2:]) == cfg, command
 
 
 def test_checkpoints_of_parsed_config_fingerprints_still_match(tmp_path):

@@ -28,8 +28,8 @@ def test_every_committed_policy_file_has_a_record_and_the_folder_stays_small():
 @pytest.mark.parametrize("record", RECORDS, ids=[r["file"] for r in RECORDS])
 def test_committed_policy_reproduces_its_recorded_outcomes(record):
     """From the paper start the episode ends as recorded; from the recorded random starts (eval.py's
-    sampler, its default margin) it reaches the target as often as recorded. Floating-point results may
-    differ on another CPU, so a step count may move by a few and a borderline start may flip."""
+    sampler, seed and margin) it reaches the target as often as recorded. Floating-point results may
+    differ on another CPU, so a step count may move by a few and a borderline start or two may flip."""
     policy = jaxnav.load_policy(POLICIES / record["file"])
     assert (policy.meta.get("reward"), policy.meta.get("seed")) == (record["reward"], record["seed"])
     ep = policy.episode()
@@ -39,7 +39,7 @@ def test_committed_policy_reproduces_its_recorded_outcomes(record):
     if starts:
         params = policy.params
         poses = sample_start_poses(params.map, starts["n"], seed=starts["seed"],
-                                   clearance=float(params.collision_distance),
+                                   clearance=float(params.collision_distance), margin=starts["margin"],
                                    avoid=np.asarray(params.target, float)[:2])
         reached = sum(policy.episode(pose)["ended"] == "reached" for pose in poses)
         assert abs(reached - starts["reached"]) <= 2

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -320,6 +321,17 @@ def test_policy_file_errors(tmp_path):
     np.savez(other, __header__=np.frombuffer(b'{"format": "x"}', np.uint8))
     with pytest.raises(PolicyError, match="not a jaxnav policy"):
         load_policy(other)
+    env, params = jaxnav.make("paper")
+    actor = Actor(action_size=2, hidden=(8,))
+    path = save_policy(tmp_path / "p.npz", env, params, actor.init(jax.random.PRNGKey(0), jnp.zeros((46,))), (8,))
+    with np.load(path) as arrays:
+        files = {k: arrays[k] for k in arrays.files}
+    header = json.loads(bytes(files["__header__"]).decode())
+    header["env"]["wheels"] = 4  # an env option from a newer version
+    files["__header__"] = np.frombuffer(json.dumps(header).encode(), np.uint8)
+    np.savez(tmp_path / "newer.npz", **files)
+    with pytest.raises(PolicyError, match="newer jaxnav"):
+        load_policy(tmp_path / "newer.npz")
 
 
 def test_wilson_interval_by_hand():

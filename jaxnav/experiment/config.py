@@ -94,6 +94,15 @@ def format_value(name: str, value) -> str:
     return str(value)
 
 
+def command_flag(name: str, value) -> str:
+    """Field ``name`` set to ``value`` as a train.py flag: ``--name value``, or ``--name`` / ``--no-name``
+    for a switch."""
+    flag = name.replace("_", "-")
+    if isinstance(value, bool):
+        return f"--{flag}" if value else f"--no-{flag}"
+    return f"--{flag} {format_value(name, value)}"
+
+
 # Each default is declared once, where it is used: the trainer's shapes (SACConfig), its traced scalars
 # (SACHyperparams) and the task (EnvParams); the experiment config adds the command line and the docs.
 _SAC, _HYPER = SACConfig(), SACHyperparams()
@@ -223,7 +232,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     # within 2 m of the target ~4 rad short of its heading; screen 6's forward robot reached it (docs/remedy).
     "shaped-forward": {"rewards": "POTENTIAL", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0},
     # shaped-forward seeing the target in the robot's frame (docs/SPEC.md section 9): 3 of shaped-forward's
-    # 5 seeds made no net progress from random starts in 330 episodes (README, "A policy that navigates").
+    # 5 seeds ended their last 50 of 333-368 episodes a median 12.7-16.1 m from the target (README).
     "shaped-frame": {"rewards": "POTENTIAL", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0,
                      "target_frame": True},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,

@@ -468,7 +468,7 @@ def export_with_card(exp, states, results: dict, out_dir, labels=None) -> list[s
         s = starts.get((run["reward"], run["seed"]))
         if s is not None:
             entry["starts"] = {"reached": s["reached"], "n": s["n"], "interval": list(s["success_interval"]),
-                               "seed": results["starts"]["seed"]}
+                               "seed": results["starts"]["seed"], "margin": results["starts"]["margin"]}
             entry["controller_starts"] = {"reached": controller["reached"], "n": controller["n"],
                                           "interval": list(controller["success_interval"])}
         entries.append(entry)
@@ -490,7 +490,7 @@ def training_command(cfg) -> str:
     """The train.py command line that reproduces a run's configuration (non-default fields only)."""
     from dataclasses import fields
 
-    from jaxnav.experiment.config import PRESETS, ExperimentConfig, format_value
+    from jaxnav.experiment.config import PRESETS, ExperimentConfig, command_flag
 
     base = ExperimentConfig(**PRESETS.get(cfg.preset, {}))
     skip = {"preset", "out", "resume", "progress"}
@@ -498,7 +498,7 @@ def training_command(cfg) -> str:
     for f in fields(ExperimentConfig):
         value = getattr(cfg, f.name)
         if f.name not in skip and value != getattr(base, f.name):
-            flags.append(f"--{f.name.replace('_', '-')} {format_value(f.name, value)}")
+            flags.append(command_flag(f.name, value))
     return " ".join(["python train.py", *flags])
 
 

@@ -120,7 +120,11 @@ def load_policy(path) -> Policy:
         raise
     except Exception as err:  # noqa: BLE001 - any failure here means the file is unusable
         raise PolicyError(f"{path}: corrupt policy file ({type(err).__name__}: {err})") from None
-    env = NavEnv(**header["env"])
+    try:
+        env = NavEnv(**header["env"])
+    except (TypeError, ValueError) as err:  # an env option this version does not know, or a bad value
+        raise PolicyError(f"{path}: its environment options {header.get('env')} do not build a NavEnv here "
+                          f"({err}); it may come from a newer jaxnav") from None
     m = env_state["map"]
     template = EnvParams(map=OccupancyMap(grid=m["grid"], boxes=m["boxes"], resolution=m["resolution"],
                                           origin=m["origin"]))
