@@ -40,10 +40,11 @@ QUEUE = [
     # their last 50 of 333-368 episodes a median 12.7-16.1 m away.
     ("remedy-frame", ["--preset", "shaped-frame", "--run-group", "5"]),
     ("faithful-s34", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "3,4", "--run-group", "2"]),
-    ("remedy-forward", ["--preset", "shaped-forward", "--run-group", "5"]),  # issue 11's remedy, forward robot
     ("choice-wrapped", [*CHOICE, "--theta-error", "wrapped"]),
     ("choice-episode", [*CHOICE, "--update-schedule", "episode"]),
     ("choice-empty", [*CHOICE, "--map", "empty"]),
+    # shaped-forward, paused at episodes 358-392: shaped-frame without the target frame, an ablation now.
+    ("remedy-forward", ["--preset", "shaped-forward", "--run-group", "5"]),
     # The first remedy run: paused at episodes 645-675 with no target reached; finished last.
     ("remedy", ["--preset", "shaped", "--run-group", "5"]),
 ]
