@@ -260,11 +260,12 @@ def test_eval_export_writes_loadable_policies(finished, tmp_path):
     assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev"), "--export-policies",
                           str(tmp_path / "pol")]) == 0
     files = sorted(p.name for p in (tmp_path / "pol").iterdir())
-    assert files == ["README.md"] + [f"{r}-seed0.npz" for r in ("RFAC", "RFWAC", "RFWSR", "RFWSRAC")] + [
-        "policies.json"]
+    # Named after the preset, since it is not the paper's.
+    assert files == ["README.md", "policies.json"] + [f"smoke-{r}-seed0.npz" for r in ("RFAC", "RFWAC", "RFWSR",
+                                                                                       "RFWSRAC")]
     results = json.loads((tmp_path / "ev" / evaluate.RESULTS_FILE).read_text())
     assert {r["reward"] for r in results["runs"]} == {"RFAC", "RFWAC", "RFWSR", "RFWSRAC"}
-    policy = jaxnav.load_policy(tmp_path / "pol" / "RFAC-seed0.npz")
+    policy = jaxnav.load_policy(tmp_path / "pol" / "smoke-RFAC-seed0.npz")
     assert policy.act(jnp.zeros((46,))).shape == (2,)
 
 
@@ -276,13 +277,13 @@ def test_export_runs_writes_the_chosen_policies_and_their_card(finished, tmp_pat
     pol = tmp_path / "pol"
     assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev"), "--starts", "3", "--export-policies",
                           str(pol), "--export-runs", "RFWAC/seed0"]) == 0
-    assert sorted(p.name for p in pol.glob("*.npz")) == ["RFWAC-seed0.npz"]
+    assert sorted(p.name for p in pol.glob("*.npz")) == ["smoke-RFWAC-seed0.npz"]
     results = json.loads((tmp_path / "ev" / evaluate.RESULTS_FILE).read_text())
     run = next(r for r in results["runs"] if r["reward"] == "RFWAC")
     starts = next(r for r in results["starts"]["runs"] if r["reward"] == "RFWAC")
     control = results["baseline"]["starts"]
     card = (pol / "README.md").read_text()
-    row = next(line for line in card.splitlines() if line.startswith("| `RFWAC-seed0.npz`"))
+    row = next(line for line in card.splitlines() if line.startswith("| `smoke-RFWAC-seed0.npz`"))
     assert f"RFWAC seed 0, {run['episodes_trained']} episodes" in row
     assert ("reached" if run["reached"] else "not reached") + f" ({run['ended']}, {run['steps']} steps)" in row
     assert row.count(f"/{starts['n']} (") == 2 and f"| {starts['reached']}/3 (" in row
@@ -293,7 +294,7 @@ def test_export_runs_writes_the_chosen_policies_and_their_card(finished, tmp_pat
     card = (pol / "README.md").read_text()
     assert "Our own words." in card
     rows = [line for line in card.splitlines() if line.startswith("| `")]
-    assert [r.split("`")[1] for r in rows] == ["RFAC-seed0.npz", "RFWAC-seed0.npz"]
+    assert [r.split("`")[1] for r in rows] == ["smoke-RFAC-seed0.npz", "smoke-RFWAC-seed0.npz"]
     assert "not evaluated" in rows[0] and "not evaluated" not in rows[1]
     before = sorted(p.name for p in tmp_path.rglob("*"))
     assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev3"), "--export-policies", str(pol),
@@ -304,7 +305,7 @@ def test_export_runs_writes_the_chosen_policies_and_their_card(finished, tmp_pat
         cli.eval_main([str(finished), "--export-runs", "RFAC/seed0"])
     with pytest.raises(SystemExit):
         cli.eval_main([str(finished), "--export-policies", str(pol), "--export-runs", ","])
-    (pol / "policies.json").write_text('[{"file": "RFAC-seed0.npz"}]')  # a record without its fields
+    (pol / "policies.json").write_text('[{"file": "smoke-RFAC-seed0.npz"}]')  # a record without its fields
     assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev4"), "--export-policies", str(pol)]) == 2
     assert "unreadable policy records" in capsys.readouterr().err
     assert not (tmp_path / "ev4").exists()
@@ -317,7 +318,7 @@ def test_a_loaded_policy_drives_the_episode_eval_reports_and_animates(finished, 
                           "--export-runs", "RFWAC/seed0"]) == 0
     run = next(r for r in json.loads((tmp_path / "ev" / evaluate.RESULTS_FILE).read_text())["runs"]
                if r["reward"] == "RFWAC")
-    policy = jaxnav.load_policy(tmp_path / "pol" / "RFWAC-seed0.npz")
+    policy = jaxnav.load_policy(tmp_path / "pol" / "smoke-RFWAC-seed0.npz")
     ep = policy.episode()
     assert (ep["steps"], ep["ended"]) == (run["steps"], run["ended"])
     assert ep["return"] == pytest.approx(run["return"], rel=1e-5)

@@ -25,6 +25,7 @@ from PIL import Image
 
 from jaxnav.env import DONE_REASONS
 from jaxnav.experiment import evaluate, figures, table8
+from jaxnav.experiment.policy import policy_file_name
 from jaxnav.experiment.run import (CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, load_trained, stored_fingerprint,
                                    read_config)
 from jaxnav.sac import checkpoint
@@ -722,7 +723,7 @@ def test_baseline_and_policy_export(trained, evaluated, tmp_path):
     assert proc.returncode == 0, proc.stderr
     exp, states = load_trained(trained)
     for i, (reward, seed) in enumerate(exp.spec.labels):
-        policy = jaxnav.load_policy(tmp_path / "pol" / f"{reward}-seed{seed}.npz")
+        policy = jaxnav.load_policy(tmp_path / "pol" / policy_file_name("smoke", reward, seed))
         assert policy.meta["training_command"] == "python train.py --preset smoke"
         np.testing.assert_array_equal(np.asarray(policy.params.reward_weights),
                                       np.asarray(exp.trainer.inputs.env_params.reward_weights[i]))

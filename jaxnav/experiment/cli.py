@@ -139,7 +139,8 @@ def eval_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--margin", type=float, default=0.25, metavar="M",
                         help="start poses keep M metres more than the collision distance from obstacles (default: 0.25)")
     parser.add_argument("--export-policies", default=None, metavar="DIR",
-                        help="also write each run's policy as DIR/<reward>-seed<k>.npz (jaxnav.load_policy reads it)")
+                        help="also write each run's policy as DIR/[<preset>-]<reward>-seed<k>.npz (the preset named unless it "
+                             "is paper; jaxnav.load_policy reads it)")
     parser.add_argument("--export-runs", default=None, metavar="R/seedK,...",
                         help="with --export-policies: only these runs, e.g. RFAC/seed0,POTENTIAL/seed3 (default: "
                              "every run); DIR/README.md gains a row per file with its success rates")

@@ -224,8 +224,14 @@ def write_policy_card(out_dir, entries: list[dict]) -> list[Path]:
     return [data_path, card_path]
 
 
+def policy_file_name(preset: str, reward: str, seed: int) -> str:
+    """``<reward>-seed<k>.npz``, prefixed ``<preset>-`` outside the paper's preset, since the remedy
+    presets share one reward (POTENTIAL) and differ in the robot and the observation."""
+    return f"{'' if preset == 'paper' else preset + '-'}{reward}-seed{seed}.npz"
+
+
 def export_run_policies(exp, states, out_dir, labels=None, meta: dict | None = None) -> list[Path]:
-    """One policy file ``<reward>-seed<k>.npz`` per run of a trained experiment (or the runs in ``labels``)."""
+    """One policy file (``policy_file_name``) per run of a trained experiment (or the runs in ``labels``)."""
     params = jax.device_get(exp.trainer.inputs.env_params)
     actor_params = jax.device_get(states.learner.actor_params)
     written = []
@@ -236,10 +242,11 @@ def export_run_policies(exp, states, out_dir, labels=None, meta: dict | None = N
         run_params = jax.tree_util.tree_map(take, params)
         run_meta = {"reward": reward, "seed": int(seed), "episodes_trained": int(np.asarray(states.episode)[i]),
                     **(meta or {})}
-        written.append(save_policy(Path(out_dir) / f"{reward}-seed{seed}.npz", exp.env, run_params,
+        written.append(save_policy(Path(out_dir) / policy_file_name(exp.config.preset, reward, seed), exp.env, run_params,
                                    jax.tree_util.tree_map(take, actor_params), exp.config.hidden, run_meta))
     return written
 
 
-__all__ = ["Policy", "PolicyError", "save_policy", "load_policy", "export_run_policies", "read_policy_records",
+__all__ = ["Policy", "PolicyError", "save_policy", "load_policy", "export_run_policies", "policy_file_name",
+           "read_policy_records",
            "write_policy_card"]
