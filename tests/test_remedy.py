@@ -445,3 +445,26 @@ def test_training_status_counts_target_endings_by_hand():
     # After --workers a run is in metrics.csv and in its worker's file: counted once, from the fuller one.
     assert module.status_rows(module.latest_rows([rows, rows[:50], rows[-1:]])) == status
     assert "| RFAC/seed3 | 105 | 2 | 4 | 1 |" in text and "| RFWAC/seed0 | 1 | 0 | - | 0 |" in text
+
+
+def test_start_failures_classifies_by_hand():
+    """experiments/start_failures.py: a start behind wall A is blocked, one in the open is clear; an
+    episode on the target position facing -pi/2 counts as 2pi off, the controller gets its own row."""
+    script = load_experiment("start_failures")
+    target = [5.0, 5.0, TARGET_THETA]
+    poses = [[15.0, 21.0, -PI / 2], [8.0, 8.0, 0.0]]
+    blocked = script.blocked_starts(maps.load("paper"), poses, target)
+    assert blocked.tolist() == [True, False]
+    assert script.outcome([5.1, 4.9, -PI / 2], "truncated", target) == "wrapped"
+    assert script.outcome([5.1, 4.9, 1.0], "truncated", target) == "other"
+    assert script.outcome([5.1, 4.9, TARGET_THETA], "reached", target) == "reached"
+    run = {"reward": "RFAC", "final_per_start": [[5.0, 5.0, -PI / 2], [5.0, 5.0, TARGET_THETA]],
+           "ended_per_start": ["truncated", "reached"]}
+    results = {"target": target, "starts": {"runs": [run, dict(run, final_per_start=[[9, 9, 0], [9, 9, 0]],
+                                                               ended_per_start=["collision", "truncated"])]},
+               "baseline": {"starts": dict(run, reward="go-to-pose")}}
+    rows = script.failure_rows(results, blocked)
+    assert [r["policy"] for r in rows] == ["RFAC", "go-to-pose (controller)"]
+    assert rows[0]["blocked"] == {"n": 2, "reached": 0, "wrapped": 1}
+    assert rows[0]["clear"] == {"n": 2, "reached": 1, "wrapped": 0}
+    assert "| RFAC | 2 | 0/2 | 1 | 1/2 | 0 |" in script.markdown(rows, blocked)

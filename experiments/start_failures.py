@@ -1,0 +1,106 @@
+"""Where the random starts of an evaluation fail: behind an obstacle, or on the target facing 2pi off.
+
+    python eval.py runs/x --out /tmp/x-eval --starts 50          # results.json with the random starts
+    python experiments/start_failures.py /tmp/x-eval              # prints a markdown table
+
+Each random start of an eval.py output directory is *blocked* when the straight line from it to the target
+passes within the collision distance of an obstacle (Table 4: 0.5 m), else *clear*. Per variant (seeds
+pooled) and for the go-to-pose controller, the table counts the episodes that reached the target pose, and
+those that ended within 1 m of the target position facing the target heading wrapped but not unwrapped
+(Table 4 compares headings unwrapped, so -pi/2 is not 3pi/2: a full turn is left).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from jaxnav import maps
+from jaxnav.env import EnvParams
+
+COLLISION_DISTANCE = EnvParams.__dataclass_fields__["collision_distance"].default
+LINE_STEP = 0.05  # metres between the points tested along a start's line to the target
+NEAR_TARGET = 1.0  # metres
+HEADING_TOLERANCE = 0.6  # rad, on the wrapped difference
+
+
+def _wrap(angle):
+    return np.arctan2(np.sin(angle), np.cos(angle))
+
+
+def blocked_starts(occupancy_map, poses, target, clearance: float = COLLISION_DISTANCE) -> np.ndarray:
+    """Per start pose, whether the straight line to the target passes within ``clearance`` of an obstacle."""
+    out = []
+    for x, y, _ in np.asarray(poses, float):
+        n = max(2, int(np.ceil(np.hypot(target[0] - x, target[1] - y) / LINE_STEP)) + 1)
+        line = np.linspace([x, y], [target[0], target[1]], n)
+        out.append(min(maps.clearance(occupancy_map, p) for p in line) < clearance)
+    return np.asarray(out, bool)
+
+
+def outcome(final, ended: str, target) -> str:
+    """'reached', 'wrapped' (on the target position facing its heading 2pi off) or 'other'."""
+    if ended == "reached":
+        return "reached"
+    near = np.hypot(final[0] - target[0], final[1] - target[1]) < NEAR_TARGET
+    wrapped = abs(_wrap(final[2] - target[2])) < HEADING_TOLERANCE < abs(final[2] - target[2])
+    return "wrapped" if near and wrapped else "other"
+
+
+def failure_rows(results: dict, blocked: np.ndarray) -> list[dict]:
+    """Per variant (seeds pooled) and for the controller: counts of outcomes on blocked and clear starts."""
+    target = results["target"]
+    groups: dict[str, list] = {}
+    for run in results["starts"]["runs"]:
+        groups.setdefault(run["reward"], []).append(run)
+    baseline = results.get("baseline", {}).get("starts")
+    if baseline is not None and "final_per_start" in baseline:
+        groups["go-to-pose (controller)"] = [baseline]
+    rows = []
+    for name, runs in groups.items():
+        row = {"policy": name, "runs": len(runs)}
+        for where, mask in (("blocked", blocked), ("clear", ~blocked)):
+            kinds = [outcome(run["final_per_start"][k], run["ended_per_start"][k], target)
+                     for run in runs for k in np.flatnonzero(mask)]
+            row[where] = {"n": len(kinds), "reached": kinds.count("reached"), "wrapped": kinds.count("wrapped")}
+        rows.append(row)
+    return rows
+
+
+def markdown(rows: list[dict], blocked: np.ndarray) -> str:
+    """The rows as a markdown table."""
+    nb, nc = int(blocked.sum()), int((~blocked).sum())
+    lines = [f"| policy | runs | line to the target blocked ({nb} starts): reached | ... facing the heading 2pi off "
+             f"| line clear ({nc} starts): reached | ... facing the heading 2pi off |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        b, c = r["blocked"], r["clear"]
+        lines.append(f"| {r['policy']} | {r['runs']} | {b['reached']}/{b['n']} | {b['wrapped']} "
+                     f"| {c['reached']}/{c['n']} | {c['wrapped']} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    """Print the table for each eval.py output directory given."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("eval_dirs", nargs="+", type=Path, help="eval.py output directories (results.json "
+                                                                "written with --starts N)")
+    args = parser.parse_args(argv)
+    for d in args.eval_dirs:
+        path = d / "results.json"
+        if not path.is_file():
+            parser.error(f"{d}: no results.json (run eval.py with --out {d} --starts N first)")
+        results = json.loads(path.read_text())
+        if not results.get("starts"):
+            parser.error(f"{d}: evaluated without random starts (run eval.py with --starts N)")
+        occupancy_map = maps.load(results["config"]["map"])  # the map the runs trained on
+        blocked = blocked_starts(occupancy_map, results["starts"]["poses"], results["target"])
+        print(f"{d}:\n\n{markdown(failure_rows(results, blocked), blocked)}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
