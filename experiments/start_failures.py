@@ -6,8 +6,9 @@
 Each random start of an eval.py output directory is *blocked* when the straight line from it to the target
 passes within the collision distance of an obstacle (Table 4: 0.5 m), else *clear*. Per variant (seeds
 pooled) and for the go-to-pose controller, the table counts the episodes that reached the target pose, and
-those that ended within 1 m of the target position facing the target heading wrapped but not unwrapped
-(Table 4 compares headings unwrapped, so -pi/2 is not 3pi/2: a full turn is left).
+those that did not but ended within Table 4's tolerances had headings been compared wrapped (Table 4
+compares them unwrapped, so -pi/2 is not 3pi/2: a full turn is left). The map is the one results.json
+names, loaded at its default resolution.
 """
 
 from __future__ import annotations
@@ -24,8 +25,6 @@ from jaxnav.env import EnvParams
 
 COLLISION_DISTANCE = EnvParams.__dataclass_fields__["collision_distance"].default
 LINE_STEP = 0.05  # metres between the points tested along a start's line to the target
-NEAR_TARGET = 1.0  # metres
-HEADING_TOLERANCE = 0.6  # rad, on the wrapped difference
 
 
 def _wrap(angle):
@@ -42,13 +41,14 @@ def blocked_starts(occupancy_map, poses, target, clearance: float = COLLISION_DI
     return np.asarray(out, bool)
 
 
-def outcome(final, ended: str, target) -> str:
-    """'reached', 'wrapped' (on the target position facing its heading 2pi off) or 'other'."""
+def outcome(final, ended: str, target, tol_xy: float = 0.5, tol_theta: float = 0.25) -> str:
+    """'reached'; 'wrapped': not reached, but within Table 4's tolerances of the target pose had headings
+    been compared wrapped (so the unwrapped heading is 2pi off; a collision does not count); or 'other'."""
     if ended == "reached":
         return "reached"
-    near = np.hypot(final[0] - target[0], final[1] - target[1]) < NEAR_TARGET
-    wrapped = abs(_wrap(final[2] - target[2])) < HEADING_TOLERANCE < abs(final[2] - target[2])
-    return "wrapped" if near and wrapped else "other"
+    inside = abs(final[0] - target[0]) < tol_xy and abs(final[1] - target[1]) < tol_xy
+    wrapped = abs(_wrap(final[2] - target[2])) < tol_theta <= abs(final[2] - target[2])
+    return "wrapped" if inside and wrapped and ended != "collision" else "other"
 
 
 def failure_rows(results: dict, blocked: np.ndarray) -> list[dict]:
@@ -74,8 +74,8 @@ def failure_rows(results: dict, blocked: np.ndarray) -> list[dict]:
 def markdown(rows: list[dict], blocked: np.ndarray) -> str:
     """The rows as a markdown table."""
     nb, nc = int(blocked.sum()), int((~blocked).sum())
-    lines = [f"| policy | runs | line to the target blocked ({nb} starts): reached | ... facing the heading 2pi off "
-             f"| line clear ({nc} starts): reached | ... facing the heading 2pi off |", "|---|---|---|---|---|---|"]
+    lines = [f"| policy | runs | line to the target blocked ({nb} starts): reached | ... within tolerance but 2pi off "
+             f"| line clear ({nc} starts): reached | ... within tolerance but 2pi off |", "|---|---|---|---|---|---|"]
     for r in rows:
         b, c = r["blocked"], r["clear"]
         lines.append(f"| {r['policy']} | {r['runs']} | {b['reached']}/{b['n']} | {b['wrapped']} "

@@ -449,7 +449,7 @@ def test_training_status_counts_target_endings_by_hand():
 
 def test_start_failures_classifies_by_hand():
     """experiments/start_failures.py: a start behind wall A is blocked, one in the open is clear; an
-    episode on the target position facing -pi/2 counts as 2pi off, the controller gets its own row."""
+    episode inside Table 4's tolerances but facing -pi/2 counts as 2pi off, the controller gets its own row."""
     script = load_experiment("start_failures")
     target = [5.0, 5.0, TARGET_THETA]
     poses = [[15.0, 21.0, -PI / 2], [8.0, 8.0, 0.0]]
@@ -458,6 +458,10 @@ def test_start_failures_classifies_by_hand():
     assert script.outcome([5.1, 4.9, -PI / 2], "truncated", target) == "wrapped"
     assert script.outcome([5.1, 4.9, 1.0], "truncated", target) == "other"
     assert script.outcome([5.1, 4.9, TARGET_THETA], "reached", target) == "reached"
+    assert script.outcome([5.1, 4.9, TARGET_THETA + 0.1], "truncated", target) == "other"  # not 2pi off
+    assert script.outcome([8.0, 8.0, -PI / 2], "truncated", target) == "other"  # far from the target
+    assert script.outcome([5.1, 5.6, -PI / 2], "truncated", target) == "other"  # outside the 0.5 m box
+    assert script.outcome([5.1, 4.9, -PI / 2], "collision", target) == "other"
     run = {"reward": "RFAC", "final_per_start": [[5.0, 5.0, -PI / 2], [5.0, 5.0, TARGET_THETA]],
            "ended_per_start": ["truncated", "reached"]}
     results = {"target": target, "starts": {"runs": [run, dict(run, final_per_start=[[9, 9, 0], [9, 9, 0]],

@@ -4,7 +4,7 @@ A policy file (``.npz``) holds the actor parameters, the ``EnvParams`` (map incl
 options of its run, the reward variant and a JSON header (the training command, the source run and
 anything the exporter adds). ``load_policy(path)`` needs nothing else: no run directory, no config.
 
-    policy = jaxnav.load_policy("policies/SHAPED-seed0.npz")
+    policy = jaxnav.load_policy("policies/RFAC-seed3.npz")
     obs, state = policy.env.reset(key, policy.params)
     action = policy.act(obs)        # deterministic tanh(mean); jit and vmap as you like
 """
@@ -122,9 +122,10 @@ def load_policy(path) -> Policy:
         raise PolicyError(f"{path}: corrupt policy file ({type(err).__name__}: {err})") from None
     try:
         env = NavEnv(**header["env"])
-    except (TypeError, ValueError) as err:  # an env option this version does not know, or a bad value
+    except (KeyError, TypeError, ValueError) as err:  # no options, an option this version lacks, a bad value
         raise PolicyError(f"{path}: its environment options {header.get('env')} do not build a NavEnv here "
-                          f"({err}); it may come from a newer jaxnav") from None
+                          f"({type(err).__name__}: {err}): an unknown option (a newer jaxnav?) or a bad "
+                          "value") from None
     m = env_state["map"]
     template = EnvParams(map=OccupancyMap(grid=m["grid"], boxes=m["boxes"], resolution=m["resolution"],
                                           origin=m["origin"]))
