@@ -40,6 +40,9 @@ QUEUE = [
     # their last 50 of 333-368 episodes a median 12.7-16.1 m away.
     ("remedy-frame", ["--preset", "shaped-frame", "--run-group", "5"]),
     ("faithful-s34", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "3,4", "--run-group", "2"]),
+    # shaped-frame with progress along the obstacle-free path: shaped-frame reached the target from 2 of
+    # 120 random starts whose straight line to it is blocked (experiments/start_failures.py).
+    ("remedy-path", ["--preset", "shaped-path", "--run-group", "5"]),
     ("choice-wrapped", [*CHOICE, "--theta-error", "wrapped"]),
     ("choice-episode", [*CHOICE, "--update-schedule", "episode"]),
     ("choice-empty", [*CHOICE, "--map", "empty"]),

@@ -108,6 +108,9 @@ class EnvParams:
     start_margin: float = 0.25
     start_avoid_radius: float = 1.0
     shaping_radius: float = 2.0  # docs/SPEC.md section 9: where the heading potential of SHAPED begins
+    # Not in the paper (docs/SPEC.md section 9): maps.path_distance_field of the map towards the target,
+    # read by the path_progress reward term; (0, 0) when no reward uses it (``with_path_distance``).
+    path_distance: jax.Array = struct.field(default_factory=lambda: jnp.zeros((0, 0), jnp.float32))
 
 
 @struct.dataclass
@@ -285,7 +288,9 @@ class NavEnv:
         terms = StepTerms(before=before, after=after, heading_before=jnp.abs(state.pose[2] - target[2]),
                           heading_after=heading_after, min_range=min_range, v=v, omega=omega, reached=reached,
                           failed=terminated & ~reached, angle_radius=jnp.asarray(params.angle_radius, jnp.float32),
-                          shaping_radius=jnp.asarray(params.shaping_radius, jnp.float32))
+                          shaping_radius=jnp.asarray(params.shaping_radius, jnp.float32),
+                          path_before=self._path_distance(state.pose, params),
+                          path_after=self._path_distance(pose, params))
         components = reward_components(terms)
         reward = weighted_sum(params.reward_weights, components)  # Eq. 9-12
         info = {
@@ -297,6 +302,13 @@ class NavEnv:
             "final_pose": pose,
         }
         return obs, new_state, reward.astype(jnp.float32), terminated, truncated, info
+
+    @staticmethod
+    def _path_distance(pose, params: EnvParams) -> jax.Array:
+        # The field's shape is static, so params without one cost nothing here.
+        if params.path_distance.size == 0:
+            return jnp.zeros((), jnp.float32)
+        return maps.path_distance_at(params.path_distance, params.map, pose[:2])
 
     def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None):
         """Step with auto-reset; ``info["final_obs"]`` holds the observation that ended the episode."""
@@ -311,11 +323,34 @@ class NavEnv:
 
 
 def validate_params(params: EnvParams, source: str | None = None) -> None:
-    """Raise MapError when start or target is outside the map or within the collision distance of an obstacle."""
+    """Raise MapError when start or target is outside the map or within the collision distance of an
+    obstacle; ValueError when a reward needs the path-distance field and the params hold none, or one of
+    another map's shape."""
     clearance = float(params.collision_distance)
     limit = float(params.theta_limit)
     maps.check_pose(params.map, params.start, "start", clearance, source, theta_limit=limit)
     maps.check_pose(params.map, params.target, "target", clearance, source, theta_limit=limit)
+    field = np.asarray(params.path_distance)
+    if field.size and field.shape != tuple(params.map.shape):
+        raise ValueError(f"path_distance has shape {field.shape}, the map {tuple(params.map.shape)}")
+    if not field.size and uses_path_distance(params.reward_weights):
+        raise ValueError("the reward uses path_progress but the params hold no path_distance field "
+                         "(jaxnav.env.with_path_distance builds it)")
+
+
+_PATH_TERM = REWARD_COMPONENTS.index("path_progress")
+
+
+def uses_path_distance(weights) -> bool:
+    """Whether any of these reward weight vectors (any leading axes) weighs the path_progress term."""
+    return bool(np.any(np.asarray(weights)[..., _PATH_TERM] != 0))
+
+
+def with_path_distance(params: EnvParams) -> EnvParams:
+    """``params`` holding ``maps.path_distance_field`` of its map towards its target (SPEC section 9)."""
+    field = maps.path_distance_field(params.map, np.asarray(params.target, np.float64)[:2],
+                                     clearance=float(params.collision_distance))
+    return params.replace(path_distance=jnp.asarray(field))
 
 
 _ENV_OPTIONS = ("num_beams", "theta_error", "integrator", "target_frame")
@@ -383,10 +418,13 @@ def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **over
             overrides[key] = _pose_array(overrides[key], key)
     check_scalars(overrides)
     params = EnvParams(map=occupancy_map, reward_weights=jnp.asarray(reward_weights(reward)), **overrides)
+    if uses_path_distance(params.reward_weights) and not np.asarray(params.path_distance).size:
+        params = with_path_distance(params)
     if validate:
         validate_params(params, source=str(map) if isinstance(map, (str, os.PathLike)) else None)
     return env, params
 
 
-__all__ = ["NavEnv", "EnvParams", "EnvState", "ObsParts", "split_obs", "target_frame_features", "make", "validate_params", "DONE_REASONS", "REWARD_COMPONENTS",
+__all__ = ["NavEnv", "EnvParams", "EnvState", "ObsParts", "split_obs", "target_frame_features", "make", "validate_params",
+           "with_path_distance", "uses_path_distance", "DONE_REASONS", "REWARD_COMPONENTS",
            "MapError"]

@@ -534,6 +534,61 @@ def clearance(occupancy_map: OccupancyMap, xy) -> float:
     return float(box_distance(boxes, np.asarray(xy, np.float64)[:2], xp=np))
 
 
+_NEIGHBOURS = [(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if (dr, dc) != (0, 0)]
+
+
+def path_distance_field(occupancy_map: OccupancyMap, goal, clearance: float = 0.5,
+                        blocked_cost: float = 10.0) -> np.ndarray:
+    """Not in the paper (docs/SPEC.md section 9): per cell, the length (m) of the shortest 8-connected path
+    from the cell's centre to the cell holding ``goal`` (x, y). A step into a cell whose centre lies within
+    ``clearance`` of an obstacle costs ``blocked_cost`` times its length, so the field is finite everywhere
+    and rises steeply into obstacles. (H, W) float32 in the grid's layout (row 0 at the bottom)."""
+    grid = np.asarray(occupancy_map.grid, bool)
+    rows, cols = grid.shape
+    res = float(occupancy_map.resolution)
+    origin = np.asarray(occupancy_map.origin, np.float64)
+    xs = origin[0] + (np.arange(cols) + 0.5) * res
+    ys = origin[1] + (np.arange(rows) + 0.5) * res
+    centres = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    boxes = np.asarray(occupancy_map.boxes, np.float64)
+    boxes = boxes[boxes[:, 0] < boxes[:, 2]]
+    near = np.zeros(len(centres), bool)
+    for lo in range(0, len(centres), 8192):  # chunks keep (points x boxes) small on maps of many boxes
+        if len(boxes):
+            near[lo:lo + 8192] = box_distance(boxes, centres[lo:lo + 8192], xp=np) < clearance
+    weight = np.where(near.reshape(rows, cols), blocked_cost, 1.0)
+    gc = int(np.clip((goal[0] - origin[0]) // res, 0, cols - 1))
+    gr = int(np.clip((goal[1] - origin[1]) // res, 0, rows - 1))
+    dist = np.full((rows + 2, cols + 2), np.inf)  # a border of inf so shifted views stay in bounds
+    dist[gr + 1, gc + 1] = 0.0
+    inner = dist[1:-1, 1:-1]
+    while True:  # Bellman relaxation, all cells at once, until no distance shrinks
+        best = inner.copy()
+        for dr, dc in _NEIGHBOURS:
+            step = res * math.hypot(dr, dc) * weight
+            np.minimum(best, dist[1 + dr:rows + 1 + dr, 1 + dc:cols + 1 + dc] + step, out=best)
+        if np.array_equal(best, inner):
+            return inner.astype(np.float32)
+        inner[...] = best
+
+
+def path_distance_at(field: jax.Array, occupancy_map: OccupancyMap, xy: jax.Array) -> jax.Array:
+    """``path_distance_field`` at a point, bilinear between cell centres (clamped at the map's edge);
+    jittable."""
+    rows, cols = field.shape[-2:]
+    u = (xy[0] - occupancy_map.origin[0]) / occupancy_map.resolution - 0.5
+    v = (xy[1] - occupancy_map.origin[1]) / occupancy_map.resolution - 0.5
+    u = jnp.clip(u, 0.0, cols - 1.0)
+    v = jnp.clip(v, 0.0, rows - 1.0)
+    c0 = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, max(cols - 2, 0))
+    r0 = jnp.clip(jnp.floor(v).astype(jnp.int32), 0, max(rows - 2, 0))
+    c1, r1 = jnp.minimum(c0 + 1, cols - 1), jnp.minimum(r0 + 1, rows - 1)
+    fu, fv = u - c0, v - r0
+    top = field[r1, c0] * (1 - fu) + field[r1, c1] * fu
+    bottom = field[r0, c0] * (1 - fu) + field[r0, c1] * fu
+    return bottom * (1 - fv) + top * fv
+
+
 def check_pose(occupancy_map: OccupancyMap, pose, what: str, min_clearance: float = 0.5,
                source: str | None = None, theta_limit: float | None = 2 * math.pi) -> None:
     """Raise MapError unless ``pose`` is finite, inside the map and farther than ``min_clearance`` from obstacles.

@@ -54,6 +54,8 @@ class StepTerms:
     reached: jax.Array  # the step reached the target pose (Table 4, first row)
     failed: jax.Array  # the step ended the episode otherwise: collision, theta limit or off the map
     angle_radius: jax.Array  # Eq. 13: AC is paid within this distance of the target
+    path_before: jax.Array  # obstacle-free path distance to the target (0 where the params hold no field)
+    path_after: jax.Array
 
 
 def _closeness(obs: ObsTerms, radius):
@@ -99,6 +101,7 @@ REWARD_TERMS: dict[str, Callable[[StepTerms], jax.Array]] = {
     "failure": lambda t: t.failed.astype(jnp.float32),  # 1 on a collision, theta-limit or off-map ending
     "approach_heading": lambda t: _approach_potential(t.after, t.heading_after, t.shaping_radius)
     - _approach_potential(t.before, t.heading_before, t.shaping_radius),  # gain of the never-negative heading potential
+    "path_progress": lambda t: t.path_before - t.path_after,  # metres gained along the obstacle-free path
 }
 REWARD_COMPONENTS = tuple(REWARD_TERMS)
 
@@ -125,6 +128,10 @@ REWARD_TABLE: dict[str, dict[str, float]] = {
     # turn at 1 rad/s earns 30 x closeness, three times a step of the approach (POTENTIAL runs parked
     # in the target box without turning, where each such step earned 3 x closeness).
     "TURNING": {"progress": 100, "approach_heading": 300, "accomplish": 2000, "failure": -1000},
+    # Not the paper's: POTENTIAL with the progress measured along the obstacle-free path, not the straight
+    # line, so a detour around a wall does not cost return first (README: from random starts whose line to
+    # the target is blocked, shaped-frame reached the target in 2 of 120 episodes).
+    "PATH": {"path_progress": 100, "approach_heading": 30, "accomplish": 2000, "failure": -1000},
 }
 PAPER_REWARDS = ("RFAC", "RFWAC", "RFWSR", "RFWSRAC")
 

@@ -8,23 +8,25 @@ environment is compared against in ``tests/test_env_parity.py``.
 
 from __future__ import annotations
 
+import heapq
 import math
 
 import numpy as np
 
 # Table 2: weights on (R^2, v^2, omega^2, D_T, P, AC) for Eq. 9-12, written out from the paper.
 # Weights on (R^2, v^2, omega^2, D_T, P, AC) and the remedy's shaping terms (distance gained, unwrapped
-# heading error gained, failure, never-negative heading potential gained).
+# heading error gained, failure, never-negative heading potential gained, path distance gained).
 REFERENCE_REWARDS = {
-    "RFAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 1.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 9
-    "RFWAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 10
-    "RFWSR": (0.01, 1.0, -1.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 11
-    "RFWSRAC": (0.01, 1.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 12
-    "SHAPED": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 10.0, 10.0, -100.0, 0.0),  # docs/SPEC.md section 9
-    "GUIDED": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 30.0, 0.0, 0.0),  # docs/SPEC.md section 9
-    "HOMING": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 0.0, 0.0, 30.0),  # docs/SPEC.md section 9
-    "POTENTIAL": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 100.0, 0.0, -1000.0, 30.0),  # docs/SPEC.md section 9
-    "TURNING": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 100.0, 0.0, -1000.0, 300.0),  # docs/SPEC.md section 9
+    "RFAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 9
+    "RFWAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 10
+    "RFWSR": (0.01, 1.0, -1.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 11
+    "RFWSRAC": (0.01, 1.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 12
+    "SHAPED": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 10.0, 10.0, -100.0, 0.0, 0.0),  # docs/SPEC.md section 9
+    "GUIDED": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 30.0, 0.0, 0.0, 0.0),  # docs/SPEC.md section 9
+    "HOMING": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 0.0, 0.0, 30.0, 0.0),  # docs/SPEC.md section 9
+    "POTENTIAL": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 100.0, 0.0, -1000.0, 30.0, 0.0),  # docs/SPEC.md section 9
+    "TURNING": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 100.0, 0.0, -1000.0, 300.0, 0.0),  # docs/SPEC.md section 9
+    "PATH": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 0.0, 0.0, -1000.0, 30.0, 100.0),  # docs/SPEC.md section 9
 }
 
 DONE_REASONS = ("running", "reached", "collision", "theta_limit", "off_map", "truncated")
@@ -148,7 +150,7 @@ class NumpyNavEnv:
         if isinstance(reward, str):
             self.weights = np.asarray(REFERENCE_REWARDS[reward], np.float64)
         else:
-            self.weights = np.asarray(reward, np.float64).reshape(9)
+            self.weights = np.asarray(reward, np.float64).reshape(len(REFERENCE_REWARDS["RFAC"]))
         self.start = np.asarray(start, np.float64).reshape(3)
         self.target = np.asarray(target, np.float64).reshape(3)
         self.num_beams = int(num_beams)
@@ -167,6 +169,52 @@ class NumpyNavEnv:
         self.pose = self.start.copy()
         self.ranges = self.scan(self.pose)
         self.time = 0
+
+    def path_distance(self, xy) -> float:
+        """Shortest 8-connected path length from ``xy`` to the target's cell over the cell centres, a step
+        out of a cell within the collision distance of an occupied cell costing 10x, bilinear between cell
+        centres (docs/SPEC.md section 9); Dijkstra from the target cell, computed once."""
+        if getattr(self, "_field", None) is None:
+            rows, cols = self.occupied.shape
+            res = self.resolution
+            occ = np.argwhere(self.occupied)
+            x0 = self.origin[0] + occ[:, 1] * res
+            y0 = self.origin[1] + occ[:, 0] * res
+            xs = self.origin[0] + (np.arange(cols) + 0.5) * res
+            near = np.zeros((rows, cols), bool)
+            for r in range(rows):
+                if not len(occ):
+                    break
+                y = self.origin[1] + (r + 0.5) * res
+                dx = np.maximum(np.maximum(x0[None] - xs[:, None], xs[:, None] - (x0[None] + res)), 0.0)
+                dy = np.maximum(np.maximum(y0[None] - y, y - (y0[None] + res)), 0.0)
+                near[r] = np.sqrt(dx ** 2 + dy ** 2).min(axis=1) < self.collision_distance
+            goal = (min(max(int((self.target[1] - self.origin[1]) // res), 0), rows - 1),
+                    min(max(int((self.target[0] - self.origin[0]) // res), 0), cols - 1))
+            field = np.full((rows, cols), np.inf)
+            field[goal] = 0.0
+            heap = [(0.0, goal)]
+            while heap:
+                d, (r, c) = heapq.heappop(heap)
+                if d > field[r, c]:
+                    continue
+                for dr in (-1, 0, 1):
+                    for dc in (-1, 0, 1):
+                        nr, nc = r + dr, c + dc
+                        if (dr or dc) and 0 <= nr < rows and 0 <= nc < cols:
+                            nd = d + res * math.hypot(dr, dc) * (10.0 if near[nr, nc] else 1.0)
+                            if nd < field[nr, nc]:
+                                field[nr, nc] = nd
+                                heapq.heappush(heap, (nd, (nr, nc)))
+            self._field = field
+        rows, cols = self._field.shape
+        u = min(max((xy[0] - self.origin[0]) / self.resolution - 0.5, 0.0), cols - 1.0)
+        v = min(max((xy[1] - self.origin[1]) / self.resolution - 0.5, 0.0), rows - 1.0)
+        c0, r0 = min(int(u), max(cols - 2, 0)), min(int(v), max(rows - 2, 0))
+        c1, r1 = min(c0 + 1, cols - 1), min(r0 + 1, rows - 1)
+        fu, fv = u - c0, v - r0
+        f = self._field
+        return float((f[r0, c0] * (1 - fu) + f[r0, c1] * fu) * (1 - fv) + (f[r1, c0] * (1 - fu) + f[r1, c1] * fu) * fv)
 
     def scan(self, pose) -> np.ndarray:
         """Lidar at ``pose``: beams at heading + k 2pi/num_beams (SPEC section 2)."""
@@ -255,9 +303,11 @@ class NumpyNavEnv:
 
         approach_gain = approach_potential((x, y, theta)) - approach_potential(before)
         failed = terminated and not reached
+        # Only a reward that weighs it needs the field (jaxnav.make builds it only then, too).
+        path_gain = self.path_distance(before) - self.path_distance((x, y)) if self.weights[10] else 0.0
         components = np.array([min_range ** 2, v ** 2, omega ** 2, d_t, 1.0 if reached else 0.0,
                                angle_correction, d_before - d_ct, heading_gain, 1.0 if failed else 0.0,
-                               approach_gain])
+                               approach_gain, path_gain])
         reward = float(self.weights @ components)
         info = {
             "done_reason": reason,

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 import jaxnav
 from jaxnav import maps
+from jaxnav.env import with_path_distance
 
 KEY = jax.random.PRNGKey(0)
 N_ENVS = 4096
@@ -109,16 +110,22 @@ def test_step_compiles_once_across_rewards_and_maps():
     for occ in (paper, rnd):
         for name in jaxnav.REWARDS:
             _, params = jaxnav.make(occ, reward=name)
+            # PATH's params carry a path-distance field, whose shape is part of the program: give every
+            # reward one, as a run set that includes PATH does (jaxnav.experiment.run.make_env).
+            params = params if params.path_distance.size else with_path_distance(params)
             _, state = RESET(KEY, params)
             obs, *_ = step(KEY, state, jnp.array([0.5, 0.2]), params)
             first_obs.append(np.asarray(obs))
     assert len(traces) == 1
     assert not np.allclose(first_obs[0], first_obs[-1])  # the maps really differ in the scan
-    # The counter does count: a different grid shape is a different program.
+    # The counter does count: params without a field, or a different grid shape, are other programs.
+    _, params = jaxnav.make(paper, reward="RFAC")
+    step(KEY, RESET(KEY, params)[1], jnp.array([0.5, 0.2]), params)
+    assert len(traces) == 2
     _, params = jaxnav.make(maps.empty_map(20.0).with_box_capacity(capacity))
     _, state = jax.jit(env.reset)(KEY, params)
     step(KEY, state, jnp.array([0.5, 0.2]), params)
-    assert len(traces) == 2
+    assert len(traces) == 3
 
 
 def _rollout(key, env, params, steps=60):

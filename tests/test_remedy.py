@@ -399,10 +399,11 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
             continue
         cfg, _ = parse_command_line(args)
         assert cfg.episodes == 1000 and cfg.workers == "1" and not cfg.resume
-        assert cfg.run_group == {"faithful": 0, "remedy-forward": 5, "remedy-frame": 5}.get(name, 2)
-        if name in ("remedy-forward", "remedy-frame"):
-            assert cfg.min_linear_velocity == 0.0 and cfg.rewards == ("POTENTIAL",) and len(cfg.seeds) == 5
-            assert cfg.target_frame == (name == "remedy-frame")
+        assert cfg.run_group == {"faithful": 0, "remedy-forward": 5, "remedy-frame": 5, "remedy-path": 5}.get(name, 2)
+        if name in ("remedy-forward", "remedy-frame", "remedy-path"):
+            assert cfg.min_linear_velocity == 0.0 and len(cfg.seeds) == 5
+            assert cfg.rewards == ("PATH",) if name == "remedy-path" else ("POTENTIAL",)
+            assert cfg.target_frame == (name != "remedy-forward")
     (tmp_path / names[0]).mkdir()
     (tmp_path / names[0] / "summary.json").write_text("{}")
     held = try_lock(tmp_path / "remedy" / DIR_LOCK)
@@ -472,3 +473,58 @@ def test_start_failures_classifies_by_hand():
     assert rows[0]["blocked"] == {"n": 2, "reached": 0, "wrapped": 1}
     assert rows[0]["clear"] == {"n": 2, "reached": 1, "wrapped": 0}
     assert "| RFAC | 2 | 0/2 | 1 | 1/2 | 0 |" in script.markdown(rows, blocked)
+
+
+def test_path_distance_field_by_hand():
+    """On an open 5 x 5 grid of 1 m cells the field is the 8-connected (octile) distance to the goal cell;
+    a wall makes the path around it longer; the lookup is the field at cell centres, bilinear between."""
+    from jaxnav.env import EnvParams
+
+    open_map = maps.from_grid(np.zeros((5, 5), bool), 1.0)
+    field = maps.path_distance_field(open_map, (0.5, 0.5), clearance=0.0)
+    rows, cols = np.mgrid[0:5, 0:5]
+    octile = np.maximum(rows, cols) + (math.sqrt(2) - 1) * np.minimum(rows, cols)
+    np.testing.assert_allclose(field, octile, rtol=1e-6)
+    look = lambda f, m, xy: float(maps.path_distance_at(jnp.asarray(f), m, jnp.asarray(xy, jnp.float32)))  # noqa: E731
+    assert look(field, open_map, (2.5, 0.5)) == pytest.approx(2.0)
+    assert look(field, open_map, (3.0, 0.5)) == pytest.approx(2.5)  # halfway between the centres 2 and 3
+    walled = np.zeros((5, 5), bool)
+    walled[2, 0:4] = True  # a wall across row 2, open at the right-hand end
+    wall_map = maps.from_grid(walled, 1.0)
+    around = maps.path_distance_field(wall_map, (0.5, 0.5), clearance=0.1)
+    # From the top-left cell straight down is 4 m; around the wall's open end (row 2, column 4) it is
+    # 2 diagonal + 2 straight steps there and as many back: 2 (2 sqrt 2 + 2).
+    assert around[4, 0] == pytest.approx(2 * (2 * math.sqrt(2) + 2), rel=1e-6)
+    assert around[2, 0] == pytest.approx(10 * 1.0 + around[1, 0], rel=1e-6)  # leaving a wall cell costs 10x
+    assert np.all(np.isfinite(around)) and around[0, 0] == 0.0
+    assert EnvParams(map=wall_map).path_distance.shape == (0, 0)
+
+
+def test_path_progress_term_reads_the_field():
+    """PATH builds the field in jaxnav.make and pays metres gained along it; rewards without the term keep
+    no field and read 0; a PATH reward without a field is refused."""
+    env, params = jaxnav.make("paper", reward="PATH")
+    assert params.path_distance.shape == params.map.shape
+    pose = jnp.asarray([12.0, 12.0, -3 * PI / 4], jnp.float32)
+    _, state = env.reset_to(pose, params)
+    _, after, reward, *_, info = env.step_env(None, state, jnp.asarray([1.0, 0.0]), params)
+    at = lambda xy: maps.path_distance_at(params.path_distance, params.map, xy)  # noqa: E731
+    gained = float(at(pose[:2]) - at(after.pose[:2]))
+    path = REWARD_COMPONENTS.index("path_progress")
+    assert float(info["reward_components"][path]) == pytest.approx(gained, abs=1e-6) and gained > 0.09
+    _, paper = jaxnav.make("paper", reward="RFAC")
+    assert paper.path_distance.shape == (0, 0)
+    with pytest.raises(ValueError, match="no path_distance field"):
+        jaxnav.validate_params(paper.replace(reward_weights=jnp.asarray(reward_weights("PATH"))))
+
+
+def test_experiment_builds_the_field_when_any_reward_reads_it():
+    """The shaped-path preset, and a run set whose later reward is PATH, carry the field; others do not."""
+    from jaxnav.experiment.config import parse_args
+    from jaxnav.experiment.run import make_env
+
+    for argv in (["--preset", "shaped-path"], ["--rewards", "POTENTIAL,PATH"]):
+        env, params = make_env(parse_args(argv))
+        assert params.path_distance.shape == params.map.shape, argv
+    assert make_env(parse_args(["--preset", "shaped-frame"]))[1].path_distance.shape == (0, 0)
+    assert make_env(parse_args(["--preset", "shaped-path"]))[0].target_frame

@@ -115,7 +115,7 @@ class ExperimentConfig:
 
     preset: str = _opt("paper", "preset to start from: paper (4 rewards x 1 seed x 1000 episodes), "
                                 "paper-stats (10 seeds), shaped (the remedy candidate: POTENTIAL reward, random starts, 5 "
-                                "seeds; not the paper's), shaped-forward (shaped on a robot that cannot reverse), shaped-frame (shaped-forward seeing the target in the robot's frame), smoke (whole pipeline in under 2 minutes)")
+                                "seeds; not the paper's), shaped-forward (shaped on a robot that cannot reverse), shaped-frame (shaped-forward seeing the target in the robot's frame), shaped-path (shaped-frame with progress along the obstacle-free path), smoke (whole pipeline in under 2 minutes)")
     episodes: int = _opt(_SAC.episodes, "episodes per run (SPEC 7)")
     seeds: tuple[int, ...] = _opt((0,), "seeds: a count N (seeds 0..N-1) or a comma list such as 3,7 ('5,' is seed "
                                         "5 alone)", parse=parse_seeds)
@@ -235,6 +235,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     # 5 seeds ended their last 50 of 333-368 episodes a median 12.7-16.1 m from the target (README).
     "shaped-frame": {"rewards": "POTENTIAL", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0,
                      "target_frame": True},
+    # shaped-frame with the progress measured along the obstacle-free path (the PATH reward): its policies
+    # reached the target from 2 of 120 random starts whose straight line to it is blocked (README).
+    "shaped-path": {"rewards": "PATH", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0,
+                    "target_frame": True},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
               "checkpoint_every": 1, "workers": "1", "run_group": 0},
 }

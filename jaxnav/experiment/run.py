@@ -22,12 +22,13 @@ import numpy as np
 
 import jaxnav
 from jaxnav._files import atomic_write, is_locked, try_lock
-from jaxnav.env import DONE_REASONS
+from jaxnav.env import DONE_REASONS, uses_path_distance, with_path_distance
 from jaxnav.errors import JaxnavError
 from jaxnav.experiment.config import ExperimentConfig, resolve_run_group
 from jaxnav.sac import checkpoint
 from jaxnav.sac.driver import FitResult, TrainingDiverged, TrainingInterrupted, fit, state_template
 from jaxnav.experiment.runs import RunSpec, build_runs, metrics_table
+from jaxnav.rewards import reward_weights
 from jaxnav.sac.train import ConfigError, SACConfig, SACHyperparams, Trainer
 
 CONFIG_FILE = "config.json"
@@ -96,11 +97,15 @@ def make_env(cfg: ExperimentConfig):
         occupancy_map = jaxnav.maps.load(cfg.map)
     else:
         occupancy_map = jaxnav.maps.load(cfg.map, resolution=cfg.resolution)
-    return jaxnav.make(occupancy_map, reward=cfg.rewards[0], start=cfg.start, target=cfg.target,
-                       max_steps=cfg.max_steps, dt=cfg.dt, lidar_range=cfg.lidar_range,
-                       theta_error=cfg.theta_error, integrator=cfg.integrator,
-                       max_wheel_speed=cfg.max_wheel_speed, random_start_prob=cfg.random_start_prob,
-                       min_linear_velocity=cfg.min_linear_velocity, target_frame=cfg.target_frame)
+    env, params = jaxnav.make(occupancy_map, reward=cfg.rewards[0], start=cfg.start, target=cfg.target,
+                              max_steps=cfg.max_steps, dt=cfg.dt, lidar_range=cfg.lidar_range,
+                              theta_error=cfg.theta_error, integrator=cfg.integrator,
+                              max_wheel_speed=cfg.max_wheel_speed, random_start_prob=cfg.random_start_prob,
+                              min_linear_velocity=cfg.min_linear_velocity, target_frame=cfg.target_frame)
+    # The runs' rewards are set per run later; the field must be there if any of them reads it.
+    if not np.asarray(params.path_distance).size and uses_path_distance([reward_weights(r) for r in cfg.rewards]):
+        params = with_path_distance(params)
+    return env, params
 
 
 def build(cfg: ExperimentConfig) -> Experiment:
