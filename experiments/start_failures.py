@@ -33,11 +33,15 @@ def _wrap(angle):
 
 def blocked_starts(occupancy_map, poses, target, clearance: float = COLLISION_DISTANCE) -> np.ndarray:
     """Per start pose, whether the straight line to the target passes within ``clearance`` of an obstacle."""
+    boxes = np.asarray(occupancy_map.boxes, np.float64)
+    boxes = boxes[boxes[:, 0] < boxes[:, 2]]
+    if not len(boxes):
+        return np.zeros(len(poses), bool)
     out = []
     for x, y, _ in np.asarray(poses, float):
         n = max(2, int(np.ceil(np.hypot(target[0] - x, target[1] - y) / LINE_STEP)) + 1)
         line = np.linspace([x, y], [target[0], target[1]], n)
-        out.append(min(maps.clearance(occupancy_map, p) for p in line) < clearance)
+        out.append(maps.box_distance(boxes, line, xp=np).min() < clearance)
     return np.asarray(out, bool)
 
 

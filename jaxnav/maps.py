@@ -553,9 +553,8 @@ def path_distance_field(occupancy_map: OccupancyMap, goal, clearance: float = 0.
     boxes = np.asarray(occupancy_map.boxes, np.float64)
     boxes = boxes[boxes[:, 0] < boxes[:, 2]]
     near = np.zeros(len(centres), bool)
-    for lo in range(0, len(centres), 8192):  # chunks keep (points x boxes) small on maps of many boxes
-        if len(boxes):
-            near[lo:lo + 8192] = box_distance(boxes, centres[lo:lo + 8192], xp=np) < clearance
+    for lo in range(0, len(centres) if len(boxes) else 0, 8192):  # chunks keep (points x boxes) small
+        near[lo:lo + 8192] = box_distance(boxes, centres[lo:lo + 8192], xp=np) < clearance
     weight = np.where(near.reshape(rows, cols), blocked_cost, 1.0)
     gc = int(np.clip((goal[0] - origin[0]) // res, 0, cols - 1))
     gr = int(np.clip((goal[1] - origin[1]) // res, 0, rows - 1))
