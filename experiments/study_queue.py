@@ -12,7 +12,7 @@ started with the command written here. Every run trains in a process started on 
 single-threaded XLA (what ``taskset -c K python train.py`` does), so XLA compiles it for one core, and a
 resume, on either core, computes the same bits as an uninterrupted run (benchmarks/RESULTS.md, "Why
 workers fall short of the floor"). Runs created here vmap their runs in groups of 2, the fastest on one
-core ("What the run group costs on one core"); the two that started earlier keep their groups.
+core ("What the run group costs on one core"); the remedy runs vmap their 5 seeds together.
 ``--dry-run`` prints what this core would train next.
 """
 
@@ -35,21 +35,21 @@ FAITHFUL = ["--rewards", "RFAC,RFWAC", "--seeds", "0,1,2,3,4"]  # SPEC defaults,
 CHOICE = ["--rewards", "RFAC,RFWAC", "--seeds", "2", "--run-group", "2"]  # seeds 0, 1 (issue 12, item 2)
 
 QUEUE = [
-    ("faithful", [*FAITHFUL, "--run-group", "0"]),
-    # shaped-forward seeing the target in the robot's frame: 3 of remedy-forward's 5 seeds (0, 2, 3) ended
-    # their last 50 of 333-368 episodes a median 12.7-16.1 m away.
-    ("remedy-frame", ["--preset", "shaped-frame", "--run-group", "5"]),
-    ("faithful-s34", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "3,4", "--run-group", "2"]),
+    # The faithful RFAC/RFWAC study finished in session 7 (published in docs/study/faithful), so it is not
+    # queued. Session 8 found /work/runs gone with a new machine, and with it every unfinished run, so the
+    # runs are now split into directories that each finish within one session's ~2.5 h of a core.
     # shaped-frame with progress along the obstacle-free path: shaped-frame reached the target from 2 of
     # 120 random starts whose straight line to it is blocked (experiments/start_failures.py).
     ("remedy-path", ["--preset", "shaped-path", "--run-group", "5"]),
-    ("choice-wrapped", [*CHOICE, "--theta-error", "wrapped"]),
+    # RFWSR/RFWSRAC where the bonus fired in their RFAC/RFWAC twin, so they cannot be derived (issue 12).
+    ("faithful-s3", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "3,", "--run-group", "2"]),
+    ("faithful-s4", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "4,", "--run-group", "2"]),
     ("choice-episode", [*CHOICE, "--update-schedule", "episode"]),
+    ("choice-wrapped", [*CHOICE, "--theta-error", "wrapped"]),
     ("choice-empty", [*CHOICE, "--map", "empty"]),
-    # shaped-forward, paused at episodes 358-392: shaped-frame without the target frame, an ablation now.
-    ("remedy-forward", ["--preset", "shaped-forward", "--run-group", "5"]),
-    # The first remedy run: paused at episodes 645-675 with no target reached; finished last.
-    ("remedy", ["--preset", "shaped", "--run-group", "5"]),
+    # shaped-frame again: its 5-seed run (snapshot at episodes 433-529 in docs/remedy/shaped-frame) was
+    # lost with the session-7 machine at episodes 664-826.
+    ("remedy-frame", ["--preset", "shaped-frame", "--run-group", "5"]),
 ]
 
 

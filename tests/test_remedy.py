@@ -385,31 +385,32 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
     from jaxnav.experiment.run import DIR_LOCK
 
     queue = load_experiment("study_queue")
-    (tmp_path / "remedy").mkdir()
-    (tmp_path / "remedy" / "config.json").write_text("{}")
+    (tmp_path / "remedy-frame").mkdir()
+    (tmp_path / "remedy-frame" / "config.json").write_text("{}")
     names = [name for name, _ in queue.QUEUE]
     assert len(set(names)) == len(names)
-    assert {"faithful", "faithful-s34", "choice-episode", "choice-wrapped", "choice-empty", "remedy"} <= set(names)
+    assert {"faithful-s3", "faithful-s4", "choice-episode", "choice-wrapped", "choice-empty", "remedy-path"} <= set(names)
     planned = queue.pending(tmp_path)
     assert [name for name, _ in planned] == names
     for name, args in planned:
         assert args[:2] == ["--out", str(tmp_path / name)]
-        if name == "remedy":
+        if name == "remedy-frame":
             assert args[2:] == ["--resume", "--workers", "1", "--no-progress"]
             continue
         cfg, _ = parse_command_line(args)
         assert cfg.episodes == 1000 and cfg.workers == "1" and not cfg.resume
-        assert cfg.run_group == {"faithful": 0, "remedy-forward": 5, "remedy-frame": 5, "remedy-path": 5}.get(name, 2)
-        if name in ("remedy-forward", "remedy-frame", "remedy-path"):
-            assert cfg.min_linear_velocity == 0.0 and len(cfg.seeds) == 5
+        assert cfg.run_group == (5 if name.startswith("remedy") else 2)
+        if name.startswith("remedy"):
+            assert cfg.min_linear_velocity == 0.0 and len(cfg.seeds) == 5 and cfg.target_frame
             assert cfg.rewards == ("PATH",) if name == "remedy-path" else ("POTENTIAL",)
-            assert cfg.target_frame == (name != "remedy-forward")
+        if name.startswith("faithful-s"):  # one seed per directory, so each finishes within a session
+            assert cfg.rewards == ("RFWSR", "RFWSRAC") and cfg.seeds == (int(name[-1]),)
     (tmp_path / names[0]).mkdir()
     (tmp_path / names[0] / "summary.json").write_text("{}")
-    held = try_lock(tmp_path / "remedy" / DIR_LOCK)
-    assert [name for name, _ in queue.pending(tmp_path)] == [n for n in names if n not in (names[0], "remedy")]
+    held = try_lock(tmp_path / "remedy-frame" / DIR_LOCK)
+    assert [name for name, _ in queue.pending(tmp_path)] == [n for n in names if n not in (names[0], "remedy-frame")]
     held.close()
-    assert "remedy" in [name for name, _ in queue.pending(tmp_path)]
+    assert "remedy-frame" in [name for name, _ in queue.pending(tmp_path)]
 
 
 def test_driving_direction_rows_by_hand():
