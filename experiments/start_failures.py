@@ -7,8 +7,10 @@ Each random start of an eval.py output directory is *blocked* when the straight 
 passes within the collision distance of an obstacle (Table 4: 0.5 m), else *clear*. Per variant (seeds
 pooled) and for the go-to-pose controller, the table counts the episodes that reached the target pose, and
 those that did not but ended within Table 4's tolerances had headings been compared wrapped (Table 4
-compares them unwrapped, so -pi/2 is not 3pi/2: a full turn is left). The map is the one results.json
-names, loaded at its default resolution.
+compares them unwrapped, so -pi/2 is not 3pi/2: a full turn is left), and those that never came within
+``NEAR`` of the target (the approach failed, not the final turn; '-' for a results.json written before
+eval recorded the closest approach). The map is the one results.json names, loaded at its default
+resolution.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from jaxnav.env import EnvParams
 
 COLLISION_DISTANCE = EnvParams.__dataclass_fields__["collision_distance"].default
 LINE_STEP = 0.05  # metres between the points tested along a start's line to the target
+NEAR = 2.0  # metres: the radius within which POTENTIAL pays the heading potential (SPEC section 9)
 
 
 def _wrap(angle):
@@ -70,7 +73,10 @@ def failure_rows(results: dict, blocked: np.ndarray) -> list[dict]:
         for where, mask in (("blocked", blocked), ("clear", ~blocked)):
             kinds = [outcome(run["final_per_start"][k], run["ended_per_start"][k], target)
                      for run in runs for k in np.flatnonzero(mask)]
-            row[where] = {"n": len(kinds), "reached": kinds.count("reached"), "wrapped": kinds.count("wrapped")}
+            far = (sum(int(run["closest_per_start"][k] > NEAR) for run in runs for k in np.flatnonzero(mask))
+                   if all("closest_per_start" in run for run in runs) else None)
+            row[where] = {"n": len(kinds), "reached": kinds.count("reached"), "wrapped": kinds.count("wrapped"),
+                          "far": far}
         rows.append(row)
     return rows
 
@@ -79,11 +85,13 @@ def markdown(rows: list[dict], blocked: np.ndarray) -> str:
     """The rows as a markdown table."""
     nb, nc = int(blocked.sum()), int((~blocked).sum())
     lines = [f"| policy | runs | line to the target blocked ({nb} starts): reached | ... within tolerance but 2pi off "
-             f"| line clear ({nc} starts): reached | ... within tolerance but 2pi off |", "|---|---|---|---|---|---|"]
+             f"| ... never within {NEAR:g} m | line clear ({nc} starts): reached | ... within tolerance but 2pi off "
+             f"| ... never within {NEAR:g} m |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         b, c = r["blocked"], r["clear"]
-        lines.append(f"| {r['policy']} | {r['runs']} | {b['reached']}/{b['n']} | {b['wrapped']} "
-                     f"| {c['reached']}/{c['n']} | {c['wrapped']} |")
+        far = ["-" if g["far"] is None else g["far"] for g in (b, c)]
+        lines.append(f"| {r['policy']} | {r['runs']} | {b['reached']}/{b['n']} | {b['wrapped']} | {far[0]} "
+                     f"| {c['reached']}/{c['n']} | {c['wrapped']} | {far[1]} |")
     return "\n".join(lines)
 
 

@@ -205,13 +205,16 @@ def test_scan_rollout_matches_a_step_by_step_episode(evaluated, trained):
                                    atol=1e-5)  # held after the end
         assert float(traj["rewards"][i].sum()) == pytest.approx(total, rel=1e-4, abs=1e-3)
     # The runs x starts rollout (nested vmap) agrees with the loop from a random start too.
-    starts = json.loads((out / evaluate.RESULTS_FILE).read_text())["starts"]
+    results = json.loads((out / evaluate.RESULTS_FILE).read_text())
+    starts, (tx, ty, _) = results["starts"], results["target"]
     for i, k in ((1, 0), (2, STARTS - 1)):
         poses, _, info = loop(i, starts["poses"][k])
         run = starts["runs"][i]
         assert run["steps_per_start"][k] == len(poses) - 1
         assert run["ended_per_start"][k] == DONE_REASONS[int(info["done_reason"])]
         np.testing.assert_allclose(run["final_per_start"][k], poses[-1], atol=1e-4)
+        closest = min(np.hypot(x - tx, y - ty) for x, y, _ in poses)
+        assert run["closest_per_start"][k] == pytest.approx(closest, abs=1e-3)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -451,7 +451,8 @@ def test_training_status_counts_target_endings_by_hand():
 
 def test_start_failures_classifies_by_hand():
     """experiments/start_failures.py: a start behind wall A is blocked, one in the open is clear; an
-    episode inside Table 4's tolerances but facing -pi/2 counts as 2pi off, the controller gets its own row."""
+    episode inside Table 4's tolerances but facing -pi/2 counts as 2pi off, one whose closest approach is
+    over 2 m as never near; the controller gets its own row ('-' near-counts where it has no closest approach)."""
     script = load_experiment("start_failures")
     target = [5.0, 5.0, TARGET_THETA]
     poses = [[15.0, 21.0, -PI / 2], [8.0, 8.0, 0.0]]
@@ -465,15 +466,20 @@ def test_start_failures_classifies_by_hand():
     assert script.outcome([5.1, 5.6, -PI / 2], "truncated", target) == "other"  # outside the 0.5 m box
     assert script.outcome([5.1, 4.9, -PI / 2], "collision", target) == "other"
     run = {"reward": "RFAC", "final_per_start": [[5.0, 5.0, -PI / 2], [5.0, 5.0, TARGET_THETA]],
-           "ended_per_start": ["truncated", "reached"]}
-    results = {"target": target, "starts": {"runs": [run, dict(run, final_per_start=[[9, 9, 0], [9, 9, 0]],
-                                                               ended_per_start=["collision", "truncated"])]},
-               "baseline": {"starts": dict(run, reward="go-to-pose")}}
+           "ended_per_start": ["truncated", "reached"], "closest_per_start": [0.1, 0.0]}
+    far_run = dict(run, final_per_start=[[9, 9, 0], [9, 9, 0]], ended_per_start=["collision", "truncated"],
+                   closest_per_start=[2.01, 1.99])
+    baseline = {k: v for k, v in run.items() if k != "closest_per_start"}
+    results = {"target": target, "starts": {"runs": [run, far_run]},
+               "baseline": {"starts": dict(baseline, reward="go-to-pose")}}
     rows = script.failure_rows(results, blocked)
     assert [r["policy"] for r in rows] == ["RFAC", "go-to-pose (controller)"]
-    assert rows[0]["blocked"] == {"n": 2, "reached": 0, "wrapped": 1}
-    assert rows[0]["clear"] == {"n": 2, "reached": 1, "wrapped": 0}
-    assert "| RFAC | 2 | 0/2 | 1 | 1/2 | 0 |" in script.markdown(rows, blocked)
+    assert rows[0]["blocked"] == {"n": 2, "reached": 0, "wrapped": 1, "far": 1}
+    assert rows[0]["clear"] == {"n": 2, "reached": 1, "wrapped": 0, "far": 0}
+    assert rows[1]["blocked"]["far"] is None
+    table = script.markdown(rows, blocked)
+    assert "| RFAC | 2 | 0/2 | 1 | 1 | 1/2 | 0 | 0 |" in table
+    assert "| go-to-pose (controller) | 1 | 0/1 | 1 | - | 1/1 | 0 | - |" in table
 
 
 def test_path_distance_field_by_hand():

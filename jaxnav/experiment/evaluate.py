@@ -226,15 +226,17 @@ def evaluate_starts(exp: Experiment, states, start_poses: np.ndarray) -> dict:
 
 def _starts_outcomes(exp: Experiment, act, policy_params, params, start_poses, policy_axis) -> dict:
     """Outcomes of ``act`` from every start pose for every run of ``params`` (leading runs axis): paths
-    (x, y), final poses, steps and endings, each (runs, starts, ...). ``policy_axis`` is 0 for per-run
-    parameters, None for one set shared by all runs (a controller's)."""
+    (x, y), final poses, steps, endings and the closest approach to the target (m), each (runs, starts,
+    ...). ``policy_axis`` is 0 for per-run parameters, None for one set shared by all runs (a controller's)."""
     episode = make_episode(exp.env, act, exp.config.max_steps, record=True, record_ranges=False)
 
     def per_run(policy_p, run_params, poses):
         """Every start pose for one run (inner vmap); paths keep x, y only."""
         out = jax.vmap(episode, in_axes=(None, None, 0))(policy_p, run_params, poses)
-        return {"paths": out["poses"][..., :2], "final_pose": out["final_pose"], "steps": out["steps"],
-                "done_reason": out["done_reason"]}
+        paths = out["poses"][..., :2]
+        closest = jnp.linalg.norm(paths - run_params.target[:2], axis=-1).min(axis=-1)
+        return {"paths": paths, "final_pose": out["final_pose"], "steps": out["steps"],
+                "done_reason": out["done_reason"], "closest": closest}
 
     run_all = jax.jit(jax.vmap(per_run, in_axes=(policy_axis, 0, None)))
     out = jax.device_get(run_all(policy_params, params, jnp.asarray(start_poses, jnp.float32)))
@@ -322,7 +324,8 @@ def starts_runs(labels, out: dict) -> list[dict]:
                      "reached_per_start": reached.tolist(),
                      "ended_per_start": [DONE_REASONS[int(r)] for r in reasons],
                      "steps_per_start": out["steps"][i].tolist(),
-                     "final_per_start": np.round(out["final_pose"][i].astype(float), 6).tolist()})
+                     "final_per_start": np.round(out["final_pose"][i].astype(float), 6).tolist(),
+                     "closest_per_start": np.round(out["closest"][i].astype(float), 4).tolist()})
     return runs
 
 
