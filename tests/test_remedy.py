@@ -535,3 +535,35 @@ def test_experiment_builds_the_field_when_any_reward_reads_it():
         assert params.path_distance.shape == params.map.shape, argv
     assert make_env(parse_args(["--preset", "shaped-frame"]))[1].path_distance.shape == (0, 0)
     assert make_env(parse_args(["--preset", "shaped-path"]))[0].target_frame
+
+
+def test_approach_sorts_episodes_by_how_near_they_came_by_hand():
+    """experiments/approach.py: reached, entered the 0.5 m box without reaching, within 2 m but not the
+    box, never within 2 m (with the median closest approach); poses after an episode's end are ignored."""
+    script = load_experiment("approach")
+    target = np.array([5.0, 5.0, TARGET_THETA])
+    def path(*xy):
+        return np.array([[x, y, 0.0] for x, y in xy] + [[5.0, 5.0, 0.0]])  # the last pose lies past the end
+    out = {"poses": np.stack([path((9, 9), (5.1, 5.0)), path((9, 9), (5.3, 5.4)), path((9, 9), (6.5, 5.0)),
+                              path((9, 9), (8.0, 5.0)), path((12, 5), (10.0, 5.0))]),
+           "steps": np.array([1, 1, 1, 1, 1]), "ended": ["reached", "truncated", "collision", "truncated", "off_map"]}
+    row = script.approach_row("p", out, target, tol_xy=0.5)
+    assert (row["reached"], row["box"], row["near"], row["far"]) == (1, 1, 1, 2)
+    assert sorted(row["far_closest"]) == pytest.approx([3.0, 5.0])
+    assert "| p | 5 | 1 | 1 | 1 | 2 (4.0) |" in script.markdown([row])
+
+
+def test_approach_main_on_a_committed_policy(capsys):
+    """approach.py's command line on a committed policy file: one row per file and the controller's, whose
+    four counts add up to the starts; a bad file is a one-line usage error."""
+    from tests.shared_files import POLICIES
+
+    script = load_experiment("approach")
+    assert script.main([str(POLICIES / "RFAC-seed3.npz"), "--starts", "3"]) == 0
+    rows = [line.split("|")[1:-1] for line in capsys.readouterr().out.splitlines()[2:]]
+    assert [r[0].strip() for r in rows] == ["RFAC-seed3.npz", "go-to-pose controller"]
+    for r in rows:
+        assert r[1].strip() == "3" and sum(int(c.split()[0]) for c in r[2:]) == 3
+    with pytest.raises(SystemExit):
+        script.main([str(POLICIES / "README.md")])
+    assert "README.md" in capsys.readouterr().err

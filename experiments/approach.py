@@ -1,0 +1,100 @@
+"""How far committed policies get from random starts: reached, in the target box, near it, or never near.
+
+    python experiments/approach.py policies/shaped-frame-POTENTIAL-seed1.npz --starts 50
+
+Each policy file (``jaxnav.load_policy``) drives deterministic episodes from eval.py's random starts (its
+sampler, seed and margin, on the policy's own map and task), and the go-to-pose controller drives the
+same starts for the first file's robot. Per policy the table counts the episodes that reached the target
+pose; that entered Table 4's 0.5 m box but did not reach the pose (the final turn failed); that came
+within ``NEAR`` but not into the box; and that never came within ``NEAR`` (the approach failed), with
+the median closest approach of those. A policy file needs no run directory, so this works on a policy
+whose run is gone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+import jaxnav  # noqa: E402
+from jaxnav.controller import GoToPose  # noqa: E402
+from jaxnav.env import DONE_REASONS  # noqa: E402
+from jaxnav.experiment.evaluate import actor_policy, controller_policy, make_episode, sample_start_poses  # noqa: E402
+
+NEAR = 2.0  # metres: the radius within which POTENTIAL pays the heading potential (SPEC section 9)
+
+
+def episodes(env, params, act, policy_params, starts: np.ndarray) -> dict:
+    """Deterministic episodes of ``act`` from every start: poses (starts, steps + 1, 3), steps, endings."""
+    episode = make_episode(env, act, int(params.max_steps), record=True, record_ranges=False)
+    out = jax.jit(jax.vmap(episode, in_axes=(None, None, 0)))(policy_params, params, jnp.asarray(starts, jnp.float32))
+    return {"poses": np.asarray(out["poses"]), "steps": np.asarray(out["steps"]),
+            "ended": [DONE_REASONS[int(r)] for r in np.asarray(out["done_reason"])]}
+
+
+def approach_row(name: str, out: dict, target, tol_xy: float) -> dict:
+    """Counts of the four outcomes and the median closest approach of the starts never within ``NEAR``."""
+    row = {"policy": name, "n": len(out["ended"]), "reached": 0, "box": 0, "near": 0, "far": 0, "far_closest": []}
+    for poses, steps, ended in zip(out["poses"], out["steps"], out["ended"]):
+        path = poses[: steps + 1]
+        dx, dy = path[:, 0] - target[0], path[:, 1] - target[1]
+        closest = float(np.hypot(dx, dy).min())
+        in_box = bool(np.any((np.abs(dx) < tol_xy) & (np.abs(dy) < tol_xy)))
+        kind = "reached" if ended == "reached" else "box" if in_box else "near" if closest <= NEAR else "far"
+        row[kind] += 1
+        if kind == "far":
+            row["far_closest"].append(closest)
+    return row
+
+
+def markdown(rows: list[dict]) -> str:
+    """The rows as a markdown table."""
+    lines = ["| policy | starts | reached | in the 0.5 m box, not reached | within "
+             f"{NEAR:g} m, not the box | never within {NEAR:g} m (median closest, m) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        far = f"{r['far']} ({np.median(r['far_closest']):.1f})" if r["far"] else "0"
+        lines.append(f"| {r['policy']} | {r['n']} | {r['reached']} | {r['box']} | {r['near']} | {far} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    """Print the table for the policy files given, and the controller on the first one's starts."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("policies", nargs="+", type=Path, help="policy files (.npz) written by eval.py --export-policies")
+    parser.add_argument("--starts", type=int, default=50, help="random start poses (eval.py's sampler)")
+    parser.add_argument("--seed", type=int, default=0, help="the sampler's seed (eval.py's --seed)")
+    parser.add_argument("--margin", type=float, default=0.25, help="the sampler's margin in metres")
+    args = parser.parse_args(argv)
+    if args.starts < 1:
+        parser.error(f"--starts must be at least 1, got {args.starts}")
+    rows, first = [], None
+    for path in args.policies:
+        try:
+            policy = jaxnav.load_policy(path)
+        except (OSError, ValueError) as err:
+            parser.error(f"{path}: {err}")
+        params = policy.params
+        starts = sample_start_poses(params.map, args.starts, seed=args.seed, clearance=float(params.collision_distance),
+                                    margin=args.margin, avoid=np.asarray(params.target, float)[:2])
+        out = episodes(policy.env, params, actor_policy(policy.actor), policy.actor_params, starts)
+        rows.append(approach_row(path.name, out, np.asarray(params.target, float), float(params.goal_tolerance_xy)))
+        first = first or (policy, starts)
+    policy, starts = first
+    controller = GoToPose(min_linear_velocity=float(policy.params.min_linear_velocity),
+                          target_frame=policy.env.target_frame)
+    out = episodes(policy.env, policy.params, controller_policy(controller), None, starts)
+    rows.append(approach_row("go-to-pose controller", out, np.asarray(policy.params.target, float),
+                             float(policy.params.goal_tolerance_xy)))
+    print(markdown(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
