@@ -26,9 +26,9 @@ sys.path.insert(0, str(REPO))
 import jaxnav  # noqa: E402
 from jaxnav.controller import GoToPose  # noqa: E402
 from jaxnav.env import DONE_REASONS  # noqa: E402
+from jaxnav.experiment.table8 import NEAR_M as NEAR  # noqa: E402
 from jaxnav.experiment.evaluate import actor_policy, controller_policy, make_episode, sample_start_poses  # noqa: E402
 
-NEAR = 2.0  # metres: the radius within which POTENTIAL pays the heading potential (SPEC section 9)
 
 
 def episodes(env, params, act, policy_params, starts: np.ndarray) -> dict:

@@ -24,10 +24,10 @@ import numpy as np
 
 from jaxnav import maps
 from jaxnav.env import EnvParams
+from jaxnav.experiment.table8 import NEAR_M as NEAR
 
 COLLISION_DISTANCE = EnvParams.__dataclass_fields__["collision_distance"].default
 LINE_STEP = 0.05  # metres between the points tested along a start's line to the target
-NEAR = 2.0  # metres: the radius within which POTENTIAL pays the heading potential (SPEC section 9)
 
 
 def _wrap(angle):

@@ -136,6 +136,9 @@ def test_table8_md_lists_the_variants_beside_the_paper(evaluated):
         assert (f"| {r['reward']} | {r['seed']} | ({x:.2f}, {y:.2f}, {theta:.2f}) | {r['average_error_percent']:.2f} "
                 f"| {r['ended']} | {r['steps']} |") in text  # Table 8 per seed
     assert "random start poses" in text and f"/{STARTS} |" in text
+    for r in results["starts"]["runs"]:  # the starts that never came within 2 m, from the closest approaches
+        far = sum(c > table8.NEAR_M for c in r["closest_per_start"])
+        assert f"| {r['most_common_ending']} | {far}/{STARTS} |" in text
     assert "## Training episodes" in text and set(results["training"]) == set(VARIANTS)
     episodes_counted = sum(o["episodes"] for o in results["training"].values())
     assert episodes_counted == min(100, results["config"]["episodes"]) * len(VARIANTS)

@@ -13,7 +13,11 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from jaxnav.env import TABLE6_TARGET
+from jaxnav.env import TABLE6_TARGET, EnvParams
+
+# Metres: a random-start episode that never came this near the target failed its approach, not its final
+# turn. The radius within which the remedy's heading potentials pay (SPEC section 9).
+NEAR_M = EnvParams.__dataclass_fields__["shaping_radius"].default
 
 AXES = ("x", "y", "theta")
 
@@ -247,14 +251,16 @@ def markdown_success(per_variant: Mapping[str, Mapping]) -> str:
 
 def markdown_starts(starts: Mapping, baseline: Mapping | None = None) -> str:
     """Success rate from random start poses, per run and per variant; the classical baseline's row last."""
-    lines = ["| Variant | Seed | Reached from random starts | Success rate | Most common ending |",
-             "|---|---|---|---|---|"]
+    lines = ["| Variant | Seed | Reached from random starts | Success rate | Most common ending "
+             f"| Never within {NEAR_M:g} m of the target |", "|---|---|---|---|---|---|"]
     rows = list(starts["runs"])
     if baseline is not None and "starts" in baseline:
         rows.append(dict(baseline["starts"], reward=f"{baseline['reward']} (classical baseline)", seed="–"))
     for r in rows:
+        closest = r.get("closest_per_start")  # absent in results written before eval recorded it
+        far = "–" if closest is None else f"{sum(c > NEAR_M for c in closest)}/{r['n']}"
         lines.append(f"| {r['reward']} | {r['seed']} | {r['reached']}/{r['n']} | {100 * r['success_rate']:.0f} % "
-                     f"| {r['most_common_ending']} |")
+                     f"| {r['most_common_ending']} | {far} |")
     lines += ["", "| Variant | Runs x starts | Success rate (mean over seeds) | Spread over seeds (std, min-max) "
               "| Pooled, 95 % Wilson interval |", "|---|---|---|---|---|"]
     for variant, v in starts["variants"].items():
