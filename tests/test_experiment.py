@@ -762,3 +762,60 @@ def test_publish_run_copies_the_small_outputs_only(trained, evaluated, tmp_path)
     with pytest.raises(ValueError, match="publishing replaces it whole"):
         module.publish(run, tmp_path, unfinished=True)  # the destination holds the run itself
     assert (run / CHECKPOINT_FILE).exists()
+
+
+def _published_subset(results: dict, rows: list[dict], rewards) -> tuple[dict, list[dict]]:
+    """A published evaluation restricted to ``rewards``: what publish_run keeps of an eval of just those."""
+    keep = lambda r: r["reward"] in rewards  # noqa: E731
+    starts = dict(results["starts"], runs=[r for r in results["starts"]["runs"] if keep(r)])
+    sub = dict(results, runs=[r for r in results["runs"] if keep(r)], starts=starts,
+               config=dict(results["config"], rewards=list(rewards)))
+    return sub, [r for r in rows if keep(r)]
+
+
+def test_combine_published_derives_from_published_folders_as_eval_derive_does(trained, evaluated, tmp_path):
+    """experiments/combine_published.py, from results.json and metrics.csv alone: RFWSR and RFWSRAC derived
+    from RFAC and RFWAC reproduce the trained runs' evaluation and statistics; a run whose twin's bonus fired
+    is refused with the command that trains it, or taken from a --with folder; another task is refused; a
+    derived evaluation episode that reaches the target earns the variant's bonus, not the twin's."""
+    from jaxnav.experiment.run import read_metrics_csv
+
+    script = load_experiment("combine_published")
+    out, proc, _ = evaluated
+    assert proc.returncode == 0, proc.stderr
+    full = json.loads((out / evaluate.RESULTS_FILE).read_text())
+    rows = read_metrics_csv(trained / METRICS_FILE)
+    base = _published_subset(full, rows, ("RFAC", "RFWAC"))
+    merged, merged_rows = script.combine(base, ["RFWSR", "RFWSRAC"])
+    by_label = lambda runs: {(r["reward"], r["seed"]): r for r in runs}  # noqa: E731
+    want, got = by_label(full["runs"]), by_label(merged["runs"])
+    assert set(got) == set(want)
+    for label, row in got.items():
+        assert row["final"] == want[label]["final"] and row["return"] == want[label]["return"], label
+        assert row["derived_from"] == {"RFWSR": "RFAC", "RFWSRAC": "RFWAC"}.get(label[0])
+    for variant in VARIANTS:
+        assert merged["variants"][variant]["average_error_percent"] == full["variants"][variant]["average_error_percent"]
+        assert merged["starts"]["variants"][variant] == full["starts"]["variants"][variant]
+        assert merged["training"][variant] == full["training"][variant]
+    assert len(merged_rows) == len(rows)
+    written = script.write(merged, merged_rows, tmp_path / "all")
+    assert {p.name for p in written} == {evaluate.RESULTS_FILE, evaluate.TABLE_FILE, evaluate.FIGURE_FILES["fig9"],
+                                         evaluate.FIGURE_FILES["fig10"], evaluate.FIGURE_FILES["success"]}
+    assert "RFWSR (derived)" in (tmp_path / "all" / evaluate.TABLE_FILE).read_text()
+
+    fired = [dict(r, ended="reached") if (r["reward"], r["episode"]) == ("RFAC", 1) else r for r in base[1]]
+    with pytest.raises(script.RunDirError, match=r"RFWSR/seed0 \(RFAC/seed0 reached the target in episode 1\).*"
+                                                 r"python train.py --rewards RFWSR --seeds 0,"):
+        script.combine((base[0], fired), ["RFWSR"])
+    supply = _published_subset(full, rows, ("RFWSR",))
+    merged, _ = script.combine((base[0], fired), ["RFWSR", "RFWSRAC"], [supply], ["supply"])
+    got = by_label(merged["runs"])
+    assert got[("RFWSR", 0)]["derived_from"] is None and got[("RFWSRAC", 0)]["derived_from"] == "RFWAC"
+    assert got[("RFWSR", 0)]["final"] == want[("RFWSR", 0)]["final"]
+    other_task = (dict(supply[0], config=dict(supply[0]["config"], max_steps=7)), supply[1])
+    with pytest.raises(script.RunDirError, match="supply: not the same task.*max_steps"):
+        script.combine((base[0], fired), ["RFWSR"], [other_task], ["supply"])
+
+    reaching = dict(base[0], runs=[dict(r, reached=True) if r["reward"] == "RFAC" else r for r in base[0]["runs"]])
+    merged, _ = script.combine((reaching, base[1]), ["RFWSR"])
+    assert by_label(merged["runs"])[("RFWSR", 0)]["return"] == pytest.approx(want[("RFAC", 0)]["return"] - 2000)

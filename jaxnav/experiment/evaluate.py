@@ -333,14 +333,20 @@ def starts_summary(exp: Experiment, poses: np.ndarray, out: dict, seed: int, mar
     """Success rate from random start poses per run and per variant (mean and spread over seeds, and the
     pooled rate over seeds x starts with its 95 % Wilson interval)."""
     runs = starts_runs(exp.spec.labels, out)
+    return {"n": int(len(poses)), "seed": int(seed), "margin": float(margin),
+            "poses": poses.tolist(), "runs": runs, "variants": starts_variants(runs, exp.spec.rewards)}
+
+
+def starts_variants(runs: list[dict], rewards) -> dict:
+    """Per variant, from per-run random-start records: the success rate's spread over seeds, and the pooled
+    rate over seeds x starts with its 95 % Wilson interval."""
     variants = {}
-    for variant in exp.spec.rewards:
+    for variant in rewards:
         mine = [r for r in runs if r["reward"] == variant]
         k, n = sum(r["reached"] for r in mine), sum(r["n"] for r in mine)
         variants[variant] = {"success_rate": table8.spread([r["success_rate"] for r in mine]),
                              "pooled": {"reached": k, "n": n, "interval": table8.wilson_interval(k, n)}}
-    return {"n": int(len(poses)), "seed": int(seed), "margin": float(margin),
-            "poses": poses.tolist(), "runs": runs, "variants": variants}
+    return variants
 
 
 def baseline_record(exp: Experiment, rollout: Rollouts, start_out: dict | None) -> dict:
