@@ -22,7 +22,7 @@ import numpy as np
 
 import jaxnav
 from jaxnav.controller import GoToPose
-from jaxnav.env import split_obs
+from jaxnav.env import split_obs, with_path_distance
 from jaxnav.rewards import REWARD_COMPONENTS, REWARDS
 
 
@@ -42,6 +42,7 @@ class Park:
 def components(policy, steps: int = 300):
     """Per-step reward components of one deterministic episode from the paper start, and how it ended."""
     env, params = jaxnav.make("paper")
+    params = with_path_distance(params)  # every term, path_progress included, whichever reward scores it
     obs, state = env.reset(jax.random.PRNGKey(0), params)
     rows, reason = [], "running"
     for _ in range(steps):

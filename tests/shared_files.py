@@ -20,7 +20,10 @@ def load_experiment(name: str):
     """Import ``experiments/<name>.py`` (a script folder, not a package) as a module."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
+    import sys
+
+    spec = importlib.util.spec_from_file_location(f"experiments.{name}", EXPERIMENTS / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # registered, as an import would, so its dataclasses can find their module
     spec.loader.exec_module(module)
     return module

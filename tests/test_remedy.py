@@ -567,3 +567,16 @@ def test_approach_main_on_a_committed_policy(capsys):
     with pytest.raises(SystemExit):
         script.main([str(POLICIES / "README.md")])
     assert "README.md" in capsys.readouterr().err
+
+
+def test_loiter_vs_reach_scores_path_progress_too():
+    """experiments/loiter_vs_reach.py gives its scripted episodes the path-distance field, so PATH is scored
+    on its own term: from the paper start, where the line to the target is clear, the path progress of the
+    controller's episode equals its straight-line progress (a params without the field would score 0)."""
+    from jaxnav.controller import GoToPose
+
+    script = load_experiment("loiter_vs_reach")
+    comps, reason = script.components(GoToPose())
+    total = dict(zip(jaxnav.REWARD_COMPONENTS, comps.sum(axis=0)))
+    assert reason == "reached"
+    assert total["path_progress"] == pytest.approx(total["progress"], abs=0.1) and total["progress"] > 13
