@@ -1,14 +1,17 @@
-"""Table 8 over derived and trained runs from published folders, for when the run directories are gone.
+"""Table 8 over the runs of several published folders, derived runs included, when the run directories are gone.
 
     python experiments/combine_published.py docs/study/faithful --derive RFWSR,RFWSRAC \\
         --with docs/study/faithful-s3 --with docs/study/faithful-s4 --out docs/study/all-variants
+    python experiments/combine_published.py docs/study/choice-wrapped-s0 --with docs/study/choice-wrapped-s1 \\
+        --out docs/study/choice-wrapped
 
-``eval.py RUN_DIR --derive`` needs RUN_DIR's checkpoint. This script does the same from what
-``experiments/publish_run.py`` keeps (``results.json`` and ``metrics.csv``). A derived run is
-bit-identical to its bonus twin (``jaxnav.experiment.derive``). So its evaluation is the twin's, copied
-and relabelled, under the same rule as ``eval.py --derive``: derive only where the twin's bonus never
-fired in training. Every other run must come from a ``--with`` folder of the same task, evaluated from
-the same random starts.
+``eval.py RUN_DIR --derive`` needs RUN_DIR's checkpoint. This script works from what
+``experiments/publish_run.py`` keeps: ``results.json``, ``metrics.csv`` and ``config.json``. Every
+folder must hold the same task (config.json, apart from which runs it trained and how they were
+scheduled) evaluated from the same random starts, and each contributes its runs: more seeds, or runs of
+a ``--derive`` variant. A derived run is bit-identical to its bonus twin (``jaxnav.experiment.derive``),
+so its evaluation is the twin's, copied and relabelled. The rule is the same as ``eval.py --derive``'s:
+derive only where the twin's bonus never fired in training.
 
 Writes to ``--out``:
 - ``results.json`` and ``table8.md``, with the derived rows marked;
@@ -24,102 +27,110 @@ import json
 import shutil
 import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 from jaxnav.experiment import evaluate, table8  # noqa: E402
-from jaxnav.experiment.derive import BONUS, bonus_twin  # noqa: E402
-from jaxnav.experiment.run import METRICS_FILE, RunDirError, read_metrics_csv  # noqa: E402
+from jaxnav.experiment.derive import BONUS, RUN_SET_FIELDS, bonus_twin  # noqa: E402
+from jaxnav.experiment.run import CONFIG_FILE, METRICS_FILE, RunDirError, read_metrics_csv  # noqa: E402
 from jaxnav.experiment.runs import RunSpec  # noqa: E402
 from jaxnav.rewards import REWARDS, reward_weights  # noqa: E402
 
-# What two published evaluations must share to be one table: the task, and the random starts.
-SAME_TASK = ("map", "max_steps", "dt", "episodes")
+# What two published evaluations must share besides their config (the task): the poses they were scored on.
 SAME_EVAL = ("start", "target", "tolerance")
 
 
-def load_published(folder: Path) -> tuple[dict, list[dict]]:
-    """(results.json, metrics.csv rows) of a published folder; RunDirError naming what is missing."""
+@dataclass(frozen=True)
+class Published:
+    """What publish_run keeps of a run and its evaluation: results.json, metrics.csv rows, config.json."""
+
+    results: dict
+    rows: list
+    config: dict
+
+
+def load_published(folder: Path) -> Published:
+    """A published folder's evaluation, metrics and config; RunDirError naming what is missing."""
     folder = Path(folder)
-    missing = [n for n in (evaluate.RESULTS_FILE, METRICS_FILE) if not (folder / n).is_file()]
+    missing = [n for n in (evaluate.RESULTS_FILE, METRICS_FILE, CONFIG_FILE) if not (folder / n).is_file()]
     if missing:
         raise RunDirError(f"{folder}: no {' or '.join(missing)} (publish the run with experiments/publish_run.py "
                           f"and --eval)")
-    return json.loads((folder / evaluate.RESULTS_FILE).read_text()), read_metrics_csv(folder / METRICS_FILE)
+    return Published(json.loads((folder / evaluate.RESULTS_FILE).read_text()), read_metrics_csv(folder / METRICS_FILE),
+                     json.loads((folder / CONFIG_FILE).read_text()))
 
 
-def _check_same(base: dict, other: dict, where: str) -> None:
-    differ = [k for k in SAME_TASK if base["config"].get(k) != other["config"].get(k)]
-    differ += [k for k in SAME_EVAL if base.get(k) != other.get(k)]
-    starts_a, starts_b = base.get("starts") or {}, other.get("starts") or {}
-    if starts_a.get("poses") != starts_b.get("poses"):
+def _check_same(base: Published, other: Published, where: str) -> None:
+    differ = [k for k in base.config if k not in RUN_SET_FIELDS and base.config[k] != other.config.get(k)]
+    differ += [k for k in SAME_EVAL if base.results.get(k) != other.results.get(k)]
+    if (base.results.get("starts") or {}).get("poses") != (other.results.get("starts") or {}).get("poses"):
         differ.append("random start poses (evaluate both with the same --starts, --seed and --margin)")
     if differ:
         raise RunDirError(f"{where}: not the same task and evaluation as the base folder (differs in {', '.join(differ)})")
 
 
-def combine(base: tuple[dict, list[dict]], derive, supplies=(), supply_names=()) -> tuple[dict, list[dict]]:
-    """Merged (results, metrics rows): the base runs, then each variant of ``derive``.
+def combine(base: Published, derive=(), supplies=(), supply_names=()) -> tuple[dict, list[dict]]:
+    """Merged (results, metrics rows) of the base folder's runs, every ``supplies`` folder's runs (more seeds,
+    or runs of a ``derive`` variant that had to be trained), and the runs of ``derive`` derived from them.
 
-    A variant's run for a seed is its bonus twin's, relabelled, where that twin never ended a training
-    episode on the target; otherwise it is taken from ``supplies``. RunDirError when a variant has no
-    twin, or a run is in no supply (naming the command that trains it).
+    A ``derive`` variant's run for a seed is taken from a folder that trained it; else it is its bonus
+    twin's, relabelled, where that twin never ended a training episode on the target. RunDirError when two
+    folders hold the same run, a variant has no twin, or a run can be neither taken nor derived (naming
+    the command that trains it).
     """
-    results, rows = base
-    trained = list(results["config"]["rewards"])
-    seeds = [int(s) for s in results["config"]["seeds"]]
-    supplied = {}
-    for (other, other_rows), name in zip(supplies, supply_names):
-        _check_same(results, other, str(name))
-        starts = {(r["reward"], r["seed"]): r for r in (other.get("starts") or {}).get("runs", [])}
-        for run in other["runs"]:
+    results = base.results
+    pool, origin = {}, {}  # (reward, seed) -> (run, metrics rows, random-start record)
+    for folder, name in [(base, "the base folder"), *zip(supplies, map(str, supply_names))]:
+        if folder is not base:
+            _check_same(base, folder, name)
+        res, res_rows = folder.results, folder.rows
+        starts = {(r["reward"], r["seed"]): r for r in (res.get("starts") or {}).get("runs", [])}
+        for run in res["runs"]:
             label = (run["reward"], int(run["seed"]))
-            supplied.setdefault(label, (run, [r for r in other_rows if (r["reward"], r["seed"]) == label],
-                                        starts.get(label)))
-    first = table8.first_target_episodes(rows)
-    base_runs = {(r["reward"], int(r["seed"])): r for r in results["runs"]}
-    base_starts = {(r["reward"], r["seed"]): r for r in (results.get("starts") or {}).get("runs", [])}
-    new_runs, new_rows, new_starts, missing = [], [], [], []
+            if label in pool:
+                raise RunDirError(f"{name} and {origin[label]} both hold {label[0]}/seed{label[1]}")
+            pool[label] = (run, [r for r in res_rows if (r["reward"], r["seed"]) == label], starts.get(label))
+            origin[label] = name
+    trained = list(dict.fromkeys(r for r, _ in pool if r not in derive))
+    seeds = sorted({s for _, s in pool})
+    first = table8.first_target_episodes([r for _, run_rows, _ in pool.values() for r in run_rows])
+    missing = []
     for variant in (v for v in derive if v not in trained):
         twin = bonus_twin(variant, trained)
         if twin is None:
             raise RunDirError(f"cannot derive {variant}: no variant in {trained} differs from it only in the "
                               "accomplishment weight; train it")
         for s in seeds:
-            if first.get((twin, s)) is None:
-                run = dict(base_runs[(twin, s)], reward=variant, derived_from=twin)
-                if run["reached"]:  # the evaluation episode earns the variant's bonus, not the twin's
-                    run["return"] += float(reward_weights(variant)[BONUS] - reward_weights(twin)[BONUS])
-                run_rows = [dict(r, reward=variant) for r in rows if (r["reward"], r["seed"]) == (twin, s)]
-                start = base_starts.get((twin, s))
-                start = None if start is None else dict(start, reward=variant)
-            elif (variant, s) in supplied:
-                run, run_rows, start = supplied[(variant, s)]
-                run = dict(run, derived_from=None)
-            else:
+            if (variant, s) in pool or (twin, s) not in pool:
+                continue
+            if first.get((twin, s)) is not None:
                 missing.append((variant, s, f"{twin}/seed{s} reached the target in episode {first[(twin, s)]}"))
                 continue
-            new_runs.append(run)
-            new_rows += run_rows
-            if start is not None:
-                new_starts.append(start)
+            twin_run, twin_rows, twin_start = pool[(twin, s)]
+            run = dict(twin_run, reward=variant, derived_from=twin)
+            if run["reached"]:  # the evaluation episode earns the variant's bonus, not the twin's
+                run["return"] += float(reward_weights(variant)[BONUS] - reward_weights(twin)[BONUS])
+            pool[(variant, s)] = (run, [dict(r, reward=variant) for r in twin_rows],
+                                  None if twin_start is None else dict(twin_start, reward=variant))
     if missing:
         raise RunDirError("cannot derive " + "; ".join(f"{v}/seed{s} ({why})" for v, s, why in missing)
                           + ". Train them, evaluate them from the same random starts, publish them and pass each "
-                          "folder with --with: " + "; ".join(f"python train.py --rewards {v} --seeds {s}," for v, s, _ in missing))
+                          "folder with --with: " + "; ".join(f"python train.py --rewards {v} --seeds {s},"
+                                                             for v, s, _ in missing))
     rewards = trained + [v for v in derive if v not in trained]
-    runs = results["runs"] + new_runs
-    merged = dict(results, runs=runs, config=dict(results["config"], rewards=rewards),
-                  variants={v: table8.variant_statistics([r for r in runs if r["reward"] == v]) for v in rewards})
-    all_rows = rows + new_rows
+    labels = [(v, s) for v in rewards for s in seeds if (v, s) in pool]
+    runs = [dict(pool[label][0], derived_from=pool[label][0].get("derived_from")) for label in labels]
+    all_rows = [r for label in labels for r in pool[label][1]]
     tol = results["tolerance"]
-    merged["training"] = table8.training_outcomes(all_rows, results["target"], tol["xy_m"], tol["theta_rad"])
+    merged = dict(results, runs=runs, config=dict(results["config"], rewards=rewards, seeds=seeds),
+                  variants={v: table8.variant_statistics([r for r in runs if r["reward"] == v]) for v in rewards},
+                  training=table8.training_outcomes(all_rows, results["target"], tol["xy_m"], tol["theta_rad"]),
+                  run_dir=" + ".join([results["run_dir"]] + [o.results["run_dir"] for o in supplies]))
     if results.get("starts"):
-        start_runs = results["starts"]["runs"] + new_starts
-        merged["starts"] = dict(results["starts"], runs=start_runs,
-                                variants=evaluate.starts_variants(start_runs, rewards))
-    merged["run_dir"] = " + ".join([results["run_dir"]] + [o["run_dir"] for o, _ in supplies])
+        start_runs = [pool[label][2] for label in labels if pool[label][2] is not None]
+        merged["starts"] = dict(results["starts"], runs=start_runs, variants=evaluate.starts_variants(start_runs, rewards))
     return merged, all_rows
 
 
@@ -150,9 +161,10 @@ def main(argv=None) -> int:
     """Combine the folders and write the merged evaluation."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("base", type=Path, help="published folder of the trained variants (results.json, metrics.csv)")
-    parser.add_argument("--derive", required=True, metavar="V1,V2", help="reward variants to derive or take from --with")
+    parser.add_argument("--derive", default="", metavar="V1,V2", help="reward variants to derive where --with holds no trained run")
     parser.add_argument("--with", dest="supplies", action="append", default=[], type=Path, metavar="FOLDER",
-                        help="published folder whose runs stand in where a variant cannot be derived (repeatable)")
+                        help="published folder of the same task whose runs join the table: more seeds, or runs that "
+                             "cannot be derived (repeatable)")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
     args = parser.parse_args(argv)
     derive = [v.strip() for v in args.derive.split(",") if v.strip()]

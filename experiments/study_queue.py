@@ -32,7 +32,7 @@ from jaxnav.experiment.run import SUMMARY_FILE, training_elsewhere  # noqa: E402
 
 ONE_CORE = ["--workers", "1", "--no-progress", "--checkpoint-every", "25"]
 FAITHFUL = ["--rewards", "RFAC,RFWAC", "--seeds", "0,1,2,3,4"]  # SPEC defaults, 5 seeds (issue 12, item 1)
-CHOICE = ["--rewards", "RFAC,RFWAC", "--seeds", "2", "--run-group", "2"]  # seeds 0, 1 (issue 12, item 2)
+CHOICE = ["--rewards", "RFAC,RFWAC", "--run-group", "2"]  # RFAC and RFWAC, seeds 0 and 1 (issue 12, item 2)
 
 QUEUE = [
     # The faithful RFAC/RFWAC study finished in session 7 (published in docs/study/faithful), so it is not
@@ -44,9 +44,14 @@ QUEUE = [
     # RFWSR/RFWSRAC where the bonus fired in their RFAC/RFWAC twin, so they cannot be derived (issue 12).
     ("faithful-s3", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "3,", "--run-group", "2"]),
     ("faithful-s4", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "4,", "--run-group", "2"]),
-    ("choice-episode", [*CHOICE, "--update-schedule", "episode"]),
-    ("choice-wrapped", [*CHOICE, "--theta-error", "wrapped"]),
-    ("choice-empty", [*CHOICE, "--map", "empty"]),
+    # The open choices. A third of the updates makes choice-episode's 4 runs about as cheap as 2 others, so
+    # it is one directory; the other two train a seed per directory (~1.5 h of a busy core each), and
+    # experiments/combine_published.py joins the seeds of their published evaluations.
+    ("choice-episode", [*CHOICE, "--seeds", "2", "--update-schedule", "episode"]),
+    ("choice-wrapped-s0", [*CHOICE, "--seeds", "0,", "--theta-error", "wrapped"]),
+    ("choice-wrapped-s1", [*CHOICE, "--seeds", "1,", "--theta-error", "wrapped"]),
+    ("choice-empty-s0", [*CHOICE, "--seeds", "0,", "--map", "empty"]),
+    ("choice-empty-s1", [*CHOICE, "--seeds", "1,", "--map", "empty"]),
     # shaped-frame again: its 5-seed run (snapshot at episodes 433-529 in docs/remedy/shaped-frame) was
     # lost with the session-7 machine at episodes 664-826.
     ("remedy-frame", ["--preset", "shaped-frame", "--run-group", "5"]),

@@ -764,20 +764,22 @@ def test_publish_run_copies_the_small_outputs_only(trained, evaluated, tmp_path)
     assert (run / CHECKPOINT_FILE).exists()
 
 
-def _published_subset(results: dict, rows: list[dict], rewards) -> tuple[dict, list[dict]]:
-    """A published evaluation restricted to ``rewards``: what publish_run keeps of an eval of just those."""
-    keep = lambda r: r["reward"] in rewards  # noqa: E731
+def _published_subset(results: dict, rows: list[dict], config: dict, rewards, seeds=None):
+    """A published evaluation restricted to ``rewards`` (and ``seeds``): what publish_run keeps of an eval of
+    just those runs."""
+    keep = lambda r: r["reward"] in rewards and (seeds is None or r["seed"] in seeds)  # noqa: E731
     starts = dict(results["starts"], runs=[r for r in results["starts"]["runs"] if keep(r)])
     sub = dict(results, runs=[r for r in results["runs"] if keep(r)], starts=starts,
                config=dict(results["config"], rewards=list(rewards)))
-    return sub, [r for r in rows if keep(r)]
+    return load_experiment("combine_published").Published(sub, [r for r in rows if keep(r)], config)
 
 
 def test_combine_published_derives_from_published_folders_as_eval_derive_does(trained, evaluated, tmp_path):
-    """experiments/combine_published.py, from results.json and metrics.csv alone: RFWSR and RFWSRAC derived
-    from RFAC and RFWAC reproduce the trained runs' evaluation and statistics; a run whose twin's bonus fired
-    is refused with the command that trains it, or taken from a --with folder; another task is refused; a
-    derived evaluation episode that reaches the target earns the variant's bonus, not the twin's."""
+    """experiments/combine_published.py, from results.json, metrics.csv and config.json alone: RFWSR and
+    RFWSRAC derived from RFAC and RFWAC reproduce the trained runs' evaluation and statistics; a run whose
+    twin's bonus fired is refused with the command that trains it, or taken from a --with folder; folders of
+    another task, or holding the same run, are refused; a derived evaluation episode that reaches the target
+    earns the variant's bonus, not the twin's."""
     from jaxnav.experiment.run import read_metrics_csv
 
     script = load_experiment("combine_published")
@@ -785,11 +787,12 @@ def test_combine_published_derives_from_published_folders_as_eval_derive_does(tr
     assert proc.returncode == 0, proc.stderr
     full = json.loads((out / evaluate.RESULTS_FILE).read_text())
     rows = read_metrics_csv(trained / METRICS_FILE)
-    base = _published_subset(full, rows, ("RFAC", "RFWAC"))
+    config = json.loads((trained / CONFIG_FILE).read_text())
+    base = _published_subset(full, rows, config, ("RFAC", "RFWAC"))
     merged, merged_rows = script.combine(base, ["RFWSR", "RFWSRAC"])
     by_label = lambda runs: {(r["reward"], r["seed"]): r for r in runs}  # noqa: E731
     want, got = by_label(full["runs"]), by_label(merged["runs"])
-    assert set(got) == set(want)
+    assert list(got) == list(want)  # variant-major, as eval.py orders them
     for label, row in got.items():
         assert row["final"] == want[label]["final"] and row["return"] == want[label]["return"], label
         assert row["derived_from"] == {"RFWSR": "RFAC", "RFWSRAC": "RFWAC"}.get(label[0])
@@ -803,19 +806,42 @@ def test_combine_published_derives_from_published_folders_as_eval_derive_does(tr
                                          evaluate.FIGURE_FILES["fig10"], evaluate.FIGURE_FILES["success"]}
     assert "RFWSR (derived)" in (tmp_path / "all" / evaluate.TABLE_FILE).read_text()
 
-    fired = [dict(r, ended="reached") if (r["reward"], r["episode"]) == ("RFAC", 1) else r for r in base[1]]
+    fired = script.Published(base.results, [dict(r, ended="reached") if (r["reward"], r["episode"]) == ("RFAC", 1)
+                                            else r for r in base.rows], config)
     with pytest.raises(script.RunDirError, match=r"RFWSR/seed0 \(RFAC/seed0 reached the target in episode 1\).*"
                                                  r"python train.py --rewards RFWSR --seeds 0,"):
-        script.combine((base[0], fired), ["RFWSR"])
-    supply = _published_subset(full, rows, ("RFWSR",))
-    merged, _ = script.combine((base[0], fired), ["RFWSR", "RFWSRAC"], [supply], ["supply"])
+        script.combine(fired, ["RFWSR"])
+    supply = _published_subset(full, rows, config, ("RFWSR",))
+    merged, _ = script.combine(fired, ["RFWSR", "RFWSRAC"], [supply], ["supply"])
     got = by_label(merged["runs"])
     assert got[("RFWSR", 0)]["derived_from"] is None and got[("RFWSRAC", 0)]["derived_from"] == "RFWAC"
     assert got[("RFWSR", 0)]["final"] == want[("RFWSR", 0)]["final"]
-    other_task = (dict(supply[0], config=dict(supply[0]["config"], max_steps=7)), supply[1])
-    with pytest.raises(script.RunDirError, match="supply: not the same task.*max_steps"):
-        script.combine((base[0], fired), ["RFWSR"], [other_task], ["supply"])
+    for changed in ({"theta_error": "wrapped"}, {"max_steps": 7}):
+        other_task = script.Published(supply.results, supply.rows, dict(config, **changed))
+        with pytest.raises(script.RunDirError, match=f"supply: not the same task.*{next(iter(changed))}"):
+            script.combine(fired, ["RFWSR"], [other_task], ["supply"])
+    with pytest.raises(script.RunDirError, match="both hold RFAC/seed0"):
+        script.combine(base, [], [base], ["again"])
 
-    reaching = dict(base[0], runs=[dict(r, reached=True) if r["reward"] == "RFAC" else r for r in base[0]["runs"]])
-    merged, _ = script.combine((reaching, base[1]), ["RFWSR"])
+    reaching = script.Published(dict(base.results, runs=[dict(r, reached=True) if r["reward"] == "RFAC" else r
+                                                         for r in base.results["runs"]]), base.rows, config)
+    merged, _ = script.combine(reaching, ["RFWSR"])
     assert by_label(merged["runs"])[("RFWSR", 0)]["return"] == pytest.approx(want[("RFAC", 0)]["return"] - 2000)
+
+
+def test_combine_published_joins_the_seeds_of_several_folders(tmp_path):
+    """Seeds published in separate folders merge into one table with statistics over all of them; the
+    command line writes it, and refuses a folder that is not a published run."""
+    script = load_experiment("combine_published")
+    folder = Path(__file__).resolve().parents[1] / "docs" / "study" / "faithful"
+    full = script.load_published(folder)
+    parts = [_published_subset(full.results, full.rows, full.config, ("RFAC", "RFWAC"), seeds) for seeds in ((0, 1, 2), (3, 4))]
+    merged, rows = script.combine(parts[0], [], [parts[1]], ["seeds 3-4"])
+    assert [(r["reward"], r["seed"]) for r in merged["runs"]] == [(r["reward"], r["seed"]) for r in full.results["runs"]]
+    assert merged["variants"] == full.results["variants"] and merged["training"] == full.results["training"]
+    assert merged["starts"]["variants"] == full.results["starts"]["variants"]
+    assert len(rows) == len(full.rows)
+    assert script.main([str(folder), "--derive", "RFWSR", "--out", str(tmp_path / "x")]) == 2  # seeds 3, 4 fired
+    assert script.main([str(folder), "--out", str(tmp_path / "y")]) == 0
+    assert json.loads((tmp_path / "y" / evaluate.RESULTS_FILE).read_text())["variants"] == full.results["variants"]
+    assert script.main([str(tmp_path), "--out", str(tmp_path / "z")]) == 2

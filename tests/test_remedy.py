@@ -389,7 +389,8 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
     (tmp_path / "remedy-frame" / "config.json").write_text("{}")
     names = [name for name, _ in queue.QUEUE]
     assert len(set(names)) == len(names)
-    assert {"faithful-s3", "faithful-s4", "choice-episode", "choice-wrapped", "choice-empty", "remedy-path"} <= set(names)
+    assert {"faithful-s3", "faithful-s4", "choice-episode", "choice-wrapped-s0", "choice-wrapped-s1", "choice-empty-s0",
+            "choice-empty-s1", "remedy-path"} <= set(names)
     planned = queue.pending(tmp_path)
     assert [name for name, _ in planned] == names
     for name, args in planned:
@@ -405,6 +406,12 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
             assert cfg.rewards == ("PATH",) if name == "remedy-path" else ("POTENTIAL",)
         if name.startswith("faithful-s"):  # one seed per directory, so each finishes within a session
             assert cfg.rewards == ("RFWSR", "RFWSRAC") and cfg.seeds == (int(name[-1]),)
+        if name.startswith("choice-"):
+            assert cfg.rewards == ("RFAC", "RFWAC")
+            assert cfg.seeds == ((0, 1) if name == "choice-episode" else (int(name[-1]),))
+            assert (cfg.update_schedule, cfg.theta_error, cfg.map) == {
+                "episode": ("episode", "paper", "paper"), "wrapped": ("step", "wrapped", "paper"),
+                "empty": ("step", "paper", "empty")}[name.split("-")[1]]
     (tmp_path / names[0]).mkdir()
     (tmp_path / names[0] / "summary.json").write_text("{}")
     held = try_lock(tmp_path / "remedy-frame" / DIR_LOCK)
