@@ -23,6 +23,7 @@ The trajectory figures stay in the source folders.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import sys
@@ -33,8 +34,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 from jaxnav.experiment import evaluate, table8  # noqa: E402
-from jaxnav.experiment.derive import BONUS, RUN_SET_FIELDS, bonus_twin  # noqa: E402
-from jaxnav.experiment.run import CONFIG_FILE, METRICS_FILE, RunDirError, read_metrics_csv  # noqa: E402
+from jaxnav.experiment.config import ExperimentConfig  # noqa: E402
+from jaxnav.experiment.derive import BONUS, _same_task, bonus_twin  # noqa: E402
+from jaxnav.experiment.run import CONFIG_FILE, METRICS_FILE, RunDirError, read_config, read_metrics_csv  # noqa: E402
 from jaxnav.experiment.runs import RunSpec  # noqa: E402
 from jaxnav.rewards import REWARDS, reward_weights  # noqa: E402
 
@@ -48,7 +50,7 @@ class Published:
 
     results: dict
     rows: list
-    config: dict
+    config: ExperimentConfig
 
 
 def load_published(folder: Path) -> Published:
@@ -58,12 +60,15 @@ def load_published(folder: Path) -> Published:
     if missing:
         raise RunDirError(f"{folder}: no {' or '.join(missing)} (publish the run with experiments/publish_run.py "
                           f"and --eval)")
-    return Published(json.loads((folder / evaluate.RESULTS_FILE).read_text()), read_metrics_csv(folder / METRICS_FILE),
-                     json.loads((folder / CONFIG_FILE).read_text()))
+    try:
+        return Published(json.loads((folder / evaluate.RESULTS_FILE).read_text()),
+                         read_metrics_csv(folder / METRICS_FILE), read_config(folder))
+    except ValueError as err:  # bad JSON, a corrupt metrics.csv or config.json
+        raise RunDirError(f"{folder}: {err}") from None
 
 
 def _check_same(base: Published, other: Published, where: str) -> None:
-    differ = [k for k in base.config if k not in RUN_SET_FIELDS and base.config[k] != other.config.get(k)]
+    differ = _same_task(base.config, other.config)
     differ += [k for k in SAME_EVAL if base.results.get(k) != other.results.get(k)]
     if (base.results.get("starts") or {}).get("poses") != (other.results.get("starts") or {}).get("poses"):
         differ.append("random start poses (evaluate both with the same --starts, --seed and --margin)")
@@ -91,24 +96,33 @@ def combine(base: Published, derive=(), supplies=(), supply_names=()) -> tuple[d
             label = (run["reward"], int(run["seed"]))
             if label in pool:
                 raise RunDirError(f"{name} and {origin[label]} both hold {label[0]}/seed{label[1]}")
-            pool[label] = (run, [r for r in res_rows if (r["reward"], r["seed"]) == label], starts.get(label))
+            # A run eval.py --derive derived has no rows of its own in metrics.csv: its twin's are its rows.
+            source = (run.get("derived_from") or label[0], label[1])
+            pool[label] = (run, [dict(r, reward=label[0]) for r in res_rows if (r["reward"], r["seed"]) == source],
+                           starts.get(label))
             origin[label] = name
-    trained = list(dict.fromkeys(r for r, _ in pool if r not in derive))
+    trained = list(dict.fromkeys(r for r, _ in pool))
     seeds = sorted({s for _, s in pool})
-    first = table8.first_target_episodes([r for _, run_rows, _ in pool.values() for r in run_rows])
     missing = []
-    for variant in (v for v in derive if v not in trained):
-        twin = bonus_twin(variant, trained)
+    for variant in derive:
+        need = [s for s in seeds if (variant, s) not in pool]
+        if not need:
+            continue
+        twin = bonus_twin(variant, [v for v in trained if v != variant])
         if twin is None:
             raise RunDirError(f"cannot derive {variant}: no variant in {trained} differs from it only in the "
                               "accomplishment weight; train it")
-        for s in seeds:
-            if (variant, s) in pool or (twin, s) not in pool:
-                continue
-            if first.get((twin, s)) is not None:
-                missing.append((variant, s, f"{twin}/seed{s} reached the target in episode {first[(twin, s)]}"))
+        for s in need:
+            if (twin, s) not in pool:
                 continue
             twin_run, twin_rows, twin_start = pool[(twin, s)]
+            fired = twin_run.get("first_target_episode") or table8.first_target_episodes(twin_rows).get((twin, s))
+            if fired is not None or len(twin_rows) != twin_run["episodes_trained"]:
+                why = (f"{twin}/seed{s} reached the target in episode {fired}" if fired is not None else
+                       f"{twin}/seed{s} has {len(twin_rows)} metrics rows for {twin_run['episodes_trained']} episodes, "
+                       "so whether its bonus fired is unknown")
+                missing.append((variant, s, why))
+                continue
             run = dict(twin_run, reward=variant, derived_from=twin)
             if run["reached"]:  # the evaluation episode earns the variant's bonus, not the twin's
                 run["return"] += float(reward_weights(variant)[BONUS] - reward_weights(twin)[BONUS])
@@ -117,11 +131,12 @@ def combine(base: Published, derive=(), supplies=(), supply_names=()) -> tuple[d
     if missing:
         raise RunDirError("cannot derive " + "; ".join(f"{v}/seed{s} ({why})" for v, s, why in missing)
                           + ". Train them, evaluate them from the same random starts, publish them and pass each "
-                          "folder with --with: " + "; ".join(f"python train.py --rewards {v} --seeds {s},"
-                                                             for v, s, _ in missing))
-    rewards = trained + [v for v in derive if v not in trained]
+                          "folder with --with: " + "; ".join(
+                              evaluate.training_command(dataclasses.replace(base.config, rewards=(v,), seeds=(s,)))
+                              for v, s, _ in missing))
+    rewards = list(dict.fromkeys(r for r, _ in pool))
     labels = [(v, s) for v in rewards for s in seeds if (v, s) in pool]
-    runs = [dict(pool[label][0], derived_from=pool[label][0].get("derived_from")) for label in labels]
+    runs = [pool[label][0] for label in labels]
     all_rows = [r for label in labels for r in pool[label][1]]
     tol = results["tolerance"]
     merged = dict(results, runs=runs, config=dict(results["config"], rewards=rewards, seeds=seeds),

@@ -700,7 +700,7 @@ def test_derivation_refused_where_the_bonus_fired(trained, tmp_path):
     fields[header.index("ended")] = "reached"
     (run / METRICS_FILE).write_text(lines[0] + ",".join(fields) + "\n" + "".join(lines[2:]))
     with pytest.raises(evaluate.RunDirError, match=r"cannot derive RFWSR/seed0 .*bonus fired.*python train.py "
-                                                   r"--rewards RFWSR --seeds 0,"):
+                                                   r"--preset smoke --rewards RFWSR --out \S+-RFWSR-seed0$"):
         evaluate.evaluate_run_dir(run, out=tmp_path / "ev", derive=["RFWSR"])
     # With a run directory of the same task that trained RFWSR/seed0, that run stands in (not derived).
     results = evaluate.evaluate_run_dir(run, out=tmp_path / "ev2", derive=["RFWSR", "RFWSRAC"], supplies=[trained])
@@ -787,7 +787,7 @@ def test_combine_published_derives_from_published_folders_as_eval_derive_does(tr
     assert proc.returncode == 0, proc.stderr
     full = json.loads((out / evaluate.RESULTS_FILE).read_text())
     rows = read_metrics_csv(trained / METRICS_FILE)
-    config = json.loads((trained / CONFIG_FILE).read_text())
+    config = read_config(trained)
     base = _published_subset(full, rows, config, ("RFAC", "RFWAC"))
     merged, merged_rows = script.combine(base, ["RFWSR", "RFWSRAC"])
     by_label = lambda runs: {(r["reward"], r["seed"]): r for r in runs}  # noqa: E731
@@ -809,15 +809,19 @@ def test_combine_published_derives_from_published_folders_as_eval_derive_does(tr
     fired = script.Published(base.results, [dict(r, ended="reached") if (r["reward"], r["episode"]) == ("RFAC", 1)
                                             else r for r in base.rows], config)
     with pytest.raises(script.RunDirError, match=r"RFWSR/seed0 \(RFAC/seed0 reached the target in episode 1\).*"
-                                                 r"python train.py --rewards RFWSR --seeds 0,"):
+                                                 r"python train.py --preset smoke --rewards RFWSR$"):
         script.combine(fired, ["RFWSR"])
+    no_rows = script.Published(base.results, [r for r in base.rows if r["reward"] != "RFAC"], config)
+    with pytest.raises(script.RunDirError, match="RFAC/seed0 has 0 metrics rows for 3 episodes"):
+        script.combine(no_rows, ["RFWSR"])  # not knowing whether the bonus fired is no licence to derive
+    assert script.combine(base, ["RFAC"])[0]["runs"] == base.results["runs"]  # a trained variant is not derived
     supply = _published_subset(full, rows, config, ("RFWSR",))
     merged, _ = script.combine(fired, ["RFWSR", "RFWSRAC"], [supply], ["supply"])
     got = by_label(merged["runs"])
     assert got[("RFWSR", 0)]["derived_from"] is None and got[("RFWSRAC", 0)]["derived_from"] == "RFWAC"
     assert got[("RFWSR", 0)]["final"] == want[("RFWSR", 0)]["final"]
     for changed in ({"theta_error": "wrapped"}, {"max_steps": 7}):
-        other_task = script.Published(supply.results, supply.rows, dict(config, **changed))
+        other_task = script.Published(supply.results, supply.rows, dataclasses.replace(config, **changed))
         with pytest.raises(script.RunDirError, match=f"supply: not the same task.*{next(iter(changed))}"):
             script.combine(fired, ["RFWSR"], [other_task], ["supply"])
     with pytest.raises(script.RunDirError, match="both hold RFAC/seed0"):

@@ -78,12 +78,15 @@ def derive_runs(exp: Experiment, states, rows: list[dict], variants: Sequence[st
              if first.get((twins[v], s)) is not None]
     missing = [(v, s, e) for v, s, e in fired if (v, s) not in supplied]
     if missing:
+        from jaxnav.experiment.evaluate import training_command
+
         cfg = exp.config
         raise RunDirError(
             "cannot derive " + "; ".join(f"{v}/seed{s} ({twins[v]}/seed{s} reached the target in episode {e}, so "
                                          f"the bonus fired)" for v, s, e in missing)
             + ". Train those runs and pass their directory with --with: " + "; ".join(
-                f"python train.py --rewards {v} --seeds {s}, --out {cfg.out}-{v}-seed{s}" for v, s, _ in missing))
+                f"{training_command(dataclasses.replace(cfg, rewards=(v,), seeds=(s,)))} --out {cfg.out}-{v}-seed{s}"
+                for v, s, _ in missing))
     cfg = dataclasses.replace(exp.config, rewards=tuple(trained + new), run_group=0)  # evaluated, not trained
     extended = build(cfg)
     own = {label: i for i, label in enumerate(exp.spec.labels)}
