@@ -43,6 +43,10 @@ QUEUE = [
     ("remedy-path", ["--preset", "shaped-path", "--run-group", "5"]),
     # RFWSR/RFWSRAC where the bonus fired in their RFAC/RFWAC twin, so they cannot be derived (issue 12).
     ("faithful-s3", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "3,", "--run-group", "2"]),
+    # A one-seed screen of shaped-path with every training episode from a random start (p = 1, not 0.5):
+    # at 433-529 episodes shaped-frame's policies never came within 2 m of the target from 29-32 of 50
+    # random starts (experiments/approach.py). One run finishes 1000 episodes in under an hour.
+    ("screen-path-p1", ["--preset", "shaped-path", "--seeds", "1", "--random-start-prob", "1", "--run-group", "1"]),
     ("faithful-s4", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "4,", "--run-group", "2"]),
     # The open choices. A third of the updates makes choice-episode's 4 runs about as cheap as 2 others, so
     # it is one directory; the other two train a seed per directory (~1.5 h of a busy core each), and

@@ -400,7 +400,9 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
             continue
         cfg, _ = parse_command_line(args)
         assert cfg.episodes == 1000 and cfg.workers == "1" and not cfg.resume
-        assert cfg.run_group == (5 if name.startswith("remedy") else 2)
+        assert cfg.run_group == (5 if name.startswith("remedy") else 1 if name.startswith("screen") else 2)
+        if name == "screen-path-p1":
+            assert (cfg.rewards, cfg.seeds, cfg.random_start_prob, cfg.target_frame) == (("PATH",), (0,), 1.0, True)
         if name.startswith("remedy"):
             assert cfg.min_linear_velocity == 0.0 and len(cfg.seeds) == 5 and cfg.target_frame
             assert cfg.rewards == ("PATH",) if name == "remedy-path" else ("POTENTIAL",)
