@@ -589,3 +589,45 @@ def test_loiter_vs_reach_scores_path_progress_too():
     total = dict(zip(jaxnav.REWARD_COMPONENTS, comps.sum(axis=0)))
     assert reason == "reached"
     assert total["path_progress"] == pytest.approx(total["progress"], abs=0.1) and total["progress"] > 13
+
+
+def test_start_split_tells_the_paper_start_from_random_starts_by_the_return(tmp_path):
+    """experiments/start_split.py: under POTENTIAL an episode's return is fixed by its start and end, so of
+    three simulated episodes (the controller from the paper start, reaching the target; it from a random
+    start, truncated; a collision from another) only the first is counted as from the paper start; the
+    paper's rewards, whose terms depend on the whole path, are refused."""
+    from jaxnav.controller import GoToPose
+    from jaxnav.experiment.config import PRESETS, ExperimentConfig
+
+    script = load_experiment("start_split")
+    cfg = ExperimentConfig(**dict(PRESETS["shaped-frame"], seeds=(0,), out=str(tmp_path)))
+    env, params = jaxnav.make("paper", reward="POTENTIAL", target_frame=True, min_linear_velocity=0.0)
+    controller = GoToPose(min_linear_velocity=0.0, target_frame=True)
+
+    step = jax.jit(env.step_env)
+
+    def episode(start, steps, act=jax.jit(controller.act)):
+        p = params.replace(start=jnp.asarray(start, jnp.float32))
+        obs, state = env.reset_to(p.start, p)
+        total, reason = 0.0, "truncated"
+        for _ in range(steps):
+            obs, state, reward, terminated, truncated, info = step(None, state, act(obs), p)
+            total += float(reward)
+            if terminated:
+                reason = jaxnav.DONE_REASONS[int(info["done_reason"])]
+                break
+        return total, reason, np.asarray(state.pose)
+
+    runs = [episode(params.start, 300), episode([20.0, 8.0, 0.5], 40), episode([12.0, 17.0, PI / 2], 40,
+                                                                             lambda obs: jnp.array([1.0, 0.0]))]
+    assert [r[1] for r in runs] == ["reached", "truncated", "collision"]
+    header = "reward,seed,episode,return,steps,ended,final_x,final_y,final_theta,critic_loss,actor_loss,alpha_loss,alpha"
+    lines = [header] + [f"POTENTIAL,0,{i + 1},{ret:.4f},1,{ended},{x:.6f},{y:.6f},{t:.6f},nan,nan,nan,1"
+                        for i, (ret, ended, (x, y, t)) in enumerate(runs)]
+    (tmp_path / "metrics.csv").write_text("\n".join(lines) + "\n")
+    (tmp_path / "config.json").write_text(cfg.to_json())
+    rows = script.split(tmp_path, window=2)
+    assert [(r["episodes"], r["paper"], r["random"]) for r in rows] == [((1, 2), (1, 1), (1, 0)), ((3, 3), (0, 0), (1, 0))]
+    assert "| POTENTIAL/seed0 | 1-2 | 1/1 | 0/1 (0-79 %) |" in script.markdown(rows)
+    with pytest.raises(ValueError, match="RFAC weighs avoid"):
+        script.check_reward("RFAC")
