@@ -33,6 +33,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 from jaxnav import maps  # noqa: E402
+from jaxnav.env import DONE_REASONS  # noqa: E402
 from jaxnav.experiment.run import METRICS_FILE, RunDirError, make_env, read_config, read_metrics_csv  # noqa: E402
 from jaxnav.experiment.table8 import wilson_interval  # noqa: E402
 from jaxnav.rewards import REWARD_COMPONENTS, StepTerms, reward_components, reward_weights  # noqa: E402
@@ -41,7 +42,7 @@ from jaxnav.rewards import REWARD_COMPONENTS, StepTerms, reward_components, rewa
 POTENTIAL_TERMS = ("progress", "heading_progress", "approach_heading", "path_progress")
 END_TERMS = {"accomplish": "reached", "failure": "failed"}
 TOLERANCE = 0.05  # return units: float32 sums of a 300-step episode agree with the prediction to ~1e-3
-FAILURES = ("collision", "theta_limit", "off_map")
+FAILURES = tuple(r for r in DONE_REASONS if r not in ("running", "reached", "truncated"))  # the failure term's endings
 
 
 def check_reward(reward: str) -> np.ndarray:
