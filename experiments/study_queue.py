@@ -5,14 +5,14 @@
     pkill -INT -f study_queue.py       # before a session ends: the running train.py checkpoints, the queue stops
 
 ``QUEUE`` is the study's plan, in order of priority. A queue process takes the first run that has not
-finished (no summary.json) and that no live process is training (train.py holds a lock in its run
-directory, released however it ends), trains it, and takes the next, until none is left; so the cores
-stay busy however long each run takes. A run directory that holds a config.json is resumed, any other is
+finished (no summary.json, neither in its directory nor in its published folder under docs/) and that no
+live process is training (train.py holds a lock in its run directory, released however it ends),
+trains it, and takes the next, until none is left; so the cores stay busy however long each run takes. A run directory that holds a config.json is resumed, any other is
 started with the command written here. Every run trains in a process started on its core alone with
 single-threaded XLA (what ``taskset -c K python train.py`` does), so XLA compiles it for one core, and a
 resume, on either core, computes the same bits as an uninterrupted run (benchmarks/RESULTS.md, "Why
 workers fall short of the floor"). Runs created here vmap their runs in groups of 2, the fastest on one
-core ("What the run group costs on one core"); the remedy runs vmap their 5 seeds together.
+core ("What the run group costs on one core"); remedy-path and remedy-frame vmap their 5 seeds together.
 ``--dry-run`` prints what this core would train next.
 """
 
@@ -23,6 +23,7 @@ import os
 import signal
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -34,45 +35,66 @@ ONE_CORE = ["--workers", "1", "--no-progress", "--checkpoint-every", "25"]
 FAITHFUL = ["--rewards", "RFAC,RFWAC", "--seeds", "0,1,2,3,4"]  # SPEC defaults, 5 seeds (issue 12, item 1)
 CHOICE = ["--rewards", "RFAC,RFWAC", "--run-group", "2"]  # RFAC and RFWAC, seeds 0 and 1 (issue 12, item 2)
 
+@dataclass(frozen=True)
+class Queued:
+    """One planned training: its run directory's name, train.py's creation flags, and the folder (relative
+    to the repository) that publish_run.py fills with its outputs once it has finished."""
+
+    name: str
+    creation: list[str]
+    published: str
+
+
 QUEUE = [
     # The faithful RFAC/RFWAC study finished in session 7 (published in docs/study/faithful), so it is not
     # queued. Session 8 found /work/runs gone with a new machine, and with it every unfinished run, so the
-    # runs are now split into directories that each finish within one session's ~2.5 h of a core.
+    # runs are split into directories that each finish within one session's ~2.5 h of a core, and a run
+    # whose finished outputs are published is not trained again on a new machine.
     # shaped-frame with progress along the obstacle-free path: shaped-frame reached the target from 2 of
     # 120 random starts whose straight line to it is blocked (experiments/start_failures.py).
-    ("remedy-path", ["--preset", "shaped-path", "--run-group", "5"]),
+    Queued("remedy-path", ["--preset", "shaped-path", "--run-group", "5"], "docs/remedy/shaped-path"),
     # RFWSR/RFWSRAC where the bonus fired in their RFAC/RFWAC twin, so they cannot be derived (issue 12).
-    ("faithful-s3", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "3,", "--run-group", "2"]),
+    Queued("faithful-s3", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "3,", "--run-group", "2"], "docs/study/faithful-s3"),
     # A one-seed screen of shaped-path with every training episode from a random start (p = 1, not 0.5):
     # at 433-529 episodes shaped-frame's policies never came within 2 m of the target from 29-32 of 50
     # random starts (experiments/approach.py). One run finishes 1000 episodes in under an hour.
-    ("screen-path-p1", ["--preset", "shaped-path", "--seeds", "1", "--random-start-prob", "1", "--run-group", "1"]),
-    ("faithful-s4", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "4,", "--run-group", "2"]),
+    Queued("screen-path-p1", ["--preset", "shaped-path", "--seeds", "1", "--random-start-prob", "1", "--run-group", "1"],
+           "docs/remedy/screen-path-p1"),
+    Queued("faithful-s4", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "4,", "--run-group", "2"], "docs/study/faithful-s4"),
     # The open choices. A third of the updates makes choice-episode's 4 runs about as cheap as 2 others, so
     # it is one directory; the other two train a seed per directory (~1.5 h of a busy core each), and
     # experiments/combine_published.py joins the seeds of their published evaluations.
-    ("choice-episode", [*CHOICE, "--seeds", "2", "--update-schedule", "episode"]),
-    ("choice-wrapped-s0", [*CHOICE, "--seeds", "0,", "--theta-error", "wrapped"]),
-    ("choice-wrapped-s1", [*CHOICE, "--seeds", "1,", "--theta-error", "wrapped"]),
-    ("choice-empty-s0", [*CHOICE, "--seeds", "0,", "--map", "empty"]),
-    ("choice-empty-s1", [*CHOICE, "--seeds", "1,", "--map", "empty"]),
+    Queued("choice-episode", [*CHOICE, "--seeds", "2", "--update-schedule", "episode"], "docs/study/choice-episode"),
+    *(Queued(f"choice-{choice}-s{seed}", [*CHOICE, "--seeds", f"{seed},", *flags], f"docs/study/choice-{choice}-s{seed}")
+      for choice, flags in (("wrapped", ["--theta-error", "wrapped"]), ("empty", ["--map", "empty"]))
+      for seed in (0, 1)),
+    # shaped-path-random's other four seeds, one per directory (a single run is the fastest per env step on
+    # one core: ~110 env steps/s against ~90 for 5 vmapped); the screen above is its seed 0 (the same task:
+    # shaped-path with --random-start-prob 1).
+    *(Queued(f"remedy-random-s{seed}", ["--preset", "shaped-path-random", "--seeds", f"{seed},", "--run-group", "1"],
+             f"docs/remedy/shaped-path-random-s{seed}") for seed in (1, 2, 3, 4)),
     # shaped-frame again: its 5-seed run (snapshot at episodes 433-529 in docs/remedy/shaped-frame) was
     # lost with the session-7 machine at episodes 664-826.
-    ("remedy-frame", ["--preset", "shaped-frame", "--run-group", "5"]),
+    Queued("remedy-frame", ["--preset", "shaped-frame", "--run-group", "5"], "docs/remedy/shaped-frame"),
 ]
 
 
-def train_args(name: str, creation: list[str], runs: Path) -> list[str]:
+def train_args(item: Queued, runs: Path) -> list[str]:
     """train.py's arguments for one queued run: resume where a config.json exists, else the creation command."""
-    out = runs / name
-    args = ["--resume", *ONE_CORE[:3]] if (out / "config.json").exists() else [*creation, *ONE_CORE]
+    out = runs / item.name
+    args = ["--resume", *ONE_CORE[:3]] if (out / "config.json").exists() else [*item.creation, *ONE_CORE]
     return ["--out", str(out), *args]
 
 
-def pending(runs: Path) -> list[tuple[str, list[str]]]:
+def finished(item: Queued, runs: Path, repo: Path = REPO) -> bool:
+    """Whether the run has finished here (summary.json in its directory) or was published finished."""
+    return (runs / item.name / SUMMARY_FILE).exists() or (repo / item.published / SUMMARY_FILE).exists()
+
+
+def pending(runs: Path, repo: Path = REPO) -> list[tuple[str, list[str]]]:
     """(name, train.py arguments) of every queued run not finished and not being trained now, in order."""
-    return [(name, train_args(name, creation, runs)) for name, creation in QUEUE
-            if not (runs / name / SUMMARY_FILE).exists() and not training_elsewhere(runs / name)]
+    return [(item.name, train_args(item, runs)) for item in QUEUE
+            if not finished(item, runs, repo) and not training_elsewhere(runs / item.name)]
 
 
 def main(argv=None) -> int:

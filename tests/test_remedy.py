@@ -379,31 +379,36 @@ def test_remedy_screen_trains_resumes_and_reports(tmp_path):
 def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path):
     """experiments/study_queue.py: every queued creation command is a valid train.py config (runs created
     there vmap groups of 2); a directory with a config.json is resumed instead, with no creation flags;
-    a finished run (summary.json) and one another process is training (its lock held) are skipped."""
+    a finished run (summary.json in its directory or in its published folder) and one another process is
+    training (its lock held) are skipped."""
     from jaxnav._files import try_lock
     from jaxnav.experiment.config import parse_command_line
     from jaxnav.experiment.run import DIR_LOCK
 
     queue = load_experiment("study_queue")
-    (tmp_path / "remedy-frame").mkdir()
-    (tmp_path / "remedy-frame" / "config.json").write_text("{}")
-    names = [name for name, _ in queue.QUEUE]
-    assert len(set(names)) == len(names)
+    runs, repo = tmp_path / "runs", tmp_path / "repo"
+    (runs / "remedy-frame").mkdir(parents=True)
+    (runs / "remedy-frame" / "config.json").write_text("{}")
+    names = [item.name for item in queue.QUEUE]
+    assert len(set(names)) == len(names) and len({item.published for item in queue.QUEUE}) == len(names)
     assert {"faithful-s3", "faithful-s4", "choice-episode", "choice-wrapped-s0", "choice-wrapped-s1", "choice-empty-s0",
-            "choice-empty-s1", "remedy-path"} <= set(names)
-    planned = queue.pending(tmp_path)
+            "choice-empty-s1", "remedy-path", "remedy-random-s1", "remedy-random-s4"} <= set(names)
+    assert all(item.published.startswith(("docs/study/", "docs/remedy/")) for item in queue.QUEUE)
+    planned = queue.pending(runs, repo)
     assert [name for name, _ in planned] == names
     for name, args in planned:
-        assert args[:2] == ["--out", str(tmp_path / name)]
+        assert args[:2] == ["--out", str(runs / name)]
         if name == "remedy-frame":
             assert args[2:] == ["--resume", "--workers", "1", "--no-progress"]
             continue
         cfg, _ = parse_command_line(args)
         assert cfg.episodes == 1000 and cfg.workers == "1" and not cfg.resume
-        assert cfg.run_group == (5 if name.startswith("remedy") else 1 if name.startswith("screen") else 2)
-        if name == "screen-path-p1":
-            assert (cfg.rewards, cfg.seeds, cfg.random_start_prob, cfg.target_frame) == (("PATH",), (0,), 1.0, True)
-        if name.startswith("remedy"):
+        one_run = name.startswith(("screen", "remedy-random"))
+        assert cfg.run_group == (1 if one_run else 5 if name.startswith("remedy") else 2)
+        if name == "screen-path-p1" or name.startswith("remedy-random"):  # one task: shaped-path-random
+            assert (cfg.rewards, cfg.random_start_prob, cfg.target_frame) == (("PATH",), 1.0, True)
+            assert cfg.seeds == ((0,) if name == "screen-path-p1" else (int(name[-1]),))
+        elif name.startswith("remedy"):
             assert cfg.min_linear_velocity == 0.0 and len(cfg.seeds) == 5 and cfg.target_frame
             assert cfg.rewards == ("PATH",) if name == "remedy-path" else ("POTENTIAL",)
         if name.startswith("faithful-s"):  # one seed per directory, so each finishes within a session
@@ -414,12 +419,30 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
             assert (cfg.update_schedule, cfg.theta_error, cfg.map) == {
                 "episode": ("episode", "paper", "paper"), "wrapped": ("step", "wrapped", "paper"),
                 "empty": ("step", "paper", "empty")}[name.split("-")[1]]
-    (tmp_path / names[0]).mkdir()
-    (tmp_path / names[0] / "summary.json").write_text("{}")
-    held = try_lock(tmp_path / "remedy-frame" / DIR_LOCK)
-    assert [name for name, _ in queue.pending(tmp_path)] == [n for n in names if n not in (names[0], "remedy-frame")]
+    (runs / names[0]).mkdir()
+    (runs / names[0] / "summary.json").write_text("{}")
+    published = repo / queue.QUEUE[1].published
+    published.mkdir(parents=True)
+    (published / "config.json").write_text("{}")
+    assert names[1] in [name for name, _ in queue.pending(runs, repo)]  # published, but not finished
+    (published / "summary.json").write_text("{}")
+    held = try_lock(runs / "remedy-frame" / DIR_LOCK)
+    assert [name for name, _ in queue.pending(runs, repo)] == [n for n in names if n not in (*names[:2], "remedy-frame")]
     held.close()
-    assert "remedy-frame" in [name for name, _ in queue.pending(tmp_path)]
+    assert "remedy-frame" in [name for name, _ in queue.pending(runs, repo)]
+
+
+def test_shaped_path_random_is_the_screens_task():
+    """The shaped-path-random preset is the task of the screen (shaped-path with --random-start-prob 1), so
+    combine_published.py can join their seeds; every preset has its one-line description."""
+    from jaxnav.experiment.config import PRESET_DOCS, PRESETS, parse_args
+    from jaxnav.experiment.derive import _same_task
+
+    assert list(PRESETS) == list(PRESET_DOCS)
+    screen = parse_args(["--preset", "shaped-path", "--seeds", "1", "--random-start-prob", "1", "--run-group", "1"])
+    preset = parse_args(["--preset", "shaped-path-random", "--seeds", "2,", "--run-group", "1"])
+    assert _same_task(screen, preset) == []
+    assert _same_task(parse_args(["--preset", "shaped-path"]), preset) == ["random_start_prob"]
 
 
 def test_driving_direction_rows_by_hand():

@@ -109,13 +109,24 @@ _SAC, _HYPER = SACConfig(), SACHyperparams()
 _ENV = {name: f.default for name, f in EnvParams.__dataclass_fields__.items()}
 
 
+# What each preset is for, one line each (--help and the README's list); PRESETS below holds their values.
+PRESET_DOCS: dict[str, str] = {
+    "paper": "4 rewards x 1 seed x 1000 episodes",
+    "paper-stats": "10 seeds",
+    "shaped": "a remedy candidate: POTENTIAL reward, random starts, 5 seeds; not the paper's",
+    "shaped-forward": "shaped on a robot that cannot reverse",
+    "shaped-frame": "shaped-forward seeing the target in the robot's frame",
+    "shaped-path": "shaped-frame with progress along the obstacle-free path",
+    "shaped-path-random": "shaped-path with every episode from a random start",
+    "smoke": "whole pipeline in under 2 minutes",
+}
+
+
 @dataclass
 class ExperimentConfig:
     """Everything needed to rerun an experiment; ``config.json`` in a run directory is this, resolved."""
 
-    preset: str = _opt("paper", "preset to start from: paper (4 rewards x 1 seed x 1000 episodes), "
-                                "paper-stats (10 seeds), shaped (the remedy candidate: POTENTIAL reward, random starts, 5 "
-                                "seeds; not the paper's), shaped-forward (shaped on a robot that cannot reverse), shaped-frame (shaped-forward seeing the target in the robot's frame), shaped-path (shaped-frame with progress along the obstacle-free path), smoke (whole pipeline in under 2 minutes)")
+    preset: str = _opt("paper", "preset to start from: " + ", ".join(f"{k} ({v})" for k, v in PRESET_DOCS.items()))
     episodes: int = _opt(_SAC.episodes, "episodes per run (SPEC 7)")
     seeds: tuple[int, ...] = _opt((0,), "seeds: a count N (seeds 0..N-1) or a comma list such as 3,7 ('5,' is seed "
                                         "5 alone)", parse=parse_seeds)
@@ -239,6 +250,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     # reached the target from 2 of 120 random starts whose straight line to it is blocked (README).
     "shaped-path": {"rewards": "PATH", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0,
                     "target_frame": True},
+    # shaped-path with every training episode from a random start: a one-seed screen of it reached 18 of
+    # 50 random starts, more than any seed of shaped-path (4-20 of 50) at 593-665 episodes (README).
+    "shaped-path-random": {"rewards": "PATH", "seeds": "5", "random_start_prob": 1.0, "min_linear_velocity": 0.0,
+                           "target_frame": True},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
               "checkpoint_every": 1, "workers": "1", "run_group": 0},
 }
