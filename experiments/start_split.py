@@ -32,11 +32,10 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-from jaxnav import maps  # noqa: E402
 from jaxnav.env import DONE_REASONS  # noqa: E402
 from jaxnav.experiment.run import METRICS_FILE, RunDirError, make_env, read_config, read_metrics_csv  # noqa: E402
 from jaxnav.experiment.table8 import wilson_interval  # noqa: E402
-from jaxnav.rewards import REWARD_COMPONENTS, StepTerms, reward_components, reward_weights  # noqa: E402
+from jaxnav.rewards import REWARD_COMPONENTS, reward_components, reward_weights  # noqa: E402
 
 # The terms that are differences of a potential (rewards.REWARD_TERMS), and the two paid once at the end.
 POTENTIAL_TERMS = ("progress", "heading_progress", "approach_heading", "path_progress")
@@ -58,22 +57,13 @@ def check_reward(reward: str) -> np.ndarray:
 def predicted_returns(env, params, weights, start, finals, reached, failed) -> np.ndarray:
     """Per episode ending at ``finals`` (n, 3): the return under ``weights`` had it begun at ``start``."""
     start = jnp.asarray(start, jnp.float32)
-    target = params.target
-
-    def path(pose):
-        if not np.asarray(params.path_distance).size:
-            return jnp.zeros(pose.shape[:-1], jnp.float32)
-        return maps.path_distance_at(params.path_distance, params.map, pose[..., :2])
-
+    zero = jnp.zeros(())
     returns = []
     for final, p, f in zip(jnp.asarray(finals, jnp.float32), reached, failed):
         # One step from the start straight to the end: each potential difference telescopes to this.
-        terms = StepTerms(before=env.observation_terms(start, start, params), after=env.observation_terms(final, start, params),
-                          heading_before=jnp.abs(start[2] - target[2]), heading_after=jnp.abs(final[2] - target[2]),
-                          shaping_radius=jnp.asarray(params.shaping_radius, jnp.float32), min_range=jnp.zeros(()),
-                          v=jnp.zeros(()), omega=jnp.zeros(()), reached=jnp.asarray(bool(p)), failed=jnp.asarray(bool(f)),
-                          angle_radius=jnp.asarray(params.angle_radius, jnp.float32), path_before=path(start),
-                          path_after=path(final))
+        terms = env.step_terms(start, final, params, before=env.observation_terms(start, start, params),
+                               after=env.observation_terms(final, start, params), min_range=zero, v=zero,
+                               omega=zero, reached=jnp.asarray(bool(p)), failed=jnp.asarray(bool(f)))
         returns.append(float(np.dot(np.asarray(weights, np.float64), np.asarray(reward_components(terms), np.float64))))
     return np.asarray(returns)
 

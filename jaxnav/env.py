@@ -285,12 +285,8 @@ class NavEnv:
         reason = jnp.select([reached, collision, theta_out, off_map, truncated],
                             [REACHED, COLLISION, THETA_LIMIT, OFF_MAP, TRUNCATED], RUNNING)
 
-        terms = StepTerms(before=before, after=after, heading_before=jnp.abs(state.pose[2] - target[2]),
-                          heading_after=heading_after, min_range=min_range, v=v, omega=omega, reached=reached,
-                          failed=terminated & ~reached, angle_radius=jnp.asarray(params.angle_radius, jnp.float32),
-                          shaping_radius=jnp.asarray(params.shaping_radius, jnp.float32),
-                          path_before=self._path_distance(state.pose, params),
-                          path_after=self._path_distance(pose, params))
+        terms = self.step_terms(state.pose, pose, params, before=before, after=after, min_range=min_range, v=v,
+                                omega=omega, reached=reached, failed=terminated & ~reached)
         components = reward_components(terms)
         reward = weighted_sum(params.reward_weights, components)  # Eq. 9-12
         info = {
@@ -302,6 +298,21 @@ class NavEnv:
             "final_pose": pose,
         }
         return obs, new_state, reward.astype(jnp.float32), terminated, truncated, info
+
+    def step_terms(self, pose_before: jax.Array, pose_after: jax.Array, params: EnvParams, *, before, after,
+                   min_range, v, omega, reached, failed) -> StepTerms:
+        """What the rewards (Eq. 9-13, SPEC 9) read of a step from ``pose_before`` to ``pose_after``, given the
+        step's observation terms (``observation_terms`` of each pose), nearest lidar range, applied (v,
+        omega) and ending. A shaping term's sum over an episode is the difference of its potential at the
+        episode's two ends, so one step from the start to the last pose gives that sum
+        (experiments/start_split.py)."""
+        target = params.target
+        return StepTerms(before=before, after=after, heading_before=jnp.abs(pose_before[2] - target[2]),
+                         heading_after=jnp.abs(pose_after[2] - target[2]), min_range=min_range, v=v, omega=omega,
+                         reached=reached, failed=failed, angle_radius=jnp.asarray(params.angle_radius, jnp.float32),
+                         shaping_radius=jnp.asarray(params.shaping_radius, jnp.float32),
+                         path_before=self._path_distance(pose_before, params),
+                         path_after=self._path_distance(pose_after, params))
 
     @staticmethod
     def _path_distance(pose, params: EnvParams) -> jax.Array:
