@@ -739,6 +739,49 @@ def test_baseline_and_policy_export(trained, evaluated, tmp_path):
         np.testing.assert_array_equal(np.asarray(policy.act(obs)), np.asarray(deterministic_action(mean)))
 
 
+def test_derive_policy_gives_the_trained_variants_policy_and_refuses_where_the_bonus_fired(trained, tmp_path, capsys):
+    """experiments/derive_policy.py: RFWSR derived from an exported RFAC policy file is the trained RFWSR's
+    policy (same actor, RFWSR's weights), and its card row is RFAC's, marked; a twin whose bonus fired, a
+    variant that is no bonus twin and metrics that miss episodes are refused, writing nothing."""
+    import jaxnav
+    from jaxnav.experiment.derive import derive_policy
+    from jaxnav.experiment.run import read_metrics_csv
+
+    script = load_experiment("derive_policy")
+    pol = tmp_path / "pol"
+    proc = run_script("eval.py", str(trained), "--out", str(tmp_path / "ev"), "--starts", "4",
+                      "--export-policies", str(pol), "--export-runs", "RFAC/seed0,RFWSR/seed0")
+    assert proc.returncode == 0, proc.stderr
+    trained_rfwsr = jaxnav.load_policy(pol / "smoke-RFWSR-seed0.npz")
+    (pol / "smoke-RFWSR-seed0.npz").rename(tmp_path / "trained-RFWSR.npz")
+    metrics = trained / METRICS_FILE
+    assert script.main([str(pol / "smoke-RFAC-seed0.npz"), "RFWSR", "--metrics", str(metrics)]) == 0
+    derived = jaxnav.load_policy(pol / "smoke-RFWSR-seed0.npz")
+    assert derived.meta["reward"] == "RFWSR" and derived.meta["derived_from"] == "RFAC/seed0"
+    np.testing.assert_array_equal(np.asarray(derived.params.reward_weights), np.asarray(trained_rfwsr.params.reward_weights))
+    jax.tree_util.tree_map(np.testing.assert_array_equal, derived.actor_params, trained_rfwsr.actor_params)
+    records = {r["file"]: r for r in json.loads((pol / "policies.json").read_text())}
+    row = records["smoke-RFWSR-seed0.npz"]
+    assert row["derived_from"] == "smoke-RFAC-seed0.npz" and row["reward"] == "RFWSR"
+    assert row["starts"] == records["smoke-RFAC-seed0.npz"]["starts"]
+    assert "derived from `smoke-RFAC-seed0.npz`" in (pol / "README.md").read_text()
+
+    twin = jaxnav.load_policy(pol / "smoke-RFAC-seed0.npz")
+    rows = read_metrics_csv(metrics)
+    fired = [dict(r, ended="reached") if (r["reward"], r["episode"]) == ("RFAC", 2) else r for r in rows]
+    with pytest.raises(evaluate.RunDirError, match="RFAC/seed0 reached the target in episode 2"):
+        derive_policy(twin, "RFWSR", fired)
+    with pytest.raises(evaluate.RunDirError, match="differ in more than the accomplishment bonus"):
+        derive_policy(twin, "RFWSRAC", rows)
+    with pytest.raises(evaluate.RunDirError, match="not that run's complete record"):
+        derive_policy(twin, "RFWSR", [r for r in rows if r["episode"] != 1])
+    before = sorted(p.name for p in pol.iterdir())
+    with pytest.raises(SystemExit) as refused:
+        script.main([str(pol / "smoke-RFAC-seed0.npz"), "RFWSRAC", "--metrics", str(metrics)])
+    assert refused.value.code == 2 and sorted(p.name for p in pol.iterdir()) == before
+    assert "accomplishment bonus" in capsys.readouterr().err
+
+
 def test_publish_run_copies_the_small_outputs_only(trained, evaluated, tmp_path):
     """experiments/publish_run.py: a finished run's config, metrics and summary, and its evaluation's
     tables, trajectories and figures (no checkpoint, no GIF); an unfinished run is refused."""

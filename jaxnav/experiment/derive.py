@@ -14,6 +14,7 @@ from types import SimpleNamespace
 from typing import Sequence
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxnav.experiment.run import Experiment, RunDirError, build
@@ -112,4 +113,29 @@ def derive_runs(exp: Experiment, states, rows: list[dict], variants: Sequence[st
     return extended, light, rows + extra, derived
 
 
-__all__ = ["bonus_twin", "derive_runs"]
+def derive_policy(twin, variant: str, rows: list[dict]):
+    """The policy (``jaxnav.load_policy``'s ``Policy``) of ``variant`` from its bonus twin's, under the rule
+    of ``derive_runs``: ``rows`` (the twin's run's metrics) must hold every training episode of the twin's
+    run and none that ended on the target. The actor is the twin's; the reward weights are ``variant``'s."""
+    reward, seed = twin.meta.get("reward"), twin.meta.get("seed")
+    if reward is None or seed is None or "episodes_trained" not in twin.meta:
+        raise RunDirError("the policy file does not say which run trained it (no reward, seed or episodes_trained "
+                          "in its meta); export it again with eval.py --export-policies")
+    if bonus_twin(variant, [reward]) != reward:
+        raise RunDirError(f"cannot derive {variant} from {reward}: their weights differ in more than the "
+                          "accomplishment bonus; train it")
+    episodes = int(twin.meta["episodes_trained"])
+    mine = [r for r in rows if (r["reward"], r["seed"]) == (reward, seed)]
+    if len(mine) != episodes:
+        raise RunDirError(f"the metrics hold {len(mine)} training episodes of {reward}/seed{seed}, the policy was "
+                          f"trained for {episodes}: they are not that run's complete record")
+    first = first_target_episodes(mine).get((reward, seed))
+    if first is not None:
+        raise RunDirError(f"cannot derive {variant}/seed{seed}: {reward}/seed{seed} reached the target in episode "
+                          f"{first}, so the bonus fired; train it")
+    weights = jnp.asarray(reward_weights(variant), twin.params.reward_weights.dtype)
+    meta = dict(twin.meta, reward=variant, derived_from=f"{reward}/seed{seed}")
+    return dataclasses.replace(twin, params=twin.params.replace(reward_weights=weights), meta=meta)
+
+
+__all__ = ["bonus_twin", "derive_runs", "derive_policy"]

@@ -172,7 +172,10 @@ def _card_row(e: dict) -> str:
         if e.get("controller_starts"):
             c = e["controller_starts"]
             ctrl = _percent(c["reached"], c["n"], c["interval"])
-    return (f"| `{e['file']}` | {e['reward']} seed {e['seed']}, {e['episodes_trained']} episodes | {paper} | "
+    trained = f"{e['reward']} seed {e['seed']}, {e['episodes_trained']} episodes"
+    if e.get("derived_from"):
+        trained += f", derived from `{e['derived_from']}` (its bonus never fired, so the runs are bit-identical)"
+    return (f"| `{e['file']}` | {trained} | {paper} | "
             f"{starts} | {ctrl} | `{e['training_command']}` |")
 
 
