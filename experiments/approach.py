@@ -7,8 +7,10 @@ sampler, seed and margin, on the policy's own map and task), and the go-to-pose 
 same starts for the first file's robot. Per policy the table counts the episodes that reached the target
 pose; that entered Table 4's 0.5 m box but did not reach the pose (the final turn failed); that came
 within ``NEAR`` but not into the box; and that never came within ``NEAR`` (the approach failed), with
-the median closest approach of those. A policy file needs no run directory, so this works on a policy
-whose run is gone.
+the median closest approach of those. Two of those counts are split further: the box episodes that
+ended in the box facing the target heading wrapped, 2pi away from it unwrapped (Table 4 compares the
+unwrapped heading, so a full turn was left), and the never-near episodes that stalled, driving less than
+``STALL_M`` in all. A policy file needs no run directory, so this works on a policy whose run is gone.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ from jaxnav.env import DONE_REASONS  # noqa: E402
 from jaxnav.experiment.table8 import NEAR_M as NEAR  # noqa: E402
 from jaxnav.experiment.evaluate import actor_policy, controller_policy, make_episode, sample_start_poses  # noqa: E402
 
+STALL_M = 3.0  # metres driven in a whole episode below which a never-near episode counts as stalled
+
 
 
 def episodes(env, params, act, policy_params, starts: np.ndarray) -> dict:
@@ -39,28 +43,36 @@ def episodes(env, params, act, policy_params, starts: np.ndarray) -> dict:
             "ended": [DONE_REASONS[int(r)] for r in np.asarray(out["done_reason"])]}
 
 
-def approach_row(name: str, out: dict, target, tol_xy: float) -> dict:
-    """Counts of the four outcomes and the median closest approach of the starts never within ``NEAR``."""
-    row = {"policy": name, "n": len(out["ended"]), "reached": 0, "box": 0, "near": 0, "far": 0, "far_closest": []}
+def approach_row(name: str, out: dict, target, tol_xy: float, tol_theta: float) -> dict:
+    """Counts of the four outcomes, the box episodes that ended 2pi off the target heading, the never-near
+    episodes that stalled, and the closest approach of each never-near episode."""
+    row = {"policy": name, "n": len(out["ended"]), "reached": 0, "box": 0, "near": 0, "far": 0, "far_closest": [],
+           "wrapped": 0, "stalled": 0}
     for poses, steps, ended in zip(out["poses"], out["steps"], out["ended"]):
         path = poses[: steps + 1]
         dx, dy = path[:, 0] - target[0], path[:, 1] - target[1]
         closest = float(np.hypot(dx, dy).min())
-        in_box = bool(np.any((np.abs(dx) < tol_xy) & (np.abs(dy) < tol_xy)))
-        kind = "reached" if ended == "reached" else "box" if in_box else "near" if closest <= NEAR else "far"
+        in_box = (np.abs(dx) < tol_xy) & (np.abs(dy) < tol_xy)
+        kind = "reached" if ended == "reached" else "box" if in_box.any() else "near" if closest <= NEAR else "far"
         row[kind] += 1
+        if kind == "box" and in_box[-1]:
+            wrapped = np.angle(np.exp(1j * (path[-1, 2] - target[2])))
+            row["wrapped"] += bool(abs(wrapped) < tol_theta <= abs(path[-1, 2] - target[2]))
         if kind == "far":
             row["far_closest"].append(closest)
+            row["stalled"] += bool(np.hypot(*np.diff(path[:, :2], axis=0).T).sum() < STALL_M)
     return row
 
 
 def markdown(rows: list[dict]) -> str:
     """The rows as a markdown table."""
-    lines = ["| policy | starts | reached | in the 0.5 m box, not reached | within "
-             f"{NEAR:g} m, not the box | never within {NEAR:g} m (median closest, m) |", "|---|---|---|---|---|---|"]
+    lines = ["| policy | starts | reached | in the 0.5 m box, not reached (of which ended 2pi off the heading) | "
+             f"within {NEAR:g} m, not the box | never within {NEAR:g} m (median closest, m) | of which stalled "
+             f"(drove < {STALL_M:g} m) |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         far = f"{r['far']} ({np.median(r['far_closest']):.1f})" if r["far"] else "0"
-        lines.append(f"| {r['policy']} | {r['n']} | {r['reached']} | {r['box']} | {r['near']} | {far} |")
+        lines.append(f"| {r['policy']} | {r['n']} | {r['reached']} | {r['box']} ({r['wrapped']}) | {r['near']} | {far} | "
+                     f"{r['stalled']} |")
     return "\n".join(lines)
 
 
@@ -84,14 +96,15 @@ def main(argv=None) -> int:
         starts = sample_start_poses(params.map, args.starts, seed=args.seed, clearance=float(params.collision_distance),
                                     margin=args.margin, avoid=np.asarray(params.target, float)[:2])
         out = episodes(policy.env, params, actor_policy(policy.actor), policy.actor_params, starts)
-        rows.append(approach_row(path.name, out, np.asarray(params.target, float), float(params.goal_tolerance_xy)))
+        rows.append(approach_row(path.name, out, np.asarray(params.target, float), float(params.goal_tolerance_xy),
+                                 float(params.goal_tolerance_theta)))
         first = first or (policy, starts)
     policy, starts = first
     controller = GoToPose(min_linear_velocity=float(policy.params.min_linear_velocity),
                           target_frame=policy.env.target_frame)
     out = episodes(policy.env, policy.params, controller_policy(controller), None, starts)
     rows.append(approach_row("go-to-pose controller", out, np.asarray(policy.params.target, float),
-                             float(policy.params.goal_tolerance_xy)))
+                             float(policy.params.goal_tolerance_xy), float(policy.params.goal_tolerance_theta)))
     print(markdown(rows))
     return 0
 

@@ -570,19 +570,25 @@ def test_experiment_builds_the_field_when_any_reward_reads_it():
 
 
 def test_approach_sorts_episodes_by_how_near_they_came_by_hand():
-    """experiments/approach.py: reached, entered the 0.5 m box without reaching, within 2 m but not the
-    box, never within 2 m (with the median closest approach); poses after an episode's end are ignored."""
+    """experiments/approach.py: reached, entered the 0.5 m box without reaching (ending there 2pi off the
+    unwrapped target heading counted apart), within 2 m but not the box, never within 2 m (with the
+    median closest approach, and the episodes that drove under 3 m counted as stalled); poses after an
+    episode's end are ignored."""
     script = load_experiment("approach")
     target = np.array([5.0, 5.0, TARGET_THETA])
-    def path(*xy):
-        return np.array([[x, y, 0.0] for x, y in xy] + [[5.0, 5.0, 0.0]])  # the last pose lies past the end
-    out = {"poses": np.stack([path((9, 9), (5.1, 5.0)), path((9, 9), (5.3, 5.4)), path((9, 9), (6.5, 5.0)),
-                              path((9, 9), (8.0, 5.0)), path((12, 5), (10.0, 5.0))]),
-           "steps": np.array([1, 1, 1, 1, 1]), "ended": ["reached", "truncated", "collision", "truncated", "off_map"]}
-    row = script.approach_row("p", out, target, tol_xy=0.5)
-    assert (row["reached"], row["box"], row["near"], row["far"]) == (1, 1, 1, 2)
-    assert sorted(row["far_closest"]) == pytest.approx([3.0, 5.0])
-    assert "| p | 5 | 1 | 1 | 1 | 2 (4.0) |" in script.markdown([row])
+    def path(*poses):
+        return np.array([list(p) for p in poses] + [[5.0, 5.0, 0.0]])  # the last pose lies past the end
+    far = (9, 9, 0.0)
+    out = {"poses": np.stack([path(far, (5.1, 5.0, 0)), path(far, (5.3, 5.4, TARGET_THETA - 2 * np.pi)),
+                              path(far, (5.3, 5.4, 0.0)), path(far, (6.5, 5.0, 0)), path(far, (8.0, 5.0, 0)),
+                              path((12, 5, 0), (10.0, 5.0, 0)), path((12, 5, 0), (10.0, 5.0, 0))]),
+           "steps": np.array([1, 1, 1, 1, 1, 1, 0]),
+           "ended": ["reached", "truncated", "truncated", "collision", "truncated", "off_map", "truncated"]}
+    row = script.approach_row("p", out, target, tol_xy=0.5, tol_theta=0.25)
+    assert (row["reached"], row["box"], row["near"], row["far"]) == (1, 2, 1, 3)
+    assert (row["wrapped"], row["stalled"]) == (1, 2)  # 2 m driven, and 0 m, are under 3 m; 4.1 m is not
+    assert sorted(row["far_closest"]) == pytest.approx([3.0, 5.0, 7.0])
+    assert "| p | 7 | 1 | 2 (1) | 1 | 3 (5.0) | 2 |" in script.markdown([row])
 
 
 def test_approach_main_on_a_committed_policy(capsys):
