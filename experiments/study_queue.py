@@ -45,6 +45,12 @@ class Queued:
     published: str
 
 
+def path_random(seed: int) -> Queued:
+    """One seed of the shaped-path-random preset, in a directory of its own."""
+    return Queued(f"remedy-random-s{seed}", ["--preset", "shaped-path-random", "--seeds", f"{seed},", "--run-group", "1"],
+                  f"docs/remedy/shaped-path-random-s{seed}")
+
+
 QUEUE = [
     # The faithful RFAC/RFWAC study finished in session 7 (published in docs/study/faithful), so it is not
     # queued. Session 8 found /work/runs gone with a new machine, and with it every unfinished run, so the
@@ -65,14 +71,15 @@ QUEUE = [
     # it is one directory; the other two train a seed per directory (~1.5 h of a busy core each), and
     # experiments/combine_published.py joins the seeds of their published evaluations.
     Queued("choice-episode", [*CHOICE, "--seeds", "2", "--update-schedule", "episode"], "docs/study/choice-episode"),
+    # shaped-path-random's other four seeds, one per directory (a single run is the fastest per env step on
+    # one core: ~110 env steps/s against ~90 for 5 vmapped); the screen above is its seed 0 (the same task:
+    # shaped-path with --random-start-prob 1). Seed 1 comes before the other choices because it finishes
+    # in ~45 min, what a core had left of session 9 once faithful-s4 was done.
+    path_random(1),
     *(Queued(f"choice-{choice}-s{seed}", [*CHOICE, "--seeds", f"{seed},", *flags], f"docs/study/choice-{choice}-s{seed}")
       for choice, flags in (("wrapped", ["--theta-error", "wrapped"]), ("empty", ["--map", "empty"]))
       for seed in (0, 1)),
-    # shaped-path-random's other four seeds, one per directory (a single run is the fastest per env step on
-    # one core: ~110 env steps/s against ~90 for 5 vmapped); the screen above is its seed 0 (the same task:
-    # shaped-path with --random-start-prob 1).
-    *(Queued(f"remedy-random-s{seed}", ["--preset", "shaped-path-random", "--seeds", f"{seed},", "--run-group", "1"],
-             f"docs/remedy/shaped-path-random-s{seed}") for seed in (1, 2, 3, 4)),
+    *map(path_random, (2, 3, 4)),
     # shaped-frame again: its 5-seed run (snapshot at episodes 433-529 in docs/remedy/shaped-frame) was
     # lost with the session-7 machine at episodes 664-826.
     Queued("remedy-frame", ["--preset", "shaped-frame", "--run-group", "5"], "docs/remedy/shaped-frame"),
