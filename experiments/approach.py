@@ -9,8 +9,9 @@ pose; that entered Table 4's 0.5 m box but did not reach the pose (the final tur
 within ``NEAR`` but not into the box; and that never came within ``NEAR`` (the approach failed), with
 the median closest approach of those. Two of those counts are split further: the box episodes that
 ended in the box facing the target heading wrapped, 2pi away from it unwrapped (Table 4 compares the
-unwrapped heading, so a full turn was left), and the never-near episodes that stalled, driving less than
-``STALL_M`` in all. A policy file needs no run directory, so this works on a policy whose run is gone.
+unwrapped heading, so a full turn was left), and the never-near episodes that stalled: ran out of time
+having driven less than ``STALL_M`` in all (a crash within ``STALL_M`` is not a stall). A policy file
+needs no run directory, so this works on a policy whose run is gone.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from jaxnav.env import DONE_REASONS  # noqa: E402
 from jaxnav.experiment.table8 import NEAR_M as NEAR  # noqa: E402
 from jaxnav.experiment.evaluate import actor_policy, controller_policy, make_episode, sample_start_poses  # noqa: E402
 
-STALL_M = 3.0  # metres driven in a whole episode below which a never-near episode counts as stalled
+STALL_M = 3.0  # metres driven in a whole episode below which a never-near truncated episode counts as stalled
 
 
 
@@ -45,7 +46,7 @@ def episodes(env, params, act, policy_params, starts: np.ndarray) -> dict:
 
 def approach_row(name: str, out: dict, target, tol_xy: float, tol_theta: float) -> dict:
     """Counts of the four outcomes, the box episodes that ended 2pi off the target heading, the never-near
-    episodes that stalled, and the closest approach of each never-near episode."""
+    episodes that stalled (truncated, having driven under ``STALL_M``), and each never-near closest approach."""
     row = {"policy": name, "n": len(out["ended"]), "reached": 0, "box": 0, "near": 0, "far": 0, "far_closest": [],
            "wrapped": 0, "stalled": 0}
     for poses, steps, ended in zip(out["poses"], out["steps"], out["ended"]):
@@ -60,7 +61,8 @@ def approach_row(name: str, out: dict, target, tol_xy: float, tol_theta: float) 
             row["wrapped"] += bool(abs(wrapped) < tol_theta <= abs(path[-1, 2] - target[2]))
         if kind == "far":
             row["far_closest"].append(closest)
-            row["stalled"] += bool(np.hypot(*np.diff(path[:, :2], axis=0).T).sum() < STALL_M)
+            driven = np.hypot(*np.diff(path[:, :2], axis=0).T).sum()
+            row["stalled"] += bool(ended == "truncated" and driven < STALL_M)
     return row
 
 

@@ -1,15 +1,17 @@
 """A derived variant's policy file from its bonus twin's, when the twin's run directory is gone.
 
-    python experiments/derive_policy.py policies/RFAC-seed0.npz RFWSR --metrics docs/study/faithful/metrics.csv
-    python experiments/derive_policy.py policies/RFWAC-seed0.npz RFWSRAC --metrics docs/study/faithful/metrics.csv
+    python experiments/derive_policy.py policies/RFAC-seed0.npz RFWSR --run docs/study/faithful
+    python experiments/derive_policy.py policies/RFWAC-seed0.npz RFWSRAC --run docs/study/faithful
 
 RFWSR differs from RFAC, and RFWSRAC from RFWAC, only in the accomplishment bonus, so where the bonus
 never fired in training the two runs are bit-identical (``jaxnav.experiment.derive``) and the variant's
-policy is its twin's actor under the variant's reward. The twin's published ``metrics.csv`` is the
-evidence: it must hold every training episode of the twin's run, none on the target. The derived file
-is written beside the twin's, and its row in that folder's card (README.md, policies.json) is the twin's
-with the file and reward replaced and ``derived_from`` added; the episodes from the paper start and from
-the twin's random starts are run again with the derived file, and must end as the twin's record says.
+policy is its twin's actor under the variant's reward. The evidence is the twin's run: a run directory
+or its published folder (``config.json``, which must be the run that trained the twin, and
+``metrics.csv``, which must hold every training episode of the twin, none on the target). The derived
+file is written beside the twin's, with a row in that folder's card (README.md, policies.json) whose
+outcomes are measured here: the episode from the paper start and the twin's recorded random starts,
+run with the derived file. They must agree with the twin's record (within what another CPU may change,
+as tests/test_committed_policies.py allows), which checks that the record and the file belong together.
 """
 
 from __future__ import annotations
@@ -29,7 +31,10 @@ from jaxnav.env import DONE_REASONS  # noqa: E402
 from jaxnav.experiment.derive import derive_policy  # noqa: E402
 from jaxnav.experiment.evaluate import actor_policy, make_episode, sample_start_poses  # noqa: E402
 from jaxnav.experiment.policy import read_policy_records, save_policy, write_policy_card  # noqa: E402
-from jaxnav.experiment.run import RunDirError, read_metrics_csv  # noqa: E402
+from jaxnav.experiment.run import METRICS_FILE, RunDirError, read_config, read_metrics_csv  # noqa: E402
+from jaxnav.experiment.table8 import wilson_interval  # noqa: E402
+
+STEPS_SLACK, STARTS_SLACK = 3, 2  # what another CPU's floating point may move (tests/test_committed_policies.py)
 
 
 def starts_reached(policy, seed: int, n: int, margin: float) -> int:
@@ -43,19 +48,22 @@ def starts_reached(policy, seed: int, n: int, margin: float) -> int:
 
 
 def derived_record(record: dict, policy, name: str) -> dict:
-    """The twin's card record for the derived file, after checking that its episodes end as recorded."""
+    """The card record of the derived file: the twin's, with the outcomes measured on the derived file."""
     ep = policy.episode()
-    ran = {"reached": ep["ended"] == "reached", "ended": ep["ended"], "steps": ep["steps"]}
-    if ran != record["paper_start"]:
-        raise RunDirError(f"the derived policy's episode from the paper start ({ran}) is not its twin's "
-                          f"({record['paper_start']}): the twin's record is not this policy's")
+    paper = {"reached": ep["ended"] == "reached", "ended": ep["ended"], "steps": ep["steps"]}
+    was = record["paper_start"]
+    if paper["ended"] != was["ended"] or abs(paper["steps"] - was["steps"]) > STEPS_SLACK:
+        raise RunDirError(f"the derived policy's episode from the paper start ({paper}) is not its twin's "
+                          f"({was}): the twin's record is not this policy's")
+    out = dict(record, file=name, reward=policy.meta["reward"], twin_file=record["file"], paper_start=paper)
     if record.get("starts"):
         st = record["starts"]
         got = starts_reached(policy, st["seed"], st["n"], st["margin"])
-        if got != st["reached"]:
+        if abs(got - st["reached"]) > STARTS_SLACK:
             raise RunDirError(f"the derived policy reaches {got} of the twin's {st['n']} random starts, its "
                               f"record says {st['reached']}: the twin's record is not this policy's")
-    return dict(record, file=name, reward=policy.meta["reward"], derived_from=record["file"])
+        out["starts"] = dict(st, reached=got, interval=list(wilson_interval(got, st["n"])))
+    return out
 
 
 def main(argv=None) -> int:
@@ -63,20 +71,25 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("twin", type=Path, help="the bonus twin's policy file (eval.py --export-policies)")
     parser.add_argument("variant", help="the variant to derive, e.g. RFWSR from RFAC")
-    parser.add_argument("--metrics", type=Path, required=True,
-                        help="the metrics.csv of the twin's run (e.g. its published folder's)")
+    parser.add_argument("--run", type=Path, required=True,
+                        help="the twin's run directory or published folder (its config.json and metrics.csv)")
+    parser.add_argument("--force", action="store_true", help="replace a policy file of that name")
     args = parser.parse_args(argv)
     try:
         twin = jaxnav.load_policy(args.twin)
         records = read_policy_records(args.twin.parent)
         if args.twin.name not in records:
             raise RunDirError(f"{args.twin.parent}/policies.json has no record of {args.twin.name}")
-        policy = derive_policy(twin, args.variant, read_metrics_csv(args.metrics))
+        policy = derive_policy(twin, args.variant, read_metrics_csv(args.run / METRICS_FILE), read_config(args.run))
         suffix = f"{twin.meta['reward']}-seed{twin.meta['seed']}.npz"
         if not args.twin.name.endswith(suffix):
             raise RunDirError(f"{args.twin.name}: not a policy_file_name (expected it to end in {suffix})")
         name = args.twin.name[: -len(suffix)] + f"{args.variant}-seed{twin.meta['seed']}.npz"
+        if (args.twin.parent / name).exists() and not args.force:
+            raise RunDirError(f"{args.twin.parent / name} exists; pass --force to replace it")
         record = derived_record(records[args.twin.name], policy, name)
+    except KeyError as err:
+        parser.error(f"the policy record or the metrics lack the field {err}")
     except (OSError, ValueError, RunDirError) as err:
         parser.error(str(err))
     path = save_policy(args.twin.parent / name, policy.env, policy.params, policy.actor_params, policy.hidden,

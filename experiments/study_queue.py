@@ -7,8 +7,9 @@
 ``QUEUE`` is the study's plan, in order of priority. A queue process takes the first run that has not
 finished (no summary.json, neither in its directory nor in its published folder under docs/) and that no
 live process is training (train.py holds a lock in its run directory, released however it ends),
-trains it, and takes the next, until none is left; so the cores stay busy however long each run takes. A run directory that holds a config.json is resumed, any other is
-started with the command written here. Every run trains in a process started on its core alone with
+trains it, and takes the next, until none is left; so the cores stay busy however long each run takes.
+A run directory that holds a config.json is resumed, any other is started with the command written
+here. Every run trains in a process started on its core alone with
 single-threaded XLA (what ``taskset -c K python train.py`` does), so XLA compiles it for one core, and a
 resume, on either core, computes the same bits as an uninterrupted run (benchmarks/RESULTS.md, "Why
 workers fall short of the floor"). Runs created here vmap their runs in groups of 2, the fastest on one
@@ -41,13 +42,13 @@ class Queued:
     to the repository) that publish_run.py fills with its outputs once it has finished."""
 
     name: str
-    creation: list[str]
+    creation: tuple[str, ...]
     published: str
 
 
 def path_random(seed: int) -> Queued:
     """One seed of the shaped-path-random preset, in a directory of its own."""
-    return Queued(f"remedy-random-s{seed}", ["--preset", "shaped-path-random", "--seeds", f"{seed},", "--run-group", "1"],
+    return Queued(f"remedy-random-s{seed}", ("--preset", "shaped-path-random", "--seeds", f"{seed},", "--run-group", "1"),
                   f"docs/remedy/shaped-path-random-s{seed}")
 
 
@@ -58,31 +59,31 @@ QUEUE = [
     # whose finished outputs are published is not trained again on a new machine.
     # shaped-frame with progress along the obstacle-free path: shaped-frame reached the target from 2 of
     # 120 random starts whose straight line to it is blocked (experiments/start_failures.py).
-    Queued("remedy-path", ["--preset", "shaped-path", "--run-group", "5"], "docs/remedy/shaped-path"),
+    Queued("remedy-path", ("--preset", "shaped-path", "--run-group", "5"), "docs/remedy/shaped-path"),
     # RFWSR/RFWSRAC where the bonus fired in their RFAC/RFWAC twin, so they cannot be derived (issue 12).
-    Queued("faithful-s3", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "3,", "--run-group", "2"], "docs/study/faithful-s3"),
+    Queued("faithful-s3", ("--rewards", "RFWSR,RFWSRAC", "--seeds", "3,", "--run-group", "2"), "docs/study/faithful-s3"),
     # A one-seed screen of shaped-path with every training episode from a random start (p = 1, not 0.5):
     # at 433-529 episodes shaped-frame's policies never came within 2 m of the target from 29-32 of 50
     # random starts (experiments/approach.py). One run finishes 1000 episodes in under an hour.
-    Queued("screen-path-p1", ["--preset", "shaped-path", "--seeds", "1", "--random-start-prob", "1", "--run-group", "1"],
+    Queued("screen-path-p1", ("--preset", "shaped-path", "--seeds", "1", "--random-start-prob", "1", "--run-group", "1"),
            "docs/remedy/screen-path-p1"),
-    Queued("faithful-s4", ["--rewards", "RFWSR,RFWSRAC", "--seeds", "4,", "--run-group", "2"], "docs/study/faithful-s4"),
+    Queued("faithful-s4", ("--rewards", "RFWSR,RFWSRAC", "--seeds", "4,", "--run-group", "2"), "docs/study/faithful-s4"),
     # The open choices. A third of the updates makes choice-episode's 4 runs about as cheap as 2 others, so
     # it is one directory; the other two train a seed per directory (~1.5 h of a busy core each), and
     # experiments/combine_published.py joins the seeds of their published evaluations.
-    Queued("choice-episode", [*CHOICE, "--seeds", "2", "--update-schedule", "episode"], "docs/study/choice-episode"),
+    Queued("choice-episode", (*CHOICE, "--seeds", "2", "--update-schedule", "episode"), "docs/study/choice-episode"),
     # shaped-path-random's other four seeds, one per directory (a single run is the fastest per env step on
     # one core: ~110 env steps/s against ~90 for 5 vmapped); the screen above is its seed 0 (the same task:
     # shaped-path with --random-start-prob 1). Seed 1 comes before the other choices because it finishes
     # in ~45 min, what a core had left of session 9 once faithful-s4 was done.
     path_random(1),
-    *(Queued(f"choice-{choice}-s{seed}", [*CHOICE, "--seeds", f"{seed},", *flags], f"docs/study/choice-{choice}-s{seed}")
+    *(Queued(f"choice-{choice}-s{seed}", (*CHOICE, "--seeds", f"{seed},", *flags), f"docs/study/choice-{choice}-s{seed}")
       for choice, flags in (("wrapped", ["--theta-error", "wrapped"]), ("empty", ["--map", "empty"]))
       for seed in (0, 1)),
     *map(path_random, (2, 3, 4)),
     # shaped-frame again: its 5-seed run (snapshot at episodes 433-529 in docs/remedy/shaped-frame) was
     # lost with the session-7 machine at episodes 664-826.
-    Queued("remedy-frame", ["--preset", "shaped-frame", "--run-group", "5"], "docs/remedy/shaped-frame"),
+    Queued("remedy-frame", ("--preset", "shaped-frame", "--run-group", "5"), "docs/remedy/shaped-frame"),
 ]
 
 

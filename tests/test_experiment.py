@@ -741,8 +741,10 @@ def test_baseline_and_policy_export(trained, evaluated, tmp_path):
 
 def test_derive_policy_gives_the_trained_variants_policy_and_refuses_where_the_bonus_fired(trained, tmp_path, capsys):
     """experiments/derive_policy.py: RFWSR derived from an exported RFAC policy file is the trained RFWSR's
-    policy (same actor, RFWSR's weights), and its card row is RFAC's, marked; a twin whose bonus fired, a
-    variant that is no bonus twin and metrics that miss episodes are refused, writing nothing."""
+    policy (same actor, RFWSR's weights), and its card row is RFAC's, marked, with outcomes measured on
+    it; refused, writing nothing: a twin whose bonus fired, a variant that is no bonus twin, metrics that
+    miss or repeat an episode, metrics of another run, a file whose weights are not its variant's, and
+    an existing file without --force."""
     import jaxnav
     from jaxnav.experiment.derive import derive_policy
     from jaxnav.experiment.run import read_metrics_csv
@@ -754,32 +756,44 @@ def test_derive_policy_gives_the_trained_variants_policy_and_refuses_where_the_b
     assert proc.returncode == 0, proc.stderr
     trained_rfwsr = jaxnav.load_policy(pol / "smoke-RFWSR-seed0.npz")
     (pol / "smoke-RFWSR-seed0.npz").rename(tmp_path / "trained-RFWSR.npz")
-    metrics = trained / METRICS_FILE
-    assert script.main([str(pol / "smoke-RFAC-seed0.npz"), "RFWSR", "--metrics", str(metrics)]) == 0
+    twin_file = str(pol / "smoke-RFAC-seed0.npz")
+    assert script.main([twin_file, "RFWSR", "--run", str(trained)]) == 0
     derived = jaxnav.load_policy(pol / "smoke-RFWSR-seed0.npz")
     assert derived.meta["reward"] == "RFWSR" and derived.meta["derived_from"] == "RFAC/seed0"
     np.testing.assert_array_equal(np.asarray(derived.params.reward_weights), np.asarray(trained_rfwsr.params.reward_weights))
     jax.tree_util.tree_map(np.testing.assert_array_equal, derived.actor_params, trained_rfwsr.actor_params)
     records = {r["file"]: r for r in json.loads((pol / "policies.json").read_text())}
     row = records["smoke-RFWSR-seed0.npz"]
-    assert row["derived_from"] == "smoke-RFAC-seed0.npz" and row["reward"] == "RFWSR"
+    assert row["twin_file"] == "smoke-RFAC-seed0.npz" and row["reward"] == "RFWSR"
     assert row["starts"] == records["smoke-RFAC-seed0.npz"]["starts"]
+    assert row["paper_start"] == records["smoke-RFAC-seed0.npz"]["paper_start"]
     assert "derived from `smoke-RFAC-seed0.npz`" in (pol / "README.md").read_text()
 
-    twin = jaxnav.load_policy(pol / "smoke-RFAC-seed0.npz")
-    rows = read_metrics_csv(metrics)
+    twin = jaxnav.load_policy(twin_file)
+    rows, config = read_metrics_csv(trained / METRICS_FILE), read_config(trained)
     fired = [dict(r, ended="reached") if (r["reward"], r["episode"]) == ("RFAC", 2) else r for r in rows]
     with pytest.raises(evaluate.RunDirError, match="RFAC/seed0 reached the target in episode 2"):
-        derive_policy(twin, "RFWSR", fired)
+        derive_policy(twin, "RFWSR", fired, config)
     with pytest.raises(evaluate.RunDirError, match="differ in more than the accomplishment bonus"):
-        derive_policy(twin, "RFWSRAC", rows)
+        derive_policy(twin, "RFWSRAC", rows, config)
     with pytest.raises(evaluate.RunDirError, match="not that run's complete record"):
-        derive_policy(twin, "RFWSR", [r for r in rows if r["episode"] != 1])
-    before = sorted(p.name for p in pol.iterdir())
-    with pytest.raises(SystemExit) as refused:
-        script.main([str(pol / "smoke-RFAC-seed0.npz"), "RFWSRAC", "--metrics", str(metrics)])
-    assert refused.value.code == 2 and sorted(p.name for p in pol.iterdir()) == before
-    assert "accomplishment bonus" in capsys.readouterr().err
+        derive_policy(twin, "RFWSR", [r for r in rows if r["episode"] != 1], config)
+    repeated = [dict(r, episode=1) if (r["reward"], r["episode"]) == ("RFAC", 2) else r for r in rows]
+    with pytest.raises(evaluate.RunDirError, match="not that run's complete record"):
+        derive_policy(twin, "RFWSR", repeated, config)
+    with pytest.raises(evaluate.RunDirError, match="the metrics are of another run"):
+        derive_policy(twin, "RFWSR", rows, dataclasses.replace(config, theta_error="wrapped"))
+    relabelled = dataclasses.replace(twin, meta=dict(twin.meta, reward="RFWAC"))
+    with pytest.raises(evaluate.RunDirError, match="its reward weights are not that variant's"):
+        derive_policy(relabelled, "RFWSRAC", rows, config)
+    before = {p.name: p.read_bytes() for p in pol.iterdir()}
+    for argv, why in (([twin_file, "RFWSRAC", "--run", str(trained)], "accomplishment bonus"),
+                      ([twin_file, "RFWSR", "--run", str(trained)], "pass --force")):
+        with pytest.raises(SystemExit) as refused:
+            script.main(argv)
+        assert refused.value.code == 2 and why in capsys.readouterr().err
+        assert {p.name: p.read_bytes() for p in pol.iterdir()} == before
+    assert script.main([twin_file, "RFWSR", "--run", str(trained), "--force"]) == 0
 
 
 def test_publish_run_copies_the_small_outputs_only(trained, evaluated, tmp_path):

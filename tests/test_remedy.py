@@ -586,9 +586,16 @@ def test_approach_sorts_episodes_by_how_near_they_came_by_hand():
            "ended": ["reached", "truncated", "truncated", "collision", "truncated", "off_map", "truncated"]}
     row = script.approach_row("p", out, target, tol_xy=0.5, tol_theta=0.25)
     assert (row["reached"], row["box"], row["near"], row["far"]) == (1, 2, 1, 3)
-    assert (row["wrapped"], row["stalled"]) == (1, 2)  # 2 m driven, and 0 m, are under 3 m; 4.1 m is not
+    # Stalled: truncated after 0 m; not the one that drove 4.1 m, nor the off-map crash after 2 m.
+    assert (row["wrapped"], row["stalled"]) == (1, 1)
     assert sorted(row["far_closest"]) == pytest.approx([3.0, 5.0, 7.0])
-    assert "| p | 7 | 1 | 2 (1) | 1 | 3 (5.0) | 2 |" in script.markdown([row])
+    assert "| p | 7 | 1 | 2 (1) | 1 | 3 (5.0) | 1 |" in script.markdown([row])
+    # Through the box facing the heading wrapped, but ending outside it: in the box, not ended 2pi off.
+    wrapped = TARGET_THETA - 2 * np.pi
+    through = {"poses": path(far, (5.1, 5.1, wrapped), (6.0, 6.0, wrapped))[None], "steps": np.array([2]),
+               "ended": ["truncated"]}
+    row = script.approach_row("q", through, target, tol_xy=0.5, tol_theta=0.25)
+    assert (row["box"], row["wrapped"]) == (1, 0)
 
 
 def test_approach_main_on_a_committed_policy(capsys):

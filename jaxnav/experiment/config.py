@@ -109,7 +109,7 @@ _SAC, _HYPER = SACConfig(), SACHyperparams()
 _ENV = {name: f.default for name, f in EnvParams.__dataclass_fields__.items()}
 
 
-# What each preset is for, one line each (--help and the README's list); PRESETS below holds their values.
+# What each preset is for, one line each (the --preset help); PRESETS below holds their values.
 PRESET_DOCS: dict[str, str] = {
     "paper": "4 rewards x 1 seed x 1000 episodes",
     "paper-stats": "10 seeds",
@@ -231,6 +231,11 @@ class ExperimentConfig:
 
 _PARSERS = {f.name: f.metadata["parse"] for f in fields(ExperimentConfig) if "parse" in f.metadata}
 
+# shaped-frame with the progress measured along the obstacle-free path (the PATH reward): its policies
+# reached the target from 2 of 120 random starts whose straight line to it is blocked (README).
+_SHAPED_PATH = {"rewards": "PATH", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0,
+                "target_frame": True}
+
 # Presets override the defaults; flags given on the command line override presets.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
@@ -246,14 +251,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # 5 seeds ended their last 50 of 333-368 episodes a median 12.7-16.1 m from the target (README).
     "shaped-frame": {"rewards": "POTENTIAL", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0,
                      "target_frame": True},
-    # shaped-frame with the progress measured along the obstacle-free path (the PATH reward): its policies
-    # reached the target from 2 of 120 random starts whose straight line to it is blocked (README).
-    "shaped-path": {"rewards": "PATH", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0,
-                    "target_frame": True},
-    # shaped-path with every training episode from a random start: a one-seed screen of it reached 18 of
-    # 50 random starts, more than any seed of shaped-path (4-20 of 50) at 593-665 episodes (README).
-    "shaped-path-random": {"rewards": "PATH", "seeds": "5", "random_start_prob": 1.0, "min_linear_velocity": 0.0,
-                           "target_frame": True},
+    "shaped-path": _SHAPED_PATH,
+    # shaped-path with every training episode from a random start (why: docs/SPEC.md section 9).
+    "shaped-path-random": {**_SHAPED_PATH, "random_start_prob": 1.0},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
               "checkpoint_every": 1, "workers": "1", "run_group": 0},
 }

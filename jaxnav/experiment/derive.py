@@ -19,7 +19,7 @@ import numpy as np
 
 from jaxnav.experiment.run import Experiment, RunDirError, build
 from jaxnav.experiment.table8 import first_target_episodes
-from jaxnav.rewards import REWARD_COMPONENTS, reward_weights
+from jaxnav.rewards import REWARD_COMPONENTS, REWARD_TABLE, reward_weights
 
 BONUS = REWARD_COMPONENTS.index("accomplish")
 
@@ -113,23 +113,33 @@ def derive_runs(exp: Experiment, states, rows: list[dict], variants: Sequence[st
     return extended, light, rows + extra, derived
 
 
-def derive_policy(twin, variant: str, rows: list[dict]):
+def derive_policy(twin, variant: str, rows: list[dict], config):
     """The policy (``jaxnav.load_policy``'s ``Policy``) of ``variant`` from its bonus twin's, under the rule
-    of ``derive_runs``: ``rows`` (the twin's run's metrics) must hold every training episode of the twin's
-    run and none that ended on the target. The actor is the twin's; the reward weights are ``variant``'s."""
-    reward, seed = twin.meta.get("reward"), twin.meta.get("seed")
-    if reward is None or seed is None or "episodes_trained" not in twin.meta:
-        raise RunDirError("the policy file does not say which run trained it (no reward, seed or episodes_trained "
-                          "in its meta); export it again with eval.py --export-policies")
+    of ``derive_runs``: ``rows`` are the metrics of the run that ``config`` (its config.json) describes,
+    which must be the run that trained the twin (the same training command), and must hold each of the
+    twin's training episodes once and none that ended on the target. The actor is the twin's; the reward
+    weights are ``variant``'s. RunDirError where any of that fails."""
+    from jaxnav.experiment.evaluate import training_command
+
+    missing = [k for k in ("reward", "seed", "episodes_trained", "training_command") if k not in twin.meta]
+    if missing:
+        raise RunDirError(f"the policy file does not say which run trained it (no {', '.join(missing)} in its "
+                          "meta); export it again with eval.py --export-policies")
+    reward, seed, episodes = twin.meta["reward"], twin.meta["seed"], int(twin.meta["episodes_trained"])
+    if reward not in REWARD_TABLE or not np.array_equal(np.asarray(twin.params.reward_weights),
+                                                        reward_weights(reward)):
+        raise RunDirError(f"the policy file says {reward!r}, but its reward weights are not that variant's")
     if bonus_twin(variant, [reward]) != reward:
         raise RunDirError(f"cannot derive {variant} from {reward}: their weights differ in more than the "
                           "accomplishment bonus; train it")
-    episodes = int(twin.meta["episodes_trained"])
-    mine = [r for r in rows if (r["reward"], r["seed"]) == (reward, seed)]
-    if len(mine) != episodes:
-        raise RunDirError(f"the metrics hold {len(mine)} training episodes of {reward}/seed{seed}, the policy was "
-                          f"trained for {episodes}: they are not that run's complete record")
-    first = first_target_episodes(mine).get((reward, seed))
+    if training_command(config) != twin.meta["training_command"]:
+        raise RunDirError(f"the metrics are of another run ({training_command(config)}), not the one that trained "
+                          f"the policy ({twin.meta['training_command']})")
+    mine = sorted(r["episode"] for r in rows if (r["reward"], r["seed"]) == (reward, seed))
+    if mine != list(range(1, episodes + 1)):
+        raise RunDirError(f"the metrics of {reward}/seed{seed} are not episodes 1-{episodes} once each "
+                          f"({len(mine)} rows): they are not that run's complete record")
+    first = first_target_episodes([r for r in rows if (r["reward"], r["seed"]) == (reward, seed)]).get((reward, seed))
     if first is not None:
         raise RunDirError(f"cannot derive {variant}/seed{seed}: {reward}/seed{seed} reached the target in episode "
                           f"{first}, so the bonus fired; train it")

@@ -173,8 +173,8 @@ def _card_row(e: dict) -> str:
             c = e["controller_starts"]
             ctrl = _percent(c["reached"], c["n"], c["interval"])
     trained = f"{e['reward']} seed {e['seed']}, {e['episodes_trained']} episodes"
-    if e.get("derived_from"):
-        trained += f", derived from `{e['derived_from']}` (its bonus never fired, so the runs are bit-identical)"
+    if e.get("twin_file"):
+        trained += f", derived from `{e['twin_file']}` (its bonus never fired, so the runs are bit-identical)"
     return (f"| `{e['file']}` | {trained} | {paper} | "
             f"{starts} | {ctrl} | `{e['training_command']}` |")
 
