@@ -29,7 +29,7 @@ sys.path.insert(0, str(REPO))
 import jaxnav  # noqa: E402
 from jaxnav.controller import GoToPose  # noqa: E402
 from jaxnav.env import DONE_REASONS  # noqa: E402
-from jaxnav.experiment.table8 import NEAR_M as NEAR  # noqa: E402
+from jaxnav.experiment.table8 import NEAR_M as NEAR, ended_2pi_off  # noqa: E402
 from jaxnav.experiment.evaluate import actor_policy, controller_policy, make_episode, sample_start_poses  # noqa: E402
 
 STALL_M = 3.0  # metres driven in a whole episode below which a never-near truncated episode counts as stalled
@@ -53,12 +53,11 @@ def approach_row(name: str, out: dict, target, tol_xy: float, tol_theta: float) 
         path = poses[: steps + 1]
         dx, dy = path[:, 0] - target[0], path[:, 1] - target[1]
         closest = float(np.hypot(dx, dy).min())
-        in_box = (np.abs(dx) < tol_xy) & (np.abs(dy) < tol_xy)
-        kind = "reached" if ended == "reached" else "box" if in_box.any() else "near" if closest <= NEAR else "far"
+        in_box = np.any((np.abs(dx) < tol_xy) & (np.abs(dy) < tol_xy))
+        kind = "reached" if ended == "reached" else "box" if in_box else "near" if closest <= NEAR else "far"
         row[kind] += 1
-        if kind == "box" and in_box[-1]:
-            wrapped = np.angle(np.exp(1j * (path[-1, 2] - target[2])))
-            row["wrapped"] += bool(abs(wrapped) < tol_theta <= abs(path[-1, 2] - target[2]))
+        if kind == "box":
+            row["wrapped"] += ended_2pi_off(path[-1], ended, target, tol_xy, tol_theta)
         if kind == "far":
             row["far_closest"].append(closest)
             driven = np.hypot(*np.diff(path[:, :2], axis=0).T).sum()

@@ -30,7 +30,7 @@ import jaxnav  # noqa: E402
 from jaxnav.env import DONE_REASONS  # noqa: E402
 from jaxnav.experiment.derive import derive_policy  # noqa: E402
 from jaxnav.experiment.evaluate import actor_policy, make_episode, sample_start_poses  # noqa: E402
-from jaxnav.experiment.policy import read_policy_records, save_policy, write_policy_card  # noqa: E402
+from jaxnav.experiment.policy import policy_file_name, read_policy_records, save_policy, write_policy_card  # noqa: E402
 from jaxnav.experiment.run import METRICS_FILE, RunDirError, read_config, read_metrics_csv  # noqa: E402
 from jaxnav.experiment.table8 import wilson_interval  # noqa: E402
 
@@ -80,11 +80,13 @@ def main(argv=None) -> int:
         records = read_policy_records(args.twin.parent)
         if args.twin.name not in records:
             raise RunDirError(f"{args.twin.parent}/policies.json has no record of {args.twin.name}")
-        policy = derive_policy(twin, args.variant, read_metrics_csv(args.run / METRICS_FILE), read_config(args.run))
-        suffix = f"{twin.meta['reward']}-seed{twin.meta['seed']}.npz"
-        if not args.twin.name.endswith(suffix):
-            raise RunDirError(f"{args.twin.name}: not a policy_file_name (expected it to end in {suffix})")
-        name = args.twin.name[: -len(suffix)] + f"{args.variant}-seed{twin.meta['seed']}.npz"
+        config = read_config(args.run)
+        policy = derive_policy(twin, args.variant, read_metrics_csv(args.run / METRICS_FILE), config)
+        seed = twin.meta["seed"]
+        if args.twin.name != policy_file_name(config.preset, twin.meta["reward"], seed):
+            raise RunDirError(f"{args.twin.name}: not the name eval.py --export-policies gives that run "
+                              f"({policy_file_name(config.preset, twin.meta['reward'], seed)})")
+        name = policy_file_name(config.preset, args.variant, seed)
         if (args.twin.parent / name).exists() and not args.force:
             raise RunDirError(f"{args.twin.parent / name} exists; pass --force to replace it")
         record = derived_record(records[args.twin.name], policy, name)

@@ -24,14 +24,10 @@ import numpy as np
 
 from jaxnav import maps
 from jaxnav.env import EnvParams
-from jaxnav.experiment.table8 import NEAR_M as NEAR
+from jaxnav.experiment.table8 import NEAR_M as NEAR, ended_2pi_off
 
 COLLISION_DISTANCE = EnvParams.__dataclass_fields__["collision_distance"].default
 LINE_STEP = 0.05  # metres between the points tested along a start's line to the target
-
-
-def _wrap(angle):
-    return np.arctan2(np.sin(angle), np.cos(angle))
 
 
 def blocked_starts(occupancy_map, poses, target, clearance: float = COLLISION_DISTANCE) -> np.ndarray:
@@ -50,12 +46,10 @@ def blocked_starts(occupancy_map, poses, target, clearance: float = COLLISION_DI
 
 def outcome(final, ended: str, target, tol_xy: float = 0.5, tol_theta: float = 0.25) -> str:
     """'reached'; 'wrapped': not reached, but within Table 4's tolerances of the target pose had headings
-    been compared wrapped (so the unwrapped heading is 2pi off; a collision does not count); or 'other'."""
+    been compared wrapped (``table8.ended_2pi_off``); or 'other'."""
     if ended == "reached":
         return "reached"
-    inside = abs(final[0] - target[0]) < tol_xy and abs(final[1] - target[1]) < tol_xy
-    wrapped = abs(_wrap(final[2] - target[2])) < tol_theta <= abs(final[2] - target[2])
-    return "wrapped" if inside and wrapped and ended != "collision" else "other"
+    return "wrapped" if ended_2pi_off(final, ended, target, tol_xy, tol_theta) else "other"
 
 
 def failure_rows(results: dict, blocked: np.ndarray) -> list[dict]:

@@ -135,11 +135,11 @@ def derive_policy(twin, variant: str, rows: list[dict], config):
     if training_command(config) != twin.meta["training_command"]:
         raise RunDirError(f"the metrics are of another run ({training_command(config)}), not the one that trained "
                           f"the policy ({twin.meta['training_command']})")
-    mine = sorted(r["episode"] for r in rows if (r["reward"], r["seed"]) == (reward, seed))
-    if mine != list(range(1, episodes + 1)):
+    mine = [r for r in rows if (r["reward"], r["seed"]) == (reward, seed)]
+    if sorted(r["episode"] for r in mine) != list(range(1, episodes + 1)):
         raise RunDirError(f"the metrics of {reward}/seed{seed} are not episodes 1-{episodes} once each "
                           f"({len(mine)} rows): they are not that run's complete record")
-    first = first_target_episodes([r for r in rows if (r["reward"], r["seed"]) == (reward, seed)]).get((reward, seed))
+    first = first_target_episodes(mine).get((reward, seed))
     if first is not None:
         raise RunDirError(f"cannot derive {variant}/seed{seed}: {reward}/seed{seed} reached the target in episode "
                           f"{first}, so the bonus fired; train it")

@@ -19,6 +19,17 @@ from jaxnav.env import TABLE6_TARGET, EnvParams
 # turn. The radius within which the remedy's heading potentials pay (SPEC section 9).
 NEAR_M = EnvParams.__dataclass_fields__["shaping_radius"].default
 
+
+def ended_2pi_off(final, ended: str, target, tol_xy: float = 0.5, tol_theta: float = 0.25) -> bool:
+    """Whether an episode that did not reach the target ended within Table 4's tolerances of the target
+    pose had headings been compared wrapped: in the box, its unwrapped heading 2pi off (a full turn left).
+    A collision does not count."""
+    if ended in ("reached", "collision"):
+        return False
+    inside = abs(final[0] - target[0]) < tol_xy and abs(final[1] - target[1]) < tol_xy
+    wrapped = math.atan2(math.sin(final[2] - target[2]), math.cos(final[2] - target[2]))
+    return bool(inside and abs(wrapped) < tol_theta <= abs(final[2] - target[2]))
+
 AXES = ("x", "y", "theta")
 
 # The paper's target pose (Table 6): (5, 5, 3 pi / 2).
