@@ -5,7 +5,9 @@
 Two scripted policies drive from the paper's start (15, 15, pi/2) on the paper map, with no learning:
 *reach* is the go-to-pose controller (jaxnav.controller.GoToPose), which ends on the target pose; *park*
 is the same controller without its final turn, so it stops in the 0.5 m target box with the wrong
-heading and stays there until the 300-step limit, which is what the faithful runs learned. Each episode's
+heading and stays there until the 300-step limit, which is what the faithful runs learned; *stand still*
+sends (0, 0) at the start for 300 steps, what the remedy's deterministic policies did from some random
+starts. Each episode's
 reward sequence is scored under every reward variant, undiscounted and discounted with gamma = 0.99
 (SAC's objective; a truncated episode is worth its discounted sum plus gamma^300 V(s_300), which the
 bootstrap gives a loiterer and which this table leaves out, so it understates loitering).
@@ -39,6 +41,15 @@ class Park:
         return jnp.where(near, jnp.zeros(2), self.controller.act(obs))
 
 
+@dataclass(frozen=True)
+class StandStill:
+    """(0, 0) on every step: the robot stays at its start."""
+
+    def act(self, obs):
+        """Zero linear and angular velocity."""
+        return jnp.zeros(2, obs.dtype)
+
+
 def components(policy, steps: int = 300):
     """Per-step reward components of one deterministic episode from the paper start, and how it ended."""
     env, params = jaxnav.make("paper")
@@ -59,7 +70,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--gamma", type=float, default=0.99)
     args = parser.parse_args(argv)
-    episodes = {"reach (go-to-pose)": components(GoToPose()), "park in the box (no final turn)": components(Park())}
+    episodes = {"reach (go-to-pose)": components(GoToPose()), "park in the box (no final turn)": components(Park()),
+                "stand still": components(StandStill())}
     print(f"| reward | {' | '.join(f'{name}: return / discounted' for name in episodes)} |")
     print("|---|" + "---|" * len(episodes))
     for variant, weights in REWARDS.items():

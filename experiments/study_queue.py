@@ -52,6 +52,11 @@ def path_random(seed: int) -> Queued:
                   f"docs/remedy/shaped-path-random-s{seed}")
 
 
+def choice(name: str, seed: int, *flags: str) -> Queued:
+    """One seed of an open choice (RFAC and RFWAC, issue 12 item 2), in a directory of its own."""
+    return Queued(f"choice-{name}-s{seed}", (*CHOICE, "--seeds", f"{seed},", *flags), f"docs/study/choice-{name}-s{seed}")
+
+
 QUEUE = [
     # The faithful RFAC/RFWAC study finished in session 7 (published in docs/study/faithful), so it is not
     # queued. Session 8 found /work/runs gone with a new machine, and with it every unfinished run, so the
@@ -77,9 +82,14 @@ QUEUE = [
     # shaped-path with --random-start-prob 1). Seed 1 comes before the other choices because it finishes
     # in ~45 min, what a core had left of session 9 once faithful-s4 was done.
     path_random(1),
-    *(Queued(f"choice-{choice}-s{seed}", (*CHOICE, "--seeds", f"{seed},", *flags), f"docs/study/choice-{choice}-s{seed}")
-      for choice, flags in (("wrapped", ["--theta-error", "wrapped"]), ("empty", ["--map", "empty"]))
-      for seed in (0, 1)),
+    *(choice("wrapped", seed, "--theta-error", "wrapped") for seed in (0, 1)),
+    # A one-seed screen of PATHSTEP (PATH with a cost of 1 per step) on shaped-path-random's task, paired by
+    # seed with screen-path-p1: shaped-path's deterministic policies stood still from 4-6 of 50 random
+    # starts, which PATH does not charge for (README). Session 10 queued it before choice-empty so that
+    # it finishes within the session, a core's ~50 min; choice-empty needs ~3.5 h of core either way.
+    Queued("screen-pathstep", ("--preset", "shaped-path-random", "--rewards", "PATHSTEP", "--seeds", "0,",
+                               "--run-group", "1"), "docs/remedy/screen-pathstep"),
+    *(choice("empty", seed, "--map", "empty") for seed in (0, 1)),
     *map(path_random, (2, 3, 4)),
     # shaped-frame again: its 5-seed run (snapshot at episodes 433-529 in docs/remedy/shaped-frame) was
     # lost with the session-7 machine at episodes 664-826.

@@ -102,6 +102,7 @@ REWARD_TERMS: dict[str, Callable[[StepTerms], jax.Array]] = {
     "approach_heading": lambda t: _approach_potential(t.after, t.heading_after, t.shaping_radius)
     - _approach_potential(t.before, t.heading_before, t.shaping_radius),  # gain of the never-negative heading potential
     "path_progress": lambda t: t.path_before - t.path_after,  # metres gained along the obstacle-free path
+    "step": lambda t: jnp.ones_like(t.v),  # 1 on every step: with a negative weight, the cost of time
 }
 REWARD_COMPONENTS = tuple(REWARD_TERMS)
 
@@ -132,6 +133,10 @@ REWARD_TABLE: dict[str, dict[str, float]] = {
     # line, so a detour around a wall does not cost return first (README: from random starts whose line to
     # the target is blocked, shaped-frame reached the target in 2 of 120 episodes).
     "PATH": {"path_progress": 100, "approach_heading": 30, "accomplish": 2000, "failure": -1000},
+    # Not the paper's: PATH with a cost of 1 per step, a tenth of what a step at 1 m/s gains along the path.
+    # Under PATH standing still costs nothing, and the deterministic policies of shaped-path stood still
+    # (turning in place, < 3 m in 300 steps) from 4-6 of 50 random starts (README, "A policy that navigates").
+    "PATHSTEP": {"path_progress": 100, "approach_heading": 30, "accomplish": 2000, "failure": -1000, "step": -1},
 }
 PAPER_REWARDS = ("RFAC", "RFWAC", "RFWSR", "RFWSRAC")
 

@@ -392,7 +392,7 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
     names = [item.name for item in queue.QUEUE]
     assert len(set(names)) == len(names) and len({item.published for item in queue.QUEUE}) == len(names)
     assert {"faithful-s3", "faithful-s4", "choice-episode", "choice-wrapped-s0", "choice-wrapped-s1", "choice-empty-s0",
-            "choice-empty-s1", "remedy-path", "remedy-random-s1", "remedy-random-s4"} <= set(names)
+            "choice-empty-s1", "remedy-path", "remedy-random-s1", "remedy-random-s4", "screen-pathstep"} <= set(names)
     assert all(item.published.startswith(("docs/study/", "docs/remedy/")) for item in queue.QUEUE)
     planned = queue.pending(runs, repo)
     assert [name for name, _ in planned] == names
@@ -408,6 +408,8 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
         if name == "screen-path-p1" or name.startswith("remedy-random"):  # one task: shaped-path-random
             assert (cfg.rewards, cfg.random_start_prob, cfg.target_frame) == (("PATH",), 1.0, True)
             assert cfg.seeds == ((0,) if name == "screen-path-p1" else (int(name[-1]),))
+        elif name == "screen-pathstep":  # shaped-path-random's task with the step cost, seed 0 as the screen's
+            assert (cfg.preset, cfg.rewards, cfg.seeds, cfg.random_start_prob) == ("shaped-path-random", ("PATHSTEP",), (0,), 1.0)
         elif name.startswith("remedy"):
             assert cfg.min_linear_velocity == 0.0 and len(cfg.seeds) == 5 and cfg.target_frame
             assert cfg.rewards == ("PATH",) if name == "remedy-path" else ("POTENTIAL",)
@@ -555,6 +557,24 @@ def test_path_progress_term_reads_the_field():
     assert paper.path_distance.shape == (0, 0)
     with pytest.raises(ValueError, match="no path_distance field"):
         jaxnav.validate_params(paper.replace(reward_weights=jnp.asarray(reward_weights("PATH"))))
+
+
+def test_step_cost_is_paid_every_step_and_only_under_pathstep():
+    """PATHSTEP is PATH minus 1 on every step: standing still, driving, reaching and failing alike; the step
+    term is 1 on every step and weighs nothing under PATH."""
+    step = REWARD_COMPONENTS.index("step")
+    cases = [((12.0, 12.0, -3 * PI / 4), (0.0, 0.0)), ((12.0, 12.0, -3 * PI / 4), (1.0, 0.3)),
+             ((5.2, 4.8, TARGET_THETA + 0.1), (0.0, 0.0)), ((24.95, 12.0, 0.0), (1.0, 0.0))]
+    rewards = {}
+    for name in ("PATH", "PATHSTEP"):
+        rewards[name] = []
+        for pose, action in cases:
+            _, _, r, term, _, info = _step(pose, action, reward=name, map_name="paper")
+            assert float(info["reward_components"][step]) == 1.0
+            rewards[name].append(float(r))
+    np.testing.assert_allclose(np.subtract(rewards["PATHSTEP"], rewards["PATH"]), -1.0, atol=1e-3)
+    assert rewards["PATHSTEP"][0] == pytest.approx(-1.0, abs=1e-6)  # standing still far away: the cost alone
+    assert rewards["PATH"][2] == pytest.approx(2000.0, abs=1e-3) and rewards["PATH"][3] < -999
 
 
 def test_experiment_builds_the_field_when_any_reward_reads_it():
