@@ -101,8 +101,7 @@ def main(argv=None) -> int:
                                  float(params.goal_tolerance_theta)))
         first = first or (policy, starts)
     policy, starts = first
-    controller = GoToPose(min_linear_velocity=float(policy.params.min_linear_velocity),
-                          target_frame=policy.env.target_frame)
+    controller = GoToPose.for_env(policy.env, policy.params)
     out = episodes(policy.env, policy.params, controller_policy(controller), None, starts)
     rows.append(approach_row("go-to-pose controller", out, np.asarray(policy.params.target, float),
                              float(policy.params.goal_tolerance_xy), float(policy.params.goal_tolerance_theta)))

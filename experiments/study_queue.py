@@ -82,13 +82,18 @@ QUEUE = [
     # shaped-path with --random-start-prob 1). Seed 1 comes before the other choices because it finishes
     # in ~45 min, what a core had left of session 9 once faithful-s4 was done.
     path_random(1),
-    *(choice("wrapped", seed, "--theta-error", "wrapped") for seed in (0, 1)),
-    # A one-seed screen of PATHSTEP (PATH with a cost of 1 per step) on shaped-path-random's task, paired by
-    # seed with screen-path-p1: shaped-path's deterministic policies stood still from 4-6 of 50 random
-    # starts, which PATH does not charge for (README). Session 10 queued it before choice-empty so that
-    # it finishes within the session, a core's ~50 min; choice-empty needs ~3.5 h of core either way.
+    choice("wrapped", 0, "--theta-error", "wrapped"),
+    # Two one-seed screens on shaped-path-random's task, each paired by seed with screen-path-p1 (18 of 50
+    # random starts). shaped-path-hint sees the obstacle-free path's length and direction: the best policies
+    # reached 10 of 24 random starts whose straight line to the target is blocked, 23 of 26 clear ones.
+    # PATHSTEP charges 1 per step: shaped-path's deterministic policies stood still from 4-6 of 50 random
+    # starts, which PATH does not charge for (README). Session 10 queued them before the choices' other
+    # seeds so that they finish within it (~50 min of a core each; choice-wrapped-s1 needs ~1.8 h).
+    Queued("screen-pathhint", ("--preset", "shaped-path-hint", "--seeds", "0,", "--run-group", "1"),
+           "docs/remedy/screen-pathhint"),
     Queued("screen-pathstep", ("--preset", "shaped-path-random", "--rewards", "PATHSTEP", "--seeds", "0,",
                                "--run-group", "1"), "docs/remedy/screen-pathstep"),
+    choice("wrapped", 1, "--theta-error", "wrapped"),
     *(choice("empty", seed, "--map", "empty") for seed in (0, 1)),
     *map(path_random, (2, 3, 4)),
     # shaped-frame again: its 5-seed run (snapshot at episodes 433-529 in docs/remedy/shaped-frame) was

@@ -34,12 +34,20 @@ class GoToPose:
     # The robot's lowest linear velocity (EnvParams.min_linear_velocity): the controller plans in m/s and
     # sends the command that drives at that speed, so it turns in place on a forward-only robot too.
     min_linear_velocity: float = -1.0
-    # The observation's layout (NavEnv.target_frame): the controller reads the paper's parts only.
+    # The observation's layout (NavEnv.target_frame, NavEnv.path_hint): the controller reads the paper's parts only.
     target_frame: bool = False
+    path_hint: bool = False
+
+    @classmethod
+    def for_env(cls, env, params, **settings) -> "GoToPose":
+        """The controller for ``env``'s observation layout and the robot of ``params`` (a forward-only robot
+        included); ``settings`` override the other fields."""
+        return cls(min_linear_velocity=float(params.min_linear_velocity), target_frame=env.target_frame,
+                   path_hint=env.path_hint, **settings)
 
     def act(self, obs: jax.Array) -> jax.Array:
         """The action for one observation (vmap for a batch)."""
-        parts = split_obs(jnp.asarray(obs, jnp.float32), self.target_frame)
+        parts = split_obs(jnp.asarray(obs, jnp.float32), self.target_frame, self.path_hint)
         x, y, theta = parts.pose[0], parts.pose[1], parts.pose[2]
         tx, ty, ttheta = parts.target[0], parts.target[1], parts.target[2]
         ranges = parts.ranges

@@ -29,6 +29,9 @@ OBS_SIZE_EXTRA = 10  # pose (3) + target (3) + error vector (3) + D_T (1)
 # Not the paper's (docs/SPEC.md section 9): with ``NavEnv(target_frame=True)`` the observation ends with
 # the target as the robot sees it: [D_ct, cos b, sin b, dtheta, cos dtheta, sin dtheta].
 TARGET_FRAME_SIZE = 6
+# Not the paper's (docs/SPEC.md section 9): with ``NavEnv(path_hint=True)`` the observation ends with the
+# obstacle-free path to the target as a planner gives it: [P, cos h, sin h] (``path_hint_features``).
+PATH_HINT_SIZE = 3
 
 # Random start poses are drawn as this many candidates at once; the first collision-free one is used.
 START_CANDIDATES = 32
@@ -37,7 +40,7 @@ START_CANDIDATES = 32
 @struct.dataclass
 class ObsParts:
     """The observation's layout, named once: [x, y, theta, lidar.., tx, ty, ttheta, Ex, Ey, Etheta, D_T,
-    target_frame..] (the last part empty unless the env has ``target_frame``)."""
+    target_frame.., path_hint..] (the last two parts empty unless the env has ``target_frame``, ``path_hint``)."""
 
     pose: jax.Array  # (..., 3)
     ranges: jax.Array  # (..., num_beams)
@@ -47,19 +50,22 @@ class ObsParts:
     etheta: jax.Array  # Table 1
     d_t: jax.Array  # Eq. 7
     target_frame: jax.Array  # (..., 0) or (..., TARGET_FRAME_SIZE): ``target_frame_features``
+    path_hint: jax.Array  # (..., 0) or (..., PATH_HINT_SIZE): ``path_hint_features``
 
 
-def split_obs(obs: jax.Array, target_frame: bool = False) -> ObsParts:
-    """Name the parts of an observation (any leading axes) of an env with or without ``target_frame``;
-    the beam count is what remains of its length."""
-    extra = TARGET_FRAME_SIZE if target_frame else 0
-    n = obs.shape[-1] - OBS_SIZE_EXTRA - extra
+def split_obs(obs: jax.Array, target_frame: bool = False, path_hint: bool = False) -> ObsParts:
+    """Name the parts of an observation (any leading axes) of an env with or without ``target_frame`` and
+    ``path_hint``; the beam count is what remains of its length."""
+    frame = TARGET_FRAME_SIZE if target_frame else 0
+    hint = PATH_HINT_SIZE if path_hint else 0
+    n = obs.shape[-1] - OBS_SIZE_EXTRA - frame - hint
     if n < 1:
         raise ValueError(f"an observation of length {obs.shape[-1]} has no lidar beams "
-                         f"(target_frame={bool(target_frame)})")
+                         f"(target_frame={bool(target_frame)}, path_hint={bool(path_hint)})")
+    tail = 10 + n
     return ObsParts(pose=obs[..., :3], ranges=obs[..., 3:3 + n], target=obs[..., 3 + n:6 + n],
                     ex=obs[..., 6 + n], ey=obs[..., 7 + n], etheta=obs[..., 8 + n], d_t=obs[..., 9 + n],
-                    target_frame=obs[..., 10 + n:10 + n + extra])
+                    target_frame=obs[..., tail:tail + frame], path_hint=obs[..., tail + frame:tail + frame + hint])
 
 
 def target_frame_features(pose: jax.Array, target: jax.Array) -> jax.Array:
@@ -71,6 +77,22 @@ def target_frame_features(pose: jax.Array, target: jax.Array) -> jax.Array:
     dtheta = target[2] - pose[2]
     return jnp.stack([jnp.hypot(dx, dy), jnp.cos(bearing), jnp.sin(bearing), dtheta, jnp.cos(dtheta),
                       jnp.sin(dtheta)])
+
+
+def path_hint_features(pose: jax.Array, field: jax.Array, occupancy_map: OccupancyMap, target: jax.Array) -> jax.Array:
+    """The obstacle-free path as a planner hands it to a local controller: [P, cos h, sin h], P the path
+    distance to the target (``maps.path_distance_at``) and h the direction in which it falls fastest (minus
+    its gradient), measured from the heading; where the gradient vanishes, h is the target's bearing. Not the
+    paper's (docs/SPEC.md section 9)."""
+    xy = pose[:2]
+    distance, gradient = jax.value_and_grad(lambda p: maps.path_distance_at(field, occupancy_map, p))(xy)
+    norm = jnp.hypot(gradient[0], gradient[1])
+    towards = jnp.asarray(target[:2], jnp.float32) - xy
+    direction = jnp.where(norm > 1e-6, -gradient / jnp.maximum(norm, 1e-6),
+                          towards / jnp.maximum(jnp.hypot(towards[0], towards[1]), 1e-6))
+    cos_t, sin_t = jnp.cos(pose[2]), jnp.sin(pose[2])
+    return jnp.stack([distance, direction[0] * cos_t + direction[1] * sin_t,
+                      direction[1] * cos_t - direction[0] * sin_t])
 
 
 TABLE6_START = (15.0, 15.0, math.pi / 2)  # Table 6: initial pose x, y, theta
@@ -127,7 +149,7 @@ class NavEnv:
     """Differential-drive robot with a lidar on an occupancy map (the paper's Simulink environment)."""
 
     def __init__(self, num_beams: int = 36, theta_error: str = "paper", integrator: str = "exact",
-                 random_starts: bool = False, target_frame: bool = False):
+                 random_starts: bool = False, target_frame: bool = False, path_hint: bool = False):
         if num_beams < 1:
             raise ValueError(f"num_beams must be positive, got {num_beams}")
         if theta_error not in THETA_ERRORS:
@@ -142,17 +164,21 @@ class NavEnv:
         self.random_starts = bool(random_starts)
         # Static (it sets the observation's length): append ``target_frame_features`` (SPEC section 9).
         self.target_frame = bool(target_frame)
+        # Static (it sets the observation's length): append ``path_hint_features`` (SPEC section 9); the
+        # params must then hold the path-distance field (``with_path_distance``).
+        self.path_hint = bool(path_hint)
         self._theta_error = THETA_ERRORS[theta_error]
         self._integrate = robot.INTEGRATORS[integrator]
 
     def __repr__(self) -> str:
         return (f"NavEnv(num_beams={self.num_beams}, theta_error={self.theta_error!r}, "
                 f"integrator={self.integrator!r}, random_starts={self.random_starts}, "
-                f"target_frame={self.target_frame})")
+                f"target_frame={self.target_frame}, path_hint={self.path_hint})")
 
     # The static configuration is the object's identity for jit caching.
     def _static(self):
-        return (self.num_beams, self.theta_error, self.integrator, self.random_starts, self.target_frame)
+        return (self.num_beams, self.theta_error, self.integrator, self.random_starts, self.target_frame,
+                self.path_hint)
 
     def __hash__(self):
         return hash((type(self),) + self._static())
@@ -167,8 +193,10 @@ class NavEnv:
 
     @property
     def observation_size(self) -> int:
-        """Observation length: 46 for 36 beams (SPEC section 3), 6 more with ``target_frame``."""
-        return self.num_beams + OBS_SIZE_EXTRA + (TARGET_FRAME_SIZE if self.target_frame else 0)
+        """Observation length: 46 for 36 beams (SPEC section 3), 6 more with ``target_frame``, 3 more with
+        ``path_hint``."""
+        return (self.num_beams + OBS_SIZE_EXTRA + (TARGET_FRAME_SIZE if self.target_frame else 0)
+                + (PATH_HINT_SIZE if self.path_hint else 0))
 
     @property
     def action_size(self) -> int:
@@ -236,18 +264,24 @@ class NavEnv:
 
     def get_obs(self, state: EnvState, params: EnvParams) -> jax.Array:
         """The 46-value observation [x, y, theta, lidar.., tx, ty, ttheta, Ex, Ey, Etheta, D_T] (Eq. 3-7),
-        then ``target_frame_features`` when the env has ``target_frame``."""
+        then ``target_frame_features`` when the env has ``target_frame`` and ``path_hint_features`` when it
+        has ``path_hint``."""
         terms = self.observation_terms(state.pose, state.start, params)
         return self._obs(state, terms, params)
 
     def split_obs(self, obs: jax.Array) -> ObsParts:
         """Name the parts of this env's observations (any leading axes)."""
-        return split_obs(obs, self.target_frame)
+        return split_obs(obs, self.target_frame, self.path_hint)
 
     def _obs(self, state: EnvState, terms, params: EnvParams) -> jax.Array:
         parts = [state.pose, state.ranges, params.target, terms.vector()]
         if self.target_frame:
             parts.append(target_frame_features(state.pose, params.target))
+        if self.path_hint:
+            if params.path_distance.size == 0:  # the field's shape is static: this fails at trace time
+                raise ValueError("NavEnv(path_hint=True) reads params.path_distance, which is empty "
+                                 "(jaxnav.env.with_path_distance builds it)")
+            parts.append(path_hint_features(state.pose, params.path_distance, params.map, params.target))
         return jnp.concatenate(parts).astype(jnp.float32)
 
     def step_env(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
@@ -364,7 +398,7 @@ def with_path_distance(params: EnvParams) -> EnvParams:
     return params.replace(path_distance=jnp.asarray(field))
 
 
-_ENV_OPTIONS = ("num_beams", "theta_error", "integrator", "target_frame")
+_ENV_OPTIONS = ("num_beams", "theta_error", "integrator", "target_frame", "path_hint")
 
 
 # Scalar params and the ranges they must lie in: (low, high, low inclusive).
@@ -414,7 +448,8 @@ def check_scalars(values: dict) -> None:
 
 def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **overrides):
     """Build ``(env, params)``: ``map`` is a name, file path, array or OccupancyMap; overrides go to
-    ``NavEnv`` (num_beams, theta_error, integrator, target_frame) or to ``EnvParams`` (start, target, dt, ...)."""
+    ``NavEnv`` (num_beams, theta_error, integrator, target_frame, path_hint) or to ``EnvParams`` (start,
+    target, dt, ...). The path-distance field is built when the reward or the observation reads it."""
     env_kwargs = {k: overrides.pop(k) for k in _ENV_OPTIONS if k in overrides}
     # The sampler is compiled in only where it is used, so the paper's fixed start costs nothing extra.
     env = NavEnv(**env_kwargs, random_starts=float(overrides.get("random_start_prob", 0.0)) > 0)
@@ -429,13 +464,13 @@ def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **over
             overrides[key] = _pose_array(overrides[key], key)
     check_scalars(overrides)
     params = EnvParams(map=occupancy_map, reward_weights=jnp.asarray(reward_weights(reward)), **overrides)
-    if uses_path_distance(params.reward_weights) and not np.asarray(params.path_distance).size:
+    if (uses_path_distance(params.reward_weights) or env.path_hint) and not np.asarray(params.path_distance).size:
         params = with_path_distance(params)
     if validate:
         validate_params(params, source=str(map) if isinstance(map, (str, os.PathLike)) else None)
     return env, params
 
 
-__all__ = ["NavEnv", "EnvParams", "EnvState", "ObsParts", "split_obs", "target_frame_features", "make", "validate_params",
+__all__ = ["NavEnv", "EnvParams", "EnvState", "ObsParts", "split_obs", "target_frame_features", "path_hint_features", "make", "validate_params",
            "with_path_distance", "uses_path_distance", "DONE_REASONS", "REWARD_COMPONENTS",
            "MapError"]

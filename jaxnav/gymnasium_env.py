@@ -42,6 +42,9 @@ def observation_bounds(env: NavEnv, params: EnvParams, slack: float = 1e-3) -> t
     if env.target_frame:  # [D_ct, cos b, sin b, dtheta, cos dtheta, sin dtheta] (jaxnav.env.target_frame_features)
         low += [0.0, -1.0, -1.0, tt - theta_max, -1.0, -1.0]
         high += [d_max, 1.0, 1.0, tt + theta_max, 1.0, 1.0]
+    if env.path_hint:  # [P, cos h, sin h] (jaxnav.env.path_hint_features); P is at most the field's largest value
+        low += [0.0, -1.0, -1.0]
+        high += [float(np.max(np.asarray(params.path_distance))), 1.0, 1.0]
     low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
     pad = slack * np.maximum(1.0, np.abs(np.concatenate([low, high]))).reshape(2, -1).max(0)
     pad[3:3 + n] = 0.0  # lidar is exactly within [0, range]
@@ -49,7 +52,7 @@ def observation_bounds(env: NavEnv, params: EnvParams, slack: float = 1e-3) -> t
 
 
 class GymnasiumNavEnv(gymnasium.Env):
-    """The navigation task as a ``gymnasium.Env``: Box(46,) float32 observations (52 with ``target_frame``),
+    """The navigation task as a ``gymnasium.Env``: Box(46,) float32 observations (6 more with ``target_frame``, 3 with ``path_hint``),
     Box(2,) [-1, 1] actions."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # dt = 0.1 s, Table 5

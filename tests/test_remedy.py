@@ -208,15 +208,52 @@ def test_target_frame_features_by_hand():
         split_obs(jnp.zeros(15), target_frame=True)
 
 
-def test_controller_reads_the_paper_parts_of_a_target_frame_observation():
-    """Told the layout, the controller acts on a target-frame observation as on the paper's."""
+@pytest.mark.parametrize("layout", [{"target_frame": True}, {"path_hint": True}, {"target_frame": True, "path_hint": True}])
+def test_controller_reads_the_paper_parts_of_a_longer_observation(layout):
+    """Told the layout (``GoToPose.for_env``), the controller acts on a target-frame or path-hint observation
+    as on the paper's."""
     paper_env, params = jaxnav.make("paper", random_start_prob=1.0)
-    env, _ = jaxnav.make("paper", random_start_prob=1.0, target_frame=True)
+    env, hinted = jaxnav.make("paper", random_start_prob=1.0, **layout)
     keys = jax.random.split(jax.random.PRNGKey(3), 16)
-    obs, _ = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    obs, _ = jax.vmap(env.reset, in_axes=(0, None))(keys, hinted)
     paper_obs, _ = jax.vmap(paper_env.reset, in_axes=(0, None))(keys, params)
-    np.testing.assert_array_equal(jax.vmap(GoToPose(target_frame=True).act)(obs),
+    np.testing.assert_array_equal(jax.vmap(GoToPose.for_env(env, hinted).act)(obs),
                                   jax.vmap(GoToPose().act)(paper_obs))
+
+
+def _hint_direction(obs, pose):
+    """The world direction (unit x, y) of a path-hint observation's last two values, taken at ``pose``."""
+    c, s = float(obs[-2]), float(obs[-1])
+    cos_t, sin_t = math.cos(pose[2]), math.sin(pose[2])
+    return np.array([c * cos_t - s * sin_t, c * sin_t + s * cos_t])
+
+
+def test_path_hint_points_along_the_obstacle_free_path():
+    """``path_hint=True`` appends [P, cos h, sin h] after the paper's values (and the target frame): on the
+    empty map h is the target's bearing to within the 8-connected grid's 22.5 degrees and P the distance
+    to within its 8.3 %; behind the paper map's wall at x = 19 it points around the wall's end, not at
+    the target; the other values stay as they were."""
+    paper_env, empty = jaxnav.make("empty")
+    env, hinted = jaxnav.make("empty", path_hint=True)
+    assert env.observation_size == 49 and hinted.path_distance.shape == hinted.map.shape
+    assert jaxnav.make("paper", target_frame=True, path_hint=True)[0].observation_size == 55
+    for pose in ([15.0, 15.0, PI / 2], [20.0, 8.0, 0.0], [9.0, 21.0, -2.0], [8.0, 5.5, PI]):
+        obs, _ = env.reset_to(jnp.asarray(pose), hinted)
+        np.testing.assert_array_equal(obs[:46], paper_env.reset_to(jnp.asarray(pose), empty)[0])
+        np.testing.assert_allclose(float(np.hypot(obs[-2], obs[-1])), 1.0, atol=1e-5)
+        towards = np.array([5.0 - pose[0], 5.0 - pose[1]])
+        distance = float(np.hypot(*towards))
+        assert np.dot(_hint_direction(obs, pose), towards / distance) > math.cos(math.radians(22.5))
+        assert distance - 0.75 <= float(obs[-3]) <= distance * 1.083 + 0.75  # within a cell of the octile length
+        parts = env.split_obs(obs)
+        assert parts.path_hint.shape == (3,) and parts.target_frame.shape == (0,) and parts.ranges.shape == (36,)
+    env, params = jaxnav.make("paper", target_frame=True, path_hint=True)
+    pose = (21.0, 9.0, PI)  # east of the wall from (19, 5) to (19, 14); the target (5, 5) lies west
+    obs, _ = env.reset_to(jnp.asarray(pose), params)
+    direction = _hint_direction(obs, pose)
+    assert direction[1] < -0.6 and env.split_obs(obs).target_frame.shape == (6,)  # south, round the wall's end
+    with pytest.raises(ValueError, match="path_hint"):  # params without the field
+        env.reset_to(jnp.asarray(pose), params.replace(path_distance=jnp.zeros((0, 0), jnp.float32)))
 
 
 def test_controller_drives_a_forward_only_robot_alike():
@@ -266,7 +303,7 @@ def test_controller_is_pure_and_bounded():
 def test_policy_file_round_trip(tmp_path):
     """save_policy/load_policy keep env, params and the actor: the loaded act equals tanh(mean) of the original."""
     env, params = jaxnav.make("paper", reward="SHAPED", random_start_prob=0.5, theta_error="wrapped",
-                              target_frame=True)
+                              target_frame=True, path_hint=True)
     actor = Actor(action_size=2, hidden=(16, 8))
     actor_params = actor.init(jax.random.PRNGKey(0), jnp.zeros((env.observation_size,)))
     path = save_policy(tmp_path / "p.npz", env, params, actor_params, (16, 8), {"seed": 3})
@@ -392,7 +429,7 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
     names = [item.name for item in queue.QUEUE]
     assert len(set(names)) == len(names) and len({item.published for item in queue.QUEUE}) == len(names)
     assert {"faithful-s3", "faithful-s4", "choice-episode", "choice-wrapped-s0", "choice-wrapped-s1", "choice-empty-s0",
-            "choice-empty-s1", "remedy-path", "remedy-random-s1", "remedy-random-s4", "screen-pathstep"} <= set(names)
+            "choice-empty-s1", "remedy-path", "remedy-random-s1", "remedy-random-s4", "screen-pathstep", "screen-pathhint"} <= set(names)
     assert all(item.published.startswith(("docs/study/", "docs/remedy/")) for item in queue.QUEUE)
     planned = queue.pending(runs, repo)
     assert [name for name, _ in planned] == names
@@ -408,8 +445,9 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
         if name == "screen-path-p1" or name.startswith("remedy-random"):  # one task: shaped-path-random
             assert (cfg.rewards, cfg.random_start_prob, cfg.target_frame) == (("PATH",), 1.0, True)
             assert cfg.seeds == ((0,) if name == "screen-path-p1" else (int(name[-1]),))
-        elif name == "screen-pathstep":  # shaped-path-random's task with the step cost, seed 0 as the screen's
-            assert (cfg.preset, cfg.rewards, cfg.seeds, cfg.random_start_prob) == ("shaped-path-random", ("PATHSTEP",), (0,), 1.0)
+        elif name in ("screen-pathstep", "screen-pathhint"):  # shaped-path-random's task and seed 0, one change
+            assert (cfg.seeds, cfg.random_start_prob, cfg.target_frame) == ((0,), 1.0, True)
+            assert (cfg.rewards, cfg.path_hint) == ((("PATHSTEP",), False) if name == "screen-pathstep" else (("PATH",), True))
         elif name.startswith("remedy"):
             assert cfg.min_linear_velocity == 0.0 and len(cfg.seeds) == 5 and cfg.target_frame
             assert cfg.rewards == ("PATH",) if name == "remedy-path" else ("POTENTIAL",)
@@ -577,14 +615,16 @@ def test_step_cost_is_paid_every_step_and_only_under_pathstep():
     assert rewards["PATH"][2] == pytest.approx(2000.0, abs=1e-3) and rewards["PATH"][3] < -999
 
 
-def test_experiment_builds_the_field_when_any_reward_reads_it():
-    """The shaped-path preset, and a run set whose later reward is PATH, carry the field; others do not."""
+def test_experiment_builds_the_field_when_any_reward_or_the_observation_reads_it():
+    """The shaped-path preset, a run set whose later reward is PATH, and --path-hint carry the field; others
+    do not."""
     from jaxnav.experiment.config import parse_args
     from jaxnav.experiment.run import make_env
 
-    for argv in (["--preset", "shaped-path"], ["--rewards", "POTENTIAL,PATH"]):
+    for argv in (["--preset", "shaped-path"], ["--rewards", "POTENTIAL,PATH"], ["--preset", "shaped-frame", "--path-hint"]):
         env, params = make_env(parse_args(argv))
         assert params.path_distance.shape == params.map.shape, argv
+        assert env.path_hint == ("--path-hint" in argv)
     assert make_env(parse_args(["--preset", "shaped-frame"]))[1].path_distance.shape == (0, 0)
     assert make_env(parse_args(["--preset", "shaped-path"]))[0].target_frame
 

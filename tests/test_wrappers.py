@@ -214,14 +214,15 @@ def test_gymnasium_episode_matches_nav_env():
     assert info["action_nonfinite"]
 
 
-def test_gymnasium_target_frame_observation_space():
-    """With ``target_frame`` the space is 52 values long, and random-start episodes driving in circles
-    stay inside it."""
+@pytest.mark.parametrize("path_hint", [False, True])
+def test_gymnasium_target_frame_observation_space(path_hint):
+    """With ``target_frame`` the space is 52 values long (55 with ``path_hint``), and random-start episodes
+    driving in circles stay inside it."""
     gymnasium = pytest.importorskip("gymnasium")
     from gymnasium.utils.env_checker import check_env
 
-    env = gymnasium.make("jaxnav/Nav-v0", target_frame=True, min_linear_velocity=0.0)
-    assert env.observation_space.shape == (52,)
+    env = gymnasium.make("jaxnav/Nav-v0", target_frame=True, path_hint=path_hint, min_linear_velocity=0.0)
+    assert env.observation_space.shape == (55 if path_hint else 52,)
     check_env(env.unwrapped)
     rng = np.random.default_rng(0)
     for episode in range(3):

@@ -118,6 +118,7 @@ PRESET_DOCS: dict[str, str] = {
     "shaped-frame": "shaped-forward seeing the target in the robot's frame",
     "shaped-path": "shaped-frame with progress along the obstacle-free path",
     "shaped-path-random": "shaped-path with every episode from a random start",
+    "shaped-path-hint": "shaped-path-random also seeing the path's direction (a candidate)",
     "smoke": "whole pipeline in under 2 minutes",
 }
 
@@ -152,6 +153,8 @@ class ExperimentConfig:
                                       "0 drives forwards only (not the paper's)")
     target_frame: bool = _opt(False, "append the target in the robot's frame to the observation: distance, cos/sin of "
                               "its bearing, heading difference and its cos/sin (6 values; not the paper's)")
+    path_hint: bool = _opt(False, "append the obstacle-free path to the target to the observation: its length and "
+                           "the cos/sin of its direction from the heading (3 values; not the paper's)")
     hidden: tuple[int, ...] = _opt(tuple(_SAC.hidden), "hidden layer widths of actor and critics (Figures 3, 4)",
                                    parse=parse_widths)
     batch_size: int = _opt(_SAC.batch_size, "minibatch size (Table 5)")
@@ -254,6 +257,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     "shaped-path": _SHAPED_PATH,
     # shaped-path with every training episode from a random start (why: docs/SPEC.md section 9).
     "shaped-path-random": {**_SHAPED_PATH, "random_start_prob": 1.0},
+    # shaped-path-random with the path's length and direction in the observation (why: docs/SPEC.md section 9).
+    "shaped-path-hint": {**_SHAPED_PATH, "random_start_prob": 1.0, "path_hint": True},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
               "checkpoint_every": 1, "workers": "1", "run_group": 0},
 }

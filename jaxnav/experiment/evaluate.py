@@ -171,7 +171,7 @@ def evaluate(exp: Experiment, states) -> Rollouts:
 def baseline_controller(exp: Experiment) -> GoToPose:
     """The go-to-pose controller for the robot and observation the runs trained (it commands a forward-only
     robot too)."""
-    return GoToPose(min_linear_velocity=float(exp.params.min_linear_velocity), target_frame=exp.env.target_frame)
+    return GoToPose.for_env(exp.env, exp.params)
 
 
 def evaluate_controller(exp: Experiment, controller, start_poses: np.ndarray | None = None):

@@ -96,7 +96,7 @@ def save_policy(path, env: NavEnv, params: EnvParams, actor_params, hidden, meta
     path.parent.mkdir(parents=True, exist_ok=True)
     header = {"format": FORMAT, "env": {"num_beams": env.num_beams, "theta_error": env.theta_error,
                                         "integrator": env.integrator, "random_starts": env.random_starts,
-                                        "target_frame": env.target_frame},
+                                        "target_frame": env.target_frame, "path_hint": env.path_hint},
               "hidden": [int(h) for h in hidden], "meta": meta or {}}
     arrays = {**_flatten(jax.device_get(params), "env_params"), **_flatten(jax.device_get(actor_params), "actor")}
     payload = np.frombuffer(json.dumps(header).encode(), np.uint8)

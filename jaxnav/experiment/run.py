@@ -101,7 +101,8 @@ def make_env(cfg: ExperimentConfig):
                               max_steps=cfg.max_steps, dt=cfg.dt, lidar_range=cfg.lidar_range,
                               theta_error=cfg.theta_error, integrator=cfg.integrator,
                               max_wheel_speed=cfg.max_wheel_speed, random_start_prob=cfg.random_start_prob,
-                              min_linear_velocity=cfg.min_linear_velocity, target_frame=cfg.target_frame)
+                              min_linear_velocity=cfg.min_linear_velocity, target_frame=cfg.target_frame,
+                              path_hint=cfg.path_hint)
     # The runs' rewards are set per run later; the field must be there if any of them reads it.
     if not np.asarray(params.path_distance).size and uses_path_distance([reward_weights(r) for r in cfg.rewards]):
         params = with_path_distance(params)
