@@ -20,28 +20,16 @@ import argparse
 import sys
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 import jaxnav  # noqa: E402
 from jaxnav.controller import GoToPose  # noqa: E402
-from jaxnav.env import DONE_REASONS  # noqa: E402
 from jaxnav.experiment.table8 import NEAR_M as NEAR, ended_2pi_off  # noqa: E402
-from jaxnav.experiment.evaluate import actor_policy, controller_policy, make_episode, sample_start_poses  # noqa: E402
+from jaxnav.experiment.evaluate import actor_policy, controller_policy, episodes_from, random_starts_for  # noqa: E402
 
 STALL_M = 3.0  # metres driven in a whole episode below which a never-near truncated episode counts as stalled
-
-
-
-def episodes(env, params, act, policy_params, starts: np.ndarray) -> dict:
-    """Deterministic episodes of ``act`` from every start: poses (starts, steps + 1, 3), steps, endings."""
-    episode = make_episode(env, act, int(params.max_steps), record=True, record_ranges=False)
-    out = jax.jit(jax.vmap(episode, in_axes=(None, None, 0)))(policy_params, params, jnp.asarray(starts, jnp.float32))
-    return {"poses": np.asarray(out["poses"]), "steps": np.asarray(out["steps"]),
-            "ended": [DONE_REASONS[int(r)] for r in np.asarray(out["done_reason"])]}
 
 
 def approach_row(name: str, out: dict, target, tol_xy: float, tol_theta: float) -> dict:
@@ -94,15 +82,14 @@ def main(argv=None) -> int:
         except (OSError, ValueError) as err:
             parser.error(f"{path}: {err}")
         params = policy.params
-        starts = sample_start_poses(params.map, args.starts, seed=args.seed, clearance=float(params.collision_distance),
-                                    margin=args.margin, avoid=np.asarray(params.target, float)[:2])
-        out = episodes(policy.env, params, actor_policy(policy.actor), policy.actor_params, starts)
+        starts = random_starts_for(params, args.starts, seed=args.seed, margin=args.margin)
+        out = episodes_from(policy.env, actor_policy(policy.actor), policy.actor_params, params, starts, record=True)
         rows.append(approach_row(path.name, out, np.asarray(params.target, float), float(params.goal_tolerance_xy),
                                  float(params.goal_tolerance_theta)))
         first = first or (policy, starts)
     policy, starts = first
     controller = GoToPose.for_env(policy.env, policy.params)
-    out = episodes(policy.env, policy.params, controller_policy(controller), None, starts)
+    out = episodes_from(policy.env, controller_policy(controller), None, policy.params, starts, record=True)
     rows.append(approach_row("go-to-pose controller", out, np.asarray(policy.params.target, float),
                              float(policy.params.goal_tolerance_xy), float(policy.params.goal_tolerance_theta)))
     print(markdown(rows))

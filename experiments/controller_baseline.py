@@ -3,7 +3,7 @@
     python experiments/controller_baseline.py --starts 50
 
 The same episodes as ``eval.py --starts N`` runs for the learned policies (the seeded start poses of
-``jaxnav.experiment.evaluate.sample_start_poses``, paper map, 300 steps), without a run directory.
+``jaxnav.experiment.evaluate.random_starts_for``, paper map, 300 steps), without a run directory.
 """
 
 from __future__ import annotations
@@ -11,13 +11,11 @@ from __future__ import annotations
 import argparse
 import collections
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 import jaxnav
 from jaxnav.controller import GoToPose
-from jaxnav.experiment.evaluate import controller_policy, make_episode, sample_start_poses
+from jaxnav.experiment.evaluate import controller_policy, episodes_from, random_starts_for
 from jaxnav.experiment.table8 import wilson_interval
 
 
@@ -28,13 +26,9 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the start poses (default 0, as eval.py)")
     args = parser.parse_args(argv)
     env, params = jaxnav.make("paper")
-    poses = sample_start_poses(params.map, args.starts, seed=args.seed, clearance=float(params.collision_distance),
-                               margin=0.25, avoid=np.asarray(params.target)[:2])
-    starts = np.concatenate([np.asarray(params.start, np.float64)[None], poses])
-    episode = make_episode(env, controller_policy(GoToPose()), int(params.max_steps), record=False)
-    out = jax.device_get(jax.jit(jax.vmap(episode, in_axes=(None, None, 0)))(None, params,
-                                                                             jnp.asarray(starts, jnp.float32)))
-    endings = [jaxnav.DONE_REASONS[int(r)] for r in out["done_reason"]]
+    starts = np.concatenate([np.asarray(params.start, np.float64)[None], random_starts_for(params, args.starts, args.seed)])
+    out = episodes_from(env, controller_policy(GoToPose()), None, params, starts)
+    endings = out["ended"]
     print(f"paper start (15, 15, pi/2): {endings[0]} after {int(out['steps'][0])} steps at "
           f"({', '.join(f'{v:.2f}' for v in out['final_pose'][0])})")
     reached = sum(e == "reached" for e in endings[1:])

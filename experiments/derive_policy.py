@@ -20,16 +20,12 @@ import argparse
 import sys
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
-import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 import jaxnav  # noqa: E402
-from jaxnav.env import DONE_REASONS  # noqa: E402
 from jaxnav.experiment.derive import derive_policy  # noqa: E402
-from jaxnav.experiment.evaluate import actor_policy, make_episode, sample_start_poses  # noqa: E402
+from jaxnav.experiment.evaluate import actor_policy, episodes_from, random_starts_for  # noqa: E402
 from jaxnav.experiment.policy import policy_file_name, read_policy_records, save_policy, write_policy_card  # noqa: E402
 from jaxnav.experiment.run import METRICS_FILE, RunDirError, read_config, read_metrics_csv  # noqa: E402
 from jaxnav.experiment.table8 import wilson_interval  # noqa: E402
@@ -39,12 +35,8 @@ STEPS_SLACK, STARTS_SLACK = 3, 2  # what another CPU's floating point may move (
 
 def starts_reached(policy, seed: int, n: int, margin: float) -> int:
     """How many of eval.py's ``n`` random starts (its sampler, ``seed`` and ``margin``) the policy reaches."""
-    params = policy.params
-    starts = sample_start_poses(params.map, n, seed=seed, clearance=float(params.collision_distance), margin=margin,
-                                avoid=np.asarray(params.target, float)[:2])
-    episode = make_episode(policy.env, actor_policy(policy.actor), int(params.max_steps), record=False)
-    out = jax.jit(jax.vmap(episode, in_axes=(None, None, 0)))(policy.actor_params, params, jnp.asarray(starts, jnp.float32))
-    return int(sum(DONE_REASONS[int(r)] == "reached" for r in np.asarray(out["done_reason"])))
+    starts = random_starts_for(policy.params, n, seed=seed, margin=margin)
+    return episodes_from(policy.env, actor_policy(policy.actor), policy.actor_params, policy.params, starts)["ended"].count("reached")
 
 
 def derived_record(record: dict, policy, name: str) -> dict:

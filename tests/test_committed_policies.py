@@ -5,11 +5,10 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.experiment.evaluate import sample_start_poses
+from jaxnav.experiment.evaluate import actor_policy, episodes_from, random_starts_for
 from tests.shared_files import POLICIES
 
 RECORDS = json.loads((POLICIES / "policies.json").read_text()) if (POLICIES / "policies.json").is_file() else []
@@ -37,9 +36,7 @@ def test_committed_policy_reproduces_its_recorded_outcomes(record):
     assert abs(ep["steps"] - record["paper_start"]["steps"]) <= 3
     starts = record.get("starts")
     if starts:
-        params = policy.params
-        poses = sample_start_poses(params.map, starts["n"], seed=starts["seed"],
-                                   clearance=float(params.collision_distance), margin=starts["margin"],
-                                   avoid=np.asarray(params.target, float)[:2])
-        reached = sum(policy.episode(pose)["ended"] == "reached" for pose in poses)
+        poses = random_starts_for(policy.params, starts["n"], seed=starts["seed"], margin=starts["margin"])
+        out = episodes_from(policy.env, actor_policy(policy.actor), policy.actor_params, policy.params, poses)
+        reached = out["ended"].count("reached")
         assert abs(reached - starts["reached"]) <= 2

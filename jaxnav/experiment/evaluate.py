@@ -126,6 +126,18 @@ def make_episode(env, act, max_steps: int, record: bool = True, record_ranges: b
     return episode
 
 
+def episodes_from(env, act, policy_params, params, starts, record: bool = False) -> dict:
+    """Deterministic episodes of ``act`` from each start pose of ``starts`` (n, 3), vmapped and compiled once,
+    as numpy: ``final_pose``, ``steps``, ``ended`` (names from ``DONE_REASONS``) and, with ``record``, the
+    trajectories without their lidar scans (``poses``, ``actions``, ``rewards``)."""
+    episode = make_episode(env, act, int(params.max_steps), record=record, record_ranges=False)
+    out = jax.device_get(jax.jit(jax.vmap(episode, in_axes=(None, None, 0)))(
+        policy_params, params, jnp.asarray(starts, jnp.float32)))
+    result = {name: np.asarray(value) for name, value in out.items()}
+    result["ended"] = [DONE_REASONS[int(r)] for r in result.pop("done_reason")]
+    return result
+
+
 def actor_policy(actor):
     """``act(actor_params, obs)``: the deterministic action tanh(mean) of a trained actor (SPEC 6)."""
     def act(actor_params, obs):
@@ -216,6 +228,14 @@ def sample_start_poses(occupancy_map, n: int, seed: int = 0, clearance: float = 
             continue
         poses.append([xy[0], xy[1], theta])
     return np.asarray(poses, np.float64).reshape(n, 3)
+
+
+def random_starts_for(params, n: int, seed: int = 0, margin: float = 0.25) -> np.ndarray:
+    """eval.py's ``n`` random start poses for a task (its ``--starts``, ``--seed`` and ``--margin``):
+    ``sample_start_poses`` on its map, clear of obstacles by its collision distance plus ``margin``, away
+    from its target."""
+    return sample_start_poses(params.map, n, seed=seed, clearance=float(params.collision_distance), margin=margin,
+                              avoid=np.asarray(params.target, float)[:2])
 
 
 def evaluate_starts(exp: Experiment, states, start_poses: np.ndarray) -> dict:
@@ -417,9 +437,7 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     }
     start_poses = start_out = None
     if starts > 0:
-        start_poses = sample_start_poses(exp.params.map, starts, seed=seed,
-                                         clearance=float(exp.params.collision_distance), margin=margin,
-                                         avoid=np.asarray(exp.params.target, float)[:2])
+        start_poses = random_starts_for(exp.params, starts, seed=seed, margin=margin)
         start_out = evaluate_starts(exp, states, start_poses)
         results["starts"] = starts_summary(exp, start_poses, start_out, seed, margin)
     baseline_rollout, baseline_starts = evaluate_controller(exp, baseline_controller(exp), start_poses)
