@@ -52,6 +52,12 @@ def path_random(seed: int) -> Queued:
                   f"docs/remedy/shaped-path-random-s{seed}")
 
 
+def path_hint(seed: int) -> Queued:
+    """One seed of the shaped-path-hint preset, in a directory of its own (seed 0 is screen-pathhint)."""
+    return Queued(f"remedy-hint-s{seed}", ("--preset", "shaped-path-hint", "--seeds", f"{seed},", "--run-group", "1"),
+                  f"docs/remedy/shaped-path-hint-s{seed}")
+
+
 def choice(name: str, seed: int, *flags: str) -> Queued:
     """One seed of an open choice (RFAC and RFWAC, issue 12 item 2), in a directory of its own."""
     return Queued(f"choice-{name}-s{seed}", (*CHOICE, "--seeds", f"{seed},", *flags), f"docs/study/choice-{name}-s{seed}")
@@ -93,8 +99,12 @@ QUEUE = [
            "docs/remedy/screen-pathhint"),
     Queued("screen-pathstep", ("--preset", "shaped-path-random", "--rewards", "PATHSTEP", "--seeds", "0,",
                                "--run-group", "1"), "docs/remedy/screen-pathstep"),
+    # shaped-path-hint's other seeds: at 626 episodes its screen had ended 143 training episodes on the
+    # target (49 of the last 100), where screen-path-p1 had 7 by episode 400 (session 10).
+    *map(path_hint, (1, 2)),
     choice("wrapped", 1, "--theta-error", "wrapped"),
     *(choice("empty", seed, "--map", "empty") for seed in (0, 1)),
+    *map(path_hint, (3, 4)),
     *map(path_random, (2, 3, 4)),
     # shaped-frame again: its 5-seed run (snapshot at episodes 433-529 in docs/remedy/shaped-frame) was
     # lost with the session-7 machine at episodes 664-826.

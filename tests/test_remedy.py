@@ -429,7 +429,7 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
     names = [item.name for item in queue.QUEUE]
     assert len(set(names)) == len(names) and len({item.published for item in queue.QUEUE}) == len(names)
     assert {"faithful-s3", "faithful-s4", "choice-episode", "choice-wrapped-s0", "choice-wrapped-s1", "choice-empty-s0",
-            "choice-empty-s1", "remedy-path", "remedy-random-s1", "remedy-random-s4", "screen-pathstep", "screen-pathhint"} <= set(names)
+            "choice-empty-s1", "remedy-path", "remedy-random-s1", "remedy-random-s4", "screen-pathstep", "screen-pathhint", "remedy-hint-s4"} <= set(names)
     assert all(item.published.startswith(("docs/study/", "docs/remedy/")) for item in queue.QUEUE)
     planned = queue.pending(runs, repo)
     assert [name for name, _ in planned] == names
@@ -440,11 +440,13 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
             continue
         cfg, _ = parse_command_line(args)
         assert cfg.episodes == 1000 and cfg.workers == "1" and not cfg.resume
-        one_run = name.startswith(("screen", "remedy-random"))
+        one_run = name.startswith(("screen", "remedy-random", "remedy-hint"))
         assert cfg.run_group == (1 if one_run else 5 if name.startswith("remedy") else 2)
         if name == "screen-path-p1" or name.startswith("remedy-random"):  # one task: shaped-path-random
             assert (cfg.rewards, cfg.random_start_prob, cfg.target_frame) == (("PATH",), 1.0, True)
             assert cfg.seeds == ((0,) if name == "screen-path-p1" else (int(name[-1]),))
+        elif name.startswith("remedy-hint"):  # shaped-path-hint, one seed per directory
+            assert (cfg.preset, cfg.seeds, cfg.path_hint, cfg.random_start_prob) == ("shaped-path-hint", (int(name[-1]),), True, 1.0)
         elif name in ("screen-pathstep", "screen-pathhint"):  # shaped-path-random's task and seed 0, one change
             assert (cfg.seeds, cfg.random_start_prob, cfg.target_frame) == ((0,), 1.0, True)
             assert (cfg.rewards, cfg.path_hint) == ((("PATHSTEP",), False) if name == "screen-pathstep" else (("PATH",), True))
