@@ -37,6 +37,14 @@ class GoToPose:
     # The observation's layout (NavEnv.target_frame, NavEnv.path_hint): the controller reads the paper's parts only.
     target_frame: bool = False
     path_hint: bool = False
+    # Steer along the observation's path hint (NavEnv.path_hint) instead of the straight bearing: the
+    # controller with a global planner's route, the fair floor for a policy that sees the hint.
+    follow_path_hint: bool = False
+
+    def __post_init__(self):
+        if self.follow_path_hint and not self.path_hint:
+            raise ValueError("GoToPose(follow_path_hint=True) reads the path hint: set path_hint=True "
+                             "(observations of NavEnv(path_hint=True))")
 
     @classmethod
     def for_env(cls, env, params, **settings) -> "GoToPose":
@@ -54,6 +62,8 @@ class GoToPose:
         n = ranges.shape[-1]
         distance = jnp.hypot(tx - x, ty - y)
         bearing = jnp.arctan2(ty - y, tx - x)
+        if self.follow_path_hint:  # the hint's direction, measured from the heading: [P, cos h, sin h]
+            bearing = theta + jnp.arctan2(parts.path_hint[2], parts.path_hint[1])
 
         # Beam k points at theta + 2 pi k / n. Moving along beam k is allowed when the beams within 30 deg
         # of it are clear for the lookahead (or up to the target when it is nearer), and the beams within

@@ -221,6 +221,21 @@ def test_controller_reads_the_paper_parts_of_a_longer_observation(layout):
                                   jax.vmap(GoToPose().act)(paper_obs))
 
 
+def test_controller_can_steer_along_the_path_hint():
+    """GoToPose(follow_path_hint=True) steers towards the hint's direction instead of the target's bearing,
+    and refuses observations without a hint; it still reaches the target pose from the paper start."""
+    env, params = jaxnav.make("empty", path_hint=True)
+    obs, _ = env.reset_to(jnp.asarray([10.0, 5.0, PI]), params)  # facing the target (5, 5)
+    told = obs.at[-2:].set(jnp.asarray([0.0, 1.0]))  # a hint 90 degrees to the left
+    plain, hinted = GoToPose.for_env(env, params), GoToPose.for_env(env, params, follow_path_hint=True)
+    assert abs(float(plain.act(told)[1])) < 1e-5 and float(hinted.act(told)[1]) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="path_hint"):
+        GoToPose(follow_path_hint=True)
+    env, params = jaxnav.make("paper", path_hint=True)
+    out = make_episode(env, controller_policy(GoToPose.for_env(env, params, follow_path_hint=True)), 300, record=False)
+    assert jaxnav.DONE_REASONS[int(jax.jit(out)(None, params, params.start)["done_reason"])] == "reached"
+
+
 def _hint_direction(obs, pose):
     """The world direction (unit x, y) of a path-hint observation's last two values, taken at ``pose``."""
     c, s = float(obs[-2]), float(obs[-1])
