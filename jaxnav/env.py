@@ -204,8 +204,10 @@ class NavEnv:
         return 2
 
     def default_params(self, occupancy_map: OccupancyMap | None = None) -> EnvParams:
-        """Paper defaults on ``occupancy_map`` (the paper map if None)."""
-        return EnvParams(map=maps.paper_map() if occupancy_map is None else occupancy_map)
+        """Paper defaults on ``occupancy_map`` (the paper map if None), with the path-distance field when
+        this env's observation reads it (``path_hint``)."""
+        params = EnvParams(map=maps.paper_map() if occupancy_map is None else occupancy_map)
+        return with_path_distance(params) if self.path_hint else params
 
     # -- pure functions ---------------------------------------------------------------------------
 

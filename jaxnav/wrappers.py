@@ -58,7 +58,7 @@ class BraxNavEnv(BraxEnv):
 
     @property
     def observation_size(self) -> int:
-        """Observation length (46 for 36 beams; 52 with the target frame)."""
+        """Observation length (46 for 36 beams; 6 more with the target frame, 3 with the path hint)."""
         return self.env.observation_size
 
     @property

@@ -14,7 +14,7 @@ import pytest
 import jaxnav
 from jaxnav import maps
 from jaxnav.controller import GoToPose
-from jaxnav.env import split_obs, target_frame_features
+from jaxnav.env import NavEnv, split_obs, target_frame_features
 from jaxnav.experiment import table8
 from jaxnav.experiment.evaluate import controller_policy, make_episode
 from jaxnav.experiment.policy import PolicyError, load_policy, save_policy
@@ -266,7 +266,14 @@ def test_path_hint_points_along_the_obstacle_free_path():
     pose = (21.0, 9.0, PI)  # east of the wall from (19, 5) to (19, 14); the target (5, 5) lies west
     obs, _ = env.reset_to(jnp.asarray(pose), params)
     direction = _hint_direction(obs, pose)
-    assert direction[1] < -0.6 and env.split_obs(obs).target_frame.shape == (6,)  # south, round the wall's end
+    assert direction[1] < -0.6  # south, round the wall's end
+    parts = env.split_obs(obs)  # the hint after the target frame
+    np.testing.assert_array_equal(parts.target_frame, obs[46:52])
+    np.testing.assert_array_equal(parts.path_hint, obs[52:55])
+    np.testing.assert_allclose(obs[46:52], target_frame_features(jnp.asarray(pose, jnp.float32), params.target), atol=1e-5)
+    assert float(obs[52]) == pytest.approx(float(maps.path_distance_at(params.path_distance, params.map,
+                                                                        jnp.asarray(pose[:2], jnp.float32))), abs=1e-5)
+    assert NavEnv(path_hint=True).default_params().path_distance.shape == params.map.shape
     with pytest.raises(ValueError, match="path_hint"):  # params without the field
         env.reset_to(jnp.asarray(pose), params.replace(path_distance=jnp.zeros((0, 0), jnp.float32)))
 

@@ -215,7 +215,7 @@ def test_gymnasium_episode_matches_nav_env():
 
 
 @pytest.mark.parametrize("path_hint", [False, True])
-def test_gymnasium_target_frame_observation_space(path_hint):
+def test_gymnasium_longer_observation_space(path_hint):
     """With ``target_frame`` the space is 52 values long (55 with ``path_hint``), and random-start episodes
     driving in circles stay inside it."""
     gymnasium = pytest.importorskip("gymnasium")

@@ -589,6 +589,6 @@ def markdown_report(results: dict, dt: float) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["Rollouts", "make_episode", "evaluate", "sample_start_poses", "evaluate_starts", "starts_variants", "load_run_dir",
+__all__ = ["Rollouts", "make_episode", "episodes_from", "actor_policy", "controller_policy", "random_starts_for", "evaluate", "sample_start_poses", "evaluate_starts", "starts_variants", "load_run_dir",
            "evaluate_run_dir", "export_with_card", "markdown_report", "FIGURE_FILES", "GIF_FILE", "TABLE_FILE", "RESULTS_FILE",
            "TRAJECTORIES_FILE", "STARTS_FIGURE_FILE"]
