@@ -12,7 +12,7 @@ A run directory that holds a config.json is resumed, any other is started with t
 here. Every run trains in a process started on its core alone with
 single-threaded XLA (what ``taskset -c K python train.py`` does), so XLA compiles it for one core, and a
 resume, on either core, computes the same bits as an uninterrupted run (benchmarks/RESULTS.md, "Why
-workers fall short of the floor"). Runs created here vmap their runs in groups of 2, the fastest on one
+workers fall short of the floor"). Most runs created here vmap their runs in groups of 2, the fastest on one
 core ("What the run group costs on one core"); remedy-path and remedy-frame vmap their 5 seeds together.
 ``--dry-run`` prints what this core would train next.
 """
@@ -63,6 +63,12 @@ def choice(name: str, seed: int, *flags: str) -> Queued:
     return Queued(f"choice-{name}-s{seed}", (*CHOICE, "--seeds", f"{seed},", *flags), f"docs/study/choice-{name}-s{seed}")
 
 
+def choice_run(name: str, seed: int, reward: str, *flags: str) -> Queued:
+    """One run (one reward, one seed) of an open choice, in a directory of its own."""
+    return Queued(f"choice-{name}-s{seed}-{reward}", ("--rewards", reward, "--run-group", "1", "--seeds", f"{seed},", *flags),
+                  f"docs/study/choice-{name}-s{seed}-{reward}")
+
+
 QUEUE = [
     # The faithful RFAC/RFWAC study finished in session 7 (published in docs/study/faithful), so it is not
     # queued. Session 8 found /work/runs gone with a new machine, and with it every unfinished run, so the
@@ -103,7 +109,11 @@ QUEUE = [
     # target (49 of the last 100), where screen-path-p1 had 7 by episode 400 (session 10).
     *map(path_hint, (1, 2)),
     choice("wrapped", 1, "--theta-error", "wrapped"),
-    *(choice("empty", seed, "--map", "empty") for seed in (0, 1)),
+    choice("empty", 0, "--map", "empty"),
+    # Seed 1 of the empty map trains a run per directory: one run on a core steps about as fast as two
+    # vmapped (90-113 against 92-103 env steps/s, summary.json of the runs so far), so the two cores share
+    # the seed and it finishes in ~50 min instead of ~1.6 h (session 11).
+    *(choice_run("empty", 1, reward, "--map", "empty") for reward in ("RFAC", "RFWAC")),
     *map(path_hint, (3, 4)),
     *map(path_random, (2, 3, 4)),
     # shaped-frame again: its 5-seed run (snapshot at episodes 433-529 in docs/remedy/shaped-frame) was

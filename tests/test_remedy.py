@@ -451,7 +451,7 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
     names = [item.name for item in queue.QUEUE]
     assert len(set(names)) == len(names) and len({item.published for item in queue.QUEUE}) == len(names)
     assert {"faithful-s3", "faithful-s4", "choice-episode", "choice-wrapped-s0", "choice-wrapped-s1", "choice-empty-s0",
-            "choice-empty-s1", "remedy-path", "remedy-random-s1", "remedy-random-s4", "screen-pathstep", "screen-pathhint", "remedy-hint-s4"} <= set(names)
+            "choice-empty-s1-RFAC", "choice-empty-s1-RFWAC", "remedy-path", "remedy-random-s1", "remedy-random-s4", "screen-pathstep", "screen-pathhint", "remedy-hint-s4"} <= set(names)
     assert all(item.published.startswith(("docs/study/", "docs/remedy/")) for item in queue.QUEUE)
     planned = queue.pending(runs, repo)
     assert [name for name, _ in planned] == names
@@ -462,7 +462,7 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
             continue
         cfg, _ = parse_command_line(args)
         assert cfg.episodes == 1000 and cfg.workers == "1" and not cfg.resume
-        one_run = name.startswith(("screen", "remedy-random", "remedy-hint"))
+        one_run = name.startswith(("screen", "remedy-random", "remedy-hint")) or name.endswith(("-RFAC", "-RFWAC"))
         assert cfg.run_group == (1 if one_run else 5 if name.startswith("remedy") else 2)
         if name == "screen-path-p1" or name.startswith("remedy-random"):  # one task: shaped-path-random
             assert (cfg.rewards, cfg.random_start_prob, cfg.target_frame) == (("PATH",), 1.0, True)
@@ -478,11 +478,12 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
         if name.startswith("faithful-s"):  # one seed per directory, so each finishes within a session
             assert cfg.rewards == ("RFWSR", "RFWSRAC") and cfg.seeds == (int(name[-1]),)
         if name.startswith("choice-"):
-            assert cfg.rewards == ("RFAC", "RFWAC")
-            assert cfg.seeds == ((0, 1) if name == "choice-episode" else (int(name[-1]),))
+            choice, *seed_reward = name.split("-")[1:]
+            assert cfg.rewards == ((seed_reward[1],) if len(seed_reward) == 2 else ("RFAC", "RFWAC"))
+            assert cfg.seeds == ((0, 1) if name == "choice-episode" else (int(seed_reward[0][1:]),))
             assert (cfg.update_schedule, cfg.theta_error, cfg.map) == {
                 "episode": ("episode", "paper", "paper"), "wrapped": ("step", "wrapped", "paper"),
-                "empty": ("step", "paper", "empty")}[name.split("-")[1]]
+                "empty": ("step", "paper", "empty")}[choice]
     (runs / names[0]).mkdir()
     (runs / names[0] / "summary.json").write_text("{}")
     published = repo / queue.QUEUE[1].published
