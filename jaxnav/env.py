@@ -206,8 +206,7 @@ class NavEnv:
     def default_params(self, occupancy_map: OccupancyMap | None = None) -> EnvParams:
         """Paper defaults on ``occupancy_map`` (the paper map if None), with the path-distance field when
         this env's observation reads it (``path_hint``)."""
-        params = EnvParams(map=maps.paper_map() if occupancy_map is None else occupancy_map)
-        return with_path_distance(params) if self.path_hint else params
+        return ensure_path_distance(self, EnvParams(map=maps.paper_map() if occupancy_map is None else occupancy_map))
 
     # -- pure functions ---------------------------------------------------------------------------
 
@@ -400,6 +399,15 @@ def with_path_distance(params: EnvParams) -> EnvParams:
     return params.replace(path_distance=jnp.asarray(field))
 
 
+def ensure_path_distance(env: NavEnv, params: EnvParams, weights=None) -> EnvParams:
+    """``params`` with the path-distance field if they lack it and ``env``'s observation (``path_hint``) or
+    a reward reads it: ``weights`` (reward weight vectors, any leading axes), else the params' own."""
+    weights = params.reward_weights if weights is None else weights
+    if np.asarray(params.path_distance).size or not (env.path_hint or uses_path_distance(weights)):
+        return params
+    return with_path_distance(params)
+
+
 _ENV_OPTIONS = ("num_beams", "theta_error", "integrator", "target_frame", "path_hint")
 
 
@@ -466,13 +474,12 @@ def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **over
             overrides[key] = _pose_array(overrides[key], key)
     check_scalars(overrides)
     params = EnvParams(map=occupancy_map, reward_weights=jnp.asarray(reward_weights(reward)), **overrides)
-    if (uses_path_distance(params.reward_weights) or env.path_hint) and not np.asarray(params.path_distance).size:
-        params = with_path_distance(params)
+    params = ensure_path_distance(env, params)
     if validate:
         validate_params(params, source=str(map) if isinstance(map, (str, os.PathLike)) else None)
     return env, params
 
 
 __all__ = ["NavEnv", "EnvParams", "EnvState", "ObsParts", "split_obs", "target_frame_features", "path_hint_features", "make", "validate_params",
-           "with_path_distance", "uses_path_distance", "DONE_REASONS", "REWARD_COMPONENTS",
+           "with_path_distance", "ensure_path_distance", "uses_path_distance", "DONE_REASONS", "REWARD_COMPONENTS",
            "MapError"]

@@ -622,6 +622,21 @@ def test_path_progress_term_reads_the_field():
         jaxnav.validate_params(paper.replace(reward_weights=jnp.asarray(reward_weights("PATH"))))
 
 
+def test_ensure_path_distance_builds_the_field_only_where_it_is_read():
+    """``ensure_path_distance`` builds the field for a hinted observation or for any of the given reward
+    weights that weighs path_progress (the experiment's runs), keeps params without either as they are,
+    and never rebuilds a field the params hold."""
+    from jaxnav.env import ensure_path_distance
+
+    env, paper = jaxnav.make("paper", reward="RFAC")
+    assert ensure_path_distance(env, paper) is paper
+    built = ensure_path_distance(env, paper, [reward_weights("RFAC"), reward_weights("PATH")])
+    np.testing.assert_array_equal(built.path_distance, jaxnav.make("paper", reward="PATH")[1].path_distance)
+    assert ensure_path_distance(env, built) is built
+    assert ensure_path_distance(NavEnv(path_hint=True), paper).path_distance.shape == paper.map.shape
+    assert ensure_path_distance(env, paper, np.stack([reward_weights("RFAC")] * 3)) is paper
+
+
 def test_step_cost_is_paid_every_step_and_only_under_pathstep():
     """PATHSTEP is PATH minus 1 on every step: standing still, driving, reaching and failing alike; the step
     term is 1 on every step and weighs nothing under PATH."""

@@ -22,7 +22,7 @@ import numpy as np
 
 import jaxnav
 from jaxnav._files import atomic_write, is_locked, try_lock
-from jaxnav.env import DONE_REASONS, uses_path_distance, with_path_distance
+from jaxnav.env import DONE_REASONS, ensure_path_distance
 from jaxnav.errors import JaxnavError
 from jaxnav.experiment.config import ExperimentConfig, resolve_run_group
 from jaxnav.sac import checkpoint
@@ -104,9 +104,7 @@ def make_env(cfg: ExperimentConfig):
                               min_linear_velocity=cfg.min_linear_velocity, target_frame=cfg.target_frame,
                               path_hint=cfg.path_hint)
     # The runs' rewards are set per run later; the field must be there if any of them reads it.
-    if not np.asarray(params.path_distance).size and uses_path_distance([reward_weights(r) for r in cfg.rewards]):
-        params = with_path_distance(params)
-    return env, params
+    return env, ensure_path_distance(env, params, [reward_weights(r) for r in cfg.rewards])
 
 
 def build(cfg: ExperimentConfig) -> Experiment:
