@@ -11,6 +11,13 @@ compares them unwrapped, so -pi/2 is not 3pi/2: a full turn is left), and those 
 ``NEAR`` of the target (the approach failed, not the final turn; '-' for a results.json written before
 eval recorded the closest approach). The map is the one results.json names, loaded at its default
 resolution.
+
+A second table splits the same starts by the turn Table 4 asks of them: a start *needs a loop* when the
+unwrapped target heading makes its robot turn more than pi further than the shortest way would (turn to
+the straight bearing, then to the target heading, each the short way round): Table 4 compares the
+unwrapped heading with 3pi/2, and start headings are drawn from [-pi, pi), so a robot starting at
+theta = -pi (facing west) with the target to the south-west must turn left through 5pi/2 = 7.9 rad, where
+pi/2 would face it the right way; at 1 rad/s (Eq. 8) the loop costs about 63 of the 300 steps.
 """
 
 from __future__ import annotations
@@ -44,6 +51,22 @@ def blocked_starts(occupancy_map, poses, target, clearance: float = COLLISION_DI
     return np.asarray(out, bool)
 
 
+def extra_turn(poses, target) -> np.ndarray:
+    """Per start pose, the radians its robot must turn beyond the shortest way to the target heading: the
+    net turn Table 4's unwrapped test asks for (target theta - start theta) less the short-way turns to the
+    straight bearing and from it to the target heading."""
+    poses = np.asarray(poses, float).reshape(-1, 3)
+    wrap = lambda a: (a + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
+    bearing = np.arctan2(target[1] - poses[:, 1], target[0] - poses[:, 0])
+    net = np.abs(target[2] - poses[:, 2])
+    return net - (np.abs(wrap(bearing - poses[:, 2])) + np.abs(wrap(target[2] - bearing)))
+
+
+def needs_loop(poses, target) -> np.ndarray:
+    """Per start pose, whether its extra turn (``extra_turn``) exceeds pi: in effect one full loop more."""
+    return extra_turn(poses, target) > np.pi
+
+
 def outcome(final, ended: str, target, tol_xy: float = 0.5, tol_theta: float = 0.25) -> str:
     """'reached'; 'wrapped': not reached, but within Table 4's tolerances of the target pose had headings
     been compared wrapped (``table8.ended_2pi_off``); or 'other'."""
@@ -52,8 +75,9 @@ def outcome(final, ended: str, target, tol_xy: float = 0.5, tol_theta: float = 0
     return "wrapped" if ended_2pi_off(final, ended, target, tol_xy, tol_theta) else "other"
 
 
-def failure_rows(results: dict, blocked: np.ndarray) -> list[dict]:
-    """Per variant (seeds pooled) and for the controller: counts of outcomes on blocked and clear starts."""
+def failure_rows(results: dict, split: dict[str, np.ndarray]) -> list[dict]:
+    """Per variant (seeds pooled) and for the controller: counts of outcomes on each group of starts that
+    ``split`` names (a boolean mask over the starts per group)."""
     target = results["target"]
     groups: dict[str, list] = {}
     for run in results["starts"]["runs"]:
@@ -64,7 +88,7 @@ def failure_rows(results: dict, blocked: np.ndarray) -> list[dict]:
     rows = []
     for name, runs in groups.items():
         row = {"policy": name, "runs": len(runs)}
-        for where, mask in (("blocked", blocked), ("clear", ~blocked)):
+        for where, mask in split.items():
             kinds = [outcome(run["final_per_start"][k], run["ended_per_start"][k], target)
                      for run in runs for k in np.flatnonzero(mask)]
             far = (sum(int(run["closest_per_start"][k] > NEAR) for run in runs for k in np.flatnonzero(mask))
@@ -75,17 +99,27 @@ def failure_rows(results: dict, blocked: np.ndarray) -> list[dict]:
     return rows
 
 
-def markdown(rows: list[dict], blocked: np.ndarray) -> str:
-    """The rows as a markdown table."""
-    nb, nc = int(blocked.sum()), int((~blocked).sum())
-    lines = [f"| policy | runs | line to the target blocked ({nb} starts): reached | ... within tolerance but 2pi off "
-             f"| ... never within {NEAR:g} m | line clear ({nc} starts): reached | ... within tolerance but 2pi off "
-             f"| ... never within {NEAR:g} m |", "|---|---|---|---|---|---|---|---|"]
+def by_line(blocked: np.ndarray) -> dict[str, np.ndarray]:
+    """The starts whose straight line to the target is blocked, and the clear ones."""
+    return {"line to the target blocked": blocked, "line clear": ~blocked}
+
+
+def by_turn(loop: np.ndarray) -> dict[str, np.ndarray]:
+    """The starts that need a loop more than the shortest turns (``needs_loop``), and the others."""
+    return {"a loop more than the shortest turns": loop, "no loop more": ~loop}
+
+
+def markdown(rows: list[dict], split: dict[str, np.ndarray]) -> str:
+    """The rows as a markdown table, three columns per group of starts."""
+    head = "".join(f" {where} ({int(mask.sum())} starts): reached | ... within tolerance but 2pi off | ... never "
+                   f"within {NEAR:g} m |" for where, mask in split.items())
+    lines = [f"| policy | runs |{head}", "|---|---|" + "---|---|---|" * len(split)]
     for r in rows:
-        b, c = r["blocked"], r["clear"]
-        far = ["-" if g["far"] is None else g["far"] for g in (b, c)]
-        lines.append(f"| {r['policy']} | {r['runs']} | {b['reached']}/{b['n']} | {b['wrapped']} | {far[0]} "
-                     f"| {c['reached']}/{c['n']} | {c['wrapped']} | {far[1]} |")
+        cells = []
+        for where in split:
+            g = r[where]
+            cells += [f"{g['reached']}/{g['n']}", str(g["wrapped"]), "-" if g["far"] is None else str(g["far"])]
+        lines.append(f"| {r['policy']} | {r['runs']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -103,8 +137,10 @@ def main(argv=None) -> int:
         if not results.get("starts"):
             parser.error(f"{d}: evaluated without random starts (run eval.py with --starts N)")
         occupancy_map = maps.load(results["config"]["map"])  # the map the runs trained on
-        blocked = blocked_starts(occupancy_map, results["starts"]["poses"], results["target"])
-        print(f"{d}:\n\n{markdown(failure_rows(results, blocked), blocked)}\n")
+        poses = results["starts"]["poses"]
+        for split in (by_line(blocked_starts(occupancy_map, poses, results["target"])),
+                      by_turn(needs_loop(poses, results["target"]))):
+            print(f"{d}:\n\n{markdown(failure_rows(results, split), split)}\n")
     return 0
 
 

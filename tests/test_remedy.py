@@ -569,14 +569,32 @@ def test_start_failures_classifies_by_hand():
     baseline = {k: v for k, v in run.items() if k != "closest_per_start"}
     results = {"target": target, "starts": {"runs": [run, far_run]},
                "baseline": {"starts": dict(baseline, reward="go-to-pose")}}
-    rows = script.failure_rows(results, blocked)
+    split = script.by_line(blocked)
+    rows = script.failure_rows(results, split)
     assert [r["policy"] for r in rows] == ["RFAC", "go-to-pose (controller)"]
-    assert rows[0]["blocked"] == {"n": 2, "reached": 0, "wrapped": 1, "far": 1}
-    assert rows[0]["clear"] == {"n": 2, "reached": 1, "wrapped": 0, "far": 0}
-    assert rows[1]["blocked"]["far"] is None
-    table = script.markdown(rows, blocked)
+    assert rows[0]["line to the target blocked"] == {"n": 2, "reached": 0, "wrapped": 1, "far": 1}
+    assert rows[0]["line clear"] == {"n": 2, "reached": 1, "wrapped": 0, "far": 0}
+    assert rows[1]["line to the target blocked"]["far"] is None
+    table = script.markdown(rows, split)
+    assert "line to the target blocked (1 starts)" in table and "line clear (1 starts)" in table
     assert "| RFAC | 2 | 0/2 | 1 | 1 | 1/2 | 0 | 0 |" in table
     assert "| go-to-pose (controller) | 1 | 0/1 | 1 | - | 1/1 | 0 | - |" in table
+
+
+def test_start_failures_extra_turn_by_hand():
+    """experiments/start_failures.py: the extra turn is the unwrapped net turn to 3pi/2 less the short-way
+    turns to the straight bearing and on to the target heading, so the same westward heading needs a loop
+    as theta = -pi and none as theta = pi; the paper start needs none."""
+    script = load_experiment("start_failures")
+    target = [5.0, 5.0, TARGET_THETA]
+    poses = [[15.0, 15.0, PI], [15.0, 15.0, -PI], [15.0, 15.0, -PI / 2], [15.0, 15.0, PI / 2], [5.0, 15.0, 0.5]]
+    # North-east of the target (bearing -3pi/4) the short ways are pi/4 + pi/4 from either westward heading;
+    # facing south pi/4 + pi/4 again; from the paper start 3pi/4 + pi/4; north of it (bearing -pi/2),
+    # facing 0.5 rad, pi/2 + 0.5 to the bearing, which is 3pi/2 wrapped.
+    short = [PI / 2, PI / 2, PI / 2, PI, PI / 2 + 0.5]
+    net = [PI / 2, 5 * PI / 2, 2 * PI, PI, 3 * PI / 2 - 0.5]
+    np.testing.assert_allclose(script.extra_turn(poses, target), np.subtract(net, short), atol=1e-6)
+    assert script.needs_loop(poses, target).tolist() == [False, True, True, False, False]
 
 
 def test_path_distance_field_by_hand():
