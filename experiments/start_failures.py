@@ -12,12 +12,11 @@ compares them unwrapped, so -pi/2 is not 3pi/2: a full turn is left), and those 
 eval recorded the closest approach). The map is the one results.json names, loaded at its default
 resolution.
 
-A second table splits the same starts by the turn Table 4 asks of them: a start *needs a loop* when the
-unwrapped target heading makes its robot turn more than pi further than the shortest way would (turn to
-the straight bearing, then to the target heading, each the short way round): Table 4 compares the
-unwrapped heading with 3pi/2, and start headings are drawn from [-pi, pi), so a robot starting at
-theta = -pi (facing west) with the target to the south-west must turn left through 5pi/2 = 7.9 rad, where
-pi/2 would face it the right way; at 1 rad/s (Eq. 8) the loop costs about 63 of the 300 steps.
+A second table splits the same starts by the length of the obstacle-free path from each to the target
+(``maps.path_distance_field``, the PATH reward's field): *far* when it is at least ``FAR_PATH_M``. At the
+robot's top speed of 1 m/s (Eq. 8) 20 m take 200 of Table 5's 300 steps, which leaves 10 s for the turns
+(a full turn at 1 rad/s takes 6.3 s) and any detour; the field's 8-connected lengths run up to 8 % over
+the shortest path.
 """
 
 from __future__ import annotations
@@ -27,6 +26,8 @@ import json
 import sys
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import maps
@@ -35,6 +36,7 @@ from jaxnav.experiment.table8 import NEAR_M as NEAR, ended_2pi_off
 
 COLLISION_DISTANCE = EnvParams.__dataclass_fields__["collision_distance"].default
 LINE_STEP = 0.05  # metres between the points tested along a start's line to the target
+FAR_PATH_M = 20.0  # obstacle-free path length from which a start counts as far (200 of the 300 steps at 1 m/s)
 
 
 def blocked_starts(occupancy_map, poses, target, clearance: float = COLLISION_DISTANCE) -> np.ndarray:
@@ -51,20 +53,11 @@ def blocked_starts(occupancy_map, poses, target, clearance: float = COLLISION_DI
     return np.asarray(out, bool)
 
 
-def extra_turn(poses, target) -> np.ndarray:
-    """Per start pose, the radians its robot must turn beyond the shortest way to the target heading: the
-    net turn Table 4's unwrapped test asks for (target theta - start theta) less the short-way turns to the
-    straight bearing and from it to the target heading."""
-    poses = np.asarray(poses, float).reshape(-1, 3)
-    wrap = lambda a: (a + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
-    bearing = np.arctan2(target[1] - poses[:, 1], target[0] - poses[:, 0])
-    net = np.abs(target[2] - poses[:, 2])
-    return net - (np.abs(wrap(bearing - poses[:, 2])) + np.abs(wrap(target[2] - bearing)))
-
-
-def needs_loop(poses, target) -> np.ndarray:
-    """Per start pose, whether its extra turn (``extra_turn``) exceeds pi: in effect one full loop more."""
-    return extra_turn(poses, target) > np.pi
+def path_lengths(occupancy_map, poses, target, clearance: float = COLLISION_DISTANCE) -> np.ndarray:
+    """Per start pose, the obstacle-free path length to the target (metres) read from the path field."""
+    field = jnp.asarray(maps.path_distance_field(occupancy_map, np.asarray(target, float)[:2], clearance=clearance))
+    points = jnp.asarray(np.asarray(poses, float).reshape(-1, 3)[:, :2], jnp.float32)
+    return np.asarray(jax.vmap(lambda xy: maps.path_distance_at(field, occupancy_map, xy))(points), float)
 
 
 def outcome(final, ended: str, target, tol_xy: float = 0.5, tol_theta: float = 0.25) -> str:
@@ -104,9 +97,10 @@ def by_line(blocked: np.ndarray) -> dict[str, np.ndarray]:
     return {"line to the target blocked": blocked, "line clear": ~blocked}
 
 
-def by_turn(loop: np.ndarray) -> dict[str, np.ndarray]:
-    """The starts that need a loop more than the shortest turns (``needs_loop``), and the others."""
-    return {"a loop more than the shortest turns": loop, "no loop more": ~loop}
+def by_path(lengths: np.ndarray) -> dict[str, np.ndarray]:
+    """The starts whose obstacle-free path to the target is at least ``FAR_PATH_M`` long, and the others."""
+    far = np.asarray(lengths) >= FAR_PATH_M
+    return {f"path to the target >= {FAR_PATH_M:g} m": far, "shorter": ~far}
 
 
 def markdown(rows: list[dict], split: dict[str, np.ndarray]) -> str:
@@ -139,7 +133,7 @@ def main(argv=None) -> int:
         occupancy_map = maps.load(results["config"]["map"])  # the map the runs trained on
         poses = results["starts"]["poses"]
         for split in (by_line(blocked_starts(occupancy_map, poses, results["target"])),
-                      by_turn(needs_loop(poses, results["target"]))):
+                      by_path(path_lengths(occupancy_map, poses, results["target"]))):
             print(f"{d}:\n\n{markdown(failure_rows(results, split), split)}\n")
     return 0
 

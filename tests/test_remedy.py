@@ -581,20 +581,20 @@ def test_start_failures_classifies_by_hand():
     assert "| go-to-pose (controller) | 1 | 0/1 | 1 | - | 1/1 | 0 | - |" in table
 
 
-def test_start_failures_extra_turn_by_hand():
-    """experiments/start_failures.py: the extra turn is the unwrapped net turn to 3pi/2 less the short-way
-    turns to the straight bearing and on to the target heading, so the same westward heading needs a loop
-    as theta = -pi and none as theta = pi; the paper start needs none."""
+def test_start_failures_splits_by_path_length():
+    """experiments/start_failures.py: a start's path length is the field's obstacle-free length to the
+    target: along an open line it is the distance, east of wall B it is longer than the straight line
+    (round the wall's end); starts from 20 m on count as far."""
     script = load_experiment("start_failures")
     target = [5.0, 5.0, TARGET_THETA]
-    poses = [[15.0, 15.0, PI], [15.0, 15.0, -PI], [15.0, 15.0, -PI / 2], [15.0, 15.0, PI / 2], [5.0, 15.0, 0.5]]
-    # North-east of the target (bearing -3pi/4) the short ways are pi/4 + pi/4 from either westward heading;
-    # facing south pi/4 + pi/4 again; from the paper start 3pi/4 + pi/4; north of it (bearing -pi/2),
-    # facing 0.5 rad, pi/2 + 0.5 to the bearing, which is 3pi/2 wrapped.
-    short = [PI / 2, PI / 2, PI / 2, PI, PI / 2 + 0.5]
-    net = [PI / 2, 5 * PI / 2, 2 * PI, PI, 3 * PI / 2 - 0.5]
-    np.testing.assert_allclose(script.extra_turn(poses, target), np.subtract(net, short), atol=1e-6)
-    assert script.needs_loop(poses, target).tolist() == [False, True, True, False, False]
+    poses = [[15.0, 5.0, 0.0], [21.0, 9.0, PI], [5.0, 24.5, 0.0]]
+    lengths = script.path_lengths(maps.load("paper"), poses, target)
+    assert lengths[0] == pytest.approx(10.0, abs=0.1)
+    assert lengths[1] > math.hypot(16.0, 4.0) + 2.0  # wall B from (19, 5) to (19, 14) lies across the line
+    assert lengths[2] == pytest.approx(19.5, abs=0.1)
+    split = script.by_path(np.append(lengths, 20.0))
+    assert list(split) == ["path to the target >= 20 m", "shorter"]
+    assert split["path to the target >= 20 m"].tolist() == [False, True, False, True]
 
 
 def test_path_distance_field_by_hand():
