@@ -131,10 +131,15 @@ def main(argv=None) -> int:
         if not results.get("starts"):
             parser.error(f"{d}: evaluated without random starts (run eval.py with --starts N)")
         occupancy_map = maps.load(results["config"]["map"])  # the map the runs trained on
-        poses = results["starts"]["poses"]
-        for split in (by_line(blocked_starts(occupancy_map, poses, results["target"])),
-                      by_path(path_lengths(occupancy_map, poses, results["target"]))):
-            print(f"{d}:\n\n{markdown(failure_rows(results, split), split)}\n")
+        poses, target = results["starts"]["poses"], results["target"]
+        lengths = path_lengths(occupancy_map, poses, target)
+        print(f"{d}:\n")
+        for split in (by_line(blocked_starts(occupancy_map, poses, target)), by_path(lengths)):
+            print(f"{markdown(failure_rows(results, split), split)}\n")
+        for where, mask in by_path(lengths).items():
+            if mask.any():
+                print(f"{where}: paths {lengths[mask].min():.1f}-{lengths[mask].max():.1f} m")
+        print()
     return 0
 
 
