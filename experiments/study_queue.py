@@ -115,6 +115,15 @@ QUEUE = [
     # the seed and it finishes in ~50 min instead of ~1.6 h (session 11).
     *(choice_run("empty", 1, reward, "--map", "empty") for reward in ("RFAC", "RFWAC")),
     *map(path_hint, (3, 4)),
+    # Two one-seed screens on shaped-path-hint, each paired with its seed 1 (41 of 50 random starts, every
+    # failure a start whose obstacle-free path is 20 m or longer; experiments/start_failures.py). Its
+    # training episodes on the target still rose at 1000 (69 of episodes 801-900, 82 of 901-1000), so one
+    # trains 2000 episodes; the other discounts less (gamma 0.995: the bonus 250 steps away is worth 0.29
+    # of itself, against 0.08 at 0.99), as a far start's bonus comes late (session 11).
+    Queued("screen-hint-long", ("--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1", "--episodes", "2000"),
+           "docs/remedy/screen-hint-long"),
+    Queued("screen-hint-gamma", ("--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1", "--gamma", "0.995"),
+           "docs/remedy/screen-hint-gamma"),
     *map(path_random, (2, 3, 4)),
     # shaped-frame again: its 5-seed run (snapshot at episodes 433-529 in docs/remedy/shaped-frame) was
     # lost with the session-7 machine at episodes 664-826.
