@@ -4,7 +4,8 @@
 
 Reads metrics.csv (and any worker's metrics-w<k>of<n>.csv, each run from the file with most of its
 episodes) and prints the env steps of the finished episodes, the range of episodes the runs have finished, and per run: its episodes, how many training episodes ended on the
-target pose (Table 4), the first such episode, and how many of its last 100 did. Loads no checkpoint,
+target pose (Table 4), the first such episode, how many of its last 100 did, and their mean steps (the
+late end of Figure 10: 300 when every one ran to the time limit). Loads no checkpoint,
 so it costs nothing beside a training that writes the directory.
 """
 
@@ -37,7 +38,8 @@ def latest_rows(tables: list[list[dict]]) -> list[dict]:
 
 
 def status_rows(rows: list[dict]) -> list[dict]:
-    """Per run (reward, seed), in order of appearance: episodes, target endings, first one, of the last 100."""
+    """Per run (reward, seed), in order of appearance: episodes, target endings, first one, of the last 100,
+    the last 100's mean steps, and the env steps."""
     by_run: dict[tuple[str, int], list[dict]] = {}
     for r in rows:
         by_run.setdefault((r["reward"], int(r["seed"])), []).append(r)
@@ -48,6 +50,7 @@ def status_rows(rows: list[dict]) -> list[dict]:
         out.append({"run": f"{reward}/seed{seed}", "episodes": len(run_rows),
                     "reached": sum(r["ended"] == "reached" for r in run_rows), "first": first[(reward, seed)],
                     "reached_last": sum(r["ended"] == "reached" for r in run_rows[-LAST:]),
+                    "steps_last": sum(int(r["steps"]) for r in run_rows[-LAST:]) / len(run_rows[-LAST:]),
                     "env_steps": sum(int(r["steps"]) for r in run_rows)})
     return out
 
@@ -57,10 +60,11 @@ def markdown(status: list[dict]) -> str:
     episodes = [s["episodes"] for s in status]
     head = (f"{sum(s['env_steps'] for s in status):,} env steps, episodes {min(episodes)}-{max(episodes)}"
             if status else "no episode finished yet")
-    lines = [head, "", f"| run | episodes | training episodes ended on the target | first such episode | of the last {LAST} |",
-             "|---|---|---|---|---|"]
+    lines = [head, "", f"| run | episodes | training episodes ended on the target | first such episode | of the last {LAST} "
+             f"| mean steps of the last {LAST} |", "|---|---|---|---|---|---|"]
     for s in status:
-        lines.append(f"| {s['run']} | {s['episodes']} | {s['reached']} | {s['first'] or '-'} | {s['reached_last']} |")
+        lines.append(f"| {s['run']} | {s['episodes']} | {s['reached']} | {s['first'] or '-'} | {s['reached_last']} "
+                     f"| {s['steps_last']:.1f} |")
     return "\n".join(lines)
 
 

@@ -533,20 +533,22 @@ def test_driving_direction_rows_by_hand():
 
 def test_training_status_counts_target_endings_by_hand():
     """experiments/training_status.py: per run its episodes, target endings, the first one and those of
-    the last 100, and the env steps, from metrics rows alone."""
+    the last 100 and their mean steps, and the env steps, from metrics rows alone."""
     module = load_experiment("training_status")
     ended = ["truncated"] * 3 + ["reached"] + ["collision"] * 100 + ["reached"]
-    rows = [{"reward": "RFAC", "seed": 3, "episode": i + 1, "ended": e, "steps": 10} for i, e in enumerate(ended)]
+    rows = [{"reward": "RFAC", "seed": 3, "episode": i + 1, "ended": e, "steps": 10 + (i == 104)} for i, e in enumerate(ended)]
     rows += [{"reward": "RFWAC", "seed": 0, "episode": 1, "ended": "truncated", "steps": 300}]
     status = module.status_rows(rows)
     assert status == [
-        {"run": "RFAC/seed3", "episodes": 105, "reached": 2, "first": 4, "reached_last": 1, "env_steps": 1050},
-        {"run": "RFWAC/seed0", "episodes": 1, "reached": 0, "first": None, "reached_last": 0, "env_steps": 300}]
+        {"run": "RFAC/seed3", "episodes": 105, "reached": 2, "first": 4, "reached_last": 1, "steps_last": 10.01,
+         "env_steps": 1051},
+        {"run": "RFWAC/seed0", "episodes": 1, "reached": 0, "first": None, "reached_last": 0, "steps_last": 300.0,
+         "env_steps": 300}]
     text = module.markdown(status)
-    assert text.startswith("1,350 env steps, episodes 1-105")
+    assert text.startswith("1,351 env steps, episodes 1-105")
     # After --workers a run is in metrics.csv and in its worker's file: counted once, from the fuller one.
     assert module.status_rows(module.latest_rows([rows, rows[:50], rows[-1:]])) == status
-    assert "| RFAC/seed3 | 105 | 2 | 4 | 1 |" in text and "| RFWAC/seed0 | 1 | 0 | - | 0 |" in text
+    assert "| RFAC/seed3 | 105 | 2 | 4 | 1 | 10.0 |" in text and "| RFWAC/seed0 | 1 | 0 | - | 0 | 300.0 |" in text
 
 
 def test_start_failures_classifies_by_hand():
