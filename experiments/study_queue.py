@@ -118,7 +118,8 @@ QUEUE = [
     # Two one-seed screens on shaped-path-hint, each paired with its seed 1 (41 of 50 random starts, every
     # failure a start whose obstacle-free path is 20 m or longer; experiments/start_failures.py). Its
     # training episodes on the target still rose at 1000 (69 of episodes 801-900, 82 of 901-1000), so one
-    # trains 2000 episodes; the other discounts less (gamma 0.995: the bonus 250 steps away is worth 0.29
+    # trains 2000 episodes, whose first 1000 repeat remedy-hint-s1's bit for bit on a one-core process
+    # (tests/test_sac.py: a longer run repeats the shorter one first); the other discounts less (gamma 0.995: the bonus 250 steps away is worth 0.29
     # of itself, against 0.08 at 0.99), as a far start's bonus comes late (session 11).
     Queued("screen-hint-long", ("--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1", "--episodes", "2000"),
            "docs/remedy/screen-hint-long"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -327,6 +328,20 @@ def test_resume_is_bit_identical(tiny, finished, tmp_path):
     states, meta = load_state(trainer, keys, path)  # from disk, as a fresh process would
     final = fit(trainer, states, progress=False, chunks_done=meta["chunks"]).states
     _assert_trees_equal(full, final)
+
+
+def test_a_longer_run_repeats_the_shorter_one_first(finished):
+    """Twice the episodes (so twice the replay capacity) trains the same first episodes bit for bit: a
+    run's first N episodes do not depend on how many follow, so a longer screen pairs with its seed's
+    shorter run (experiments/study_queue.py, screen-hint-long)."""
+    trainer, keys, _, states = finished
+    longer, _, _ = tiny_trainer(dataclasses.replace(TINY, episodes=2 * TINY.episodes), rewards=("RFAC", "RFWSR"),
+                                seeds=(0, 1))
+    assert longer.config.capacity == 2 * trainer.config.capacity
+    more = jax.device_get(_run_to_end(longer, keys).metrics)
+    m = jax.device_get(states.metrics)
+    for field in ("episode_return", "steps", "critic_loss", "actor_loss"):
+        np.testing.assert_array_equal(getattr(more, field)[:, :TINY.episodes], getattr(m, field))
 
 
 def test_checkpoint_from_other_config_is_refused(tiny, tmp_path):
