@@ -133,10 +133,11 @@ def main(argv=None) -> int:
         occupancy_map = maps.load(results["config"]["map"])  # the map the runs trained on
         poses, target = results["starts"]["poses"], results["target"]
         lengths = path_lengths(occupancy_map, poses, target)
+        far_split = by_path(lengths)
         print(f"{d}:\n")
-        for split in (by_line(blocked_starts(occupancy_map, poses, target)), by_path(lengths)):
+        for split in (by_line(blocked_starts(occupancy_map, poses, target)), far_split):
             print(f"{markdown(failure_rows(results, split), split)}\n")
-        for where, mask in by_path(lengths).items():
+        for where, mask in far_split.items():
             if mask.any():
                 print(f"{where}: paths {lengths[mask].min():.1f}-{lengths[mask].max():.1f} m")
         print()
