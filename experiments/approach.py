@@ -1,6 +1,7 @@
 """How far committed policies get from random starts: reached, in the target box, near it, or never near.
 
-    python experiments/approach.py policies/shaped-frame-POTENTIAL-seed1.npz --starts 50
+    python experiments/approach.py policies/RFAC-seed0.npz --starts 50
+    python experiments/approach.py policies/shaped-path-hint-PATH-seed1.npz --starts 50 --max-steps 800
 
 Each policy file (``jaxnav.load_policy``) drives deterministic episodes from eval.py's random starts (its
 sampler, seed and margin, on the policy's own map and task), and the go-to-pose controller drives the
@@ -11,7 +12,13 @@ the median closest approach of those. Two of those counts are split further: the
 ended in the box facing the target heading wrapped, 2pi away from it unwrapped (Table 4 compares the
 unwrapped heading, so a full turn was left), and the never-near episodes that stalled: ran out of time
 having driven less than ``STALL_M`` in all (a crash within ``STALL_M`` is not a stall). A policy file
-needs no run directory, so this works on a policy whose run is gone.
+needs no run directory, so this works on a policy whose run is gone. When the first policy sees the path
+hint, the controller following the hint gets a row too.
+
+With ``--max-steps N`` above the policy's own budget (Table 5: 300 steps) the episodes run on to N steps,
+and a last column counts those that reached the target pose only after the budget, with the steps they
+took: whether a start failed for want of time or for want of a way. The other columns stay the budget's
+(a policy does not see the time, so an episode's first 300 steps are the same either way).
 """
 
 from __future__ import annotations
@@ -32,12 +39,17 @@ from jaxnav.experiment.evaluate import actor_policy, controller_policy, episodes
 STALL_M = 3.0  # metres driven in a whole episode below which a never-near truncated episode counts as stalled
 
 
-def approach_row(name: str, out: dict, target, tol_xy: float, tol_theta: float) -> dict:
+def approach_row(name: str, out: dict, target, tol_xy: float, tol_theta: float, budget: int | None = None) -> dict:
     """Counts of the four outcomes, the box episodes that ended 2pi off the target heading, the never-near
-    episodes that stalled (truncated, having driven under ``STALL_M``), and each never-near closest approach."""
+    episodes that stalled (truncated, having driven under ``STALL_M``), and each never-near closest approach;
+    with a ``budget`` of steps shorter than the episodes ran, the outcomes are those at the budget, and
+    ``late`` lists the steps of the episodes that reached the target pose only after it."""
     row = {"policy": name, "n": len(out["ended"]), "reached": 0, "box": 0, "near": 0, "far": 0, "far_closest": [],
-           "wrapped": 0, "stalled": 0}
+           "wrapped": 0, "stalled": 0, "late": []}
     for poses, steps, ended in zip(out["poses"], out["steps"], out["ended"]):
+        if budget is not None and steps > budget:  # the same episode cut at the budget: truncated there
+            row["late"] += [int(steps)] if ended == "reached" else []
+            steps, ended = budget, "truncated"
         path = poses[: steps + 1]
         dx, dy = path[:, 0] - target[0], path[:, 1] - target[1]
         closest = float(np.hypot(dx, dy).min())
@@ -53,15 +65,19 @@ def approach_row(name: str, out: dict, target, tol_xy: float, tol_theta: float) 
     return row
 
 
-def markdown(rows: list[dict]) -> str:
-    """The rows as a markdown table."""
+def markdown(rows: list[dict], budget: int | None = None, max_steps: int | None = None) -> str:
+    """The rows as a markdown table; with a ``budget`` and the longer ``max_steps`` the episodes ran, a column
+    of those that reached the target pose only after the budget (and the steps they took)."""
+    late = budget is not None and max_steps is not None and max_steps > budget
     lines = ["| policy | starts | reached | in the 0.5 m box, not reached (of which ended 2pi off the heading) | "
              f"within {NEAR:g} m, not the box | never within {NEAR:g} m (median closest, m) | of which stalled "
-             f"(drove < {STALL_M:g} m) |", "|---|---|---|---|---|---|---|"]
+             f"(drove < {STALL_M:g} m) |" + (f" reached after step {budget}, within {max_steps} (their steps) |" if late else ""),
+             "|---|---|---|---|---|---|---|" + ("---|" if late else "")]
     for r in rows:
         far = f"{r['far']} ({np.median(r['far_closest']):.1f})" if r["far"] else "0"
+        steps = f" ({', '.join(map(str, sorted(r['late'])))})" if r["late"] else ""
         lines.append(f"| {r['policy']} | {r['n']} | {r['reached']} | {r['box']} ({r['wrapped']}) | {r['near']} | {far} | "
-                     f"{r['stalled']} |")
+                     f"{r['stalled']} |" + (f" {len(r['late'])}{steps} |" if late else ""))
     return "\n".join(lines)
 
 
@@ -72,27 +88,40 @@ def main(argv=None) -> int:
     parser.add_argument("--starts", type=int, default=50, help="random start poses (eval.py's sampler)")
     parser.add_argument("--seed", type=int, default=0, help="the sampler's seed (eval.py's --seed)")
     parser.add_argument("--margin", type=float, default=0.25, help="the sampler's margin in metres")
+    parser.add_argument("--max-steps", type=int, default=0,
+                        help="run the episodes this long and count those that reach the target only after the "
+                             "policy's own budget (0: the budget, Table 5's 300 steps)")
     args = parser.parse_args(argv)
     if args.starts < 1:
         parser.error(f"--starts must be at least 1, got {args.starts}")
-    rows, first = [], None
+    if args.max_steps < 0:
+        parser.error(f"--max-steps must be 0 or positive, got {args.max_steps}")
+    rows, first, budget = [], None, None
+
+    def row(name, env, act, act_params, params, starts):
+        """One table row: ``act``'s episodes from ``starts``, run to --max-steps and judged at the budget."""
+        longer = params.replace(max_steps=max(args.max_steps, int(params.max_steps)))
+        out = episodes_from(env, act, act_params, longer, starts, record=True)
+        return approach_row(name, out, np.asarray(params.target, float), float(params.goal_tolerance_xy),
+                            float(params.goal_tolerance_theta), budget=int(params.max_steps))
+
     for path in args.policies:
         try:
             policy = jaxnav.load_policy(path)
         except (OSError, ValueError) as err:
             parser.error(f"{path}: {err}")
-        params = policy.params
-        starts = random_starts_for(params, args.starts, seed=args.seed, margin=args.margin)
-        out = episodes_from(policy.env, actor_policy(policy.actor), policy.actor_params, params, starts, record=True)
-        rows.append(approach_row(path.name, out, np.asarray(params.target, float), float(params.goal_tolerance_xy),
-                                 float(params.goal_tolerance_theta)))
+        starts = random_starts_for(policy.params, args.starts, seed=args.seed, margin=args.margin)
+        rows.append(row(path.name, policy.env, actor_policy(policy.actor), policy.actor_params, policy.params, starts))
         first = first or (policy, starts)
+        budget = budget or int(policy.params.max_steps)
     policy, starts = first
-    controller = GoToPose.for_env(policy.env, policy.params)
-    out = episodes_from(policy.env, controller_policy(controller), None, policy.params, starts, record=True)
-    rows.append(approach_row("go-to-pose controller", out, np.asarray(policy.params.target, float),
-                             float(policy.params.goal_tolerance_xy), float(policy.params.goal_tolerance_theta)))
-    print(markdown(rows))
+    controllers = [("go-to-pose controller", {})]
+    if policy.env.path_hint:
+        controllers.append(("go-to-pose controller following the path hint", {"follow_path_hint": True}))
+    for name, settings in controllers:
+        controller = GoToPose.for_env(policy.env, policy.params, **settings)
+        rows.append(row(name, policy.env, controller_policy(controller), None, policy.params, starts))
+    print(markdown(rows, budget, args.max_steps))
     return 0
 
 

@@ -721,9 +721,28 @@ def test_approach_sorts_episodes_by_how_near_they_came_by_hand():
     assert (row["box"], row["wrapped"]) == (1, 0)
 
 
+def test_approach_judges_longer_episodes_at_the_budget_by_hand():
+    """approach.py with episodes run past the budget: one that reached the pose at step 4 of a 3-step budget
+    counts as truncated where it stood at step 3 (in the box here, not reached) and is listed as late with
+    its 4 steps; one that ended within the budget keeps its outcome; the late column appears only when the
+    episodes ran longer than the budget."""
+    script = load_experiment("approach")
+    target = np.array([5.0, 5.0, TARGET_THETA])
+    far = (9, 9, 0.0)
+    box = (5.2, 5.2, 0.0)
+    poses = np.stack([[far, far, box, box, (5.0, 5.0, TARGET_THETA)], [far, (5.0, 5.0, TARGET_THETA)] + [far] * 3])
+    out = {"poses": poses, "steps": np.array([4, 1]), "ended": ["reached", "reached"]}
+    row = script.approach_row("p", out, target, tol_xy=0.5, tol_theta=0.25, budget=3)
+    assert (row["reached"], row["box"], row["late"]) == (1, 1, [4])
+    assert script.approach_row("p", out, target, tol_xy=0.5, tol_theta=0.25)["reached"] == 2
+    assert script.markdown([row], budget=3, max_steps=10).splitlines()[2].endswith("| 1 (4) |")
+    assert "after step" not in script.markdown([row], budget=3, max_steps=3)
+
+
 def test_approach_main_on_a_committed_policy(capsys):
     """approach.py's command line on a committed policy file: one row per file and the controller's, whose
-    four counts add up to the starts; a bad file is a one-line usage error."""
+    four counts add up to the starts, and the same counts with longer episodes; a bad file is a one-line
+    usage error."""
     from tests.shared_files import POLICIES
 
     script = load_experiment("approach")
@@ -732,6 +751,10 @@ def test_approach_main_on_a_committed_policy(capsys):
     assert [r[0].strip() for r in rows] == ["RFAC-seed3.npz", "go-to-pose controller"]
     for r in rows:
         assert r[1].strip() == "3" and sum(int(c.split()[0]) for c in r[2:]) == 3
+    assert script.main([str(POLICIES / "RFAC-seed3.npz"), "--starts", "3", "--max-steps", "400"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "reached after step 300, within 400" in lines[0]
+    assert [line.split("|")[3] for line in lines[2:]] == [r[2] for r in rows]  # judged at the same budget
     with pytest.raises(SystemExit):
         script.main([str(POLICIES / "README.md")])
     assert "README.md" in capsys.readouterr().err
