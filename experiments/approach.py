@@ -13,7 +13,8 @@ ended in the box facing the target heading wrapped, 2pi away from it unwrapped (
 unwrapped heading, so a full turn was left), and the never-near episodes that stalled: ran out of time
 having driven less than ``STALL_M`` in all (a crash within ``STALL_M`` is not a stall). A policy file
 needs no run directory, so this works on a policy whose run is gone. When the first policy sees the path
-hint, the controller following the hint gets a row too.
+hint, the controller following the hint gets a row too. A last line counts the starts that at least one
+row reached, and at least one policy.
 
 With ``--max-steps N`` above the policy's own budget (Table 5: 300 steps) the episodes run on to N steps,
 and a last column counts those that reached the target pose only after the budget, with the steps they
@@ -45,11 +46,12 @@ def approach_row(name: str, out: dict, target, tol_xy: float, tol_theta: float, 
     with a ``budget`` of steps shorter than the episodes ran, the outcomes are those at the budget, and
     ``late`` lists the steps of the episodes that reached the target pose only after it."""
     row = {"policy": name, "n": len(out["ended"]), "reached": 0, "box": 0, "near": 0, "far": 0, "far_closest": [],
-           "wrapped": 0, "stalled": 0, "late": []}
+           "wrapped": 0, "stalled": 0, "late": [], "reached_each": []}
     for poses, steps, ended in zip(out["poses"], out["steps"], out["ended"]):
         if budget is not None and steps > budget:  # the same episode cut at the budget: truncated there
             row["late"] += [int(steps)] if ended == "reached" else []
             steps, ended = budget, "truncated"
+        row["reached_each"].append(ended == "reached")
         path = poses[: steps + 1]
         dx, dy = path[:, 0] - target[0], path[:, 1] - target[1]
         closest = float(np.hypot(dx, dy).min())
@@ -122,7 +124,14 @@ def main(argv=None) -> int:
         controller = GoToPose.for_env(policy.env, policy.params, **settings)
         rows.append(row(name, policy.env, controller_policy(controller), None, policy.params, starts))
     print(markdown(rows, budget, args.max_steps))
+    print(f"\n{together(rows)} of {len(starts)} starts reached by at least one of the rows; "
+          f"{together(rows[:len(args.policies)])} by at least one of the policies")
     return 0
+
+
+def together(rows: list[dict]) -> int:
+    """How many starts at least one of the rows reached within the budget (the rows share their starts)."""
+    return int(np.any([r["reached_each"] for r in rows], axis=0).sum())
 
 
 if __name__ == "__main__":

@@ -736,6 +736,8 @@ def test_approach_judges_longer_episodes_at_the_budget_by_hand():
     assert (row["reached"], row["box"], row["late"]) == (1, 1, [4])
     assert script.approach_row("p", out, target, tol_xy=0.5, tol_theta=0.25)["reached"] == 2
     assert script.markdown([row], budget=3, max_steps=10).splitlines()[2].endswith("| 1 (4) |")
+    other = script.approach_row("q", {**out, "ended": ["truncated", "collision"]}, target, 0.5, 0.25, budget=3)
+    assert script.together([row, other]) == 1 and script.together([other]) == 0
     assert "after step" not in script.markdown([row], budget=3, max_steps=3)
 
 
@@ -747,14 +749,16 @@ def test_approach_main_on_a_committed_policy(capsys):
 
     script = load_experiment("approach")
     assert script.main([str(POLICIES / "RFAC-seed3.npz"), "--starts", "3"]) == 0
-    rows = [line.split("|")[1:-1] for line in capsys.readouterr().out.splitlines()[2:]]
+    rows = [line.split("|")[1:-1] for line in capsys.readouterr().out.splitlines()[2:4]]
     assert [r[0].strip() for r in rows] == ["RFAC-seed3.npz", "go-to-pose controller"]
     for r in rows:
         assert r[1].strip() == "3" and sum(int(c.split()[0]) for c in r[2:]) == 3
     assert script.main([str(POLICIES / "RFAC-seed3.npz"), "--starts", "3", "--max-steps", "400"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert "reached after step 300, within 400" in lines[0]
-    assert [line.split("|")[3] for line in lines[2:]] == [r[2] for r in rows]  # judged at the same budget
+    assert [line.split("|")[3] for line in lines[2:4]] == [r[2] for r in rows]  # judged at the same budget
+    assert lines[-1].endswith("starts reached by at least one of the rows; "
+                              f"{rows[0][2].strip()} by at least one of the policies")
     with pytest.raises(SystemExit):
         script.main([str(POLICIES / "README.md")])
     assert "README.md" in capsys.readouterr().err
