@@ -25,7 +25,7 @@ import numpy as np
 import jaxnav
 from jaxnav.env import SCALAR_RANGES
 from jaxnav.experiment.config import parse_rewards
-from jaxnav.experiment.evaluate import actor_policy, make_episode, sample_start_poses
+from jaxnav.experiment.evaluate import actor_policy, episodes_per_run, sample_start_poses
 from jaxnav.experiment.run import write_metrics_csv
 from jaxnav.experiment.runs import RunSpec, build_runs, metrics_table
 from jaxnav.sac.driver import TrainingInterrupted, fit, load_state
@@ -129,9 +129,8 @@ def report_deterministic(trainer, states, batched, spec, n_starts: int) -> None:
     if n_starts:
         starts = np.concatenate([starts, sample_start_poses(params.map, n_starts, seed=0,
                                                             avoid=np.asarray(params.target)[:2])])
-    episode = make_episode(trainer.env, actor_policy(trainer.actor), trainer.config.max_episode_steps, record=False)
-    run_all = jax.jit(jax.vmap(jax.vmap(episode, in_axes=(None, None, 0)), in_axes=(0, 0, None)))
-    out = jax.device_get(run_all(states.learner.actor_params, batched, jnp.asarray(starts, jnp.float32)))
+    out = episodes_per_run(trainer.env, actor_policy(trainer.actor), trainer.config.max_episode_steps,
+                           jax.device_get(states.learner.actor_params), batched, starts)
     for i, (reward, seed) in enumerate(spec.labels):
         endings = [jaxnav.DONE_REASONS[int(r)] for r in out["done_reason"][i]]
         line = (f"{reward}/seed{seed} deterministic: paper start -> {endings[0]} "

@@ -245,10 +245,16 @@ def evaluate_starts(exp: Experiment, states, start_poses: np.ndarray) -> dict:
 
 
 def _starts_outcomes(exp: Experiment, act, policy_params, params, start_poses, policy_axis) -> dict:
+    """``episodes_per_run`` on the experiment's env and episode length."""
+    return episodes_per_run(exp.env, act, exp.config.max_steps, policy_params, params, start_poses, policy_axis)
+
+
+def episodes_per_run(env, act, max_steps: int, policy_params, params, start_poses, policy_axis=0) -> dict:
     """Outcomes of ``act`` from every start pose for every run of ``params`` (leading runs axis): paths
     (x, y), final poses, steps, endings and the closest approach to the target (m), each (runs, starts,
-    ...). ``policy_axis`` is 0 for per-run parameters, None for one set shared by all runs (a controller's)."""
-    episode = make_episode(exp.env, act, exp.config.max_steps, record=True, record_ranges=False)
+    ...), as numpy. ``policy_axis`` is 0 for per-run parameters, None for one set shared by all runs (a
+    controller's)."""
+    episode = make_episode(env, act, max_steps, record=True, record_ranges=False)
 
     def per_run(policy_p, run_params, poses):
         """Every start pose for one run (inner vmap); paths keep x, y only."""
