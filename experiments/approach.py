@@ -14,7 +14,7 @@ unwrapped heading, so a full turn was left), and the never-near episodes that st
 having driven less than ``STALL_M`` in all (a crash within ``STALL_M`` is not a stall). A policy file
 needs no run directory, so this works on a policy whose run is gone. When the first policy sees the path
 hint, the controller following the hint gets a row too. A last line counts the starts that at least one
-row reached, and at least one policy.
+row reached, and at least one policy. ``--figure`` draws each row's starts on the map, coloured by outcome.
 
 With ``--max-steps N`` above the policy's own budget (Table 5: 300 steps) the episodes run on to N steps,
 and a last column counts those that reached the target pose only after the budget, with the steps they
@@ -46,18 +46,18 @@ def approach_row(name: str, out: dict, target, tol_xy: float, tol_theta: float, 
     with a ``budget`` of steps shorter than the episodes ran, the outcomes are those at the budget, and
     ``late`` lists the steps of the episodes that reached the target pose only after it."""
     row = {"policy": name, "n": len(out["ended"]), "reached": 0, "box": 0, "near": 0, "far": 0, "far_closest": [],
-           "wrapped": 0, "stalled": 0, "late": [], "reached_each": []}
+           "wrapped": 0, "stalled": 0, "late": [], "kinds": []}
     for poses, steps, ended in zip(out["poses"], out["steps"], out["ended"]):
         if budget is not None and steps > budget:  # the same episode cut at the budget: truncated there
             row["late"] += [int(steps)] if ended == "reached" else []
             steps, ended = budget, "truncated"
-        row["reached_each"].append(ended == "reached")
         path = poses[: steps + 1]
         dx, dy = path[:, 0] - target[0], path[:, 1] - target[1]
         closest = float(np.hypot(dx, dy).min())
         in_box = np.any((np.abs(dx) < tol_xy) & (np.abs(dy) < tol_xy))
         kind = "reached" if ended == "reached" else "box" if in_box else "near" if closest <= NEAR else "far"
         row[kind] += 1
+        row["kinds"].append(kind)
         if kind == "box":
             row["wrapped"] += ended_2pi_off(path[-1], ended, target, tol_xy, tol_theta)
         if kind == "far":
@@ -83,6 +83,35 @@ def markdown(rows: list[dict], budget: int | None = None, max_steps: int | None 
     return "\n".join(lines)
 
 
+KIND_COLORS = {"reached": "#2ca02c", "box": "#ff7f0e", "near": "#9467bd", "far": "#d62728"}
+KIND_LABELS = {"reached": "reached", "box": "in the 0.5 m box, not reached", "near": f"within {NEAR:g} m, not the box",
+               "far": f"never within {NEAR:g} m"}
+
+
+def outcome_figure(panels: list[tuple[dict, dict]], params, starts, path: Path) -> None:
+    """One map per row: each start coloured by its outcome at the budget, with the paths of those that did
+    not reach the target pose (``panels``: (row, episodes) pairs)."""
+    from matplotlib.lines import Line2D
+
+    from jaxnav.render import draw, figure
+
+    cols = min(3, len(panels))
+    grid_rows = -(-len(panels) // cols)
+    fig = figure((4.6 * cols, 4.8 * grid_rows), 100)
+    for n, (row, out) in enumerate(panels):
+        ax = fig.add_subplot(grid_rows, cols, n + 1)
+        draw(ax, params, show_start=False, legend=False, title=f"{row['policy']}\n{row['reached']}/{row['n']} reached")
+        for k, kind in enumerate(row["kinds"]):
+            color = KIND_COLORS[kind]
+            if kind != "reached":
+                trail = out["poses"][k, : int(out["steps"][k]) + 1]
+                ax.plot(trail[:, 0], trail[:, 1], "-", color=color, lw=0.7, alpha=0.7, zorder=3)
+            ax.plot(starts[k, 0], starts[k, 1], "o", color=color, ms=3, zorder=4)
+    fig.legend(handles=[Line2D([], [], color=c, marker="o", ms=4, label=KIND_LABELS[k]) for k, c in KIND_COLORS.items()],
+               loc="lower center", ncol=4, fontsize=8)
+    fig.savefig(path, format="png", dpi=100, bbox_inches="tight")
+
+
 def main(argv=None) -> int:
     """Print the table for the policy files given, and the controller on the first one's starts."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -93,19 +122,23 @@ def main(argv=None) -> int:
     parser.add_argument("--max-steps", type=int, default=0,
                         help="run the episodes this long and count those that reach the target only after the "
                              "policy's own budget (0: the budget, Table 5's 300 steps)")
+    parser.add_argument("--figure", type=Path, default=None,
+                        help="also draw each row's starts coloured by outcome, with the failed paths (PNG)")
     args = parser.parse_args(argv)
     if args.starts < 1:
         parser.error(f"--starts must be at least 1, got {args.starts}")
     if args.max_steps < 0:
         parser.error(f"--max-steps must be 0 or positive, got {args.max_steps}")
-    rows, first, budget = [], None, None
+    rows, panels, first, budget = [], [], None, None
 
     def row(name, env, act, act_params, params, starts):
         """One table row: ``act``'s episodes from ``starts``, run to --max-steps and judged at the budget."""
         longer = params.replace(max_steps=max(args.max_steps, int(params.max_steps)))
         out = episodes_from(env, act, act_params, longer, starts, record=True)
-        return approach_row(name, out, np.asarray(params.target, float), float(params.goal_tolerance_xy),
-                            float(params.goal_tolerance_theta), budget=int(params.max_steps))
+        judged = approach_row(name, out, np.asarray(params.target, float), float(params.goal_tolerance_xy),
+                              float(params.goal_tolerance_theta), budget=int(params.max_steps))
+        panels.append((judged, {**out, "steps": np.minimum(out["steps"], int(params.max_steps))}))
+        return judged
 
     for path in args.policies:
         try:
@@ -126,12 +159,15 @@ def main(argv=None) -> int:
     print(markdown(rows, budget, args.max_steps))
     print(f"\n{together(rows)} of {len(starts)} starts reached by at least one of the rows; "
           f"{together(rows[:len(args.policies)])} by at least one of the policies")
+    if args.figure:
+        outcome_figure(panels, policy.params, starts, args.figure)
+        print(f"wrote {args.figure}")
     return 0
 
 
 def together(rows: list[dict]) -> int:
     """How many starts at least one of the rows reached within the budget (the rows share their starts)."""
-    return int(np.any([r["reached_each"] for r in rows], axis=0).sum())
+    return int(np.any([np.asarray(r["kinds"]) == "reached" for r in rows], axis=0).sum())
 
 
 if __name__ == "__main__":

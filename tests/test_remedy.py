@@ -741,10 +741,10 @@ def test_approach_judges_longer_episodes_at_the_budget_by_hand():
     assert "after step" not in script.markdown([row], budget=3, max_steps=3)
 
 
-def test_approach_main_on_a_committed_policy(capsys):
+def test_approach_main_on_a_committed_policy(capsys, tmp_path):
     """approach.py's command line on a committed policy file: one row per file and the controller's, whose
-    four counts add up to the starts, and the same counts with longer episodes; a bad file is a one-line
-    usage error."""
+    four counts add up to the starts, and the same counts with longer episodes (and a figure); a bad file is
+    a one-line usage error."""
     from tests.shared_files import POLICIES
 
     script = load_experiment("approach")
@@ -753,11 +753,14 @@ def test_approach_main_on_a_committed_policy(capsys):
     assert [r[0].strip() for r in rows] == ["RFAC-seed3.npz", "go-to-pose controller"]
     for r in rows:
         assert r[1].strip() == "3" and sum(int(c.split()[0]) for c in r[2:]) == 3
-    assert script.main([str(POLICIES / "RFAC-seed3.npz"), "--starts", "3", "--max-steps", "400"]) == 0
+    figure = tmp_path / "outcomes.png"
+    assert script.main([str(POLICIES / "RFAC-seed3.npz"), "--starts", "3", "--max-steps", "400", "--figure", str(figure)]) == 0
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     lines = capsys.readouterr().out.splitlines()
     assert "reached after step 300, within 400" in lines[0]
     assert [line.split("|")[3] for line in lines[2:4]] == [r[2] for r in rows]  # judged at the same budget
-    assert lines[-1].endswith("starts reached by at least one of the rows; "
+    assert lines[-1] == f"wrote {figure}"
+    assert lines[-2].endswith("starts reached by at least one of the rows; "
                               f"{rows[0][2].strip()} by at least one of the policies")
     with pytest.raises(SystemExit):
         script.main([str(POLICIES / "README.md")])
