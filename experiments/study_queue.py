@@ -125,6 +125,12 @@ QUEUE = [
            "docs/remedy/screen-hint-long"),
     Queued("screen-hint-gamma", ("--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1", "--gamma", "0.995"),
            "docs/remedy/screen-hint-gamma"),
+    # A screen of the path field's safety margin (--path-margin 0.5: the path keeps 1 m from obstacles),
+    # paired with shaped-path-hint seed 1: from 200 random starts seed 1 collided 13 times, mostly rounding
+    # the wall ends east of the target, and 5 times reading a margin-0.25 field's hint without retraining
+    # (session 12).
+    Queued("screen-hint-margin", ("--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1",
+                                  "--path-margin", "0.5"), "docs/remedy/screen-hint-margin"),
     *map(path_random, (2, 3, 4)),
     # shaped-frame again: its 5-seed run (snapshot at episodes 433-529 in docs/remedy/shaped-frame) was
     # lost with the session-7 machine at episodes 664-826.

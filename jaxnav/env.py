@@ -133,6 +133,10 @@ class EnvParams:
     # Not in the paper (docs/SPEC.md section 9): maps.path_distance_field of the map towards the target,
     # read by the path_progress reward term; (0, 0) when no reward uses it (``with_path_distance``).
     path_distance: jax.Array = struct.field(default_factory=lambda: jnp.zeros((0, 0), jnp.float32))
+    # Not in the paper (docs/SPEC.md section 9): metres beyond the collision distance within which the
+    # path field charges a step 10 times its length (a planner's safety margin); 0 hugs obstacles at the
+    # collision distance. Read on the host when the field is built (``with_path_distance``), not in the step.
+    path_margin: float = 0.0
 
 
 @struct.dataclass
@@ -393,9 +397,10 @@ def uses_path_distance(weights) -> bool:
 
 
 def with_path_distance(params: EnvParams) -> EnvParams:
-    """``params`` holding ``maps.path_distance_field`` of its map towards its target (SPEC section 9)."""
+    """``params`` holding ``maps.path_distance_field`` of its map towards its target, keeping the collision
+    distance plus ``path_margin`` from obstacles (SPEC section 9)."""
     field = maps.path_distance_field(params.map, np.asarray(params.target, np.float64)[:2],
-                                     clearance=float(params.collision_distance))
+                                     clearance=float(params.collision_distance) + float(params.path_margin))
     return params.replace(path_distance=jnp.asarray(field))
 
 
@@ -420,6 +425,7 @@ SCALAR_RANGES = {
     "track_width": (0.0, math.inf, False), "random_start_prob": (0.0, 1.0, True),
     "start_margin": (0.0, math.inf, True), "start_avoid_radius": (0.0, math.inf, True),
     "shaping_radius": (0.0, math.inf, False), "min_linear_velocity": (-1.0, 0.0, True),
+    "path_margin": (0.0, math.inf, True),
 }
 
 

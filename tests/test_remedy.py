@@ -660,6 +660,32 @@ def test_ensure_path_distance_builds_the_field_only_where_it_is_read():
     assert ensure_path_distance(env, paper, np.stack([reward_weights("RFAC")] * 3)) is paper
 
 
+def test_path_margin_widens_the_fields_clearance(capsys):
+    """``path_margin`` builds the field keeping the collision distance plus the margin from obstacles: the
+    same field as ``maps.path_distance_field`` with that clearance, longer than the margin-0 field where the
+    wider band forces a detour, equal far from the walls; the experiment's --path-margin reaches the
+    params, a negative one is refused, and the SPEC default 0 leaves the field as before."""
+    from jaxnav.experiment.config import parse_args
+    from jaxnav.experiment.run import make_env
+
+    _, hugging = jaxnav.make("paper", reward="PATH")
+    _, wide = jaxnav.make("paper", reward="PATH", path_margin=0.5)
+    np.testing.assert_array_equal(
+        wide.path_distance, maps.path_distance_field(wide.map, np.asarray(wide.target, float)[:2], clearance=1.0))
+    at = lambda params, xy: float(maps.path_distance_at(params.path_distance, params.map, jnp.asarray(xy)))  # noqa: E731
+    behind_the_wall = (22.0, 12.0)  # east of the vertical wall: the path passes round its end
+    assert at(wide, behind_the_wall) > at(hugging, behind_the_wall) + 0.1
+    assert at(wide, (6.0, 6.0)) == pytest.approx(at(hugging, (6.0, 6.0)), abs=1e-4)
+    _, params = make_env(parse_args(["--preset", "shaped-path-hint", "--path-margin", "0.5"]))
+    assert params.path_margin == 0.5
+    np.testing.assert_array_equal(params.path_distance, wide.path_distance)
+    with pytest.raises(SystemExit):
+        parse_args(["--preset", "shaped-path-hint", "--path-margin", "-0.1"])
+    assert "--path-margin must be in [0, inf], got -0.1" in capsys.readouterr().err
+    np.testing.assert_array_equal(make_env(parse_args(["--preset", "shaped-path-hint"]))[1].path_distance,
+                                  hugging.path_distance)
+
+
 def test_step_cost_is_paid_every_step_and_only_under_pathstep():
     """PATHSTEP is PATH minus 1 on every step: standing still, driving, reaching and failing alike; the step
     term is 1 on every step and weighs nothing under PATH."""

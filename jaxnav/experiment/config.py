@@ -155,6 +155,8 @@ class ExperimentConfig:
                               "its bearing, heading difference and its cos/sin (6 values; not the paper's)")
     path_hint: bool = _opt(False, "append the obstacle-free path to the target to the observation: its length and "
                            "the cos/sin of its direction from the heading (3 values; not the paper's)")
+    path_margin: float = _opt(_ENV["path_margin"], "metres beyond the collision distance that the obstacle-free "
+                              "path (the PATH reward's field and --path-hint) keeps from obstacles (not the paper's)")
     hidden: tuple[int, ...] = _opt(tuple(_SAC.hidden), "hidden layer widths of actor and critics (Figures 3, 4)",
                                    parse=parse_widths)
     batch_size: int = _opt(_SAC.batch_size, "minibatch size (Table 5)")
@@ -199,7 +201,7 @@ class ExperimentConfig:
 
     def validate(self) -> None:
         """Raise ValueError naming the first field that cannot be used (parsed lists, ranges)."""
-        for name in ("random_start_prob", "min_linear_velocity"):
+        for name in ("random_start_prob", "min_linear_velocity", "path_margin"):
             low, high, _ = SCALAR_RANGES[name]
             if not low <= getattr(self, name) <= high:
                 raise ValueError(f"--{name.replace('_', '-')} must be in [{low:g}, {high:g}], got {getattr(self, name)}")

@@ -102,7 +102,7 @@ def make_env(cfg: ExperimentConfig):
                               theta_error=cfg.theta_error, integrator=cfg.integrator,
                               max_wheel_speed=cfg.max_wheel_speed, random_start_prob=cfg.random_start_prob,
                               min_linear_velocity=cfg.min_linear_velocity, target_frame=cfg.target_frame,
-                              path_hint=cfg.path_hint)
+                              path_hint=cfg.path_hint, path_margin=cfg.path_margin)
     # The runs' rewards are set per run later; the field must be there if any of them reads it.
     return env, ensure_path_distance(env, params, [reward_weights(r) for r in cfg.rewards])
 
