@@ -131,6 +131,11 @@ QUEUE = [
     # (session 12).
     Queued("screen-hint-margin", ("--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1",
                                   "--path-margin", "0.5"), "docs/remedy/screen-hint-margin"),
+    # PATHSTEP (PATH - 1 per step) with the hint, paired with seed 1 too: 16 of seed 1's 200 episodes from
+    # random starts ran out of time without coming within 2 m (6 having driven under 3 m), which PATH does
+    # not charge for; on shaped-path-random's task PATHSTEP reached 26 of 50 (screen-pathstep, seed 0).
+    Queued("screen-hint-step", ("--preset", "shaped-path-hint", "--rewards", "PATHSTEP", "--seeds", "1,",
+                                "--run-group", "1"), "docs/remedy/screen-hint-step"),
     *map(path_random, (2, 3, 4)),
     # shaped-frame again: its 5-seed run (snapshot at episodes 433-529 in docs/remedy/shaped-frame) was
     # lost with the session-7 machine at episodes 664-826.
