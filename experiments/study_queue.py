@@ -58,6 +58,12 @@ def path_hint(seed: int) -> Queued:
                   f"docs/remedy/shaped-path-hint-s{seed}")
 
 
+def hint_long(seed: int) -> Queued:
+    """One seed of shaped-path-hint trained 2000 episodes, in a directory of its own (seed 1 is screen-hint-long)."""
+    return Queued(f"remedy-hint-long-s{seed}", ("--preset", "shaped-path-hint", "--seeds", f"{seed},", "--run-group", "1",
+                                               "--episodes", "2000"), f"docs/remedy/shaped-path-hint-long-s{seed}")
+
+
 def choice(name: str, seed: int, *flags: str) -> Queued:
     """One seed of an open choice (RFAC and RFWAC, issue 12 item 2), in a directory of its own."""
     return Queued(f"choice-{name}-s{seed}", (*CHOICE, "--seeds", f"{seed},", *flags), f"docs/study/choice-{name}-s{seed}")
@@ -125,6 +131,10 @@ QUEUE = [
            "docs/remedy/screen-hint-long"),
     Queued("screen-hint-gamma", ("--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1", "--gamma", "0.995"),
            "docs/remedy/screen-hint-gamma"),
+    # shaped-path-hint for 2000 episodes on its other seeds: screen-hint-long (seed 1) reached 168 of 200
+    # random starts at 2000 episodes against 147 at 1000, the controller 169 (experiments/approach.py;
+    # session 12). Each repeats its seed's 1000-episode run first.
+    *(hint_long(seed) for seed in (0, 2, 3, 4)),
     # A screen of the path field's safety margin (--path-margin 0.5: the path keeps 1 m from obstacles),
     # paired with shaped-path-hint seed 1: from 200 random starts seed 1 collided 13 times, mostly rounding
     # the wall ends east of the target, and 5 times reading a margin-0.25 field's hint without retraining
