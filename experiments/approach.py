@@ -10,8 +10,9 @@ pose; that entered Table 4's 0.5 m box but did not reach the pose (the final tur
 within ``NEAR`` but not into the box; and that never came within ``NEAR`` (the approach failed), with
 the median closest approach of those. Two of those counts are split further: the box episodes that
 ended in the box facing the target heading wrapped, 2pi away from it unwrapped (Table 4 compares the
-unwrapped heading, so a full turn was left), and the never-near episodes that stalled: ran out of time
-having driven less than ``STALL_M`` in all (a crash within ``STALL_M`` is not a stall). A policy file
+unwrapped heading, so a full turn was left), and the never-near episodes that ended before the time ran out (a
+collision, off the map or past the theta limit) and those that stalled: ran out of time having driven
+less than ``STALL_M`` in all (a crash within ``STALL_M`` is not a stall). A policy file
 needs no run directory, so this works on a policy whose run is gone. When the first policy sees the path
 hint, the controller following the hint gets a row too. A last line counts the starts that at least one
 row reached, and at least one policy. ``--figure`` draws each row's starts on the map, coloured by outcome.
@@ -46,7 +47,7 @@ def approach_row(name: str, out: dict, target, tol_xy: float, tol_theta: float, 
     with a ``budget`` of steps shorter than the episodes ran, the outcomes are those at the budget, and
     ``late`` lists the steps of the episodes that reached the target pose only after it."""
     row = {"policy": name, "n": len(out["ended"]), "reached": 0, "box": 0, "near": 0, "far": 0, "far_closest": [],
-           "wrapped": 0, "stalled": 0, "late": [], "kinds": []}
+           "wrapped": 0, "stalled": 0, "ended_early": 0, "late": [], "kinds": []}
     for poses, steps, ended in zip(out["poses"], out["steps"], out["ended"]):
         if budget is not None and steps > budget:  # the same episode cut at the budget: truncated there
             row["late"] += [int(steps)] if ended == "reached" else []
@@ -64,6 +65,7 @@ def approach_row(name: str, out: dict, target, tol_xy: float, tol_theta: float, 
             row["far_closest"].append(closest)
             driven = np.hypot(*np.diff(path[:, :2], axis=0).T).sum()
             row["stalled"] += bool(ended == "truncated" and driven < STALL_M)
+            row["ended_early"] += ended != "truncated"
     return row
 
 
@@ -72,14 +74,14 @@ def markdown(rows: list[dict], budget: int | None = None, max_steps: int | None 
     of those that reached the target pose only after the budget (and the steps they took)."""
     late = budget is not None and max_steps is not None and max_steps > budget
     lines = ["| policy | starts | reached | in the 0.5 m box, not reached (of which ended 2pi off the heading) | "
-             f"within {NEAR:g} m, not the box | never within {NEAR:g} m (median closest, m) | of which stalled "
-             f"(drove < {STALL_M:g} m) |" + (f" reached after step {budget}, within {max_steps} (their steps) |" if late else ""),
-             "|---|---|---|---|---|---|---|" + ("---|" if late else "")]
+             f"within {NEAR:g} m, not the box | never within {NEAR:g} m (median closest, m) | of which ended before the "
+             f"time (a collision, off the map, the theta limit) | of which stalled (drove < {STALL_M:g} m) |" + (f" reached after step {budget}, within {max_steps} (their steps) |" if late else ""),
+             "|---|---|---|---|---|---|---|---|" + ("---|" if late else "")]
     for r in rows:
         far = f"{r['far']} ({np.median(r['far_closest']):.1f})" if r["far"] else "0"
         steps = f" ({', '.join(map(str, sorted(r['late'])))})" if r["late"] else ""
         lines.append(f"| {r['policy']} | {r['n']} | {r['reached']} | {r['box']} ({r['wrapped']}) | {r['near']} | {far} | "
-                     f"{r['stalled']} |" + (f" {len(r['late'])}{steps} |" if late else ""))
+                     f"{r['ended_early']} | {r['stalled']} |" + (f" {len(r['late'])}{steps} |" if late else ""))
     return "\n".join(lines)
 
 

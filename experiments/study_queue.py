@@ -134,7 +134,12 @@ QUEUE = [
     # shaped-path-hint for 2000 episodes on its other seeds: screen-hint-long (seed 1) reached 168 of 200
     # random starts at 2000 episodes against 147 at 1000, the controller 169 (experiments/approach.py;
     # session 12). Each repeats its seed's 1000-episode run first.
-    *(hint_long(seed) for seed in (0, 2, 3, 4)),
+    hint_long(0),
+    # Both: the margin removed 12 of seed 1's 13 crashes on the way from 200 random starts at 1000 episodes
+    # and 2000 episodes left those 13 (screen-hint-margin, screen-hint-long; session 12).
+    Queued("screen-hint-margin-long", ("--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1",
+                                       "--path-margin", "0.5", "--episodes", "2000"), "docs/remedy/screen-hint-margin-long"),
+    *(hint_long(seed) for seed in (2, 3, 4)),
     # A screen of the path field's safety margin (--path-margin 0.5: the path keeps 1 m from obstacles),
     # paired with shaped-path-hint seed 1: from 200 random starts seed 1 collided 13 times, mostly rounding
     # the wall ends east of the target, and 5 times reading a margin-0.25 field's hint without retraining

@@ -721,8 +721,8 @@ def test_experiment_builds_the_field_when_any_reward_or_the_observation_reads_it
 def test_approach_sorts_episodes_by_how_near_they_came_by_hand():
     """experiments/approach.py: reached, entered the 0.5 m box without reaching (ending there 2pi off the
     unwrapped target heading counted apart), within 2 m but not the box, never within 2 m (with the
-    median closest approach, and the episodes that drove under 3 m counted as stalled); poses after an
-    episode's end are ignored."""
+    median closest approach, those that crashed and those that drove under 3 m counted apart); poses after
+    an episode's end are ignored."""
     script = load_experiment("approach")
     target = np.array([5.0, 5.0, TARGET_THETA])
     def path(*poses):
@@ -738,7 +738,8 @@ def test_approach_sorts_episodes_by_how_near_they_came_by_hand():
     # Stalled: truncated after 0 m; not the one that drove 4.1 m, nor the off-map crash after 2 m.
     assert (row["wrapped"], row["stalled"]) == (1, 1)
     assert sorted(row["far_closest"]) == pytest.approx([3.0, 5.0, 7.0])
-    assert "| p | 7 | 1 | 2 (1) | 1 | 3 (5.0) | 1 |" in script.markdown([row])
+    assert row["ended_early"] == 1  # the off-map crash; the truncated ones ran out of time
+    assert "| p | 7 | 1 | 2 (1) | 1 | 3 (5.0) | 1 | 1 |" in script.markdown([row])
     # Through the box facing the heading wrapped, but ending outside it: in the box, not ended 2pi off.
     wrapped = TARGET_THETA - 2 * np.pi
     through = {"poses": path(far, (5.1, 5.1, wrapped), (6.0, 6.0, wrapped))[None], "steps": np.array([2]),
@@ -778,7 +779,7 @@ def test_approach_main_on_a_committed_policy(capsys, tmp_path):
     rows = [line.split("|")[1:-1] for line in capsys.readouterr().out.splitlines()[2:4]]
     assert [r[0].strip() for r in rows] == ["RFAC-seed3.npz", "go-to-pose controller"]
     for r in rows:
-        assert r[1].strip() == "3" and sum(int(c.split()[0]) for c in r[2:]) == 3
+        assert r[1].strip() == "3" and sum(int(c.split()[0]) for c in r[2:6]) == 3  # the four outcomes
     figure = tmp_path / "outcomes.png"
     assert script.main([str(POLICIES / "RFAC-seed3.npz"), "--starts", "3", "--max-steps", "400", "--figure", str(figure)]) == 0
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
