@@ -73,10 +73,12 @@ def markdown(rows: list[dict], budget: int | None = None, max_steps: int | None 
     """The rows as a markdown table; with a ``budget`` and the longer ``max_steps`` the episodes ran, a column
     of those that reached the target pose only after the budget (and the steps they took)."""
     late = budget is not None and max_steps is not None and max_steps > budget
-    lines = ["| policy | starts | reached | in the 0.5 m box, not reached (of which ended 2pi off the heading) | "
-             f"within {NEAR:g} m, not the box | never within {NEAR:g} m (median closest, m) | of which ended before the "
-             f"time (a collision, off the map, the theta limit) | of which stalled (drove < {STALL_M:g} m) |" + (f" reached after step {budget}, within {max_steps} (their steps) |" if late else ""),
-             "|---|---|---|---|---|---|---|---|" + ("---|" if late else "")]
+    header = ("| policy | starts | reached | in the 0.5 m box, not reached (of which ended 2pi off the heading) | "
+              f"within {NEAR:g} m, not the box | never within {NEAR:g} m (median closest, m) | of which ended before the "
+              f"time (a collision, off the map, the theta limit) | of which stalled (drove < {STALL_M:g} m) |")
+    if late:
+        header += f" reached after step {budget}, within {max_steps} (their steps) |"
+    lines = [header, "|---|---|---|---|---|---|---|---|" + ("---|" if late else "")]
     for r in rows:
         far = f"{r['far']} ({np.median(r['far_closest']):.1f})" if r["far"] else "0"
         steps = f" ({', '.join(map(str, sorted(r['late'])))})" if r["late"] else ""
