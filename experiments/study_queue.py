@@ -59,9 +59,10 @@ def path_hint(seed: int) -> Queued:
 
 
 def hint_long(seed: int) -> Queued:
-    """One seed of shaped-path-hint trained 2000 episodes, in a directory of its own (seed 1 is screen-hint-long)."""
-    return Queued(f"remedy-hint-long-s{seed}", ("--preset", "shaped-path-hint", "--seeds", f"{seed},", "--run-group", "1",
-                                               "--episodes", "2000"), f"docs/remedy/shaped-path-hint-long-s{seed}")
+    """One seed of the shaped-path-hint-long preset (2000 episodes), in a directory of its own (seed 1 is
+    screen-hint-long; seed 0's run was created as shaped-path-hint with --episodes 2000, the same config)."""
+    return Queued(f"remedy-hint-long-s{seed}", ("--preset", "shaped-path-hint-long", "--seeds", f"{seed},", "--run-group", "1"),
+                  f"docs/remedy/shaped-path-hint-long-s{seed}")
 
 
 def choice(name: str, seed: int, *flags: str) -> Queued:

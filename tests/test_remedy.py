@@ -471,8 +471,9 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
         elif name.startswith("screen-hint"):  # shaped-path-hint seed 1 trained longer, or discounting less
             assert (cfg.preset, cfg.seeds, cfg.path_hint) == ("shaped-path-hint", (1,), True)
             assert cfg.gamma == (0.995 if name == "screen-hint-gamma" else 0.99)
-        elif name.startswith("remedy-hint"):  # shaped-path-hint, one seed per directory
-            assert (cfg.preset, cfg.seeds, cfg.path_hint, cfg.random_start_prob) == ("shaped-path-hint", (int(name[-1]),), True, 1.0)
+        elif name.startswith("remedy-hint"):  # shaped-path-hint (-long), one seed per directory
+            preset = "shaped-path-hint-long" if long else "shaped-path-hint"
+            assert (cfg.preset, cfg.seeds, cfg.path_hint, cfg.random_start_prob) == (preset, (int(name[-1]),), True, 1.0)
         elif name in ("screen-pathstep", "screen-pathhint"):  # shaped-path-random's task and seed 0, one change
             assert (cfg.seeds, cfg.random_start_prob, cfg.target_frame) == ((0,), 1.0, True)
             assert (cfg.rewards, cfg.path_hint) == ((("PATHSTEP",), False) if name == "screen-pathstep" else (("PATH",), True))
@@ -503,7 +504,8 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
 
 def test_shaped_path_random_is_the_screens_task():
     """The shaped-path-random preset is the task of the screen (shaped-path with --random-start-prob 1), so
-    combine_published.py can join their seeds; every preset has its one-line description."""
+    combine_published.py can join their seeds, and shaped-path-hint-long that of shaped-path-hint run for 2000
+    episodes; every preset has its one-line description."""
     from jaxnav.experiment.config import PRESET_DOCS, PRESETS, parse_args
     from jaxnav.experiment.derive import _same_task
 
@@ -512,6 +514,11 @@ def test_shaped_path_random_is_the_screens_task():
     preset = parse_args(["--preset", "shaped-path-random", "--seeds", "2,", "--run-group", "1"])
     assert _same_task(screen, preset) == []
     assert _same_task(parse_args(["--preset", "shaped-path"]), preset) == ["random_start_prob"]
+    # shaped-path-hint-long is shaped-path-hint for 2000 episodes, so screen-hint-long is its seed 1.
+    long = parse_args(["--preset", "shaped-path-hint-long", "--seeds", "1,", "--run-group", "1"])
+    assert long.episodes == 2000
+    assert _same_task(parse_args(["--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1",
+                                  "--episodes", "2000"]), long) == []
 
 
 def test_driving_direction_rows_by_hand():

@@ -118,7 +118,8 @@ PRESET_DOCS: dict[str, str] = {
     "shaped-frame": "shaped-forward seeing the target in the robot's frame",
     "shaped-path": "shaped-frame with progress along the obstacle-free path",
     "shaped-path-random": "shaped-path with every episode from a random start",
-    "shaped-path-hint": "shaped-path-random also seeing the path's direction (a candidate)",
+    "shaped-path-hint": "shaped-path-random also seeing the path's direction",
+    "shaped-path-hint-long": "shaped-path-hint trained for 2000 episodes (a candidate)",
     "smoke": "whole pipeline in under 2 minutes",
 }
 
@@ -240,6 +241,7 @@ _PARSERS = {f.name: f.metadata["parse"] for f in fields(ExperimentConfig) if "pa
 # reached the target from 2 of 120 random starts whose straight line to it is blocked (README).
 _SHAPED_PATH = {"rewards": "PATH", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0,
                 "target_frame": True}
+_SHAPED_PATH_HINT = {**_SHAPED_PATH, "random_start_prob": 1.0, "path_hint": True}
 
 # Presets override the defaults; flags given on the command line override presets.
 PRESETS: dict[str, dict[str, Any]] = {
@@ -260,7 +262,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # shaped-path with every training episode from a random start (why: docs/SPEC.md section 9).
     "shaped-path-random": {**_SHAPED_PATH, "random_start_prob": 1.0},
     # shaped-path-random with the path's length and direction in the observation (why: docs/SPEC.md section 9).
-    "shaped-path-hint": {**_SHAPED_PATH, "random_start_prob": 1.0, "path_hint": True},
+    "shaped-path-hint": _SHAPED_PATH_HINT,
+    # shaped-path-hint trained twice as long; its first 1000 episodes are shaped-path-hint's (why: docs/SPEC.md section 9).
+    "shaped-path-hint-long": {**_SHAPED_PATH_HINT, "episodes": 2000},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
               "checkpoint_every": 1, "workers": "1", "run_group": 0},
 }
