@@ -65,6 +65,12 @@ def hint_long(seed: int) -> Queued:
                   f"docs/remedy/shaped-path-hint-long-s{seed}")
 
 
+def margin_long(seed: int) -> Queued:
+    """One seed of shaped-path-hint-long with the 0.5 m path margin (seed 1 is screen-hint-margin-long)."""
+    return Queued(f"remedy-margin-long-s{seed}", ("--preset", "shaped-path-hint-long", "--seeds", f"{seed},", "--run-group", "1",
+                                                 "--path-margin", "0.5"), f"docs/remedy/shaped-path-hint-long-margin-s{seed}")
+
+
 def choice(name: str, seed: int, *flags: str) -> Queued:
     """One seed of an open choice (RFAC and RFWAC, issue 12 item 2), in a directory of its own."""
     return Queued(f"choice-{name}-s{seed}", (*CHOICE, "--seeds", f"{seed},", *flags), f"docs/study/choice-{name}-s{seed}")
@@ -140,7 +146,11 @@ QUEUE = [
     # and 2000 episodes left those 13 (screen-hint-margin, screen-hint-long; session 12).
     Queued("screen-hint-margin-long", ("--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1",
                                        "--path-margin", "0.5", "--episodes", "2000"), "docs/remedy/screen-hint-margin-long"),
-    *(hint_long(seed) for seed in (2, 3, 4)),
+    *(hint_long(seed) for seed in (2, 3)),
+    # The margin on the long preset's other seeds, paired with theirs: seed 1 with both reached 169 of 200
+    # random starts, the controller's count, with no crash on the way (session 12).
+    *(margin_long(seed) for seed in (0, 2)),
+    hint_long(4),
     # A screen of the path field's safety margin (--path-margin 0.5: the path keeps 1 m from obstacles),
     # paired with shaped-path-hint seed 1: from 200 random starts seed 1 collided 13 times, mostly rounding
     # the wall ends east of the target, and 5 times reading a margin-0.25 field's hint without retraining

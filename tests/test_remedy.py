@@ -461,9 +461,9 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
             assert args[2:] == ["--resume", "--workers", "1", "--no-progress"]
             continue
         cfg, _ = parse_command_line(args)
-        long = name.startswith("remedy-hint-long-") or name in {"screen-hint-long", "screen-hint-margin-long"}
+        long = name.startswith(("remedy-hint-long-", "remedy-margin-long-")) or name in {"screen-hint-long", "screen-hint-margin-long"}
         assert cfg.episodes == (2000 if long else 1000) and cfg.workers == "1" and not cfg.resume
-        one_run = name.startswith(("screen", "remedy-random", "remedy-hint")) or name.endswith(("-RFAC", "-RFWAC"))
+        one_run = name.startswith(("screen", "remedy-random", "remedy-hint", "remedy-margin")) or name.endswith(("-RFAC", "-RFWAC"))
         assert cfg.run_group == (1 if one_run else 5 if name.startswith("remedy") else 2)
         if name == "screen-path-p1" or name.startswith("remedy-random"):  # one task: shaped-path-random
             assert (cfg.rewards, cfg.random_start_prob, cfg.target_frame) == (("PATH",), 1.0, True)
@@ -471,9 +471,10 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
         elif name.startswith("screen-hint"):  # shaped-path-hint seed 1 trained longer, or discounting less
             assert (cfg.preset, cfg.seeds, cfg.path_hint) == ("shaped-path-hint", (1,), True)
             assert cfg.gamma == (0.995 if name == "screen-hint-gamma" else 0.99)
-        elif name.startswith("remedy-hint"):  # shaped-path-hint (-long), one seed per directory
+        elif name.startswith(("remedy-hint", "remedy-margin")):  # shaped-path-hint (-long), one seed per directory
             preset = "shaped-path-hint-long" if long else "shaped-path-hint"
             assert (cfg.preset, cfg.seeds, cfg.path_hint, cfg.random_start_prob) == (preset, (int(name[-1]),), True, 1.0)
+            assert cfg.path_margin == (0.5 if name.startswith("remedy-margin") else 0.0)
         elif name in ("screen-pathstep", "screen-pathhint"):  # shaped-path-random's task and seed 0, one change
             assert (cfg.seeds, cfg.random_start_prob, cfg.target_frame) == ((0,), 1.0, True)
             assert (cfg.rewards, cfg.path_hint) == ((("PATHSTEP",), False) if name == "screen-pathstep" else (("PATH",), True))
