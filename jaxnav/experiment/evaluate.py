@@ -197,7 +197,7 @@ def evaluate_controller(exp: Experiment, controller, start_poses: np.ndarray | N
     if start_poses is None or len(start_poses) == 0:
         return rollout, None
     one_run = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], params)
-    return rollout, _starts_outcomes(exp, act, None, one_run, start_poses, policy_axis=None)
+    return rollout, episodes_per_run(exp.env, act, exp.config.max_steps, None, one_run, start_poses, policy_axis=None)
 
 
 def sample_start_poses(occupancy_map, n: int, seed: int = 0, clearance: float = 0.5, margin: float = 0.25,
@@ -240,13 +240,8 @@ def random_starts_for(params, n: int, seed: int = 0, margin: float = 0.25) -> np
 
 def evaluate_starts(exp: Experiment, states, start_poses: np.ndarray) -> dict:
     """Deterministic episodes of every run from every pose in ``start_poses`` (vmapped over runs x starts)."""
-    return _starts_outcomes(exp, actor_policy(exp.trainer.actor), jax.device_get(states.learner.actor_params),
-                            batched_env_params(exp), start_poses, policy_axis=0)
-
-
-def _starts_outcomes(exp: Experiment, act, policy_params, params, start_poses, policy_axis) -> dict:
-    """``episodes_per_run`` on the experiment's env and episode length."""
-    return episodes_per_run(exp.env, act, exp.config.max_steps, policy_params, params, start_poses, policy_axis)
+    return episodes_per_run(exp.env, actor_policy(exp.trainer.actor), exp.config.max_steps,
+                            jax.device_get(states.learner.actor_params), batched_env_params(exp), start_poses)
 
 
 def episodes_per_run(env, act, max_steps: int, policy_params, params, start_poses, policy_axis=0) -> dict:
