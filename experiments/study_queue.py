@@ -146,11 +146,13 @@ QUEUE = [
     # and 2000 episodes left those 13 (screen-hint-margin, screen-hint-long; session 12).
     Queued("screen-hint-margin-long", ("--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1",
                                        "--path-margin", "0.5", "--episodes", "2000"), "docs/remedy/screen-hint-margin-long"),
-    *(hint_long(seed) for seed in (2, 3)),
+    hint_long(2),
     # The margin on the long preset's other seeds, paired with theirs: seed 1 with both reached 169 of 200
-    # random starts, the controller's count, with no crash on the way (session 12).
-    *(margin_long(seed) for seed in (0, 2)),
-    hint_long(4),
+    # random starts, the controller's count, with no crash on the way (session 12). All four come before
+    # the long preset's seeds 3 and 4, since whether the combination beats the controller over seeds is
+    # what issue 11's second target asks (session 13).
+    *(margin_long(seed) for seed in (0, 2, 3, 4)),
+    *(hint_long(seed) for seed in (3, 4)),
     # A screen of the path field's safety margin (--path-margin 0.5: the path keeps 1 m from obstacles),
     # paired with shaped-path-hint seed 1: from 200 random starts seed 1 collided 13 times, mostly rounding
     # the wall ends east of the target, and 5 times reading a margin-0.25 field's hint without retraining
