@@ -151,7 +151,14 @@ QUEUE = [
     # random starts, the controller's count, with no crash on the way (session 12). All four come before
     # the long preset's seeds 3 and 4, since whether the combination beats the controller over seeds is
     # what issue 11's second target asks (session 13).
-    *(margin_long(seed) for seed in (0, 2, 3, 4)),
+    *(margin_long(seed) for seed in (0, 2)),
+    # PATHSTEP with both, paired with screen-hint-margin-long: 23 of that policy's 31 failures from 200
+    # random starts came into the 0.5 m box too late for the final turn, and a cost per step is what pays
+    # for arriving sooner (PATH does not); on shaped-path-random's task PATHSTEP reached 26 of 50 random
+    # starts, PATH 18 (screen-pathstep, screen-path-p1; session 13).
+    Queued("screen-step-margin-long", ("--preset", "shaped-path-hint-long", "--rewards", "PATHSTEP", "--seeds", "1,",
+                                       "--run-group", "1", "--path-margin", "0.5"), "docs/remedy/screen-step-margin-long"),
+    *(margin_long(seed) for seed in (3, 4)),
     *(hint_long(seed) for seed in (3, 4)),
     # A screen of the path field's safety margin (--path-margin 0.5: the path keeps 1 m from obstacles),
     # paired with shaped-path-hint seed 1: from 200 random starts seed 1 collided 13 times, mostly rounding
