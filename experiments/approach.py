@@ -14,8 +14,10 @@ unwrapped heading, so a full turn was left), and the never-near episodes that en
 collision, off the map or past the theta limit) and those that stalled: ran out of time having driven
 less than ``STALL_M`` in all (a crash within ``STALL_M`` is not a stall). A policy file
 needs no run directory, so this works on a policy whose run is gone. When the first policy sees the path
-hint, the controller following the hint gets a row too. A last line counts the starts that at least one
-row reached, and at least one policy. ``--figure`` draws each row's starts on the map, coloured by outcome.
+hint, the controller following the hint gets a row too. A line counts the starts that at least one row
+reached, and at least one policy; a line per policy pairs it with the controller on the same starts: the
+starts only one of the two reached, and the exact McNemar p-value of the difference. ``--figure`` draws
+each row's starts on the map, coloured by outcome.
 
 With ``--max-steps N`` above the policy's own budget (Table 5: 300 steps) the episodes run on to N steps,
 and a last column counts those that reached the target pose only after the budget, with the steps they
@@ -35,7 +37,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 import jaxnav  # noqa: E402
 from jaxnav.controller import GoToPose  # noqa: E402
-from jaxnav.experiment.table8 import NEAR_M as NEAR, ended_2pi_off  # noqa: E402
+from jaxnav.experiment.table8 import NEAR_M as NEAR, ended_2pi_off, mcnemar_exact  # noqa: E402
 from jaxnav.experiment.evaluate import actor_policy, controller_policy, episodes_from, random_starts_for  # noqa: E402
 
 STALL_M = 3.0  # metres driven in a whole episode below which a never-near truncated episode counts as stalled
@@ -163,6 +165,8 @@ def main(argv=None) -> int:
     print(markdown(rows, budget, args.max_steps))
     print(f"\n{together(rows)} of {len(starts)} starts reached by at least one of the rows; "
           f"{together(rows[:len(args.policies)])} by at least one of the policies")
+    for policy_row in rows[:len(args.policies)]:
+        print(paired(policy_row, rows[len(args.policies)]))
     if args.figure:
         outcome_figure(panels, policy.params, starts, args.figure)
         print(f"wrote {args.figure}")
@@ -172,6 +176,16 @@ def main(argv=None) -> int:
 def together(rows: list[dict]) -> int:
     """How many starts at least one of the rows reached within the budget (the rows share their starts)."""
     return int(np.any([np.asarray(r["kinds"]) == "reached" for r in rows], axis=0).sum())
+
+
+def paired(a: dict, b: dict) -> str:
+    """Row ``a`` against row ``b`` on their shared starts: the starts only one of them reached within the
+    budget, and the exact McNemar p-value of the difference."""
+    reached_a, reached_b = (np.asarray(r["kinds"]) == "reached" for r in (a, b))
+    only_a, only_b = int((reached_a & ~reached_b).sum()), int((reached_b & ~reached_a).sum())
+    return (f"{a['policy']} against the {b['policy']}: {int(reached_a.sum())} against {int(reached_b.sum())} of "
+            f"{len(reached_a)}; {only_a} reached by the first alone, {only_b} by the second alone "
+            f"(exact McNemar p = {mcnemar_exact(only_a, only_b):.3g})")
 
 
 if __name__ == "__main__":

@@ -401,6 +401,14 @@ def test_wilson_interval_by_hand():
     assert table8.wilson_interval(0, 0) == [0.0, 1.0]
 
 
+def test_mcnemar_exact_by_hand():
+    """Exact two-sided McNemar p-values: 0 against 5 discordant starts 2/32, 1 against 4 2 x 6/32, and 1 when
+    the discordant starts split evenly or there are none."""
+    assert table8.mcnemar_exact(0, 5) == pytest.approx(0.0625)
+    assert table8.mcnemar_exact(4, 1) == pytest.approx(0.375)
+    assert table8.mcnemar_exact(3, 3) == 1.0 and table8.mcnemar_exact(0, 0) == 1.0
+
+
 def test_first_target_episodes():
     """The first training episode per run that ended on the target, None when it never did."""
     rows = [{"reward": "A", "seed": 0, "episode": e, "ended": end}
@@ -776,6 +784,8 @@ def test_approach_judges_longer_episodes_at_the_budget_by_hand():
     assert script.markdown([row], budget=3, max_steps=10).splitlines()[2].endswith("| 1 (4) |")
     other = script.approach_row("q", {**out, "ended": ["truncated", "collision"]}, target, 0.5, 0.25, budget=3)
     assert script.together([row, other]) == 1 and script.together([other]) == 0
+    assert script.paired(row, other) == ("p against the q: 1 against 0 of 2; 1 reached by the first alone, "
+                                         "0 by the second alone (exact McNemar p = 1)")
     assert "after step" not in script.markdown([row], budget=3, max_steps=3)
 
 
@@ -798,7 +808,9 @@ def test_approach_main_on_a_committed_policy(capsys, tmp_path):
     assert "reached after step 300, within 400" in lines[0]
     assert [line.split("|")[3] for line in lines[2:4]] == [r[2] for r in rows]  # judged at the same budget
     assert lines[-1] == f"wrote {figure}"
-    assert lines[-2].endswith("starts reached by at least one of the rows; "
+    assert lines[-2].startswith(f"RFAC-seed3.npz against the go-to-pose controller: {rows[0][2].strip()} against "
+                                f"{rows[1][2].strip()} of 3; ")
+    assert lines[-3].endswith("starts reached by at least one of the rows; "
                               f"{rows[0][2].strip()} by at least one of the policies")
     with pytest.raises(SystemExit):
         script.main([str(POLICIES / "README.md")])

@@ -109,6 +109,15 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> lis
     return [max(0.0, centre - half), min(1.0, centre + half)]
 
 
+def mcnemar_exact(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar p-value of two drivers on the same starts, from the starts only one reached:
+    twice the smaller binomial(n, 1/2) tail of the discordant pairs (1 when there are none)."""
+    n, k = only_a + only_b, min(only_a, only_b)
+    if n == 0:
+        return 1.0
+    return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2 ** n)
+
+
 def first_target_episodes(rows: Sequence[Mapping]) -> dict[tuple[str, int], int | None]:
     """Per run (reward, seed), the first training episode that ended on the target pose, or None."""
     first: dict[tuple[str, int], int | None] = {}
@@ -304,5 +313,5 @@ def markdown_training(outcomes: Mapping[str, Mapping], tol_xy: float = 0.5, tol_
 
 __all__ = ["PAPER_TABLE8", "PAPER_TARGET", "AXES", "distance_error", "error_percent", "average_error_percent",
            "rounding_tolerance", "within_tolerance", "table8_row", "spread",
-           "variant_statistics", "training_outcomes", "wilson_interval", "first_target_episodes", "markdown_table8", "markdown_outcomes", "markdown_success",
+           "variant_statistics", "training_outcomes", "wilson_interval", "mcnemar_exact", "first_target_episodes", "markdown_table8", "markdown_outcomes", "markdown_success",
            "markdown_starts", "markdown_training"]
