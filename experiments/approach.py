@@ -152,7 +152,7 @@ def main(argv=None) -> int:
         except (OSError, ValueError) as err:
             parser.error(f"{path}: {err}")
         starts = random_starts_for(policy.params, args.starts, seed=args.seed, margin=args.margin)
-        rows.append(row(path.name, policy.env, actor_policy(policy.actor), policy.actor_params, policy.params, starts))
+        rows.append(row(label(path, args.policies), policy.env, actor_policy(policy.actor), policy.actor_params, policy.params, starts))
         first = first or (policy, starts)
         budget = budget or int(policy.params.max_steps)
     policy, starts = first
@@ -171,6 +171,12 @@ def main(argv=None) -> int:
         outcome_figure(panels, policy.params, starts, args.figure)
         print(f"wrote {args.figure}")
     return 0
+
+
+def label(path: Path, paths: list[Path]) -> str:
+    """A policy's row name: its file name, with its folder's name when another file given has the same name
+    (eval.py exports each run's policies under the same names)."""
+    return f"{path.parent.name}/{path.name}" if [p.name for p in paths].count(path.name) > 1 else path.name
 
 
 def together(rows: list[dict]) -> int:

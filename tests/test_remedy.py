@@ -787,6 +787,8 @@ def test_approach_judges_longer_episodes_at_the_budget_by_hand():
     assert script.paired(row, other) == ("p against the q: 1 against 0 of 2; 1 reached by the first alone, "
                                          "0 by the second alone (exact McNemar p = 1)")
     assert "after step" not in script.markdown([row], budget=3, max_steps=3)
+    files = [Path("a/p.npz"), Path("b/p.npz"), Path("b/q.npz")]
+    assert [script.label(f, files) for f in files] == ["a/p.npz", "b/p.npz", "q.npz"]
 
 
 def test_approach_main_on_a_committed_policy(capsys, tmp_path):
