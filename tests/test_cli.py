@@ -290,12 +290,13 @@ def test_export_runs_writes_the_chosen_policies_and_their_card(finished, tmp_pat
     assert f"| {control['reached']}/3 (" in row and "--preset smoke" in row
     (pol / "README.md").write_text(card.replace("# Trained policies", "# Trained policies\n\nOur own words."))
     assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev2"), "--export-policies", str(pol),
-                          "--export-runs", "RFAC/0"]) == 0
+                          "--export-runs", "RFAC/0", "--export-name", "smoke-long"]) == 0  # named apart
     card = (pol / "README.md").read_text()
     assert "Our own words." in card
     rows = [line for line in card.splitlines() if line.startswith("| `")]
-    assert [r.split("`")[1] for r in rows] == ["smoke-RFAC-seed0.npz", "smoke-RFWAC-seed0.npz"]
-    assert "not evaluated" in rows[0] and "not evaluated" not in rows[1]
+    assert [r.split("`")[1] for r in rows] == ["smoke-RFWAC-seed0.npz", "smoke-long-RFAC-seed0.npz"]
+    assert "not evaluated" in rows[1] and "not evaluated" not in rows[0]
+    assert jaxnav.load_policy(pol / "smoke-long-RFAC-seed0.npz").params is not None
     before = sorted(p.name for p in tmp_path.rglob("*"))
     assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev3"), "--export-policies", str(pol),
                           "--export-runs", "RFAC/seed7"]) == 2
@@ -305,6 +306,9 @@ def test_export_runs_writes_the_chosen_policies_and_their_card(finished, tmp_pat
         cli.eval_main([str(finished), "--export-runs", "RFAC/seed0"])
     with pytest.raises(SystemExit):
         cli.eval_main([str(finished), "--export-policies", str(pol), "--export-runs", ","])
+    for bad in (["--export-name", "x"], ["--export-policies", str(pol), "--export-name", "../x"]):
+        with pytest.raises(SystemExit):
+            cli.eval_main([str(finished), *bad])
     (pol / "policies.json").write_text('[{"file": "smoke-RFAC-seed0.npz"}]')  # a record without its fields
     assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev4"), "--export-policies", str(pol)]) == 2
     assert "unreadable policy records" in capsys.readouterr().err

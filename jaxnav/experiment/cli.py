@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -144,6 +145,9 @@ def eval_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--export-runs", default=None, metavar="R/seedK,...",
                         help="with --export-policies: only these runs, e.g. RFAC/seed0,POTENTIAL/seed3 (default: "
                              "every run); DIR/README.md gains a row per file with its success rates")
+    parser.add_argument("--export-name", default=None, metavar="NAME",
+                        help="with --export-policies: name the files DIR/NAME-<reward>-seed<k>.npz instead of after "
+                             "the preset, e.g. for a run trained with flags beyond its preset")
     parser.add_argument("--derive", default="", metavar="V1,V2",
                         help="reward variants to derive, not train: each from the trained variant that differs from "
                              "it only in the bonus weight, for every seed whose bonus never fired (else refused, "
@@ -164,6 +168,11 @@ def eval_args(argv=None) -> argparse.Namespace:
         args.export_runs = [_run_label(parser, text) for text in args.export_runs.split(",") if text.strip()]
         if not args.export_runs:
             parser.error("--export-runs names no run (e.g. RFAC/seed0,RFWAC/seed0)")
+    if args.export_name is not None:
+        if args.export_policies is None:
+            parser.error("--export-name needs --export-policies DIR")
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", args.export_name):
+            parser.error(f"--export-name: {args.export_name!r} is not a file-name stem (letters, digits, '.', '_', '-')")
     if args.starts < 0:
         parser.error(f"--starts must be >= 0, got {args.starts}")
     if args.margin < 0:
@@ -190,7 +199,8 @@ def eval_main(argv=None) -> int:
     try:
         results = evaluate_run_dir(args.run_dir, out=args.out, starts=args.starts, seed=args.seed,
                                    margin=args.margin, export_policies=args.export_policies,
-                                   export_runs=args.export_runs, derive=args.derive, supplies=args.supplies)
+                                   export_runs=args.export_runs, derive=args.derive, supplies=args.supplies,
+                                   export_name=args.export_name)
     except (JaxnavError, ValueError) as err:
         print(f"{_prog('eval')}: error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2

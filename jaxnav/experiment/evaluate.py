@@ -382,7 +382,7 @@ def baseline_record(exp: Experiment, rollout: Rollouts, start_out: dict | None) 
 
 
 def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: float = 0.25,
-                     export_policies=None, export_runs=None, derive=(), supplies=()) -> dict:
+                     export_policies=None, export_runs=None, derive=(), supplies=(), export_name=None) -> dict:
     """The whole of ``eval.py``: validate, evaluate, write Table 8, results.json, Figures 9-13 and the GIF.
 
     Everything is validated and built before the first file is written; the outputs are produced in a
@@ -469,18 +469,19 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     if export_policies is not None:
-        written += export_with_card(exp, states, results, export_policies, export_runs)
+        written += export_with_card(exp, states, results, export_policies, export_runs, export_name)
     results["out"] = str(out)
     results["written"] = written
     return results
 
 
-def export_with_card(exp, states, results: dict, out_dir, labels=None) -> list[str]:
-    """Write the policy files of ``labels`` (default: every run) and their rows in ``DIR/README.md``."""
+def export_with_card(exp, states, results: dict, out_dir, labels=None, name=None) -> list[str]:
+    """Write the policy files of ``labels`` (default: every run; files named after ``name``, default the
+    preset) and their rows in ``DIR/README.md``."""
     from jaxnav.experiment.policy import export_run_policies, write_policy_card
 
     command = training_command(exp.config)
-    files = export_run_policies(exp, states, out_dir, labels, meta={
+    files = export_run_policies(exp, states, out_dir, labels, name=name, meta={
         "source_run": results["run_dir"], "training_command": command, "trained_with": "jaxnav " + str(exp.config.preset)})
     by_run = {(r["reward"], r["seed"]): r for r in results["runs"]}
     starts = {(r["reward"], r["seed"]): r for r in results.get("starts", {}).get("runs", [])}

@@ -234,8 +234,9 @@ def policy_file_name(preset: str, reward: str, seed: int) -> str:
     return f"{'' if preset == 'paper' else preset + '-'}{reward}-seed{seed}.npz"
 
 
-def export_run_policies(exp, states, out_dir, labels=None, meta: dict | None = None) -> list[Path]:
-    """One policy file (``policy_file_name``) per run of a trained experiment (or the runs in ``labels``)."""
+def export_run_policies(exp, states, out_dir, labels=None, meta: dict | None = None, name: str | None = None) -> list[Path]:
+    """One policy file (``policy_file_name`` of ``name``, default the run's preset) per run of a trained
+    experiment (or the runs in ``labels``)."""
     params = jax.device_get(exp.trainer.inputs.env_params)
     actor_params = jax.device_get(states.learner.actor_params)
     written = []
@@ -246,7 +247,7 @@ def export_run_policies(exp, states, out_dir, labels=None, meta: dict | None = N
         run_params = jax.tree_util.tree_map(take, params)
         run_meta = {"reward": reward, "seed": int(seed), "episodes_trained": int(np.asarray(states.episode)[i]),
                     **(meta or {})}
-        written.append(save_policy(Path(out_dir) / policy_file_name(exp.config.preset, reward, seed), exp.env, run_params,
+        written.append(save_policy(Path(out_dir) / policy_file_name(name or exp.config.preset, reward, seed), exp.env, run_params,
                                    jax.tree_util.tree_map(take, actor_params), exp.config.hidden, run_meta))
     return written
 
