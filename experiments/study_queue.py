@@ -66,9 +66,18 @@ def hint_long(seed: int) -> Queued:
 
 
 def margin_long(seed: int) -> Queued:
-    """One seed of shaped-path-hint-long with the 0.5 m path margin (seed 1 is screen-hint-margin-long)."""
-    return Queued(f"remedy-margin-long-s{seed}", ("--preset", "shaped-path-hint-long", "--seeds", f"{seed},", "--run-group", "1",
-                                                 "--path-margin", "0.5"), f"docs/remedy/shaped-path-hint-long-margin-s{seed}")
+    """One seed of the shaped-path-hint-long-margin preset (seed 1 is screen-hint-margin-long; seeds 0 and 2
+    were created as shaped-path-hint-long with --path-margin 0.5, the same config)."""
+    return Queued(f"remedy-margin-long-s{seed}", ("--preset", "shaped-path-hint-long-margin", "--seeds", f"{seed},",
+                                                 "--run-group", "1"), f"docs/remedy/shaped-path-hint-long-margin-s{seed}")
+
+
+def margin_first_half(seed: int) -> Queued:
+    """The first 1000 episodes of one seed of shaped-path-hint-long-margin, which its 2000-episode run repeats
+    row for row (seed 1 is screen-hint-margin): what the preset reaches within 1000 episodes."""
+    return Queued(f"remedy-margin-s{seed}", ("--preset", "shaped-path-hint-long-margin", "--episodes", "1000",
+                                            "--seeds", f"{seed},", "--run-group", "1"),
+                  f"docs/remedy/shaped-path-hint-long-margin-1000-s{seed}")
 
 
 def choice(name: str, seed: int, *flags: str) -> Queued:
@@ -159,6 +168,9 @@ QUEUE = [
     Queued("screen-step-margin-long", ("--preset", "shaped-path-hint-long", "--rewards", "PATHSTEP", "--seeds", "1,",
                                        "--run-group", "1", "--path-margin", "0.5"), "docs/remedy/screen-step-margin-long"),
     *(margin_long(seed) for seed in (3, 4)),
+    # Issue 11's first target asks for the paper start within 1000 episodes; the runs above are evaluated
+    # at 2000, so the preset's seeds are trained to 1000 as well (session 13).
+    *(margin_first_half(seed) for seed in (0, 2, 3, 4)),
     *(hint_long(seed) for seed in (3, 4)),
     # A screen of the path field's safety margin (--path-margin 0.5: the path keeps 1 m from obstacles),
     # paired with shaped-path-hint seed 1: from 200 random starts seed 1 collided 13 times, mostly rounding

@@ -480,7 +480,8 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
             assert (cfg.preset, cfg.seeds, cfg.path_hint) == ("shaped-path-hint", (1,), True)
             assert cfg.gamma == (0.995 if name == "screen-hint-gamma" else 0.99)
         elif name.startswith(("remedy-hint", "remedy-margin")):  # shaped-path-hint (-long), one seed per directory
-            preset = "shaped-path-hint-long" if long else "shaped-path-hint"
+            preset = ("shaped-path-hint-long-margin" if name.startswith("remedy-margin")
+                      else "shaped-path-hint-long" if long else "shaped-path-hint")
             assert (cfg.preset, cfg.seeds, cfg.path_hint, cfg.random_start_prob) == (preset, (int(name[-1]),), True, 1.0)
             assert cfg.path_margin == (0.5 if name.startswith("remedy-margin") else 0.0)
         elif name == "screen-step-margin-long":  # screen-hint-margin-long with PATHSTEP for PATH
@@ -530,6 +531,11 @@ def test_shaped_path_random_is_the_screens_task():
     assert long.episodes == 2000
     assert _same_task(parse_args(["--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1",
                                   "--episodes", "2000"]), long) == []
+    # shaped-path-hint-long-margin is that with --path-margin 0.5, so screen-hint-margin-long is its seed 1.
+    margin = parse_args(["--preset", "shaped-path-hint-long-margin", "--seeds", "1,", "--run-group", "1"])
+    assert (margin.episodes, margin.path_margin) == (2000, 0.5)
+    assert _same_task(parse_args(["--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1",
+                                  "--episodes", "2000", "--path-margin", "0.5"]), margin) == []
 
 
 def test_driving_direction_rows_by_hand():
