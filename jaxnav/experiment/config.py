@@ -120,7 +120,7 @@ PRESET_DOCS: dict[str, str] = {
     "shaped-path-random": "shaped-path with every episode from a random start",
     "shaped-path-hint": "shaped-path-random also seeing the path's direction",
     "shaped-path-hint-long": "shaped-path-hint trained for 2000 episodes (a candidate)",
-    "shaped-path-hint-long-margin": "shaped-path-hint-long with the path field 0.5 m clear of obstacles (the remedy)",
+    "shaped-path-hint-long-margin": "shaped-path-hint-long with the path field 0.5 m clear of obstacles (the best candidate)",
     "smoke": "whole pipeline in under 2 minutes",
 }
 
