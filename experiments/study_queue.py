@@ -80,6 +80,13 @@ def margin_first_half(seed: int) -> Queued:
                   f"docs/remedy/shaped-path-hint-long-margin-1000-s{seed}")
 
 
+def step_margin_long(seed: int) -> Queued:
+    """One seed of shaped-path-hint-long-margin with the reward PATHSTEP (seed 1 is screen-step-margin-long)."""
+    return Queued(f"screen-step-margin-long-s{seed}", ("--preset", "shaped-path-hint-long-margin", "--rewards", "PATHSTEP",
+                                                      "--seeds", f"{seed},", "--run-group", "1"),
+                  f"docs/remedy/screen-step-margin-long-s{seed}")
+
+
 def choice(name: str, seed: int, *flags: str) -> Queued:
     """One seed of an open choice (RFAC and RFWAC, issue 12 item 2), in a directory of its own."""
     return Queued(f"choice-{name}-s{seed}", (*CHOICE, "--seeds", f"{seed},", *flags), f"docs/study/choice-{name}-s{seed}")
@@ -168,6 +175,10 @@ QUEUE = [
     Queued("screen-step-margin-long", ("--preset", "shaped-path-hint-long", "--rewards", "PATHSTEP", "--seeds", "1,",
                                        "--run-group", "1", "--path-margin", "0.5"), "docs/remedy/screen-step-margin-long"),
     *(margin_long(seed) for seed in (3, 4)),
+    # PATHSTEP on the other seeds, paired with theirs: on seed 1 it reached 882 of 1000 random starts against
+    # PATH's 866 (the controller 855), and seed 2, where PATH with the margin fell to 817, comes first
+    # (session 13).
+    *(step_margin_long(seed) for seed in (2, 0)),
     # Issue 11's first target asks for the paper start within 1000 episodes; the runs above are evaluated
     # at 2000, so the preset's seeds are trained to 1000 as well (session 13).
     *(margin_first_half(seed) for seed in (0, 2, 3, 4)),

@@ -469,7 +469,7 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
             assert args[2:] == ["--resume", "--workers", "1", "--no-progress"]
             continue
         cfg, _ = parse_command_line(args)
-        long = name.startswith(("remedy-hint-long-", "remedy-margin-long-")) or name in {"screen-hint-long", "screen-hint-margin-long", "screen-step-margin-long"}
+        long = name.startswith(("remedy-hint-long-", "remedy-margin-long-")) or name in {"screen-hint-long", "screen-hint-margin-long"} or name.startswith("screen-step-margin-long")
         assert cfg.episodes == (2000 if long else 1000) and cfg.workers == "1" and not cfg.resume
         one_run = name.startswith(("screen", "remedy-random", "remedy-hint", "remedy-margin")) or name.endswith(("-RFAC", "-RFWAC"))
         assert cfg.run_group == (1 if one_run else 5 if name.startswith("remedy") else 2)
@@ -484,8 +484,9 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
                       else "shaped-path-hint-long" if long else "shaped-path-hint")
             assert (cfg.preset, cfg.seeds, cfg.path_hint, cfg.random_start_prob) == (preset, (int(name[-1]),), True, 1.0)
             assert cfg.path_margin == (0.5 if name.startswith("remedy-margin") else 0.0)
-        elif name == "screen-step-margin-long":  # screen-hint-margin-long with PATHSTEP for PATH
-            assert (cfg.preset, cfg.seeds, cfg.rewards, cfg.path_margin) == ("shaped-path-hint-long", (1,), ("PATHSTEP",), 0.5)
+        elif name.startswith("screen-step-margin-long"):  # shaped-path-hint-long-margin with PATHSTEP for PATH
+            seed = int(name[-1]) if name[-3:-1] == "-s" else 1
+            assert (cfg.episodes, cfg.seeds, cfg.rewards, cfg.path_margin) == (2000, (seed,), ("PATHSTEP",), 0.5)
         elif name in ("screen-pathstep", "screen-pathhint"):  # shaped-path-random's task and seed 0, one change
             assert (cfg.seeds, cfg.random_start_prob, cfg.target_frame) == ((0,), 1.0, True)
             assert (cfg.rewards, cfg.path_hint) == ((("PATHSTEP",), False) if name == "screen-pathstep" else (("PATH",), True))
