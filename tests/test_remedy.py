@@ -469,7 +469,8 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
             assert args[2:] == ["--resume", "--workers", "1", "--no-progress"]
             continue
         cfg, _ = parse_command_line(args)
-        long = name.startswith(("remedy-hint-long-", "remedy-margin-long-")) or name in {"screen-hint-long", "screen-hint-margin-long"} or name.startswith("screen-step-margin-long")
+        long = (name.startswith(("remedy-hint-long-", "remedy-margin-long-", "screen-step-margin-long"))
+                or name in {"screen-hint-long", "screen-hint-margin-long"})
         assert cfg.episodes == (2000 if long else 1000) and cfg.workers == "1" and not cfg.resume
         one_run = name.startswith(("screen", "remedy-random", "remedy-hint", "remedy-margin")) or name.endswith(("-RFAC", "-RFWAC"))
         assert cfg.run_group == (1 if one_run else 5 if name.startswith("remedy") else 2)
