@@ -46,45 +46,45 @@ class Queued:
     published: str
 
 
+def one_seed(run: str, published: str, seed: int, *creation: str) -> Queued:
+    """One seed of a remedy command in a directory of its own: ``<run>-s<seed>``, published as
+    ``docs/remedy/<published>-s<seed>``."""
+    return Queued(f"{run}-s{seed}", (*creation, "--seeds", f"{seed},", "--run-group", "1"), f"docs/remedy/{published}-s{seed}")
+
+
 def path_random(seed: int) -> Queued:
-    """One seed of the shaped-path-random preset, in a directory of its own."""
-    return Queued(f"remedy-random-s{seed}", ("--preset", "shaped-path-random", "--seeds", f"{seed},", "--run-group", "1"),
-                  f"docs/remedy/shaped-path-random-s{seed}")
+    """One seed of the shaped-path-random preset."""
+    return one_seed("remedy-random", "shaped-path-random", seed, "--preset", "shaped-path-random")
 
 
 def path_hint(seed: int) -> Queued:
-    """One seed of the shaped-path-hint preset, in a directory of its own (seed 0 is screen-pathhint)."""
-    return Queued(f"remedy-hint-s{seed}", ("--preset", "shaped-path-hint", "--seeds", f"{seed},", "--run-group", "1"),
-                  f"docs/remedy/shaped-path-hint-s{seed}")
+    """One seed of the shaped-path-hint preset (seed 0 is screen-pathhint)."""
+    return one_seed("remedy-hint", "shaped-path-hint", seed, "--preset", "shaped-path-hint")
 
 
 def hint_long(seed: int) -> Queued:
-    """One seed of the shaped-path-hint-long preset (2000 episodes), in a directory of its own (seed 1 is
-    screen-hint-long; seed 0's run was created as shaped-path-hint with --episodes 2000, the same config)."""
-    return Queued(f"remedy-hint-long-s{seed}", ("--preset", "shaped-path-hint-long", "--seeds", f"{seed},", "--run-group", "1"),
-                  f"docs/remedy/shaped-path-hint-long-s{seed}")
+    """One seed of the shaped-path-hint-long preset (2000 episodes; seed 1 is screen-hint-long; seed 0's run
+    was created as shaped-path-hint with --episodes 2000, the same config)."""
+    return one_seed("remedy-hint-long", "shaped-path-hint-long", seed, "--preset", "shaped-path-hint-long")
 
 
 def margin_long(seed: int) -> Queued:
     """One seed of the shaped-path-hint-long-margin preset (seed 1 is screen-hint-margin-long; seeds 0 and 2
     were created as shaped-path-hint-long with --path-margin 0.5, the same config)."""
-    return Queued(f"remedy-margin-long-s{seed}", ("--preset", "shaped-path-hint-long-margin", "--seeds", f"{seed},",
-                                                 "--run-group", "1"), f"docs/remedy/shaped-path-hint-long-margin-s{seed}")
+    return one_seed("remedy-margin-long", "shaped-path-hint-long-margin", seed, "--preset", "shaped-path-hint-long-margin")
 
 
 def margin_first_half(seed: int) -> Queued:
     """The first 1000 episodes of one seed of shaped-path-hint-long-margin, which its 2000-episode run repeats
     row for row (seed 1 is screen-hint-margin): what the preset reaches within 1000 episodes."""
-    return Queued(f"remedy-margin-s{seed}", ("--preset", "shaped-path-hint-long-margin", "--episodes", "1000",
-                                            "--seeds", f"{seed},", "--run-group", "1"),
-                  f"docs/remedy/shaped-path-hint-long-margin-1000-s{seed}")
+    return one_seed("remedy-margin", "shaped-path-hint-long-margin-1000", seed, "--preset", "shaped-path-hint-long-margin",
+                    "--episodes", "1000")
 
 
 def step_margin_long(seed: int) -> Queued:
     """One seed of shaped-path-hint-long-margin with the reward PATHSTEP (seed 1 is screen-step-margin-long)."""
-    return Queued(f"screen-step-margin-long-s{seed}", ("--preset", "shaped-path-hint-long-margin", "--rewards", "PATHSTEP",
-                                                      "--seeds", f"{seed},", "--run-group", "1"),
-                  f"docs/remedy/screen-step-margin-long-s{seed}")
+    return one_seed("screen-step-margin-long", "screen-step-margin-long", seed, "--preset", "shaped-path-hint-long-margin",
+                    "--rewards", "PATHSTEP")
 
 
 def choice(name: str, seed: int, *flags: str) -> Queued:

@@ -243,6 +243,7 @@ _PARSERS = {f.name: f.metadata["parse"] for f in fields(ExperimentConfig) if "pa
 _SHAPED_PATH = {"rewards": "PATH", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0,
                 "target_frame": True}
 _SHAPED_PATH_HINT = {**_SHAPED_PATH, "random_start_prob": 1.0, "path_hint": True}
+_SHAPED_PATH_HINT_LONG = {**_SHAPED_PATH_HINT, "episodes": 2000}
 
 # Presets override the defaults; flags given on the command line override presets.
 PRESETS: dict[str, dict[str, Any]] = {
@@ -265,9 +266,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # shaped-path-random with the path's length and direction in the observation (why: docs/SPEC.md section 9).
     "shaped-path-hint": _SHAPED_PATH_HINT,
     # shaped-path-hint trained twice as long; its first 1000 episodes are shaped-path-hint's (why: docs/SPEC.md section 9).
-    "shaped-path-hint-long": {**_SHAPED_PATH_HINT, "episodes": 2000},
+    "shaped-path-hint-long": _SHAPED_PATH_HINT_LONG,
     # ... with the path field keeping a 0.5 m margin beyond the collision distance (why: docs/SPEC.md section 9).
-    "shaped-path-hint-long-margin": {**_SHAPED_PATH_HINT, "episodes": 2000, "path_margin": 0.5},
+    "shaped-path-hint-long-margin": {**_SHAPED_PATH_HINT_LONG, "path_margin": 0.5},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
               "checkpoint_every": 1, "workers": "1", "run_group": 0},
 }
