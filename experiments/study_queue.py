@@ -39,11 +39,14 @@ CHOICE = ["--rewards", "RFAC,RFWAC", "--run-group", "2"]  # RFAC and RFWAC, seed
 @dataclass(frozen=True)
 class Queued:
     """One planned training: its run directory's name, train.py's creation flags, and the folder (relative
-    to the repository) that publish_run.py fills with its outputs once it has finished."""
+    to the repository) that publish_run.py fills with its outputs once it has finished. ``extends`` names a
+    queued run that this one continues for more episodes (``train.py --extend``): it waits until that run
+    has finished in the runs folder."""
 
     name: str
     creation: tuple[str, ...]
     published: str
+    extends: str = ""
 
 
 def one_seed(run: str, published: str, seed: int, *creation: str) -> Queued:
@@ -81,10 +84,19 @@ def margin_first_half(seed: int) -> Queued:
                     "--episodes", "1000")
 
 
-def step_margin_long(seed: int) -> Queued:
-    """One seed of shaped-path-hint-long-margin with the reward PATHSTEP (seed 1 is screen-step-margin-long)."""
-    return one_seed("screen-step-margin-long", "screen-step-margin-long", seed, "--preset", "shaped-path-hint-long-margin",
-                    "--rewards", "PATHSTEP")
+def step_margin_first_half(seed: int) -> Queued:
+    """The first 1000 episodes of one seed of shaped-path-hint-long-margin with the reward PATHSTEP (seed 1's
+    2000 are screen-step-margin-long), as a run of its own: issue 11's "within 1000 episodes" is measured
+    on the run that then continues to 2000."""
+    return one_seed("screen-step-margin", "screen-step-margin-1000", seed, "--preset", "shaped-path-hint-long-margin",
+                    "--rewards", "PATHSTEP", "--episodes", "1000")
+
+
+def step_margin_extended(seed: int) -> Queued:
+    """:func:`step_margin_first_half`'s run continued to 2000 episodes: the bits of one 2000-episode run."""
+    first = step_margin_first_half(seed)
+    return Queued(f"screen-step-margin-long-s{seed}", ("--episodes", "2000"), f"docs/remedy/screen-step-margin-long-s{seed}",
+                  extends=first.name)
 
 
 def choice(name: str, seed: int, *flags: str) -> Queued:
@@ -178,7 +190,11 @@ QUEUE = [
     # PATHSTEP on the other seeds, paired with theirs: on seed 1 it reached 882 of 1000 random starts against
     # PATH's 866 (the controller 855), and seed 2, where PATH with the margin fell to 817, comes first
     # (session 13).
-    *(step_margin_long(seed) for seed in (2, 0)),
+    # Each trains its first 1000 episodes as a run of its own, published as the preset's 1000-episode seed,
+    # and then continues it to 2000 (train.py --extend, the bits of one 2000-episode run), so one
+    # training answers both of issue 11's targets (session 14).
+    *(step_margin_first_half(seed) for seed in (2, 0)),
+    *(step_margin_extended(seed) for seed in (2, 0)),
     # Issue 11's first target asks for the paper start within 1000 episodes; the runs above are evaluated
     # at 2000, so the preset's seeds are trained to 1000 as well (session 13).
     *(margin_first_half(seed) for seed in (0, 2, 3, 4)),
@@ -204,8 +220,10 @@ QUEUE = [
 def train_args(item: Queued, runs: Path) -> list[str]:
     """train.py's arguments for one queued run: resume where a config.json exists, else the creation command."""
     out = runs / item.name
-    args = ["--resume", *ONE_CORE[:3]] if (out / "config.json").exists() else [*item.creation, *ONE_CORE]
-    return ["--out", str(out), *args]
+    if (out / "config.json").exists():
+        return ["--out", str(out), "--resume", *ONE_CORE[:3]]
+    extend = ["--extend", str(runs / item.extends)] if item.extends else []
+    return ["--out", str(out), *extend, *item.creation, *ONE_CORE]
 
 
 def finished(item: Queued, runs: Path, repo: Path = REPO) -> bool:
@@ -214,9 +232,11 @@ def finished(item: Queued, runs: Path, repo: Path = REPO) -> bool:
 
 
 def pending(runs: Path, repo: Path = REPO) -> list[tuple[str, list[str]]]:
-    """(name, train.py arguments) of every queued run not finished and not being trained now, in order."""
+    """(name, train.py arguments) of every queued run not finished and not being trained now, in order; a run
+    that extends another waits until that one has finished here (its checkpoint is where it starts)."""
     return [(item.name, train_args(item, runs)) for item in QUEUE
-            if not finished(item, runs, repo) and not training_elsewhere(runs / item.name)]
+            if not finished(item, runs, repo) and not training_elsewhere(runs / item.name)
+            and (not item.extends or (runs / item.extends / SUMMARY_FILE).exists())]
 
 
 def main(argv=None) -> int:

@@ -78,12 +78,12 @@ def test_resume_reads_config_json(finished, capsys):
 
 
 def test_resume_refuses_only_explicit_flags_that_differ(finished, capsys):
-    """A flag given with --resume must agree with config.json; more episodes are refused with the reason."""
+    """A flag given with --resume must agree with config.json; more episodes are refused, naming --extend."""
     assert cli.train_main(["--out", str(finished), "--resume", "--preset", "smoke", "--episodes", "2"]) == 0
     capsys.readouterr()
     assert cli.train_main(["--out", str(finished), "--resume", "--episodes", "5"]) == 2
     err = capsys.readouterr().err
-    assert "episodes: run has 2, command line has 5" in err and "cannot be extended" in err
+    assert "episodes: run has 2, command line has 5" in err and f"--extend {finished} --episodes 5 --out NEW" in err
     assert cli.train_main(["--out", str(finished), "--resume", "--dt", "0.2"]) == 2
     assert "dt: run has 0.1" in capsys.readouterr().err
 

@@ -612,6 +612,47 @@ def test_train_resume_continues_an_interrupted_run(trained, tmp_path):
             assert float(a[key]) == pytest.approx(float(b[key]), rel=1e-4, abs=1e-4)
 
 
+def test_extend_trains_a_finished_run_on_in_a_new_directory(trained, tmp_path):
+    """train.py --extend RUN --episodes N --out NEW: NEW holds RUN's config with N episodes, starts from RUN's
+    checkpoint (its first episodes are RUN's rows, as a longer run's are: tests/test_sac.py checks the bits),
+    trains to N and leaves RUN as it was; what it cannot continue is refused before anything is written."""
+    from jaxnav.experiment.config import parse_command_line
+    from jaxnav.experiment.run import RunDirError, start_extension
+
+    before = (trained / CHECKPOINT_FILE).read_bytes()
+    cfg = read_config(trained)
+    longer = tmp_path / "longer"
+    proc = run_script("train.py", "--extend", str(trained), "--episodes", str(cfg.episodes + 1), "--out", str(longer),
+                      "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    assert f"continues {trained} ({cfg.episodes}-{cfg.episodes} of {cfg.episodes} episodes done)" in proc.stdout
+    stored = read_config(longer)
+    assert (stored.episodes, stored.extend) == (cfg.episodes + 1, str(trained))
+    assert dataclasses.replace(stored, episodes=cfg.episodes, extend="", out=cfg.out, workers=cfg.workers) == cfg
+    assert (trained / CHECKPOINT_FILE).read_bytes() == before
+    summary = json.loads((longer / "summary.json").read_text())
+    assert summary["episodes_done"] == [cfg.episodes + 1] * len(VARIANTS)
+    assert 0 < summary["this_session"]["env_steps"] < summary["env_steps"]
+    rows, first = list(csv.DictReader(open(longer / METRICS_FILE))), list(csv.DictReader(open(trained / METRICS_FILE)))
+    assert [r for r in rows if int(r["episode"]) <= cfg.episodes] == first
+    assert len(rows) == len(first) + len(VARIANTS)
+
+    def refused(*flags):
+        parsed, explicit = parse_command_line(["--extend", str(trained), *flags])
+        with pytest.raises(RunDirError) as err:
+            start_extension(parsed, explicit)
+        return str(err.value)
+
+    assert "is not more than its" in refused("--episodes", str(cfg.episodes), "--out", str(tmp_path / "a"))
+    assert "needs --out NEW" in refused("--episodes", "9")
+    assert "gamma: run has 0.99, command line has 0.9" in refused("--episodes", "9", "--gamma", "0.9",
+                                                                  "--out", str(tmp_path / "b"))
+    assert "already exists and is not empty" in refused("--episodes", "9", "--out", str(longer))
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    with pytest.raises(SystemExit):
+        parse_command_line(["--extend", str(trained), "--resume", "--out", str(longer)])
+
+
 def test_sigint_checkpoints_the_chunk_in_flight_and_resume_finishes(tmp_path):
     """Ctrl-C (SIGINT) during training: the chunk finishes, is checkpointed with metrics.csv, exit 130; --resume completes."""
     import signal

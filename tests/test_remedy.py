@@ -462,13 +462,27 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
             "choice-empty-s1-RFAC", "choice-empty-s1-RFWAC", "remedy-path", "remedy-random-s1", "remedy-random-s4", "screen-pathstep", "screen-pathhint", "remedy-hint-s4"} <= set(names)
     assert all(item.published.startswith(("docs/study/", "docs/remedy/")) for item in queue.QUEUE)
     planned = queue.pending(runs, repo)
-    assert [name for name, _ in planned] == names
+    extensions = [item for item in queue.QUEUE if item.extends]
+    assert extensions and [name for name, _ in planned] == [item.name for item in queue.QUEUE if not item.extends]
+    for item in extensions:  # a run that continues another waits for it to finish here
+        (runs / item.extends).mkdir(parents=True, exist_ok=True)
+        (runs / item.extends / "summary.json").write_text("{}")
+    sources = {item.extends for item in extensions}
+    later = queue.pending(runs, repo)
+    assert [name for name, _ in later] == [n for n in names if n not in sources]
+    planned = [*planned, *((name, args) for name, args in later if name in {item.name for item in extensions})]
     for name, args in planned:
         assert args[:2] == ["--out", str(runs / name)]
         if name == "remedy-frame":
             assert args[2:] == ["--resume", "--workers", "1", "--no-progress"]
             continue
         cfg, _ = parse_command_line(args)
+        source = next(item.extends for item in queue.QUEUE if item.name == name)
+        assert cfg.extend == (str(runs / source) if source else "")
+        if source:  # the rest of its config is its source's, checked under the source's name
+            assert source in names[:names.index(name)] and cfg.episodes == 2000
+            (runs / source / "summary.json").unlink()
+            continue
         long = (name.startswith(("remedy-hint-long-", "remedy-margin-long-", "screen-step-margin-long"))
                 or name in {"screen-hint-long", "screen-hint-margin-long"})
         assert cfg.episodes == (2000 if long else 1000) and cfg.workers == "1" and not cfg.resume
@@ -485,9 +499,10 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
                       else "shaped-path-hint-long" if long else "shaped-path-hint")
             assert (cfg.preset, cfg.seeds, cfg.path_hint, cfg.random_start_prob) == (preset, (int(name[-1]),), True, 1.0)
             assert cfg.path_margin == (0.5 if name.startswith("remedy-margin") else 0.0)
-        elif name.startswith("screen-step-margin-long"):  # shaped-path-hint-long-margin with PATHSTEP for PATH
+        elif name.startswith("screen-step-margin"):  # shaped-path-hint-long-margin with PATHSTEP for PATH
             seed = int(name[-1]) if name[-3:-1] == "-s" else 1
-            assert (cfg.episodes, cfg.seeds, cfg.rewards, cfg.path_margin) == (2000, (seed,), ("PATHSTEP",), 0.5)
+            assert (cfg.episodes, cfg.seeds, cfg.rewards, cfg.path_margin) == (2000 if long else 1000, (seed,),
+                                                                                 ("PATHSTEP",), 0.5)
         elif name in ("screen-pathstep", "screen-pathhint"):  # shaped-path-random's task and seed 0, one change
             assert (cfg.seeds, cfg.random_start_prob, cfg.target_frame) == ((0,), 1.0, True)
             assert (cfg.rewards, cfg.path_hint) == ((("PATHSTEP",), False) if name == "screen-pathstep" else (("PATH",), True))
@@ -511,7 +526,9 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
     assert names[1] in [name for name, _ in queue.pending(runs, repo)]  # published, but not finished
     (published / "summary.json").write_text("{}")
     held = try_lock(runs / "remedy-frame" / DIR_LOCK)
-    assert [name for name, _ in queue.pending(runs, repo)] == [n for n in names if n not in (*names[:2], "remedy-frame")]
+    waiting = {item.name for item in extensions}  # their sources are not finished again
+    assert [name for name, _ in queue.pending(runs, repo)] == [n for n in names
+                                                              if n not in (*names[:2], "remedy-frame", *waiting)]
     held.close()
     assert "remedy-frame" in [name for name, _ in queue.pending(runs, repo)]
 

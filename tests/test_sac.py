@@ -13,7 +13,7 @@ import pytest
 import jaxnav
 from jaxnav.sac import checkpoint, losses
 from jaxnav.sac.buffer import Transition, buffer_add, buffer_add_sample, buffer_init, buffer_sample
-from jaxnav.sac.driver import TrainingDiverged, fit, load_state
+from jaxnav.sac.driver import ExtendError, TrainingDiverged, extend_states, fit, load_state
 from jaxnav.sac.networks import Actor, TwinCritic, log_prob_tanh_gaussian
 from jaxnav.experiment.runs import build_runs
 from jaxnav.sac.train import ConfigError, SACConfig, SACHyperparams, Trainer
@@ -330,18 +330,44 @@ def test_resume_is_bit_identical(tiny, finished, tmp_path):
     _assert_trees_equal(full, final)
 
 
-def test_a_longer_run_repeats_the_shorter_one_first(finished):
+def test_a_longer_run_repeats_the_shorter_one_first_and_continues_it(finished):
     """Twice the episodes (so twice the replay capacity) trains the same first episodes bit for bit: a
     run's first N episodes do not depend on how many follow, so a longer screen pairs with its seed's
-    shorter run (experiments/study_queue.py, screen-hint-long)."""
+    shorter run (experiments/study_queue.py, screen-hint-long). So the finished shorter run, extended
+    (``extend_states``) and trained on, ends in the longer run's state, every field bit for bit; its
+    20-step episodes filled the buffer exactly, the case where the ring's next slot moves."""
     trainer, keys, _, states = finished
     longer, _, _ = tiny_trainer(dataclasses.replace(TINY, episodes=2 * TINY.episodes), rewards=("RFAC", "RFWSR"),
                                 seeds=(0, 1))
     assert longer.config.capacity == 2 * trainer.config.capacity
-    more = jax.device_get(_run_to_end(longer, keys).metrics)
+    straight = _run_to_end(longer, keys)
+    more = jax.device_get(straight.metrics)
     m = jax.device_get(states.metrics)
     for field in ("episode_return", "steps", "critic_loss", "actor_loss"):
         np.testing.assert_array_equal(getattr(more, field)[:, :TINY.episodes], getattr(m, field))
+    assert np.all(np.asarray(states.buffer.size) == trainer.config.capacity)
+    assert np.all(np.asarray(states.buffer.position) == 0)
+    extended = extend_states(states, longer, keys)
+    assert np.all(np.asarray(extended.buffer.position) == trainer.config.capacity)
+    _assert_trees_equal(straight, fit(longer, jax.device_put(extended), progress=False).states)
+
+
+def test_extend_states_refuses_what_a_longer_run_would_not_hold(finished):
+    """A wrapped buffer (more steps than slots), fewer episodes than the runs were sized for, and another
+    config's state are refused with what to do."""
+    trainer, keys, _, states = finished
+    longer, _, _ = tiny_trainer(dataclasses.replace(TINY, episodes=2 * TINY.episodes), rewards=("RFAC", "RFWSR"),
+                                seeds=(0, 1))
+    wrapped = states.replace(total_steps=states.total_steps.at[1].add(1))
+    with pytest.raises(ExtendError, match="wrapped.*from the start"):
+        extend_states(wrapped, longer, keys)
+    shorter, _, _ = tiny_trainer(dataclasses.replace(TINY, episodes=2), rewards=("RFAC", "RFWSR"), seeds=(0, 1))
+    with pytest.raises(ExtendError, match="sized for 3 episodes, more than the 2"):
+        extend_states(states, shorter, keys)
+    narrower, _, _ = tiny_trainer(dataclasses.replace(TINY, episodes=2 * TINY.episodes, hidden=(8, 8)),
+                                  rewards=("RFAC", "RFWSR"), seeds=(0, 1))
+    with pytest.raises(ExtendError, match="does not fit"):
+        extend_states(states, narrower, keys)
 
 
 def test_checkpoint_from_other_config_is_refused(tiny, tmp_path):

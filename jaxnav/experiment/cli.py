@@ -19,6 +19,7 @@ TRAIN_DOC = """Train SAC on the paper's navigation task: four reward variants x 
     python train.py --preset shaped      # a remedy candidate (not the paper's): POTENTIAL reward, random starts, 5 seeds
     python train.py --preset shaped-forward   # the remedy being tested: shaped on a robot that cannot reverse
     python train.py --out runs/x --resume
+    python train.py --extend runs/x --episodes 2000 --out runs/x-2000   # train a finished run on, in a new directory
 """
 
 EVAL_DOC = """Evaluate a trained run directory: Table 8 (Eq. 17, 18), Figures 9-13, an animated GIF and results.json.
@@ -61,10 +62,12 @@ def _os_error(err: OSError) -> str:
 def _train_all(cfg, explicit):
     """Every run of the config, in this process or in one worker process per core."""
     from jaxnav.experiment import workers
-    from jaxnav.experiment.run import resume_config, train
+    from jaxnav.experiment.run import resume_config, start_extension, train
 
     from jaxnav.experiment.config import resolve_run_group
 
+    if cfg.extend:  # the new directory is made once, here; its workers then resume it
+        cfg, explicit = start_extension(cfg, explicit), None
     view = resume_config(cfg, explicit) if cfg.resume else resolve_run_group(cfg)
     count = workers.resolve_workers(view.workers, view.num_runs, view.run_group)
     if count == 1 and view.one_core_workers:  # in this process XLA has seen every core: other bits

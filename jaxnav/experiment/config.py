@@ -188,6 +188,8 @@ class ExperimentConfig:
                            "host k runs --worker k/n)")
     out: str = _opt("", "run directory (default runs/<preset>)")
     resume: bool = _opt(False, "continue the run directory's last checkpoint instead of refusing to overwrite it")
+    extend: str = _opt("", "a run directory to train on for more --episodes, into a new --out (it stays as it is): "
+                           "the bits of a run trained that long from the start")
     progress: bool = _opt(True, "show a progress bar")
 
     def __setattr__(self, name, value):
@@ -209,6 +211,9 @@ class ExperimentConfig:
                 raise ValueError(f"--{name.replace('_', '-')} must be in [{low:g}, {high:g}], got {getattr(self, name)}")
         if self.episodes < 1:
             raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
+        if self.extend and (self.resume or self.worker):
+            raise ValueError(f"--extend starts a new run directory from another run; {'--resume' if self.resume else '--worker'} "
+                             f"continues one (after an interruption, continue the new one with --resume alone)")
         runs = self.num_runs
         if self.run_group < -1 or (self.run_group > 0 and runs % self.run_group):
             raise ValueError(f"--run-group must be -1, 0 or a divisor of the {runs} runs, got {self.run_group}")

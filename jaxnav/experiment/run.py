@@ -26,7 +26,8 @@ from jaxnav.env import DONE_REASONS, ensure_path_distance
 from jaxnav.errors import JaxnavError
 from jaxnav.experiment.config import ExperimentConfig, resolve_run_group
 from jaxnav.sac import checkpoint
-from jaxnav.sac.driver import FitResult, TrainingDiverged, TrainingInterrupted, fit, state_template
+from jaxnav.sac.driver import (ExtendError, FitResult, TrainingDiverged, TrainingInterrupted, extend_states, fit,
+                               state_template)
 from jaxnav.experiment.runs import RunSpec, build_runs, metrics_table
 from jaxnav.rewards import reward_weights
 from jaxnav.sac.train import ConfigError, SACConfig, SACHyperparams, Trainer
@@ -40,7 +41,7 @@ TB_DIR = "tb"
 # Fields left out of the checkpoint fingerprint: how a run is driven, not what it computes. (A resume
 # still refuses an explicit flag that differs from config.json; one_core_workers is refused with one
 # worker, where it would change the bits.)
-RESUME_FREE_FIELDS = {"resume", "progress", "out", "preset", "workers", "one_core_workers", "worker"}
+RESUME_FREE_FIELDS = {"resume", "progress", "out", "preset", "workers", "one_core_workers", "worker", "extend"}
 
 
 def config_fingerprint(cfg: ExperimentConfig) -> str:
@@ -147,7 +148,7 @@ def resume_config(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
     if not (out / CONFIG_FILE).exists():
         raise RunDirError(f"{out}: nothing to resume (no {CONFIG_FILE}); drop --resume to start a new run")
     stored = read_config(out)
-    names = [f for f in vars(stored) if f not in {"resume", "progress", "out", "workers", "worker"}]
+    names = [f for f in vars(stored) if f not in {"resume", "progress", "out", "workers", "worker", "extend"}]
     if explicit is not None:
         names = [f for f in names if f in explicit]
     elif "preset" in names:
@@ -159,8 +160,8 @@ def resume_config(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
             continue
         line = f"{k}: run has {theirs!r}, command line has {ours!r}"
         if k == "episodes" and ours > theirs:
-            line += (" (a run cannot be extended: its replay buffer and per-episode records were sized for "
-                     f"{theirs} episodes; train a new run with --episodes {ours})")
+            line += (f" (a run is continued for more episodes into a new directory: --extend {out} --episodes "
+                     f"{ours} --out NEW)")
         diffs.append(line)
     if diffs:
         raise RunDirError(f"{out}: --resume with a different configuration (drop these flags, --resume reads "
@@ -195,6 +196,50 @@ def prepare_run_dir(cfg: ExperimentConfig, shared: bool = False) -> tuple[Path, 
     cfg.out = str(out)
     _atomic_write(out / CONFIG_FILE, cfg.to_json())
     return out, cfg, False
+
+
+def start_extension(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
+    """Create ``cfg.out`` as run ``cfg.extend`` continued to ``cfg.episodes`` episodes; return its --resume config.
+
+    The new directory gets the source's config.json with the new episode count (and ``extend`` naming the
+    source), a checkpoint of the source's runs grown to that count (``extend_states``: the bits of a run
+    trained that long from the start) and the metrics so far; the source is only read. Flags given
+    explicitly (``explicit``; None: only episodes and out, for API callers) may not contradict the source.
+    """
+    source, out = Path(cfg.extend), default_out(cfg)
+    stored = read_config(source)
+    if not cfg.out or out.resolve() == source.resolve():
+        raise RunDirError(f"--extend {source} needs --out NEW, a directory of its own (the source stays as it is)")
+    check_out_dir(out)
+    if cfg.episodes <= stored.episodes:
+        raise RunDirError(f"--extend {source}: --episodes {cfg.episodes} is not more than its {stored.episodes}; "
+                          f"give the longer run's episode count")
+    driven = {"resume", "progress", "out", "workers", "worker", "extend", "episodes", "preset", "one_core_workers"}
+    names = [f for f in vars(stored) if f not in driven and f in (explicit or ())]
+    diffs = [f"{k}: run has {getattr(stored, k)!r}, command line has {getattr(cfg, k)!r}" for k in names
+             if getattr(cfg, k) != getattr(stored, k)]
+    if diffs:
+        raise RunDirError(f"--extend {source} continues its configuration with more episodes; drop these flags:\n  "
+                          + "\n  ".join(diffs))
+    longer = dataclasses.replace(stored, episodes=cfg.episodes, extend=str(source), out=str(out), resume=False,
+                                 progress=cfg.progress, workers=cfg.workers, one_core_workers=cfg.one_core_workers)
+    exp = build(longer)
+    src_exp = build(stored)
+    restored = restore(src_exp, source, stored_fingerprint(source))
+    try:
+        states = extend_states(restored.states, exp.trainer, exp.keys)
+    except ExtendError as err:
+        raise RunDirError(f"--extend {source}: {err}") from None
+    out, longer, _ = prepare_run_dir(longer)
+    checkpoint.save(out / CHECKPOINT_FILE, states, {
+        "config_fingerprint": stored_fingerprint(out), "labels": [list(x) for x in exp.spec.labels], "worker": [0, 1],
+        "chunks": restored.chunks, "wall_seconds": restored.wall_seconds,
+        "extended_from": {"run_dir": str(source), "episodes_done": np.asarray(restored.states.episode).tolist()}})
+    write_metrics_csv(out / METRICS_FILE, metrics_table(states, exp.spec))
+    done = np.asarray(restored.states.episode)
+    print(f"jaxnav: {out} continues {source} ({int(done.min())}-{int(done.max())} of {stored.episodes} episodes "
+          f"done) to {cfg.episodes} episodes", flush=True)
+    return dataclasses.replace(longer, resume=True)
 
 
 def read_config(run_dir) -> ExperimentConfig:
@@ -462,6 +507,8 @@ def train(cfg: ExperimentConfig, explicit=None, worker: tuple[int, int] | None =
     writes its own checkpoint and metrics file; ``jaxnav.experiment.workers`` runs the workers.
     """
     k, n = worker if worker is not None else (0, 1)
+    if cfg.extend and not cfg.resume:
+        cfg, explicit = start_extension(cfg, explicit), None
     cfg = resume_config(cfg, explicit) if cfg.resume else resolve_run_group(cfg)
     check_out_dir(default_out(cfg))
     full = build(cfg)

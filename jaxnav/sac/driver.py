@@ -60,6 +60,48 @@ def state_template(trainer: Trainer, keys) -> RunState:
     return jax.eval_shape(trainer.init, keys)
 
 
+class ExtendError(JaxnavError, ValueError):
+    """A state that cannot be continued as a longer run."""
+
+
+def extend_states(states: RunState, longer: Trainer, keys) -> RunState:
+    """``states`` of a run continued under ``longer`` (the same config with more episodes): the bits a run
+    trained for ``longer``'s episodes from the start would hold at this point.
+
+    A run's first episodes do not depend on how many follow (only the episode records and the replay
+    capacity are sized by the episode count), so the state is copied into ``longer``'s fresh one: new
+    episode records empty, new buffer slots unfilled. Refused where the shorter run's buffer has wrapped
+    and the longer one's is larger, since that ring would not have.
+    """
+    episodes = states.metrics.steps.shape[-1]
+    if longer.config.episodes < episodes:
+        raise ExtendError(f"the runs were sized for {episodes} episodes, more than the {longer.config.episodes} "
+                          f"to continue to")
+    fresh = jax.device_get(longer.init(keys))
+    old_capacity = states.buffer.data.reward.shape[-1]
+    grows = old_capacity < longer.config.capacity
+    if grows and np.any(np.asarray(states.total_steps) > old_capacity):  # every active step writes one slot
+        raise ExtendError(f"a run's replay buffer has wrapped (more steps than its {old_capacity} slots), so a "
+                          f"longer run's larger buffer would hold other transitions; train the longer run from the start")
+
+    def grow(old, new):
+        old, new = np.asarray(old), np.array(new)
+        if old.shape == new.shape:
+            return old
+        if old.ndim != new.ndim or any(o > n for o, n in zip(old.shape, new.shape)):
+            raise ExtendError(f"a state field of shape {old.shape} does not fit the longer run's {new.shape} "
+                              f"(another configuration?)")
+        new[tuple(slice(0, o) for o in old.shape)] = old
+        return new
+
+    extended = jax.tree_util.tree_map(grow, jax.device_get(states), fresh)
+    if grows:  # a buffer filled exactly to its slots wrote its next slot at 0; the longer one writes on
+        buffer = extended.buffer
+        position = np.where(np.asarray(buffer.size) == old_capacity, old_capacity, np.asarray(buffer.position))
+        extended = extended.replace(buffer=buffer.replace(position=position.astype(np.asarray(buffer.position).dtype)))
+    return extended
+
+
 def load_state(trainer: Trainer, keys, path) -> tuple[RunState, dict]:
     """Load a checkpointed state for ``trainer`` (raises CheckpointError on a mismatch) and place it on device."""
     tree, meta = checkpoint.load(path, state_template(trainer, keys))
