@@ -195,9 +195,11 @@ QUEUE = [
     # training answers both of issue 11's targets (session 14).
     *(step_margin_first_half(seed) for seed in (2, 0)),
     *(step_margin_extended(seed) for seed in (2, 0)),
-    # Its seeds 3 and 4, so that a preset of it would have five (session 14).
+    # Its seeds 3 and 4, so that a preset of it would have five, and seed 1's first 1000 episodes (its
+    # 2000 are screen-step-margin-long, which they repeat row for row; session 14).
     *(step_margin_first_half(seed) for seed in (3, 4)),
     *(step_margin_extended(seed) for seed in (3, 4)),
+    step_margin_first_half(1),
     # Issue 11's first target asks for the paper start within 1000 episodes; the runs above are evaluated
     # at 2000, so the preset's seeds are trained to 1000 as well (session 13).
     *(margin_first_half(seed) for seed in (0, 2, 3, 4)),
