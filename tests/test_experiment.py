@@ -625,7 +625,7 @@ def test_extend_trains_a_finished_run_on_in_a_new_directory(trained, tmp_path):
     proc = run_script("train.py", "--extend", str(trained), "--episodes", str(cfg.episodes + 1), "--out", str(longer),
                       "--no-progress")
     assert proc.returncode == 0, proc.stderr
-    assert f"continues {trained} ({cfg.episodes}-{cfg.episodes} of {cfg.episodes} episodes done)" in proc.stdout
+    assert f"continues {trained} ({cfg.episodes} of {cfg.episodes} episodes done)" in proc.stdout
     stored = read_config(longer)
     assert (stored.episodes, stored.extend) == (cfg.episodes + 1, str(trained))
     assert dataclasses.replace(stored, episodes=cfg.episodes, extend="", out=cfg.out, workers=cfg.workers) == cfg

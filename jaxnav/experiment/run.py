@@ -236,9 +236,9 @@ def start_extension(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
         "chunks": restored.chunks, "wall_seconds": restored.wall_seconds,
         "extended_from": {"run_dir": str(source), "episodes_done": np.asarray(restored.states.episode).tolist()}})
     write_metrics_csv(out / METRICS_FILE, metrics_table(states, exp.spec))
-    done = np.asarray(restored.states.episode)
-    print(f"jaxnav: {out} continues {source} ({int(done.min())}-{int(done.max())} of {stored.episodes} episodes "
-          f"done) to {cfg.episodes} episodes", flush=True)
+    low, high = int(np.min(restored.states.episode)), int(np.max(restored.states.episode))
+    print(f"jaxnav: {out} continues {source} ({low if low == high else f'{low}-{high}'} of {stored.episodes} "
+          f"episodes done) to {cfg.episodes} episodes", flush=True)
     return dataclasses.replace(longer, resume=True)
 
 
