@@ -99,6 +99,12 @@ def step_margin_extended(seed: int) -> Queued:
                   extends=first.name)
 
 
+def margin_3000(seed: int) -> Queued:
+    """One seed of shaped-path-hint-long-margin continued from 2000 to 3000 episodes (train.py --extend)."""
+    return Queued(f"remedy-margin-3000-s{seed}", ("--episodes", "3000"),
+                  f"docs/remedy/shaped-path-hint-long-margin-3000-s{seed}", extends=f"remedy-margin-long-s{seed}")
+
+
 def choice(name: str, seed: int, *flags: str) -> Queued:
     """One seed of an open choice (RFAC and RFWAC, issue 12 item 2), in a directory of its own."""
     return Queued(f"choice-{name}-s{seed}", (*CHOICE, "--seeds", f"{seed},", *flags), f"docs/study/choice-{name}-s{seed}")
@@ -195,6 +201,10 @@ QUEUE = [
     # training answers both of issue 11's targets (session 14).
     *(step_margin_first_half(seed) for seed in (2, 0)),
     *(step_margin_extended(seed) for seed in (2, 0)),
+    # The margin preset's weakest seeds trained on to 3000 episodes: from 1000 to 2000 every seed of
+    # shaped-path-hint gained 21-25 of 200 random starts, and seeds 4 and 2 reached 760 and 817 of 1000
+    # at 2000, the controller 855 (session 14).
+    *(margin_3000(seed) for seed in (4, 2)),
     # Its seeds 3 and 4, so that a preset of it would have five, and seed 1's first 1000 episodes (its
     # 2000 are screen-step-margin-long, which they repeat row for row; session 14).
     *(step_margin_first_half(seed) for seed in (3, 4)),

@@ -480,7 +480,8 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
         source = next(item.extends for item in queue.QUEUE if item.name == name)
         assert cfg.extend == (str(runs / source) if source else "")
         if source:  # the rest of its config is its source's, checked under the source's name
-            assert source in names[:names.index(name)] and cfg.episodes == 2000
+            assert source in names[:names.index(name)]
+            assert cfg.episodes == (3000 if name.startswith("remedy-margin-3000") else 2000)
             (runs / source / "summary.json").unlink()
             continue
         long = (name.startswith(("remedy-hint-long-", "remedy-margin-long-", "screen-step-margin-long"))
