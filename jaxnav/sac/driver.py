@@ -77,20 +77,24 @@ def extend_states(states: RunState, longer: Trainer, keys) -> RunState:
     if longer.config.episodes < episodes:
         raise ExtendError(f"the runs were sized for {episodes} episodes, more than the {longer.config.episodes} "
                           f"to continue to")
-    fresh = jax.device_get(longer.init(keys))
     old_capacity = states.buffer.data.reward.shape[-1]
     grows = old_capacity < longer.config.capacity
     if grows and np.any(np.asarray(states.total_steps) > old_capacity):  # every active step writes one slot
         raise ExtendError(f"a run's replay buffer has wrapped (more steps than its {old_capacity} slots), so a "
                           f"longer run's larger buffer would hold other transitions; train the longer run from the start")
 
+    def fits(old, new):
+        if np.ndim(old) != len(new.shape) or any(o > n for o, n in zip(np.shape(old), new.shape)):
+            raise ExtendError(f"a state field of shape {np.shape(old)} does not fit the longer run's {new.shape} "
+                              f"(another configuration?)")
+
+    jax.tree_util.tree_map(fits, states, state_template(longer, keys))  # shapes only: refusals cost no init
+    fresh = jax.device_get(longer.init(keys))
+
     def grow(old, new):
         old, new = np.asarray(old), np.array(new)
         if old.shape == new.shape:
             return old
-        if old.ndim != new.ndim or any(o > n for o, n in zip(old.shape, new.shape)):
-            raise ExtendError(f"a state field of shape {old.shape} does not fit the longer run's {new.shape} "
-                              f"(another configuration?)")
         new[tuple(slice(0, o) for o in old.shape)] = old
         return new
 
