@@ -16,7 +16,8 @@ less than ``STALL_M`` in all (a crash within ``STALL_M`` is not a stall). A poli
 needs no run directory, so this works on a policy whose run is gone. When the first policy sees the path
 hint, the controller following the hint gets a row too. A line counts the starts that at least one row
 reached, and at least one policy; a line per policy pairs it with the controller on the same starts: the
-starts only one of the two reached, and the exact McNemar p-value of the difference. ``--figure`` draws
+starts only one of the two reached, and the exact McNemar p-value of the difference; and a line pairs
+each policy after the first with the first, the same way. ``--figure`` draws
 each row's starts on the map, coloured by outcome.
 
 With ``--max-steps N`` above the policy's own budget (Table 5: 300 steps) the episodes run on to N steps,
@@ -167,6 +168,8 @@ def main(argv=None) -> int:
           f"{together(rows[:len(args.policies)])} by at least one of the policies")
     for policy_row in rows[:len(args.policies)]:
         print(paired(policy_row, rows[len(args.policies)]))
+    for policy_row in rows[1:len(args.policies)]:  # e.g. a change against the policy it changes
+        print(paired(policy_row, rows[0]))
     if args.figure:
         outcome_figure(panels, policy.params, starts, args.figure)
         print(f"wrote {args.figure}")

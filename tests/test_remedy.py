@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from pathlib import Path
 
 import jax
@@ -819,8 +820,8 @@ def test_approach_judges_longer_episodes_at_the_budget_by_hand():
 
 def test_approach_main_on_a_committed_policy(capsys, tmp_path):
     """approach.py's command line on a committed policy file: one row per file and the controller's, whose
-    four counts add up to the starts, and the same counts with longer episodes (and a figure); a bad file is
-    a one-line usage error."""
+    four counts add up to the starts, and the same counts with longer episodes (and a figure) for the file
+    and a copy, the copy paired with the first; a bad file is a one-line usage error."""
     from tests.shared_files import POLICIES
 
     script = load_experiment("approach")
@@ -830,15 +831,20 @@ def test_approach_main_on_a_committed_policy(capsys, tmp_path):
     for r in rows:
         assert r[1].strip() == "3" and sum(int(c.split()[0]) for c in r[2:6]) == 3  # the four outcomes
     figure = tmp_path / "outcomes.png"
-    assert script.main([str(POLICIES / "RFAC-seed3.npz"), "--starts", "3", "--max-steps", "400", "--figure", str(figure)]) == 0
+    shutil.copy(POLICIES / "RFAC-seed3.npz", tmp_path)
+    assert script.main([str(POLICIES / "RFAC-seed3.npz"), str(tmp_path / "RFAC-seed3.npz"), "--starts", "3",
+                        "--max-steps", "400", "--figure", str(figure)]) == 0
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     lines = capsys.readouterr().out.splitlines()
     assert "reached after step 300, within 400" in lines[0]
-    assert [line.split("|")[3] for line in lines[2:4]] == [r[2] for r in rows]  # judged at the same budget
+    assert [line.split("|")[3] for line in lines[2:5]] == [rows[0][2], rows[0][2], rows[1][2]]  # judged at the same budget
     assert lines[-1] == f"wrote {figure}"
-    assert lines[-2].startswith(f"RFAC-seed3.npz against the go-to-pose controller: {rows[0][2].strip()} against "
+    reached = rows[0][2].strip()
+    assert lines[-2] == (f"{tmp_path.name}/RFAC-seed3.npz against the policies/RFAC-seed3.npz: {reached} against {reached} "
+                         f"of 3; 0 reached by the first alone, 0 by the second alone (exact McNemar p = 1)")
+    assert lines[-4].startswith(f"policies/RFAC-seed3.npz against the go-to-pose controller: {reached} against "
                                 f"{rows[1][2].strip()} of 3; ")
-    assert lines[-3].endswith("starts reached by at least one of the rows; "
+    assert lines[-5].endswith("starts reached by at least one of the rows; "
                               f"{rows[0][2].strip()} by at least one of the policies")
     with pytest.raises(SystemExit):
         script.main([str(POLICIES / "README.md")])
