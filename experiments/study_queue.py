@@ -99,10 +99,12 @@ def step_margin_extended(seed: int) -> Queued:
                   extends=first.name)
 
 
-def margin_3000(seed: int) -> Queued:
-    """One seed of shaped-path-hint-long-margin continued from 2000 to 3000 episodes (train.py --extend)."""
+def margin_3000(seed: int, source: str = "") -> Queued:
+    """One seed of shaped-path-hint-long-margin continued from 2000 to 3000 episodes (train.py --extend) from
+    its 2000-episode run (``source``; default ``remedy-margin-long-s<seed>``)."""
     return Queued(f"remedy-margin-3000-s{seed}", ("--episodes", "3000"),
-                  f"docs/remedy/shaped-path-hint-long-margin-3000-s{seed}", extends=f"remedy-margin-long-s{seed}")
+                  f"docs/remedy/shaped-path-hint-long-margin-3000-s{seed}",
+                  extends=source or f"remedy-margin-long-s{seed}")
 
 
 def choice(name: str, seed: int, *flags: str) -> Queued:
@@ -205,11 +207,10 @@ QUEUE = [
     # shaped-path-hint gained 21-25 of 200 random starts, and seeds 4 and 2 reached 760 and 817 of 1000
     # at 2000, the controller 855 (session 14).
     *(margin_3000(seed) for seed in (4, 2)),
-    # Its seeds 3 and 4, so that a preset of it would have five, and seed 1's first 1000 episodes (its
-    # 2000 are screen-step-margin-long, which they repeat row for row; session 14).
-    *(step_margin_first_half(seed) for seed in (3, 4)),
-    *(step_margin_extended(seed) for seed in (3, 4)),
-    step_margin_first_half(1),
+    # PATHSTEP's seeds 3 and 4 are not trained: over seeds 0-2 it reached 2542 of 3000 random starts, PATH
+    # 2596 (session 14). The margin preset's other seeds follow its seeds 4 and 2 to 3000 episodes.
+    *(margin_3000(seed) for seed in (3, 0)),
+    margin_3000(1, "screen-hint-margin-long"),
     # Issue 11's first target asks for the paper start within 1000 episodes; the runs above are evaluated
     # at 2000, so the preset's seeds are trained to 1000 as well (session 13).
     *(margin_first_half(seed) for seed in (0, 2, 3, 4)),
