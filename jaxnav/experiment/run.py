@@ -214,8 +214,7 @@ def start_extension(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
     if cfg.episodes <= stored.episodes:
         raise RunDirError(f"--extend {source}: --episodes {cfg.episodes} is not more than its {stored.episodes}; "
                           f"give the longer run's episode count")
-    driven = {"resume", "progress", "out", "workers", "worker", "extend", "episodes", "preset", "one_core_workers"}
-    names = [f for f in vars(stored) if f not in driven and f in (explicit or ())]
+    names = [f for f in vars(stored) if f not in RESUME_FREE_FIELDS | {"episodes"} and f in (explicit or ())]
     diffs = [f"{k}: run has {getattr(stored, k)!r}, command line has {getattr(cfg, k)!r}" for k in names
              if getattr(cfg, k) != getattr(stored, k)]
     if diffs:
