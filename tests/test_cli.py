@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import json
 import subprocess
@@ -363,6 +364,10 @@ def test_list_fields_are_parsed_once_into_typed_values():
         cfg = parse_args(argv)
         command = training_command(cfg)  # switches come back as --flag / --no-flag
         assert parse_args(command.split()[2:]) == cfg, command
+    # An extended run's command is the straight run's, which its bits equal, not the continued run's path.
+    extended = dataclasses.replace(parse_args(["--preset", "shaped-path-hint-long-margin", "--episodes", "3000"]),
+                                   extend="/somewhere/runs/remedy-margin-long-s0")
+    assert training_command(extended) == "python train.py --preset shaped-path-hint-long-margin --episodes 3000"
 
 
 def test_checkpoints_of_parsed_config_fingerprints_still_match(tmp_path):

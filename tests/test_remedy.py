@@ -21,7 +21,7 @@ from jaxnav.experiment.evaluate import controller_policy, make_episode
 from jaxnav.experiment.policy import PolicyError, load_policy, save_policy
 from jaxnav.rewards import REWARD_COMPONENTS, REWARD_TABLE, reward_weights
 from jaxnav.sac.networks import Actor, deterministic_action
-from tests.shared_files import EXPERIMENTS, load_experiment
+from tests.shared_files import EXPERIMENTS, REMEDY_DOCS, load_experiment
 
 PI = math.pi
 TARGET_THETA = 3 * PI / 2
@@ -557,6 +557,20 @@ def test_shaped_path_random_is_the_screens_task():
     assert (margin.episodes, margin.path_margin) == (2000, 0.5)
     assert _same_task(parse_args(["--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1",
                                   "--episodes", "2000", "--path-margin", "0.5"]), margin) == []
+    # shaped-path-hint-long-margin-3000 is that trained to 3000 episodes (train.py --extend ... --episodes 3000).
+    longer = parse_args(["--preset", "shaped-path-hint-long-margin-3000", "--seeds", "1,", "--run-group", "1"])
+    assert (longer.episodes, longer.path_margin) == (3000, 0.5)
+    assert _same_task(parse_args(["--preset", "shaped-path-hint-long-margin", "--seeds", "1,", "--run-group", "1",
+                                  "--episodes", "3000"]), longer) == []
+    # Its published seeds were trained to 2000 and extended (train.py --extend): the same task, so
+    # combine_published.py joins them.
+    from jaxnav.experiment.run import read_config
+
+    for seed in range(5):
+        published = read_config(REMEDY_DOCS / f"shaped-path-hint-long-margin-3000-s{seed}")
+        assert published.extend and published.seeds == (seed,)
+        assert _same_task(published, parse_args(["--preset", "shaped-path-hint-long-margin-3000", "--seeds", f"{seed},",
+                                                 "--run-group", "1"])) == []
 
 
 def test_driving_direction_rows_by_hand():

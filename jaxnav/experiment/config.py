@@ -120,7 +120,8 @@ PRESET_DOCS: dict[str, str] = {
     "shaped-path-random": "shaped-path with every episode from a random start",
     "shaped-path-hint": "shaped-path-random also seeing the path's direction",
     "shaped-path-hint-long": "shaped-path-hint trained for 2000 episodes (a candidate)",
-    "shaped-path-hint-long-margin": "shaped-path-hint-long with the path field 0.5 m clear of obstacles (the best candidate)",
+    "shaped-path-hint-long-margin": "shaped-path-hint-long with the path field 0.5 m clear of obstacles",
+    "shaped-path-hint-long-margin-3000": "shaped-path-hint-long-margin trained for 3000 episodes (the remedy)",
     "smoke": "whole pipeline in under 2 minutes",
 }
 
@@ -274,6 +275,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     "shaped-path-hint-long": _SHAPED_PATH_HINT_LONG,
     # ... with the path field keeping a 0.5 m margin beyond the collision distance (why: docs/SPEC.md section 9).
     "shaped-path-hint-long-margin": {**_SHAPED_PATH_HINT_LONG, "path_margin": 0.5},
+    # ... trained on to 3000 episodes; its first 2000 are shaped-path-hint-long-margin's (why: docs/SPEC.md section 9).
+    "shaped-path-hint-long-margin-3000": {**_SHAPED_PATH_HINT_LONG, "path_margin": 0.5, "episodes": 3000},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
               "checkpoint_every": 1, "workers": "1", "run_group": 0},
 }

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.experiment.run import Experiment, RunDirError, build
+from jaxnav.experiment.run import RESUME_FREE_FIELDS, Experiment, RunDirError, build
 from jaxnav.experiment.table8 import first_target_episodes
 from jaxnav.rewards import REWARD_COMPONENTS, REWARD_TABLE, reward_weights
 
@@ -35,8 +35,7 @@ def bonus_twin(variant: str, trained: Sequence[str]) -> str | None:
 
 
 # Fields that may differ between a run directory and one that supplies trained runs to it (``--with``).
-RUN_SET_FIELDS = {"rewards", "seeds", "out", "resume", "progress", "preset", "workers", "worker", "run_group",
-                  "checkpoint_every", "chunk_steps"}
+RUN_SET_FIELDS = RESUME_FREE_FIELDS | {"rewards", "seeds", "run_group", "checkpoint_every", "chunk_steps"}
 
 
 def _same_task(a, b) -> list[str]:

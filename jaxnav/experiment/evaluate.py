@@ -522,7 +522,9 @@ def training_command(cfg) -> str:
     from jaxnav.experiment.config import PRESETS, ExperimentConfig, command_flag
 
     base = ExperimentConfig(**PRESETS.get(cfg.preset, {}))
-    skip = {"preset", "out", "resume", "progress"}
+    # An extended run (train.py --extend) holds the bits of a straight run with its config, so its command
+    # is that run's, not the path of the run it continued.
+    skip = {"preset", "out", "resume", "progress", "extend"}
     flags = [f"--preset {cfg.preset}"] if cfg.preset != "paper" else []
     for f in fields(ExperimentConfig):
         value = getattr(cfg, f.name)
