@@ -84,6 +84,13 @@ def margin_first_half(seed: int) -> Queued:
                     "--episodes", "1000")
 
 
+def margin_extended(seed: int) -> Queued:
+    """:func:`margin_first_half`'s run continued to 2000 episodes (train.py --extend): the bits of one seed of
+    shaped-path-hint-long-margin, published as that preset's seed."""
+    return Queued(f"remedy-margin-long-s{seed}", ("--episodes", "2000"), f"docs/remedy/shaped-path-hint-long-margin-s{seed}",
+                  extends=margin_first_half(seed).name)
+
+
 def step_margin_first_half(seed: int) -> Queued:
     """The first 1000 episodes of one seed of shaped-path-hint-long-margin with the reward PATHSTEP (seed 1's
     2000 are screen-step-margin-long), as a run of its own: issue 11's "within 1000 episodes" is measured
@@ -214,6 +221,10 @@ QUEUE = [
     # Issue 11's first target asks for the paper start within 1000 episodes; the runs above are evaluated
     # at 2000, so the preset's seeds are trained to 1000 as well (session 13).
     *(margin_first_half(seed) for seed in (0, 2, 3, 4)),
+    # The remedy (shaped-path-hint-long-margin-3000) on five more seeds, each trained to 1000 episodes and then
+    # continued to 2000 and 3000 (train.py --extend), every stage published: its five seeds reach 87.2 % of
+    # 1000 random starts against the controller's 85.5 %, seeds 2 and 4 just below it (session 15).
+    *(stage for seed in range(5, 10) for stage in (margin_first_half(seed), margin_extended(seed), margin_3000(seed))),
     *(hint_long(seed) for seed in (3, 4)),
     # A screen of the path field's safety margin (--path-margin 0.5: the path keeps 1 m from obstacles),
     # paired with shaped-path-hint seed 1: from 200 random starts seed 1 collided 13 times, mostly rounding

@@ -471,7 +471,7 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
     sources = {item.extends for item in extensions}
     later = queue.pending(runs, repo)
     assert [name for name, _ in later] == [n for n in names if n not in sources]
-    planned = [*planned, *((name, args) for name, args in later if name in {item.name for item in extensions})]
+    planned = [*planned, *((item.name, queue.train_args(item, runs)) for item in extensions)]  # chains' middles too
     for name, args in planned:
         assert args[:2] == ["--out", str(runs / name)]
         if name == "remedy-frame":
