@@ -250,6 +250,7 @@ _SHAPED_PATH = {"rewards": "PATH", "seeds": "5", "random_start_prob": 0.5, "min_
                 "target_frame": True}
 _SHAPED_PATH_HINT = {**_SHAPED_PATH, "random_start_prob": 1.0, "path_hint": True}
 _SHAPED_PATH_HINT_LONG = {**_SHAPED_PATH_HINT, "episodes": 2000}
+_SHAPED_PATH_HINT_LONG_MARGIN = {**_SHAPED_PATH_HINT_LONG, "path_margin": 0.5}
 
 # Presets override the defaults; flags given on the command line override presets.
 PRESETS: dict[str, dict[str, Any]] = {
@@ -274,9 +275,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # shaped-path-hint trained twice as long; its first 1000 episodes are shaped-path-hint's (why: docs/SPEC.md section 9).
     "shaped-path-hint-long": _SHAPED_PATH_HINT_LONG,
     # ... with the path field keeping a 0.5 m margin beyond the collision distance (why: docs/SPEC.md section 9).
-    "shaped-path-hint-long-margin": {**_SHAPED_PATH_HINT_LONG, "path_margin": 0.5},
+    "shaped-path-hint-long-margin": _SHAPED_PATH_HINT_LONG_MARGIN,
     # ... trained on to 3000 episodes; its first 2000 are shaped-path-hint-long-margin's (why: docs/SPEC.md section 9).
-    "shaped-path-hint-long-margin-3000": {**_SHAPED_PATH_HINT_LONG, "path_margin": 0.5, "episodes": 3000},
+    "shaped-path-hint-long-margin-3000": {**_SHAPED_PATH_HINT_LONG_MARGIN, "episodes": 3000},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
               "checkpoint_every": 1, "workers": "1", "run_group": 0},
 }
