@@ -1,0 +1,65 @@
+# The docs site: `mkdocs serve` to browse it locally, `mkdocs build --strict` as CI does.
+# MkDocs because the docs are already Markdown (the SPEC, the result tables), Material for search and
+# navigation, and mkdocstrings, whose Python handler reads the docstrings statically (griffe), so the
+# API reference builds without importing JAX.
+site_name: jaxnav
+site_description: Pure-JAX SAC mobile-robot navigation with fused sparse and shaping rewards
+docs_dir: docs
+strict: true
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+  palette:
+    scheme: default
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - The environment: environment.md
+  - Training: training.md
+  - Evaluation and policy files: evaluation.md
+  - Reproducing the paper: reproduction.md
+  - The remedy: remedy.md
+  - Published results: results/README.md
+  - Benchmarks: benchmarks.md
+  - Specification: SPEC.md
+  - API reference:
+      - api/index.md
+      - The world: api/world.md
+      - The learner: api/learner.md
+      - The experiment: api/experiment.md
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.highlight
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: ["."]
+          options:
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            members_order: source
+            docstring_style: google
+            filters: ["!^_"]
+            heading_level: 2
+validation:
+  nav:
+    omitted_files: info
+    not_found: warn
+  links:
+    not_found: warn
+    anchors: warn
+    unrecognized_links: warn
+exclude_docs: |
+  results/screens/
