@@ -162,6 +162,17 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
     cfg = trainer.config
     total_episodes = cfg.episodes * trainer.num_runs
     episodes_now = np.asarray(states.episode)
+    start_steps = int(np.asarray(states.total_steps).sum())
+    # Compiled before the clock starts (and before the bar exists), so rates, the ETA and the checkpoints'
+    # wall time are training alone, with the same definition as summary.json's.
+    compile_seconds = 0.0
+    if not trainer.all_done(states):
+        announce = progress and not trainer.compiled
+        if announce:
+            print("compiling the training chunk...", end=" ", flush=True)
+        compile_seconds = trainer.compile(states)
+        if announce:
+            print(f"{compile_seconds:.1f} s", flush=True)
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -169,9 +180,6 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
         # initial= keeps restored episodes out of the rate, so a resumed run's ETA is honest.
         bar = tqdm(total=total_episodes, initial=int(np.minimum(episodes_now, cfg.episodes).sum()),
                    unit="ep", desc="training", dynamic_ncols=True)
-    start_steps = int(np.asarray(states.total_steps).sum())
-    # Compiled before the clock starts, so rates and the checkpoints' wall time are training alone.
-    compile_seconds = 0.0 if trainer.all_done(states) else trainer.compile(states)
     start = time.perf_counter()
     chunks = chunks_done
     stop = _StopRequest()
@@ -193,7 +201,6 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
                 raise TrainingInterrupted(states, chunks)
             if max_chunks is not None and chunks - chunks_done >= max_chunks:
                 break
-            tic = time.perf_counter()
             states = trainer.chunk(states)
             episodes = np.asarray(states.episode)  # host sync
             chunks += 1
@@ -201,7 +208,10 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
             if bar is not None:
                 done = int(np.minimum(episodes, cfg.episodes).sum())
                 bar.update(done - bar.n)
-                rate = cfg.chunk_steps * trainer.num_runs / max(time.perf_counter() - tic, 1e-9)
+                # Steps the runs really took since training began here (a finished run takes none), over
+                # training time: summary.json's rate, so the bar and the final line agree.
+                stepped = int(np.asarray(states.total_steps).sum()) - start_steps
+                rate = stepped / max(time.perf_counter() - start, 1e-9)
                 bar.set_postfix_str(f"min ep {int(episodes.min())}/{cfg.episodes}, {rate:,.0f} env steps/s")
             if on_chunk is not None:
                 on_chunk(states, chunks)

@@ -414,6 +414,11 @@ class Trainer:
                 f"fewer episodes or a smaller buffer_size")
         return needed
 
+    @property
+    def compiled(self) -> bool:
+        """Whether the chunk has been compiled ahead of time (``compile``)."""
+        return self._compiled is not None
+
     def compile(self, states: RunState) -> float:
         """Compile the chunk for ``states``' shapes ahead of time; returns the seconds it took (0 if done)."""
         if self._compiled is not None:
