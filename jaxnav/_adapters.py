@@ -6,20 +6,30 @@ import importlib.abc
 import importlib.util
 import sys
 
-from jaxnav.env import EnvParams, NavEnv, make
+from jaxnav.env import EnvParams, NavEnv, make, validate_params
+from jaxnav.errors import JaxnavError
 
 GYMNASIUM_ID = "jaxnav/Nav-v0"
 
 
 def build(env: NavEnv | None, params: EnvParams | None, make_kwargs: dict) -> tuple[NavEnv, EnvParams]:
-    """Resolve an (env, params) pair from explicit objects or ``jaxnav.make`` keyword arguments."""
+    """Resolve an (env, params) pair from explicit objects or ``jaxnav.make`` keyword arguments, checked as
+    ``jaxnav.make`` checks its own (JaxnavError naming what is wrong)."""
     if env is None:
         if params is not None:
-            raise TypeError("params given without env; pass both, or neither and jaxnav.make options")
+            raise JaxnavError("params given without env; pass both, or neither and jaxnav.make options")
         return make(**make_kwargs)
+    if not isinstance(env, NavEnv):
+        raise JaxnavError(f"env must be a jaxnav NavEnv, got {type(env).__name__}")
     if make_kwargs:
-        raise TypeError(f"jaxnav.make options {sorted(make_kwargs)} given together with an env")
-    return env, env.default_params() if params is None else params
+        raise JaxnavError(f"jaxnav.make options {sorted(make_kwargs)} given together with an env; pass the env "
+                          "and its params, or only jaxnav.make options")
+    if params is None:
+        return env, env.default_params()
+    if not isinstance(params, EnvParams):
+        raise JaxnavError(f"params must be jaxnav EnvParams, got {type(params).__name__}")
+    validate_params(params)
+    return env, params
 
 
 def register_gymnasium(env_id: str = GYMNASIUM_ID) -> bool:

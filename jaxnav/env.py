@@ -17,7 +17,11 @@ import numpy as np
 from flax import struct
 
 from jaxnav import lidar, maps, robot
-from jaxnav.maps import MapError, OccupancyMap
+from jaxnav.errors import JaxnavError, did_you_mean, is_number
+from jaxnav.errors import choice as _choice
+from jaxnav.errors import flag as _flag
+from jaxnav.errors import integer as _integer
+from jaxnav.maps import TABLE6_START, TABLE6_TARGET, MapError, OccupancyMap
 from jaxnav.rewards import (REWARD_COMPONENTS, THETA_ERRORS, StepTerms, observation_terms, reward_components,
                             reward_weights, weighted_sum)
 
@@ -60,7 +64,7 @@ def split_obs(obs: jax.Array, target_frame: bool = False, path_hint: bool = Fals
     hint = PATH_HINT_SIZE if path_hint else 0
     n = obs.shape[-1] - OBS_SIZE_EXTRA - frame - hint
     if n < 1:
-        raise ValueError(f"an observation of length {obs.shape[-1]} has no lidar beams "
+        raise JaxnavError(f"an observation of length {obs.shape[-1]} has no lidar beams "
                          f"(target_frame={bool(target_frame)}, path_hint={bool(path_hint)})")
     tail = 10 + n
     return ObsParts(pose=obs[..., :3], ranges=obs[..., 3:3 + n], target=obs[..., 3 + n:6 + n],
@@ -93,10 +97,6 @@ def path_hint_features(pose: jax.Array, field: jax.Array, occupancy_map: Occupan
     cos_t, sin_t = jnp.cos(pose[2]), jnp.sin(pose[2])
     return jnp.stack([distance, direction[0] * cos_t + direction[1] * sin_t,
                       direction[1] * cos_t - direction[0] * sin_t])
-
-
-TABLE6_START = (15.0, 15.0, math.pi / 2)  # Table 6: initial pose x, y, theta
-TABLE6_TARGET = (5.0, 5.0, 3 * math.pi / 2)  # Table 6: target pose
 
 
 @struct.dataclass
@@ -154,23 +154,19 @@ class NavEnv:
 
     def __init__(self, num_beams: int = 36, theta_error: str = "paper", integrator: str = "exact",
                  random_starts: bool = False, target_frame: bool = False, path_hint: bool = False):
-        if num_beams < 1:
-            raise ValueError(f"num_beams must be positive, got {num_beams}")
-        if theta_error not in THETA_ERRORS:
-            raise ValueError(f"theta_error must be one of {sorted(THETA_ERRORS)}, got {theta_error!r}")
-        if integrator not in robot.INTEGRATORS:
-            raise ValueError(f"integrator must be one of {sorted(robot.INTEGRATORS)}, got {integrator!r}")
-        self.num_beams = num_beams
-        self.theta_error = theta_error
-        self.integrator = integrator
+        # Static options set the compiled program (and the observation's length), so each is checked
+        # here, by name, rather than failing later inside a trace.
+        self.num_beams = _integer("num_beams", num_beams, low=1)
+        self.theta_error = _choice("theta_error", theta_error, THETA_ERRORS)
+        self.integrator = _choice("integrator", integrator, robot.INTEGRATORS)
         # Static: whether resets include the random-start sampler (its cost is paid on every step, as
         # ``step`` computes the reset of every env). ``params.random_start_prob`` is its traced probability.
-        self.random_starts = bool(random_starts)
+        self.random_starts = _flag("random_starts", random_starts)
         # Static (it sets the observation's length): append ``target_frame_features`` (SPEC section 9).
-        self.target_frame = bool(target_frame)
+        self.target_frame = _flag("target_frame", target_frame)
         # Static (it sets the observation's length): append ``path_hint_features`` (SPEC section 9); the
         # params must then hold the path-distance field (``with_path_distance``).
-        self.path_hint = bool(path_hint)
+        self.path_hint = _flag("path_hint", path_hint)
         self._theta_error = THETA_ERRORS[theta_error]
         self._integrate = robot.INTEGRATORS[integrator]
 
@@ -284,7 +280,7 @@ class NavEnv:
             parts.append(target_frame_features(state.pose, params.target))
         if self.path_hint:
             if params.path_distance.size == 0:  # the field's shape is static: this fails at trace time
-                raise ValueError("NavEnv(path_hint=True) reads params.path_distance, which is empty "
+                raise JaxnavError("NavEnv(path_hint=True) reads params.path_distance, which is empty "
                                  "(jaxnav.env.with_path_distance builds it)")
             parts.append(path_hint_features(state.pose, params.path_distance, params.map, params.target))
         return jnp.concatenate(parts).astype(jnp.float32)
@@ -293,8 +289,8 @@ class NavEnv:
         """One step without auto-reset: (obs, state, reward, terminated, truncated, info)."""
         del key
         action = jnp.asarray(action, jnp.float32)
-        if action.shape != (self.action_size,):
-            raise ValueError(f"action must have shape ({self.action_size},) = (v, omega), got {action.shape}")
+        if action.shape != (self.action_size,):  # a static shape: refused at trace time, never in the step
+            raise JaxnavError(f"action must have shape ({self.action_size},) = (v, omega), got {action.shape}")
         action, nonfinite = robot.sanitize_action(action)
         # Linear, not clipped: under a clip at 0 every command below 0 stops the robot alike, which leaves
         # the critic nothing to tell them apart by (a 5-seed run with the clip had 3 seeds without progress
@@ -373,19 +369,23 @@ class NavEnv:
 
 
 def validate_params(params: EnvParams, source: str | None = None) -> None:
-    """Raise MapError when start or target is outside the map or within the collision distance of an
-    obstacle; ValueError when a reward needs the path-distance field and the params hold none, or one of
-    another map's shape."""
+    """Check one task's params on the host (never on traced ones): JaxnavError naming a scalar of the wrong
+    type or out of range (``check_scalars``), MapError when start or target is not a finite pose inside
+    the map beyond the collision distance of obstacles, JaxnavError when a reward needs the path-distance
+    field and the params hold none, or one of another map's shape."""
+    if not isinstance(params, EnvParams):
+        raise JaxnavError(f"params must be jaxnav EnvParams, got {type(params).__name__}")
+    check_scalars({name: getattr(params, name) for name in (*SCALAR_RANGES, *INTEGER_FIELDS)})
     clearance = float(params.collision_distance)
     limit = float(params.theta_limit)
     maps.check_pose(params.map, params.start, "start", clearance, source, theta_limit=limit)
     maps.check_pose(params.map, params.target, "target", clearance, source, theta_limit=limit)
     field = np.asarray(params.path_distance)
     if field.size and field.shape != tuple(params.map.shape):
-        raise ValueError(f"path_distance has shape {field.shape}, the map {tuple(params.map.shape)}")
+        raise JaxnavError(f"path_distance has shape {field.shape}, the map {tuple(params.map.shape)}")
     if not field.size and uses_path_distance(params.reward_weights):
-        raise ValueError("the reward uses path_progress but the params hold no path_distance field "
-                         "(jaxnav.env.with_path_distance builds it)")
+        raise JaxnavError("the reward uses path_progress but the params hold no path_distance field "
+                          "(jaxnav.env.with_path_distance builds it)")
 
 
 _PATH_TERM = REWARD_COMPONENTS.index("path_progress")
@@ -414,9 +414,11 @@ def ensure_path_distance(env: NavEnv, params: EnvParams, weights=None) -> EnvPar
 
 
 _ENV_OPTIONS = ("num_beams", "theta_error", "integrator", "target_frame", "path_hint")
+_MAKE_ARGS = ("map", "reward", "validate")
 
 
-# Scalar params and the ranges they must lie in: (low, high, low inclusive).
+# Scalar params and the ranges they must lie in: (low, high, low inclusive). Only max_wheel_speed may be
+# infinite (Table 7: unlimited wheels).
 SCALAR_RANGES = {
     "dt": (0.0, math.inf, False), "lidar_range": (0.0, math.inf, False),
     "collision_distance": (0.0, math.inf, True), "goal_tolerance_xy": (0.0, math.inf, False),
@@ -425,67 +427,88 @@ SCALAR_RANGES = {
     "track_width": (0.0, math.inf, False), "random_start_prob": (0.0, 1.0, True),
     "start_margin": (0.0, math.inf, True), "start_avoid_radius": (0.0, math.inf, True),
     "shaping_radius": (0.0, math.inf, False), "min_linear_velocity": (-1.0, 0.0, True),
-    "path_margin": (0.0, math.inf, True),
+    "path_margin": (0.0, math.inf, True), "max_wheel_speed": (0.0, math.inf, False),
 }
+_MAY_BE_INFINITE = ("max_wheel_speed",)
+# Integer params: (low, high), both inclusive. The step counter is int32.
+INTEGER_FIELDS = {"max_steps": (1, 2 ** 31 - 1)}
 
 
-def _pose_array(value, what: str) -> jax.Array:
-    """A pose as a (3,) float32 array, or ValueError naming what is wrong."""
+def as_pose(value, what: str, source: str | None = None) -> jax.Array:
+    """``value`` as a (3,) float32 pose, or MapError (a JaxnavError) naming ``what`` unless it is three finite
+    numbers, as ``maps.check_pose`` refuses it (``source``: the map's, for the message)."""
+    refusal = f"{what} must be a pose (x, y, theta): three finite numbers, got {value!r}"
+    if value is None or isinstance(value, (str, bytes, bool, dict)):
+        raise MapError(refusal, source)
     try:
-        pose = np.asarray(value, dtype=np.float64).reshape(-1)
+        pose = np.asarray(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{what} must be a pose (x, y, theta): three finite numbers, got {value!r}") from None
-    if pose.shape != (3,):
-        raise ValueError(f"{what} must be a pose (x, y, theta): three finite numbers, got {pose.tolist()}")
-    return jnp.asarray(pose, jnp.float32)  # non-finite values are the map check's to refuse (validate_params)
+        raise MapError(refusal, source) from None
+    if pose.dtype.kind not in "iuf" or pose.size != 3:
+        raise MapError(refusal, source)
+    pose = pose.astype(np.float64).reshape(-1)
+    if not np.all(np.isfinite(pose)):
+        raise MapError(f"{what} must be a pose (x, y, theta): three finite numbers, got {pose.tolist()}",
+                       source)
+    return jnp.asarray(pose, jnp.float32)
 
 
 def check_scalars(values: dict) -> None:
-    """ValueError for a scalar env parameter out of range (dt = 0 would train a robot that never moves)."""
+    """JaxnavError naming a scalar env parameter of the wrong type or out of range (dt = 0 would train a
+    robot that never moves); ``max_steps`` is stored back as an int. Host-side: the values must be concrete."""
     for name, (low, high, closed) in SCALAR_RANGES.items():
         if name not in values:
             continue
-        try:
-            v = float(values[name])
-        except (TypeError, ValueError):
-            raise ValueError(f"{name} must be a number, got {values[name]!r}") from None
+        value = values[name]
+        if not is_number(value, "iuf"):
+            raise JaxnavError(f"{name} must be a number, got {value!r} ({type(value).__name__})")
+        v = float(value)
         ok = (v >= low if closed else v > low) and v <= high and not math.isnan(v)
-        if not ok or (name != "max_wheel_speed" and math.isinf(v)):
-            raise ValueError(f"{name} must be {'>=' if closed else '>'} {low:g}"
-                             + (f" and <= {high:g}" if math.isfinite(high) else " and finite") + f", got {v}")
-    if "max_steps" in values:
-        steps = values["max_steps"]
-        if isinstance(steps, bool) or not float(steps).is_integer() or int(steps) < 1:
-            raise ValueError(f"max_steps must be a positive integer, got {steps!r}")
-        values["max_steps"] = int(steps)
-    if "max_wheel_speed" in values and not float(values["max_wheel_speed"]) > 0:
-        raise ValueError(f"max_wheel_speed must be > 0 (inf: unlimited), got {values['max_wheel_speed']!r}")
+        if not ok or (name not in _MAY_BE_INFINITE and math.isinf(v)):
+            if name in _MAY_BE_INFINITE:
+                raise JaxnavError(f"{name} must be > {low:g} (inf: unlimited), got {value!r}")
+            raise JaxnavError(f"{name} must be {'>=' if closed else '>'} {low:g}"
+                              + (f" and <= {high:g}" if math.isfinite(high) else " and finite") + f", got {v}")
+    for name, (low, high) in INTEGER_FIELDS.items():
+        if name not in values:
+            continue
+        value = values[name]
+        if not is_number(value, "iu") or not low <= int(value) <= high:
+            raise JaxnavError(f"{name} must be a positive integer (at most {high}), got {value!r}")
+        values[name] = int(value)
 
 
 def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **overrides):
     """Build ``(env, params)``: ``map`` is a name, file path, array or OccupancyMap; overrides go to
     ``NavEnv`` (num_beams, theta_error, integrator, target_frame, path_hint) or to ``EnvParams`` (start,
-    target, dt, ...). The path-distance field is built when the reward or the observation reads it."""
+    target, dt, ...). The path-distance field is built when the reward or the observation reads it.
+
+    Everything is checked here, on the host, before anything is traced: a refusal is a JaxnavError (a
+    MapError for the map and the poses on it) that names the argument."""
+    fields = sorted(set(EnvParams.__dataclass_fields__) - {"map", "reward_weights"})
+    unknown = sorted(set(overrides) - set(_ENV_OPTIONS) - set(fields))
+    if unknown:
+        accepted = [*_MAKE_ARGS, *_ENV_OPTIONS, *fields]
+        raise JaxnavError(f"make() got unknown option(s) {', '.join(repr(k) for k in unknown)}"
+                          f"{did_you_mean(unknown[0], accepted)} (arguments: {', '.join(_MAKE_ARGS)}; env "
+                          f"options: {', '.join(_ENV_OPTIONS)}; params: {', '.join(fields)})")
+    validate = _flag("validate", validate)
     env_kwargs = {k: overrides.pop(k) for k in _ENV_OPTIONS if k in overrides}
+    source = str(map) if isinstance(map, (str, os.PathLike)) else None
+    for key in ("start", "target"):
+        if key in overrides:
+            overrides[key] = as_pose(overrides[key], key, source)
+    check_scalars(overrides)
     # The sampler is compiled in only where it is used, so the paper's fixed start costs nothing extra.
     env = NavEnv(**env_kwargs, random_starts=float(overrides.get("random_start_prob", 0.0)) > 0)
     occupancy_map = maps.load(map)
-    fields = set(EnvParams.__dataclass_fields__) - {"map", "reward_weights"}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise TypeError(f"unknown option(s) {unknown}; env options are {list(_ENV_OPTIONS)}, "
-                        f"params are {sorted(fields)}")
-    for key in ("start", "target"):
-        if key in overrides:
-            overrides[key] = _pose_array(overrides[key], key)
-    check_scalars(overrides)
     params = EnvParams(map=occupancy_map, reward_weights=jnp.asarray(reward_weights(reward)), **overrides)
     params = ensure_path_distance(env, params)
     if validate:
-        validate_params(params, source=str(map) if isinstance(map, (str, os.PathLike)) else None)
+        validate_params(params, source=source)
     return env, params
 
 
-__all__ = ["NavEnv", "EnvParams", "EnvState", "ObsParts", "split_obs", "target_frame_features", "path_hint_features", "make", "validate_params",
-           "with_path_distance", "ensure_path_distance", "uses_path_distance", "DONE_REASONS", "REWARD_COMPONENTS",
-           "MapError"]
+__all__ = ["NavEnv", "EnvParams", "EnvState", "ObsParts", "split_obs", "target_frame_features", "path_hint_features",
+           "make", "validate_params", "check_scalars", "as_pose", "with_path_distance", "ensure_path_distance",
+           "uses_path_distance", "DONE_REASONS", "REWARD_COMPONENTS", "MapError", "JaxnavError"]

@@ -14,7 +14,9 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
-from jaxnav.env import DONE_REASONS, EnvParams, NavEnv
+from jaxnav import maps
+from jaxnav.env import DONE_REASONS, EnvParams, NavEnv, as_pose
+from jaxnav.errors import JaxnavError, did_you_mean
 from jaxnav.rewards import REWARD_COMPONENTS
 from jaxnav._adapters import build as _build
 from jaxnav._adapters import register_gymnasium
@@ -24,7 +26,9 @@ def observation_bounds(env: NavEnv, params: EnvParams, slack: float = 1e-3) -> t
     """Finite (low, high) of every observation reachable from a start inside the map and theta limits.
 
     An episode ends on the first step that leaves the map or the theta range, and one step moves at most
-    dt (|v|, |omega| <= 1), so pose, errors and D_T stay within one step of those limits.
+    dt (|v|, |omega| <= 1), so pose, errors and D_T stay within one step of those limits. D_T = D_ti - D_ct
+    is bounded for any start on the map (``reset(options={"pose": ...})`` and random starts measure D_ti
+    from the episode's own start, Eq. 6): D_ti lies in [0, the map's farthest corner from the target].
     """
     n = env.num_beams
     dt = float(params.dt)
@@ -33,12 +37,12 @@ def observation_bounds(env: NavEnv, params: EnvParams, slack: float = 1e-3) -> t
     xlo, xhi, ylo, yhi = ox - dt, ox + width + dt, oy - dt, oy + height + dt
     theta_max = float(params.theta_limit) + dt
     tx, ty, tt = (float(v) for v in np.asarray(params.target))
-    sx, sy = (float(v) for v in np.asarray(params.start)[:2])
-    d_ti = float(np.hypot(tx - sx, ty - sy))
+    d_ti_max = max(np.hypot(x - tx, y - ty) for x in (ox, ox + width) for y in (oy, oy + height))
     d_max = max(np.hypot(x - tx, y - ty) for x in (xlo, xhi) for y in (ylo, yhi))
     e_theta = abs(tt) + theta_max + np.pi  # bounds every case of Table 1 and the wrapped error
-    low = [xlo, ylo, -theta_max] + [0.0] * n + [tx, ty, tt, xlo - tx, ylo - ty, -e_theta, d_ti - d_max]
-    high = [xhi, yhi, theta_max] + [float(params.lidar_range)] * n + [tx, ty, tt, xhi - tx, yhi - ty, e_theta, d_ti]
+    low = [xlo, ylo, -theta_max] + [0.0] * n + [tx, ty, tt, xlo - tx, ylo - ty, -e_theta, -d_max]
+    high = [xhi, yhi, theta_max] + [float(params.lidar_range)] * n + [tx, ty, tt, xhi - tx, yhi - ty, e_theta,
+                                                                       d_ti_max]
     if env.target_frame:  # [D_ct, cos b, sin b, dtheta, cos dtheta, sin dtheta] (jaxnav.env.target_frame_features)
         low += [0.0, -1.0, -1.0, tt - theta_max, -1.0, -1.0]
         high += [d_max, 1.0, 1.0, tt + theta_max, 1.0, 1.0]
@@ -51,6 +55,13 @@ def observation_bounds(env: NavEnv, params: EnvParams, slack: float = 1e-3) -> t
     return (low - pad).astype(np.float32), (high + pad).astype(np.float32)
 
 
+RESET_OPTIONS = ("pose",)
+
+
+class ResetNeeded(JaxnavError, RuntimeError):
+    """``step`` or ``render`` before the first ``reset``."""
+
+
 class GymnasiumNavEnv(gymnasium.Env):
     """The navigation task as a ``gymnasium.Env``: Box(46,) float32 observations (6 more with ``target_frame``, 3 with ``path_hint``),
     Box(2,) [-1, 1] actions."""
@@ -60,7 +71,7 @@ class GymnasiumNavEnv(gymnasium.Env):
     def __init__(self, env: NavEnv | None = None, params: EnvParams | None = None, render_mode: str | None = None,
                  **make_kwargs: Any):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
+            raise JaxnavError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
                              f"got {render_mode!r}")
         self.env, self.params = _build(env, params, make_kwargs)
         self.render_mode = render_mode
@@ -68,7 +79,8 @@ class GymnasiumNavEnv(gymnasium.Env):
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.env.action_size,), dtype=np.float32)
         self.metadata = dict(self.metadata, render_fps=int(round(1.0 / float(self.params.dt))))
-        self._reset_fn = jax.jit(self.env.reset_to)
+        self._reset_fn = jax.jit(self.env.reset_env)
+        self._reset_to_fn = jax.jit(self.env.reset_to)
         self._step_fn = jax.jit(self._step_with_key)
         self._key = None
         self._state = None
@@ -79,25 +91,49 @@ class GymnasiumNavEnv(gymnasium.Env):
         return key, self.env.step_env(sub, state, action, params)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Start at ``params.start`` (or ``options["pose"]``); returns (obs, info)."""
+        """Start an episode as ``NavEnv.reset`` does (at ``params.start``, or a random start when the env
+        has them), or at ``options["pose"]`` as ``NavEnv.reset_to`` does (D_ti of Eq. 6 measured from it);
+        returns (obs, info). The pose is checked as ``jaxnav.make`` checks ``start``: finite, on the map,
+        heading within the theta limits, farther than the collision distance from obstacles."""
         super().reset(seed=seed)
-        options = options or {}
-        pose = np.asarray(options.get("pose", self.params.start), np.float32).reshape(3)
-        low = np.asarray(self.params.map.origin, np.float32)
-        high = low + np.asarray(self.params.map.extent, np.float32)
-        if not (np.all(pose[:2] >= low) and np.all(pose[:2] <= high)
-                and abs(float(pose[2])) < float(self.params.theta_limit)):
-            raise ValueError(f"reset pose {pose.tolist()} is outside the map or the theta limits")
-        self._key = jax.random.PRNGKey(int(self.np_random.integers(0, 2 ** 31 - 1)))
-        obs, self._state = self._reset_fn(jnp.asarray(pose), self.params)
+        pose = self._reset_pose(options)
+        self._key, key = jax.random.split(jax.random.PRNGKey(int(self.np_random.integers(0, 2 ** 31 - 1))))
+        if pose is None:
+            obs, self._state = self._reset_fn(key, self.params)
+        else:
+            obs, self._state = self._reset_to_fn(pose, self.params)
         self._poses = [np.asarray(self._state.pose)]
         return np.asarray(obs, np.float32).copy(), {"done_reason": DONE_REASONS[0]}
+
+    def _reset_pose(self, options) -> jax.Array | None:
+        """The checked ``options["pose"]`` (None without one), or JaxnavError naming the option."""
+        if options is None:
+            return None
+        if not isinstance(options, dict):
+            raise JaxnavError(f"reset options must be a dict (keys: {', '.join(RESET_OPTIONS)}), got "
+                              f"{type(options).__name__}")
+        unknown = sorted(set(options) - set(RESET_OPTIONS), key=str)
+        if unknown:
+            raise JaxnavError(f"unknown reset option(s) {', '.join(map(repr, unknown))}"
+                              f"{did_you_mean(unknown[0], RESET_OPTIONS)} (options: {', '.join(RESET_OPTIONS)})")
+        if "pose" not in options:
+            return None
+        pose = as_pose(options["pose"], "options['pose']")
+        maps.check_pose(self.params.map, pose, "options['pose']", float(self.params.collision_distance),
+                        theta_limit=float(self.params.theta_limit))
+        return pose
 
     def step(self, action):
         """Apply (v, omega); returns (obs, reward, terminated, truncated, info)."""
         if self._state is None:
-            raise RuntimeError("call reset() before step()")
-        action = jnp.asarray(np.asarray(action, np.float32).reshape(self.env.action_size))
+            raise ResetNeeded("call reset() before step()")
+        try:
+            action = np.asarray(action, np.float32)
+        except (TypeError, ValueError):
+            raise JaxnavError(f"action must be {self.env.action_size} numbers (v, omega), got {action!r}") from None
+        if action.size != self.env.action_size:
+            raise JaxnavError(f"action must be {self.env.action_size} values (v, omega), got shape {action.shape}")
+        action = jnp.asarray(action.reshape(self.env.action_size))
         self._key, (obs, self._state, reward, terminated, truncated, info) = self._step_fn(
             self._key, self._state, action, self.params)
         self._poses.append(np.asarray(self._state.pose))
@@ -126,7 +162,7 @@ class GymnasiumNavEnv(gymnasium.Env):
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
             return None
         if self._state is None:
-            raise RuntimeError("call reset() before render()")
+            raise ResetNeeded("call reset() before render()")
         from jaxnav.render import render
 
         return render(self.params, poses=np.asarray(self._state.pose), ranges=np.asarray(self._state.ranges),
@@ -135,4 +171,4 @@ class GymnasiumNavEnv(gymnasium.Env):
 
 register_gymnasium()
 
-__all__ = ["GymnasiumNavEnv", "observation_bounds"]
+__all__ = ["GymnasiumNavEnv", "observation_bounds", "ResetNeeded", "RESET_OPTIONS"]

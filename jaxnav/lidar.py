@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxnav.errors import integer
 from jaxnav.maps import PAD_BOX, OccupancyMap
 
 AXIS_SNAP = 2e-6  # |cos| or |sin| below this is treated as exactly 0 (an axis-parallel beam)
@@ -47,6 +48,7 @@ BOX_CHUNK = 16  # boxes unrolled per step of the loop over boxes (see ``cast_ray
 
 def beam_offsets(num_beams: int = 36) -> np.ndarray:
     """Beam offsets k * 2 pi / num_beams, k = 0..num_beams-1, rounded once from float64 to float32."""
+    num_beams = integer("num_beams", num_beams, low=1)  # static: checked once, when traced
     return (np.arange(num_beams) * (2.0 * np.pi / num_beams)).astype(np.float32)
 
 

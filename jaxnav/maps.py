@@ -10,6 +10,7 @@ Both are arrays, so a map is data: maps of one shape (grid shape and box capacit
 
 from __future__ import annotations
 
+import inspect
 import math
 import os
 import warnings
@@ -20,7 +21,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav.errors import JaxnavError
+from jaxnav.errors import JaxnavError, did_you_mean
+from jaxnav.errors import flag as _flag
+from jaxnav.errors import integer as _integer
 
 DATA_DIR = Path(__file__).parent / "data"
 
@@ -68,9 +71,10 @@ class OccupancyMap:
         if boxes.ndim != 2:
             raise MapError("with_box_capacity works on a single map, not a stacked batch of maps")
         real = boxes[boxes[:, 0] < boxes[:, 2]]
-        if int(capacity) < len(real):
+        capacity = _integer("capacity", capacity, low=0, error=MapError)
+        if capacity < len(real):
             raise MapError(f"box capacity {capacity} is smaller than the map's {len(real)} boxes")
-        return self.replace(boxes=jnp.asarray(_pad_boxes(real, int(capacity))))
+        return self.replace(boxes=jnp.asarray(_pad_boxes(real, capacity)))
 
     def is_occupied(self, xy: jax.Array) -> jax.Array:
         """Whether world point(s) ``xy`` (..., 2) lie in an occupied cell; outside the map is free."""
@@ -150,6 +154,15 @@ def _check_cells(cells: np.ndarray, source) -> None:
         raise MapError(f"occupancy cells must be finite, got {bad} NaN or infinite value(s)", source)
 
 
+def _as_cells(cells, what: str, source) -> np.ndarray:
+    """``cells`` as a numpy array, or MapError when it is not one (a ragged nested list, say)."""
+    try:
+        return np.asarray(cells)
+    except (TypeError, ValueError):
+        raise MapError(f"{what} must be a rectangular 2-D array, got a {type(cells).__name__} that is not one",
+                       source) from None
+
+
 def _check_resolution(resolution, source) -> float:
     """``resolution`` as a float, or MapError unless it is a finite positive number."""
     try:
@@ -163,17 +176,34 @@ def _check_resolution(resolution, source) -> float:
     return value
 
 
+def _check_origin(origin, source) -> np.ndarray:
+    """``origin`` as a (2,) float64 array, or MapError unless it is two finite numbers (x, y)."""
+    refusal = f"origin must be two finite numbers (x, y), got {origin!r}"
+    if origin is None or isinstance(origin, (str, bytes)):
+        raise MapError(refusal, source)
+    try:
+        values = np.asarray(origin)
+    except (TypeError, ValueError):
+        raise MapError(refusal, source) from None
+    if values.dtype.kind not in "iuf" or values.size != 2:
+        raise MapError(refusal, source)
+    values = values.astype(np.float64).reshape(-1)
+    if not np.all(np.isfinite(values)):
+        raise MapError(f"origin must be two finite numbers (x, y), got {values.tolist()}", source)
+    return values
+
+
 def from_grid(grid, resolution: float = 0.1, origin=(0.0, 0.0), box_capacity: int | None = None,
               source: str | None = None) -> OccupancyMap:
     """Build a map from a bool grid with row 0 at the bottom (world-aligned, y up)."""
-    grid = np.asarray(grid)
+    grid = _as_cells(grid, "occupancy grid", source)
     if grid.ndim != 2 or grid.size == 0:
         raise MapError(f"occupancy grid must be a non-empty 2-D array, got shape {grid.shape}", source)
     _check_cells(grid, source)
     resolution = _check_resolution(resolution, source)
-    origin = np.asarray(origin, dtype=np.float64).reshape(-1)
-    if origin.shape != (2,) or not np.all(np.isfinite(origin)):
-        raise MapError(f"origin must be two finite numbers (x, y), got {origin.tolist()}", source)
+    origin = _check_origin(origin, source)
+    if box_capacity is not None:
+        box_capacity = _integer("box_capacity", box_capacity, low=0, error=lambda m: MapError(m, source))
     grid = grid.astype(bool)
     rects = rectangle_cover(grid)
     boxes = np.empty((len(rects), 4), dtype=np.float32)
@@ -187,7 +217,7 @@ def from_grid(grid, resolution: float = 0.1, origin=(0.0, 0.0), box_capacity: in
         warnings.warn(f"{source or 'map'}: its occupied cells need {len(rects):,} boxes; every lidar scan tests each "
                       f"beam against every box, so each env step costs ~{len(rects) // MANY_BOXES}x that of a "
                       f"{MANY_BOXES:,}-box map (a coarser resolution or a cleaned map is faster)", stacklevel=2)
-    capacity = _next_capacity(len(rects)) if box_capacity is None else int(box_capacity)
+    capacity = _next_capacity(len(rects)) if box_capacity is None else box_capacity
     if capacity < len(rects):
         raise MapError(f"box capacity {capacity} is smaller than the map's {len(rects)} boxes", source)
     return OccupancyMap(
@@ -201,12 +231,12 @@ def from_grid(grid, resolution: float = 0.1, origin=(0.0, 0.0), box_capacity: in
 def from_array(cells, resolution: float = 0.1, origin=(0.0, 0.0), top_row_first: bool = True,
                box_capacity: int | None = None) -> OccupancyMap:
     """Build a map from a numpy array (nonzero = occupied); by default row 0 is the top, as in images."""
-    cells = np.asarray(cells)
+    cells = _as_cells(cells, "occupancy array", "array")
     if cells.ndim != 2 or cells.size == 0:
         raise MapError(f"occupancy array must be 2-D and non-empty, got shape {cells.shape}", "array")
     _check_cells(cells, "array")
     grid = cells != 0
-    if top_row_first:
+    if _flag("top_row_first", top_row_first, error=lambda m: MapError(m, "array")):
         grid = grid[::-1]
     return from_grid(grid, resolution, origin, box_capacity, source="array")
 
@@ -276,6 +306,7 @@ def load_image(path, resolution: float = 0.1, origin=(0.0, 0.0), negate: bool = 
     """
     path = Path(path)
     resolution = _check_resolution(resolution, path)
+    _flag("unknown_as_occupied", unknown_as_occupied, error=lambda m: MapError(m, path))
     negate, occupied_thresh, free_thresh = _check_pixel_params(negate, occupied_thresh, free_thresh, mode,
                                                                path)
     pixels = _read_image(path)
@@ -291,6 +322,7 @@ def load_map_server(path, unknown_as_occupied: bool = False) -> OccupancyMap:
     import yaml
 
     path = Path(path)
+    _flag("unknown_as_occupied", unknown_as_occupied, error=lambda m: MapError(m, path))
     text = _read_text(path)
     try:
         meta = yaml.safe_load(text)
@@ -402,6 +434,8 @@ def _classify_pixels(pixels, negate, occupied_thresh, free_thresh, mode, unknown
 # ----------------------------------------------------------------------------------------------
 
 PAPER_SIZE_M = 25.0
+TABLE6_START = (15.0, 15.0, math.pi / 2)  # Table 6: initial pose x, y, theta (jaxnav.make's default start)
+TABLE6_TARGET = (5.0, 5.0, 3 * math.pi / 2)  # Table 6: target pose (jaxnav.make's default target)
 
 # SPEC section 1: our reconstruction of the paper's Figure 7, in metres [x0, y0, x1, y1].
 PAPER_OBSTACLES = (
@@ -410,6 +444,19 @@ PAPER_OBSTACLES = (
     (2.0, 10.0, 4.0, 12.0),  # block C
     (10.0, 2.0, 12.0, 4.0),  # block D
 )
+
+
+def _finite(value, what: str, source) -> float:
+    """``value`` as a float, or MapError naming ``what`` unless it is one finite number."""
+    if isinstance(value, (bool, np.bool_, str, bytes)) or value is None:
+        raise MapError(f"{what} must be a finite number of metres, got {value!r}", source)
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise MapError(f"{what} must be a finite number of metres, got {value!r}", source) from None
+    if not math.isfinite(number):
+        raise MapError(f"{what} must be a finite number of metres, got {value!r}", source)
+    return number
 
 
 def _grid_index(value_m: float, resolution: float, what: str, source) -> int:
@@ -428,12 +475,18 @@ def rasterize_rectangles(rects_m, size_m: float, resolution: float) -> np.ndarra
     Every edge must lie on a grid line and inside [0, size_m], so the grid is exactly the rectangles.
     """
     resolution = _check_resolution(resolution, "rectangles")
-    n = _grid_index(float(size_m), resolution, "map size", "rectangles")
+    size = _finite(size_m, "map size", "rectangles")
+    n = _grid_index(size, resolution, "map size", "rectangles")
     if n <= 0:
         raise MapError(f"map size must be positive, got {size_m}", "rectangles")
     grid = np.zeros((n, n), dtype=bool)
     for rect in rects_m:
-        x0, y0, x1, y1 = (float(v) for v in rect)
+        try:
+            x0, y0, x1, y1 = (_finite(v, "rectangle edge", "rectangles") for v in rect)
+        except MapError:
+            raise
+        except (TypeError, ValueError):  # not an iterable of four values
+            raise MapError(f"a rectangle is four numbers [x0, y0, x1, y1], got {rect!r}", "rectangles") from None
         c0, c1 = (_grid_index(v, resolution, "rectangle edge", "rectangles") for v in (x0, x1))
         r0, r1 = (_grid_index(v, resolution, "rectangle edge", "rectangles") for v in (y0, y1))
         if not (0 <= c0 <= c1 <= n and 0 <= r0 <= r1 <= n):
@@ -474,28 +527,73 @@ IMAGE_SUFFIXES = (".png", ".pgm", ".ppm", ".bmp", ".jpg", ".jpeg", ".tif", ".tif
 ASCII_SUFFIXES = (".txt", ".map", ".ascii")
 
 
+def check_map(occupancy_map: OccupancyMap, source: str | None = None) -> OccupancyMap:
+    """``occupancy_map`` if its fields have the shapes and types of a map (or of a stacked batch of maps),
+    else MapError naming the field: a bool (..., H, W) grid, (..., B, 4) float boxes, a positive finite
+    resolution and a finite (..., 2) origin. Host-side (``load`` and ``jaxnav.make`` call it)."""
+    if not isinstance(occupancy_map, OccupancyMap):
+        raise MapError(f"expected an OccupancyMap, got {type(occupancy_map).__name__}", source)
+    fields = {}
+    for name in ("grid", "boxes", "resolution", "origin"):
+        value = getattr(occupancy_map, name)
+        if isinstance(value, jax.core.Tracer):  # a traced map is checked where it was built, not here
+            return occupancy_map
+        try:
+            fields[name] = np.asarray(value)
+        except (TypeError, ValueError):
+            raise MapError(f"OccupancyMap.{name} must be an array, got {type(value).__name__}", source) from None
+    grid, boxes, resolution, origin = (fields[k] for k in ("grid", "boxes", "resolution", "origin"))
+    if grid.dtype != bool or grid.ndim < 2 or grid.size == 0:
+        raise MapError(f"OccupancyMap.grid must be a non-empty bool array (rows, cols), got {grid.dtype} of "
+                       f"shape {grid.shape} (from_grid builds a map from any occupancy array)", source)
+    batch = grid.shape[:-2]
+    if boxes.dtype.kind != "f" or boxes.shape[:-2] != batch or boxes.ndim != grid.ndim or boxes.shape[-1] != 4:
+        raise MapError(f"OccupancyMap.boxes must be float [x0, y0, x1, y1] rows of shape {batch + ('B', 4)}, "
+                       f"got {boxes.dtype} of shape {boxes.shape}", source)
+    positive = np.all(np.isfinite(resolution) & (resolution > 0)) if resolution.dtype.kind == "f" else False
+    if resolution.shape != batch or not positive:
+        raise MapError(f"OccupancyMap.resolution must be a positive finite float of shape {batch}, got "
+                       f"{resolution.tolist()}", source)
+    if origin.dtype.kind != "f" or origin.shape != batch + (2,) or not np.all(np.isfinite(origin)):
+        raise MapError(f"OccupancyMap.origin must be finite floats (x, y) of shape {batch + (2,)}, got "
+                       f"{origin.tolist()}", source)
+    return occupancy_map
+
+
+def _check_options(loader, kwargs, source) -> None:
+    """MapError naming the options ``loader`` does not take (instead of Python's TypeError)."""
+    accepted = [name for name in inspect.signature(loader).parameters if name not in ("path", "source")]
+    unknown = sorted(set(kwargs) - set(accepted))
+    if unknown:
+        raise MapError(f"unknown map option(s) {', '.join(map(repr, unknown))}{did_you_mean(unknown[0], accepted)} "
+                       f"({loader.__name__} takes {', '.join(accepted) or 'no options'})", source)
+
+
 def load(source, **kwargs) -> OccupancyMap:
     """Load a map by name ('paper', 'empty'), file path (.yaml, .png/.pgm/..., .txt/.map) or array."""
     if isinstance(source, OccupancyMap):
         if kwargs:
             raise MapError(f"options {sorted(kwargs)} do not apply to an already built OccupancyMap")
-        return source
+        return check_map(source)
     if not isinstance(source, (str, os.PathLike)):
         if hasattr(source, "__array__") or isinstance(source, (list, tuple)):
-            return from_array(np.asarray(source), **kwargs)
+            _check_options(from_array, kwargs, "array")
+            return from_array(_as_cells(source, "occupancy array", "array"), **kwargs)
         raise MapError(f"a map is a name, a file path, an array or an OccupancyMap, got "
                        f"{type(source).__name__}")
     name = os.fspath(source)
+    if isinstance(name, bytes):
+        raise MapError(f"a map file path must be text, got bytes {name!r}")
     if isinstance(source, str) and name in NAMED_MAPS:
+        _check_options(NAMED_MAPS[name], kwargs, name)
         return NAMED_MAPS[name](**kwargs)
     path = Path(name).expanduser()
     suffix = path.suffix.lower()
-    if suffix in (".yaml", ".yml"):
-        return load_map_server(path, **kwargs)
-    if suffix in IMAGE_SUFFIXES:
-        return load_image(path, **kwargs)
-    if suffix in ASCII_SUFFIXES:
-        return load_ascii(path, **kwargs)
+    loader = ({".yaml": load_map_server, ".yml": load_map_server} | dict.fromkeys(IMAGE_SUFFIXES, load_image)
+              | dict.fromkeys(ASCII_SUFFIXES, load_ascii)).get(suffix)
+    if loader is not None:
+        _check_options(loader, kwargs, name)
+        return loader(path, **kwargs)
     if not path.exists():
         raise MapError(f"no such map file, and not a named map ({', '.join(NAMED_MAPS)})", name)
     raise MapError(f"unknown map file type {suffix!r} (expected .yaml/.yml, an image "
@@ -595,14 +693,18 @@ def check_pose(occupancy_map: OccupancyMap, pose, what: str, min_clearance: floa
     With ``theta_limit`` (default 2 pi, SPEC section 5) the heading must also lie in
     (-theta_limit, theta_limit), or the episode would end on its first step.
     """
+    refusal = f"{what} pose must be three finite numbers (x, y, theta), got {pose!r}"
+    if pose is None or isinstance(pose, (str, bytes, bool)):
+        raise MapError(refusal, source)
     try:
-        pose = np.asarray(pose, dtype=np.float64).reshape(-1)
+        values = np.asarray(pose)
     except (TypeError, ValueError):
-        raise MapError(f"{what} pose must be three finite numbers (x, y, theta), got {pose!r}",
-                       source) from None
-    if pose.shape != (3,) or not np.all(np.isfinite(pose)):
-        raise MapError(f"{what} pose must be three finite numbers (x, y, theta), got {pose.tolist()}",
-                       source)
+        raise MapError(refusal, source) from None
+    if values.dtype.kind not in "iuf" or values.size != 3:
+        raise MapError(refusal, source)
+    pose = values.astype(np.float64).reshape(-1)
+    if not np.all(np.isfinite(pose)):
+        raise MapError(f"{what} pose must be three finite numbers (x, y, theta), got {pose.tolist()}", source)
     if np.ndim(occupancy_map.grid) != 2:
         raise MapError(f"cannot check the {what} pose against a stacked batch of maps; check each map")
     origin = np.asarray(occupancy_map.origin, dtype=np.float64)
@@ -631,38 +733,63 @@ def check_pose(occupancy_map: OccupancyMap, pose, what: str, min_clearance: floa
 _CLEAR_MARGIN = 1e-4  # metres, see random_map
 
 
+# What random_map keeps clear unless told otherwise: the positions of jaxnav.make's default start and target.
+TABLE6_POINTS = (TABLE6_START[:2], TABLE6_TARGET[:2])
+
+
+def _random_map_error(problem: str) -> MapError:
+    return MapError(problem, "random_map")
+
+
+def _key_error(key) -> str | None:
+    """Why ``key`` is not one PRNG key (a typed key or a raw uint32 (2,) array), or None; reads only the
+    static shape and dtype, so a traced key (under vmap) is checked too."""
+    shape, dtype = getattr(key, "shape", None), getattr(key, "dtype", None)
+    expected = "key must be a jax PRNG key (jax.random.key(0) or jax.random.PRNGKey(0)), got"
+    if shape is None or dtype is None:
+        return f"{expected} {key!r}"
+    if jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key):
+        if tuple(shape) == ():
+            return None
+        return f"key must be one PRNG key, got a batch of shape {tuple(shape)} (vmap random_map over keys)"
+    if dtype == jnp.uint32 and tuple(shape) == (2,):
+        return None
+    return f"{expected} {dtype} of shape {tuple(shape)}"
+
+
 def random_map(key, shape=(250, 250), resolution: float = 0.1, num_blocks: int = 8,
-               min_block_cells: int = 5, max_block_cells: int = 30, keep_clear=(), clear_radius: float = 0.6,
+               min_block_cells: int = 5, max_block_cells: int = 30, keep_clear=None, clear_radius: float = 0.6,
                origin=(0.0, 0.0)) -> OccupancyMap:
     """Random map of ``num_blocks`` axis-aligned blocks; jittable and vmappable over ``key``.
 
-    Blocks whose box comes within ``clear_radius`` metres of any point in ``keep_clear`` (e.g. the start
-    and target) are dropped, so those points keep a clearance of more than ``clear_radius``. The box
-    list is the blocks themselves: overlaps are fine, since the first hit on a union of boxes is the
-    first hit on one of them. Everything but
-    ``key`` is static (Python numbers). Box edges are the same float32 numbers ``from_grid`` would give.
+    Blocks whose box comes within ``clear_radius`` metres of any point in ``keep_clear`` are dropped, so
+    those points keep a clearance of more than ``clear_radius``. By default (``keep_clear=None``) these are
+    the positions of ``jaxnav.make``'s default start and target (Table 6), so on a map that holds them
+    (the default 25 m) ``jaxnav.make(random_map(key))`` is a valid task; ``keep_clear=()`` keeps nothing
+    clear. The box list is the blocks themselves: overlaps are fine, since the first hit on a union of
+    boxes is the first hit on one of them. Everything but ``key`` is static (Python numbers). Box edges are
+    the same float32 numbers ``from_grid`` would give.
     """
-    try:
-        rows, cols = (int(v) for v in shape)
-    except (TypeError, ValueError):
-        raise MapError(f"shape must be (rows, cols), got {shape!r}", "random_map") from None
+    problem = _key_error(key)
+    if problem:
+        raise _random_map_error(problem)
+    if isinstance(shape, (str, bytes)) or not hasattr(shape, "__len__") or len(shape) != 2:
+        raise _random_map_error(f"shape must be (rows, cols), got {shape!r}")
+    rows, cols = (_integer("shape", v, error=_random_map_error) for v in shape)
     if rows < 1 or cols < 1:
-        raise MapError(f"shape must be positive (rows, cols), got {shape!r}", "random_map")
+        raise _random_map_error(f"shape must be positive (rows, cols), got {shape!r}")
     resolution = _check_resolution(resolution, "random_map")
-    num_blocks, lo_cells, hi_cells = int(num_blocks), int(min_block_cells), int(max_block_cells)
-    if num_blocks < 0:
-        raise MapError(f"num_blocks must be >= 0, got {num_blocks}", "random_map")
+    num_blocks = _integer("num_blocks", num_blocks, low=0, error=_random_map_error)
+    lo_cells = _integer("min_block_cells", min_block_cells, error=_random_map_error)
+    hi_cells = _integer("max_block_cells", max_block_cells, error=_random_map_error)
     if not 1 <= lo_cells <= hi_cells <= min(rows, cols):
-        raise MapError(f"block sizes need 1 <= min_block_cells ({lo_cells}) <= max_block_cells "
-                       f"({hi_cells}) <= the smaller grid side ({min(rows, cols)})", "random_map")
-    if not (math.isfinite(float(clear_radius)) and float(clear_radius) >= 0):
-        raise MapError(f"clear_radius must be a finite number >= 0, got {clear_radius!r}", "random_map")
-    origin = np.asarray(origin, dtype=np.float64).reshape(-1)
-    if origin.shape != (2,) or not np.all(np.isfinite(origin)):
-        raise MapError(f"origin must be two finite numbers (x, y), got {origin.tolist()}", "random_map")
-    points = [tuple(float(v) for v in point) for point in keep_clear]
-    if any(len(point) < 2 for point in points):
-        raise MapError(f"keep_clear must hold (x, y) points, got {keep_clear!r}", "random_map")
+        raise _random_map_error(f"block sizes need 1 <= min_block_cells ({lo_cells}) <= max_block_cells "
+                                f"({hi_cells}) <= the smaller grid side ({min(rows, cols)})")
+    radius = _finite(clear_radius, "clear_radius", "random_map")
+    if radius < 0:
+        raise _random_map_error(f"clear_radius must be a finite number >= 0, got {clear_radius!r}")
+    origin = _check_origin(origin, "random_map")
+    points = _keep_clear_points(TABLE6_POINTS if keep_clear is None else keep_clear)
 
     k_size, k_pos = jax.random.split(key)
     sizes = jax.random.randint(k_size, (num_blocks, 2), lo_cells, hi_cells + 1)
@@ -678,7 +805,7 @@ def random_map(key, shape=(250, 250), resolution: float = 0.1, num_blocks: int =
     for px, py, *_ in points:
         # float32 box edges are off by up to ~1e-6 m: demand a 1e-4 m margin, so a block exactly
         # clear_radius away (closer in exact arithmetic than "more than clear_radius") is dropped.
-        keep &= box_distances(boxes, jnp.asarray([px, py], jnp.float32)) > clear_radius + _CLEAR_MARGIN
+        keep &= box_distances(boxes, jnp.asarray([px, py], jnp.float32)) > radius + _CLEAR_MARGIN
     boxes = jnp.where(keep[:, None], boxes, jnp.asarray(PAD_BOX))
     cy = jnp.arange(rows)[None, :, None]
     cx = jnp.arange(cols)[None, None, :]
@@ -687,6 +814,21 @@ def random_map(key, shape=(250, 250), resolution: float = 0.1, num_blocks: int =
     grid = inside.any(axis=0)
     return OccupancyMap(grid=grid, boxes=boxes, resolution=jnp.asarray(resolution, jnp.float32),
                         origin=jnp.asarray(origin, jnp.float32))
+
+
+def _keep_clear_points(keep_clear) -> list[tuple[float, float]]:
+    """The (x, y) of each point of ``keep_clear`` (points or poses), or MapError naming keep_clear."""
+    refusal = f"keep_clear must be a sequence of (x, y) points of finite numbers, got {keep_clear!r}"
+    if isinstance(keep_clear, (str, bytes)):
+        raise _random_map_error(refusal)
+    try:
+        points = [np.asarray(point) for point in keep_clear]
+    except (TypeError, ValueError):
+        raise _random_map_error(refusal) from None
+    for p in points:
+        if p.ndim != 1 or len(p) < 2 or p.dtype.kind not in "iuf" or not np.all(np.isfinite(p[:2])):
+            raise _random_map_error(refusal)
+    return [(float(p[0]), float(p[1])) for p in points]
 
 
 def stack(maps) -> OccupancyMap:

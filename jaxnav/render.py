@@ -26,6 +26,7 @@ from matplotlib.patches import Circle, Rectangle  # noqa: E402
 from PIL import Image  # noqa: E402
 
 from jaxnav import lidar  # noqa: E402
+from jaxnav.errors import JaxnavError  # noqa: E402
 
 _MAP_CMAP = ListedColormap(["#ffffff", "#2b2b2b"])
 PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
@@ -41,15 +42,15 @@ def _split_params(params) -> tuple[Any, np.ndarray | None, np.ndarray | None, di
     """(map, start, target, extras) from ``EnvParams`` or a bare ``OccupancyMap``."""
     occupancy_map = getattr(params, "map", params)
     if not hasattr(occupancy_map, "grid"):
-        raise TypeError(f"expected EnvParams or OccupancyMap, got {type(params).__name__}")
+        raise JaxnavError(f"params must be EnvParams or an OccupancyMap, got {type(params).__name__}")
     if np.ndim(occupancy_map.grid) != 2:
-        raise ValueError(f"render draws one map, got a batch of grids with shape {np.shape(occupancy_map.grid)}; "
-                         "select one first, e.g. jax.tree_util.tree_map(lambda x: x[i], params)")
+        raise JaxnavError(f"render draws one map, got a batch of grids with shape {np.shape(occupancy_map.grid)}; "
+                          "select one first, e.g. jax.tree_util.tree_map(lambda x: x[i], params)")
     if occupancy_map is params:
         return occupancy_map, None, None, {}
     start, target = np.asarray(params.start, float), np.asarray(params.target, float)
     if start.shape != (3,) or target.shape != (3,):
-        raise ValueError("render draws one task; params.start and params.target must be single poses")
+        raise JaxnavError("render draws one task; params.start and params.target must be single poses")
     extras = {"lidar_range": float(params.lidar_range), "goal_tolerance_xy": float(params.goal_tolerance_xy)}
     return occupancy_map, start, target, extras
 
@@ -76,13 +77,13 @@ def _as_trajectories(trajectory, labels=None) -> list[tuple[str | None, np.ndarr
     if labels is not None:
         labels = list(labels)
         if len(labels) != len(items):
-            raise ValueError(f"{len(labels)} labels for {len(items)} trajectories")
+            raise JaxnavError(f"{len(labels)} labels for {len(items)} trajectories")
         items = [(None if lab is None else str(lab), t) for lab, (_, t) in zip(labels, items)]
     out = []
     for label, t in items:
         t = np.asarray(t, float)
         if t.ndim != 2 or t.shape[1] < 2 or len(t) == 0:
-            raise ValueError(f"a trajectory must be a non-empty (T, 2) or (T, 3) array, got shape {t.shape}")
+            raise JaxnavError(f"a trajectory must be a non-empty (T, 2) or (T, 3) array, got shape {t.shape}")
         out.append((label, t))
     return out
 
@@ -94,7 +95,7 @@ def _as_poses(poses) -> np.ndarray:
     p = np.asarray(poses, float)
     p = p.reshape(1, 3) if p.shape == (3,) else p
     if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"poses must be (3,) or (N, 3), got shape {np.shape(poses)}")
+        raise JaxnavError(f"poses must be (3,) or (N, 3), got shape {np.shape(poses)}")
     return p
 
 
@@ -105,7 +106,7 @@ def _as_ranges(ranges, num_poses: int) -> np.ndarray | None:
     r = np.asarray(ranges, float)
     r = r.reshape(1, -1) if r.ndim == 1 else r
     if r.ndim != 2 or r.shape[0] != num_poses:
-        raise ValueError(f"ranges must be (B,) or (N, B) for {num_poses} pose(s), got shape {np.shape(ranges)}")
+        raise JaxnavError(f"ranges must be (B,) or (N, B) for {num_poses} pose(s), got shape {np.shape(ranges)}")
     return r
 
 
@@ -243,14 +244,14 @@ def animate(params, trajectories, path: str | os.PathLike, *, ranges=None, label
     """
     trajs = _as_trajectories(trajectories, labels)
     if not trajs:
-        raise ValueError("animate needs at least one trajectory")
+        raise JaxnavError("animate needs at least one trajectory")
     for label, t in trajs:
         if t.shape[1] < 3:
-            raise ValueError(f"animate needs (T, 3) poses with theta, got shape {t.shape} for {label or 'a path'}")
+            raise JaxnavError(f"animate needs (T, 3) poses with theta, got shape {t.shape} for {label or 'a path'}")
     if ranges is not None:
         ranges = [np.asarray(r, float) for r in (ranges if isinstance(ranges, (list, tuple)) else [ranges])]
         if len(ranges) != len(trajs) or any(len(r) != len(t) for r, (_, t) in zip(ranges, trajs)):
-            raise ValueError("ranges must hold one (T, B) array per trajectory, with the trajectory's T")
+            raise JaxnavError("ranges must hold one (T, B) array per trajectory, with the trajectory's T")
     occupancy_map, _, _, extras = _split_params(params)
     x0, x1, y0, y1 = _map_bounds(occupancy_map)
     arrow_length = 0.04 * max(x1 - x0, y1 - y0) if arrow_length is None else float(arrow_length)

@@ -14,6 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxnav.errors import JaxnavError, did_you_mean
+
 
 @struct.dataclass
 class ObsTerms:
@@ -149,22 +151,43 @@ REWARDS: dict[str, np.ndarray] = {name: _weight_vector(row) for name, row in REW
 
 
 def reward_weights(reward) -> np.ndarray:
-    """Weight vector for a reward name (see ``REWARDS``), a {term: weight} dict, or a full weight vector."""
+    """Weight vector for a reward name (see ``REWARDS``), a {term: weight} dict, or a full weight vector;
+    JaxnavError naming what is wrong otherwise."""
     if isinstance(reward, str):
         if reward not in REWARDS:
-            raise ValueError(f"unknown reward {reward!r}; choose one of {', '.join(REWARDS)} "
-                             f"or pass {len(REWARD_COMPONENTS)} weights")
+            raise JaxnavError(f"unknown reward {reward!r}{did_you_mean(reward, REWARDS)} (choose one of "
+                              f"{', '.join(REWARDS)}, or pass {len(REWARD_COMPONENTS)} weights)")
         return REWARDS[reward]
     if isinstance(reward, dict):
-        unknown = sorted(set(reward) - set(REWARD_COMPONENTS))
+        unknown = sorted(set(reward) - set(REWARD_COMPONENTS), key=str)
         if unknown:
-            raise ValueError(f"unknown reward term(s) {unknown}; terms are {list(REWARD_COMPONENTS)}")
+            raise JaxnavError(f"unknown reward term(s) {unknown}{did_you_mean(unknown[0], REWARD_COMPONENTS)} "
+                              f"(terms are {', '.join(REWARD_COMPONENTS)})")
+        for name, value in reward.items():
+            if not _is_real(value):
+                raise JaxnavError(f"reward term {name!r} must have a finite number as its weight, got {value!r}")
         reward = _weight_vector(reward)
+    if reward is None or isinstance(reward, (bytes, bool)) or not _is_real_array(reward):
+        raise JaxnavError(f"reward must be a reward name ({', '.join(REWARDS)}), a {{term: weight}} dict or "
+                          f"{len(REWARD_COMPONENTS)} weights, got {reward!r}")
     weights = np.asarray(reward, dtype=np.float32).reshape(-1)
     if weights.shape != (len(REWARD_COMPONENTS),) or not np.all(np.isfinite(weights)):
-        raise ValueError(f"reward weights must be {len(REWARD_COMPONENTS)} finite numbers for "
-                         f"{REWARD_COMPONENTS}, got {weights.tolist()}")
+        raise JaxnavError(f"reward weights must be {len(REWARD_COMPONENTS)} finite numbers for "
+                          f"{REWARD_COMPONENTS}, got {weights.tolist()}")
     return weights
+
+
+def _is_real(value) -> bool:
+    """Whether ``value`` is one real number (a bool or a string is not)."""
+    return not isinstance(value, (bool, np.bool_, str, bytes)) and _is_real_array(value) and np.ndim(value) == 0
+
+
+def _is_real_array(value) -> bool:
+    """Whether ``value`` converts to an array of integers or floats (not bools, strings or objects)."""
+    try:
+        return np.asarray(value).dtype.kind in "iuf"
+    except (TypeError, ValueError):  # ragged nested sequences
+        return False
 
 
 def theta_error_paper(current, target):

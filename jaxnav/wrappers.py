@@ -35,6 +35,8 @@ from jaxnav._compat import ensure_brax_compat
 from jaxnav._adapters import GYMNASIUM_ID, register_gymnasium
 from jaxnav._adapters import build as _build
 from jaxnav.env import DONE_REASONS, RUNNING, TRUNCATED, EnvParams, EnvState, NavEnv
+from jaxnav.errors import JaxnavError
+from jaxnav.errors import flag as _flag
 from jaxnav.rewards import REWARD_COMPONENTS
 
 # Per-step brax metrics: the weighted reward terms (they sum to the reward) and a one-hot of the end
@@ -51,7 +53,7 @@ class BraxNavEnv(BraxEnv):
     def __init__(self, env: NavEnv | None = None, params: EnvParams | None = None, *, time_limit: bool = True,
                  **make_kwargs: Any):
         self.env, self.params = _build(env, params, make_kwargs)
-        self.time_limit = bool(time_limit)
+        self.time_limit = _flag("time_limit", time_limit)
 
     def __repr__(self) -> str:
         return f"BraxNavEnv({self.env!r}, time_limit={self.time_limit})"
@@ -132,7 +134,8 @@ def wrap_for_training(env: BraxEnv, episode_length: int = 1000, action_repeat: i
                       randomization_fn=None) -> BraxEnv:
     """Drop-in for ``brax.envs.training.wrap`` (pass as ``wrap_env_fn``) that keeps env truncation."""
     if randomization_fn is not None:
-        raise ValueError("randomization_fn is not supported: jaxnav has no brax System to randomise; vary EnvParams instead")
+        raise JaxnavError("randomization_fn is not supported: jaxnav has no brax System to randomise; vary "
+                          "EnvParams instead")
     return AutoResetWrapper(NavEpisodeWrapper(VmapWrapper(env), episode_length, action_repeat))
 
 

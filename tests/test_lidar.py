@@ -349,7 +349,7 @@ def test_matches_bruteforce_on_random_maps_from_random_map():
     """random_map maps agree with the reference."""
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     batch = jax.jit(jax.vmap(lambda k: maps.random_map(k, shape=(60, 60), num_blocks=10, min_block_cells=2,
-                                                       max_block_cells=15)))(keys)
+                                                       max_block_cells=15, keep_clear=())))(keys)
     rng = np.random.default_rng(9)
     for i in range(2):
         one = jax.tree_util.tree_map(lambda x: np.asarray(x)[i], batch).with_box_capacity(256)  # one compile

@@ -384,7 +384,8 @@ def test_named_map_errors():
     ({"max_block_cells": 300}, "<= the smaller grid side (250)"),
     ({"min_block_cells": 0}, "1 <= min_block_cells (0)"),
     ({"min_block_cells": 9, "max_block_cells": 8}, "min_block_cells (9) <= max_block_cells (8)"),
-    ({"num_blocks": -1}, "num_blocks must be >= 0"),
+    ({"num_blocks": -1}, "num_blocks must be an integer >= 0"),
+    ({"num_blocks": 2.5}, "num_blocks must be an integer, got 2.5"),
     ({"resolution": -1.0}, "resolution must be a positive number"),
     ({"shape": (0, 5)}, "shape must be positive"),
 ])
@@ -713,7 +714,7 @@ def _random_maps(keys):
     """Random maps for ``keys`` with start and target kept clear, and the same maps without."""
     kept = jax.vmap(lambda k: maps.random_map(k, keep_clear=(START[:2], TARGET[:2]), clear_radius=0.6,
                                               **RANDOM_KW))(keys)
-    return kept, jax.vmap(lambda k: maps.random_map(k, **RANDOM_KW))(keys)
+    return kept, jax.vmap(lambda k: maps.random_map(k, keep_clear=(), **RANDOM_KW))(keys)
 
 
 @pytest.fixture(scope="module")
@@ -757,6 +758,29 @@ def test_random_map_keep_clear(random_batch):
     kept_blocks = np.asarray(random_batch.boxes)[:, :, 0] < 1e8
     np.testing.assert_array_equal(np.asarray(random_batch.boxes)[kept_blocks],
                                   np.asarray(free.boxes)[kept_blocks])
+
+
+def test_random_map_keeps_the_default_task_clear():
+    """By default random_map keeps make's default start and target (Table 6) clear, so every random map
+    is a valid task for jaxnav.make; with keep_clear=() the same keys put blocks next to them (the test
+    can fail), and jaxnav.make refuses some of those maps."""
+    assert maps.TABLE6_POINTS == ((15.0, 15.0), (5.0, 5.0))
+    refused = 0
+    for seed in range(8):
+        key = jax.random.PRNGKey(seed)
+        env, params = jaxnav.make(maps.random_map(key))
+        for point in (START, TARGET):
+            assert cell_clearance(np.asarray(params.map.grid), 0.1, (0.0, 0.0), point) > 0.6
+        try:
+            jaxnav.make(maps.random_map(key, keep_clear=()))
+        except MapError:
+            refused += 1
+    assert refused > 0
+    # Explicit points replace the default: only they are kept clear.
+    one = maps.random_map(jax.random.PRNGKey(0), keep_clear=((20.0, 20.0),))
+    assert cell_clearance(np.asarray(one.grid), 0.1, (0.0, 0.0), (20.0, 20.0)) > 0.6
+    np.testing.assert_array_equal(np.asarray(maps.random_map(jax.random.PRNGKey(0), keep_clear=()).boxes),
+                                  np.asarray(maps.random_map(jax.random.PRNGKey(0), keep_clear=[]).boxes))
 
 
 def test_random_map_edges_match_from_grid():

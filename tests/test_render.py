@@ -96,7 +96,7 @@ def test_render_input_forms_and_errors(task):
         render(params, poses=poses[:2], ranges=ranges[:3])
     with pytest.raises(ValueError, match="batch"):
         render(maps.stack([params.map, params.map]))
-    with pytest.raises(TypeError):
+    with pytest.raises(jaxnav.JaxnavError, match="params must be EnvParams"):
         render("paper")
 
 

@@ -1,0 +1,326 @@
+"""The error contract of the world's public constructors: every refusal is a ``jaxnav.JaxnavError`` (so also
+a ``ValueError``) whose message names the argument that was refused."""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import math
+import pkgutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxnav
+from jaxnav import JaxnavError, MapError, maps
+from jaxnav.env import check_scalars, split_obs, validate_params
+from jaxnav.rewards import reward_weights
+
+KEY = jax.random.PRNGKey(0)
+INSIDE_BLOCK_C = (3.0, 11.0, 0.0)  # block C of the paper map covers [2, 4] x [10, 12]
+
+
+@functools.lru_cache(maxsize=None)
+def _paper():
+    """The default (env, params), built once."""
+    return jaxnav.make("paper")
+
+
+def _step_with(action):
+    """``jit(env.step)`` from the paper start with ``action``."""
+    env, params = _paper()
+    _, state = env.reset(KEY, params)
+    return jax.jit(env.step)(KEY, state, jnp.asarray(action, jnp.float32), params)
+
+
+def _map_with(**fields):
+    """The paper map with some fields replaced (bypassing the constructors' checks)."""
+    return _paper()[1].map.replace(**fields)
+
+
+def _gym(**kwargs):
+    """A GymnasiumNavEnv (gymnasium is a dev dependency)."""
+    pytest.importorskip("gymnasium")
+    from jaxnav.gymnasium_env import GymnasiumNavEnv
+
+    return GymnasiumNavEnv(**kwargs)
+
+
+def _gym_reset(options):
+    """Reset a default GymnasiumNavEnv with ``options``."""
+    return _gym().reset(seed=0, options=options)
+
+
+def _gym_step(action):
+    """One step of a freshly reset GymnasiumNavEnv."""
+    env = _gym()
+    env.reset(seed=0)
+    return env.step(action)
+
+
+def _brax(*args, **kwargs):
+    """A BraxNavEnv (brax is a dependency)."""
+    from jaxnav.wrappers import BraxNavEnv
+
+    return BraxNavEnv(*args, **kwargs)
+
+
+def _wrap_with_randomization():
+    """``wrap_for_training`` asked for a domain randomisation it does not support."""
+    from jaxnav.wrappers import wrap_for_training
+
+    return wrap_for_training(_brax(), randomization_fn=lambda sys, rng: (sys, None))
+
+
+def _path_hint_reset_without_field():
+    """Reset a ``path_hint`` env with params that lack the path-distance field."""
+    env, params = jaxnav.make("paper", path_hint=True)
+    return env.reset(KEY, params.replace(path_distance=jnp.zeros((0, 0), jnp.float32)))
+
+
+def _render(params):
+    """``jaxnav.render.render`` of ``params``."""
+    from jaxnav.render import render
+
+    return render(params)
+
+
+NAN = float("nan")
+
+# (id, call, text the message must hold: the refused argument's name, and where useful what it got)
+CASES = [
+    # jaxnav.make: params, with types checked
+    ("make-dt-negative", lambda: jaxnav.make("paper", dt=-0.1), ["dt must be > 0"]),
+    ("make-dt-string", lambda: jaxnav.make("paper", dt="0.1"), ["dt must be a number", "'0.1'"]),
+    ("make-dt-none", lambda: jaxnav.make("paper", dt=None), ["dt must be a number"]),
+    ("make-dt-bool", lambda: jaxnav.make("paper", dt=True), ["dt must be a number"]),
+    ("make-lidar-range-inf", lambda: jaxnav.make("paper", lidar_range=math.inf), ["lidar_range", "finite"]),
+    ("make-random-start-prob", lambda: jaxnav.make("paper", random_start_prob=2), ["random_start_prob"]),
+    ("make-min-linear-velocity", lambda: jaxnav.make("paper", min_linear_velocity=0.5), ["min_linear_velocity"]),
+    ("make-max-wheel-speed", lambda: jaxnav.make("paper", max_wheel_speed=0), ["max_wheel_speed"]),
+    ("make-max-steps-zero", lambda: jaxnav.make("paper", max_steps=0), ["max_steps must be a positive integer"]),
+    ("make-max-steps-float", lambda: jaxnav.make("paper", max_steps=2.5), ["max_steps", "2.5"]),
+    ("make-max-steps-string", lambda: jaxnav.make("paper", max_steps="300"), ["max_steps", "'300'"]),
+    ("make-num-beams-zero", lambda: jaxnav.make("paper", num_beams=0), ["num_beams"]),
+    ("make-num-beams-float", lambda: jaxnav.make("paper", num_beams=2.5), ["num_beams must be an integer", "2.5"]),
+    ("make-num-beams-string", lambda: jaxnav.make("paper", num_beams="36"), ["num_beams must be an integer", "'36'"]),
+    ("make-num-beams-bool", lambda: jaxnav.make("paper", num_beams=True), ["num_beams must be an integer"]),
+    ("make-theta-error", lambda: jaxnav.make("paper", theta_error="foo"), ["theta_error", "'paper'", "'foo'"]),
+    ("make-integrator", lambda: jaxnav.make("paper", integrator="rk4"), ["integrator", "'rk4'"]),
+    ("make-target-frame", lambda: jaxnav.make("paper", target_frame="yes"), ["target_frame must be True or False"]),
+    ("make-path-hint", lambda: jaxnav.make("paper", path_hint=1), ["path_hint must be True or False"]),
+    ("make-validate", lambda: jaxnav.make("paper", validate="no"), ["validate must be True or False"]),
+    # jaxnav.make: unknown options are named, with the accepted names (or the closest one)
+    ("make-unknown-option", lambda: jaxnav.make("paper", foo=1), ["'foo'", "num_beams", "random_start_prob"]),
+    ("make-misspelt-option", lambda: jaxnav.make("paper", randm_start_prob=0.5),
+     ["'randm_start_prob'", "did you mean 'random_start_prob'"]),
+    # jaxnav.make: poses
+    ("make-target-none", lambda: jaxnav.make("paper", target=None),
+     ["target must be a pose (x, y, theta): three finite numbers, got None"]),
+    ("make-target-string", lambda: jaxnav.make("paper", target="x"), ["target must be a pose", "'x'"]),
+    ("make-start-two-values", lambda: jaxnav.make("paper", start=(1.0, 2.0)), ["start must be a pose"]),
+    ("make-start-nan", lambda: jaxnav.make("paper", start=(1.0, 2.0, NAN)), ["start must be a pose", "nan"]),
+    ("make-start-in-obstacle", lambda: jaxnav.make("paper", start=INSIDE_BLOCK_C), ["start (3, 11)", "obstacle"]),
+    ("make-target-off-map", lambda: jaxnav.make("paper", target=(30.0, 5.0, 0.0)), ["target (30, 5)", "outside"]),
+    ("make-start-heading", lambda: jaxnav.make("paper", start=(15.0, 15.0, 7.0)), ["start heading 7"]),
+    # jaxnav.make: rewards
+    ("make-reward-name", lambda: jaxnav.make("paper", reward="XYZ"), ["unknown reward 'XYZ'", "RFAC"]),
+    ("make-reward-misspelt", lambda: jaxnav.make("paper", reward="RFACC"), ["did you mean 'RFAC'"]),
+    ("make-reward-term", lambda: jaxnav.make("paper", reward={"speed": 1.0}), ["unknown reward term", "speed"]),
+    ("make-reward-weight", lambda: jaxnav.make("paper", reward={"avoid": "x"}), ["reward term 'avoid'", "'x'"]),
+    ("make-reward-length", lambda: jaxnav.make("paper", reward=[1.0, 2.0]), ["reward weights must be 12"]),
+    ("make-reward-none", lambda: jaxnav.make("paper", reward=None), ["reward must be", "None"]),
+    # jaxnav.make: maps
+    ("make-map-missing", lambda: jaxnav.make("no-such-map.yaml"), ["no-such-map.yaml", "file not found"]),
+    ("make-map-type", lambda: jaxnav.make(42), ["a map is a name", "int"]),
+    ("make-map-grid-dtype", lambda: jaxnav.make(_map_with(grid=jnp.zeros((250, 250), jnp.int32))),
+     ["OccupancyMap.grid", "bool"]),
+    ("make-map-resolution", lambda: jaxnav.make(_map_with(resolution=jnp.float32(-0.1))), ["OccupancyMap.resolution"]),
+    ("make-map-origin", lambda: jaxnav.make(_map_with(origin=jnp.zeros(3, jnp.float32))), ["OccupancyMap.origin"]),
+    ("make-map-boxes", lambda: jaxnav.make(_map_with(boxes=jnp.zeros((4, 3), jnp.float32))), ["OccupancyMap.boxes"]),
+    # NavEnv itself
+    ("navenv-num-beams", lambda: jaxnav.NavEnv(num_beams=-1), ["num_beams"]),
+    ("navenv-random-starts", lambda: jaxnav.NavEnv(random_starts="x"), ["random_starts must be True or False"]),
+    ("navenv-theta-error", lambda: jaxnav.NavEnv(theta_error=["paper"]), ["theta_error"]),
+    # EnvParams validation on the host
+    ("validate-dt", lambda: validate_params(_paper()[1].replace(dt=0.0)), ["dt must be > 0"]),
+    ("validate-max-steps", lambda: validate_params(_paper()[1].replace(max_steps=2.5)), ["max_steps", "2.5"]),
+    ("validate-not-params", lambda: validate_params("paper"), ["params must be jaxnav EnvParams"]),
+    ("validate-target", lambda: validate_params(_paper()[1].replace(target=jnp.asarray(INSIDE_BLOCK_C))),
+     ["target (3, 11)"]),
+    ("validate-path-field", lambda: validate_params(
+        _paper()[1].replace(reward_weights=jnp.asarray(reward_weights("PATH")))), ["path_distance"]),
+    ("validate-path-field-shape", lambda: validate_params(
+        _paper()[1].replace(path_distance=jnp.zeros((3, 3), jnp.float32))), ["path_distance has shape"]),
+    ("check-scalars-type", lambda: check_scalars({"collision_distance": [0.5]}), ["collision_distance"]),
+    # maps: constructors and loaders
+    ("from-grid-ragged", lambda: maps.from_grid([[0, 1], [1]]), ["occupancy grid"]),
+    ("from-grid-empty", lambda: maps.from_grid(np.zeros((0, 3), bool)), ["occupancy grid"]),
+    ("from-grid-cells", lambda: maps.from_grid(np.array([["a", "b"]])), ["occupancy cells"]),
+    ("from-grid-resolution", lambda: maps.from_grid(np.zeros((3, 3)), resolution="x"), ["resolution"]),
+    ("from-grid-origin", lambda: maps.from_grid(np.zeros((3, 3)), origin="ab"), ["origin"]),
+    ("from-grid-origin-nan", lambda: maps.from_grid(np.zeros((3, 3)), origin=(0.0, NAN)), ["origin"]),
+    ("from-grid-capacity", lambda: maps.from_grid(np.zeros((3, 3)), box_capacity=2.5), ["box_capacity"]),
+    ("from-array-flag", lambda: maps.from_array(np.zeros((3, 3)), top_row_first="no"), ["top_row_first"]),
+    ("load-unknown-option", lambda: maps.load("paper", foo=1), ["'foo'", "resolution"]),
+    ("load-misspelt-option", lambda: maps.load("empty", size=10.0), ["'size'", "did you mean 'size_m'"]),
+    ("load-resolution", lambda: maps.load("paper", resolution="x"), ["resolution"]),
+    ("load-bytes-path", lambda: maps.load(b"paper.yaml"), ["bytes"]),
+    ("load-ascii-missing", lambda: maps.load_ascii("missing-map.txt"), ["missing-map.txt", "not found"]),
+    ("load-image-flag", lambda: maps.load_image("any.png", unknown_as_occupied="x"), ["unknown_as_occupied"]),
+    ("load-map-server-flag", lambda: maps.load_map_server("any.yaml", unknown_as_occupied=2),
+     ["unknown_as_occupied"]),
+    ("empty-map-size", lambda: maps.empty_map(size_m="x"), ["map size"]),
+    ("paper-map-resolution", lambda: maps.paper_map(0.0), ["resolution"]),
+    ("rasterize-rectangle", lambda: maps.rasterize_rectangles([(1.0, 2.0, 3.0)], 5.0, 0.1), ["rectangle"]),
+    ("rasterize-size", lambda: maps.rasterize_rectangles([], "x", 0.1), ["map size"]),
+    ("box-capacity", lambda: _paper()[1].map.with_box_capacity(2.5), ["capacity"]),
+    ("check-pose-none", lambda: maps.check_pose(_paper()[1].map, None, "start"), ["start pose", "None"]),
+    ("stack-types", lambda: maps.stack([1, 2]), ["OccupancyMaps"]),
+    # maps.random_map
+    ("random-map-key-none", lambda: maps.random_map(None), ["key must be a jax PRNG key"]),
+    ("random-map-key-batch", lambda: maps.random_map(jax.random.split(KEY, 3)), ["key must be"]),
+    ("random-map-shape-float", lambda: maps.random_map(KEY, shape=(2.5, 10)), ["shape"]),
+    ("random-map-shape-string", lambda: maps.random_map(KEY, shape="ab"), ["shape"]),
+    ("random-map-num-blocks", lambda: maps.random_map(KEY, num_blocks=2.5), ["num_blocks"]),
+    ("random-map-min-cells", lambda: maps.random_map(KEY, min_block_cells="3"), ["min_block_cells"]),
+    ("random-map-clear-radius", lambda: maps.random_map(KEY, clear_radius="x"), ["clear_radius"]),
+    ("random-map-clear-radius-negative", lambda: maps.random_map(KEY, clear_radius=-1.0), ["clear_radius"]),
+    ("random-map-keep-clear", lambda: maps.random_map(KEY, keep_clear=[(1.0,)]), ["keep_clear"]),
+    ("random-map-keep-clear-string", lambda: maps.random_map(KEY, keep_clear="ab"), ["keep_clear"]),
+    ("random-map-origin", lambda: maps.random_map(KEY, origin=(0.0,)), ["origin"]),
+    # rewards
+    ("reward-weights-name", lambda: reward_weights("XYZ"), ["unknown reward 'XYZ'"]),
+    ("reward-weights-none", lambda: reward_weights(None), ["reward must be"]),
+    ("reward-weights-bool-weight", lambda: reward_weights({"avoid": True}), ["reward term 'avoid'"]),
+    ("reward-weights-nan", lambda: reward_weights([NAN] * len(jaxnav.REWARD_COMPONENTS)), ["reward weights"]),
+    # the step and the observation
+    ("step-action-3", lambda: _step_with(jnp.zeros(3)), ["action must have shape (2,)", "(3,)"]),
+    ("step-action-2x2", lambda: _step_with(jnp.zeros((2, 2))), ["action must have shape (2,)"]),
+    ("split-obs", lambda: split_obs(jnp.zeros(15), target_frame=True), ["observation of length 15"]),
+    ("path-hint-without-field", _path_hint_reset_without_field, ["path_hint", "path_distance"]),
+    # the Gymnasium adapter: constructor, reset options, step
+    ("gym-unknown-make-option", lambda: _gym(foo=1), ["'foo'"]),
+    ("gym-render-mode", lambda: _gym(render_mode="human"), ["render_mode", "'human'"]),
+    ("gym-params-without-env", lambda: _gym(params=_paper()[1]), ["params given without env"]),
+    ("gym-reset-unknown-option", lambda: _gym_reset({"pos": [5.0, 20.0, 0.0]}),
+     ["unknown reset option", "'pos'", "did you mean 'pose'"]),
+    ("gym-reset-options-type", lambda: _gym_reset([("pose", (5.0, 20.0, 0.0))]), ["reset options must be a dict"]),
+    ("gym-reset-pose-none", lambda: _gym_reset({"pose": None}), ["options['pose'] must be a pose", "None"]),
+    ("gym-reset-pose-nan", lambda: _gym_reset({"pose": [5.0, NAN, 0.0]}), ["options['pose'] must be a pose"]),
+    ("gym-reset-pose-in-obstacle", lambda: _gym_reset({"pose": INSIDE_BLOCK_C}), ["options['pose']", "obstacle"]),
+    ("gym-reset-pose-near-obstacle", lambda: _gym_reset({"pose": (4.3, 11.0, 0.0)}),
+     ["options['pose']", "0.300 m from an obstacle"]),
+    ("gym-reset-pose-off-map", lambda: _gym_reset({"pose": [-3.0, 20.0, 0.0]}), ["options['pose']", "outside"]),
+    ("gym-reset-pose-heading", lambda: _gym_reset({"pose": [5.0, 20.0, 7.0]}), ["options['pose'] heading"]),
+    ("gym-step-action", lambda: _gym_step([1.0, 0.0, 0.0]), ["action must be 2 values"]),
+    ("gym-step-action-text", lambda: _gym_step("go"), ["action must be 2 numbers"]),
+    # the brax adapter
+    ("brax-unknown-make-option", lambda: _brax(foo=1), ["'foo'"]),
+    ("brax-make-option", lambda: _brax(num_beams=2.5), ["num_beams"]),
+    ("brax-env-type", lambda: _brax(env="paper"), ["env must be a jaxnav NavEnv"]),
+    ("brax-params-type", lambda: _brax(_paper()[0], params="paper"), ["params must be jaxnav EnvParams"]),
+    ("brax-params-invalid", lambda: _brax(_paper()[0], _paper()[1].replace(dt=-1.0)), ["dt must be > 0"]),
+    ("brax-options-with-env", lambda: _brax(_paper()[0], reward="RFAC"), ["jaxnav.make options ['reward']"]),
+    ("brax-time-limit", lambda: _brax(time_limit="no"), ["time_limit must be True or False"]),
+    ("brax-randomization", _wrap_with_randomization, ["randomization_fn"]),
+    # render
+    ("render-params", lambda: _render("paper"), ["params must be EnvParams"]),
+]
+
+
+@pytest.mark.parametrize("call, expected", [pytest.param(c, e, id=i) for i, c, e in CASES])
+def test_refusals_are_jaxnav_errors_naming_the_argument(call, expected):
+    """Each bad input is a JaxnavError (and a ValueError, as before), and its message names what was refused."""
+    with pytest.raises(JaxnavError) as excinfo:
+        call()
+    assert isinstance(excinfo.value, ValueError)
+    message = str(excinfo.value)
+    for text in expected:
+        assert text in message, f"{text!r} not in {message!r}"
+    assert "\n" not in message  # one line: the CLI prints it as it is
+
+
+def test_case_ids_are_unique():
+    """Every case of the table runs (a duplicated id would hide one in reports)."""
+    ids = [case[0] for case in CASES]
+    assert len(ids) == len(set(ids))
+
+
+def test_map_refusals_are_map_errors():
+    """Refusals of a map or of a pose on it stay MapErrors (a JaxnavError), with the map's source named."""
+    with pytest.raises(MapError, match="no-such-map.yaml: file not found"):
+        jaxnav.make("no-such-map.yaml")
+    with pytest.raises(MapError, match="random_map: num_blocks"):
+        maps.random_map(KEY, num_blocks=2.5)
+
+
+def test_jaxnav_error_is_a_value_error_with_a_consistent_mro():
+    """JaxnavError derives from ValueError, and every error class the package defines on it (some also
+    RuntimeErrors) has a consistent method resolution order with JaxnavError before ValueError."""
+    assert issubclass(JaxnavError, ValueError) and JaxnavError.__mro__.index(ValueError) == 1
+    for info in pkgutil.walk_packages(jaxnav.__path__, "jaxnav."):
+        if not info.name.endswith("__main__"):
+            importlib.import_module(info.name)
+
+    def subclasses(cls):
+        for sub in cls.__subclasses__():
+            yield sub
+            yield from subclasses(sub)
+
+    found = {cls.__name__: cls for cls in subclasses(JaxnavError) if cls.__module__.startswith("jaxnav")}
+    assert {"MapError", "ResetNeeded"} <= set(found)
+    for cls in found.values():
+        mro = cls.__mro__
+        assert issubclass(cls, ValueError) and mro.index(JaxnavError) < mro.index(ValueError), cls
+    from jaxnav.gymnasium_env import ResetNeeded
+
+    assert issubclass(ResetNeeded, RuntimeError)  # as gymnasium's own "reset before step" errors are
+
+
+def test_step_before_reset_is_named():
+    """Stepping the Gymnasium env before its first reset is a JaxnavError (and a RuntimeError, as before)."""
+    env = _gym()
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before step\(\)") as excinfo:
+        env.step(np.zeros(2, np.float32))
+    assert isinstance(excinfo.value, JaxnavError)
+
+
+def test_gymnasium_reset_refuses_what_make_refuses():
+    """A reset pose is checked as jaxnav.make checks the start: the same poses are refused, with the same
+    problem, and a pose make accepts starts an episode there."""
+    for pose in (INSIDE_BLOCK_C, (4.3, 11.0, 0.0), (-3.0, 20.0, 0.0), (5.0, 20.0, -7.0)):
+        with pytest.raises(MapError) as by_make:
+            jaxnav.make("paper", start=pose)
+        with pytest.raises(MapError) as by_reset:
+            _gym_reset({"pose": pose})
+        assert by_make.value.problem.replace("start", "options['pose']") == by_reset.value.problem
+    jaxnav.make("paper", start=(5.0, 20.0, 0.0))
+    obs, _ = _gym_reset({"pose": (5.0, 20.0, 0.0)})
+    np.testing.assert_allclose(obs[:3], [5.0, 20.0, 0.0])
+
+
+def test_validation_stays_off_the_traced_path():
+    """Checks run where params are built, not in the step: params of different scalars stack and vmap
+    through one compiled step, and a refusal inside a trace is a JaxnavError saying to check on the host."""
+    env, _ = _paper()
+    batch = [jaxnav.make("paper", dt=dt, max_steps=steps, collision_distance=c)[1]
+             for dt, steps, c in ((0.1, 300, 0.5), (0.2, 50, 0.4), (0.05, 7, 0.6))]
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *batch)
+    traces = []
+
+    def step(params):
+        """Reset and one step, counting traces."""
+        traces.append(1)
+        _, state = env.reset(KEY, params)
+        return env.step_env(KEY, state, jnp.asarray([1.0, 0.0]), params)
+
+    out = jax.jit(jax.vmap(step))(stacked)
+    assert len(traces) == 1
+    for i, params in enumerate(batch):
+        single = jax.jit(step)(params)
+        np.testing.assert_array_equal(np.asarray(out[1].pose[i]), np.asarray(single[1].pose))
+    with pytest.raises(JaxnavError, match="on the host"):
+        jax.jit(lambda dt: check_scalars({"dt": dt}))(0.1)
