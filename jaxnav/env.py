@@ -214,10 +214,18 @@ class NavEnv:
         """Lidar ranges at ``pose``."""
         return lidar.scan(params.map, pose, self.num_beams, params.lidar_range)
 
-    def reset_to(self, pose: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
-        """Place the robot at ``pose`` (x, y, theta) for a new episode of the task that starts at
-        ``params.start`` (D_ti of Eq. 6 stays measured from ``params.start``)."""
-        return self._begin(pose, params.start, params)
+    def reset_to(self, pose: jax.Array, params: EnvParams, episode_start: jax.Array | None = None
+                 ) -> tuple[jax.Array, EnvState]:
+        """Start an episode at ``pose`` (x, y, theta): the observation is the one ``reset`` gives when
+        ``params.start`` is ``pose`` (D_ti of Eq. 6 measured from ``pose``), as training with random starts
+        sees it.
+
+        To place the robot at ``pose`` part-way through an episode that began at another pose, name that
+        pose: ``reset_to(pose, params, episode_start=params.start)`` measures D_ti from ``episode_start``.
+        Jittable and unchecked; check a pose on the host first with ``maps.check_pose`` (as ``make`` checks
+        ``start``), since a pose inside an obstacle starts an episode that collides on its first step.
+        """
+        return self._begin(pose, pose if episode_start is None else episode_start, params)
 
     def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
         """Start an episode at ``params.start`` (the paper), or, when the env has ``random_starts``, with

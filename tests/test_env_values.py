@@ -14,6 +14,7 @@ import jaxnav
 from jaxnav import maps
 
 PI = math.pi
+KEY = jax.random.PRNGKey(0)
 N = 36
 # Observation layout (SPEC section 3): pose 0-2, lidar 3-38, target 39-41, Ex 42, Ey 43, Etheta 44, D_T 45.
 LIDAR = slice(3, 3 + N)
@@ -49,8 +50,9 @@ def _params(map_name="empty", reward="RFAC", **overrides):
 
 
 def step_from(pose, action, params, env=jaxnav.NavEnv(), time=0):
-    """One ``step_env`` from ``pose`` with step count ``time``; returns (obs, state, reward, term, trunc, info)."""
-    _, state = _jit_reset_to(env)(jnp.asarray(pose, jnp.float32), params)
+    """One ``step_env`` from ``pose``, part-way through an episode that began at ``params.start`` (D_ti of
+    Eq. 6 from there), with step count ``time``; returns (obs, state, reward, term, trunc, info)."""
+    _, state = _jit_reset_to(env)(jnp.asarray(pose, jnp.float32), params, episode_start=params.start)
     state = state.replace(time=jnp.asarray(time, jnp.int32))
     out = _jit_step(env)(jax.random.PRNGKey(0), state, jnp.asarray(action, jnp.float32), params)
     return jax.tree_util.tree_map(np.asarray, out)
@@ -120,7 +122,7 @@ def test_wrapped_option_feeds_angle_correction():
 def test_observation_values_on_paper_map():
     """At (15, 10.5, 0) on the paper map: pose, target, Eq. 3-7 terms and four hand-measured beams."""
     params = _params("paper")
-    obs, state = _jit_reset_to(jaxnav.NavEnv())(jnp.array([15.0, 10.5, 0.0]), params)
+    obs, state = _jit_reset_to(jaxnav.NavEnv())(jnp.array([15.0, 10.5, 0.0]), params, episode_start=params.start)
     obs = np.asarray(obs)
     assert obs.shape == (46,) and obs.dtype == np.float32
     np.testing.assert_allclose(obs[:3], [15.0, 10.5, 0.0])
@@ -139,12 +141,41 @@ def test_observation_values_on_paper_map():
 
 
 def test_distance_term_is_zero_at_start_and_grows_toward_target():
-    """D_T = D_ti - D_ct (Eq. 7): 0 at the start, D_ti at the target."""
+    """D_T = D_ti - D_ct (Eq. 7): 0 at the start, D_ti at the target of an episode begun at the start."""
     env, params = jaxnav.NavEnv(), _params("paper")
     obs_start, _ = _jit_reset_to(env)(params.start, params)
     np.testing.assert_allclose(obs_start[DT], 0.0, atol=1e-6)
-    obs_target, _ = _jit_reset_to(env)(jnp.array([5.0, 5.0, 0.0]), params)
+    obs_target, _ = _jit_reset_to(env)(jnp.array([5.0, 5.0, 0.0]), params, episode_start=params.start)
     np.testing.assert_allclose(obs_target[DT], D_TI, rtol=1e-6)
+
+
+@pytest.mark.parametrize("pose", [(10.0, 5.0, 0.0), (20.0, 22.0, -1.0), (15.0, 15.0, PI / 2)])
+def test_reset_to_starts_the_episode_at_its_pose(pose):
+    """``reset_to(pose, params)`` begins an episode at ``pose``: its observation is bit for bit ``reset``'s
+    with ``params.start = pose`` (D_T = 0, and D_ti of Eq. 6 measured from ``pose`` on later steps), both at
+    the reset and after a step. ``episode_start`` places the robot mid-way through another episode."""
+    env, params = jaxnav.NavEnv(), _params("paper")
+    pose = jnp.asarray(pose, jnp.float32)
+    moved = params.replace(start=pose)
+    obs, state = _jit_reset_to(env)(pose, params)
+    ref_obs, ref_state = jax.jit(env.reset)(jax.random.PRNGKey(0), moved)
+    np.testing.assert_array_equal(np.asarray(obs), np.asarray(ref_obs))
+    np.testing.assert_array_equal(np.asarray(state.start), np.asarray(pose))
+    assert float(obs[DT]) == 0.0
+    action = jnp.asarray([1.0, 0.3])
+    after = _jit_step(env)(KEY, state, action, params)
+    ref_after = _jit_step(env)(KEY, ref_state, action, moved)
+    for a, b in zip(jax.tree_util.tree_leaves(after), jax.tree_util.tree_leaves(ref_after)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    d_ti = math.hypot(float(pose[0]) - 5.0, float(pose[1]) - 5.0)
+    d_ct = math.hypot(float(after[1].pose[0]) - 5.0, float(after[1].pose[1]) - 5.0)
+    np.testing.assert_allclose(float(after[0][DT]), d_ti - d_ct, atol=1e-5)
+    # Mid-task: the robot at ``pose`` in the episode that began at the paper's start (Table 6).
+    mid, mid_state = _jit_reset_to(env)(pose, params, episode_start=params.start)
+    np.testing.assert_array_equal(np.asarray(mid_state.start), np.asarray(params.start, np.float32))
+    np.testing.assert_allclose(float(mid[DT]), D_TI - math.hypot(float(pose[0]) - 5.0, float(pose[1]) - 5.0),
+                               atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(mid[:DT]), np.asarray(obs[:DT]))  # only D_T differs
 
 
 # -- Reward, Eq. 9-13 ---------------------------------------------------------------------------------

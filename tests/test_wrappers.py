@@ -204,11 +204,19 @@ def test_gymnasium_episode_matches_nav_env():
     assert set(info["reward_components"]) == set(REWARD_COMPONENTS)
     assert genv.trajectory.shape == (36, 3)
 
-    # A start pose through options; a pose off the map is refused.
+    # A start pose through options starts the episode there, as NavEnv.reset_to does (D_T = 0, D_ti from
+    # the pose); a pose off the map, or an unknown option, is refused.
     obs, _ = genv.reset(options={"pose": [5.0, 20.0, 0.0]})
     np.testing.assert_allclose(obs[:3], [5.0, 20.0, 0.0])
-    with pytest.raises(ValueError, match="outside"):
+    moved = params.replace(start=jnp.asarray([5.0, 20.0, 0.0], jnp.float32))
+    np.testing.assert_array_equal(obs, np.asarray(env.reset_env(KEY, moved)[0]))
+    assert obs[45] == 0.0
+    obs, *_ = genv.step(np.array([1.0, 0.0], np.float32))
+    np.testing.assert_array_equal(obs, np.asarray(env.step_env(KEY, env.reset_env(KEY, moved)[1], STRAIGHT, moved)[0]))
+    with pytest.raises(jaxnav.MapError, match="outside"):
         genv.reset(options={"pose": [-3.0, 20.0, 0.0]})
+    with pytest.raises(jaxnav.JaxnavError, match="unknown reset option"):
+        genv.reset(options={"start": [5.0, 20.0, 0.0]})
     # Non-finite actions are neutralised and flagged.
     _, _, _, _, info = genv.step(np.array([np.nan, 0.5], np.float32))
     assert info["action_nonfinite"]
@@ -233,6 +241,45 @@ def test_gymnasium_longer_observation_space(path_hint):
             obs, _, terminated, truncated, _ = env.step(np.array([1.0, 1.0], np.float32))
             if terminated or truncated:
                 break
+
+
+def test_gymnasium_reset_honours_random_starts():
+    """Without a pose option, reset is NavEnv.reset: with ``random_start_prob=1`` every episode begins at a
+    random collision-free pose (D_T = 0 there), and the observation space holds episodes from any start."""
+    pytest.importorskip("gymnasium")
+    from jaxnav.wrappers import GymnasiumNavEnv
+
+    genv = GymnasiumNavEnv(random_start_prob=1.0)
+    starts = []
+    for seed in range(4):
+        obs, _ = genv.reset(seed=seed)
+        starts.append(obs[:3].copy())
+        jaxnav.maps.check_pose(genv.params.map, obs[:3], "start", float(genv.params.collision_distance))
+        assert obs[45] == 0.0 and genv.observation_space.contains(obs)
+        for _ in range(40):
+            obs, _, terminated, truncated, _ = genv.step(np.array([1.0, 0.2], np.float32))
+            assert genv.observation_space.contains(obs)
+            if terminated or truncated:
+                break
+    assert len({tuple(np.round(s, 4)) for s in starts}) == 4
+    assert not any(np.allclose(s, np.asarray(genv.params.start)) for s in starts)
+
+
+def test_gymnasium_observation_space_holds_far_starts():
+    """D_T is bounded for a start anywhere on the map: from the corner farthest from the target, D_T = D_ti
+    reaches the map's diagonal-scale distance, which the space holds."""
+    pytest.importorskip("gymnasium")
+    from jaxnav.wrappers import GymnasiumNavEnv
+
+    genv = GymnasiumNavEnv(map="empty")
+    obs, _ = genv.reset(options={"pose": [24.0, 24.0, -3 * math.pi / 4]})  # facing the target (5, 5)
+    for _ in range(160):
+        assert genv.observation_space.contains(obs)
+        obs, _, terminated, truncated, _ = genv.step(np.array([1.0, 0.0], np.float32))
+        if terminated or truncated:
+            break
+    assert obs[45] > 14.2  # beyond D_ti of the paper start (the old upper bound)
+    assert genv.observation_space.contains(obs)
 
 
 def test_gymnasium_time_limit_truncates():
