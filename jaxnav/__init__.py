@@ -1,8 +1,9 @@
 """jaxnav: the SAC mobile-robot navigation experiment of Jurnal Teknologi 86(2) 2024, in pure JAX.
 
-The world (``maps``, ``lidar``, ``robot``, ``rewards``, ``env``; ``render`` and the brax/gymnasium
-adapters in ``wrappers``/``gymnasium_env``), the learner (``jaxnav.sac``) and the experiment
-(``jaxnav.experiment``) are separate packages; data flows one way through them.
+The world (``maps``, ``lidar``, ``robot``, ``rewards``, ``env``, ``rollout``, ``controller``; ``render``
+and the brax/gymnasium adapters in ``wrappers``/``gymnasium_env``), the learner (``jaxnav.sac``), the
+policy files (``jaxnav.policy``: the world and the learner's actor) and the experiment
+(``jaxnav.experiment``, imported on its own) are separate packages; data flows one way through them.
 """
 
 import importlib
@@ -21,13 +22,14 @@ from jaxnav._adapters import register_gymnasium_on_import as _register_gymnasium
 
 _register_gymnasium_on_import()
 
-# Modules with heavier optional imports (matplotlib, brax, gymnasium) load on first attribute access.
-_LAZY_MODULES = ("render", "wrappers", "gymnasium_env", "sac", "experiment")
+# Modules with heavier optional imports (matplotlib, brax, gymnasium, flax) load on first attribute access.
+_LAZY_MODULES = ("render", "wrappers", "gymnasium_env", "sac", "policy", "rollout", "controller")
 
 
 def __getattr__(name: str):
-    if name == "load_policy":  # a trained policy file (jaxnav.experiment.policy), loaded on first use
-        from jaxnav.experiment.policy import load_policy
+    """``jaxnav.load_policy`` and the lazy modules, loaded on first use."""
+    if name == "load_policy":  # a trained policy file (jaxnav.policy: flax and the actor network)
+        from jaxnav.policy import load_policy
 
         return load_policy
     if name in _LAZY_MODULES:
@@ -37,4 +39,4 @@ def __getattr__(name: str):
 
 __all__ = ["JaxnavError", "make", "NavEnv", "EnvParams", "EnvState", "OccupancyMap", "MapError", "REWARDS",
            "REWARD_COMPONENTS", "DONE_REASONS", "validate_params", "maps", "lidar", "robot", "rewards",
-           "render", "wrappers", "gymnasium_env", "sac", "experiment", "load_policy"]
+           "render", "wrappers", "gymnasium_env", "sac", "policy", "rollout", "controller", "load_policy"]
