@@ -10,13 +10,32 @@ from typing import Any
 
 import numpy as np
 
+import jax
+
 from jaxnav.env import SCALAR_RANGES, TABLE6_START, TABLE6_TARGET, EnvParams
+from jaxnav.experiment.host import usable_cores
 from jaxnav.rewards import PAPER_REWARDS, REWARDS
 from jaxnav.sac.train import SACConfig, SACHyperparams
 
 
 def _opt(default, doc: str, **kw):
+    """A config field: its default, its --help text and metadata (``parse``, ``choices``, ``free``)."""
     return field(default=default, metadata={"help": doc, **kw})
+
+
+# How a run directory's twins may differ from it: the same run resumed (--resume) or continued for more
+# episodes (--extend), and another run directory of the same task that supplies trained runs (eval.py
+# --with). Each field that may differ says how (``_opt(..., free=KIND)``), once, where it is declared; a
+# field without a kind is part of the task and must be equal in every twin. Every check below and in
+# the run directory (fingerprint, --resume, --extend, the training command, the same-task test) is a
+# view of these kinds (``free_fields``).
+SESSION = "session"  # where and how one command runs (out, resume, extend, progress): not in what is computed
+PROCESSES = "processes"  # how the runs are split over processes (workers, worker): the results never depend on it
+PINNING = "pinning"  # one_core_workers: not in the fingerprint, but several workers compute other bits with it
+NAME = "name"  # preset: where the values came from; the values are what count
+LENGTH = "length"  # episodes: an extension trains the same runs for more
+RUNS = "runs"  # rewards, seeds: which runs of the task a directory holds
+SCHEDULE = "schedule"  # run_group, checkpoint_every, chunk_steps: how the runs were scheduled
 
 
 # Parsers of the fields that are lists on the command line. Each takes the text a user types (or what
@@ -130,13 +149,14 @@ PRESET_DOCS: dict[str, str] = {
 class ExperimentConfig:
     """Everything needed to rerun an experiment; ``config.json`` in a run directory is this, resolved."""
 
-    preset: str = _opt("paper", "preset to start from: " + ", ".join(f"{k} ({v})" for k, v in PRESET_DOCS.items()))
-    episodes: int = _opt(_SAC.episodes, "episodes per run (SPEC 7)")
+    preset: str = _opt("paper", "preset to start from: " + ", ".join(f"{k} ({v})" for k, v in PRESET_DOCS.items()),
+                       free=NAME)
+    episodes: int = _opt(_SAC.episodes, "episodes per run (SPEC 7)", free=LENGTH)
     seeds: tuple[int, ...] = _opt((0,), "seeds: a count N (seeds 0..N-1) or a comma list such as 3,7 ('5,' is seed "
-                                        "5 alone)", parse=parse_seeds)
+                                        "5 alone)", parse=parse_seeds, free=RUNS)
     rewards: tuple[str, ...] = _opt(PAPER_REWARDS, "comma list of reward variants (Table 2; "
                                     + ", ".join(r for r in REWARDS if r not in PAPER_REWARDS)
-                                    + " are remedy candidates, not the paper's)", parse=parse_rewards)
+                                    + " are remedy candidates, not the paper's)", parse=parse_rewards, free=RUNS)
     map: str = _opt("paper", "map name (paper, empty) or a .yaml/.png/.pgm/.txt map file")
     resolution: float = _opt(0.1, "cell size in metres of a named, ASCII or image map (a map_server YAML sets its own)")
     start: tuple[float, float, float] = _opt(TABLE6_START, "start pose x,y,theta (Table 6)",
@@ -174,24 +194,28 @@ class ExperimentConfig:
     update_schedule: str = _opt(_SAC.update_schedule, "step: one gradient step per env step (MATLAB R2021-22); episode: up to "
                                 "--max-minibatches steps at each episode end (MATLAB R2023)", choices=("step", "episode"))
     max_minibatches: int = _opt(_SAC.max_minibatches, "gradient steps at each episode end under --update-schedule episode")
-    chunk_steps: int = _opt(_SAC.chunk_steps, "env steps per compiled chunk between progress updates")
-    checkpoint_every: int = _opt(50, "write a checkpoint every N episodes (of the most advanced run still training)")
+    chunk_steps: int = _opt(_SAC.chunk_steps, "env steps per compiled chunk between progress updates", free=SCHEDULE)
+    checkpoint_every: int = _opt(50, "write a checkpoint every N episodes (of the most advanced run still training)",
+                                 free=SCHEDULE)
     run_group: int = _opt(-1, "runs vmapped together (a run's float results depend on its group's size, never on "
                               "--workers); -1: decided when the run is created, recorded in config.json (on a CPU, "
-                              "runs / cores when that leaves groups of 2 or more; on an accelerator 0 = all runs)")
+                              "runs / cores when that leaves groups of 2 or more; on an accelerator 0 = all runs)",
+                         free=SCHEDULE)
     workers: str = _opt("auto", "training processes, each on its own core with single-threaded XLA, splitting the "
                                 "runs (auto: one per usable core on a CPU, one on an accelerator); results do not "
-                                "depend on it unless --one-core-workers")
+                                "depend on it unless --one-core-workers", free=PROCESSES)
     one_core_workers: bool = _opt(False, "start each --workers process already pinned to its core, so XLA compiles "
                                          "for one core: faster (benchmarks/RESULTS.md), but float results then equal "
-                                         "those of a one-core process, not those of one process on every core")
+                                         "those of a one-core process, not those of one process on every core",
+                                   free=PINNING)
     worker: str = _opt("", "k/n: train only worker k's share of n (what --workers starts; on several hosts, "
-                           "host k runs --worker k/n)")
-    out: str = _opt("", "run directory (default runs/<preset>)")
-    resume: bool = _opt(False, "continue the run directory's last checkpoint instead of refusing to overwrite it")
+                           "host k runs --worker k/n)", free=PROCESSES)
+    out: str = _opt("", "run directory (default runs/<preset>)", free=SESSION)
+    resume: bool = _opt(False, "continue the run directory's last checkpoint instead of refusing to overwrite it",
+                        free=SESSION)
     extend: str = _opt("", "a run directory to train on for more --episodes, into a new --out (it stays as it is): "
-                           "the bits of a run trained that long from the start")
-    progress: bool = _opt(True, "show a progress bar")
+                           "the bits of a run trained that long from the start", free=SESSION)
+    progress: bool = _opt(True, "show a progress bar", free=SESSION)
 
     def __setattr__(self, name, value):
         # The one place the list-valued fields are parsed, on every assignment (the generated __init__
@@ -244,6 +268,24 @@ class ExperimentConfig:
 
 _PARSERS = {f.name: f.metadata["parse"] for f in fields(ExperimentConfig) if "parse" in f.metadata}
 
+
+def free_fields(*kinds: str) -> frozenset[str]:
+    """The config fields declared free in one of ``kinds`` (SESSION, PROCESSES, ...)."""
+    return frozenset(f.name for f in fields(ExperimentConfig) if f.metadata.get("free") in kinds)
+
+
+# The views of that declaration, one per comparison of twins:
+# outside the checkpoint fingerprint: how a run is driven and named, not what it computes;
+FINGERPRINT_FREE = free_fields(SESSION, PROCESSES, PINNING, NAME)
+# a --resume takes these from its command line; the others must equal config.json's where given;
+RESUME_TAKES = free_fields(SESSION, PROCESSES)
+# an --extend refuses an explicit flag that contradicts its source in any other field;
+EXTEND_FREE = FINGERPRINT_FREE | free_fields(LENGTH)
+# the train.py command that reproduces a run leaves these out (the preset comes first, as --preset);
+COMMAND_OMITS = free_fields(SESSION, NAME)
+# a run directory supplying trained runs to another (eval.py --with) may differ in these only.
+SAME_TASK_FREE = FINGERPRINT_FREE | free_fields(RUNS, SCHEDULE)
+
 # shaped-frame with the progress measured along the obstacle-free path (the PATH reward): its policies
 # reached the target from 2 of 120 random starts whose straight line to it is blocked (README).
 _SHAPED_PATH = {"rewards": "PATH", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0,
@@ -295,10 +337,6 @@ def resolve_run_group(cfg: "ExperimentConfig") -> "ExperimentConfig":
     """A copy of ``cfg`` with ``run_group`` -1 decided for this machine (see the field's help)."""
     if cfg.run_group != -1:
         return cfg
-    import jax
-
-    from jaxnav.experiment.workers import usable_cores
-
     runs = cfg.num_runs
     group = 0
     if jax.default_backend() == "cpu":
@@ -349,3 +387,16 @@ def parse_command_line(argv=None, description: str | None = None,
 def parse_args(argv=None, description: str | None = None, prog: str | None = None) -> ExperimentConfig:
     """Parse ``train.py`` flags into an ExperimentConfig (see ``parse_command_line``)."""
     return parse_command_line(argv, description, prog)[0]
+
+
+def training_command(cfg: ExperimentConfig) -> str:
+    """The train.py command line that reproduces a run's configuration (non-default fields only)."""
+    base = ExperimentConfig(**PRESETS.get(cfg.preset, {}))
+    # An extended run (train.py --extend) holds the bits of a straight run with its config, so its command
+    # is that run's, not the path of the run it continued (extend is a SESSION field).
+    flags = [f"--preset {cfg.preset}"] if cfg.preset != "paper" else []
+    for f in fields(ExperimentConfig):
+        value = getattr(cfg, f.name)
+        if f.name not in COMMAND_OMITS and value != getattr(base, f.name):
+            flags.append(command_flag(f.name, value))
+    return " ".join(["python train.py", *flags])

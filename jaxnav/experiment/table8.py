@@ -14,6 +14,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from jaxnav.env import TABLE6_TARGET, EnvParams
+from jaxnav.experiment.stats import mcnemar_exact, spread, wilson_interval  # noqa: F401 (mcnemar_exact: re-exported)
 
 # Metres: a random-start episode that never came this near the target failed its approach, not its final
 # turn. The radius within which the remedy's heading potentials pay (SPEC section 9).
@@ -88,34 +89,8 @@ def table8_row(target, final) -> dict:
 
 
 # ----------------------------------------------------------------------------------------------
-# Statistics over seeds
+# Statistics over seeds (the formulas: jaxnav.experiment.stats)
 # ----------------------------------------------------------------------------------------------
-
-
-def spread(values) -> dict:
-    """mean, std (population, ddof=0), min and max of a 1-D sample (of seeds); n is its size."""
-    v = np.asarray(values, float)
-    return {"n": int(v.size), "mean": float(np.mean(v)), "std": float(np.std(v)), "min": float(np.min(v)),
-            "max": float(np.max(v))}
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> list[float]:
-    """95 % Wilson score interval [low, high] of a success rate k / n ([0, 1] when n is 0)."""
-    if n <= 0:
-        return [0.0, 1.0]
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return [max(0.0, centre - half), min(1.0, centre + half)]
-
-
-def mcnemar_exact(only_a: int, only_b: int) -> float:
-    """Two-sided exact McNemar p-value of two drivers on the same starts, from the starts only one reached:
-    twice the smaller binomial(n, 1/2) tail of the discordant pairs (1 when there are none)."""
-    n, k = only_a + only_b, min(only_a, only_b)
-    if n == 0:
-        return 1.0
-    return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2 ** n)
 
 
 def first_target_episodes(rows: Sequence[Mapping]) -> dict[tuple[str, int], int | None]:
@@ -311,7 +286,7 @@ def markdown_training(outcomes: Mapping[str, Mapping], tol_xy: float = 0.5, tol_
     return "\n".join(lines)
 
 
-__all__ = ["PAPER_TABLE8", "PAPER_TARGET", "AXES", "distance_error", "error_percent", "average_error_percent",
-           "rounding_tolerance", "within_tolerance", "table8_row", "spread",
-           "variant_statistics", "training_outcomes", "wilson_interval", "mcnemar_exact", "first_target_episodes", "markdown_table8", "markdown_outcomes", "markdown_success",
-           "markdown_starts", "markdown_training"]
+__all__ = ["PAPER_TABLE8", "PAPER_TARGET", "AXES", "NEAR_M", "ended_2pi_off", "distance_error", "error_percent",
+           "average_error_percent", "rounding_tolerance", "within_tolerance", "table8_row", "spread",
+           "variant_statistics", "training_outcomes", "wilson_interval", "mcnemar_exact", "first_target_episodes",
+           "markdown_table8", "markdown_outcomes", "markdown_success", "markdown_starts", "markdown_training"]
