@@ -30,7 +30,10 @@ from jaxnav.errors import JaxnavError  # noqa: E402
 
 _MAP_CMAP = ListedColormap(["#ffffff", "#2b2b2b"])
 PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
-_START_COLOR, _TARGET_COLOR, _BEAM_COLOR = "#2ca02c", "#d62728", "#ff7f0e"
+# The start and target markers take colours no trajectory takes (PALETTE's green and red were the third
+# and second variants' colours too), so a path is never read as a marker or the other way round.
+START_COLOR, TARGET_COLOR = "#000000", "#bcbd22"
+_START_COLOR, _TARGET_COLOR, _BEAM_COLOR = START_COLOR, TARGET_COLOR, "#ff7f0e"
 
 
 # ------------------------------------------------------------------------------------------------
@@ -296,4 +299,4 @@ def animate(params, trajectories, path: str | os.PathLike, *, ranges=None, label
     return len(steps)
 
 
-__all__ = ["render", "draw", "animate", "beam_segments"]
+__all__ = ["render", "draw", "animate", "beam_segments", "PALETTE", "START_COLOR", "TARGET_COLOR"]

@@ -45,6 +45,21 @@ def test_render_writes_a_png(tmp_path, task):
     assert len(np.unique(rgb.reshape(-1, 3), axis=0)) > 10
 
 
+def test_markers_take_colours_no_trajectory_takes(task):
+    """The start and target markers differ from every trajectory colour, and are drawn in them."""
+    from matplotlib.colors import to_rgb
+
+    from jaxnav.render import PALETTE, START_COLOR, TARGET_COLOR
+
+    palette = {to_rgb(c) for c in PALETTE}
+    assert to_rgb(START_COLOR) not in palette and to_rgb(TARGET_COLOR) not in palette
+    assert to_rgb(START_COLOR) != to_rgb(TARGET_COLOR)
+    params, poses, _ = task
+    rgb = jaxnav.render.render(params, trajectory=[poses] * 3, figsize=(4, 4), dpi=50).reshape(-1, 3)
+    for color in (START_COLOR, TARGET_COLOR):
+        assert (np.abs(rgb.astype(int) - np.round(np.asarray(to_rgb(color)) * 255)).sum(axis=1) == 0).any(), color
+
+
 def test_map_is_drawn_in_world_coordinates():
     # A 10 m x 6 m map with its origin at (-2, 3) and one occupied block in the top-right quarter.
     cells = np.zeros((12, 20), bool)  # rows x cols at 0.5 m, row 0 at the bottom

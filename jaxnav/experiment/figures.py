@@ -35,7 +35,7 @@ EPISODE_MANAGER_WINDOW = 5  # MATLAB rlTrainingOptions ScoreAveragingWindowLengt
 # Same order as jaxnav.render's trajectory colours, so the GIF and the figures agree per variant.
 VARIANT_COLORS = PALETTE
 DPI = 120
-START_COLOR, TARGET_COLOR = "#2ca02c", "#d62728"  # the markers jaxnav.render.draw uses
+from jaxnav.render import START_COLOR, TARGET_COLOR  # noqa: E402  the markers jaxnav.render.draw uses
 
 
 def moving_average(values, window: int = EPISODE_MANAGER_WINDOW) -> np.ndarray:
