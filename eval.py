@@ -2,7 +2,7 @@
 
     python eval.py runs/paper                 # writes table8.md, results.json, fig9..fig13 PNGs, evaluation.gif
     python eval.py runs/paper --starts 50     # also: success rate from 50 random collision-free start poses
-    python eval.py runs/smoke --out /tmp/ev   # write the outputs elsewhere
+    python eval.py runs/smoke --out runs/ev   # write the outputs elsewhere
 """
 
 import sys

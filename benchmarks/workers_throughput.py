@@ -56,7 +56,7 @@ def slot_use(out: Path, workers: int) -> float:
     import csv
     import math
 
-    from jaxnav.experiment.run import shard_indices
+    from jaxnav.experiment.runs import shard_indices
 
     config = json.loads((out / "config.json").read_text())
     labels = json.loads((out / "summary.json").read_text())["runs"]
@@ -78,7 +78,8 @@ def concurrent_workers(kind: str, workers: int, tmp: Path, extra: list[str], thr
     threads on every core; several get single-threaded XLA and core k each, from their start
     (``one_core``, as ``--one-core-workers``) or pinning themselves once XLA has started (as plain
     workers). Their JSON results."""
-    from jaxnav.experiment.workers import CORE_ENV, SINGLE_THREAD_XLA, started_on_core, usable_cores
+    from jaxnav.experiment.host import usable_cores
+    from jaxnav.experiment.workers import CORE_ENV, SINGLE_THREAD_XLA, started_on_core
 
     cores = usable_cores()
     env = dict(os.environ, XLA_FLAGS=SINGLE_THREAD_XLA) if workers > 1 else dict(os.environ)
@@ -122,7 +123,7 @@ def main(argv=None) -> int:
                         help="also measure each worker count above 1 with --one-core-workers (default: yes)")
     parser.add_argument("--record", action="store_true", help="write the table into benchmarks/RESULTS.md")
     args = parser.parse_args(argv)
-    from jaxnav.experiment.workers import usable_cores
+    from jaxnav.experiment.host import usable_cores
 
     layouts = [(n, False) for n in args.workers] + [(n, True) for n in args.workers if n > 1 and args.one_core]
     results, peers, sb3_of = {}, {}, {}

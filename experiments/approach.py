@@ -38,8 +38,10 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 import jaxnav  # noqa: E402
 from jaxnav.controller import GoToPose  # noqa: E402
-from jaxnav.experiment.table8 import NEAR_M as NEAR, ended_2pi_off, mcnemar_exact  # noqa: E402
-from jaxnav.experiment.evaluate import actor_policy, controller_policy, episodes_from, random_starts_for  # noqa: E402
+from jaxnav.experiment.stats import mcnemar_exact  # noqa: E402
+from jaxnav.experiment.table8 import NEAR_M as NEAR, ended_2pi_off  # noqa: E402
+from jaxnav.policy import actor_policy  # noqa: E402
+from jaxnav.rollout import controller_policy, episodes_from, random_starts_for  # noqa: E402
 
 STALL_M = 3.0  # metres driven in a whole episode below which a never-near truncated episode counts as stalled
 

@@ -33,10 +33,13 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-from jaxnav.experiment import evaluate, table8  # noqa: E402
-from jaxnav.experiment.config import ExperimentConfig  # noqa: E402
+from jaxnav.experiment import pipeline, table8  # noqa: E402
+from jaxnav.experiment.config import ExperimentConfig, training_command  # noqa: E402
 from jaxnav.experiment.derive import BONUS, _same_task, bonus_twin  # noqa: E402
-from jaxnav.experiment.run import CONFIG_FILE, METRICS_FILE, RunDirError, read_config, read_metrics_csv  # noqa: E402
+from jaxnav.experiment.metrics import read_metrics_csv  # noqa: E402
+from jaxnav.experiment.report import markdown_report  # noqa: E402
+from jaxnav.experiment.results import starts_variants  # noqa: E402
+from jaxnav.experiment.rundir import CONFIG_FILE, METRICS_FILE, RunDirError, read_config  # noqa: E402
 from jaxnav.experiment.runs import RunSpec  # noqa: E402
 from jaxnav.rewards import REWARDS, reward_weights  # noqa: E402
 
@@ -56,12 +59,12 @@ class Published:
 def load_published(folder: Path) -> Published:
     """A published folder's evaluation, metrics and config; RunDirError naming what is missing."""
     folder = Path(folder)
-    missing = [n for n in (evaluate.RESULTS_FILE, METRICS_FILE, CONFIG_FILE) if not (folder / n).is_file()]
+    missing = [n for n in (pipeline.RESULTS_FILE, METRICS_FILE, CONFIG_FILE) if not (folder / n).is_file()]
     if missing:
         raise RunDirError(f"{folder}: no {' or '.join(missing)} (publish the run with experiments/publish_run.py "
                           f"and --eval)")
     try:
-        return Published(json.loads((folder / evaluate.RESULTS_FILE).read_text()),
+        return Published(json.loads((folder / pipeline.RESULTS_FILE).read_text()),
                          read_metrics_csv(folder / METRICS_FILE), read_config(folder))
     except ValueError as err:  # bad JSON, a corrupt metrics.csv or config.json
         raise RunDirError(f"{folder}: {err}") from None
@@ -132,7 +135,7 @@ def combine(base: Published, derive=(), supplies=(), supply_names=()) -> tuple[d
         raise RunDirError("cannot derive " + "; ".join(f"{v}/seed{s} ({why})" for v, s, why in missing)
                           + ". Train them, evaluate them from the same random starts, publish them and pass each "
                           "folder with --with: " + "; ".join(
-                              evaluate.training_command(dataclasses.replace(base.config, rewards=(v,), seeds=(s,)))
+                              training_command(dataclasses.replace(base.config, rewards=(v,), seeds=(s,)))
                               for v, s, _ in missing))
     rewards = list(dict.fromkeys(r for r, _ in pool))
     labels = [(v, s) for v in rewards for s in seeds if (v, s) in pool]
@@ -145,7 +148,7 @@ def combine(base: Published, derive=(), supplies=(), supply_names=()) -> tuple[d
                   run_dir=" + ".join([results["run_dir"]] + [o.results["run_dir"] for o in supplies]))
     if results.get("starts"):
         start_runs = [pool[label][2] for label in labels if pool[label][2] is not None]
-        merged["starts"] = dict(results["starts"], runs=start_runs, variants=evaluate.starts_variants(start_runs, rewards))
+        merged["starts"] = dict(results["starts"], runs=start_runs, variants=starts_variants(start_runs, rewards))
     return merged, all_rows
 
 
@@ -156,12 +159,12 @@ def write(results: dict, rows: list[dict], out: Path) -> list[Path]:
     spec = RunSpec.product(results["config"]["rewards"], results["config"]["seeds"])
     tmp = Path(tempfile.mkdtemp(prefix="jaxnav-combine-"))
     try:
-        (tmp / evaluate.RESULTS_FILE).write_text(json.dumps(results, indent=2, allow_nan=True))
-        (tmp / evaluate.TABLE_FILE).write_text(evaluate.markdown_report(results, results["config"]["dt"]))
-        figures.fig9_average_reward(rows, spec, tmp / evaluate.FIGURE_FILES["fig9"])
-        figures.fig10_average_steps(rows, spec, tmp / evaluate.FIGURE_FILES["fig10"],
+        (tmp / pipeline.RESULTS_FILE).write_text(json.dumps(results, indent=2, allow_nan=True))
+        (tmp / pipeline.TABLE_FILE).write_text(markdown_report(results, results["config"]["dt"]))
+        figures.fig9_average_reward(rows, spec, tmp / pipeline.FIGURE_FILES["fig9"])
+        figures.fig10_average_steps(rows, spec, tmp / pipeline.FIGURE_FILES["fig10"],
                                     max_steps=results["config"]["max_steps"])
-        figures.training_success(rows, spec, tmp / evaluate.FIGURE_FILES["success"])
+        figures.training_success(rows, spec, tmp / pipeline.FIGURE_FILES["success"])
         out.mkdir(parents=True, exist_ok=True)
         written = []
         for path in sorted(tmp.iterdir()):

@@ -4,7 +4,7 @@
     python experiments/controller_baseline.py --starts 50 --follow-path-hint   # steering along the path hint
 
 The same episodes as ``eval.py --starts N`` runs for the learned policies (the seeded start poses of
-``jaxnav.experiment.evaluate.random_starts_for``, paper map, 300 steps), without a run directory.
+``jaxnav.rollout.random_starts_for``, paper map, 300 steps), without a run directory.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ import numpy as np
 
 import jaxnav
 from jaxnav.controller import GoToPose
-from jaxnav.experiment.evaluate import controller_policy, episodes_from, random_starts_for
-from jaxnav.experiment.table8 import wilson_interval
+from jaxnav.experiment.stats import wilson_interval
+from jaxnav.rollout import controller_policy, episodes_from, random_starts_for
 
 
 def main(argv=None) -> int:

@@ -24,10 +24,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 import jaxnav  # noqa: E402
 from jaxnav.experiment.derive import derive_policy  # noqa: E402
-from jaxnav.experiment.evaluate import actor_policy, episodes_from, random_starts_for  # noqa: E402
-from jaxnav.experiment.policy import policy_file_name, read_policy_records, save_policy, write_policy_card  # noqa: E402
-from jaxnav.experiment.run import METRICS_FILE, RunDirError, read_config, read_metrics_csv  # noqa: E402
-from jaxnav.experiment.table8 import wilson_interval  # noqa: E402
+from jaxnav.experiment.export import policy_file_name, read_policy_records, write_policy_card  # noqa: E402
+from jaxnav.experiment.metrics import read_metrics_csv  # noqa: E402
+from jaxnav.experiment.rundir import METRICS_FILE, RunDirError, read_config  # noqa: E402
+from jaxnav.experiment.stats import wilson_interval  # noqa: E402
+from jaxnav.policy import actor_policy, save_policy  # noqa: E402
+from jaxnav.rollout import episodes_from, random_starts_for  # noqa: E402
 
 STEPS_SLACK, STARTS_SLACK = 3, 2  # what another CPU's floating point may move (tests/test_committed_policies.py)
 

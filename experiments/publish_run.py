@@ -19,12 +19,12 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-from jaxnav.experiment import evaluate  # noqa: E402
-from jaxnav.experiment.run import CONFIG_FILE, METRICS_FILE, SUMMARY_FILE  # noqa: E402
+from jaxnav.experiment import pipeline  # noqa: E402
+from jaxnav.experiment.rundir import CONFIG_FILE, METRICS_FILE, SUMMARY_FILE  # noqa: E402
 
 RUN_FILES = (CONFIG_FILE, METRICS_FILE, SUMMARY_FILE)
-EVAL_FILES = (evaluate.TABLE_FILE, evaluate.RESULTS_FILE, evaluate.TRAJECTORIES_FILE,
-              *evaluate.FIGURE_FILES.values(), evaluate.STARTS_FIGURE_FILE)
+EVAL_FILES = (pipeline.TABLE_FILE, pipeline.RESULTS_FILE, pipeline.TRAJECTORIES_FILE,
+              *pipeline.FIGURE_FILES.values(), pipeline.STARTS_FIGURE_FILE)
 
 
 def publish(run_dir: Path, dest: Path, eval_dir: Path | None = None, unfinished: bool = False) -> list[Path]:
@@ -34,8 +34,8 @@ def publish(run_dir: Path, dest: Path, eval_dir: Path | None = None, unfinished:
         raise ValueError(f"{run_dir}: not a run directory (no {CONFIG_FILE})")
     if not unfinished and not (run_dir / SUMMARY_FILE).is_file():
         raise ValueError(f"{run_dir}: not finished (no {SUMMARY_FILE}); pass --unfinished to publish it anyway")
-    if eval_dir is not None and not (Path(eval_dir) / evaluate.RESULTS_FILE).is_file():
-        raise ValueError(f"{eval_dir}: not an eval.py output directory (no {evaluate.RESULTS_FILE})")
+    if eval_dir is not None and not (Path(eval_dir) / pipeline.RESULTS_FILE).is_file():
+        raise ValueError(f"{eval_dir}: not an eval.py output directory (no {pipeline.RESULTS_FILE})")
     for source in filter(None, (run_dir, eval_dir)):
         if Path(source).resolve().is_relative_to(dest.resolve()):
             raise ValueError(f"{dest} holds {source}, and publishing replaces it whole; choose another destination")

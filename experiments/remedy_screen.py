@@ -25,9 +25,10 @@ import numpy as np
 import jaxnav
 from jaxnav.env import SCALAR_RANGES
 from jaxnav.experiment.config import parse_rewards
-from jaxnav.experiment.evaluate import actor_policy, episodes_per_run, sample_start_poses
-from jaxnav.experiment.run import write_metrics_csv
+from jaxnav.experiment.metrics import write_metrics_csv
 from jaxnav.experiment.runs import RunSpec, build_runs, metrics_table
+from jaxnav.policy import actor_policy
+from jaxnav.rollout import episodes_per_run, sample_start_poses
 from jaxnav.sac.driver import TrainingInterrupted, fit, load_state
 from jaxnav.sac.train import SACConfig, Trainer
 

@@ -33,8 +33,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 from jaxnav.env import DONE_REASONS  # noqa: E402
-from jaxnav.experiment.run import METRICS_FILE, RunDirError, make_env, read_config, read_metrics_csv  # noqa: E402
-from jaxnav.experiment.table8 import wilson_interval  # noqa: E402
+from jaxnav.experiment.build import make_env  # noqa: E402
+from jaxnav.experiment.metrics import read_metrics_csv  # noqa: E402
+from jaxnav.experiment.rundir import METRICS_FILE, RunDirError, read_config  # noqa: E402
+from jaxnav.experiment.stats import wilson_interval  # noqa: E402
 from jaxnav.rewards import REWARD_COMPONENTS, reward_components, reward_weights  # noqa: E402
 
 # The terms that are differences of a potential (rewards.REWARD_TERMS), and the two paid once at the end.

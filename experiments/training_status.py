@@ -17,7 +17,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-from jaxnav.experiment.run import METRICS_FILE, read_metrics_csv  # noqa: E402
+from jaxnav.experiment.metrics import read_metrics_csv  # noqa: E402
+from jaxnav.experiment.rundir import METRICS_FILE  # noqa: E402
 from jaxnav.experiment.table8 import first_target_episodes  # noqa: E402
 
 LAST = 100

@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.experiment import cli, evaluate
-from jaxnav.experiment.run import CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, TensorBoardLogger
+from jaxnav.experiment import cli, pipeline
+from jaxnav.experiment.rundir import CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE
+from jaxnav.experiment.tb_logger import TensorBoardLogger
 from jaxnav.sac import checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
@@ -264,7 +265,7 @@ def test_eval_export_writes_loadable_policies(finished, tmp_path):
     # Named after the preset, since it is not the paper's.
     assert files == ["README.md", "policies.json"] + [f"smoke-{r}-seed0.npz" for r in ("RFAC", "RFWAC", "RFWSR",
                                                                                        "RFWSRAC")]
-    results = json.loads((tmp_path / "ev" / evaluate.RESULTS_FILE).read_text())
+    results = json.loads((tmp_path / "ev" / pipeline.RESULTS_FILE).read_text())
     assert {r["reward"] for r in results["runs"]} == {"RFAC", "RFWAC", "RFWSR", "RFWSRAC"}
     policy = jaxnav.load_policy(tmp_path / "pol" / "smoke-RFAC-seed0.npz")
     assert policy.act(jnp.zeros((46,))).shape == (2,)
@@ -279,7 +280,7 @@ def test_export_runs_writes_the_chosen_policies_and_their_card(finished, tmp_pat
     assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev"), "--starts", "3", "--export-policies",
                           str(pol), "--export-runs", "RFWAC/seed0"]) == 0
     assert sorted(p.name for p in pol.glob("*.npz")) == ["smoke-RFWAC-seed0.npz"]
-    results = json.loads((tmp_path / "ev" / evaluate.RESULTS_FILE).read_text())
+    results = json.loads((tmp_path / "ev" / pipeline.RESULTS_FILE).read_text())
     run = next(r for r in results["runs"] if r["reward"] == "RFWAC")
     starts = next(r for r in results["starts"]["runs"] if r["reward"] == "RFWAC")
     control = results["baseline"]["starts"]
@@ -321,7 +322,7 @@ def test_a_loaded_policy_drives_the_episode_eval_reports_and_animates(finished, 
     (steps, ending, return, final pose), and its poses and scans animate into a GIF (the README example)."""
     assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev"), "--export-policies", str(tmp_path / "pol"),
                           "--export-runs", "RFWAC/seed0"]) == 0
-    run = next(r for r in json.loads((tmp_path / "ev" / evaluate.RESULTS_FILE).read_text())["runs"]
+    run = next(r for r in json.loads((tmp_path / "ev" / pipeline.RESULTS_FILE).read_text())["runs"]
                if r["reward"] == "RFWAC")
     policy = jaxnav.load_policy(tmp_path / "pol" / "smoke-RFWAC-seed0.npz")
     ep = policy.episode()
@@ -354,7 +355,7 @@ def test_list_fields_are_parsed_once_into_typed_values():
     assert (cfg.seeds, cfg.hidden, cfg.num_runs) == ((0, 1), (16,), 4)
     with pytest.raises(ValueError, match="--seeds must be at least 1"):
         cfg.seeds = "0"
-    from jaxnav.experiment.evaluate import training_command
+    from jaxnav.experiment.config import training_command
 
     command = training_command(parse_args(["--seeds", "4,", "--hidden", "64"]))
     assert command == "python train.py --seeds 4, --hidden 64"
@@ -374,12 +375,12 @@ def test_checkpoints_of_parsed_config_fingerprints_still_match(tmp_path):
     """Checkpoints from the versions that hashed the parsed config, list fields then strings, still resume;
     another hash is refused."""
     from jaxnav.experiment.config import parse_args
-    from jaxnav.experiment.run import RunDirError, _fingerprint, check_fingerprint, stored_fingerprint
+    from jaxnav.experiment.rundir import RunDirError, check_fingerprint, fingerprint, stored_fingerprint
 
     data = json.loads(parse_args(["--preset", "smoke"]).to_json())
     data.update(seeds="1", rewards="RFAC,RFWAC,RFWSR,RFWSRAC", hidden="32,32", start="15,15,1.5707963267948966",
                 target="5,5,4.71238898038469")
-    then = _fingerprint(data)  # what that version hashed: every field, the list fields as text
+    then = fingerprint(data)  # what that version hashed: every field, the list fields as text
     del data["random_start_prob"]  # a config.json written before the field existed
     (tmp_path / CONFIG_FILE).write_text(json.dumps(data))
     check_fingerprint(tmp_path, {"config_fingerprint": then}, stored_fingerprint(tmp_path))

@@ -23,11 +23,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from jaxnav import rollout
 from jaxnav.env import DONE_REASONS
-from jaxnav.experiment import evaluate, figures, table8
-from jaxnav.experiment.policy import policy_file_name
-from jaxnav.experiment.run import (CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, load_trained, stored_fingerprint,
-                                   read_config)
+from jaxnav.experiment import evaluation, figures, pipeline, restore, table8
+from jaxnav.experiment.export import policy_file_name
+from jaxnav.experiment.restore import load_trained
+from jaxnav.experiment.rundir import (CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, RunDirError, read_config,
+                                      stored_fingerprint)
 from jaxnav.sac import checkpoint
 from jaxnav.sac.networks import deterministic_action
 from tests.shared_files import load_experiment
@@ -38,8 +40,8 @@ import eval as eval_cli  # noqa: E402  (the eval.py script, for in-process refus
 
 VARIANTS = ("RFAC", "RFWAC", "RFWSR", "RFWSRAC")
 STARTS = 3
-EVAL_FILES = [evaluate.TABLE_FILE, evaluate.RESULTS_FILE, evaluate.TRAJECTORIES_FILE, evaluate.GIF_FILE,
-              evaluate.STARTS_FIGURE_FILE, *evaluate.FIGURE_FILES.values()]
+EVAL_FILES = [pipeline.TABLE_FILE, pipeline.RESULTS_FILE, pipeline.TRAJECTORIES_FILE, pipeline.GIF_FILE,
+              pipeline.STARTS_FIGURE_FILE, *pipeline.FIGURE_FILES.values()]
 
 
 # The subprocesses share a persistent compilation cache (fresh per test session), so only the first one
@@ -97,7 +99,7 @@ def test_eval_succeeds_and_writes_every_output(evaluated, trained):
 def test_pngs_are_valid_figures(evaluated):
     """Figures 9-13 and the starts figure are real, non-blank PNGs of a sane size."""
     out, _, _ = evaluated
-    for name in [*evaluate.FIGURE_FILES.values(), evaluate.STARTS_FIGURE_FILE]:
+    for name in [*pipeline.FIGURE_FILES.values(), pipeline.STARTS_FIGURE_FILE]:
         with Image.open(out / name) as im:
             im.verify()
         with Image.open(out / name) as im:
@@ -111,9 +113,9 @@ def test_pngs_are_valid_figures(evaluated):
 def test_gif_has_one_frame_per_step(evaluated, trained):
     """The evaluation GIF holds one frame per recorded pose (up to 100)."""
     out, _, _ = evaluated
-    steps = json.loads((out / evaluate.RESULTS_FILE).read_text())["runs"]
+    steps = json.loads((out / pipeline.RESULTS_FILE).read_text())["runs"]
     longest = max(r["steps"] for r in steps)
-    with Image.open(out / evaluate.GIF_FILE) as im:
+    with Image.open(out / pipeline.GIF_FILE) as im:
         assert im.format == "GIF"
         assert im.n_frames == min(longest + 1, 100) and im.n_frames >= 5
         assert im.size[0] >= 300
@@ -122,14 +124,14 @@ def test_gif_has_one_frame_per_step(evaluated, trained):
 def test_table8_md_lists_the_variants_beside_the_paper(evaluated):
     """table8.md has a Table 8 block per variant with the paper's values, outcomes and random starts."""
     out, _, _ = evaluated
-    text = (out / evaluate.TABLE_FILE).read_text()
+    text = (out / pipeline.TABLE_FILE).read_text()
     assert "Eq. 17" in text and "Eq. 18" in text
     for variant in VARIANTS:
         assert f"| {variant} | x |" in text
         assert f"| {variant} | 0 |" in text  # the outcome row of seed 0
         paper = table8.PAPER_TABLE8[variant]
         assert f"{paper['average_error_percent']:.2f}" in text  # the paper's AE% beside ours
-    results = json.loads((out / evaluate.RESULTS_FILE).read_text())
+    results = json.loads((out / pipeline.RESULTS_FILE).read_text())
     for r in results["runs"]:
         assert f"{r['average_error_percent']:.2f}" in text
         x, y, theta = r["final"]
@@ -147,11 +149,11 @@ def test_table8_md_lists_the_variants_beside_the_paper(evaluated):
 def test_results_json_is_consistent_with_eq17_eq18_and_the_trajectories(evaluated, trained):
     """results.json: Eq. 17/18 by hand on the final pose, which is the trajectory's pose at the last step."""
     out, _, _ = evaluated
-    results = json.loads((out / evaluate.RESULTS_FILE).read_text())
+    results = json.loads((out / pipeline.RESULTS_FILE).read_text())
     cfg = read_config(trained)
     target = np.array(results["target"])
     np.testing.assert_allclose(target, cfg.target, rtol=1e-6)
-    traj = np.load(out / evaluate.TRAJECTORIES_FILE)
+    traj = np.load(out / pipeline.TRAJECTORIES_FILE)
     assert [r["reward"] for r in results["runs"]] == list(VARIANTS)
     assert traj["poses"].shape == (4, cfg.max_steps + 1, 3) and traj["ranges"].shape == (4, cfg.max_steps + 1, 36)
     for i, r in enumerate(results["runs"]):
@@ -176,7 +178,7 @@ def test_results_json_is_consistent_with_eq17_eq18_and_the_trajectories(evaluate
 def test_scan_rollout_matches_a_step_by_step_episode(evaluated, trained):
     """The compiled, vmapped, masked rollout equals a plain Python loop over env.step_env."""
     out, _, _ = evaluated
-    traj = np.load(out / evaluate.TRAJECTORIES_FILE)
+    traj = np.load(out / pipeline.TRAJECTORIES_FILE)
     exp, states = load_trained(trained)
     step = jax.jit(exp.env.step_env)
     policy = jax.jit(lambda p, o: deterministic_action(exp.trainer.actor.apply(p, o)[0]))
@@ -208,7 +210,7 @@ def test_scan_rollout_matches_a_step_by_step_episode(evaluated, trained):
                                    atol=1e-5)  # held after the end
         assert float(traj["rewards"][i].sum()) == pytest.approx(total, rel=1e-4, abs=1e-3)
     # The runs x starts rollout (nested vmap) agrees with the loop from a random start too.
-    results = json.loads((out / evaluate.RESULTS_FILE).read_text())
+    results = json.loads((out / pipeline.RESULTS_FILE).read_text())
     starts, (tx, ty, _) = results["starts"], results["target"]
     for i, k in ((1, 0), (2, STARTS - 1)):
         poses, _, info = loop(i, starts["poses"][k])
@@ -312,7 +314,7 @@ def test_figures_draw_several_seeds_and_episodes_of_different_lengths(tmp_path):
         t = np.linspace(0.0, 1.0, n + 1)[:, None]
         poses[i, : n + 1] = np.array([15.0, 15.0, np.pi / 2]) * (1 - t) + np.array([5.0 - i, 5.0 - i, 4.7]) * t
         poses[i, n + 1:] = poses[i, n]
-    rollouts = evaluate.Rollouts(labels=spec.labels, poses=poses, ranges=np.full((len(spec), horizon + 1, 36), 20.0),
+    rollouts = evaluation.Rollouts(labels=spec.labels, poses=poses, ranges=np.full((len(spec), horizon + 1, 36), 20.0),
                                  actions=np.zeros((len(spec), horizon, 2)), rewards=np.ones((len(spec), horizon)),
                                  steps=steps, done_reason=np.array([1, 1, 1, 2, 4, 4, 3, 5]), dt=0.1)
     np.testing.assert_allclose(rollouts.final_pose[:, 0], 5.0 - np.arange(len(spec)))
@@ -333,7 +335,7 @@ def test_training_curves_follow_metrics_csv(trained):
     """Figure 9/10 series are metrics.csv's columns per variant, in episode order."""
     exp, _ = load_trained(trained)
     rows = list(csv.DictReader(open(trained / METRICS_FILE)))
-    from jaxnav.experiment.run import read_metrics_csv
+    from jaxnav.experiment.metrics import read_metrics_csv
 
     curves = figures.training_curves(read_metrics_csv(trained / METRICS_FILE), exp.spec, "steps")
     for variant in VARIANTS:
@@ -381,7 +383,7 @@ def test_random_start_poses_are_collision_free_and_fixed(trained):
     """Random starts keep clear of obstacles, the edge and the target, and are fixed by the seed."""
     exp, _ = load_trained(trained)
     m = exp.params.map
-    poses = evaluate.sample_start_poses(m, 200, seed=1, clearance=0.5, margin=0.25, avoid=(5.0, 5.0))
+    poses = rollout.sample_start_poses(m, 200, seed=1, clearance=0.5, margin=0.25, avoid=(5.0, 5.0))
     assert poses.shape == (200, 3)
     import jaxnav.maps as maps
 
@@ -389,8 +391,8 @@ def test_random_start_poses_are_collision_free_and_fixed(trained):
     assert poses[:, :2].min() >= 0.25 and poses[:, :2].max() <= 25.0 - 0.25
     assert np.all(np.hypot(poses[:, 0] - 5.0, poses[:, 1] - 5.0) >= 1.0)
     assert np.all((poses[:, 2] >= -math.pi) & (poses[:, 2] < math.pi))
-    np.testing.assert_array_equal(poses, evaluate.sample_start_poses(m, 200, seed=1, avoid=(5.0, 5.0)))
-    assert not np.allclose(poses, evaluate.sample_start_poses(m, 200, seed=2, avoid=(5.0, 5.0)))
+    np.testing.assert_array_equal(poses, rollout.sample_start_poses(m, 200, seed=1, avoid=(5.0, 5.0)))
+    assert not np.allclose(poses, rollout.sample_start_poses(m, 200, seed=2, avoid=(5.0, 5.0)))
     occupied = np.asarray(jax.vmap(m.is_occupied)(jnp.asarray(poses[:, :2])))
     assert not occupied.any()
 
@@ -495,7 +497,7 @@ def test_eval_reads_a_live_runs_metrics_ahead_of_its_checkpoint_but_refuses_stal
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows + extra)
-    ahead = evaluate.load_run_dir(run)[2]
+    ahead = restore.load_run_dir(run)[2]
     assert len(ahead) == len(rows)
     assert [(r["reward"], r["seed"], r["episode"]) for r in ahead] == [
         (r["reward"], int(r["seed"]), int(r["episode"])) for r in rows]
@@ -503,20 +505,20 @@ def test_eval_reads_a_live_runs_metrics_ahead_of_its_checkpoint_but_refuses_stal
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows[:-1])
-    with pytest.raises(evaluate.RunDirError, match="do not match its checkpoints"):
-        evaluate.load_run_dir(run)
+    with pytest.raises(RunDirError, match="do not match its checkpoints"):
+        restore.load_run_dir(run)
     # While a process trains the directory, a moment of disagreement is waited out: here the metrics
     # "catch up" after 0.5 s, as a live trainer's do right after its checkpoint.
     import threading
 
     from jaxnav._files import try_lock
-    from jaxnav.experiment.run import DIR_LOCK
+    from jaxnav.experiment.locks import DIR_LOCK
 
     held = try_lock(run / DIR_LOCK)
     catch_up = threading.Timer(0.5, shutil.copy, (trained / METRICS_FILE, run / METRICS_FILE))
     catch_up.start()
     try:
-        assert len(evaluate.load_run_dir(run)[2]) == len(rows)
+        assert len(restore.load_run_dir(run)[2]) == len(rows)
     finally:
         catch_up.join()
         held.close()
@@ -552,7 +554,7 @@ def test_train_refuses_a_run_dir_another_process_is_training(trained, tmp_path):
     """While a process holds a run directory's training lock, train.py --resume there exits 2 and changes
     nothing; the lock goes with the process that held it."""
     from jaxnav._files import try_lock
-    from jaxnav.experiment.run import DIR_LOCK, training_elsewhere
+    from jaxnav.experiment.locks import DIR_LOCK, training_elsewhere
 
     run = _copy(trained, tmp_path)
     assert not training_elsewhere(run)
@@ -571,7 +573,8 @@ def test_train_refuses_a_run_dir_another_process_is_training(trained, tmp_path):
 INTERRUPTED_RUN = """
 import sys
 import numpy as np
-from jaxnav.experiment.run import CHECKPOINT_FILE, build, read_config
+from jaxnav.experiment.build import build
+from jaxnav.experiment.rundir import CHECKPOINT_FILE, read_config
 from jaxnav.sac.driver import fit
 run = sys.argv[1]
 exp = build(read_config(run))
@@ -598,10 +601,10 @@ def test_train_resume_continues_an_interrupted_run(trained, tmp_path):
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((run / "summary.json").read_text())
     assert summary["episodes_done"] == [cfg.episodes] * len(VARIANTS)
-    # Totals span both sessions; this_session is the resumed one alone.
-    session = summary["this_session"]
-    assert summary["wall_seconds"] == pytest.approx(meta["wall_seconds"] + session["wall_seconds"])
-    assert 0 < session["env_steps"] < summary["env_steps"]
+    # Totals span both calls; this_session is the resumed one alone.
+    latest = summary["this_session"]
+    assert summary["wall_seconds"] == pytest.approx(meta["wall_seconds"] + latest["wall_seconds"])
+    assert 0 < latest["env_steps"] < summary["env_steps"]
     resumed = list(csv.DictReader(open(run / METRICS_FILE)))
     original = list(csv.DictReader(open(trained / METRICS_FILE)))
     assert len(resumed) == len(original) == cfg.episodes * len(VARIANTS)
@@ -617,7 +620,7 @@ def test_extend_trains_a_finished_run_on_in_a_new_directory(trained, tmp_path):
     checkpoint (its first episodes are RUN's rows, as a longer run's are: tests/test_sac.py checks the bits),
     trains to N and leaves RUN as it was; what it cannot continue is refused before anything is written."""
     from jaxnav.experiment.config import parse_command_line
-    from jaxnav.experiment.run import RunDirError, start_extension
+    from jaxnav.experiment.extend import start_extension
 
     before = (trained / CHECKPOINT_FILE).read_bytes()
     cfg = read_config(trained)
@@ -689,7 +692,7 @@ def test_sigint_checkpoints_the_chunk_in_flight_and_resume_finishes(tmp_path):
 
 def _copy_run(trained: Path, tmp_path: Path, rewards: str) -> Path:
     """A copy of the smoke run restricted to ``rewards`` (same seed): config, checkpoint and metrics."""
-    from jaxnav.experiment.run import build
+    from jaxnav.experiment.build import build
 
     exp, states = load_trained(trained)
     keep = [i for i, (r, _) in enumerate(exp.spec.labels) if r in rewards.split(",")]
@@ -713,22 +716,22 @@ def test_derived_runs_match_trained_runs(trained, evaluated, tmp_path):
     """RFWSR and RFWSRAC derived from RFAC and RFWAC give the results of the trained runs, and are marked."""
     out, proc, _ = evaluated
     assert proc.returncode == 0, proc.stderr
-    full = {(r["reward"], r["seed"]): r for r in json.loads((out / evaluate.RESULTS_FILE).read_text())["runs"]}
+    full = {(r["reward"], r["seed"]): r for r in json.loads((out / pipeline.RESULTS_FILE).read_text())["runs"]}
     run = _copy_run(trained, tmp_path, "RFAC,RFWAC")
-    results = evaluate.evaluate_run_dir(run, out=tmp_path / "ev", derive=["RFWSR", "RFWSRAC"])
+    results = pipeline.evaluate_run_dir(run, out=tmp_path / "ev", derive=["RFWSR", "RFWSRAC"])
     got = {(r["reward"], r["seed"]): r for r in results["runs"]}
     assert set(got) == set(full)
     for label, row in got.items():
         assert row["final"] == full[label]["final"] and row["return"] == full[label]["return"], label
         assert row["derived_from"] == {"RFWSR": "RFAC", "RFWSRAC": "RFWAC"}.get(label[0])
-    assert "RFWSR (derived)" in (tmp_path / "ev" / evaluate.TABLE_FILE).read_text()
+    assert "RFWSR (derived)" in (tmp_path / "ev" / pipeline.TABLE_FILE).read_text()
 
 
 def evaluate_outputs(run: Path, tmp_path: Path) -> Path:
     """eval of ``run`` into a fresh folder (its outputs' folder)."""
     out = tmp_path / "reference-eval"
     if not out.exists():
-        evaluate.evaluate_run_dir(run, out=out)
+        pipeline.evaluate_run_dir(run, out=out)
     return out
 
 
@@ -740,20 +743,20 @@ def test_derivation_refused_where_the_bonus_fired(trained, tmp_path):
     fields = lines[1].strip().split(",")
     fields[header.index("ended")] = "reached"
     (run / METRICS_FILE).write_text(lines[0] + ",".join(fields) + "\n" + "".join(lines[2:]))
-    with pytest.raises(evaluate.RunDirError, match=r"cannot derive RFWSR/seed0 .*bonus fired.*python train.py "
+    with pytest.raises(RunDirError, match=r"cannot derive RFWSR/seed0 .*bonus fired.*python train.py "
                                                    r"--preset smoke --rewards RFWSR --out \S+-RFWSR-seed0$"):
-        evaluate.evaluate_run_dir(run, out=tmp_path / "ev", derive=["RFWSR"])
+        pipeline.evaluate_run_dir(run, out=tmp_path / "ev", derive=["RFWSR"])
     # With a run directory of the same task that trained RFWSR/seed0, that run stands in (not derived).
-    results = evaluate.evaluate_run_dir(run, out=tmp_path / "ev2", derive=["RFWSR", "RFWSRAC"], supplies=[trained])
+    results = pipeline.evaluate_run_dir(run, out=tmp_path / "ev2", derive=["RFWSR", "RFWSRAC"], supplies=[trained])
     got = {r["reward"]: r for r in results["runs"]}
     assert got["RFWSR"]["derived_from"] is None and got["RFWSRAC"]["derived_from"] == "RFWAC"
-    full = {r["reward"]: r for r in json.loads((evaluate_outputs(trained, tmp_path) / evaluate.RESULTS_FILE)
+    full = {r["reward"]: r for r in json.loads((evaluate_outputs(trained, tmp_path) / pipeline.RESULTS_FILE)
                                                 .read_text())["runs"]}
     assert got["RFWSR"]["final"] == full["RFWSR"]["final"]
     (tmp_path / "b").mkdir()
     only_rfac = _copy_run(trained, tmp_path / "b", "RFAC")
-    with pytest.raises(evaluate.RunDirError, match="no trained variant"):
-        evaluate.evaluate_run_dir(only_rfac, out=tmp_path / "ev", derive=["RFWSRAC"])
+    with pytest.raises(RunDirError, match="no trained variant"):
+        pipeline.evaluate_run_dir(only_rfac, out=tmp_path / "ev", derive=["RFWSRAC"])
 
 
 def test_baseline_and_policy_export(trained, evaluated, tmp_path):
@@ -761,10 +764,10 @@ def test_baseline_and_policy_export(trained, evaluated, tmp_path):
     import jaxnav
 
     out, proc, _ = evaluated
-    results = json.loads((out / evaluate.RESULTS_FILE).read_text())
+    results = json.loads((out / pipeline.RESULTS_FILE).read_text())
     base = results["baseline"]
-    assert base["reward"] == evaluate.BASELINE_NAME and base["starts"]["n"] == STARTS
-    assert "go-to-pose (classical baseline)" in (out / evaluate.TABLE_FILE).read_text()
+    assert base["reward"] == evaluation.BASELINE_NAME and base["starts"]["n"] == STARTS
+    assert "go-to-pose (classical baseline)" in (out / pipeline.TABLE_FILE).read_text()
     proc = run_script("eval.py", str(trained), "--out", str(tmp_path / "ev"), "--export-policies",
                       str(tmp_path / "pol"))
     assert proc.returncode == 0, proc.stderr
@@ -788,7 +791,7 @@ def test_derive_policy_gives_the_trained_variants_policy_and_refuses_where_the_b
     an existing file without --force."""
     import jaxnav
     from jaxnav.experiment.derive import derive_policy
-    from jaxnav.experiment.run import read_metrics_csv
+    from jaxnav.experiment.metrics import read_metrics_csv
 
     script = load_experiment("derive_policy")
     pol = tmp_path / "pol"
@@ -813,19 +816,19 @@ def test_derive_policy_gives_the_trained_variants_policy_and_refuses_where_the_b
     twin = jaxnav.load_policy(twin_file)
     rows, config = read_metrics_csv(trained / METRICS_FILE), read_config(trained)
     fired = [dict(r, ended="reached") if (r["reward"], r["episode"]) == ("RFAC", 2) else r for r in rows]
-    with pytest.raises(evaluate.RunDirError, match="RFAC/seed0 reached the target in episode 2"):
+    with pytest.raises(RunDirError, match="RFAC/seed0 reached the target in episode 2"):
         derive_policy(twin, "RFWSR", fired, config)
-    with pytest.raises(evaluate.RunDirError, match="differ in more than the accomplishment bonus"):
+    with pytest.raises(RunDirError, match="differ in more than the accomplishment bonus"):
         derive_policy(twin, "RFWSRAC", rows, config)
-    with pytest.raises(evaluate.RunDirError, match="not that run's complete record"):
+    with pytest.raises(RunDirError, match="not that run's complete record"):
         derive_policy(twin, "RFWSR", [r for r in rows if r["episode"] != 1], config)
     repeated = [dict(r, episode=1) if (r["reward"], r["episode"]) == ("RFAC", 2) else r for r in rows]
-    with pytest.raises(evaluate.RunDirError, match="not that run's complete record"):
+    with pytest.raises(RunDirError, match="not that run's complete record"):
         derive_policy(twin, "RFWSR", repeated, config)
-    with pytest.raises(evaluate.RunDirError, match="the metrics are of another run"):
+    with pytest.raises(RunDirError, match="the metrics are of another run"):
         derive_policy(twin, "RFWSR", rows, dataclasses.replace(config, theta_error="wrapped"))
     relabelled = dataclasses.replace(twin, meta=dict(twin.meta, reward="RFWAC"))
-    with pytest.raises(evaluate.RunDirError, match="its reward weights are not that variant's"):
+    with pytest.raises(RunDirError, match="its reward weights are not that variant's"):
         derive_policy(relabelled, "RFWSRAC", rows, config)
     before = {p.name: p.read_bytes() for p in pol.iterdir()}
     for argv, why in (([twin_file, "RFWSRAC", "--run", str(trained)], "accomplishment bonus"),
@@ -848,8 +851,8 @@ def test_publish_run_copies_the_small_outputs_only(trained, evaluated, tmp_path)
     written = module.publish(trained, dest, out)
     names = sorted(p.name for p in dest.iterdir())
     assert names == sorted(p.name for p in written)
-    assert {CONFIG_FILE, METRICS_FILE, "summary.json", evaluate.TABLE_FILE, evaluate.RESULTS_FILE} <= set(names)
-    assert CHECKPOINT_FILE not in names and evaluate.GIF_FILE not in names and "stale.txt" not in names
+    assert {CONFIG_FILE, METRICS_FILE, "summary.json", pipeline.TABLE_FILE, pipeline.RESULTS_FILE} <= set(names)
+    assert CHECKPOINT_FILE not in names and pipeline.GIF_FILE not in names and "stale.txt" not in names
     assert (dest / METRICS_FILE).read_bytes() == (trained / METRICS_FILE).read_bytes()
     run = _copy(trained, tmp_path)
     (run / "summary.json").unlink()
@@ -878,12 +881,12 @@ def test_combine_published_derives_from_published_folders_as_eval_derive_does(tr
     twin's bonus fired is refused with the command that trains it, or taken from a --with folder; folders of
     another task, or holding the same run, are refused; a derived evaluation episode that reaches the target
     earns the variant's bonus, not the twin's."""
-    from jaxnav.experiment.run import read_metrics_csv
+    from jaxnav.experiment.metrics import read_metrics_csv
 
     script = load_experiment("combine_published")
     out, proc, _ = evaluated
     assert proc.returncode == 0, proc.stderr
-    full = json.loads((out / evaluate.RESULTS_FILE).read_text())
+    full = json.loads((out / pipeline.RESULTS_FILE).read_text())
     rows = read_metrics_csv(trained / METRICS_FILE)
     config = read_config(trained)
     base = _published_subset(full, rows, config, ("RFAC", "RFWAC"))
@@ -900,9 +903,9 @@ def test_combine_published_derives_from_published_folders_as_eval_derive_does(tr
         assert merged["training"][variant] == full["training"][variant]
     assert len(merged_rows) == len(rows)
     written = script.write(merged, merged_rows, tmp_path / "all")
-    assert {p.name for p in written} == {evaluate.RESULTS_FILE, evaluate.TABLE_FILE, evaluate.FIGURE_FILES["fig9"],
-                                         evaluate.FIGURE_FILES["fig10"], evaluate.FIGURE_FILES["success"]}
-    assert "RFWSR (derived)" in (tmp_path / "all" / evaluate.TABLE_FILE).read_text()
+    assert {p.name for p in written} == {pipeline.RESULTS_FILE, pipeline.TABLE_FILE, pipeline.FIGURE_FILES["fig9"],
+                                         pipeline.FIGURE_FILES["fig10"], pipeline.FIGURE_FILES["success"]}
+    assert "RFWSR (derived)" in (tmp_path / "all" / pipeline.TABLE_FILE).read_text()
 
     fired = script.Published(base.results, [dict(r, ended="reached") if (r["reward"], r["episode"]) == ("RFAC", 1)
                                             else r for r in base.rows], config)
@@ -935,7 +938,7 @@ def test_combine_published_joins_the_seeds_of_several_folders(tmp_path):
     """Seeds published in separate folders merge into one table with statistics over all of them; the
     command line writes it, and refuses a folder that is not a published run."""
     script = load_experiment("combine_published")
-    folder = Path(__file__).resolve().parents[1] / "docs" / "study" / "faithful"
+    folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "faithful" / "parts" / "RFAC-RFWAC"
     full = script.load_published(folder)
     parts = [_published_subset(full.results, full.rows, full.config, ("RFAC", "RFWAC"), seeds) for seeds in ((0, 1, 2), (3, 4))]
     merged, rows = script.combine(parts[0], [], [parts[1]], ["seeds 3-4"])
@@ -945,5 +948,5 @@ def test_combine_published_joins_the_seeds_of_several_folders(tmp_path):
     assert len(rows) == len(full.rows)
     assert script.main([str(folder), "--derive", "RFWSR", "--out", str(tmp_path / "x")]) == 2  # seeds 3, 4 fired
     assert script.main([str(folder), "--out", str(tmp_path / "y")]) == 0
-    assert json.loads((tmp_path / "y" / evaluate.RESULTS_FILE).read_text())["variants"] == full.results["variants"]
+    assert json.loads((tmp_path / "y" / pipeline.RESULTS_FILE).read_text())["variants"] == full.results["variants"]
     assert script.main([str(tmp_path), "--out", str(tmp_path / "z")]) == 2

@@ -17,8 +17,8 @@ from jaxnav import maps
 from jaxnav.controller import GoToPose
 from jaxnav.env import NavEnv, split_obs, target_frame_features
 from jaxnav.experiment import table8
-from jaxnav.experiment.evaluate import controller_policy, make_episode
-from jaxnav.experiment.policy import PolicyError, load_policy, save_policy
+from jaxnav.rollout import controller_policy, make_episode
+from jaxnav.policy import PolicyError, load_policy, save_policy
 from jaxnav.rewards import REWARD_COMPONENTS, REWARD_TABLE, reward_weights
 from jaxnav.sac.networks import Actor, deterministic_action
 from tests.shared_files import EXPERIMENTS, REMEDY_DOCS, load_experiment
@@ -282,7 +282,7 @@ def test_path_hint_points_along_the_obstacle_free_path():
 def test_controller_drives_a_forward_only_robot_alike():
     """Told the robot's lowest speed, the controller sends the commands that give its planned velocities,
     so on a forward-only robot (command -1 stops it) it reaches the same outcomes, here from 20 starts."""
-    from jaxnav.experiment.evaluate import sample_start_poses
+    from jaxnav.rollout import sample_start_poses
     from jaxnav.robot import linear_command, linear_velocity
 
     v = jnp.asarray([0.0, 0.25, 0.5, 1.0])
@@ -451,7 +451,7 @@ def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path)
     training (its lock held) are skipped."""
     from jaxnav._files import try_lock
     from jaxnav.experiment.config import parse_command_line
-    from jaxnav.experiment.run import DIR_LOCK
+    from jaxnav.experiment.locks import DIR_LOCK
 
     queue = load_experiment("study_queue")
     runs, repo = tmp_path / "runs", tmp_path / "repo"
@@ -564,7 +564,7 @@ def test_shaped_path_random_is_the_screens_task():
                                   "--episodes", "3000"]), longer) == []
     # Its published seeds were trained to 2000 and extended (train.py --extend): the same task, so
     # combine_published.py joins them.
-    from jaxnav.experiment.run import read_config
+    from jaxnav.experiment.rundir import read_config
 
     for seed in range(5):
         published = read_config(REMEDY_DOCS / f"shaped-path-hint-long-margin-3000-s{seed}")
@@ -726,7 +726,7 @@ def test_path_margin_widens_the_fields_clearance(capsys):
     wider band forces a detour, equal far from the walls; the experiment's --path-margin reaches the
     params, a negative one is refused, and the SPEC default 0 leaves the field as before."""
     from jaxnav.experiment.config import parse_args
-    from jaxnav.experiment.run import make_env
+    from jaxnav.experiment.build import make_env
 
     _, hugging = jaxnav.make("paper", reward="PATH")
     _, wide = jaxnav.make("paper", reward="PATH", path_margin=0.5)
@@ -768,7 +768,7 @@ def test_experiment_builds_the_field_when_any_reward_or_the_observation_reads_it
     """The shaped-path preset, a run set whose later reward is PATH, and --path-hint carry the field; others
     do not."""
     from jaxnav.experiment.config import parse_args
-    from jaxnav.experiment.run import make_env
+    from jaxnav.experiment.build import make_env
 
     for argv in (["--preset", "shaped-path"], ["--rewards", "POTENTIAL,PATH"], ["--preset", "shaped-frame", "--path-hint"]):
         env, params = make_env(parse_args(argv))

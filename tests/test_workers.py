@@ -12,8 +12,9 @@ from pathlib import Path
 
 import pytest
 
+from jaxnav.experiment.rundir import RunDirError
+from jaxnav.experiment.runs import shard_indices
 from jaxnav.experiment.workers import parse_worker, resolve_workers, started_on_core
-from jaxnav.experiment.run import RunDirError, shard_indices
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = ["--preset", "smoke", "--no-progress", "--run-group", "2"]
@@ -81,7 +82,7 @@ def test_summary_counts_every_worker_without_compilation(one_process, two_worker
 
 def test_eval_reads_worker_checkpoints(one_process, two_workers, tmp_path):
     """eval.py on a worker-trained run gives the results of the one-process run."""
-    from jaxnav.experiment.evaluate import evaluate_run_dir
+    from jaxnav.experiment.pipeline import evaluate_run_dir
 
     a = evaluate_run_dir(one_process, out=tmp_path / "a")
     b = evaluate_run_dir(two_workers, out=tmp_path / "b")
@@ -199,7 +200,7 @@ def test_training_lock_admits_one_trainer_or_one_worker_layout(tmp_path, monkeyp
     """A run directory is trained by one process, or by the workers of one layout, never by both: a second
     process, a worker beside a process, the same worker twice and a worker of another layout are refused;
     the workers that --workers starts run under their parent's lock."""
-    from jaxnav.experiment.run import PARENT_LOCK_ENV, RunDirBusy, training_elsewhere, training_lock
+    from jaxnav.experiment.locks import PARENT_LOCK_ENV, RunDirBusy, training_elsewhere, training_lock
 
     def refused(worker=(0, 1)):
         with pytest.raises(RunDirBusy):

@@ -1,1 +1,16 @@
-"""The experiment room: presets, run directories, metrics, checkpoints, Table 8 and figures."""
+"""The experiment room: presets, run directories, metrics, checkpoints, Table 8 and figures.
+
+Its modules, each one concern, importing only the world, the learner and the modules listed above them:
+
+- ``host``: the cores this process may use; ``stats``: spread, Wilson intervals, the exact McNemar test
+- ``config``: the config dataclass, presets, the command line, which fields a run's twins may differ in
+- ``runs``: the runs axis (rewards x seeds) and its per-episode table; ``build``: config to env and trainer
+- ``rundir``: a run directory's files, config.json, fingerprints, creating and resuming one
+- ``metrics``: metrics.csv; ``locks``: who trains a directory now; ``summary``: summary.json, worker status
+- ``restore``: checkpoints read back (any worker layout); ``extend``: --extend; ``tb_logger``: TensorBoard
+- ``training``: the training of one process or worker; ``workers``: one worker process per core
+- ``table8``: Table 8 (Eq. 17, 18); ``evaluation``: deterministic episodes of the runs and the controller
+- ``results``: results.json's records; ``report``: table8.md; ``figures``: Figures 9-13 (matplotlib)
+- ``derive``: runs that need no training; ``export``: policy files of runs and their card
+- ``pipeline``: eval.py's whole pipeline; ``cli``: the command lines
+"""

@@ -12,6 +12,15 @@ import re
 import sys
 from pathlib import Path
 
+from jaxnav.errors import JaxnavError
+from jaxnav.experiment import workers
+from jaxnav.experiment.config import parse_command_line
+from jaxnav.experiment.locks import RunDirBusy
+from jaxnav.experiment.pipeline import evaluate_run_dir
+from jaxnav.experiment.rundir import checkpoint_sources
+from jaxnav.experiment.training import settle_config, train
+from jaxnav.rewards import REWARDS
+
 TRAIN_DOC = """Train SAC on the paper's navigation task: four reward variants x seeds in one compiled program.
 
     python train.py                      # preset paper: RFAC, RFWAC, RFWSR, RFWSRAC x 1 seed x 1000 episodes
@@ -26,7 +35,7 @@ EVAL_DOC = """Evaluate a trained run directory: Table 8 (Eq. 17, 18), Figures 9-
 
     python eval.py runs/paper                 # writes table8.md, results.json, fig9..fig13 PNGs, evaluation.gif
     python eval.py runs/paper --starts 50     # also: success rate from 50 random collision-free start poses
-    python eval.py runs/smoke --out /tmp/ev   # write the outputs elsewhere
+    python eval.py runs/smoke --out runs/ev   # write the outputs elsewhere
     python eval.py runs/x --export-policies policies/   # one policy file per run (jaxnav.load_policy)
     python eval.py runs/x --starts 50 --export-policies policies/ --export-runs RFAC/seed0   # one, with its rates
 """
@@ -61,22 +70,16 @@ def _os_error(err: OSError) -> str:
 
 def _train_all(cfg, explicit):
     """Every run of the config, in this process or in one worker process per core."""
-    from jaxnav.experiment import workers
-    from jaxnav.experiment.run import resume_config, start_extension, train
-
-    from jaxnav.experiment.config import resolve_run_group
-
-    if cfg.extend:  # the new directory is made once, here; its workers then resume it
-        cfg, explicit = start_extension(cfg, explicit), None
-    view = resume_config(cfg, explicit) if cfg.resume else resolve_run_group(cfg)
-    count = workers.resolve_workers(view.workers, view.num_runs, view.run_group)
-    if count == 1 and view.one_core_workers:  # in this process XLA has seen every core: other bits
+    # Settled once (an --extend's new directory made here, its workers then resume it).
+    cfg = settle_config(cfg, explicit)
+    count = workers.resolve_workers(cfg.workers, cfg.num_runs, cfg.run_group)
+    if count == 1 and cfg.one_core_workers:  # in this process XLA has seen every core: other bits
         raise workers.WorkerFailed(
             "--one-core-workers needs 2 or more workers, and this run resolves to 1 (--workers, --run-group or "
             "the usable cores); on one core `taskset -c K python train.py ...` computes the same bits")
     if count == 1:
-        return train(cfg, explicit)
-    out, summary = workers.train_workers(cfg, count, explicit)
+        return train(cfg)
+    out, summary = workers.train_workers(cfg, count)
     print(f"done: {out} ({summary['this_session']['env_steps']:,} env steps in "
           f"{summary['this_session']['wall_seconds']:,.0f} s on {count} workers, "
           f"{summary['this_session']['env_steps_per_second']:,.1f} steps/s)")
@@ -88,17 +91,12 @@ BUSY_EXIT_CODE = 75  # EX_TEMPFAIL: another process trains the run directory now
 
 def train_main(argv=None) -> int:
     """train.py: parse, build, run, report."""
-    from jaxnav.errors import JaxnavError
-    from jaxnav.experiment.config import parse_command_line
-    from jaxnav.experiment.run import RunDirBusy, train
-
     cfg, explicit = parse_command_line(argv, description=TRAIN_DOC.splitlines()[0], prog=_prog("train"))
     try:
         if cfg.worker:  # one worker's share (started by --workers, or by hand on one of several hosts)
-            from jaxnav.experiment import workers
-
             workers.pin_to_assigned_core()
-            out, result = train(cfg, explicit, worker=workers.parse_worker(cfg.worker))
+            worker = workers.parse_worker(cfg.worker)
+            out, result = train(settle_config(cfg, explicit), worker=worker)
         else:
             out, result = _train_all(cfg, explicit)
     except RunDirBusy as err:
@@ -113,8 +111,6 @@ def train_main(argv=None) -> int:
               file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        from jaxnav.experiment.run import checkpoint_sources
-
         out_dir = cfg.out or "runs/" + cfg.preset
         where = ("from the last checkpoint" if Path(out_dir).is_dir() and checkpoint_sources(out_dir)
                  else "(no checkpoint was written yet, so it starts from the beginning)")
@@ -160,8 +156,6 @@ def eval_args(argv=None) -> argparse.Namespace:
                              "cannot derive (repeatable)")
     args = parser.parse_args(argv)
     args.derive = [v.strip() for v in args.derive.split(",") if v.strip()]
-    from jaxnav.rewards import REWARDS
-
     unknown = [v for v in args.derive if v not in REWARDS]
     if unknown:
         parser.error(f"--derive: unknown reward variant(s) {unknown}; choose from {', '.join(REWARDS)}")
@@ -196,9 +190,6 @@ def _run_label(parser, text: str) -> tuple[str, int]:
 def eval_main(argv=None) -> int:
     """eval.py: parse, build, run, report."""
     args = eval_args(argv)
-    from jaxnav.errors import JaxnavError
-    from jaxnav.experiment.evaluate import evaluate_run_dir
-
     try:
         results = evaluate_run_dir(args.run_dir, out=args.out, starts=args.starts, seed=args.seed,
                                    margin=args.margin, export_policies=args.export_policies,

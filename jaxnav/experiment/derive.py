@@ -17,7 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.experiment.run import RESUME_FREE_FIELDS, Experiment, RunDirError, build
+from jaxnav.experiment.build import Experiment, build
+from jaxnav.experiment.config import SAME_TASK_FREE, training_command
+from jaxnav.experiment.rundir import RunDirError
 from jaxnav.experiment.table8 import first_target_episodes
 from jaxnav.rewards import REWARD_COMPONENTS, REWARD_TABLE, reward_weights
 
@@ -34,14 +36,11 @@ def bonus_twin(variant: str, trained: Sequence[str]) -> str | None:
     return None
 
 
-# Fields that may differ between a run directory and one that supplies trained runs to it (``--with``).
-RUN_SET_FIELDS = RESUME_FREE_FIELDS | {"rewards", "seeds", "run_group", "checkpoint_every", "chunk_steps"}
-
-
 def _same_task(a, b) -> list[str]:
-    """The config fields, other than which runs and how they were scheduled, in which two configs differ."""
+    """The config fields in which two configs differ, other than which runs and how they were scheduled
+    (``config.SAME_TASK_FREE``: the fields a directory that supplies trained runs, ``--with``, may differ in)."""
     da, db = dataclasses.asdict(a), dataclasses.asdict(b)
-    return [k for k in da if k not in RUN_SET_FIELDS and da[k] != db.get(k)]
+    return [k for k in da if k not in SAME_TASK_FREE and da[k] != db.get(k)]
 
 
 def derive_runs(exp: Experiment, states, rows: list[dict], variants: Sequence[str], supplies=()):
@@ -78,8 +77,6 @@ def derive_runs(exp: Experiment, states, rows: list[dict], variants: Sequence[st
              if first.get((twins[v], s)) is not None]
     missing = [(v, s, e) for v, s, e in fired if (v, s) not in supplied]
     if missing:
-        from jaxnav.experiment.evaluate import training_command
-
         cfg = exp.config
         raise RunDirError(
             "cannot derive " + "; ".join(f"{v}/seed{s} ({twins[v]}/seed{s} reached the target in episode {e}, so "
@@ -118,8 +115,6 @@ def derive_policy(twin, variant: str, rows: list[dict], config):
     which must be the run that trained the twin (the same training command), and must hold each of the
     twin's training episodes once and none that ended on the target. The actor is the twin's; the reward
     weights are ``variant``'s. RunDirError where any of that fails."""
-    from jaxnav.experiment.evaluate import training_command
-
     missing = [k for k in ("reward", "seed", "episodes_trained", "training_command") if k not in twin.meta]
     if missing:
         raise RunDirError(f"the policy file does not say which run trained it (no {', '.join(missing)} in its "

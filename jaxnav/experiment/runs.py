@@ -52,8 +52,21 @@ class RunSpec:
         return RunSpec(tuple(self.labels[int(i)] for i in indices))
 
 
-def build_runs(env_params: EnvParams, rewards: Sequence[str], seeds: Sequence[int]):
-    """Stack ``env_params`` over rewards x seeds (reward-major); returns (batched params, keys, RunSpec)."""
+def variant_weights(rewards: Sequence[str]) -> np.ndarray:
+    """The weight vectors of reward variants (one row each, in order): where a training turns the names
+    into weights, once; ConfigError names an unknown one."""
+    if not tuple(rewards):
+        raise ConfigError("at least one reward variant is needed")
+    try:
+        return np.stack([reward_weights(r) for r in rewards])
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+
+
+def build_runs(env_params: EnvParams, rewards: Sequence[str], seeds: Sequence[int], weights=None):
+    """Stack ``env_params`` over rewards x seeds (reward-major); returns (batched params, keys, RunSpec).
+
+    ``weights`` are the variants' weight vectors when the caller has them (``variant_weights(rewards)``)."""
     rewards = tuple(rewards)
     seeds = tuple(int(s) for s in seeds)
     if not rewards:
@@ -62,10 +75,7 @@ def build_runs(env_params: EnvParams, rewards: Sequence[str], seeds: Sequence[in
         raise ConfigError("at least one seed is needed")
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"seeds must be distinct, got {list(seeds)}")
-    try:
-        weights = np.stack([reward_weights(r) for r in rewards])
-    except ValueError as err:
-        raise ConfigError(str(err)) from None
+    weights = variant_weights(rewards) if weights is None else np.asarray(weights)
     spec = RunSpec.product(rewards, seeds)
     weights = np.repeat(weights, len(seeds), axis=0)
     n = len(spec)
@@ -73,6 +83,13 @@ def build_runs(env_params: EnvParams, rewards: Sequence[str], seeds: Sequence[in
     batched = batched.replace(reward_weights=jnp.asarray(weights))
     keys = jnp.stack([jax.random.PRNGKey(seed) for _, seed in spec.labels])
     return batched, keys, spec
+
+
+def shard_indices(num_runs: int, worker: int, workers: int, group: int = 0) -> np.ndarray:
+    """The runs worker ``worker`` of ``workers`` trains: a contiguous, balanced block of whole groups."""
+    size = group if group else num_runs
+    groups = np.array_split(np.arange(num_runs // size), workers)[worker]
+    return (groups[:, None] * size + np.arange(size)[None, :]).reshape(-1)
 
 
 def metrics_table(states: RunState, spec: RunSpec) -> dict[str, np.ndarray]:
@@ -100,4 +117,4 @@ def metrics_table(states: RunState, spec: RunSpec) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in cols.items()}
 
 
-__all__ = ["RunSpec", "build_runs", "metrics_table"]
+__all__ = ["RunSpec", "variant_weights", "build_runs", "shard_indices", "metrics_table"]

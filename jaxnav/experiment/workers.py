@@ -1,7 +1,7 @@
 """One training process per core: the runs axis split over worker processes (and, the same way, over hosts).
 
 Runs never interact, so a run directory's runs can be trained by several processes, each owning a
-contiguous block of the runs axis (``run.shard_indices``). Worker k of n is the ordinary command line
+contiguous block of the runs axis (``runs.shard_indices``). Worker k of n is the ordinary command line
 ``jaxnav-train --out DIR --worker k/n``: it trains its block with single-threaded XLA and writes
 ``checkpoint-w<k>of<n>.npz``, ``metrics-w<k>of<n>.csv`` and a small ``status-w<k>of<n>.json``. With
 ``--workers n`` the parent starts the n workers with the standard library's ``subprocess``, each pinned to
@@ -16,7 +16,6 @@ in whatever checkpoints the directory holds, so a run trained with one worker co
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -24,12 +23,18 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
+from jaxnav.experiment.build import Experiment, build
 from jaxnav.experiment.config import ExperimentConfig
-from jaxnav.experiment.run import (METRICS_FILE, PARENT_LOCK_ENV, SUMMARY_FILE, RunDirError, _atomic_write, build,
-                                   checkpoint_sources, code_version, prepare_run_dir, resume_config, shard_files,
-                                   shard_indices, training_lock, write_metrics_csv)
+from jaxnav.experiment.host import usable_cores
+from jaxnav.experiment.locks import PARENT_LOCK_ENV, training_lock
+from jaxnav.experiment.metrics import read_metrics_csv, rows_table, write_metrics_csv
+from jaxnav.experiment.rundir import (METRICS_FILE, RunDirError, checkpoint_file, checkpoint_sources, metrics_file,
+                                      prepare_run_dir, status_file, worker_log_file)
+from jaxnav.experiment.runs import shard_indices
+from jaxnav.experiment.summary import read_status, run_names, summary_record, write_summary
 
 # What makes a worker's XLA single-threaded; results are identical to the multi-threaded default
 # (tests/test_workers.py checks metrics.csv byte for byte), only the cores are shared differently.
@@ -41,21 +46,11 @@ class WorkerFailed(RunDirError):
     """A worker process died; names it and its runs. Every worker's last checkpoint is kept."""
 
 
-def usable_cores() -> list[int]:
-    """The CPU cores this process may run on."""
-    try:
-        return sorted(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return list(range(os.cpu_count() or 1))
-
-
 def resolve_workers(value, num_runs: int, group: int = 0) -> int:
     """``auto``: one worker per usable core on a CPU backend, one on an accelerator; never more workers
     than groups of runs (``run_group``; 0 = one group), since a worker trains whole groups: a run's float
     results depend on its group's size, and so never on the worker count."""
     if str(value) == "auto":
-        import jax
-
         n = len(usable_cores()) if jax.default_backend() == "cpu" else 1
     else:
         try:
@@ -80,8 +75,6 @@ def pin_to_assigned_core() -> None:
     core = os.environ.get(CORE_ENV)
     if core is None or not hasattr(os, "sched_setaffinity"):
         return
-    import jax
-
     seen = len(os.sched_getaffinity(0))
     jax.devices()  # start the client, and with it its threads, before pinning them
     print(f"jaxnav: worker on core {core}; XLA compiles for the {seen} core{'s' if seen > 1 else ''} the "
@@ -128,45 +121,31 @@ def parse_worker(value: str) -> tuple[int, int]:
     return k, n
 
 
-def _read_status(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def merge_metrics(run_dir: Path, workers: int, labels) -> None:
     """The run's metrics.csv from the workers' files, in runs-axis order."""
-    from jaxnav.experiment.run import read_metrics_csv
-    from jaxnav.env import DONE_REASONS
-
     rows = []
     for k in range(workers):
-        path = run_dir / shard_files(k, workers)[1]
+        path = run_dir / metrics_file(k, workers)
         if path.exists():
             rows += read_metrics_csv(path)
     order = {label: i for i, label in enumerate(labels)}
     rows.sort(key=lambda r: (order.get((r["reward"], r["seed"]), len(order)), r["episode"]))
     if not rows:
         return
-    table = {k: np.asarray([r[k] for r in rows]) for k in rows[0]}
-    table = {("done_reason" if k == "ended" else k): v for k, v in table.items()}
-    table["done_reason"] = np.asarray([DONE_REASONS.index(v) for v in table["done_reason"]])
-    write_metrics_csv(run_dir / METRICS_FILE, table)
+    write_metrics_csv(run_dir / METRICS_FILE, rows_table(rows))
 
 
-def train_workers(cfg: ExperimentConfig, workers: int, explicit=None) -> tuple[Path, dict]:
-    """Train ``cfg``'s runs with ``workers`` processes, one per core; returns (run dir, summary)."""
-    from jaxnav.experiment.config import resolve_run_group
-
-    cfg = resume_config(cfg, explicit) if cfg.resume else resolve_run_group(cfg)
+def train_workers(cfg: ExperimentConfig, workers: int) -> tuple[Path, dict]:
+    """Train ``cfg``'s runs (settled: ``training.settle_config``) with ``workers`` processes, one per core;
+    returns (run dir, summary)."""
     exp = build(cfg)  # validate everything before the directory exists
     out, cfg, _ = prepare_run_dir(cfg)
     with training_lock(out):  # for the workers too (PARENT_LOCK_ENV), until their files are merged
         return _train_workers_holding_lock(cfg, exp, out, workers)
 
 
-def _train_workers_holding_lock(cfg: ExperimentConfig, exp, out: Path, workers: int) -> tuple[Path, dict]:
+def _train_workers_holding_lock(cfg: ExperimentConfig, exp: Experiment, out: Path, workers: int) -> tuple[Path, dict]:
+    """Start the workers, show their progress, forward signals, then merge their files and write the summary."""
     labels = exp.spec.labels
     cores = usable_cores()
     env = dict(os.environ)
@@ -174,11 +153,9 @@ def _train_workers_holding_lock(cfg: ExperimentConfig, exp, out: Path, workers: 
     env[PARENT_LOCK_ENV] = str(out.resolve())
     procs, logs = [], []
     for k in range(workers):
-        runs = [f"{r}/seed{s}" for r, s in (labels[i] for i in shard_indices(len(labels), k, workers,
-                                                                              cfg.run_group))]
-        status = out / f"status-w{k}of{workers}.json"
-        status.unlink(missing_ok=True)
-        log = open(out / f"worker-w{k}of{workers}.log", "a")
+        runs = run_names(labels[i] for i in shard_indices(len(labels), k, workers, cfg.run_group))
+        (out / status_file(k, workers)).unlink(missing_ok=True)
+        log = open(out / worker_log_file(k, workers), "a")
         logs.append(log)
         command = [sys.executable, "-m", "jaxnav", "train", "--out", str(out), "--resume", "--no-progress",
                    "--worker", f"{k}/{workers}"]
@@ -193,6 +170,7 @@ def _train_workers_holding_lock(cfg: ExperimentConfig, exp, out: Path, workers: 
     stopping = {"signal": None}
 
     def forward(signum, _frame):
+        """Ctrl-C or SIGTERM: each worker finishes its chunk and checkpoints; a second one kills them."""
         if stopping["signal"] is not None:  # a second Ctrl-C: stop at once
             for _, _, p in procs:
                 p.send_signal(signal.SIGKILL)
@@ -217,7 +195,7 @@ def _train_workers_holding_lock(cfg: ExperimentConfig, exp, out: Path, workers: 
             if bar is not None:
                 done = 0
                 for k in range(workers):
-                    st = _read_status(out / f"status-w{k}of{workers}.json")
+                    st = read_status(out, k, workers)
                     if st:
                         done += int(np.minimum(st["episodes"], cfg.episodes).sum())
                 bar.update(done - bar.n)
@@ -240,16 +218,16 @@ def _train_workers_holding_lock(cfg: ExperimentConfig, exp, out: Path, workers: 
     if failed is not None:
         k, runs, code = failed
         how = f"signal {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
-        tail = _log_tail(out / f"worker-w{k}of{workers}.log") if code > 0 else ""  # an exception's message
+        tail = _log_tail(out / worker_log_file(k, workers)) if code > 0 else ""  # an exception's message
         raise WorkerFailed(f"worker {k} (runs {', '.join(runs)}) died ({how}){': ' + tail if tail else ''}; the "
                            f"other workers checkpointed and stopped, every last checkpoint is kept; continue with "
                            f"--out {out} --resume")
     if stopping["signal"] is not None or any(c == 130 for c in codes.values()):
         raise KeyboardInterrupt
-    summary = write_summary(out, workers, labels)
-    for path in stale_checkpoints(out, workers):  # every run now has a newer copy in this layout's files
+    summary = summarise_workers(out, workers, labels)
+    for path, metrics_path in stale_checkpoints(out, workers):  # every run now has a newer copy in this layout's files
         path.unlink(missing_ok=True)
-        path.with_name(path.name.replace("checkpoint", "metrics").replace(".npz", ".csv")).unlink(missing_ok=True)
+        metrics_path.unlink(missing_ok=True)
     return out, summary
 
 
@@ -262,38 +240,24 @@ def _log_tail(path: Path) -> str:
     return lines[-1][:300] if lines else ""
 
 
-def write_summary(out: Path, workers: int, labels) -> dict:
-    """summary.json over every worker: env steps, training wall time (compilation excluded), the rate."""
-    import jax
-
-    statuses = [_read_status(out / f"status-w{k}of{workers}.json") or {} for k in range(workers)]
+def summarise_workers(out: Path, workers: int, labels) -> dict:
+    """summary.json over every worker's status: env steps, training wall time (compilation excluded), the rate."""
+    statuses = [read_status(out, k, workers) or {} for k in range(workers)]
     steps = sum(int(s.get("env_steps", 0)) for s in statuses)
     wall = max((float(s.get("wall_seconds", 0.0)) for s in statuses), default=0.0)  # workers run side by side
     session_steps = sum(int(s.get("session_env_steps", 0)) for s in statuses)
     session_wall = max((float(s.get("session_wall_seconds", 0.0)) for s in statuses), default=0.0)
-    summary = {
-        "runs": [f"{r}/seed{s}" for r, s in labels],
-        "episodes_done": [e for s in statuses for e in s.get("episodes", [])],
-        "env_steps": steps,
-        "wall_seconds": wall,
-        "env_steps_per_second": steps / max(wall, 1e-9),
-        "compile_seconds": [float(s.get("compile_seconds", 0.0)) for s in statuses],
-        "workers": workers,
-        "this_session": {"env_steps": session_steps, "wall_seconds": session_wall,
-                         "env_steps_per_second": session_steps / max(session_wall, 1e-9)},
-        "devices": [str(d) for d in jax.local_devices()],
-        "jax_version": jax.__version__,
-        "jaxnav_commit": code_version(),
-    }
-    _atomic_write(out / SUMMARY_FILE, json.dumps(summary, indent=2))
-    return summary
+    return write_summary(out, summary_record(
+        labels, [e for s in statuses for e in s.get("episodes", [])], steps, wall,
+        [float(s.get("compile_seconds", 0.0)) for s in statuses], workers, session_steps, session_wall))
 
 
-def stale_checkpoints(run_dir: Path, workers: int) -> list[Path]:
-    """Checkpoints of another worker layout than ``workers`` (superseded once every worker has checkpointed)."""
-    mine = {shard_files(k, workers)[0] for k in range(workers)}
-    return [path for path, _ in checkpoint_sources(run_dir) if path.name not in mine]
+def stale_checkpoints(run_dir: Path, workers: int) -> list[tuple[Path, Path]]:
+    """(checkpoint, metrics) pairs of another worker layout than ``workers`` (superseded once every worker
+    has checkpointed)."""
+    mine = {checkpoint_file(k, workers) for k in range(workers)}
+    return [pair for pair in checkpoint_sources(run_dir) if pair[0].name not in mine]
 
 
 __all__ = ["train_workers", "resolve_workers", "parse_worker", "pin_to_assigned_core", "started_on_core",
-           "usable_cores", "merge_metrics", "write_summary", "WorkerFailed", "SINGLE_THREAD_XLA"]
+           "merge_metrics", "summarise_workers", "stale_checkpoints", "WorkerFailed", "SINGLE_THREAD_XLA", "CORE_ENV"]

@@ -1,0 +1,90 @@
+"""From a configuration to the objects it describes: the env, the runs axis and the trainer.
+
+Nothing here touches a run directory or allocates the training state on a device; ``build`` is what
+every command does first, so a config that cannot be built is refused before anything is written.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav import maps
+from jaxnav.env import EnvParams, NavEnv, ensure_path_distance, make
+from jaxnav.experiment.config import ExperimentConfig
+from jaxnav.experiment.runs import RunSpec, build_runs, variant_weights
+from jaxnav.sac.train import ConfigError, SACConfig, SACHyperparams, Trainer
+
+
+@dataclass
+class Experiment:
+    """Everything built from a config: the env, the runs axis and the trainer."""
+
+    config: ExperimentConfig
+    env: NavEnv
+    params: EnvParams  # unbatched
+    spec: RunSpec
+    keys: jax.Array
+    trainer: Trainer
+
+
+def sac_config(cfg: ExperimentConfig) -> SACConfig:
+    """Static trainer configuration from an experiment config."""
+    return SACConfig(episodes=cfg.episodes, max_episode_steps=cfg.max_steps, hidden=cfg.hidden,
+                     batch_size=cfg.batch_size, buffer_size=cfg.buffer_size, chunk_steps=cfg.chunk_steps,
+                     update_schedule=cfg.update_schedule, max_minibatches=cfg.max_minibatches,
+                     run_group=max(cfg.run_group, 0))
+
+
+def hyperparams(cfg: ExperimentConfig) -> SACHyperparams:
+    """Traced SAC hyperparameters from an experiment config."""
+    return SACHyperparams(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(SACHyperparams)})
+
+
+def make_env(cfg: ExperimentConfig, weights=None):
+    """The environment and unbatched params an experiment config describes; ``weights`` are its reward
+    variants' weight vectors (``runs.variant_weights(cfg.rewards)``, computed here when not given)."""
+    weights = variant_weights(cfg.rewards) if weights is None else weights
+    if str(cfg.map).lower().endswith((".yaml", ".yml")):
+        occupancy_map = maps.load(cfg.map)
+    else:
+        occupancy_map = maps.load(cfg.map, resolution=cfg.resolution)
+    env, params = make(occupancy_map, reward=weights[0], start=cfg.start, target=cfg.target,
+                       max_steps=cfg.max_steps, dt=cfg.dt, lidar_range=cfg.lidar_range,
+                       theta_error=cfg.theta_error, integrator=cfg.integrator,
+                       max_wheel_speed=cfg.max_wheel_speed, random_start_prob=cfg.random_start_prob,
+                       min_linear_velocity=cfg.min_linear_velocity, target_frame=cfg.target_frame,
+                       path_hint=cfg.path_hint, path_margin=cfg.path_margin)
+    # The runs' rewards are set per run later; the field must be there if any of them reads it.
+    return env, ensure_path_distance(env, params, weights)
+
+
+def build(cfg: ExperimentConfig) -> Experiment:
+    """Build env, runs and trainer (no device allocation of the training state yet); ConfigError or
+    MapError name what cannot be built. The reward names become weights here, once."""
+    weights = variant_weights(cfg.rewards)
+    try:
+        env, params = make_env(cfg, weights)
+    except maps.MapError:
+        raise
+    except (ValueError, TypeError) as err:
+        raise ConfigError(str(err)) from None
+    batched, keys, spec = build_runs(params, cfg.rewards, cfg.seeds, weights)
+    trainer = Trainer(sac_config(cfg), env, batched, hyperparams(cfg))
+    return Experiment(config=cfg, env=env, params=params, spec=spec, keys=keys, trainer=trainer)
+
+
+def sub_experiment(exp: Experiment, indices) -> Experiment:
+    """The experiment restricted to the runs at ``indices`` (a worker's share)."""
+    indices = np.asarray(indices)
+    take = lambda x: jnp.asarray(np.asarray(x)[indices])  # noqa: E731 - one slice of the runs axis
+    env_params = jax.tree_util.tree_map(take, jax.device_get(exp.trainer.inputs.env_params))
+    trainer = Trainer(exp.trainer.config, exp.env, env_params, hyperparams(exp.config))
+    return dataclasses.replace(exp, spec=exp.spec.subset(indices), keys=take(exp.keys), trainer=trainer)
+
+
+__all__ = ["Experiment", "sac_config", "hyperparams", "make_env", "build", "sub_experiment"]

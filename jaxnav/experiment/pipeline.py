@@ -1,0 +1,135 @@
+"""The ``eval.py`` pipeline: a run directory in; Table 8, results.json, Figures 9-13, the GIF and policy files out.
+
+``evaluate_run_dir`` validates the run directory completely before anything is computed, builds every
+output in a temporary folder and only then moves the files into place, so a refused run directory
+leaves no file behind.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from jaxnav.experiment import table8
+from jaxnav.experiment.derive import derive_runs
+from jaxnav.experiment.evaluation import baseline_controller, evaluate, evaluate_controller, evaluate_starts
+from jaxnav.experiment.export import export_with_card, read_policy_records
+from jaxnav.experiment.report import markdown_report
+from jaxnav.experiment.restore import load_run_dir
+from jaxnav.experiment.results import baseline_record, jsonable, run_record, starts_summary
+from jaxnav.experiment.rundir import RunDirError
+from jaxnav.rollout import random_starts_for
+
+# Output files written by ``evaluate_run_dir`` (the starts figure only with ``starts > 0``).
+TABLE_FILE = "table8.md"
+RESULTS_FILE = "results.json"
+TRAJECTORIES_FILE = "trajectories.npz"
+FIGURE_FILES = {
+    "fig9": "fig9_average_reward.png",
+    "fig10": "fig10_average_steps.png",
+    "fig11": "fig11_xy_over_time.png",
+    "fig12": "fig12_theta_over_time.png",
+    "fig13": "fig13_paths.png",
+    "success": "training_success.png",  # not the paper's: target endings per seed over training
+}
+GIF_FILE = "evaluation.gif"
+STARTS_FIGURE_FILE = "starts_paths.png"
+
+
+def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: float = 0.25,
+                     export_policies=None, export_runs=None, derive=(), supplies=(), export_name=None) -> dict:
+    """The whole of ``eval.py``: validate, evaluate, write Table 8, results.json, Figures 9-13 and the GIF.
+
+    Everything is validated and built before the first file is written; the outputs are produced in a
+    temporary folder and moved into ``out`` (default: ``run_dir``) at the end. Returns the results dict.
+    """
+    # matplotlib (an optional extra) loads for eval only: train.py imports this module through the CLI
+    from jaxnav.experiment import figures
+
+    run_dir = Path(run_dir)
+    out = run_dir if out is None else Path(out)
+    if starts < 0:
+        raise ValueError(f"--starts must be >= 0, got {starts}")
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"{out}: --out exists and is not a directory")
+    exp, states, rows = load_run_dir(run_dir)
+    others = [load_run_dir(d) for d in supplies]
+    exp, states, rows, derived = derive_runs(exp, states, rows, derive, others)
+
+    if export_policies is not None:
+        read_policy_records(export_policies)  # a bad records file is refused before anything is written
+    if export_runs is not None:
+        unknown = [f"{r}/seed{k}" for r, k in export_runs if (r, k) not in exp.spec.labels]
+        if unknown:
+            raise ValueError(f"--export-runs: {', '.join(unknown)} not in {run_dir} (its runs: "
+                             f"{', '.join(f'{r}/seed{k}' for r, k in exp.spec.labels)})")
+    rollouts = evaluate(exp, states)
+    first_target = table8.first_target_episodes(rows)
+    episodes_done = np.asarray(states.episode)
+    failed = np.asarray(states.failed)
+    runs = [run_record(exp, rollouts, i, episodes_done[i], failed[i]) for i in range(len(exp.spec))]
+    for r in runs:
+        r["first_target_episode"] = first_target.get((r["reward"], r["seed"]))
+        r["derived_from"] = derived.get((r["reward"], r["seed"]))
+    per_variant = {v: table8.variant_statistics([r for r in runs if r["reward"] == v]) for v in exp.spec.rewards}
+    cfg = exp.config
+    results = {
+        "run_dir": str(run_dir),
+        "config": {"preset": cfg.preset, "episodes": cfg.episodes, "rewards": exp.spec.rewards,
+                   "seeds": list(exp.spec.seeds), "map": cfg.map, "max_steps": cfg.max_steps, "dt": cfg.dt},
+        "start": np.asarray(exp.params.start, float).tolist(),
+        "target": np.asarray(exp.params.target, float).tolist(),
+        "tolerance": {"xy_m": float(exp.params.goal_tolerance_xy), "theta_rad": float(exp.params.goal_tolerance_theta)},
+        "equations": {"error_percent": "Eq. 17: |tv - av| / |tv| x 100", "average_error_percent":
+                      "Eq. 18: (Ex% + Ey% + Etheta%) / 3"},
+        "runs": runs,
+        "variants": per_variant,
+        "paper_table8": table8.PAPER_TABLE8,
+        "training": table8.training_outcomes(rows, exp.params.target, float(exp.params.goal_tolerance_xy),
+                                             float(exp.params.goal_tolerance_theta)),
+    }
+    start_poses = start_out = None
+    if starts > 0:
+        start_poses = random_starts_for(exp.params, starts, seed=seed, margin=margin)
+        start_out = evaluate_starts(exp, states, start_poses)
+        results["starts"] = starts_summary(exp, start_poses, start_out, seed, margin)
+    baseline_rollout, baseline_starts = evaluate_controller(exp, baseline_controller(exp), start_poses)
+    results["baseline"] = baseline_record(exp, baseline_rollout, baseline_starts)
+
+    tmp = Path(tempfile.mkdtemp(prefix="jaxnav-eval-"))
+    try:
+        (tmp / RESULTS_FILE).write_text(json.dumps(jsonable(results), indent=2, allow_nan=True))
+        (tmp / TABLE_FILE).write_text(markdown_report(results, rollouts.dt))
+        np.savez_compressed(tmp / TRAJECTORIES_FILE, poses=rollouts.poses, ranges=rollouts.ranges,
+                            actions=rollouts.actions, rewards=rollouts.rewards, steps=rollouts.steps,
+                            done_reason=rollouts.done_reason,
+                            labels=np.asarray([f"{r}/seed{s}" for r, s in rollouts.labels]))
+        figures.fig9_average_reward(rows, exp.spec, tmp / FIGURE_FILES["fig9"])
+        figures.fig10_average_steps(rows, exp.spec, tmp / FIGURE_FILES["fig10"], max_steps=cfg.max_steps)
+        figures.fig11_xy_over_time(rollouts, exp.params.target, tmp / FIGURE_FILES["fig11"])
+        figures.fig12_theta_over_time(rollouts, exp.params, tmp / FIGURE_FILES["fig12"])
+        figures.fig13_paths(rollouts, exp.params, tmp / FIGURE_FILES["fig13"])
+        figures.training_success(rows, exp.spec, tmp / FIGURE_FILES["success"])
+        figures.evaluation_gif(rollouts, exp.params, tmp / GIF_FILE)
+        if start_out is not None:
+            figures.starts_paths(exp.spec, start_poses, start_out, exp.params, tmp / STARTS_FIGURE_FILE)
+        out.mkdir(parents=True, exist_ok=True)
+        written = []
+        for path in sorted(tmp.iterdir()):
+            shutil.move(str(path), str(out / path.name))
+            written.append(str(out / path.name))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    if export_policies is not None:
+        written += export_with_card(exp, states, results, export_policies, export_runs, export_name)
+    results["out"] = str(out)
+    results["written"] = written
+    return results
+
+
+__all__ = ["evaluate_run_dir", "FIGURE_FILES", "GIF_FILE", "TABLE_FILE", "RESULTS_FILE", "TRAJECTORIES_FILE",
+           "STARTS_FIGURE_FILE"]
