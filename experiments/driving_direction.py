@@ -1,7 +1,8 @@
 """Which way the learned policies drive: forwards or in reverse, and the turn left when they arrive.
 
-    python eval.py runs/study --out /tmp/study-eval          # writes trajectories.npz (paper start)
-    python experiments/driving_direction.py /tmp/study-eval  # prints a markdown table
+    python eval.py runs/faithful --out runs/faithful-eval            # writes trajectories.npz (paper start)
+    python experiments/driving_direction.py runs/faithful-eval       # prints a markdown table
+    python experiments/driving_direction.py docs/results/faithful/parts/RFAC-RFWAC   # a published folder
 
 For each policy of an eval.py output directory (its deterministic episode from the paper start): the
 mean applied linear velocity over the first 100 steps (negative: reversing), the heading when the robot

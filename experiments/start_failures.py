@@ -1,7 +1,8 @@
 """Where the random starts of an evaluation fail: behind an obstacle, or on the target facing 2pi off.
 
-    python eval.py runs/x --out /tmp/x-eval --starts 50          # results.json with the random starts
-    python experiments/start_failures.py /tmp/x-eval              # prints a markdown table
+    python eval.py runs/x --out runs/x-eval --starts 50          # results.json with the random starts
+    python experiments/start_failures.py runs/x-eval              # prints a markdown table
+    python experiments/start_failures.py docs/results/remedy      # a published folder
 
 Each random start of an eval.py output directory is *blocked* when the straight line from it to the target
 passes within the collision distance of an obstacle (Table 4: 0.5 m), else *clear*. Per variant (seeds

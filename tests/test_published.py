@@ -199,7 +199,7 @@ def test_the_paper_folder_is_the_paper_preset_and_its_table_regenerates():
     its paper columns are the package's copy of the paper's Table 8."""
     cfg = read_config(RESULTS / "paper")
     assert same_task(cfg, parse_args(["--seeds", "1"])) == []
-    cells = {}
+    cells, variant = {}, None
     for line in (RESULTS / "paper" / "table8.md").read_text().splitlines():
         m = re.match(r"^\| (RFAC|RFWAC|RFWSR|RFWSRAC)? *\| (x|y|theta) \| (.*) \|$", line)
         if m:

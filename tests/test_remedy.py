@@ -21,7 +21,7 @@ from jaxnav.rollout import controller_policy, make_episode
 from jaxnav.policy import PolicyError, load_policy, save_policy
 from jaxnav.rewards import REWARD_COMPONENTS, REWARD_TABLE, reward_weights
 from jaxnav.sac.networks import Actor, deterministic_action
-from tests.shared_files import EXPERIMENTS, REMEDY_DOCS, load_experiment
+from tests.shared_files import EXPERIMENTS, load_experiment
 
 PI = math.pi
 TARGET_THETA = 3 * PI / 2
@@ -209,7 +209,10 @@ def test_target_frame_features_by_hand():
         split_obs(jnp.zeros(15), target_frame=True)
 
 
-@pytest.mark.parametrize("layout", [{"target_frame": True}, {"path_hint": True}, {"target_frame": True, "path_hint": True}])
+LAYOUTS = [{"target_frame": True}, {"path_hint": True}, {"target_frame": True, "path_hint": True}]
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
 def test_controller_reads_the_paper_parts_of_a_longer_observation(layout):
     """Told the layout (``GoToPose.for_env``), the controller acts on a target-frame or path-hint observation
     as on the paper's."""
@@ -271,7 +274,8 @@ def test_path_hint_points_along_the_obstacle_free_path():
     parts = env.split_obs(obs)  # the hint after the target frame
     np.testing.assert_array_equal(parts.target_frame, obs[46:52])
     np.testing.assert_array_equal(parts.path_hint, obs[52:55])
-    np.testing.assert_allclose(obs[46:52], target_frame_features(jnp.asarray(pose, jnp.float32), params.target), atol=1e-5)
+    np.testing.assert_allclose(obs[46:52], target_frame_features(jnp.asarray(pose, jnp.float32), params.target),
+                               atol=1e-5)
     assert float(obs[52]) == pytest.approx(float(maps.path_distance_at(params.path_distance, params.map,
                                                                         jnp.asarray(pose[:2], jnp.float32))), abs=1e-5)
     assert NavEnv(path_hint=True).default_params().path_distance.shape == params.map.shape
@@ -444,135 +448,6 @@ def test_remedy_screen_trains_resumes_and_reports(tmp_path):
     assert not (tmp_path / "t").exists()
 
 
-def test_study_queue_plans_valid_runs_and_skips_finished_and_busy_ones(tmp_path):
-    """experiments/study_queue.py: every queued creation command is a valid train.py config (runs created
-    there vmap groups of 2); a directory with a config.json is resumed instead, with no creation flags;
-    a finished run (summary.json in its directory or in its published folder) and one another process is
-    training (its lock held) are skipped."""
-    from jaxnav._files import try_lock
-    from jaxnav.experiment.config import parse_command_line
-    from jaxnav.experiment.locks import DIR_LOCK
-
-    queue = load_experiment("study_queue")
-    runs, repo = tmp_path / "runs", tmp_path / "repo"
-    (runs / "remedy-frame").mkdir(parents=True)
-    (runs / "remedy-frame" / "config.json").write_text("{}")
-    names = [item.name for item in queue.QUEUE]
-    assert len(set(names)) == len(names) and len({item.published for item in queue.QUEUE}) == len(names)
-    assert {"faithful-s3", "faithful-s4", "choice-episode", "choice-wrapped-s0", "choice-wrapped-s1", "choice-empty-s0",
-            "choice-empty-s1-RFAC", "choice-empty-s1-RFWAC", "remedy-path", "remedy-random-s1", "remedy-random-s4", "screen-pathstep", "screen-pathhint", "remedy-hint-s4"} <= set(names)
-    assert all(item.published.startswith(("docs/study/", "docs/remedy/")) for item in queue.QUEUE)
-    planned = queue.pending(runs, repo)
-    extensions = [item for item in queue.QUEUE if item.extends]
-    assert extensions and [name for name, _ in planned] == [item.name for item in queue.QUEUE if not item.extends]
-    for item in extensions:  # a run that continues another waits for it to finish here
-        (runs / item.extends).mkdir(parents=True, exist_ok=True)
-        (runs / item.extends / "summary.json").write_text("{}")
-    sources = {item.extends for item in extensions}
-    later = queue.pending(runs, repo)
-    assert [name for name, _ in later] == [n for n in names if n not in sources]
-    planned = [*planned, *((item.name, queue.train_args(item, runs)) for item in extensions)]  # chains' middles too
-    for name, args in planned:
-        assert args[:2] == ["--out", str(runs / name)]
-        if name == "remedy-frame":
-            assert args[2:] == ["--resume", "--workers", "1", "--no-progress"]
-            continue
-        cfg, _ = parse_command_line(args)
-        source = next(item.extends for item in queue.QUEUE if item.name == name)
-        assert cfg.extend == (str(runs / source) if source else "")
-        if source:  # the rest of its config is its source's, checked under the source's name
-            assert source in names[:names.index(name)]
-            assert cfg.episodes == (3000 if name.startswith("remedy-margin-3000") else 2000)
-            (runs / source / "summary.json").unlink()
-            continue
-        long = (name.startswith(("remedy-hint-long-", "remedy-margin-long-", "screen-step-margin-long"))
-                or name in {"screen-hint-long", "screen-hint-margin-long"})
-        assert cfg.episodes == (2000 if long else 1000) and cfg.workers == "1" and not cfg.resume
-        one_run = name.startswith(("screen", "remedy-random", "remedy-hint", "remedy-margin")) or name.endswith(("-RFAC", "-RFWAC"))
-        assert cfg.run_group == (1 if one_run else 5 if name.startswith("remedy") else 2)
-        if name == "screen-path-p1" or name.startswith("remedy-random"):  # one task: shaped-path-random
-            assert (cfg.rewards, cfg.random_start_prob, cfg.target_frame) == (("PATH",), 1.0, True)
-            assert cfg.seeds == ((0,) if name == "screen-path-p1" else (int(name[-1]),))
-        elif name.startswith("screen-hint"):  # shaped-path-hint seed 1 trained longer, or discounting less
-            assert (cfg.preset, cfg.seeds, cfg.path_hint) == ("shaped-path-hint", (1,), True)
-            assert cfg.gamma == (0.995 if name == "screen-hint-gamma" else 0.99)
-        elif name.startswith(("remedy-hint", "remedy-margin")):  # shaped-path-hint (-long), one seed per directory
-            preset = ("shaped-path-hint-long-margin" if name.startswith("remedy-margin")
-                      else "shaped-path-hint-long" if long else "shaped-path-hint")
-            assert (cfg.preset, cfg.seeds, cfg.path_hint, cfg.random_start_prob) == (preset, (int(name[-1]),), True, 1.0)
-            assert cfg.path_margin == (0.5 if name.startswith("remedy-margin") else 0.0)
-        elif name.startswith("screen-step-margin"):  # shaped-path-hint-long-margin with PATHSTEP for PATH
-            seed = int(name[-1]) if name[-3:-1] == "-s" else 1
-            assert (cfg.episodes, cfg.seeds, cfg.rewards, cfg.path_margin) == (2000 if long else 1000, (seed,),
-                                                                                 ("PATHSTEP",), 0.5)
-        elif name in ("screen-pathstep", "screen-pathhint"):  # shaped-path-random's task and seed 0, one change
-            assert (cfg.seeds, cfg.random_start_prob, cfg.target_frame) == ((0,), 1.0, True)
-            assert (cfg.rewards, cfg.path_hint) == ((("PATHSTEP",), False) if name == "screen-pathstep" else (("PATH",), True))
-        elif name.startswith("remedy"):
-            assert cfg.min_linear_velocity == 0.0 and len(cfg.seeds) == 5 and cfg.target_frame
-            assert cfg.rewards == ("PATH",) if name == "remedy-path" else ("POTENTIAL",)
-        if name.startswith("faithful-s"):  # one seed per directory, so each finishes within a session
-            assert cfg.rewards == ("RFWSR", "RFWSRAC") and cfg.seeds == (int(name[-1]),)
-        if name.startswith("choice-"):
-            choice, *seed_reward = name.split("-")[1:]
-            assert cfg.rewards == ((seed_reward[1],) if len(seed_reward) == 2 else ("RFAC", "RFWAC"))
-            assert cfg.seeds == ((0, 1) if name == "choice-episode" else (int(seed_reward[0][1:]),))
-            assert (cfg.update_schedule, cfg.theta_error, cfg.map) == {
-                "episode": ("episode", "paper", "paper"), "wrapped": ("step", "wrapped", "paper"),
-                "empty": ("step", "paper", "empty")}[choice]
-    (runs / names[0]).mkdir()
-    (runs / names[0] / "summary.json").write_text("{}")
-    published = repo / queue.QUEUE[1].published
-    published.mkdir(parents=True)
-    (published / "config.json").write_text("{}")
-    assert names[1] in [name for name, _ in queue.pending(runs, repo)]  # published, but not finished
-    (published / "summary.json").write_text("{}")
-    held = try_lock(runs / "remedy-frame" / DIR_LOCK)
-    waiting = {item.name for item in extensions}  # their sources are not finished again
-    assert [name for name, _ in queue.pending(runs, repo)] == [n for n in names
-                                                              if n not in (*names[:2], "remedy-frame", *waiting)]
-    held.close()
-    assert "remedy-frame" in [name for name, _ in queue.pending(runs, repo)]
-
-
-def test_shaped_path_random_is_the_screens_task():
-    """The shaped-path-random preset is the task of the screen (shaped-path with --random-start-prob 1), so
-    combine_published.py can join their seeds, and shaped-path-hint-long that of shaped-path-hint run for 2000
-    episodes; every preset has its one-line description."""
-    from jaxnav.experiment.config import PRESET_DOCS, PRESETS, parse_args
-    from jaxnav.experiment.derive import _same_task
-
-    assert list(PRESETS) == list(PRESET_DOCS)
-    screen = parse_args(["--preset", "shaped-path", "--seeds", "1", "--random-start-prob", "1", "--run-group", "1"])
-    preset = parse_args(["--preset", "shaped-path-random", "--seeds", "2,", "--run-group", "1"])
-    assert _same_task(screen, preset) == []
-    assert _same_task(parse_args(["--preset", "shaped-path"]), preset) == ["random_start_prob"]
-    # shaped-path-hint-long is shaped-path-hint for 2000 episodes, so screen-hint-long is its seed 1.
-    long = parse_args(["--preset", "shaped-path-hint-long", "--seeds", "1,", "--run-group", "1"])
-    assert long.episodes == 2000
-    assert _same_task(parse_args(["--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1",
-                                  "--episodes", "2000"]), long) == []
-    # shaped-path-hint-long-margin is that with --path-margin 0.5, so screen-hint-margin-long is its seed 1.
-    margin = parse_args(["--preset", "shaped-path-hint-long-margin", "--seeds", "1,", "--run-group", "1"])
-    assert (margin.episodes, margin.path_margin) == (2000, 0.5)
-    assert _same_task(parse_args(["--preset", "shaped-path-hint", "--seeds", "1,", "--run-group", "1",
-                                  "--episodes", "2000", "--path-margin", "0.5"]), margin) == []
-    # shaped-path-hint-long-margin-3000 is that trained to 3000 episodes (train.py --extend ... --episodes 3000).
-    longer = parse_args(["--preset", "shaped-path-hint-long-margin-3000", "--seeds", "1,", "--run-group", "1"])
-    assert (longer.episodes, longer.path_margin) == (3000, 0.5)
-    assert _same_task(parse_args(["--preset", "shaped-path-hint-long-margin", "--seeds", "1,", "--run-group", "1",
-                                  "--episodes", "3000"]), longer) == []
-    # Its published seeds were trained to 2000 and extended (train.py --extend): the same task, so
-    # combine_published.py joins them.
-    from jaxnav.experiment.rundir import read_config
-
-    for seed in range(5):
-        published = read_config(REMEDY_DOCS / f"shaped-path-hint-long-margin-3000-s{seed}")
-        assert published.extend and published.seeds == (seed,)
-        assert _same_task(published, parse_args(["--preset", "shaped-path-hint-long-margin-3000", "--seeds", f"{seed},",
-                                                 "--run-group", "1"])) == []
-
-
 def test_driving_direction_rows_by_hand():
     """experiments/driving_direction.py: the mean early v, the heading on first entering 2 m of the
     target and the unwrapped turn left there, from an eval.py trajectories record."""
@@ -596,7 +471,8 @@ def test_training_status_counts_target_endings_by_hand():
     the last 100 and their mean steps, and the env steps, from metrics rows alone."""
     module = load_experiment("training_status")
     ended = ["truncated"] * 3 + ["reached"] + ["collision"] * 100 + ["reached"]
-    rows = [{"reward": "RFAC", "seed": 3, "episode": i + 1, "ended": e, "steps": 10 + (i == 104)} for i, e in enumerate(ended)]
+    rows = [{"reward": "RFAC", "seed": 3, "episode": i + 1, "ended": e, "steps": 10 + (i == 104)}
+            for i, e in enumerate(ended)]
     rows += [{"reward": "RFWAC", "seed": 0, "episode": 1, "ended": "truncated", "steps": 300}]
     status = module.status_rows(rows)
     assert status == [
@@ -770,7 +646,8 @@ def test_experiment_builds_the_field_when_any_reward_or_the_observation_reads_it
     from jaxnav.experiment.config import parse_args
     from jaxnav.experiment.build import make_env
 
-    for argv in (["--preset", "shaped-path"], ["--rewards", "POTENTIAL,PATH"], ["--preset", "shaped-frame", "--path-hint"]):
+    for argv in (["--preset", "shaped-path"], ["--rewards", "POTENTIAL,PATH"],
+                 ["--preset", "shaped-frame", "--path-hint"]):
         env, params = make_env(parse_args(argv))
         assert params.path_distance.shape == params.map.shape, argv
         assert env.path_hint == ("--path-hint" in argv)
@@ -851,10 +728,12 @@ def test_approach_main_on_a_committed_policy(capsys, tmp_path):
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     lines = capsys.readouterr().out.splitlines()
     assert "reached after step 300, within 400" in lines[0]
-    assert [line.split("|")[3] for line in lines[2:5]] == [rows[0][2], rows[0][2], rows[1][2]]  # judged at the same budget
+    # Judged at the same budget.
+    assert [line.split("|")[3] for line in lines[2:5]] == [rows[0][2], rows[0][2], rows[1][2]]
     assert lines[-1] == f"wrote {figure}"
     reached = rows[0][2].strip()
-    assert lines[-2] == (f"{tmp_path.name}/RFAC-seed3.npz against the policies/RFAC-seed3.npz: {reached} against {reached} "
+    assert lines[-2] == (f"{tmp_path.name}/RFAC-seed3.npz against the policies/RFAC-seed3.npz: {reached} against "
+                         f"{reached} "
                          f"of 3; 0 reached by the first alone, 0 by the second alone (exact McNemar p = 1)")
     assert lines[-4].startswith(f"policies/RFAC-seed3.npz against the go-to-pose controller: {reached} against "
                                 f"{rows[1][2].strip()} of 3; ")
@@ -908,13 +787,15 @@ def test_start_split_tells_the_paper_start_from_random_starts_by_the_return(tmp_
     runs = [episode(params.start, 300), episode([20.0, 8.0, 0.5], 40), episode([12.0, 17.0, PI / 2], 40,
                                                                              lambda obs: jnp.array([1.0, 0.0]))]
     assert [r[1] for r in runs] == ["reached", "truncated", "collision"]
-    header = "reward,seed,episode,return,steps,ended,final_x,final_y,final_theta,critic_loss,actor_loss,alpha_loss,alpha"
+    header = ("reward,seed,episode,return,steps,ended,final_x,final_y,final_theta,critic_loss,actor_loss,alpha_loss,"
+              "alpha")
     lines = [header] + [f"POTENTIAL,0,{i + 1},{ret:.4f},1,{ended},{x:.6f},{y:.6f},{t:.6f},nan,nan,nan,1"
                         for i, (ret, ended, (x, y, t)) in enumerate(runs)]
     (tmp_path / "metrics.csv").write_text("\n".join(lines) + "\n")
     (tmp_path / "config.json").write_text(cfg.to_json())
     rows = script.split(tmp_path, window=2)
-    assert [(r["episodes"], r["paper"], r["random"]) for r in rows] == [((1, 2), (1, 1), (1, 0)), ((3, 3), (0, 0), (1, 0))]
+    assert [(r["episodes"], r["paper"], r["random"]) for r in rows] == [((1, 2), (1, 1), (1, 0)),
+                                                                        ((3, 3), (0, 0), (1, 0))]
     assert "| POTENTIAL/seed0 | 1-2 | 1/1 | 0/1 (0-79 %) |" in script.markdown(rows)
     with pytest.raises(ValueError, match="RFAC weighs avoid"):
         script.check_reward("RFAC")

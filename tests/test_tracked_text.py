@@ -144,7 +144,7 @@ def test_the_rules_catch_process_text_and_machine_paths_and_pass_the_project_tex
             "this_session", "Helpers shared by the adapters", "a helper function", "see the issues page",
             "the queue of chunks"]
     rules = [MACHINE_PATH, *PROCESS_WORDS.values()]
-    assert all(any(p.search(text) for p in rules) for text in bad), [t for t in bad if not any(p.search(t) for p in rules)]
+    assert not [t for t in bad if not any(p.search(t) for p in rules)]
     assert not [t for t in good if any(p.search(t) for p in rules)]
 
 
