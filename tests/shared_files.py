@@ -13,8 +13,7 @@ def turtlebot3_map() -> Path:
 
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
-POLICIES = Path(__file__).resolve().parents[1] / "policies"  # the committed policy files (issue 11)
-REMEDY_DOCS = Path(__file__).resolve().parents[1] / "docs" / "remedy"  # the remedy's published runs (issue 11)
+POLICIES = Path(__file__).resolve().parents[1] / "policies"  # the committed policy files
 
 
 def load_experiment(name: str):
