@@ -1,0 +1,306 @@
+"""A sampling-based model-predictive controller on the env's own step: the ceiling a learned policy is measured by.
+
+Not in the paper. At every control step the planner samples ``samples`` action sequences of ``horizon``
+steps around its current plan, rolls each out with ``NavEnv.step_env`` (vmapped over the samples, inside
+one jit), scores them with the task's own quantities and moves the plan towards the cheap ones; the first
+action is applied to the real env and the plan, shifted by one step, warm-starts the next control step.
+
+**Model-predictive path integral control (MPPI), not the cross-entropy method.** MPPI's update is a
+softmin-weighted mean of all samples, so every rollout informs the plan and one update per control step
+suffices once the plan is warm-started: the cost is ``samples x horizon`` env steps per control step. The
+cross-entropy method refits to an elite fraction, discarding the other samples' information, and is run
+for several refits (each a sort) per step, a multiple of that cost on a CPU. ``iterations`` > 1 repeats
+the MPPI update within a step. The temperature is relative: the weights are
+``exp(-(c - c_min) / (temperature * (median(c) - c_min)))``, so one setting serves costs of any scale.
+
+**The cost** of a sampled rollout is the sum, over its steps, of the stage cost ``sqrt(P^2 + (w h)^2)``:
+
+- ``P``, the obstacle-free path distance to the target (``jaxnav.maps.path_distance_field``, the field the
+  PATH reward reads, built with the task's collision distance plus its ``path_margin``: the params' own
+  field when they hold one);
+- ``h``, the unwrapped heading error ``|theta - ttheta|`` that Table 4's target test compares
+  (``StepTerms.heading_after``): from a start heading below 0 the robot must turn up to 2 pi + pi/2
+  anticlockwise, and this term pays for every radian of it; ``w`` is ``heading_weight`` (m per rad).
+
+The two are joined as a Euclidean norm because both plain alternatives fail on this task. Their sum
+``P + w h`` charges a turn away from the target heading before the drive that the turn allows pays it
+back, so a short horizon stops the robot beside the target facing 3 pi/2; their maximum pays nothing for
+the term that is not the larger, so the robot neither winds early nor decides when both are equal (on a
+forward-only robot it circles 6 m from the target). Then the termination conditions the env itself
+reports: a rollout that collides, leaves the map or passes the theta limit pays ``failure_cost`` once and
+its stage cost at the failing pose on every remaining step (as if stuck there); one that reaches the
+target pose earns ``reach_bonus`` and pays nothing after.
+
+**It knows the map.** The path field is computed from the occupancy map, and every rollout steps the true
+dynamics, lidar and termination tests. A learned policy sees only its observation (46 values, plus the
+path hint where its env has one). Its success is an upper reference for the task, not a competitor.
+
+    env, params = jaxnav.make("paper")
+    planner = make_planner(env, params, samples=256, horizon=40)
+    out = planner.episode()                       # the keys of Policy.episode
+    many = planner.episodes(starts)               # (n, 3) starts: ended, steps, final_pose
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav import maps
+from jaxnav.env import COLLISION, DONE_REASONS, REACHED, RUNNING, EnvParams, NavEnv, validate_params
+from jaxnav.errors import JaxnavError, did_you_mean, integer, is_number
+
+DEFAULTS = {"samples": 256, "horizon": 40, "iterations": 1, "temperature": 0.1, "noise": 0.5, "seed": 0,
+            "heading_weight": 1.0, "reach_bonus": 1000.0, "failure_cost": 1000.0, "margin": None}
+# Control steps per compiled call: the host checks for ended episodes this often.
+CHUNK = 10
+
+
+def _real(name, value, low, closed=False, allow_none=False):
+    """``value`` as a float, or JaxnavError naming ``name`` unless it is a finite number above ``low``."""
+    if value is None and allow_none:
+        return None
+    if not is_number(value, "iuf"):
+        raise JaxnavError(f"{name} must be a number, got {value!r} ({type(value).__name__})")
+    v = float(value)
+    if not math.isfinite(v) or (v < low if closed else v <= low):
+        raise JaxnavError(f"{name} must be a finite number {'>=' if closed else '>'} {low:g}, got {value!r}")
+    return v
+
+
+def check_options(options: dict) -> dict:
+    """The planner's options with defaults filled in, or JaxnavError naming an unknown or bad option."""
+    unknown = sorted(set(options) - set(DEFAULTS))
+    if unknown:
+        raise JaxnavError(f"make_planner() got unknown option {unknown[0]!r}{did_you_mean(unknown[0], DEFAULTS)} "
+                          f"(options: {', '.join(DEFAULTS)})")
+    o = {**DEFAULTS, **options}
+    return {"samples": integer("samples", o["samples"], low=2), "horizon": integer("horizon", o["horizon"], low=1),
+            "iterations": integer("iterations", o["iterations"], low=1),
+            "temperature": _real("temperature", o["temperature"], 0.0),
+            "noise": _real("noise", o["noise"], 0.0), "seed": integer("seed", o["seed"], low=0, high=2 ** 31 - 1),
+            "heading_weight": _real("heading_weight", o["heading_weight"], 0.0, closed=True),
+            "reach_bonus": _real("reach_bonus", o["reach_bonus"], 0.0, closed=True),
+            "failure_cost": _real("failure_cost", o["failure_cost"], 0.0, closed=True),
+            "margin": _real("margin", o["margin"], 0.0, closed=True, allow_none=True)}
+
+
+def _check_starts(starts) -> np.ndarray:
+    """``starts`` as an (n, 3) float32 array of finite poses, n >= 1, or JaxnavError."""
+    try:
+        array = np.asarray(starts, np.float32)
+    except (TypeError, ValueError):
+        raise JaxnavError(f"starts must be an (n, 3) array of poses x, y, theta, got {starts!r}") from None
+    if array.ndim != 2 or array.shape[1] != 3 or array.shape[0] < 1 or not np.all(np.isfinite(array)):
+        raise JaxnavError(f"starts must be an (n, 3) array of finite poses x, y, theta (n >= 1), got shape "
+                          f"{array.shape}")
+    return array
+
+
+class Planner:
+    """MPPI on ``NavEnv.step_env`` (module docstring): ``.episode(start)`` and the batched ``.episodes(starts)``."""
+
+    def __init__(self, env: NavEnv, params: EnvParams, options: dict):
+        self.env = env
+        self.params = params
+        self.options = options
+        margin = float(params.path_margin) if options["margin"] is None else options["margin"]
+        if np.asarray(params.path_distance).size and options["margin"] in (None, float(params.path_margin)):
+            self.field = jnp.asarray(params.path_distance, jnp.float32)  # the field the task's PATH reward reads
+        else:
+            self.field = jnp.asarray(maps.path_distance_field(
+                params.map, np.asarray(params.target, np.float64)[:2],
+                clearance=float(params.collision_distance) + margin))
+        self.margin = margin
+        self._traces = collections.Counter()
+        self._init_fn = jax.jit(self._init)
+        self._episode_fn = jax.jit(self._advance_one)
+        self._episodes_fn = jax.jit(self._advance_many)
+
+    def __repr__(self) -> str:
+        shown = ", ".join(f"{k}={v!r}" for k, v in self.options.items())
+        return f"Planner({self.env!r}, {shown})"
+
+    @property
+    def traces(self) -> dict:
+        """How often each compiled function was traced: {'episode': n, 'episodes': m} (one per configuration)."""
+        return dict(self._traces)
+
+    # -- the model-predictive controller (pure, jittable) ------------------------------------------
+
+    def _stage(self, pose, params, field):
+        """The stage cost at ``pose``: the norm of (path distance, heading_weight x unwrapped heading error)."""
+        path = maps.path_distance_at(field, params.map, pose[:2])
+        heading = self.options["heading_weight"] * jnp.abs(pose[2] - params.target[2])
+        return jnp.sqrt(path * path + heading * heading)
+
+    def _rollout_cost(self, state, actions, params, field):
+        """The cost of one sampled action sequence (horizon, 2) from ``state``."""
+        o = self.options
+        key = jax.random.PRNGKey(0)  # step_env is deterministic; the key is unused
+
+        def body(carry, action):
+            """One imagined step; after an ending the state is held (reached: no more cost)."""
+            state, outcome, cost = carry
+            _, new, _, terminated, _, info = self.env.step_env(key, state, action, params)
+            running = outcome == RUNNING
+            state = jax.tree_util.tree_map(lambda n, s: jnp.where(running, n, s), new, state)
+            reached = running & (info["done_reason"] == REACHED)
+            failed = running & terminated & ~reached
+            outcome = jnp.where(reached, REACHED, jnp.where(failed, COLLISION, outcome))
+            stage = jnp.where(outcome == REACHED, 0.0, self._stage(state.pose, params, field))
+            cost = cost + stage + o["failure_cost"] * failed - o["reach_bonus"] * reached
+            return (state, outcome, cost), None
+
+        init = (state, jnp.asarray(RUNNING, jnp.int32), jnp.zeros((), jnp.float32))
+        (_, _, cost), _ = jax.lax.scan(body, init, actions)
+        return cost
+
+    def _plan(self, state, plan, key, params, field):
+        """One control step: MPPI updates of ``plan`` (horizon, 2) from ``state``; (action, shifted plan)."""
+        o = self.options
+
+        def update(i, carry):
+            """One MPPI update: sample around the plan (sample 0 is the plan itself), weight by softmin."""
+            plan, key = carry
+            key, k_noise = jax.random.split(key)
+            noise = o["noise"] * jax.random.normal(k_noise, (o["samples"], *plan.shape))
+            candidates = jnp.clip(plan[None] + noise.at[0].set(0.0), -1.0, 1.0)
+            costs = jax.vmap(self._rollout_cost, in_axes=(None, 0, None, None))(state, candidates, params, field)
+            best = jnp.min(costs)
+            scale = o["temperature"] * jnp.maximum(jnp.median(costs) - best, 1e-6)
+            weights = jax.nn.softmax(-(costs - best) / scale)
+            return jnp.tensordot(weights, candidates, axes=1), key
+
+        plan, _ = jax.lax.fori_loop(0, o["iterations"], update, (plan, key))
+        return plan[0], jnp.concatenate([plan[1:], plan[-1:]])  # warm start: the plan shifted by one step
+
+    def _init(self, start, key, params):
+        """The planner's carry at the start of an episode at ``start``."""
+        _, state = self.env.reset_to(start, params)
+        plan = jnp.zeros((self.options["horizon"], self.env.action_size), jnp.float32)
+        zero = jnp.zeros((), jnp.int32)
+        return state, plan, key, jnp.zeros((), bool), zero, zero
+
+    def _control(self, carry, params, field):
+        """One real env step under the planner (held once the episode has ended); (carry, step record)."""
+        state, plan, key, done, reason, steps = carry
+        key, k_plan = jax.random.split(key)
+        action, next_plan = self._plan(state, plan, k_plan, params, field)
+        _, new, reward, terminated, truncated, info = self.env.step_env(k_plan, state, action, params)
+        alive = ~done
+        state = jax.tree_util.tree_map(lambda n, s: jnp.where(alive, n, s), new, state)
+        plan = jnp.where(alive, next_plan, plan)
+        ended = alive & (terminated | truncated)
+        reason = jnp.where(ended, info["done_reason"], reason)
+        steps = steps + alive.astype(jnp.int32)
+        record = (state.pose, state.ranges, jnp.where(alive, info["applied_action"], 0.0),
+                  jnp.where(alive, reward, 0.0))
+        return (state, plan, key, done | terminated | truncated, reason, steps), record
+
+    def _advance_one(self, carry, params, field):
+        """CHUNK control steps of one episode, with the trajectory."""
+        self._traces["episode"] += 1
+        return jax.lax.scan(lambda c, _: self._control(c, params, field), carry, None, length=CHUNK)
+
+    def _advance_many(self, carry, refill, starts, keys, params, field):
+        """Restart the slots marked ``refill`` at ``starts`` (with ``keys``), then CHUNK control steps of every slot."""
+        self._traces["episodes"] += 1
+        fresh = jax.vmap(self._init, in_axes=(0, 0, None))(starts, keys, params)
+        carry = jax.tree_util.tree_map(
+            lambda f, c: jnp.where(refill.reshape(refill.shape + (1,) * (c.ndim - 1)), f, c), fresh, carry)
+
+        def body(c, _):
+            """One control step of every slot."""
+            c, _ = jax.vmap(self._control, in_axes=(0, None, None))(c, params, field)
+            return c, None
+
+        carry, _ = jax.lax.scan(body, carry, None, length=CHUNK)
+        return carry
+
+    # -- episodes (host) -------------------------------------------------------------------------
+
+    def _key(self, index: int) -> jax.Array:
+        """The planner's noise key for the episode of start ``index`` (fixed by ``seed``, whatever the batch)."""
+        return jax.random.fold_in(jax.random.PRNGKey(self.options["seed"]), index)
+
+    def episode(self, start=None) -> dict:
+        """One episode from ``start`` (default ``params.start``), with what ``Policy.episode`` returns:
+        ``poses`` (steps + 1, 3), ``ranges`` (steps + 1, beams), ``actions`` (applied v, omega) and
+        ``rewards`` (steps, ...), ``steps``, ``ended`` (one of ``DONE_REASONS``) and ``return``."""
+        if start is not None and np.shape(start) != (3,):
+            raise JaxnavError(f"start must be a pose x, y, theta (three numbers), got {start!r}")
+        start = jnp.asarray(self.params.start if start is None else _check_starts([start])[0], jnp.float32)
+        carry = self._init_fn(start, self._key(0), self.params)
+        chunks = []
+        while True:
+            carry, record = self._episode_fn(carry, self.params, self.field)
+            chunks.append(jax.device_get(record))
+            if bool(carry[3]):
+                break
+        steps = int(carry[5])
+        poses, ranges, actions, rewards = (np.concatenate(parts)[:steps] for parts in zip(*chunks))
+        first = np.asarray(start)[None]
+        return {"poses": np.concatenate([first, poses]),
+                "ranges": np.concatenate([np.asarray(self.env.scan(start, self.params))[None], ranges]),
+                "actions": actions, "rewards": rewards, "steps": steps,
+                "ended": DONE_REASONS[int(carry[4])], "return": float(np.sum(rewards))}
+
+    def episodes(self, starts, batch: int | None = 64) -> dict:
+        """Episodes from every start of ``starts`` (n, 3), ``batch`` at a time in a vmapped pool of slots
+        (a slot whose episode ends takes the next start), as numpy: ``final_pose`` (n, 3), ``steps`` (n,)
+        and ``ended`` (n names from ``DONE_REASONS``), as ``jaxnav.rollout.episodes_from`` returns them.
+        Compiled once per (configuration, slot count); the slot count is ``min(batch, n)``."""
+        starts = _check_starts(starts)
+        n = len(starts)
+        slots = min(integer("batch", batch, low=1), n)
+        keys = jnp.stack([self._key(i) for i in range(n)])
+        # A carry of the right structure; the first call restarts every slot anyway.
+        carry = jax.vmap(self._init, in_axes=(0, 0, None))(jnp.asarray(starts[:slots]), keys[:slots], self.params)
+        owner = np.full(slots, -1)  # the start each slot is running (-1: none)
+        queue = 0
+        final = np.zeros((n, 3), np.float32)
+        steps = np.zeros(n, np.int64)
+        reason = np.zeros(n, np.int64)
+        refill = np.ones(slots, bool)
+        while True:
+            # Hand the next starts to the free slots (every slot in the first round).
+            slot_starts = np.asarray(starts[:slots]).copy()
+            slot_keys = np.asarray(keys[:slots]).copy()
+            for s in np.flatnonzero(refill):
+                if queue < n:
+                    slot_starts[s], slot_keys[s] = starts[queue], np.asarray(keys[queue])
+                    owner[s] = queue
+                    queue += 1
+                else:
+                    owner[s] = -1
+            if not (owner >= 0).any():
+                break
+            carry = self._episodes_fn(carry, jnp.asarray(refill), jnp.asarray(slot_starts), jnp.asarray(slot_keys),
+                                      self.params, self.field)
+            state, _, _, done, why, taken = jax.device_get(carry)
+            refill = np.zeros(slots, bool)
+            for s in np.flatnonzero(done & (owner >= 0)):
+                i = owner[s]
+                final[i], steps[i], reason[i] = state.pose[s], taken[s], why[s]
+                owner[s] = -1
+                refill[s] = True
+            refill |= owner < 0  # idle slots stay idle (and held) until a start is left for them
+        return {"final_pose": final, "steps": steps, "ended": [DONE_REASONS[int(r)] for r in reason]}
+
+
+def make_planner(env: NavEnv, params: EnvParams, **options) -> Planner:
+    """The MPPI planner for ``env`` and ``params`` (module docstring), options checked by name: ``samples``,
+    ``horizon``, ``iterations``, ``temperature``, ``noise``, ``seed``, ``heading_weight``, ``reach_bonus``,
+    ``failure_cost``, ``margin`` (m beyond the collision distance for the path field; None: the params')."""
+    if not isinstance(env, NavEnv):
+        raise JaxnavError(f"env must be a jaxnav NavEnv, got {type(env).__name__}")
+    validate_params(params)
+    return Planner(env, params, check_options(options))
+
+
+__all__ = ["DEFAULTS", "CHUNK", "Planner", "make_planner", "check_options"]

@@ -1,0 +1,137 @@
+"""The MPPI planner (jaxnav.planner): it reaches the target from the paper start, refuses bad options by
+name, compiles once per configuration and returns what ``Policy.episode`` returns."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import jaxnav
+from jaxnav import JaxnavError
+from jaxnav.planner import DEFAULTS, make_planner
+from jaxnav.rollout import random_starts_for
+
+REPO = Path(__file__).resolve().parent.parent
+# Small enough for two CPU cores, large enough to reach the target from the paper start.
+SMALL = {"samples": 64, "horizon": 25}
+
+
+@pytest.fixture(scope="module")
+def paper():
+    """The paper task and a small planner on it."""
+    env, params = jaxnav.make("paper")
+    return env, params, make_planner(env, params, **SMALL)
+
+
+@pytest.fixture(scope="module")
+def paper_episode(paper):
+    """The small planner's episode from the paper start (15, 15, pi/2)."""
+    return paper[2].episode()
+
+
+def test_reaches_the_target_from_the_paper_start(paper, paper_episode):
+    env, params, _ = paper
+    out = paper_episode
+    assert out["ended"] == "reached"
+    assert out["steps"] <= 300
+    x, y, theta = out["poses"][-1]
+    target = np.asarray(params.target)
+    assert abs(x - target[0]) < 0.5 and abs(y - target[1]) < 0.5 and abs(theta - target[2]) < 0.25
+    np.testing.assert_allclose(out["poses"][0], np.asarray(params.start), atol=1e-6)
+
+
+def test_episode_has_the_keys_and_types_of_a_policy_episode(paper_episode):
+    policy = jaxnav.load_policy(REPO / "policies" / "RFAC-seed0.npz")
+    reference = policy.episode()
+    out = paper_episode
+    assert set(out) == set(reference)
+    for key, value in reference.items():
+        assert type(out[key]) is type(value), key
+        if isinstance(value, np.ndarray):
+            assert out[key].ndim == value.ndim and out[key].dtype == value.dtype, key
+    steps = out["steps"]
+    assert out["poses"].shape == (steps + 1, 3) and out["ranges"].shape == (steps + 1, 36)
+    assert out["actions"].shape == (steps, 2) and out["rewards"].shape == (steps,)
+    assert out["return"] == pytest.approx(float(out["rewards"].sum()))
+
+
+@pytest.fixture(scope="module")
+def tiny(paper):
+    """A planner too small to plan well, on episodes of at most 30 steps (3 compiled calls): for the pool."""
+    env, params, _ = paper
+    return make_planner(env, params.replace(max_steps=30), samples=16, horizon=8)
+
+
+def test_episodes_compile_once_per_configuration(tiny):
+    starts = random_starts_for(tiny.params, 6, seed=3)
+    first = tiny.episodes(starts[:3], batch=3)
+    assert tiny.traces.get("episodes") == 1
+    second = tiny.episodes(starts[3:], batch=3)
+    assert tiny.traces.get("episodes") == 1  # other starts, same slot count: no new trace
+    for out in (first, second):
+        assert out["final_pose"].shape == (3, 3) and out["steps"].shape == (3,) and len(out["ended"]) == 3
+        assert all(e in jaxnav.DONE_REASONS[1:] for e in out["ended"])
+        assert np.all((out["steps"] >= 1) & (out["steps"] <= 30))
+    assert not np.allclose(first["final_pose"], second["final_pose"])
+
+
+def test_episode_compiles_once(paper, paper_episode):
+    planner = paper[2]
+    out = planner.episode([6.0, 6.5, 4.0])  # another start, near the target
+    assert planner.traces.get("episode") == 1
+    assert out["ended"] == "reached"
+
+
+def test_episodes_refill_slots(tiny):
+    """More starts than slots: a start's outcome does not depend on the slot it ran in (its noise is fixed by
+    its index), so two slots refilled give what three slots at once give."""
+    starts = random_starts_for(tiny.params, 3, seed=5)
+    before = tiny.traces.get("episodes", 0)
+    pooled = tiny.episodes(starts, batch=2)
+    at_once = tiny.episodes(starts, batch=3)
+    assert tiny.traces["episodes"] - before <= 2  # one per new slot count
+    assert pooled["ended"] == at_once["ended"]
+    np.testing.assert_array_equal(pooled["steps"], at_once["steps"])
+    np.testing.assert_allclose(pooled["final_pose"], at_once["final_pose"], atol=1e-4)
+
+
+@pytest.mark.parametrize("options, named", [
+    ({"samples": 1}, "samples"), ({"samples": 2.5}, "samples"), ({"horizon": 0}, "horizon"),
+    ({"iterations": 0}, "iterations"), ({"temperature": 0.0}, "temperature"), ({"noise": -0.1}, "noise"),
+    ({"noise": float("nan")}, "noise"), ({"seed": -1}, "seed"), ({"heading_weight": "1"}, "heading_weight"),
+    ({"reach_bonus": -1.0}, "reach_bonus"), ({"failure_cost": float("inf")}, "failure_cost"),
+    ({"margin": -0.5}, "margin"), ({"sample": 64}, "sample"), ({"elite_fraction": 0.1}, "elite_fraction"),
+])
+def test_options_are_validated_by_name(paper, options, named):
+    env, params, _ = paper
+    with pytest.raises(JaxnavError, match=named):
+        make_planner(env, params, **options)
+
+
+def test_bad_env_params_and_starts_are_refused(paper):
+    env, params, planner = paper
+    with pytest.raises(JaxnavError, match="env"):
+        make_planner(object(), params)
+    with pytest.raises(JaxnavError, match="params"):
+        make_planner(env, {"map": params.map})
+    with pytest.raises(JaxnavError, match="start"):
+        planner.episode([1.0, 2.0])
+    with pytest.raises(JaxnavError, match="starts"):
+        planner.episodes(np.zeros((2, 2)))
+    with pytest.raises(JaxnavError, match="starts"):
+        planner.episodes([[1.0, 2.0, float("nan")]])
+    with pytest.raises(JaxnavError, match="batch"):
+        planner.episodes([[15.0, 15.0, 0.0]], batch=0)
+
+
+def test_the_path_field_is_the_tasks_own(paper):
+    env, params, planner = paper
+    assert DEFAULTS["margin"] is None and planner.margin == float(params.path_margin) == 0.0
+    field = jaxnav.maps.path_distance_field(params.map, (5.0, 5.0), clearance=float(params.collision_distance))
+    np.testing.assert_allclose(np.asarray(planner.field), field)
+    remedy = jaxnav.load_policy(REPO / "policies" / "remedy-seed0.npz")
+    own = make_planner(remedy.env, remedy.params, **SMALL)
+    assert own.margin == float(remedy.params.path_margin)
+    assert own.field is not None and np.array_equal(np.asarray(own.field), np.asarray(remedy.params.path_distance))
