@@ -59,7 +59,8 @@ def rows(results: dict) -> list[dict]:
         rj = results["rejax"].get(str(runs))
         sb = results["sb3"].get(str(runs))
         ours, floor = _get(j, "ours", "per_s"), _get(j, "floor", "per_s")
-        row = {"runs": runs, "ours": ours, "floor": floor, "sb3": _get(sb, "per_s"), "rejax": _get(rj, "rejax", "per_s"),
+        row = {"runs": runs, "ours": ours, "floor": floor, "sb3": _get(sb, "per_s"),
+               "rejax": _get(rj, "rejax", "per_s"),
                "ours_median": _get(j, "ours", "per_s_median"), "floor_median": _get(j, "floor", "per_s_median"),
                "rejax_median": _get(rj, "rejax", "per_s_median"),
                "ours_gflops": ours * step_flops / 1e9 if ours else None,

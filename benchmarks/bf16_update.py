@@ -146,18 +146,21 @@ def main(argv=None) -> int:
         m = measure(runs, steps, args.chunks)
         ratio, ratio_median = m["bf16"]["best"] / m["f32"]["best"], m["bf16"]["median"] / m["f32"]["median"]
         rows.append((runs, steps, m, ratio, ratio_median))
-        print(f"{runs} runs: f32 {m['f32']['best']:.1f} (median {m['f32']['median']:.1f}), bf16 {m['bf16']['best']:.1f} "
+        print(f"{runs} runs: f32 {m['f32']['best']:.1f} (median {m['f32']['median']:.1f}), "
+              f"bf16 {m['bf16']['best']:.1f} "
               f"(median {m['bf16']['median']:.1f}) updates/s: {ratio:.2f}x (median {ratio_median:.2f}x); "
               f"finite {m['f32']['finite'] and m['bf16']['finite']}", flush=True)
     load = os.getloadavg()[0]
     held = all(min(r[3], r[4]) >= TARGET for r in rows)
     lines = [BEGIN, "## A bf16 compute dtype (issue 8)", "",
              f"`{command_line(__file__, argv if argv is not None else sys.argv[1:])}` on {cpu_model()}, pinned to "
-             f"core {core} with single-threaded XLA, load {load:.1f} when done, jaxnav {git_state(['jaxnav', 'benchmarks'])}. "
+             f"core {core} with single-threaded XLA, load {load:.1f} when done, "
+             f"jaxnav {git_state(['jaxnav', 'benchmarks'])}. "
              "The bare SAC update (paper widths, batch 256) vmapped over the runs; bf16 matmul inputs with f32 "
              "accumulation, parameters and optimizer (the script's docstring gives the construction); the two "
              "variants' timed chunks alternate in one process.", "",
-             "| runs | updates per chunk | f32 updates/s (median) | bf16 updates/s (median) | bf16 / f32 (median) | losses finite |",
+             "| runs | updates per chunk | f32 updates/s (median) | bf16 updates/s (median) | bf16 / f32 (median) "
+             "| losses finite |",
              "|---:|---:|---:|---:|---:|---|"]
     for runs, steps, m, ratio, ratio_median in rows:
         lines.append(f"| {runs} | {runs * steps} | {m['f32']['best']:.1f} ({m['f32']['median']:.1f}) | "

@@ -567,7 +567,8 @@ def format_record(results: dict) -> str:
             f"cell_size {c['cell_size']:g} ({c['map_cells'][0]} x {c['map_cells'][1]} cells = "
             f"{c['map_metres'][0]:g} m x {c['map_metres'][1]:g} m), {c['lidar_num_beams']} beams "
             f"({c['lidar_angles']}), {c['lidar_max_range']:g} m sampled every {c['lidar_range_resolution']} m "
-            f"({c['lidar_samples_per_beam']} points per beam, hit = first sample in an occupied cell), v in {c['v_range']}, omega in {c['w_range']}, "
+            f"({c['lidar_samples_per_beam']} points per beam, hit = first sample in an occupied cell), "
+            f"v in {c['v_range']}, omega in {c['w_range']}, "
             f"no acceleration limit, dt {c['dt']}, {c['max_steps']} steps, {c['reset']}.")
         lines.append("  jaxmarl is not a package dependency (its gymnax pins gymnasium<1.4); it is installed "
                      "in a venv sharing the main jax: `python -m venv --system-site-packages "
@@ -597,7 +598,8 @@ def main(argv: list[str] | None = None) -> int:
     grid = np.asarray(params.map.grid, bool)
     resolution = float(params.map.resolution)
     del env, params
-    results = {"command": command_line(__file__, argv), "commit": git_state(["jaxnav", "benchmarks/env_throughput.py", "tests/numpy_reference.py"]),
+    results = {"command": command_line(__file__, argv),
+               "commit": git_state(["jaxnav", "benchmarks/env_throughput.py", "tests/numpy_reference.py"]),
                "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
                "machine": machine_info(), "load_before": load_before, "batch_sizes": args.batch_sizes,
                "args": {k: v for k, v in vars(args).items() if k in (

@@ -233,7 +233,8 @@ def rejax_python(args: argparse.Namespace) -> str | None:
 
 def measure(args: argparse.Namespace, argv: list[str]) -> dict:
     """Run every part in its subprocess; the raw results."""
-    results = {"command": command_line(__file__, argv), "commit": git_state(["jaxnav", "benchmarks/train_throughput.py"]),
+    results = {"command": command_line(__file__, argv),
+               "commit": git_state(["jaxnav", "benchmarks/train_throughput.py"]),
                "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
                "machine": {"cpu": cpu_model(), "logical_cores": os.cpu_count(), "usable_cores": usable_cores(),
                            "python": platform.python_version(), "platform": platform.platform()},

@@ -160,14 +160,16 @@ def main(argv=None) -> int:
              f"(RFAC, RFWAC, RFWSR, RFWSRAC x seed 0), {args.episodes} episodes each, `--run-group 2`; rates over "
              "the training wall time, compilation excluded (`summary.json`). 'one-core': `--one-core-workers`, "
              "each worker pinned to its core from its start, so XLA compiles it for one core.", "",
-             "| workers | env steps | wall (s) | compile (s) | env steps/s | vs first | metrics.csv identical to first | "
+             "| workers | env steps | wall (s) | compile (s) | env steps/s | vs first "
+             "| metrics.csv identical to first | "
              "paper preset projected |", "|---|---|---|---|---|---|---|---|"]
     for layout, s in results.items():
         rate = s["env_steps_per_second"]
         compile_s = s["compile_seconds"]
         compile_text = f"{max(compile_s):.1f}" if isinstance(compile_s, list) else f"{compile_s:.1f}"
         same = "yes" if s["metrics"] == base["metrics"] else "no"
-        lines.append(f"| {name(layout)} | {s['env_steps']:,} | {s['wall_seconds']:.1f} | {compile_text} | {rate:,.1f} | "
+        lines.append(f"| {name(layout)} | {s['env_steps']:,} | {s['wall_seconds']:.1f} | {compile_text} "
+                     f"| {rate:,.1f} | "
                      f"{rate / base['env_steps_per_second']:.2f}x | {same} | "
                      f"{PAPER_RUN_STEPS / rate / 3600:.2f} h |")
     lines += ["", f"Projected: the paper run's {PAPER_RUN_STEPS:,} env steps at the measured rate (the rate early "

@@ -63,8 +63,8 @@ class ResetNeeded(JaxnavError, RuntimeError):
 
 
 class GymnasiumNavEnv(gymnasium.Env):
-    """The navigation task as a ``gymnasium.Env``: Box(46,) float32 observations (6 more with ``target_frame``, 3 with ``path_hint``),
-    Box(2,) [-1, 1] actions."""
+    """The navigation task as a ``gymnasium.Env``: Box(46,) float32 observations (6 more with
+    ``target_frame``, 3 with ``path_hint``), Box(2,) [-1, 1] actions."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # dt = 0.1 s, Table 5
 

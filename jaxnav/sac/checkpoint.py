@@ -45,7 +45,8 @@ def load(path, template):
         try:
             arr = data[f"leaf_{i:05d}"]
         except Exception as err:  # noqa: BLE001 - a bad CRC or a cut file shows only when a leaf is read
-            raise CheckpointError(f"{path}: checkpoint is corrupt or truncated ({type(err).__name__} in leaf {i})") from None
+            raise CheckpointError(f"{path}: checkpoint is corrupt or truncated "
+                                  f"({type(err).__name__} in leaf {i})") from None
         if tuple(arr.shape) != tuple(ref.shape) or arr.dtype != np.dtype(ref.dtype):
             raise CheckpointError(f"{path}: checkpoint leaf {i} has shape {arr.shape} {arr.dtype}, this run "
                                   f"expects {tuple(ref.shape)} {np.dtype(ref.dtype)} (another configuration?)")

@@ -81,7 +81,8 @@ def extend_states(states: RunState, longer: Trainer, keys) -> RunState:
     grows = old_capacity < longer.config.capacity
     if grows and np.any(np.asarray(states.total_steps) > old_capacity):  # every active step writes one slot
         raise ExtendError(f"a run's replay buffer has wrapped (more steps than its {old_capacity} slots), so a "
-                          f"longer run's larger buffer would hold other transitions; train the longer run from the start")
+                          f"longer run's larger buffer would hold other transitions; "
+                          f"train the longer run from the start")
 
     def fits(old, new):
         if np.ndim(old) != len(new.shape) or any(o > n for o, n in zip(np.shape(old), new.shape)):
@@ -152,8 +153,9 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
         meta: dict | None = None) -> FitResult:
     """Run chunks until every run has finished its episodes.
 
-    ``labels`` name the runs in messages (a run that diverged). A checkpoint is written atomically whenever the most advanced run still
-    training passes a multiple of ``checkpoint_every`` episodes (``passes_checkpoint_mark``), and at the end. ``on_chunk(states, chunk_index)`` runs after each
+    ``labels`` name the runs in messages (a run that diverged). A checkpoint is written atomically
+    whenever the most advanced run still training passes a multiple of ``checkpoint_every`` episodes
+    (``passes_checkpoint_mark``), and at the end. ``on_chunk(states, chunk_index)`` runs after each
     chunk (e.g. for logging). ``max_chunks`` stops early (used to simulate an interruption). Each
     checkpoint's metadata holds ``wall_seconds``: ``wall_seconds_before`` (the training time already in the
     checkpoint resumed from) plus this call's, so a run trained over several sessions knows its total,
