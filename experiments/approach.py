@@ -1,7 +1,8 @@
 """How far committed policies get from random starts: reached, in the target box, near it, or never near.
 
     python experiments/approach.py policies/RFAC-seed0.npz --starts 50
-    python experiments/approach.py policies/shaped-path-hint-PATH-seed1.npz --starts 50 --max-steps 800
+    python experiments/approach.py policies/remedy-seed0.npz --starts 1000
+    python experiments/approach.py policies/remedy-seed0.npz --starts 200 --max-steps 800 --figure outcomes.png
 
 Each policy file (``jaxnav.load_policy``) drives deterministic episodes from eval.py's random starts (its
 sampler, seed and margin, on the policy's own map and task), and the go-to-pose controller drives the
@@ -79,16 +80,17 @@ def markdown(rows: list[dict], budget: int | None = None, max_steps: int | None 
     of those that reached the target pose only after the budget (and the steps they took)."""
     late = budget is not None and max_steps is not None and max_steps > budget
     header = ("| policy | starts | reached | in the 0.5 m box, not reached (of which ended 2pi off the heading) | "
-              f"within {NEAR:g} m, not the box | never within {NEAR:g} m (median closest, m) | of which ended before the "
-              f"time (a collision, off the map, the theta limit) | of which stalled (drove < {STALL_M:g} m) |")
+              f"within {NEAR:g} m, not the box | never within {NEAR:g} m (median closest, m) | of which ended "
+              "before the time (a collision, off the map, the theta limit) | "
+              f"of which stalled (drove < {STALL_M:g} m) |")
     if late:
         header += f" reached after step {budget}, within {max_steps} (their steps) |"
     lines = [header, "|---|---|---|---|---|---|---|---|" + ("---|" if late else "")]
     for r in rows:
         far = f"{r['far']} ({np.median(r['far_closest']):.1f})" if r["far"] else "0"
         steps = f" ({', '.join(map(str, sorted(r['late'])))})" if r["late"] else ""
-        lines.append(f"| {r['policy']} | {r['n']} | {r['reached']} | {r['box']} ({r['wrapped']}) | {r['near']} | {far} | "
-                     f"{r['ended_early']} | {r['stalled']} |" + (f" {len(r['late'])}{steps} |" if late else ""))
+        lines.append(f"| {r['policy']} | {r['n']} | {r['reached']} | {r['box']} ({r['wrapped']}) | {r['near']} | "
+                     f"{far} | {r['ended_early']} | {r['stalled']} |" + (f" {len(r['late'])}{steps} |" if late else ""))
     return "\n".join(lines)
 
 
@@ -116,15 +118,16 @@ def outcome_figure(panels: list[tuple[dict, dict]], params, starts, path: Path) 
                 trail = out["poses"][k, : int(out["steps"][k]) + 1]
                 ax.plot(trail[:, 0], trail[:, 1], "-", color=color, lw=0.7, alpha=0.7, zorder=3)
             ax.plot(starts[k, 0], starts[k, 1], "o", color=color, ms=3, zorder=4)
-    fig.legend(handles=[Line2D([], [], color=c, marker="o", ms=4, label=KIND_LABELS[k]) for k, c in KIND_COLORS.items()],
-               loc="lower center", ncol=4, fontsize=8)
+    handles = [Line2D([], [], color=c, marker="o", ms=4, label=KIND_LABELS[k]) for k, c in KIND_COLORS.items()]
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8)
     fig.savefig(path, format="png", dpi=100, bbox_inches="tight")
 
 
 def main(argv=None) -> int:
     """Print the table for the policy files given, and the controller on the first one's starts."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("policies", nargs="+", type=Path, help="policy files (.npz) written by eval.py --export-policies")
+    parser.add_argument("policies", nargs="+", type=Path,
+                        help="policy files (.npz) written by eval.py --export-policies")
     parser.add_argument("--starts", type=int, default=50, help="random start poses (eval.py's sampler)")
     parser.add_argument("--seed", type=int, default=0, help="the sampler's seed (eval.py's --seed)")
     parser.add_argument("--margin", type=float, default=0.25, help="the sampler's margin in metres")
@@ -155,7 +158,8 @@ def main(argv=None) -> int:
         except (OSError, ValueError) as err:
             parser.error(f"{path}: {err}")
         starts = random_starts_for(policy.params, args.starts, seed=args.seed, margin=args.margin)
-        rows.append(row(label(path, args.policies), policy.env, actor_policy(policy.actor), policy.actor_params, policy.params, starts))
+        rows.append(row(label(path, args.policies), policy.env, actor_policy(policy.actor), policy.actor_params,
+                        policy.params, starts))
         first = first or (policy, starts)
         budget = budget or int(policy.params.max_steps)
     policy, starts = first

@@ -1,9 +1,10 @@
 """Table 8 over the runs of several published folders, derived runs included, when the run directories are gone.
 
-    python experiments/combine_published.py docs/study/faithful --derive RFWSR,RFWSRAC \\
-        --with docs/study/faithful-s3 --with docs/study/faithful-s4 --out docs/study/all-variants
-    python experiments/combine_published.py docs/study/choice-wrapped-s0 --with docs/study/choice-wrapped-s1 \\
-        --out docs/study/choice-wrapped
+    python experiments/combine_published.py docs/results/faithful/parts/RFAC-RFWAC --derive RFWSR,RFWSRAC \\
+        --with docs/results/faithful/parts/RFWSR-RFWSRAC-seed3 --with docs/results/faithful/parts/RFWSR-RFWSRAC-seed4 \\
+        --out docs/results/faithful
+    python experiments/combine_published.py docs/results/choice-wrapped/parts/seed0 \\
+        --with docs/results/choice-wrapped/parts/seed1 --out docs/results/choice-wrapped
 
 ``eval.py RUN_DIR --derive`` needs RUN_DIR's checkpoint. This script works from what
 ``experiments/publish_run.py`` keeps: ``results.json``, ``metrics.csv`` and ``config.json``. Every
@@ -17,7 +18,7 @@ Writes to ``--out``:
 - ``results.json`` and ``table8.md``, with the derived rows marked;
 - Figures 9 and 10 and ``training_success.png`` over every run.
 
-The trajectory figures stay in the source folders.
+The trajectory figures stay in the source folders; docs/results/README.md gives each joined folder's command.
 """
 
 from __future__ import annotations
@@ -76,7 +77,8 @@ def _check_same(base: Published, other: Published, where: str) -> None:
     if (base.results.get("starts") or {}).get("poses") != (other.results.get("starts") or {}).get("poses"):
         differ.append("random start poses (evaluate both with the same --starts, --seed and --margin)")
     if differ:
-        raise RunDirError(f"{where}: not the same task and evaluation as the base folder (differs in {', '.join(differ)})")
+        raise RunDirError(f"{where}: not the same task and evaluation as the base folder "
+                          f"(differs in {', '.join(differ)})")
 
 
 def combine(base: Published, derive=(), supplies=(), supply_names=()) -> tuple[dict, list[dict]]:
@@ -179,7 +181,8 @@ def main(argv=None) -> int:
     """Combine the folders and write the merged evaluation."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("base", type=Path, help="published folder of the trained variants (results.json, metrics.csv)")
-    parser.add_argument("--derive", default="", metavar="V1,V2", help="reward variants to derive where --with holds no trained run")
+    parser.add_argument("--derive", default="", metavar="V1,V2",
+                        help="reward variants to derive where --with holds no trained run")
     parser.add_argument("--with", dest="supplies", action="append", default=[], type=Path, metavar="FOLDER",
                         help="published folder of the same task whose runs join the table: more seeds, or runs that "
                              "cannot be derived (repeatable)")

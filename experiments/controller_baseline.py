@@ -26,10 +26,12 @@ def main(argv=None) -> int:
     parser.add_argument("--starts", type=int, default=50, help="random start poses (default 50)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the start poses (default 0, as eval.py)")
     parser.add_argument("--follow-path-hint", action="store_true",
-                        help="steer along the obstacle-free path's direction (the path hint) instead of the straight bearing")
+                        help="steer along the obstacle-free path's direction (the path hint) instead of the "
+                             "straight bearing")
     args = parser.parse_args(argv)
     env, params = jaxnav.make("paper", path_hint=args.follow_path_hint)
-    starts = np.concatenate([np.asarray(params.start, np.float64)[None], random_starts_for(params, args.starts, args.seed)])
+    starts = np.concatenate([np.asarray(params.start, np.float64)[None],
+                             random_starts_for(params, args.starts, args.seed)])
     controller = GoToPose.for_env(env, params, follow_path_hint=args.follow_path_hint)
     out = episodes_from(env, controller_policy(controller), None, params, starts)
     endings = out["ended"]

@@ -1,7 +1,7 @@
 """A derived variant's policy file from its bonus twin's, when the twin's run directory is gone.
 
-    python experiments/derive_policy.py policies/RFAC-seed0.npz RFWSR --run docs/study/faithful
-    python experiments/derive_policy.py policies/RFWAC-seed0.npz RFWSRAC --run docs/study/faithful
+    python experiments/derive_policy.py policies/RFAC-seed0.npz RFWSR --run docs/results/faithful/parts/RFAC-RFWAC
+    python experiments/derive_policy.py policies/RFWAC-seed0.npz RFWSRAC --run docs/results/faithful/parts/RFAC-RFWAC
 
 RFWSR differs from RFAC, and RFWSRAC from RFWAC, only in the accomplishment bonus, so where the bonus
 never fired in training the two runs are bit-identical (``jaxnav.experiment.derive``) and the variant's
@@ -37,7 +37,8 @@ STEPS_SLACK, STARTS_SLACK = 3, 2  # what another CPU's floating point may move (
 def starts_reached(policy, seed: int, n: int, margin: float) -> int:
     """How many of eval.py's ``n`` random starts (its sampler, ``seed`` and ``margin``) the policy reaches."""
     starts = random_starts_for(policy.params, n, seed=seed, margin=margin)
-    return episodes_from(policy.env, actor_policy(policy.actor), policy.actor_params, policy.params, starts)["ended"].count("reached")
+    out = episodes_from(policy.env, actor_policy(policy.actor), policy.actor_params, policy.params, starts)
+    return out["ended"].count("reached")
 
 
 def derived_record(record: dict, policy, name: str) -> dict:

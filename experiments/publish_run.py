@@ -1,12 +1,14 @@
-"""Copy a finished run's small outputs, and its evaluation's, into the repository (docs/), where they outlive the machine.
+"""Copy a finished run's small outputs, and its evaluation's, into a published folder (docs/results/).
 
-    python eval.py /work/runs/faithful --out /tmp/faithful-eval --starts 50
-    python experiments/publish_run.py /work/runs/faithful docs/study/faithful --eval /tmp/faithful-eval
+    python eval.py runs/faithful --out runs/faithful-eval --starts 50
+    python experiments/publish_run.py runs/faithful docs/results/faithful/parts/RFAC-RFWAC \\
+        --eval runs/faithful-eval
 
 From the run directory: config.json, metrics.csv and summary.json (the checkpoint stays behind). From the
 eval.py output directory: table8.md, results.json, trajectories.npz and the figures (the GIF stays behind:
-a few MB each). A run that has not finished (no summary.json) is refused unless ``--unfinished``, and the
-destination is replaced as a whole, so it never mixes two runs' files.
+a few MB each); a published folder then keeps only the figures the docs show. A run that has not finished
+(no summary.json) is refused unless ``--unfinished``, and the destination is replaced as a whole, so it
+never mixes two runs' files.
 """
 
 from __future__ import annotations
@@ -61,7 +63,8 @@ def main(argv=None) -> int:
     """Parse, copy, list what was written."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir", type=Path, help="run directory written by train.py")
-    parser.add_argument("dest", type=Path, help="destination folder, e.g. docs/study/faithful (replaced)")
+    parser.add_argument("dest", type=Path,
+                        help="destination folder, e.g. docs/results/faithful/parts/RFAC-RFWAC (replaced)")
     parser.add_argument("--eval", type=Path, default=None, help="eval.py output directory of the run (--out)")
     parser.add_argument("--unfinished", action="store_true", help="publish a run that is still training")
     args = parser.parse_args(argv)

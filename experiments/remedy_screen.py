@@ -6,7 +6,8 @@
 
 Each run is (reward variant, random_start_prob, min_linear_velocity, seed); all three are traced
 EnvParams fields, so all runs share one program. Writes metrics.csv (one row per run and episode, the
-``reward`` column holding ``<variant>-p<prob>``, then ``-v<min_v>`` for a robot limited to v >= min_v) and checkpoint.npz into --out, resumable with --resume,
+``reward`` column holding ``<variant>-p<prob>``, then ``-v<min_v>`` for a robot limited to v >= min_v) and
+checkpoint.npz into --out, resumable with --resume,
 and prints per-run success counts over the last 100 training episodes, then each run's deterministic
 episodes (tanh of the mean) from the paper start and from ``--starts`` seeded random collision-free starts
 (the generalisation test of docs/SPEC.md section 7). A finished screen with ``--resume`` only reports.
@@ -108,7 +109,8 @@ def parse_variants(text: str) -> list[tuple[str, float, float]]:
         if len(fields) != 3:
             raise ValueError(f"--variants: {item!r} is not REWARD:PROB:MIN_V")
         (reward,), prob, min_v = parse_rewards(fields[0]), float(fields[1]), float(fields[2])
-        (p_low, p_high, _), (v_low, v_high, _) = SCALAR_RANGES["random_start_prob"], SCALAR_RANGES["min_linear_velocity"]
+        (p_low, p_high, _) = SCALAR_RANGES["random_start_prob"]
+        (v_low, v_high, _) = SCALAR_RANGES["min_linear_velocity"]
         if not (p_low <= prob <= p_high and v_low <= min_v <= v_high):
             raise ValueError(f"--variants: {item!r} needs PROB in [{p_low:g}, {p_high:g}] and MIN_V in "
                              f"[{v_low:g}, {v_high:g}]")

@@ -1,6 +1,6 @@
 """Training episodes from the paper start and from random starts, told apart by their returns (shaping rewards).
 
-    python experiments/start_split.py /work/runs/remedy-path --window 100
+    python experiments/start_split.py runs/remedy-path --window 100
 
 A run with ``random_start_prob`` > 0 starts some training episodes at random poses, and metrics.csv does
 not record which. Some rewards are made only of terms that are differences of a potential, plus the

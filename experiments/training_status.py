@@ -1,9 +1,11 @@
 """Where a run directory's training stands, from its metrics alone (it may still be training).
 
-    python experiments/training_status.py /work/runs/faithful     # prints a markdown table
+    python experiments/training_status.py runs/faithful     # prints a markdown table
+    python experiments/training_status.py docs/results/faithful/parts/RFAC-RFWAC   # a published folder
 
 Reads metrics.csv (and any worker's metrics-w<k>of<n>.csv, each run from the file with most of its
-episodes) and prints the env steps of the finished episodes, the range of episodes the runs have finished, and per run: its episodes, how many training episodes ended on the
+episodes) and prints the env steps of the finished episodes, the range of episodes the runs have finished,
+and per run: its episodes, how many training episodes ended on the
 target pose (Table 4), the first such episode, how many of its last 100 did, and their mean steps (the
 late end of Figure 10: 300 when every one ran to the time limit). Loads no checkpoint,
 so it costs nothing beside a training that writes the directory.
@@ -61,8 +63,8 @@ def markdown(status: list[dict]) -> str:
     episodes = [s["episodes"] for s in status]
     head = (f"{sum(s['env_steps'] for s in status):,} env steps, episodes {min(episodes)}-{max(episodes)}"
             if status else "no episode finished yet")
-    lines = [head, "", f"| run | episodes | training episodes ended on the target | first such episode | of the last {LAST} "
-             f"| mean steps of the last {LAST} |", "|---|---|---|---|---|---|"]
+    lines = [head, "", f"| run | episodes | training episodes ended on the target | first such episode "
+             f"| of the last {LAST} | mean steps of the last {LAST} |", "|---|---|---|---|---|---|"]
     for s in status:
         lines.append(f"| {s['run']} | {s['episodes']} | {s['reached']} | {s['first'] or '-'} | {s['reached_last']} "
                      f"| {s['steps_last']:.1f} |")
