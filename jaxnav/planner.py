@@ -118,6 +118,7 @@ class Planner:
         self.margin = margin
         self._traces = collections.Counter()
         self._init_fn = jax.jit(self._init)
+        self._init_many = jax.jit(jax.vmap(self._init, in_axes=(0, 0, None)))
         self._episode_fn = jax.jit(self._advance_one)
         self._episodes_fn = jax.jit(self._advance_many)
 
@@ -224,9 +225,10 @@ class Planner:
 
     # -- episodes (host) -------------------------------------------------------------------------
 
-    def _key(self, index: int) -> jax.Array:
-        """The planner's noise key for the episode of start ``index`` (fixed by ``seed``, whatever the batch)."""
-        return jax.random.fold_in(jax.random.PRNGKey(self.options["seed"]), index)
+    def _keys(self, n: int) -> np.ndarray:
+        """The planner's noise keys for the episodes of starts 0..n-1 (fixed by ``seed``, whatever the batch)."""
+        base = jax.random.PRNGKey(self.options["seed"])
+        return np.asarray(jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(n)))
 
     def episode(self, start=None) -> dict:
         """One episode from ``start`` (default ``params.start``), with what ``Policy.episode`` returns:
@@ -235,7 +237,8 @@ class Planner:
         if start is not None and np.shape(start) != (3,):
             raise JaxnavError(f"start must be a pose x, y, theta (three numbers), got {start!r}")
         start = jnp.asarray(self.params.start if start is None else _check_starts([start])[0], jnp.float32)
-        carry = self._init_fn(start, self._key(0), self.params)
+        carry = self._init_fn(start, self._keys(1)[0], self.params)
+        first_ranges = jax.device_get(carry[0].ranges)
         chunks = []
         while True:
             carry, record = self._episode_fn(carry, self.params, self.field)
@@ -246,7 +249,7 @@ class Planner:
         poses, ranges, actions, rewards = (np.concatenate(parts)[:steps] for parts in zip(*chunks))
         first = np.asarray(start)[None]
         return {"poses": np.concatenate([first, poses]),
-                "ranges": np.concatenate([np.asarray(self.env.scan(start, self.params))[None], ranges]),
+                "ranges": np.concatenate([np.asarray(first_ranges)[None], ranges]),
                 "actions": actions, "rewards": rewards, "steps": steps,
                 "ended": DONE_REASONS[int(carry[4])], "return": float(np.sum(rewards))}
 
@@ -258,9 +261,9 @@ class Planner:
         starts = _check_starts(starts)
         n = len(starts)
         slots = min(integer("batch", batch, low=1), n)
-        keys = jnp.stack([self._key(i) for i in range(n)])
+        keys = self._keys(n)
         # A carry of the right structure; the first call restarts every slot anyway.
-        carry = jax.vmap(self._init, in_axes=(0, 0, None))(jnp.asarray(starts[:slots]), keys[:slots], self.params)
+        carry = self._init_many(jnp.asarray(starts[:slots]), jnp.asarray(keys[:slots]), self.params)
         owner = np.full(slots, -1)  # the start each slot is running (-1: none)
         queue = 0
         final = np.zeros((n, 3), np.float32)
@@ -269,11 +272,11 @@ class Planner:
         refill = np.ones(slots, bool)
         while True:
             # Hand the next starts to the free slots (every slot in the first round).
-            slot_starts = np.asarray(starts[:slots]).copy()
-            slot_keys = np.asarray(keys[:slots]).copy()
+            slot_starts = starts[:slots].copy()
+            slot_keys = keys[:slots].copy()
             for s in np.flatnonzero(refill):
                 if queue < n:
-                    slot_starts[s], slot_keys[s] = starts[queue], np.asarray(keys[queue])
+                    slot_starts[s], slot_keys[s] = starts[queue], keys[queue]
                     owner[s] = queue
                     queue += 1
                 else:

@@ -1,0 +1,126 @@
+"""What the MPPI planner (jaxnav.planner) costs: milliseconds per control step and env steps per second.
+
+One control step of the planner is ``samples x horizon x iterations`` imagined env steps (``step_env``,
+vmapped over the samples) and one real one. Measured here for a few (samples, horizon) settings, on
+episodes from the paper start cut at ``--steps`` control steps (so every episode has the same length),
+one episode at a time (``Planner.episode``) and ``--slots`` episodes at once (``Planner.episodes``, the
+vmapped pool eval-style runs use). Each measurement compiles on a first call (timed apart), then takes
+the best of ``--repeats`` timed calls.
+
+    python benchmarks/planner_cost.py                       # prints the table
+    python benchmarks/planner_cost.py --record              # ... and writes its section of benchmarks/RESULTS.md
+    python benchmarks/planner_cost.py --settings 512x50 --slots 1,1000   # a GPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import (command_line, cpu_model, git_state, load_average, log, positive_int_list,  # noqa: E402
+                     report_section, set_log_role, usable_cores)
+
+SECTION_BEGIN = "<!-- planner_cost:begin -->"
+SECTION_END = "<!-- planner_cost:end -->"
+
+
+def parse_settings(text: str) -> list[tuple[int, int]]:
+    """'64x20,128x30' -> [(64, 20), (128, 30)] (samples x horizon)."""
+    out = []
+    for part in text.split(","):
+        try:
+            samples, horizon = (int(v) for v in part.lower().split("x"))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"a setting is SAMPLESxHORIZON, e.g. 128x30, got {part!r}") from None
+        if samples < 2 or horizon < 1:
+            raise argparse.ArgumentTypeError(f"samples must be >= 2 and horizon >= 1, got {part!r}")
+        out.append((samples, horizon))
+    return out
+
+
+def measure(planner, starts, slots: int, repeats: int) -> dict:
+    """Compile time and the best of ``repeats`` timed calls: one episode (slots 1) or a pool of ``slots``."""
+    def call():
+        """One timed call; returns the control steps it took."""
+        if slots == 1:
+            return planner.episode(starts[0])["steps"]
+        return int(planner.episodes(starts[:slots], batch=slots)["steps"].sum())
+
+    t0 = time.perf_counter()
+    call()
+    first = time.perf_counter() - t0
+    best, steps = float("inf"), 0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        steps = call()
+        best = min(best, time.perf_counter() - t0)
+    o = planner.options
+    imagined = o["samples"] * o["horizon"] * o["iterations"] + 1
+    return {"samples": o["samples"], "horizon": o["horizon"], "slots": slots, "control_steps": steps,
+            "first_call_s": first, "best_s": best, "ms_per_control_step": 1000 * best / steps * slots,
+            "control_steps_per_s": steps / best, "env_steps_per_s": imagined * steps / best}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Measure every setting and slot count, print the table and, with --record, write it into RESULTS.md."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--settings", type=parse_settings, default=parse_settings("32x20,64x20,128x30,256x40"),
+                   help="planner sizes SAMPLESxHORIZON, comma-separated (default 32x20,64x20,128x30,256x40)")
+    p.add_argument("--slots", type=positive_int_list("slots"), default=[1, 16],
+                   help="episodes at once: 1 is Planner.episode, more is Planner.episodes (default 1,16)")
+    p.add_argument("--steps", type=int, default=30, help="control steps per episode (default 30)")
+    p.add_argument("--repeats", type=int, default=3, help="timed calls after the compiling one (default 3)")
+    p.add_argument("--record", action="store_true", help="write the section into benchmarks/RESULTS.md")
+    args = p.parse_args(argv)
+    if args.steps < 1 or args.repeats < 1:
+        p.error("--steps and --repeats must be at least 1")
+    set_log_role("planner_cost")
+
+    import jax
+    import numpy as np
+
+    import jaxnav
+    from jaxnav.planner import make_planner
+    from jaxnav.rollout import random_starts_for
+
+    load_before = load_average()
+    env, params = jaxnav.make("paper")
+    params = params.replace(max_steps=args.steps)
+    starts = np.concatenate([np.asarray(params.start)[None], random_starts_for(params, max(args.slots) - 1)])
+    rows = []
+    for samples, horizon in args.settings:
+        planner = make_planner(env, params, samples=samples, horizon=horizon)
+        for slots in args.slots:
+            log(f"{samples}x{horizon}, {slots} slot(s)")
+            rows.append(measure(planner, starts, slots, args.repeats))
+    load_after = load_average()
+
+    device = jax.devices()[0]
+    lines = [SECTION_BEGIN, "## MPPI planner cost (jaxnav.planner)", "",
+             "| samples x horizon | episodes at once | ms per control step | control steps/s | env steps/s "
+             "| first call s |", "|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['samples']}x{r['horizon']} | {r['slots']} | {r['ms_per_control_step']:.1f} | "
+                     f"{r['control_steps_per_s']:,.0f} | {r['env_steps_per_s']:,.0f} | {r['first_call_s']:.1f} |")
+    lines += ["",
+              f"- Command: `{command_line(__file__, argv)}`, from the repository root; code "
+              f"{git_state(['jaxnav', 'benchmarks/planner_cost.py'])}",
+              f"- Machine: {cpu_model()}, {usable_cores()} usable cores; jax {jax.__version__}, backend "
+              f"`{jax.default_backend()}` ({device.device_kind})",
+              f"- Load before: `{load_before}`; after: `{load_after}` (a shared machine: the best of "
+              f"{args.repeats} timed calls is kept)",
+              f"- Task: `jaxnav.make(\"paper\")`, episodes from the paper start and eval.py's first random "
+              f"starts, cut at {args.steps} control steps. A control step is samples x horizon imagined "
+              "`step_env` calls plus the real one; env steps/s counts both. With several episodes at once, "
+              "ms per control step is the wall time of one control step of all of them.",
+              SECTION_END]
+    report_section(lines, args.record)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

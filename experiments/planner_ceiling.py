@@ -1,0 +1,189 @@
+"""The ceiling: the MPPI planner's success on eval.py's random starts, by planner size and start heading.
+
+    python experiments/planner_ceiling.py --starts 100 --settings 64x20,128x30 --max-steps 800
+    python experiments/planner_ceiling.py --starts 1000 --settings 128x30,256x40,512x50 --batch 1000   # a GPU
+
+The starts are eval.py's (``jaxnav.rollout.random_starts_for``, seed 0: the same positions and headings
+as ``eval.py --starts N``), with their headings as sampled, in [-pi, pi) (``sampled``), and, at the same
+positions, headings drawn uniformly in (pi, 2pi) by a generator seeded with ``--seed`` (``high``). Each
+episode runs up to ``--max-steps`` steps; its outcome within 300 steps is read off the same episode
+(the planner never looks at the step count, so its first 300 steps do not depend on the limit).
+
+Failures are split by cause: ``collision``, ``off_map``, ``theta_limit`` (the heading wound past
++-2 pi), ``heading`` (the step limit came with the robot within the position tolerance of the target
+and its unwrapped heading not: it had not finished winding) and ``time`` (the step limit came
+elsewhere). Within 300 steps, an episode still running at step 300 is ``time`` or ``heading`` by where
+it stopped had the limit been 300, which is not recorded: it is counted as ``still running``, split by
+how it ended later.
+
+The task is a policy file's (``--task``, default the remedy's: its robot, map, margins and endings), or
+``paper`` for ``jaxnav.make("paper")``. The planner knows the map (its cost is the map's path field and
+it steps the true env); a policy does not. Prints a table and writes the JSON (``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import jaxnav
+from jaxnav.experiment.stats import wilson_interval
+from jaxnav.planner import make_planner
+from jaxnav.rollout import random_starts_for
+
+REPO = Path(__file__).resolve().parent.parent
+LIMIT = 300  # Table 5's episode length: the step limit eval.py's success rate is measured under
+CAUSES = ("collision", "off_map", "theta_limit", "heading", "time")
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux), else 'unknown'."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return "unknown"
+    return next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "unknown")
+
+
+def parse_settings(text: str) -> list[tuple[int, int]]:
+    """'128x30,256x40' -> [(128, 30), (256, 40)] (samples x horizon)."""
+    out = []
+    for part in text.split(","):
+        try:
+            samples, horizon = (int(v) for v in part.lower().split("x"))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"a setting is SAMPLESxHORIZON, e.g. 128x30, got {part!r}") from None
+        out.append((samples, horizon))
+    return out
+
+
+def load_task(task: str):
+    """(env, params, name) of a policy file, or of ``jaxnav.make("paper")`` for 'paper'."""
+    if task == "paper":
+        env, params = jaxnav.make("paper")
+        return env, params, "paper"
+    policy = jaxnav.load_policy(task)
+    return policy.env, policy.params, Path(task).as_posix()
+
+
+def heading_starts(params, n: int, seed: int) -> dict[str, np.ndarray]:
+    """eval.py's n starts with their sampled headings, and the same positions with headings in (pi, 2pi)."""
+    sampled = random_starts_for(params, n, seed=0)
+    high = sampled.copy()
+    rng = np.random.default_rng(seed)
+    high[:, 2] = rng.uniform(math.pi, 2 * math.pi, size=n)
+    high[:, 2] = np.where(high[:, 2] <= math.pi, np.nextafter(math.pi, 4.0), high[:, 2])  # open at pi
+    return {"sampled": sampled, "high": high}
+
+
+def cause(ended: str, pose, params) -> str:
+    """The cause of an episode's failure (module docstring)."""
+    if ended != "truncated":
+        return ended
+    target = np.asarray(params.target, float)
+    tolerance = float(params.goal_tolerance_xy)
+    at_position = abs(pose[0] - target[0]) < tolerance and abs(pose[1] - target[1]) < tolerance
+    return "heading" if at_position else "time"
+
+
+def summarize(out: dict, params) -> dict:
+    """Success within 300 steps and within the episodes' step limit, with failures split by cause."""
+    ended, steps, final = out["ended"], np.asarray(out["steps"]), np.asarray(out["final_pose"])
+    n = len(ended)
+    causes = [None if e == "reached" else cause(e, p, params) for e, p in zip(ended, final)]
+    steps = [int(s) for s in steps]
+    reached_by_limit = sum(e == "reached" and s <= LIMIT for e, s in zip(ended, steps))
+    within = {"reached": int(reached_by_limit)}
+    running = [i for i in range(n) if steps[i] > LIMIT]
+    for c in CAUSES:
+        within[c] = int(sum(causes[i] == c and steps[i] <= LIMIT for i in range(n)))
+    later = collections.Counter("reached" if ended[i] == "reached" else causes[i] for i in running)
+    within["still running"] = {"total": len(running), **{k: later[k] for k in ("reached", *CAUSES) if later[k]}}
+    unlimited = {"reached": sum(e == "reached" for e in ended), **{c: causes.count(c) for c in CAUSES}}
+    reached_steps = [s for e, s in zip(ended, steps) if e == "reached"]
+    return {"starts": n, "within_300": within, "within_max_steps": unlimited,
+            "success_300": within["reached"] / n, "success_max_steps": unlimited["reached"] / n,
+            "wilson_300": wilson_interval(within["reached"], n),
+            "median_steps_reached": float(np.median(reached_steps)) if len(reached_steps) else None}
+
+
+def main(argv=None) -> int:
+    """Run the planner on the starts for every setting and heading range; print the table, write the JSON."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--starts", type=int, default=100, help="random start poses (default 100; eval.py's are 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the (pi, 2pi) headings and of the planner (0)")
+    parser.add_argument("--settings", type=parse_settings, default=parse_settings("64x20,128x30"),
+                        help="planner sizes SAMPLESxHORIZON, comma-separated (default 64x20,128x30)")
+    parser.add_argument("--headings", default="sampled,high",
+                        help="heading ranges: sampled ([-pi, pi), eval.py's), high ((pi, 2pi)) (default both)")
+    parser.add_argument("--max-steps", type=int, default=800, help="step limit of each episode (default 800)")
+    parser.add_argument("--task", default="policies/remedy-seed0.npz",
+                        help="a policy file whose task the planner runs on, or 'paper' (default the remedy's)")
+    parser.add_argument("--batch", type=int, default=25, help="episodes run at once (vmapped slots; default 25)")
+    parser.add_argument("--out", type=Path, default=Path("planner_ceiling.json"), help="the JSON written")
+    args = parser.parse_args(argv)
+    if args.max_steps < LIMIT:
+        parser.error(f"--max-steps must be at least {LIMIT}")
+    ranges = [h.strip() for h in args.headings.split(",") if h.strip()]
+    if not ranges or any(h not in ("sampled", "high") for h in ranges):
+        parser.error(f"--headings takes sampled and/or high, got {args.headings!r}")
+    env, params, task = load_task(args.task)
+    params = params.replace(max_steps=args.max_steps)
+    starts = heading_starts(params, args.starts, args.seed)
+    results = {"command": " ".join(["python", "experiments/planner_ceiling.py", *(sys.argv[1:] if argv is None
+                                                                                  else argv)]),
+               "task": task, "max_steps": args.max_steps, "starts": args.starts, "seed": args.seed,
+               "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "jax": jax.__version__,
+                           "backend": jax.default_backend()},
+               "runs": []}
+    rows = []
+    for samples, horizon in args.settings:
+        planner = make_planner(env, params, samples=samples, horizon=horizon, seed=args.seed)
+        for heading in ranges:
+            t0 = time.perf_counter()
+            out = planner.episodes(starts[heading], batch=args.batch)
+            seconds = time.perf_counter() - t0
+            summary = summarize(out, params)
+            run = {"samples": samples, "horizon": horizon, "headings": heading, "seconds": round(seconds, 1),
+                   **summary, "episodes": {"ended": out["ended"], "steps": np.asarray(out["steps"]).tolist()}}
+            results["runs"].append(run)
+            rows.append(run)
+            print(f"{samples}x{horizon} {heading}: {100 * summary['success_300']:.1f} % within 300, "
+                  f"{100 * summary['success_max_steps']:.1f} % within {args.max_steps} ({seconds:.0f} s)",
+                  file=sys.stderr, flush=True)
+            # After every run, so a run cut off keeps what it measured.
+            args.out.write_text(json.dumps(results, indent=1, default=int))
+
+    lim = args.max_steps
+    print(f"MPPI planner (knows the map) on {task}: {args.starts} of eval.py's starts, episodes up to {lim} steps")
+    print(f"| samples x horizon | headings | reached <= 300 (95 % CI) | failures <= 300 | reached <= {lim} | "
+          f"failures <= {lim} | median steps | s |")
+    print("|---|---|---|---|---|---|---:|---:|")
+    for r in rows:
+        low, high = r["wilson_300"]
+        w = r["within_300"]
+        fails = ", ".join(f"{k} {w[k]}" for k in CAUSES if w[k])
+        running = w["still running"]
+        if running["total"]:
+            later = ", ".join(f"{k} {v}" for k, v in running.items() if k != "total")
+            fails = (fails + "; " if fails else "") + f"still running {running['total']} (then {later})"
+        u = r["within_max_steps"]
+        ufails = ", ".join(f"{k} {u[k]}" for k in CAUSES if u[k]) or "-"
+        print(f"| {r['samples']}x{r['horizon']} | {r['headings']} | {w['reached']}/{r['starts']} = "
+              f"{100 * r['success_300']:.1f} % ({100 * low:.0f}-{100 * high:.0f}) | {fails or '-'} | "
+              f"{u['reached']}/{r['starts']} | {ufails} | {r['median_steps_reached']} | {r['seconds']:.0f} |")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
