@@ -152,6 +152,7 @@ def _train_workers_holding_lock(cfg: ExperimentConfig, exp: Experiment, out: Pat
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + SINGLE_THREAD_XLA).strip()
     env[PARENT_LOCK_ENV] = str(out.resolve())
     procs, logs = [], []
+    started = time.time()
     for k in range(workers):
         runs = run_names(labels[i] for i in shard_indices(len(labels), k, workers, cfg.run_group))
         (out / status_file(k, workers)).unlink(missing_ok=True)
@@ -225,9 +226,14 @@ def _train_workers_holding_lock(cfg: ExperimentConfig, exp: Experiment, out: Pat
     if stopping["signal"] is not None or any(c == 130 for c in codes.values()):
         raise KeyboardInterrupt
     summary = summarise_workers(out, workers, labels)
-    for path, metrics_path in stale_checkpoints(out, workers):  # every run now has a newer copy in this layout's files
-        path.unlink(missing_ok=True)
-        metrics_path.unlink(missing_ok=True)
+    # Another layout's checkpoints are superseded only where every worker wrote its own in this call: a
+    # worker whose runs were all finished writes none, and the old file is then the only copy of its runs.
+    if all((out / checkpoint_file(k, workers)).is_file()
+           and (out / checkpoint_file(k, workers)).stat().st_mtime >= started for k in range(workers)):
+        for path, metrics_path in stale_checkpoints(out, workers):
+            path.unlink(missing_ok=True)
+            if metrics_path.name != METRICS_FILE:  # metrics.csv is the run's own, merged from the workers' above
+                metrics_path.unlink(missing_ok=True)
     return out, summary
 
 
