@@ -6,7 +6,7 @@ anything the exporter adds). ``load_policy(path)`` needs nothing else: no run di
 This module is the file format; it needs the world and the actor network (``jaxnav.sac.networks``)
 only. The experiment writes these files for its runs (``jaxnav.experiment.export``).
 
-    policy = jaxnav.load_policy("policies/RFAC-seed3.npz")
+    policy = jaxnav.load_policy("RFAC-seed3")   # a committed policy by name (``committed()``), or a path
     obs, state = policy.env.reset(key, policy.params)
     action = policy.act(obs)        # deterministic tanh(mean); jit and vmap as you like
 """
@@ -14,6 +14,7 @@ only. The experiment writes these files for its runs (``jaxnav.experiment.export
 from __future__ import annotations
 
 import functools
+import importlib.resources
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -115,11 +116,40 @@ def save_policy(path, env: NavEnv, params: EnvParams, actor_params, hidden, meta
     return path
 
 
+# The committed policies ship inside the package; ``load_policy`` finds them by name.
+COMMITTED_DIR = "data/policies"
+# Short names for the committed policies that are the headline of their study.
+ALIASES = {"remedy": "remedy-seed0"}
+
+
+def _committed_dir() -> Path:
+    return Path(str(importlib.resources.files("jaxnav"))) / COMMITTED_DIR
+
+
+def committed() -> list[str]:
+    """Names of the policies that ship with jaxnav (``load_policy(name)`` loads each), aliases first."""
+    return [*ALIASES, *sorted(p.stem for p in _committed_dir().glob("*.npz"))]
+
+
+def resolve_policy(name_or_path) -> Path:
+    """The file a ``load_policy`` argument names: an existing path, else a committed policy's name."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    text = str(name_or_path)
+    if path.suffix == "" and "/" not in text and "\\" not in text:
+        committed_file = _committed_dir() / f"{ALIASES.get(text, text)}.npz"
+        if committed_file.is_file():
+            return committed_file
+        raise PolicyError(f"{text!r} is neither a policy file nor a committed policy "
+                          f"(committed: {', '.join(committed())})")
+    raise PolicyError(f"{path}: no such policy file")
+
+
 def load_policy(path) -> Policy:
-    """Load a policy file written by ``save_policy`` (``eval.py --export-policies``)."""
-    path = Path(path)
-    if not path.is_file():
-        raise PolicyError(f"{path}: no such policy file")
+    """Load a policy file written by ``save_policy`` (``eval.py --export-policies``), or a committed one by
+    name (``committed()``: for example ``"remedy"`` or ``"RFAC-seed3"``)."""
+    path = resolve_policy(path)
     try:
         with np.load(path, allow_pickle=False) as arrays:
             header = json.loads(bytes(arrays["__header__"]).decode())
@@ -163,4 +193,5 @@ def load_policy(path) -> Policy:
     return Policy(env=env, params=params, actor_params=actor_params, hidden=hidden, meta=header["meta"])
 
 
-__all__ = ["FORMAT", "Policy", "PolicyError", "actor_policy", "save_policy", "load_policy"]
+__all__ = ["FORMAT", "Policy", "PolicyError", "actor_policy", "save_policy", "load_policy", "committed",
+           "resolve_policy"]

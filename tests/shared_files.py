@@ -13,7 +13,7 @@ def turtlebot3_map() -> Path:
 
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
-POLICIES = Path(__file__).resolve().parents[1] / "policies"  # the committed policy files
+POLICIES = Path(__file__).resolve().parents[1] / "jaxnav" / "data" / "policies"  # the committed policy files
 
 
 def load_experiment(name: str):

@@ -151,7 +151,7 @@ def test_the_rules_catch_process_text_and_machine_paths_and_pass_the_project_tex
 def test_policy_headers_and_compressed_text_are_read(tracked_texts):
     """The checks see inside what is not plain text: each committed policy file's JSON header and the
     screens' compressed metrics."""
-    headers = [name for name in tracked_texts if name.startswith("policies/") and name.endswith(".npz")]
+    headers = [name for name in tracked_texts if name.startswith("jaxnav/data/policies/") and name.endswith(".npz")]
     assert headers and all(json.loads(tracked_texts[n].splitlines()[0])["format"] for n in headers)
     assert any(name.endswith(".xz") and tracked_texts[name].startswith("reward,") for name in tracked_texts)
 
