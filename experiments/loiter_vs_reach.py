@@ -25,7 +25,8 @@ import numpy as np
 import jaxnav
 from jaxnav.controller import GoToPose
 from jaxnav.env import split_obs, with_path_distance
-from jaxnav.rewards import REWARD_COMPONENTS, REWARDS
+from jaxnav.experiment.study import REWARD_NAMES, named_weights
+from jaxnav.rewards import REWARD_COMPONENTS
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,8 @@ def main(argv=None) -> int:
                 "stand still": components(StandStill())}
     print(f"| reward | {' | '.join(f'{name}: return / discounted' for name in episodes)} |")
     print("|---|" + "---|" * len(episodes))
-    for variant, weights in REWARDS.items():
+    for variant in REWARD_NAMES:  # the paper's and the remedy's, then the screened ones
+        weights = named_weights(variant)
         cells = []
         for comps, _ in episodes.values():
             r = comps @ np.asarray(weights, np.float64)

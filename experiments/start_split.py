@@ -37,7 +37,8 @@ from jaxnav.experiment.build import make_env  # noqa: E402
 from jaxnav.experiment.metrics import read_metrics_csv  # noqa: E402
 from jaxnav.experiment.rundir import METRICS_FILE, RunDirError, read_config  # noqa: E402
 from jaxnav.experiment.stats import wilson_interval  # noqa: E402
-from jaxnav.rewards import REWARD_COMPONENTS, reward_components, reward_weights  # noqa: E402
+from jaxnav.experiment.study import named_weights  # noqa: E402
+from jaxnav.rewards import REWARD_COMPONENTS, reward_components  # noqa: E402
 
 # The terms that are differences of a potential (rewards.REWARD_TERMS), and the two paid once at the end.
 POTENTIAL_TERMS = ("progress", "heading_progress", "approach_heading", "path_progress")
@@ -48,7 +49,7 @@ FAILURES = tuple(r for r in DONE_REASONS if r not in ("running", "reached", "tru
 
 def check_reward(reward: str) -> np.ndarray:
     """The reward's weight vector; ValueError when it weighs a term that is not a potential difference or P/F."""
-    weights = reward_weights(reward)
+    weights = named_weights(reward)
     other = [t for t, w in zip(REWARD_COMPONENTS, weights) if w and t not in POTENTIAL_TERMS and t not in END_TERMS]
     if other:
         raise ValueError(f"{reward} weighs {', '.join(other)}, so its return depends on the whole path, not only on "

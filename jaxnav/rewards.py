@@ -88,7 +88,7 @@ def _angle_correction(t: StepTerms):
 
 
 # The terms, in the order of a weight vector. The first six are the paper's (Eq. 9-13); the others are
-# the shaping terms of the remedy candidates (docs/SPEC.md section 9): differences of a potential
+# shaping terms beyond the paper (docs/SPEC.md section 9): differences of a potential
 # (Ng, Harada and Russell 1999), so any path that returns to where it began earns nothing from them.
 REWARD_TERMS: dict[str, Callable[[StepTerms], jax.Array]] = {
     "avoid": lambda t: t.min_range ** 2,  # R^2
@@ -108,37 +108,16 @@ REWARD_TERMS: dict[str, Callable[[StepTerms], jax.Array]] = {
 }
 REWARD_COMPONENTS = tuple(REWARD_TERMS)
 
-# Table 2 / Eq. 9-12, and the remedy: each variant names its non-zero weights.
+# Table 2 / Eq. 9-12, and the remedy's: each variant names its non-zero weights.
 REWARD_TABLE: dict[str, dict[str, float]] = {
     "RFAC": {"avoid": 0.01, "straight": 1, "spin": -1, "distance": 1, "accomplish": 2000, "angle": 1},  # Eq. 9
     "RFWAC": {"avoid": 0.01, "straight": 1, "spin": -1, "distance": 1, "accomplish": 2000},  # Eq. 10
     "RFWSR": {"avoid": 0.01, "straight": 1, "spin": -1, "distance": 1, "angle": 1},  # Eq. 11
     "RFWSRAC": {"avoid": 0.01, "straight": 1, "spin": -1, "distance": 1},  # Eq. 12
-    # Not the paper's: potential-based shaping towards the target pose, the paper's bonus, a failure cost.
-    "SHAPED": {"progress": 10, "heading_progress": 10, "accomplish": 2000, "failure": -100},
-    # Not the paper's: RFWAC (Eq. 10) plus the heading potential within 2 m of the target, which points the
-    # parked robot to the final turn that earns the bonus (README, "A policy that navigates"). Its weight
-    # outbids the spin term: turning at 1 rad/s costs omega^2 = 1 per step and gains 30 x 0.1 rad.
-    "GUIDED": {"avoid": 0.01, "straight": 1, "spin": -1, "distance": 1, "accomplish": 2000, "heading_progress": 30},
-    # Not the paper's: RFWAC plus the never-negative heading potential. GUIDED's potential is negative
-    # while the heading is wrong, so entering the 2 m circle cost up to 30 x 5 rad and its screen parked
-    # at the circle's edge (median final distance 2.16 m); this one pays for entering, and for the turn.
-    "HOMING": {"avoid": 0.01, "straight": 1, "spin": -1, "distance": 1, "accomplish": 2000, "approach_heading": 30},
-    # Not the paper's: potentials only, scaled so that a step at 1 m/s earns 10 (SHAPED paid 1, and its
-    # screens did not learn to approach), with a failure cost that outweighs the approach it cuts short.
-    "POTENTIAL": {"progress": 100, "approach_heading": 30, "accomplish": 2000, "failure": -1000},
-    # Not the paper's: POTENTIAL with the heading potential ten times stronger, so a step of the final
-    # turn at 1 rad/s earns 30 x closeness, three times a step of the approach (POTENTIAL runs parked
-    # in the target box without turning, where each such step earned 3 x closeness).
-    "TURNING": {"progress": 100, "approach_heading": 300, "accomplish": 2000, "failure": -1000},
-    # Not the paper's: POTENTIAL with the progress measured along the obstacle-free path, not the straight
-    # line, so a detour around a wall does not cost return first (README: from random starts whose line to
-    # the target is blocked, shaped-frame reached the target in 2 of 120 episodes).
+    # The remedy's reward (not the paper's; docs/SPEC.md section 9): metres gained along the obstacle-free
+    # path, the gain of a never-negative heading potential within 2 m of the target, the paper's bonus on
+    # the target pose and a failure cost. The rewards screened on the way to it are jaxnav.experiment.study's.
     "PATH": {"path_progress": 100, "approach_heading": 30, "accomplish": 2000, "failure": -1000},
-    # Not the paper's: PATH with a cost of 1 per step, a tenth of what a step at 1 m/s gains along the path.
-    # Under PATH standing still costs nothing, and the deterministic policies of shaped-path stood still
-    # (turning in place, < 3 m in 300 steps) from 4-6 of 50 random starts (README, "A policy that navigates").
-    "PATHSTEP": {"path_progress": 100, "approach_heading": 30, "accomplish": 2000, "failure": -1000, "step": -1},
 }
 PAPER_REWARDS = ("RFAC", "RFWAC", "RFWSR", "RFWSRAC")
 

@@ -18,6 +18,7 @@ import pytest
 
 import jaxnav
 from jaxnav import maps
+from jaxnav.experiment.study import STUDY_REWARDS
 from tests.numpy_reference import NumpyNavEnv, paper_grid, raycast_bruteforce
 
 OBS_RTOL = 1e-4
@@ -113,7 +114,7 @@ def _assert_lidar(ref: NumpyNavEnv, pose: np.ndarray, got: np.ndarray, want: np.
 def _run_parity(scenario: str, reward: str, seed: int, min_v: float = -1.0):
     """Drive both environments through the scenario's episode plan; return the done reasons seen."""
     occ_map, grid, res, origin, start, target, max_steps, plan, _ = _scenario(scenario)
-    env, params = jaxnav.make(occ_map, reward=reward, start=start, target=target, max_steps=max_steps,
+    env, params = jaxnav.make(occ_map, reward=STUDY_REWARDS.get(reward, reward), start=start, target=target, max_steps=max_steps,
                               min_linear_velocity=min_v)
     assert env == ENV
     # The reference gets exactly the float32 poses the JAX side stores.

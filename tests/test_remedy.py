@@ -15,6 +15,7 @@ import pytest
 import jaxnav
 from jaxnav import maps
 from jaxnav.controller import GoToPose
+from jaxnav.experiment.study import STUDY_REWARDS, named_weights
 from jaxnav.env import NavEnv, split_obs, target_frame_features
 from jaxnav.experiment import table8
 from jaxnav.rollout import controller_policy, make_episode
@@ -29,7 +30,7 @@ SHAPING = slice(6, 9)  # progress, heading_progress, failure
 
 
 def _step(pose, action, reward="SHAPED", map_name="empty"):
-    env, params = jaxnav.make(map_name, reward=reward)
+    env, params = jaxnav.make(map_name, reward=STUDY_REWARDS.get(reward, reward))
     _, state = env.reset_to(jnp.asarray(pose, jnp.float32), params)
     return jax.tree_util.tree_map(np.asarray, env.step_env(None, state, jnp.asarray(action, jnp.float32), params))
 
@@ -77,7 +78,7 @@ def test_approach_heading_by_hand():
 def test_forward_only_robot_maps_the_action_onto_forward_speeds():
     """``min_linear_velocity=0``: the action's v in [-1, 1] maps linearly onto [0, 1] m/s (-1 stops the
     robot, 0 drives at 0.5 m/s); the default -1 applies the action as Eq. 8 gives it, reversing included."""
-    env, params = jaxnav.make("empty", reward="POTENTIAL", min_linear_velocity=0.0)
+    env, params = jaxnav.make("empty", reward=STUDY_REWARDS["POTENTIAL"], min_linear_velocity=0.0)
     pose = jnp.asarray((8.0, 5.0, PI), jnp.float32)
     _, state = env.reset_to(pose, params)
     for command, applied in ((-1.0, 0.0), (-0.7, 0.15), (0.0, 0.5), (0.4, 0.7), (1.0, 1.0), (-3.0, 0.0)):
@@ -115,7 +116,7 @@ def _potentials(pose):
 
 def test_potential_terms_cancel_on_a_closed_path():
     """Potential-based shaping: a path that comes back to its pose earns nothing from the three potential terms."""
-    env, params = jaxnav.make("empty", reward="SHAPED")
+    env, params = jaxnav.make("empty", reward=STUDY_REWARDS["SHAPED"])
     start = np.array([5.8, 5.3, 0.3])
     _, state = env.reset_to(jnp.asarray(start), params)
     total = np.zeros(3)
@@ -128,6 +129,25 @@ def test_potential_terms_cancel_on_a_closed_path():
     back = np.asarray(state.pose, np.float64)
     assert np.abs(back - start).max() < 0.1
     np.testing.assert_allclose(total, _potentials(back) - _potentials(start), atol=1e-4)  # telescoping
+
+
+def test_core_tables_hold_the_papers_and_the_remedys_and_the_screens_still_resolve():
+    """jaxnav.REWARDS is the paper's four and PATH; the screened rewards resolve by name in the experiment
+    (their recorded configs rerun) to the vectors of the independent NumPy reference."""
+    from jaxnav.experiment.config import CORE_PRESETS, PRESETS, parse_args
+    from tests.numpy_reference import REFERENCE_REWARDS
+
+    assert tuple(jaxnav.REWARDS) == ("RFAC", "RFWAC", "RFWSR", "RFWSRAC", "PATH")
+    assert tuple(CORE_PRESETS) == ("paper", "paper-stats", "remedy", "smoke")
+    for name in STUDY_REWARDS:
+        assert name not in jaxnav.REWARDS
+        np.testing.assert_array_equal(named_weights(name), np.asarray(REFERENCE_REWARDS[name], np.float32))
+    with pytest.raises(jaxnav.JaxnavError, match="unknown reward"):
+        jaxnav.make("paper", reward="POTENTIAL")  # the world knows only its core table
+    assert parse_args(["--rewards", "POTENTIAL,PATH"]).rewards == ("POTENTIAL", "PATH")
+    remedy = parse_args(["--preset", "remedy"])
+    assert (remedy.rewards, remedy.episodes, remedy.path_margin) == (("PATH",), 3000, 0.5)
+    assert PRESETS["shaped-path-hint-long-margin-3000"] == CORE_PRESETS["remedy"]
 
 
 def test_reward_table_rows_are_weight_vectors():
@@ -144,7 +164,7 @@ def test_reward_table_rows_are_weight_vectors():
 
 def test_random_starts_are_clear_and_prob_zero_is_the_start():
     """Random starts keep the clearance, the map margin and 1 m from the target; probability 0 is the start."""
-    env, params = jaxnav.make("paper", reward="SHAPED", random_start_prob=1.0)
+    env, params = jaxnav.make("paper", reward=STUDY_REWARDS["SHAPED"], random_start_prob=1.0)
     assert env.random_starts
     keys = jax.random.split(jax.random.PRNGKey(0), 256)
     _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
@@ -329,7 +349,7 @@ def test_controller_is_pure_and_bounded():
 
 def test_policy_file_round_trip(tmp_path):
     """save_policy/load_policy keep env, params and the actor: the loaded act equals tanh(mean) of the original."""
-    env, params = jaxnav.make("paper", reward="SHAPED", random_start_prob=0.5, theta_error="wrapped",
+    env, params = jaxnav.make("paper", reward=STUDY_REWARDS["SHAPED"], random_start_prob=0.5, theta_error="wrapped",
                               target_frame=True, path_hint=True)
     actor = Actor(action_size=2, hidden=(16, 8))
     actor_params = actor.init(jax.random.PRNGKey(0), jnp.zeros((env.observation_size,)))
@@ -359,7 +379,7 @@ def test_policy_file_from_before_a_reward_term_loads(tmp_path):
 def test_policy_file_from_before_an_env_field_loads_and_bad_values_are_refused(tmp_path):
     """A policy file written before an EnvParams field existed loads it at its default (the value that
     policy trained under); a file whose env scalars are out of range is a PolicyError."""
-    env, params = jaxnav.make("paper", reward="POTENTIAL", min_linear_velocity=0.0)
+    env, params = jaxnav.make("paper", reward=STUDY_REWARDS["POTENTIAL"], min_linear_velocity=0.0)
     actor = Actor(action_size=2, hidden=(8,))
     actor_params = actor.init(jax.random.PRNGKey(0), jnp.zeros((env.observation_size,)))
     path = save_policy(tmp_path / "new.npz", env, params, actor_params, (8,), {})
@@ -767,7 +787,7 @@ def test_start_split_tells_the_paper_start_from_random_starts_by_the_return(tmp_
 
     script = load_experiment("start_split")
     cfg = ExperimentConfig(**dict(PRESETS["shaped-frame"], seeds=(0,), out=str(tmp_path)))
-    env, params = jaxnav.make("paper", reward="POTENTIAL", target_frame=True, min_linear_velocity=0.0)
+    env, params = jaxnav.make("paper", reward=STUDY_REWARDS["POTENTIAL"], target_frame=True, min_linear_velocity=0.0)
     controller = GoToPose(min_linear_velocity=0.0, target_frame=True)
 
     step = jax.jit(env.step_env)

@@ -19,14 +19,13 @@ from jaxnav.experiment.locks import RunDirBusy
 from jaxnav.experiment.pipeline import evaluate_run_dir
 from jaxnav.experiment.rundir import checkpoint_sources
 from jaxnav.experiment.training import settle_config, train
-from jaxnav.rewards import REWARDS
+from jaxnav.experiment.study import REWARD_NAMES
 
 TRAIN_DOC = """Train SAC on the paper's navigation task: four reward variants x seeds in one compiled program.
 
     python train.py                      # preset paper: RFAC, RFWAC, RFWSR, RFWSRAC x 1 seed x 1000 episodes
-    python train.py --preset smoke       # the whole pipeline in under two minutes
-    python train.py --preset shaped      # a remedy candidate (not the paper's): POTENTIAL reward, random starts, 5 seeds
-    python train.py --preset shaped-forward   # the remedy being tested: shaped on a robot that cannot reverse
+    python train.py --preset smoke       # the whole pipeline in about a minute
+    python train.py --preset remedy      # a policy that navigates (not the paper's): PATH reward, 5 seeds x 3000
     python train.py --out runs/x --resume
     python train.py --extend runs/x --episodes 2000 --out runs/x-2000   # train a finished run on, in a new directory
 """
@@ -156,9 +155,9 @@ def eval_args(argv=None) -> argparse.Namespace:
                              "cannot derive (repeatable)")
     args = parser.parse_args(argv)
     args.derive = [v.strip() for v in args.derive.split(",") if v.strip()]
-    unknown = [v for v in args.derive if v not in REWARDS]
+    unknown = [v for v in args.derive if v not in REWARD_NAMES]
     if unknown:
-        parser.error(f"--derive: unknown reward variant(s) {unknown}; choose from {', '.join(REWARDS)}")
+        parser.error(f"--derive: unknown reward variant(s) {unknown}; choose from {', '.join(REWARD_NAMES)}")
     if args.export_runs is not None:
         if args.export_policies is None:
             parser.error("--export-runs needs --export-policies DIR")

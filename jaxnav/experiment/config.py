@@ -14,6 +14,7 @@ import jax
 
 from jaxnav.env import SCALAR_RANGES, TABLE6_START, TABLE6_TARGET, EnvParams
 from jaxnav.experiment.host import usable_cores
+from jaxnav.experiment.study import REWARD_NAMES, STUDY_PRESETS, STUDY_REWARDS
 from jaxnav.rewards import PAPER_REWARDS, REWARDS
 from jaxnav.sac.train import SACConfig, SACHyperparams
 
@@ -74,9 +75,10 @@ def parse_seeds(value, flag: str = "--seeds") -> tuple[int, ...]:
 def parse_rewards(value, flag: str = "--rewards") -> tuple[str, ...]:
     """Reward variants from a comma list or a sequence of names, validated against the reward table."""
     names = tuple(str(r).strip() for r in _items(value) if str(r).strip())
-    unknown = [r for r in names if r not in REWARDS]
+    unknown = [r for r in names if r not in REWARD_NAMES]
     if unknown or not names:
-        raise ValueError(f"unknown reward variant(s) {unknown or [value]}; choose from {', '.join(REWARDS)}")
+        raise ValueError(f"unknown reward variant(s) {unknown or [value]}; choose from {', '.join(REWARDS)} "
+                         f"(or a screen of the remedy's search: {', '.join(STUDY_REWARDS)})")
     twice = sorted({r for r in names if names.count(r) > 1})
     if twice:
         raise ValueError(f"{flag} lists {', '.join(twice)} more than once")
@@ -132,31 +134,24 @@ _ENV = {name: f.default for name, f in EnvParams.__dataclass_fields__.items()}
 PRESET_DOCS: dict[str, str] = {
     "paper": "4 rewards x 1 seed x 1000 episodes",
     "paper-stats": "10 seeds",
-    "shaped": "a remedy candidate: POTENTIAL reward, random starts, 5 seeds; not the paper's",
-    "shaped-forward": "shaped on a robot that cannot reverse",
-    "shaped-frame": "shaped-forward seeing the target in the robot's frame",
-    "shaped-path": "shaped-frame with progress along the obstacle-free path",
-    "shaped-path-random": "shaped-path with every episode from a random start",
-    "shaped-path-hint": "shaped-path-random also seeing the path's direction",
-    "shaped-path-hint-long": "shaped-path-hint trained for 2000 episodes (a candidate)",
-    "shaped-path-hint-long-margin": "shaped-path-hint-long with the path field 0.5 m clear of obstacles",
-    "shaped-path-hint-long-margin-3000": "shaped-path-hint-long-margin trained for 3000 episodes (the remedy)",
-    "smoke": "whole pipeline in under 2 minutes",
+    "remedy": "a policy that navigates, not the paper's: PATH reward, forward-only, random starts, 5 seeds "
+              "x 3000 episodes",
+    "smoke": "the whole pipeline in about a minute",
 }
-
 
 @dataclass
 class ExperimentConfig:
     """Everything needed to rerun an experiment; ``config.json`` in a run directory is this, resolved."""
 
-    preset: str = _opt("paper", "preset to start from: " + ", ".join(f"{k} ({v})" for k, v in PRESET_DOCS.items()),
+    preset: str = _opt("paper", "preset to start from: " + ", ".join(f"{k} ({v})" for k, v in PRESET_DOCS.items())
+                       + "; the remedy's screens (" + ", ".join(STUDY_PRESETS) + ") are jaxnav.experiment.study's",
                        free=NAME)
     episodes: int = _opt(_SAC.episodes, "episodes per run (SPEC 7)", free=LENGTH)
     seeds: tuple[int, ...] = _opt((0,), "seeds: a count N (seeds 0..N-1) or a comma list such as 3,7 ('5,' is seed "
                                         "5 alone)", parse=parse_seeds, free=RUNS)
     rewards: tuple[str, ...] = _opt(PAPER_REWARDS, "comma list of reward variants (Table 2; "
                                     + ", ".join(r for r in REWARDS if r not in PAPER_REWARDS)
-                                    + " are remedy candidates, not the paper's)", parse=parse_rewards, free=RUNS)
+                                    + " is the remedy's, not the paper's)", parse=parse_rewards, free=RUNS)
     map: str = _opt("paper", "map name (paper, empty) or a .yaml/.png/.pgm/.txt map file")
     resolution: float = _opt(0.1, "cell size in metres of a named, ASCII or image map (a map_server YAML sets its own)")
     start: tuple[float, float, float] = _opt(TABLE6_START, "start pose x,y,theta (Table 6)",
@@ -286,43 +281,20 @@ COMMAND_OMITS = free_fields(SESSION, NAME)
 # a run directory supplying trained runs to another (eval.py --with) may differ in these only.
 SAME_TASK_FREE = FINGERPRINT_FREE | free_fields(RUNS, SCHEDULE)
 
-# shaped-frame with the progress measured along the obstacle-free path (the PATH reward): its policies
-# reached the target from 2 of 120 random starts whose straight line to it is blocked (README).
-_SHAPED_PATH = {"rewards": "PATH", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0,
-                "target_frame": True}
-_SHAPED_PATH_HINT = {**_SHAPED_PATH, "random_start_prob": 1.0, "path_hint": True}
-_SHAPED_PATH_HINT_LONG = {**_SHAPED_PATH_HINT, "episodes": 2000}
-_SHAPED_PATH_HINT_LONG_MARGIN = {**_SHAPED_PATH_HINT_LONG, "path_margin": 0.5}
-
 # Presets override the defaults; flags given on the command line override presets.
-PRESETS: dict[str, dict[str, Any]] = {
+CORE_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "paper-stats": {"seeds": "10"},
-    # The remedy candidate (not the paper's; docs/SPEC.md section 9): potential-based shaping towards the
-    # target pose with the paper's bonus, and half the episodes from random start poses. POTENTIAL, the
-    # only screened reward that reached the target (docs/remedy, screen 5).
-    "shaped": {"rewards": "POTENTIAL", "seeds": "5", "random_start_prob": 0.5},
-    # shaped on a robot that only drives forwards (docs/SPEC.md section 9): every reversing policy came
-    # within 2 m of the target ~4 rad short of its heading; screen 6's forward robot reached it (docs/remedy).
-    "shaped-forward": {"rewards": "POTENTIAL", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0},
-    # shaped-forward seeing the target in the robot's frame (docs/SPEC.md section 9): 3 of shaped-forward's
-    # 5 seeds ended their last 50 of 333-368 episodes a median 12.7-16.1 m from the target (README).
-    "shaped-frame": {"rewards": "POTENTIAL", "seeds": "5", "random_start_prob": 0.5, "min_linear_velocity": 0.0,
-                     "target_frame": True},
-    "shaped-path": _SHAPED_PATH,
-    # shaped-path with every training episode from a random start (why: docs/SPEC.md section 9).
-    "shaped-path-random": {**_SHAPED_PATH, "random_start_prob": 1.0},
-    # shaped-path-random with the path's length and direction in the observation (why: docs/SPEC.md section 9).
-    "shaped-path-hint": _SHAPED_PATH_HINT,
-    # shaped-path-hint trained twice as long; its first 1000 episodes are shaped-path-hint's (why: docs/SPEC.md section 9).
-    "shaped-path-hint-long": _SHAPED_PATH_HINT_LONG,
-    # ... with the path field keeping a 0.5 m margin beyond the collision distance (why: docs/SPEC.md section 9).
-    "shaped-path-hint-long-margin": _SHAPED_PATH_HINT_LONG_MARGIN,
-    # ... trained on to 3000 episodes; its first 2000 are shaped-path-hint-long-margin's (why: docs/SPEC.md section 9).
-    "shaped-path-hint-long-margin-3000": {**_SHAPED_PATH_HINT_LONG_MARGIN, "episodes": 3000},
+    # docs/SPEC.md section 9: the PATH reward, a robot that only drives forwards, seeing the target in its
+    # frame and the obstacle-free path's length and direction, every episode from a random start, a path
+    # field 0.5 m clear of obstacles, 3000 episodes.
+    "remedy": {**STUDY_PRESETS["shaped-path-hint-long-margin"], "episodes": 3000},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
               "checkpoint_every": 1, "workers": "1", "run_group": 0},
 }
+# What --preset accepts: the core presets, then the screens of the remedy's search (so their recorded
+# commands rerun).
+PRESETS: dict[str, dict[str, Any]] = {**CORE_PRESETS, **STUDY_PRESETS}
 
 
 def _preset_of(argv) -> str:
@@ -391,10 +363,11 @@ def parse_args(argv=None, description: str | None = None, prog: str | None = Non
 
 def training_command(cfg: ExperimentConfig) -> str:
     """The train.py command line that reproduces a run's configuration (non-default fields only)."""
-    base = ExperimentConfig(**PRESETS.get(cfg.preset, {}))
+    known = cfg.preset in PRESETS  # a preset this version no longer has: every flag spelled out instead
+    base = ExperimentConfig(**PRESETS[cfg.preset]) if known else ExperimentConfig()
     # An extended run (train.py --extend) holds the bits of a straight run with its config, so its command
     # is that run's, not the path of the run it continued (extend is a SESSION field).
-    flags = [f"--preset {cfg.preset}"] if cfg.preset != "paper" else []
+    flags = [f"--preset {cfg.preset}"] if known and cfg.preset != "paper" else []
     for f in fields(ExperimentConfig):
         value = getattr(cfg, f.name)
         if f.name not in COMMAND_OMITS and value != getattr(base, f.name):

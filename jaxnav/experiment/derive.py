@@ -21,16 +21,17 @@ from jaxnav.experiment.build import Experiment, build
 from jaxnav.experiment.config import SAME_TASK_FREE, training_command
 from jaxnav.experiment.rundir import RunDirError
 from jaxnav.experiment.table8 import first_target_episodes
-from jaxnav.rewards import REWARD_COMPONENTS, REWARD_TABLE, reward_weights
+from jaxnav.experiment.study import REWARD_NAMES, named_weights
+from jaxnav.rewards import REWARD_COMPONENTS
 
 BONUS = REWARD_COMPONENTS.index("accomplish")
 
 
 def bonus_twin(variant: str, trained: Sequence[str]) -> str | None:
     """The trained variant whose weights differ from ``variant``'s only on the accomplishment bonus."""
-    want = reward_weights(variant)
+    want = named_weights(variant)
     for name in trained:
-        differ = np.flatnonzero(reward_weights(name) != want)
+        differ = np.flatnonzero(named_weights(name) != want)
         if len(differ) and set(differ.tolist()) == {BONUS}:
             return name
     return None
@@ -120,8 +121,8 @@ def derive_policy(twin, variant: str, rows: list[dict], config):
         raise RunDirError(f"the policy file does not say which run trained it (no {', '.join(missing)} in its "
                           "meta); export it again with eval.py --export-policies")
     reward, seed, episodes = twin.meta["reward"], twin.meta["seed"], int(twin.meta["episodes_trained"])
-    if reward not in REWARD_TABLE or not np.array_equal(np.asarray(twin.params.reward_weights),
-                                                        reward_weights(reward)):
+    if reward not in REWARD_NAMES or not np.array_equal(np.asarray(twin.params.reward_weights),
+                                                        named_weights(reward)):
         raise RunDirError(f"the policy file says {reward!r}, but its reward weights are not that variant's")
     if bonus_twin(variant, [reward]) != reward:
         raise RunDirError(f"cannot derive {variant} from {reward}: their weights differ in more than the "
@@ -137,7 +138,7 @@ def derive_policy(twin, variant: str, rows: list[dict], config):
     if first is not None:
         raise RunDirError(f"cannot derive {variant}/seed{seed}: {reward}/seed{seed} reached the target in episode "
                           f"{first}, so the bonus fired; train it")
-    weights = jnp.asarray(reward_weights(variant), twin.params.reward_weights.dtype)
+    weights = jnp.asarray(named_weights(variant), twin.params.reward_weights.dtype)
     meta = dict(twin.meta, reward=variant, derived_from=f"{reward}/seed{seed}")
     return dataclasses.replace(twin, params=twin.params.replace(reward_weights=weights), meta=meta)
 

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav.env import EnvParams
-from jaxnav.rewards import reward_weights
+from jaxnav.experiment.study import named_weights
 from jaxnav.sac.train import ConfigError, RunState
 
 
@@ -58,7 +58,7 @@ def variant_weights(rewards: Sequence[str]) -> np.ndarray:
     if not tuple(rewards):
         raise ConfigError("at least one reward variant is needed")
     try:
-        return np.stack([reward_weights(r) for r in rewards])
+        return np.stack([named_weights(r) for r in rewards])
     except ValueError as err:
         raise ConfigError(str(err)) from None
 
