@@ -116,12 +116,31 @@ def train_main(argv=None) -> int:
         print(f"\n{_prog('train')}: interrupted; continue {where} with "
               f"`{_command('train')} --out {out_dir} --resume`", file=sys.stderr)
         return 130
-    if result is None:  # the run had already finished
+    if result is not None:
+        rate = result.env_steps / max(result.wall_seconds, 1e-9)
+        print(f"done: {out} ({result.env_steps:,} env steps in {result.wall_seconds:,.1f} s, {rate:,.1f} steps/s)")
+    if cfg.worker or not cfg.evaluate:
         print(f"next: {_command('eval')} {out}")
         return 0
-    rate = result.env_steps / max(result.wall_seconds, 1e-9)
-    print(f"done: {out} ({result.env_steps:,} env steps in {result.wall_seconds:,.0f} s, {rate:,.1f} steps/s)")
-    print(f"next: {_command('eval')} {out}")
+    print(f"evaluating {out} (as {_command('eval')} does; --no-evaluate skips it)", flush=True)
+    return _evaluate(_prog("train"), out, lambda: evaluate_run_dir(out))
+
+
+def _evaluate(prog: str, run_dir, run) -> int:
+    """Run an evaluation, print its summary, and turn its refusals into one line and exit code 2."""
+    try:
+        results = run()
+    except ImportError as err:  # the core install has no matplotlib
+        print(f"{prog}: error: the figures need the experiment extra ({err.name or err}): "
+              f"pip install 'jaxnav[experiment]', then `{_command('eval')} {run_dir}`", file=sys.stderr)
+        return 2
+    except (JaxnavError, ValueError) as err:
+        print(f"{prog}: error: {' '.join(str(err).split())}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"{prog}: error: cannot write the outputs ({_os_error(err)})", file=sys.stderr)
+        return 2
+    _print_results(results)
     return 0
 
 
@@ -189,17 +208,14 @@ def _run_label(parser, text: str) -> tuple[str, int]:
 def eval_main(argv=None) -> int:
     """eval.py: parse, build, run, report."""
     args = eval_args(argv)
-    try:
-        results = evaluate_run_dir(args.run_dir, out=args.out, starts=args.starts, seed=args.seed,
-                                   margin=args.margin, export_policies=args.export_policies,
-                                   export_runs=args.export_runs, derive=args.derive, supplies=args.supplies,
-                                   export_name=args.export_name)
-    except (JaxnavError, ValueError) as err:
-        print(f"{_prog('eval')}: error: {' '.join(str(err).split())}", file=sys.stderr)
-        return 2
-    except OSError as err:
-        print(f"{_prog('eval')}: error: cannot write the outputs ({_os_error(err)})", file=sys.stderr)
-        return 2
+    return _evaluate(_prog("eval"), args.run_dir, lambda: evaluate_run_dir(
+        args.run_dir, out=args.out, starts=args.starts, seed=args.seed, margin=args.margin,
+        export_policies=args.export_policies, export_runs=args.export_runs, derive=args.derive,
+        supplies=args.supplies, export_name=args.export_name))
+
+
+def _print_results(results: dict) -> None:
+    """The console summary of an evaluation: each run's episode, the controller's, the files written."""
     for r in results["runs"]:
         x, y, theta = r["final"]
         print(f"{r['reward']:>8}/seed{r['seed']}: ended {r['ended']:<11} after {r['steps']:>3} steps at "
@@ -214,7 +230,6 @@ def eval_main(argv=None) -> int:
               f"{100 * s['success_rate']['mean']:.0f} %")
     print(f"wrote {len(results['written'])} files to {results['out']}: "
           f"{', '.join(Path(p).name for p in results['written'])}")
-    return 0
 
 
 def main(argv=None) -> int:

@@ -211,6 +211,8 @@ class ExperimentConfig:
     extend: str = _opt("", "a run directory to train on for more --episodes, into a new --out (it stays as it is): "
                            "the bits of a run trained that long from the start", free=SESSION)
     progress: bool = _opt(True, "show a progress bar", free=SESSION)
+    evaluate: bool = _opt(True, "when training ends, evaluate as eval.py does: table8.md, results.json, the figures "
+                                "and evaluation.gif into the run directory", free=SESSION)
 
     def __setattr__(self, name, value):
         # The one place the list-valued fields are parsed, on every assignment (the generated __init__

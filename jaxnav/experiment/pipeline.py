@@ -40,6 +40,16 @@ GIF_FILE = "evaluation.gif"
 STARTS_FIGURE_FILE = "starts_paths.png"
 
 
+def display_path(path) -> str:
+    """A run directory as results record it: relative to the working directory when it lies below it, else
+    its name, so no machine-local absolute path lands in a result file."""
+    path = Path(path)
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path) if not path.is_absolute() else path.name
+
+
 def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: float = 0.25,
                      export_policies=None, export_runs=None, derive=(), supplies=(), export_name=None) -> dict:
     """The whole of ``eval.py``: validate, evaluate, write Table 8, results.json, Figures 9-13 and the GIF.
@@ -78,7 +88,7 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     per_variant = {v: table8.variant_statistics([r for r in runs if r["reward"] == v]) for v in exp.spec.rewards}
     cfg = exp.config
     results = {
-        "run_dir": str(run_dir),
+        "run_dir": display_path(run_dir),
         "config": {"preset": cfg.preset, "episodes": cfg.episodes, "rewards": exp.spec.rewards,
                    "seeds": list(exp.spec.seeds), "map": cfg.map, "max_steps": cfg.max_steps, "dt": cfg.dt},
         "start": np.asarray(exp.params.start, float).tolist(),

@@ -14,9 +14,13 @@ class TensorBoardLogger:
     """Per-run episode scalars to ``tb/`` (tensorboardX), written as episodes finish."""
 
     def __init__(self, log_dir: Path, spec: RunSpec, already=None):
-        from tensorboardX import SummaryWriter  # an optional extra (jaxnav[experiment]), needed only here
-
-        self.writer = SummaryWriter(str(log_dir))
+        try:
+            from tensorboardX import SummaryWriter  # an optional extra (jaxnav[experiment]), needed only here
+        except ImportError:  # the core install trains without it: metrics.csv holds every episode
+            print("jaxnav: no TensorBoard logs (they need tensorboardX: pip install 'jaxnav[experiment]'); "
+                  "metrics.csv holds every episode", flush=True)
+            SummaryWriter = None
+        self.writer = None if SummaryWriter is None else SummaryWriter(str(log_dir))
         self.spec = spec
         # Episodes a resumed run logged before its checkpoint are not logged again.
         self.written = np.zeros(len(spec), dtype=np.int64) if already is None else np.asarray(already, np.int64)
@@ -24,7 +28,7 @@ class TensorBoardLogger:
     def log(self, states, _chunk: int) -> None:
         """Write every episode finished since the last call."""
         done = np.asarray(states.episode)
-        if (done <= self.written).all():
+        if self.writer is None or (done <= self.written).all():
             return
         m = jax.device_get(states.metrics)
         for i, (reward, seed) in enumerate(self.spec.labels):
@@ -41,7 +45,8 @@ class TensorBoardLogger:
 
     def close(self) -> None:
         """Flush and close."""
-        self.writer.close()
+        if self.writer is not None:
+            self.writer.close()
 
 
 __all__ = ["TensorBoardLogger"]
