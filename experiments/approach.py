@@ -2,7 +2,8 @@
 
     python experiments/approach.py jaxnav/data/policies/RFAC-seed0.npz --starts 50
     python experiments/approach.py jaxnav/data/policies/remedy-seed0.npz --starts 1000
-    python experiments/approach.py jaxnav/data/policies/remedy-seed0.npz --starts 200 --max-steps 800 --figure outcomes.png
+    python experiments/approach.py jaxnav/data/policies/remedy-seed0.npz --starts 200 --max-steps 800 \
+        --figure outcomes.png
 
 Each policy file (``jaxnav.load_policy``) drives deterministic episodes from eval.py's random starts (its
 sampler, seed and margin, on the policy's own map and task), and the go-to-pose controller drives the

@@ -1,7 +1,9 @@
 """A derived variant's policy file from its bonus twin's, when the twin's run directory is gone.
 
-    python experiments/derive_policy.py jaxnav/data/policies/RFAC-seed0.npz RFWSR --run docs/results/faithful/parts/RFAC-RFWAC
-    python experiments/derive_policy.py jaxnav/data/policies/RFWAC-seed0.npz RFWSRAC --run docs/results/faithful/parts/RFAC-RFWAC
+    python experiments/derive_policy.py jaxnav/data/policies/RFAC-seed0.npz RFWSR \
+        --run docs/results/faithful/parts/RFAC-RFWAC
+    python experiments/derive_policy.py jaxnav/data/policies/RFWAC-seed0.npz RFWSRAC \
+        --run docs/results/faithful/parts/RFAC-RFWAC
 
 RFWSR differs from RFAC, and RFWSRAC from RFWAC, only in the accomplishment bonus, so where the bonus
 never fired in training the two runs are bit-identical (``jaxnav.experiment.derive``) and the variant's

@@ -161,14 +161,16 @@ class ExperimentConfig:
     max_steps: int = _opt(_ENV["max_steps"], "episode maximum step (Table 5)")
     dt: float = _opt(_ENV["dt"], "sample time in seconds (Table 5)")
     lidar_range: float = _opt(_ENV["lidar_range"], "lidar maximum range in metres (MATLAB rangeSensor default)")
-    theta_error: str = _opt("paper", "theta error rule: paper (Table 1, quirks kept) or wrapped", choices=("paper", "wrapped"))
-    integrator: str = _opt("exact", "unicycle integration: exact (closed-form arc) or euler", choices=("exact", "euler"))
+    theta_error: str = _opt("paper", "theta error rule: paper (Table 1, quirks kept) or wrapped",
+                            choices=("paper", "wrapped"))
+    integrator: str = _opt("exact", "unicycle integration: exact (closed-form arc) or euler",
+                           choices=("exact", "euler"))
     max_wheel_speed: float = _opt(_ENV["max_wheel_speed"], "wheel speed limit in rad/s (Table 7: unlimited)")
-    random_start_prob: float = _opt(_ENV["random_start_prob"], "probability that a training episode starts at a random collision-free pose "
-                                    "instead of --start (not the paper's: 0)")
-    min_linear_velocity: float = _opt(_ENV["min_linear_velocity"], "lowest linear velocity in m/s, in [-1, 0]; the action "
-                                      "[-1, 1] maps linearly onto [this, 1]: -1 is Eq. 8 (the robot may reverse), "
-                                      "0 drives forwards only (not the paper's)")
+    random_start_prob: float = _opt(_ENV["random_start_prob"], "probability that a training episode starts at a "
+                                    "random collision-free pose instead of --start (not the paper's: 0)")
+    min_linear_velocity: float = _opt(_ENV["min_linear_velocity"], "lowest linear velocity in m/s, in [-1, 0]; the "
+                                      "action [-1, 1] maps linearly onto [this, 1]: -1 is Eq. 8 (the robot may "
+                                      "reverse), 0 drives forwards only (not the paper's)")
     target_frame: bool = _opt(False, "append the target in the robot's frame to the observation: distance, cos/sin of "
                               "its bearing, heading difference and its cos/sin (6 values; not the paper's)")
     path_hint: bool = _opt(False, "append the obstacle-free path to the target to the observation: its length and "
@@ -186,9 +188,11 @@ class ExperimentConfig:
     tau: float = _opt(_HYPER.tau, "target smooth factor (Table 5)")
     initial_alpha: float = _opt(_HYPER.initial_alpha, "initial entropy weight (MATLAB default)")
     target_entropy: float = _opt(_HYPER.target_entropy, "target entropy (-action dims, MATLAB default)")
-    update_schedule: str = _opt(_SAC.update_schedule, "step: one gradient step per env step (MATLAB R2021-22); episode: up to "
-                                "--max-minibatches steps at each episode end (MATLAB R2023)", choices=("step", "episode"))
-    max_minibatches: int = _opt(_SAC.max_minibatches, "gradient steps at each episode end under --update-schedule episode")
+    update_schedule: str = _opt(_SAC.update_schedule, "step: one gradient step per env step (MATLAB R2021-22); "
+                                "episode: up to --max-minibatches steps at each episode end (MATLAB R2023)",
+                                choices=("step", "episode"))
+    max_minibatches: int = _opt(_SAC.max_minibatches,
+                                "gradient steps at each episode end under --update-schedule episode")
     chunk_steps: int = _opt(_SAC.chunk_steps, "env steps per compiled chunk between progress updates", free=SCHEDULE)
     checkpoint_every: int = _opt(50, "write a checkpoint every N episodes (of the most advanced run still training)",
                                  free=SCHEDULE)
@@ -230,11 +234,13 @@ class ExperimentConfig:
         for name in ("random_start_prob", "min_linear_velocity", "path_margin"):
             low, high, _ = SCALAR_RANGES[name]
             if not low <= getattr(self, name) <= high:
-                raise ValueError(f"--{name.replace('_', '-')} must be in [{low:g}, {high:g}], got {getattr(self, name)}")
+                raise ValueError(f"--{name.replace('_', '-')} must be in [{low:g}, {high:g}], "
+                                 f"got {getattr(self, name)}")
         if self.episodes < 1:
             raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
         if self.extend and (self.resume or self.worker):
-            raise ValueError(f"--extend starts a new run directory from another run; {'--resume' if self.resume else '--worker'} "
+            raise ValueError(f"--extend starts a new run directory from another run; "
+                             f"{'--resume' if self.resume else '--worker'} "
                              f"continues one (after an interruption, continue the new one with --resume alone)")
         runs = self.num_runs
         if self.run_group < -1 or (self.run_group > 0 and runs % self.run_group):

@@ -227,7 +227,8 @@ def markdown_outcomes(runs: Sequence[Mapping], dt: float, baseline: Mapping | No
     if baseline is not None:
         b = baseline
         lines.append(f"| {b['reward']} (classical baseline) | – | {_pose_cells(b)} | {b['ended']} | {b['steps']} "
-                     f"| {b['steps'] * dt:.1f} | {b['return']:.1f} | {'yes' if b['reached'] else 'no'} | (not trained) |")
+                     f"| {b['steps'] * dt:.1f} | {b['return']:.1f} | {'yes' if b['reached'] else 'no'} "
+                     f"| (not trained) |")
     return "\n".join(lines)
 
 
