@@ -37,8 +37,8 @@ def _published_run(record) -> tuple[Path, dict]:
 
 
 def test_every_policy_file_has_a_record_and_the_folder_stays_small():
-    """Every .npz in jaxnav/data/policies/ has its record in policies.json and its row in README.md, and the folder stays
-    small enough to ship."""
+    """Every .npz in jaxnav/data/policies/ has its record in policies.json and its row in README.md, and the folder
+    stays small enough to ship."""
     assert sorted(p.name for p in POLICIES.glob("*.npz")) == sorted(r["file"] for r in RECORDS)
     assert sum(p.stat().st_size for p in POLICIES.iterdir()) < FOLDER_LIMIT
     readme = (POLICIES / "README.md").read_text()

@@ -114,8 +114,8 @@ def _assert_lidar(ref: NumpyNavEnv, pose: np.ndarray, got: np.ndarray, want: np.
 def _run_parity(scenario: str, reward: str, seed: int, min_v: float = -1.0):
     """Drive both environments through the scenario's episode plan; return the done reasons seen."""
     occ_map, grid, res, origin, start, target, max_steps, plan, _ = _scenario(scenario)
-    env, params = jaxnav.make(occ_map, reward=STUDY_REWARDS.get(reward, reward), start=start, target=target, max_steps=max_steps,
-                              min_linear_velocity=min_v)
+    env, params = jaxnav.make(occ_map, reward=STUDY_REWARDS.get(reward, reward), start=start, target=target,
+                              max_steps=max_steps, min_linear_velocity=min_v)
     assert env == ENV
     # The reference gets exactly the float32 poses the JAX side stores.
     ref = NumpyNavEnv(grid, resolution=res, origin=origin, reward=reward,

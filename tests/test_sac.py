@@ -392,7 +392,8 @@ def test_non_finite_loss_stops_with_run_name(tiny, tmp_path):
     path = tmp_path / "ckpt.npz"
     try:
         with pytest.raises(TrainingDiverged, match=r"reward RFWSR, seed 1 at episode \d+") as err:
-            fit(trainer, trainer.init(keys), labels=spec.names, progress=False, checkpoint_path=path, checkpoint_every=1)
+            fit(trainer, trainer.init(keys), labels=spec.names, progress=False, checkpoint_path=path,
+                checkpoint_every=1)
     finally:
         trainer.inputs = original
     assert "RFAC" not in str(err.value)

@@ -36,7 +36,8 @@ SHARDED_SCRIPT = textwrap.dedent("""
     assert single._sharding is None
     r = fit(single, single.init(keys), progress=False).states
     for a, b in zip(jax.tree_util.tree_leaves(s), jax.tree_util.tree_leaves(r)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-4)  # XLA may fuse float ops differently per shard shape
+        # XLA may fuse float ops differently per shard shape
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-4)
     np.testing.assert_array_equal(np.asarray(s.metrics.done_reason), np.asarray(r.metrics.done_reason))
     np.testing.assert_array_equal(np.asarray(s.metrics.steps), np.asarray(r.metrics.steps))
     print("SHARDED-OK")
