@@ -104,7 +104,8 @@ def train_main(argv=None) -> int:
     except JaxnavError as err:
         print(f"{_prog('train')}: error: {err}", file=sys.stderr)
         return 2
-    except OSError as err:  # full disk, unwritable directory: checkpoints are written atomically, so the last one is intact
+    except OSError as err:
+        # full disk, unwritable directory: checkpoints are written atomically, so the last one is intact
         print(f"{_prog('train')}: error: cannot write the run directory ({_os_error(err)}); the last checkpoint is "
               f"kept, continue with `{_command('train')} --out {cfg.out or 'runs/' + cfg.preset} --resume`",
               file=sys.stderr)
@@ -147,18 +148,21 @@ def _evaluate(prog: str, run_dir, run) -> int:
 def eval_args(argv=None) -> argparse.Namespace:
     """The command line of eval.py / jaxnav-eval."""
     parser = argparse.ArgumentParser(prog=_prog("eval"), description=EVAL_DOC.splitlines()[0],
-                                     epilog=EVAL_DOC.split("\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("run_dir", metavar="RUN_DIR", help="run directory written by train.py (config.json, checkpoint.npz, metrics.csv)")
+                                     epilog=EVAL_DOC.split("\n", 1)[1],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run_dir", metavar="RUN_DIR",
+                        help="run directory written by train.py (config.json, checkpoint.npz, metrics.csv)")
     parser.add_argument("--starts", type=int, default=0, metavar="N",
                         help="also evaluate each policy from N random collision-free start poses (default: 0, off)")
     parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default: RUN_DIR itself)")
     parser.add_argument("--seed", type=int, default=0, metavar="S",
                         help="seed of the random start poses, so they are reproducible (default: 0)")
     parser.add_argument("--margin", type=float, default=0.25, metavar="M",
-                        help="start poses keep M metres more than the collision distance from obstacles (default: 0.25)")
+                        help="start poses keep M metres more than the collision distance from obstacles "
+                             "(default: 0.25)")
     parser.add_argument("--export-policies", default=None, metavar="DIR",
-                        help="also write each run's policy as DIR/[<preset>-]<reward>-seed<k>.npz (the preset named unless it "
-                             "is paper; jaxnav.load_policy reads it)")
+                        help="also write each run's policy as DIR/[<preset>-]<reward>-seed<k>.npz (the preset named "
+                             "unless it is paper; jaxnav.load_policy reads it)")
     parser.add_argument("--export-runs", default=None, metavar="R/seedK,...",
                         help="with --export-policies: only these runs, e.g. RFAC/seed0,POTENTIAL/seed3 (default: "
                              "every run); DIR/README.md gains a row per file with its success rates")
@@ -187,7 +191,8 @@ def eval_args(argv=None) -> argparse.Namespace:
         if args.export_policies is None:
             parser.error("--export-name needs --export-policies DIR")
         if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", args.export_name):
-            parser.error(f"--export-name: {args.export_name!r} is not a file-name stem (letters, digits, '.', '_', '-')")
+            parser.error(f"--export-name: {args.export_name!r} is not a file-name stem "
+                         f"(letters, digits, '.', '_', '-')")
     if args.starts < 0:
         parser.error(f"--starts must be >= 0, got {args.starts}")
     if args.margin < 0:
