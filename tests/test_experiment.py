@@ -657,7 +657,8 @@ def test_extend_trains_a_finished_run_on_in_a_new_directory(trained, tmp_path):
 
 
 def test_sigint_checkpoints_the_chunk_in_flight_and_resume_finishes(tmp_path):
-    """Ctrl-C (SIGINT) during training: the chunk finishes, is checkpointed with metrics.csv, exit 130; --resume completes."""
+    """Ctrl-C (SIGINT) during training: the chunk finishes, is checkpointed with metrics.csv, exit 130; --resume
+    completes."""
     import signal
     import time
 
@@ -708,7 +709,8 @@ def _copy_run(trained: Path, tmp_path: Path, rewards: str) -> Path:
     checkpoint.save(run / CHECKPOINT_FILE, sub, meta)
     with open(trained / METRICS_FILE) as f:
         lines = f.readlines()
-    (run / METRICS_FILE).write_text(lines[0] + "".join(l for l in lines[1:] if l.split(",")[0] in rewards.split(",")))
+    (run / METRICS_FILE).write_text(lines[0] + "".join(row for row in lines[1:]
+                                                       if row.split(",")[0] in rewards.split(",")))
     return run
 
 
@@ -804,7 +806,8 @@ def test_derive_policy_gives_the_trained_variants_policy_and_refuses_where_the_b
     assert script.main([twin_file, "RFWSR", "--run", str(trained)]) == 0
     derived = jaxnav.load_policy(pol / "smoke-RFWSR-seed0.npz")
     assert derived.meta["reward"] == "RFWSR" and derived.meta["derived_from"] == "RFAC/seed0"
-    np.testing.assert_array_equal(np.asarray(derived.params.reward_weights), np.asarray(trained_rfwsr.params.reward_weights))
+    np.testing.assert_array_equal(np.asarray(derived.params.reward_weights),
+                                  np.asarray(trained_rfwsr.params.reward_weights))
     jax.tree_util.tree_map(np.testing.assert_array_equal, derived.actor_params, trained_rfwsr.actor_params)
     records = {r["file"]: r for r in json.loads((pol / "policies.json").read_text())}
     row = records["smoke-RFWSR-seed0.npz"]
@@ -898,7 +901,8 @@ def test_combine_published_derives_from_published_folders_as_eval_derive_does(tr
         assert row["final"] == want[label]["final"] and row["return"] == want[label]["return"], label
         assert row["derived_from"] == {"RFWSR": "RFAC", "RFWSRAC": "RFWAC"}.get(label[0])
     for variant in VARIANTS:
-        assert merged["variants"][variant]["average_error_percent"] == full["variants"][variant]["average_error_percent"]
+        assert (merged["variants"][variant]["average_error_percent"]
+                == full["variants"][variant]["average_error_percent"])
         assert merged["starts"]["variants"][variant] == full["starts"]["variants"][variant]
         assert merged["training"][variant] == full["training"][variant]
     assert len(merged_rows) == len(rows)
@@ -940,9 +944,11 @@ def test_combine_published_joins_the_seeds_of_several_folders(tmp_path):
     script = load_experiment("combine_published")
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "faithful" / "parts" / "RFAC-RFWAC"
     full = script.load_published(folder)
-    parts = [_published_subset(full.results, full.rows, full.config, ("RFAC", "RFWAC"), seeds) for seeds in ((0, 1, 2), (3, 4))]
+    parts = [_published_subset(full.results, full.rows, full.config, ("RFAC", "RFWAC"), seeds)
+             for seeds in ((0, 1, 2), (3, 4))]
     merged, rows = script.combine(parts[0], [], [parts[1]], ["seeds 3-4"])
-    assert [(r["reward"], r["seed"]) for r in merged["runs"]] == [(r["reward"], r["seed"]) for r in full.results["runs"]]
+    assert ([(r["reward"], r["seed"]) for r in merged["runs"]]
+            == [(r["reward"], r["seed"]) for r in full.results["runs"]])
     assert merged["variants"] == full.results["variants"] and merged["training"] == full.results["training"]
     assert merged["starts"]["variants"] == full.results["starts"]["variants"]
     assert len(rows) == len(full.rows)
