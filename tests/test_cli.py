@@ -342,7 +342,8 @@ def test_list_fields_are_parsed_once_into_typed_values():
     from jaxnav.experiment.config import ExperimentConfig, parse_args
 
     cfg = parse_args(["--seeds", "3", "--rewards", "RFAC, RFWAC", "--start", "14,15,1.5", "--hidden", "64,32"])
-    assert (cfg.seeds, cfg.rewards, cfg.start, cfg.hidden) == ((0, 1, 2), ("RFAC", "RFWAC"), (14.0, 15.0, 1.5), (64, 32))
+    assert (cfg.seeds, cfg.rewards, cfg.start, cfg.hidden) == ((0, 1, 2), ("RFAC", "RFWAC"), (14.0, 15.0, 1.5),
+                                                               (64, 32))
     assert parse_args(["--seeds", "5,"]).seeds == (5,) and parse_args(["--seeds", "3,7"]).seeds == (3, 7)
     assert parse_args(["--preset", "paper-stats"]).seeds == tuple(range(10))
     assert ExperimentConfig().target == pytest.approx((5.0, 5.0, 3 * np.pi / 2))
