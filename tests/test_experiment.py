@@ -72,6 +72,17 @@ def trained(tmp_path_factory) -> Path:
     return run_dir
 
 
+def test_train_alone_leaves_table8_figures_and_gif(trained):
+    """python train.py --preset smoke --out DIR is the whole reproduction: it ends by evaluating as eval.py
+    does, so DIR holds Table 8, results.json, Figures 9-13, the training-success figure and the GIF."""
+    names = {p.name for p in trained.iterdir()}
+    assert {"table8.md", "results.json", "trajectories.npz", "evaluation.gif", "training_success.png",
+            "fig9_average_reward.png", "fig10_average_steps.png", "fig11_xy_over_time.png",
+            "fig12_theta_over_time.png", "fig13_paths.png"} <= names
+    assert "| RFAC |" in (trained / "table8.md").read_text()
+    assert json.loads((trained / "results.json").read_text())["run_dir"] == trained.name  # no machine path
+
+
 @pytest.fixture(scope="module")
 def evaluated(trained, tmp_path_factory):
     """eval.py on the smoke run, outputs in a temporary --out folder, with random starts."""
@@ -544,7 +555,7 @@ def test_eval_refusal_exit_code_from_the_shell(trained, tmp_path):
 def test_train_refuses_to_overwrite_a_run_dir(trained):
     """train.py into an existing run directory exits 2 and changes nothing."""
     before = listing(trained)
-    proc = run_script("train.py", "--preset", "smoke", "--out", str(trained), "--no-progress")
+    proc = run_script("train.py", "--no-evaluate", "--preset", "smoke", "--out", str(trained), "--no-progress")
     assert proc.returncode == 2
     assert "already exists" in proc.stderr and "--resume" in proc.stderr
     assert listing(trained) == before
@@ -561,12 +572,12 @@ def test_train_refuses_a_run_dir_another_process_is_training(trained, tmp_path):
     held = try_lock(run / DIR_LOCK)
     assert held is not None and training_elsewhere(run)
     before = listing(run)
-    proc = run_script("train.py", "--out", str(run), "--resume", "--no-progress")
+    proc = run_script("train.py", "--no-evaluate", "--out", str(run), "--resume", "--no-progress")
     assert proc.returncode == 75 and "being trained by another process" in proc.stderr
     assert listing(run) == before
     held.close()
     assert not training_elsewhere(run)
-    proc = run_script("train.py", "--out", str(run), "--resume", "--no-progress")
+    proc = run_script("train.py", "--no-evaluate", "--out", str(run), "--resume", "--no-progress")
     assert proc.returncode == 0 and "finished all" in proc.stdout, proc.stderr
 
 
@@ -597,7 +608,7 @@ def test_train_resume_continues_an_interrupted_run(trained, tmp_path):
     meta = checkpoint.read_meta(run / CHECKPOINT_FILE)
     assert chunks == 1 and meta["chunks"] == 1 and meta["wall_seconds"] > 0
     assert 0 < episodes < cfg.episodes
-    proc = run_script("train.py", "--preset", "smoke", "--out", str(run), "--resume", "--no-progress")
+    proc = run_script("train.py", "--no-evaluate", "--preset", "smoke", "--out", str(run), "--resume", "--no-progress")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((run / "summary.json").read_text())
     assert summary["episodes_done"] == [cfg.episodes] * len(VARIANTS)
@@ -625,8 +636,8 @@ def test_extend_trains_a_finished_run_on_in_a_new_directory(trained, tmp_path):
     before = (trained / CHECKPOINT_FILE).read_bytes()
     cfg = read_config(trained)
     longer = tmp_path / "longer"
-    proc = run_script("train.py", "--extend", str(trained), "--episodes", str(cfg.episodes + 1), "--out", str(longer),
-                      "--no-progress")
+    proc = run_script("train.py", "--no-evaluate", "--extend", str(trained), "--episodes", str(cfg.episodes + 1),
+                      "--out", str(longer), "--no-progress")
     assert proc.returncode == 0, proc.stderr
     assert f"continues {trained} ({cfg.episodes} of {cfg.episodes} episodes done)" in proc.stdout
     stored = read_config(longer)
@@ -678,8 +689,8 @@ def test_sigint_checkpoints_the_chunk_in_flight_and_resume_finishes(tmp_path):
     chunks = checkpoint.read_meta(run / CHECKPOINT_FILE)["chunks"]
     rows = list(csv.DictReader(open(run / METRICS_FILE)))
     assert 0 < len(rows) < 40  # the metrics of the checkpointed state, not of a finished run
-    proc = run_script("train.py", "--preset", "smoke", "--episodes", "40", "--rewards", "RFAC", "--out", str(run),
-                      "--resume", "--no-progress")
+    proc = run_script("train.py", "--no-evaluate", "--preset", "smoke", "--episodes", "40", "--rewards", "RFAC",
+                      "--out", str(run), "--resume", "--no-progress")
     assert proc.returncode == 0, proc.stderr
     assert checkpoint.read_meta(run / CHECKPOINT_FILE)["chunks"] > chunks
     rows = list(csv.DictReader(open(run / METRICS_FILE)))

@@ -68,7 +68,8 @@ def _os_error(err: OSError) -> str:
 
 
 def _train_all(cfg, explicit):
-    """Every run of the config, in this process or in one worker process per core."""
+    """Every run of the config, in this process or in one worker process per core: (out, this process's
+    FitResult or None, whether anything was trained)."""
     # Settled once (an --extend's new directory made here, its workers then resume it).
     cfg = settle_config(cfg, explicit)
     count = workers.resolve_workers(cfg.workers, cfg.num_runs, cfg.run_group)
@@ -77,12 +78,13 @@ def _train_all(cfg, explicit):
             "--one-core-workers needs 2 or more workers, and this run resolves to 1 (--workers, --run-group or "
             "the usable cores); on one core `taskset -c K python train.py ...` computes the same bits")
     if count == 1:
-        return train(cfg)
+        out, result = train(cfg)
+        return out, result, result is not None
     out, summary = workers.train_workers(cfg, count)
     print(f"done: {out} ({summary['this_session']['env_steps']:,} env steps in "
           f"{summary['this_session']['wall_seconds']:,.0f} s on {count} workers, "
           f"{summary['this_session']['env_steps_per_second']:,.1f} steps/s)")
-    return out, None
+    return out, None, summary["this_session"]["env_steps"] > 0
 
 
 BUSY_EXIT_CODE = 75  # EX_TEMPFAIL: another process trains the run directory now; try again later
@@ -96,8 +98,9 @@ def train_main(argv=None) -> int:
             workers.pin_to_assigned_core()
             worker = workers.parse_worker(cfg.worker)
             out, result = train(settle_config(cfg, explicit), worker=worker)
+            trained = result is not None
         else:
-            out, result = _train_all(cfg, explicit)
+            out, result, trained = _train_all(cfg, explicit)
     except RunDirBusy as err:
         print(f"{_prog('train')}: error: {err}", file=sys.stderr)
         return BUSY_EXIT_CODE
@@ -120,7 +123,7 @@ def train_main(argv=None) -> int:
     if result is not None:
         rate = result.env_steps / max(result.wall_seconds, 1e-9)
         print(f"done: {out} ({result.env_steps:,} env steps in {result.wall_seconds:,.1f} s, {rate:,.1f} steps/s)")
-    if cfg.worker or not cfg.evaluate:
+    if cfg.worker or not cfg.evaluate or not trained:  # a finished run resumed trains nothing: eval.py is there
         print(f"next: {_command('eval')} {out}")
         return 0
     print(f"evaluating {out} (as {_command('eval')} does; --no-evaluate skips it)", flush=True)
