@@ -1,4 +1,4 @@
-"""Would a bf16 compute dtype pay? The bare SAC update with bf16 matmul inputs against float32 (issue 8).
+"""Would a bf16 compute dtype pay? The bare SAC update with bf16 matmul inputs against float32.
 
     python benchmarks/bf16_update.py                  # runs 1,2,4,16, prints a table
     python benchmarks/bf16_update.py --record         # also writes the section into benchmarks/RESULTS.md
@@ -24,7 +24,7 @@ import time
 from _common import command_line, cpu_model, git_state, positive_int_list, write_section
 
 BEGIN, END = "<!-- bf16:begin -->", "<!-- bf16:end -->"
-TARGET = 1.3  # issue 8: keep the option only at >= 1.3x the f32 update floor
+TARGET = 1.3  # keep the option only at >= 1.3x the f32 update floor
 
 
 def bf16_dense_patch():
@@ -152,7 +152,7 @@ def main(argv=None) -> int:
               f"finite {m['f32']['finite'] and m['bf16']['finite']}", flush=True)
     load = os.getloadavg()[0]
     held = all(min(r[3], r[4]) >= TARGET for r in rows)
-    lines = [BEGIN, "## A bf16 compute dtype (issue 8)", "",
+    lines = [BEGIN, "## A bf16 compute dtype", "",
              f"`{command_line(__file__, argv if argv is not None else sys.argv[1:])}` on {cpu_model()}, pinned to "
              f"core {core} with single-threaded XLA, load {load:.1f} when done, "
              f"jaxnav {git_state(['jaxnav', 'benchmarks'])}. "
