@@ -51,7 +51,7 @@ class FitResult:
     wall_seconds: float  # training time of this call, compilation excluded
     env_steps: int
     chunks: int
-    total_wall_seconds: float  # training time over every session (from the checkpoints), compilation excluded
+    total_wall_seconds: float  # training time over every resumed call (from the checkpoints), compilation excluded
     compile_seconds: float = 0.0  # compiling the chunk in this call
 
 
@@ -158,7 +158,7 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
     (``passes_checkpoint_mark``), and at the end. ``on_chunk(states, chunk_index)`` runs after each
     chunk (e.g. for logging). ``max_chunks`` stops early (used to simulate an interruption). Each
     checkpoint's metadata holds ``wall_seconds``: ``wall_seconds_before`` (the training time already in the
-    checkpoint resumed from) plus this call's, so a run trained over several sessions knows its total,
+    checkpoint resumed from) plus this call's, so a run resumed over several calls knows its total,
     and whatever ``meta`` holds. ``on_checkpoint(states)`` runs after each checkpoint is written.
     """
     cfg = trainer.config
