@@ -14,7 +14,7 @@ from jaxnav.errors import JaxnavError
 from jaxnav.maps import MapError, OccupancyMap
 from jaxnav.rewards import REWARD_COMPONENTS, REWARDS
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 # gymnasium.make("jaxnav/Nav-v0") works after `import jaxnav` when gymnasium is installed; gymnasium
 # itself is not imported until the user imports it.

@@ -110,7 +110,8 @@ def _close(a, b, tol=1e-9) -> bool:
 
 def test_the_folders_are_the_published_configurations_and_the_readme_lists_each():
     """docs/results holds the published folders and screens/ only; README.md has a row per folder."""
-    assert sorted(d.name for d in RESULTS.iterdir() if d.is_dir()) == sorted([p.name for p in PUBLISHED] + ["screens"])
+    screens = ["screens"] if SCREENS else []
+    assert sorted(d.name for d in RESULTS.iterdir() if d.is_dir()) == sorted([p.name for p in PUBLISHED] + screens)
     listed = re.findall(r"^\| \[`([^`]+)/`\]\(([^)]+)\)", README.read_text(), re.M)
     assert [name for name, _ in listed] == [p.name for p in PUBLISHED]
     for name, link in listed:
@@ -281,6 +282,7 @@ def test_trajectories_end_where_results_json_says(published, folder):
             np.testing.assert_allclose(record["poses"][i, steps], run["final"], atol=1e-5)
 
 
+@pytest.mark.integration
 def test_the_folders_stay_slim():
     """Published folders hold data files and at most three figures each; tracked docs stay under 10 MB."""
     data = {"config.json", "metrics.csv", "summary.json", "results.json", "table8.md", "trajectories.npz"}
@@ -294,7 +296,8 @@ def test_the_folders_stay_slim():
     assert sum(sizes) <= DOCS_LIMIT
 
 
-SCREENS = sorted(d for d in (RESULTS / "screens").iterdir() if d.is_dir())
+# The screens are in the repository, not in the sdist (its size limit): from an unpacked sdist there are none.
+SCREENS = sorted(d for d in (RESULTS / "screens").iterdir() if d.is_dir()) if (RESULTS / "screens").is_dir() else []
 
 
 @pytest.mark.parametrize("screen", SCREENS, ids=lambda d: d.name)
@@ -314,6 +317,7 @@ def test_a_screen_keeps_its_config_and_metrics_only(screen, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.integration
 def test_loiter_vs_reach_regenerates():
     """paper/loiter-vs-reach.md is experiments/loiter_vs_reach.py's output (about 4 minutes on two cores)."""
     script = load_experiment("loiter_vs_reach")
