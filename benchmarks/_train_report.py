@@ -201,7 +201,7 @@ def format_record(results: dict) -> str:
         f"{m['python']}; jax {jv.get('jax')} / jaxlib {jv.get('jaxlib')} ({jv.get('backend')}, {jv.get('devices')} "
         f"device), flax {jv.get('flax')}, optax {jv.get('optax')}; torch {sb3v.get('torch')}, stable-baselines3 "
         f"{sb3v.get('stable-baselines3')}, gymnasium {sb3v.get('gymnasium')}; rejax {rjv.get('rejax')} with gymnax "
-        f"{rjv.get('gymnax')} (interpreter `{results.get('rejax_python')}`, jax {rjv.get('jax')})",
+        f"{rjv.get('gymnax')} (its own venv, `--rejax-python VENV/bin/python`, jax {rjv.get('jax')})",
         f"- Load before: `{results['load_before']}`; after: `{results['load_after']}`",
     ]
     busy = one_minute_load(results["load_before"])
