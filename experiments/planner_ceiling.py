@@ -16,7 +16,7 @@ elsewhere). Within 300 steps, an episode still running at step 300 is ``time`` o
 it stopped had the limit been 300, which is not recorded: it is counted as ``still running``, split by
 how it ended later.
 
-The task is a policy file's (``--task``, default the remedy's: its robot, map, margins and endings), or
+The task is a policy's (``--task``, default ``remedy-seed0``: its robot, map, margins and endings), or
 ``paper`` for ``jaxnav.make("paper")``. The planner knows the map (its cost is the map's path field and
 it steps the true env); a policy does not. Prints a table and writes the JSON (``--out``).
 """
@@ -40,7 +40,6 @@ from jaxnav.experiment.stats import wilson_interval
 from jaxnav.planner import make_planner
 from jaxnav.rollout import random_starts_for
 
-REPO = Path(__file__).resolve().parent.parent
 LIMIT = 300  # Table 5's episode length: the step limit eval.py's success rate is measured under
 CAUSES = ("collision", "off_map", "theta_limit", "heading", "time")
 
@@ -67,12 +66,13 @@ def parse_settings(text: str) -> list[tuple[int, int]]:
 
 
 def load_task(task: str):
-    """(env, params, name) of a policy file, or of ``jaxnav.make("paper")`` for 'paper'."""
+    """(env, params, name) of a policy (``jaxnav.load_policy``: a committed one's name or a file), or of
+    ``jaxnav.make("paper")`` for 'paper'."""
     if task == "paper":
         env, params = jaxnav.make("paper")
         return env, params, "paper"
     policy = jaxnav.load_policy(task)
-    return policy.env, policy.params, Path(task).as_posix()
+    return policy.env, policy.params, task
 
 
 def heading_starts(params, n: int, seed: int) -> dict[str, np.ndarray]:
@@ -126,8 +126,9 @@ def main(argv=None) -> int:
     parser.add_argument("--headings", default="sampled,high",
                         help="heading ranges: sampled ([-pi, pi), eval.py's), high ((pi, 2pi)) (default both)")
     parser.add_argument("--max-steps", type=int, default=800, help="step limit of each episode (default 800)")
-    parser.add_argument("--task", default="policies/remedy-seed0.npz",
-                        help="a policy file whose task the planner runs on, or 'paper' (default the remedy's)")
+    parser.add_argument("--task", default="remedy-seed0",
+                        help="a policy (a committed one's name or a file) whose task the planner runs on, or "
+                             "'paper' (default remedy-seed0)")
     parser.add_argument("--batch", type=int, default=25, help="episodes run at once (vmapped slots; default 25)")
     parser.add_argument("--out", type=Path, default=Path("planner_ceiling.json"), help="the JSON written")
     args = parser.parse_args(argv)

@@ -3,8 +3,6 @@ name, compiles once per configuration and returns what ``Policy.episode`` return
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -13,7 +11,6 @@ from jaxnav import JaxnavError
 from jaxnav.planner import DEFAULTS, make_planner
 from jaxnav.rollout import random_starts_for
 
-REPO = Path(__file__).resolve().parent.parent
 # Small enough for two CPU cores, large enough to reach the target from the paper start.
 SMALL = {"samples": 64, "horizon": 25}
 
@@ -43,7 +40,7 @@ def test_reaches_the_target_from_the_paper_start(paper, paper_episode):
 
 
 def test_episode_has_the_keys_and_types_of_a_policy_episode(paper_episode):
-    policy = jaxnav.load_policy(REPO / "policies" / "RFAC-seed0.npz")
+    policy = jaxnav.load_policy("RFAC-seed0")
     reference = policy.episode()
     out = paper_episode
     assert set(out) == set(reference)
@@ -131,7 +128,7 @@ def test_the_path_field_is_the_tasks_own(paper):
     assert DEFAULTS["margin"] is None and planner.margin == float(params.path_margin) == 0.0
     field = jaxnav.maps.path_distance_field(params.map, (5.0, 5.0), clearance=float(params.collision_distance))
     np.testing.assert_allclose(np.asarray(planner.field), field)
-    remedy = jaxnav.load_policy(REPO / "policies" / "remedy-seed0.npz")
+    remedy = jaxnav.load_policy("remedy-seed0")
     own = make_planner(remedy.env, remedy.params, **SMALL)
     assert own.margin == float(remedy.params.path_margin)
     assert own.field is not None and np.array_equal(np.asarray(own.field), np.asarray(remedy.params.path_distance))
