@@ -23,7 +23,7 @@ from jaxnav._adapters import register_gymnasium_on_import as _register_gymnasium
 _register_gymnasium_on_import()
 
 # Modules with heavier optional imports (matplotlib, brax, gymnasium, flax) load on first attribute access.
-_LAZY_MODULES = ("render", "wrappers", "gymnasium_env", "sac", "policy", "rollout", "controller")
+_LAZY_MODULES = ("render", "wrappers", "gymnasium_env", "sac", "policy", "rollout", "controller", "planner")
 
 
 def __getattr__(name: str):
@@ -39,4 +39,4 @@ def __getattr__(name: str):
 
 __all__ = ["JaxnavError", "make", "NavEnv", "EnvParams", "EnvState", "OccupancyMap", "MapError", "REWARDS",
            "REWARD_COMPONENTS", "DONE_REASONS", "validate_params", "maps", "lidar", "robot", "rewards",
-           "render", "wrappers", "gymnasium_env", "sac", "policy", "rollout", "controller", "load_policy"]
+           "render", "wrappers", "gymnasium_env", "sac", "policy", "rollout", "controller", "planner", "load_policy"]
