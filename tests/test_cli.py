@@ -41,11 +41,16 @@ def finished(tmp_path_factory) -> Path:
 
 
 @pytest.mark.parametrize("flags, message", [
-    (["--batch-size", "0"], "batch_size must be at least 1"),
+    (["--batch-size", "0"], "--batch-size must be at least 1"),
+    (["--checkpoint-every", "0"], "--checkpoint-every must be at least 1, got 0"),
+    (["--checkpoint-every", "-3"], "--checkpoint-every must be at least 1, got -3"),
+    (["--chunk-steps", "0"], "--chunk-steps must be at least 1"),
+    (["--buffer-size", "0"], "--buffer-size must be at least 1"),
+    (["--max-minibatches", "0"], "--max-minibatches must be at least 1"),
     (["--gamma", "1.5"], "gamma=1.5"),
     (["--map", "/nope.yaml"], "not found"),
     (["--dt", "0"], "dt must be > 0"),
-    (["--max-steps", "0"], "max_steps must be a positive integer"),
+    (["--max-steps", "0"], "--max-steps must be at least 1"),
     (["--rewards", "RFAC,RFAC"], "RFAC more than once"),
     (["--random-start-prob", "2"], "random-start-prob must be in [0, 1]"),
     (["--seeds", "0"], "--seeds must be at least 1"),
@@ -60,6 +65,34 @@ def test_a_refused_configuration_creates_nothing(tmp_path, capsys, flags, messag
     assert _train("--out", str(run), *flags) == 2
     assert message in capsys.readouterr().err
     assert not run.exists()
+
+
+def test_extend_without_episodes_is_refused(tmp_path, capsys):
+    """--extend RUN without --episodes is one line naming --episodes N and RUN's count, not the preset's count."""
+    from jaxnav.experiment.config import parse_args
+
+    source = tmp_path / "source"
+    source.mkdir()
+    (source / CONFIG_FILE).write_text(parse_args(["--preset", "smoke", "--episodes", "2"]).to_json())
+    assert _train("--extend", str(source), "--out", str(tmp_path / "longer")) == 2
+    err = capsys.readouterr().err
+    assert "needs --episodes N" in err and "above its 2" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "longer").exists()
+
+
+def test_workers_above_the_usable_cores_need_oversubscribe(tmp_path, capsys, monkeypatch):
+    """--workers N above the usable cores is refused on a CPU, naming their count; --oversubscribe allows it."""
+    from jaxnav.experiment import config
+
+    monkeypatch.setattr(config, "usable_cores", lambda: [0])
+    run = tmp_path / "run"
+    assert _train("--out", str(run), "--workers", "2") == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]  # below argparse's usage
+    assert len(errors) == 1 and "more than the 1 usable core here" in errors[0] and "--oversubscribe" in errors[0]
+    assert not run.exists()
+    cfg = config.parse_args(["--preset", "smoke", "--workers", "2", "--oversubscribe"])
+    assert cfg.oversubscribe and config.parse_args(["--preset", "smoke", "--workers", "auto"]).workers == "auto"
+    assert "oversubscribe" in config.FINGERPRINT_FREE and "oversubscribe" in config.RESUME_TAKES
 
 
 def test_out_pointing_at_a_file_is_one_line(tmp_path, capsys):
@@ -387,6 +420,31 @@ def test_checkpoints_of_parsed_config_fingerprints_still_match(tmp_path):
     check_fingerprint(tmp_path, {"config_fingerprint": then}, stored_fingerprint(tmp_path))
     with pytest.raises(RunDirError, match="does not match"):
         check_fingerprint(tmp_path, {"config_fingerprint": "0" * 64}, stored_fingerprint(tmp_path))
+
+
+def test_config_json_format_version(tmp_path):
+    """config.json carries its format outside the fingerprint; a file without it is version 1; a newer format
+    or unknown fields are one line naming them, not a corrupt config."""
+    from jaxnav.experiment.config import CONFIG_FORMAT, parse_args
+    from jaxnav.experiment.rundir import RunDirError, config_fingerprint, read_config, stored_fingerprint
+
+    cfg = parse_args(["--preset", "smoke"])
+    data = json.loads(cfg.to_json())
+    assert data["format"] == CONFIG_FORMAT == "jaxnav-config/1"
+    (tmp_path / CONFIG_FILE).write_text(json.dumps({k: v for k, v in data.items() if k != "format"}))
+    assert read_config(tmp_path) == cfg and stored_fingerprint(tmp_path) == config_fingerprint(cfg)
+    for newer, named in ((dict(data, format="jaxnav-config/2"), "format jaxnav-config/2"),
+                         (dict(data, warp_drive=1, zeta=2), "field(s) unknown here: warp_drive, zeta"),
+                         (dict(data, format="jaxnav-config/3", zeta=2), "format jaxnav-config/3 and field(s)")):
+        (tmp_path / CONFIG_FILE).write_text(json.dumps(newer))
+        with pytest.raises(RunDirError) as refused:
+            read_config(tmp_path)
+        message = str(refused.value)
+        assert named in message and "newer jaxnav" in message and "corrupt" not in message
+        assert len(message.splitlines()) == 1
+    (tmp_path / CONFIG_FILE).write_text(json.dumps(dict(data, format="other/1")))
+    with pytest.raises(RunDirError, match="corrupt config.*'other/1'"):
+        read_config(tmp_path)
 
 
 def test_config_written_before_a_field_existed_still_resumes_and_evaluates(tmp_path, capsys):

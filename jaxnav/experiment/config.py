@@ -12,7 +12,9 @@ import numpy as np
 
 import jax
 
+from jaxnav import __version__
 from jaxnav.env import SCALAR_RANGES, TABLE6_START, TABLE6_TARGET, EnvParams
+from jaxnav.errors import JaxnavError, is_number
 from jaxnav.experiment.host import usable_cores
 from jaxnav.experiment.study import REWARD_NAMES, STUDY_PRESETS, STUDY_REWARDS
 from jaxnav.rewards import PAPER_REWARDS, REWARDS
@@ -37,6 +39,22 @@ NAME = "name"  # preset: where the values came from; the values are what count
 LENGTH = "length"  # episodes: an extension trains the same runs for more
 RUNS = "runs"  # rewards, seeds: which runs of the task a directory holds
 SCHEDULE = "schedule"  # run_group, checkpoint_every, chunk_steps: how the runs were scheduled
+
+# config.json's format, a top-level key beside the fields (not a field: outside the fingerprint, so run
+# directories written before it keep theirs; a file without it is version 1). A version that adds fields
+# bumps it, so an older jaxnav names the version instead of calling the file corrupt.
+FORMAT_KEY = "format"
+CONFIG_FORMAT_NAME = "jaxnav-config"
+CONFIG_VERSION = 1
+CONFIG_FORMAT = f"{CONFIG_FORMAT_NAME}/{CONFIG_VERSION}"
+
+# The fields that count or space things out: each must be a positive integer.
+COUNT_FIELDS = ("episodes", "max_steps", "batch_size", "buffer_size", "max_minibatches", "chunk_steps",
+                "checkpoint_every")
+
+
+class NewerConfigError(JaxnavError):
+    """A config.json of a newer format, or with fields this version of jaxnav does not know."""
 
 
 # Parsers of the fields that are lists on the command line. Each takes the text a user types (or what
@@ -207,6 +225,8 @@ class ExperimentConfig:
                                          "for one core: faster (benchmarks/RESULTS.md), but float results then equal "
                                          "those of a one-core process, not those of one process on every core",
                                    free=PINNING)
+    oversubscribe: bool = _opt(False, "allow --workers above the usable cores on a CPU (the workers then share "
+                                      "cores, each slower)", free=PROCESSES)
     worker: str = _opt("", "k/n: train only worker k's share of n (what --workers starts; on several hosts, "
                            "host k runs --worker k/n)", free=PROCESSES)
     out: str = _opt("", "run directory (default runs/<preset>)", free=SESSION)
@@ -236,8 +256,13 @@ class ExperimentConfig:
             if not low <= getattr(self, name) <= high:
                 raise ValueError(f"--{name.replace('_', '-')} must be in [{low:g}, {high:g}], "
                                  f"got {getattr(self, name)}")
-        if self.episodes < 1:
-            raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
+        for name in COUNT_FIELDS:
+            value = getattr(self, name)
+            if not is_number(value, "iu"):
+                raise JaxnavError(f"--{name.replace('_', '-')} must be an integer, got {value!r}")
+            if value < 1:
+                raise JaxnavError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+        self._check_workers()
         if self.extend and (self.resume or self.worker):
             raise ValueError(f"--extend starts a new run directory from another run; "
                              f"{'--resume' if self.resume else '--worker'} "
@@ -246,27 +271,57 @@ class ExperimentConfig:
         if self.run_group < -1 or (self.run_group > 0 and runs % self.run_group):
             raise ValueError(f"--run-group must be -1, 0 or a divisor of the {runs} runs, got {self.run_group}")
 
+    def _check_workers(self) -> None:
+        """Refuse a --workers that is not auto or a positive count, or (on a CPU, unless --oversubscribe) one
+        above the usable cores: each worker is meant to own a core."""
+        if str(self.workers) == "auto":
+            return
+        try:
+            count = int(str(self.workers))
+        except ValueError:
+            count = 0
+        if count < 1:
+            raise JaxnavError(f"--workers must be a positive integer or auto, got {self.workers!r}")
+        cores = len(usable_cores())
+        if count > cores and not self.oversubscribe and jax.default_backend() == "cpu":
+            raise JaxnavError(f"--workers {count} is more than the {cores} usable core{'s' if cores > 1 else ''} "
+                              f"here (each worker owns one); use --workers {cores} or auto, or add --oversubscribe "
+                              f"to share the cores")
+
     def to_json(self) -> str:
-        """Serialise (infinite wheel speed as the string 'inf')."""
+        """Serialise with the format key (infinite wheel speed as the string 'inf')."""
         data = dataclasses.asdict(self)
         data = {k: (str(v) if isinstance(v, float) and not np.isfinite(v) else v) for k, v in data.items()}
-        return json.dumps(data, indent=2, sort_keys=True)
+        return json.dumps({FORMAT_KEY: CONFIG_FORMAT, **data}, indent=2, sort_keys=True)
 
     @classmethod
     def from_json(cls, text: str) -> "ExperimentConfig":
-        """Inverse of ``to_json``; unknown keys are an error."""
+        """Inverse of ``to_json``; a newer format or unknown keys are a NewerConfigError naming them."""
         data = json.loads(text)
         if not isinstance(data, dict):
             raise ValueError("config.json must hold a JSON object")
+        version = config_format_version(data.pop(FORMAT_KEY, CONFIG_FORMAT))
         known = {f.name: f for f in fields(cls)}
         unknown = sorted(set(data) - set(known))
-        if unknown:
-            raise ValueError(f"config.json has unknown field(s) {unknown}")
+        if version > CONFIG_VERSION or unknown:
+            parts = [f"format {CONFIG_FORMAT_NAME}/{version}"] if version > CONFIG_VERSION else []
+            parts += [f"field(s) unknown here: {', '.join(unknown)}"] if unknown else []
+            raise NewerConfigError(f"config.json has {' and '.join(parts)} (written by a newer jaxnav? this is "
+                                   f"jaxnav {__version__}, which reads {CONFIG_FORMAT})")
         for name, value in list(data.items()):
             if known[name].type in ("float", float) and isinstance(value, str):
                 data[name] = float(value)
         data.setdefault("run_group", 0)  # run directories from before groups: all runs in one vmap
         return cls(**data)
+
+
+def config_format_version(value) -> int:
+    """The version N of a config.json format ``jaxnav-config/N``; ValueError for anything else."""
+    prefix = CONFIG_FORMAT_NAME + "/"
+    number = value[len(prefix):] if isinstance(value, str) and value.startswith(prefix) else ""
+    if not number.isdigit() or int(number) < 1:
+        raise ValueError(f"its {FORMAT_KEY} is {value!r}, not {CONFIG_FORMAT_NAME}/N")
+    return int(number)
 
 
 _PARSERS = {f.name: f.metadata["parse"] for f in fields(ExperimentConfig) if "parse" in f.metadata}

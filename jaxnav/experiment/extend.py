@@ -26,13 +26,16 @@ def start_extension(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
     source), a checkpoint of the source's runs grown to that count (``extend_states``: the bits of a run
     trained that long from the start) and the metrics so far; the source is only read. Flags given
     explicitly (``explicit``; None: only episodes and out, for API callers) may not contradict the source
-    outside ``config.EXTEND_FREE``.
+    outside ``config.EXTEND_FREE``; a command line must give --episodes.
     """
     source, out = Path(cfg.extend), default_out(cfg)
     stored = read_config(source)
     if not cfg.out or out.resolve() == source.resolve():
         raise RunDirError(f"--extend {source} needs --out NEW, a directory of its own (the source stays as it is)")
     check_out_dir(out)
+    if explicit is not None and "episodes" not in explicit:  # else the preset's count, whatever the source's
+        raise RunDirError(f"--extend {source} needs --episodes N, the longer run's episode count (N above its "
+                          f"{stored.episodes})")
     if cfg.episodes <= stored.episodes:
         raise RunDirError(f"--extend {source}: --episodes {cfg.episodes} is not more than its {stored.episodes}; "
                           f"give the longer run's episode count")
@@ -43,7 +46,8 @@ def start_extension(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
         raise RunDirError(f"--extend {source} continues its configuration with more episodes; drop these flags:\n  "
                           + "\n  ".join(diffs))
     longer = dataclasses.replace(stored, episodes=cfg.episodes, extend=str(source), out=str(out), resume=False,
-                                 progress=cfg.progress, workers=cfg.workers, one_core_workers=cfg.one_core_workers)
+                                 progress=cfg.progress, workers=cfg.workers, one_core_workers=cfg.one_core_workers,
+                                 oversubscribe=cfg.oversubscribe)
     exp = build(longer)
     src_exp = build(stored)
     restored = restore(src_exp, source, stored_fingerprint(source))

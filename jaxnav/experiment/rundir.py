@@ -16,7 +16,8 @@ from pathlib import Path
 
 from jaxnav._files import atomic_write
 from jaxnav.errors import JaxnavError
-from jaxnav.experiment.config import FINGERPRINT_FREE, NAME, RESUME_TAKES, ExperimentConfig, free_fields
+from jaxnav.experiment.config import (FINGERPRINT_FREE, FORMAT_KEY, NAME, RESUME_TAKES, ExperimentConfig,
+                                     NewerConfigError, free_fields)
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
@@ -96,14 +97,16 @@ def read_config(run_dir) -> ExperimentConfig:
         raise RunDirError(f"{run_dir}: not a run directory (no {CONFIG_FILE})")
     try:
         return ExperimentConfig.from_json(path.read_text())
+    except NewerConfigError as err:  # not corrupt: readable by the version that wrote it
+        raise RunDirError(f"{path}: {err}") from None
     except (ValueError, TypeError) as err:
         raise RunDirError(f"{path}: corrupt config ({err})") from None
 
 
 def fingerprint(data: dict) -> str:
     """sha256 of a config's fields as JSON, without those that do not change what is computed
-    (``config.FINGERPRINT_FREE``)."""
-    kept = {k: v for k, v in data.items() if k not in FINGERPRINT_FREE}
+    (``config.FINGERPRINT_FREE``) and without the file's format key (files written before it keep their hash)."""
+    kept = {k: v for k, v in data.items() if k not in FINGERPRINT_FREE and k != FORMAT_KEY}
     return hashlib.sha256(json.dumps(kept, sort_keys=True).encode()).hexdigest()
 
 
@@ -185,6 +188,7 @@ def resume_config(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
                           f"{CONFIG_FILE}):\n  " + "\n  ".join(diffs))
     # What this command says of how it runs; extend stays as config.json records it (an extended run's source).
     stored.progress, stored.workers, stored.worker = cfg.progress, cfg.workers, cfg.worker
+    stored.oversubscribe = cfg.oversubscribe
     stored.out = str(out)
     stored.resume = True
     return stored
