@@ -146,6 +146,16 @@ def resolve_policy(name_or_path) -> Path:
     raise PolicyError(f"{path}: no such policy file")
 
 
+def _format_refusal(path, found) -> str:
+    """Why a file whose header names ``found`` is not read: a newer jaxnav-policy/N, or not a policy file."""
+    name, _, version = FORMAT.partition("/")
+    number = found[len(name) + 1:] if isinstance(found, str) and found.startswith(name + "/") else ""
+    if number.isdigit() and int(number) > int(version):
+        return (f"{path}: policy file format {found} is newer than this jaxnav's {FORMAT} (written by a newer "
+                f"jaxnav? upgrade jaxnav to load it)")
+    return f"{path}: not a jaxnav policy file (format {found!r})"
+
+
 def load_policy(path) -> Policy:
     """Load a policy file written by ``save_policy`` (``eval.py --export-policies``), or a committed one by
     name (``committed()``: for example ``"remedy"`` or ``"RFAC-seed3"``)."""
@@ -154,7 +164,7 @@ def load_policy(path) -> Policy:
         with np.load(path, allow_pickle=False) as arrays:
             header = json.loads(bytes(arrays["__header__"]).decode())
             if header.get("format") != FORMAT:
-                raise PolicyError(f"{path}: not a jaxnav policy file (format {header.get('format')!r})")
+                raise PolicyError(_format_refusal(path, header.get("format")))
             env_state = _unflatten(arrays, "env_params")
             actor_state = _unflatten(arrays, "actor")
     except PolicyError:

@@ -95,6 +95,22 @@ def test_workers_above_the_usable_cores_need_oversubscribe(tmp_path, capsys, mon
     assert "oversubscribe" in config.FINGERPRINT_FREE and "oversubscribe" in config.RESUME_TAKES
 
 
+def test_a_newer_policy_format_is_named(tmp_path):
+    """A policy file of a newer jaxnav-policy/N is one line naming that version, not 'not a policy file'."""
+    from jaxnav.policy import PolicyError, load_policy, resolve_policy
+
+    with np.load(resolve_policy("remedy")) as arrays:
+        files = {k: arrays[k] for k in arrays.files}
+    header = json.loads(bytes(files["__header__"]).decode())
+    files["__header__"] = np.frombuffer(json.dumps(dict(header, format="jaxnav-policy/2")).encode(), np.uint8)
+    np.savez(tmp_path / "newer.npz", **files)
+    with pytest.raises(PolicyError) as refused:
+        load_policy(tmp_path / "newer.npz")
+    message = str(refused.value)
+    assert "format jaxnav-policy/2 is newer" in message and "newer jaxnav" in message
+    assert len(message.splitlines()) == 1
+
+
 def test_out_pointing_at_a_file_is_one_line(tmp_path, capsys):
     """--out naming a file is refused with exit 2 and one line, for train and eval."""
     target = tmp_path / "a-file"
