@@ -111,6 +111,39 @@ def test_a_newer_policy_format_is_named(tmp_path):
     assert len(message.splitlines()) == 1
 
 
+def test_summary_lists_every_commit_in_order(tmp_path, monkeypatch):
+    """summary.json's commits: those of the summary it replaces (one written before the list: its last commit),
+    then the run's, then this one's, each once and in order; the existing keys stay."""
+    from jaxnav.experiment import summary
+
+    monkeypatch.setattr(summary, "code_version", lambda: "ccc")
+    (tmp_path / "summary.json").write_text(json.dumps({"jaxnav_commit": "aaa", "commits_note": "no list yet"}))
+    record = summary.write_summary(tmp_path, summary.summary_record([("RFAC", 0)], [1], 10, 1.0, 0.5, 1, 10, 1.0,
+                                                                    ["aaa", "bbb", "ccc"]))
+    assert record["commits"] == ["aaa", "bbb", "ccc"] and record["jaxnav_commit"] == "ccc"
+    assert {"runs", "episodes_done", "env_steps", "wall_seconds", "this_session", "jax_version"} <= set(record)
+    monkeypatch.setattr(summary, "code_version", lambda: "ddd")
+    summary.write_summary(tmp_path, summary.summary_record([("RFAC", 0)], [2], 20, 2.0, 0.5, 1, 10, 1.0, ["bbb"]))
+    assert json.loads((tmp_path / "summary.json").read_text())["commits"] == ["aaa", "bbb", "ccc", "ddd"]
+
+
+@pytest.mark.integration
+def test_a_run_trained_under_two_commits_lists_both(tmp_path, monkeypatch):
+    """A run continued under another commit (here --extend, which resumes) lists both in summary.json and in
+    its checkpoint, the source's first."""
+    from jaxnav.experiment import summary, training
+
+    source, longer = tmp_path / "source", tmp_path / "longer"
+    for commit, args in (("aaa", ["--episodes", "1", "--out", str(source)]),
+                         ("bbb", ["--extend", str(source), "--episodes", "2", "--out", str(longer)])):
+        monkeypatch.setattr(summary, "code_version", lambda commit=commit: commit)
+        monkeypatch.setattr(training, "code_version", lambda commit=commit: commit)
+        assert _train(*args) == 0
+    assert json.loads((source / "summary.json").read_text())["commits"] == ["aaa"]
+    assert json.loads((longer / "summary.json").read_text())["commits"] == ["aaa", "bbb"]
+    assert checkpoint.read_meta(longer / CHECKPOINT_FILE)["commits"] == ["aaa", "bbb"]
+
+
 def test_out_pointing_at_a_file_is_one_line(tmp_path, capsys):
     """--out naming a file is refused with exit 2 and one line, for train and eval."""
     target = tmp_path / "a-file"

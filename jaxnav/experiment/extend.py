@@ -15,6 +15,7 @@ from jaxnav.experiment.restore import restore
 from jaxnav.experiment.rundir import (CHECKPOINT_FILE, METRICS_FILE, RunDirError, check_out_dir, default_out,
                                       prepare_run_dir, read_config, stored_fingerprint)
 from jaxnav.experiment.runs import metrics_table
+from jaxnav.experiment.summary import merge_commits, summary_commits
 from jaxnav.sac import checkpoint
 from jaxnav.sac.driver import ExtendError, extend_states
 
@@ -59,6 +60,7 @@ def start_extension(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
     checkpoint.save(out / CHECKPOINT_FILE, states, {
         "config_fingerprint": stored_fingerprint(out), "labels": [list(x) for x in exp.spec.labels], "worker": [0, 1],
         "chunks": restored.chunks, "wall_seconds": restored.wall_seconds,
+        "commits": merge_commits(restored.commits, summary_commits(source)),  # its runs' episodes so far
         "extended_from": {"run_dir": str(source), "episodes_done": np.asarray(restored.states.episode).tolist()}})
     write_metrics_csv(out / METRICS_FILE, metrics_table(states, exp.spec))
     low, high = int(np.min(restored.states.episode)), int(np.max(restored.states.episode))

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import collections
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import jax
@@ -29,6 +29,7 @@ class Restored:
     sources: list  # per run: the (checkpoint, metrics) pair it came from, or None (no checkpoint held it)
     wall_seconds: float  # training time already spent (the longest of the sources: workers run in parallel)
     chunks: int
+    commits: list = field(default_factory=list)  # the commits the runs were trained under, in order
 
 
 def restore(exp: Experiment, run_dir, fingerprint: str, fresh=None) -> Restored:
@@ -41,7 +42,7 @@ def restore(exp: Experiment, run_dir, fingerprint: str, fresh=None) -> Restored:
     full_template = state_template(exp.trainer, exp.keys)
     want = {label: i for i, label in enumerate(exp.spec.labels)}
     best: dict[int, tuple] = {}
-    wall, chunks = 0.0, 0
+    wall, chunks, commits = 0.0, 0, {}
     for path, metrics_path in checkpoint_sources(run_dir):
         try:
             meta = checkpoint.read_meta(path)
@@ -55,6 +56,7 @@ def restore(exp: Experiment, run_dir, fingerprint: str, fresh=None) -> Restored:
         check_fingerprint(run_dir, meta, fingerprint)
         wall = max(wall, float(meta.get("wall_seconds", 0.0)))
         chunks = max(chunks, int(meta.get("chunks", 0)))
+        commits.update(dict.fromkeys(meta.get("commits", [])))  # checkpoints from before the list hold none
         episodes = np.asarray(tree.episode)
         leaves = jax.tree_util.tree_leaves(tree)
         for j, label in enumerate(labels):
@@ -81,7 +83,7 @@ def restore(exp: Experiment, run_dir, fingerprint: str, fresh=None) -> Restored:
     leaves = [np.stack([pick(i, leaf) for i in range(len(exp.spec))]) for leaf in range(treedef.num_leaves)]
     states = jax.tree_util.tree_unflatten(treedef, leaves)
     sources = [best[i][3] if i in best else None for i in range(len(exp.spec))]
-    return Restored(states=states, sources=sources, wall_seconds=wall, chunks=chunks)
+    return Restored(states=states, sources=sources, wall_seconds=wall, chunks=chunks, commits=list(commits))
 
 
 def restored_rows(exp: Experiment, restored: Restored) -> list[dict]:

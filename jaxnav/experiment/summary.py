@@ -36,11 +36,17 @@ def run_names(labels) -> list[str]:
     return [f"{r}/seed{s}" for r, s in labels]
 
 
+def merge_commits(*lists) -> list[str]:
+    """The commits of ``lists`` in order, each once (a run's history over its resumes)."""
+    return list(dict.fromkeys(c for commits in lists for c in commits))
+
+
 def summary_record(labels, episodes_done: list, env_steps: int, wall_seconds: float, compile_seconds,
-                   workers: int, session_env_steps: int, session_wall_seconds: float) -> dict:
+                   workers: int, session_env_steps: int, session_wall_seconds: float, commits=()) -> dict:
     """The content of summary.json: the runs, their episodes, env steps, training wall time (compilation
     excluded) and the rate, over every call and this one; ``compile_seconds`` is one process's, or a list
-    of every worker's."""
+    of every worker's; ``commits`` those the runs were trained under before (this one is added last)."""
+    commit = code_version()
     return {
         "runs": run_names(labels),
         "episodes_done": episodes_done,
@@ -53,25 +59,40 @@ def summary_record(labels, episodes_done: list, env_steps: int, wall_seconds: fl
                          "env_steps_per_second": session_env_steps / max(session_wall_seconds, 1e-9)},
         "devices": [str(d) for d in jax.local_devices()],
         "jax_version": jax.__version__,
-        "jaxnav_commit": code_version(),
+        "jaxnav_commit": commit,
+        "commits": merge_commits(commits, [commit]),
     }
 
 
+def summary_commits(run_dir) -> list[str]:
+    """The commits a run directory's summary.json lists (one written before the list: its last commit), or
+    none where it has no readable summary."""
+    try:
+        record = json.loads((Path(run_dir) / SUMMARY_FILE).read_text())
+        commits = record.get("commits") or [record["jaxnav_commit"]]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return []
+    return [str(c) for c in commits]
+
+
 def write_summary(out: Path, record: dict) -> dict:
-    """Write ``record`` as the run directory's summary.json; returns it."""
+    """Write ``record`` as the run directory's summary.json, its ``commits`` after those of the summary it
+    replaces (a run finished before, merged or resumed again); returns it."""
+    record = dict(record, commits=merge_commits(summary_commits(out), record.get("commits", [])))
     write_text(Path(out) / SUMMARY_FILE, json.dumps(record, indent=2))
     return record
 
 
-def worker_status(states, labels, worker: int, workers: int, result=None) -> dict:
+def worker_status(states, labels, worker: int, workers: int, result=None, commits=()) -> dict:
     """What a worker reports to the parent: its runs, their episodes and env steps, and once ``result`` (the
-    ``FitResult`` of a finished training) is there, its times."""
+    ``FitResult`` of a finished training) is there, its times and the commits its runs were trained under."""
     status = {"worker": worker, "workers": workers, "runs": run_names(labels),
               "episodes": np.asarray(states.episode).tolist(), "env_steps": int(np.asarray(states.total_steps).sum()),
               "finished": result is not None}
     if result is not None:
         status.update(wall_seconds=result.total_wall_seconds, session_wall_seconds=result.wall_seconds,
-                      session_env_steps=result.env_steps, compile_seconds=result.compile_seconds)
+                      session_env_steps=result.env_steps, compile_seconds=result.compile_seconds,
+                      commits=list(commits))
     return status
 
 
@@ -88,5 +109,5 @@ def read_status(out: Path, worker: int, workers: int) -> dict | None:
         return None
 
 
-__all__ = ["code_version", "run_names", "summary_record", "write_summary", "worker_status", "write_status",
-           "read_status"]
+__all__ = ["code_version", "merge_commits", "summary_commits", "run_names", "summary_record", "write_summary",
+           "worker_status", "write_status", "read_status"]

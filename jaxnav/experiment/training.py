@@ -22,7 +22,8 @@ from jaxnav.experiment.restore import restore
 from jaxnav.experiment.rundir import (RunDirError, check_out_dir, checkpoint_file, checkpoint_sources, default_out,
                                       metrics_file, prepare_run_dir, resume_config, stored_fingerprint, tb_dir)
 from jaxnav.experiment.runs import metrics_table, shard_indices
-from jaxnav.experiment.summary import summary_record, worker_status, write_status, write_summary
+from jaxnav.experiment.summary import (code_version, merge_commits, summary_record, worker_status, write_status,
+                                       write_summary)
 from jaxnav.experiment.tb_logger import TensorBoardLogger
 from jaxnav.sac.driver import FitResult, TrainingDiverged, TrainingInterrupted, fit
 from jaxnav.sac.train import ConfigError
@@ -67,21 +68,23 @@ def train(cfg: ExperimentConfig, worker: tuple[int, int] | None = None) -> tuple
         if cfg.resume and not has_checkpoint:
             print(f"jaxnav: {out} has no checkpoint yet (it was stopped before its first one); training from the "
                   f"start", flush=True)
-        chunks_done, wall_before = 0, 0.0
+        chunks_done, wall_before, commits = 0, 0.0, []
         states = exp.trainer.init(exp.keys)
         if has_checkpoint:
             restored = restore(exp, out, fingerprint, fresh=states)
             states, chunks_done, wall_before = restored.states, restored.chunks, restored.wall_seconds
+            commits = restored.commits
             if exp.trainer.all_done(states):
                 write_metrics_csv(out / metrics_name, metrics_table(states, exp.spec))
                 if n > 1:
                     done = FitResult(states=states, wall_seconds=0.0, env_steps=0, chunks=chunks_done,
                                      total_wall_seconds=wall_before)
-                    write_status(out, worker_status(states, exp.spec.labels, k, n, done))
+                    write_status(out, worker_status(states, exp.spec.labels, k, n, done, commits))
                 print(f"jaxnav: {out} has finished all {cfg.episodes} episodes{'' if n == 1 else f' of worker {k}'}; "
                       f"nothing to train (checkpoint left as it is, {metrics_name} rewritten from it)", flush=True)
                 return out, None
             states = jax.device_put(states)
+        commits = merge_commits(commits, [code_version()])  # every checkpoint lists the commits so far
         logger = TensorBoardLogger(out / tb_dir(k, n), exp.spec, already=np.asarray(states.episode))
 
         def save_metrics(s):
@@ -105,7 +108,7 @@ def train(cfg: ExperimentConfig, worker: tuple[int, int] | None = None) -> tuple
                          checkpoint_every=cfg.checkpoint_every, chunks_done=chunks_done, progress=cfg.progress,
                          on_chunk=on_chunk, wall_seconds_before=wall_before, on_checkpoint=save_metrics,
                          meta={"config_fingerprint": fingerprint, "labels": [list(x) for x in exp.spec.labels],
-                               "worker": [k, n]})
+                               "worker": [k, n], "commits": commits})
         except TrainingInterrupted as stopped:
             logger.log(stopped.states, stopped.chunks)
             logger.close()
@@ -115,12 +118,12 @@ def train(cfg: ExperimentConfig, worker: tuple[int, int] | None = None) -> tuple
             raise
         logger.close()
         if n > 1:  # the parent writes the run's summary from every worker's status
-            write_status(out, worker_status(result.states, exp.spec.labels, k, n, result))
+            write_status(out, worker_status(result.states, exp.spec.labels, k, n, result, commits))
             return out, result
         steps = int(np.asarray(result.states.total_steps).sum())
         write_summary(out, summary_record(exp.spec.labels, np.asarray(result.states.episode).tolist(), steps,
                                           result.total_wall_seconds, result.compile_seconds, 1, result.env_steps,
-                                          result.wall_seconds))
+                                          result.wall_seconds, commits))
         return out, result
 
 

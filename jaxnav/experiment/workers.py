@@ -34,7 +34,7 @@ from jaxnav.experiment.metrics import read_metrics_csv, rows_table, write_metric
 from jaxnav.experiment.rundir import (METRICS_FILE, RunDirError, checkpoint_file, checkpoint_sources, metrics_file,
                                       prepare_run_dir, status_file, worker_log_file)
 from jaxnav.experiment.runs import shard_indices
-from jaxnav.experiment.summary import read_status, run_names, summary_record, write_summary
+from jaxnav.experiment.summary import merge_commits, read_status, run_names, summary_record, write_summary
 
 # What makes a worker's XLA single-threaded; results are identical to the multi-threaded default
 # (tests/test_workers.py checks metrics.csv byte for byte), only the cores are shared differently.
@@ -255,7 +255,8 @@ def summarise_workers(out: Path, workers: int, labels) -> dict:
     session_wall = max((float(s.get("session_wall_seconds", 0.0)) for s in statuses), default=0.0)
     return write_summary(out, summary_record(
         labels, [e for s in statuses for e in s.get("episodes", [])], steps, wall,
-        [float(s.get("compile_seconds", 0.0)) for s in statuses], workers, session_steps, session_wall))
+        [float(s.get("compile_seconds", 0.0)) for s in statuses], workers, session_steps, session_wall,
+        merge_commits(*(s.get("commits", []) for s in statuses))))
 
 
 def stale_checkpoints(run_dir: Path, workers: int) -> list[tuple[Path, Path]]:
