@@ -1,4 +1,8 @@
-"""One process per core: worker-split equality, a killed or failing worker, resume, summaries, two hosts."""
+"""One process per core: worker-split equality, a killed or failing worker, resume, summaries, two hosts.
+
+The tests that start train.py are marked integration. Their processes share the session's compilation
+cache (tests/conftest.py), except the one-core test's, which must compile for themselves; the runs that
+several tests read are trained once per module (``one_process``, ``two_workers``)."""
 
 from __future__ import annotations
 
@@ -14,17 +18,29 @@ import pytest
 
 from jaxnav.experiment.rundir import RunDirError
 from jaxnav.experiment.runs import shard_indices
-from jaxnav.experiment.workers import parse_worker, resolve_workers, started_on_core
+from jaxnav.experiment.workers import SINGLE_THREAD_XLA, parse_worker, resolve_workers, started_on_core
 
 REPO = Path(__file__).resolve().parents[1]
-SMOKE = ["--preset", "smoke", "--no-progress", "--run-group", "2"]
+SMOKE = ["--preset", "smoke", "--no-progress", "--no-evaluate", "--run-group", "2"]
+# Episodes of the shared runs. A smoke chunk is one episode and a checkpoint, so a run this long is still
+# training well after its first checkpoint, when a test stops one of its workers.
+EPISODES = 20
 _ENV: dict[str, str] = {}
+integration = pytest.mark.integration
 
 
-def train(*args: str, timeout: int = 600, wait: bool = True):
-    """train.py in a subprocess that shares this module's compilation cache."""
+@pytest.fixture(scope="module", autouse=True)
+def _shared_cache(jax_cache_env):
+    """``train`` starts its processes with the session's compilation cache."""
+    _ENV.update(jax_cache_env)
+
+
+def train(*args: str, timeout: int = 600, wait: bool = True, xla_flags: str = ""):
+    """train.py in a subprocess that shares the session's compilation cache (``xla_flags`` added to XLA_FLAGS)."""
     command = [sys.executable, str(REPO / "train.py"), *SMOKE, *args]
     env = dict(os.environ, **_ENV)
+    if xla_flags:
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + xla_flags).strip()
     if not wait:
         return subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     return subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
@@ -39,13 +55,47 @@ def copy_run(source: Path, dest: Path) -> Path:
     return dest
 
 
+def children(pid: int) -> list[int]:
+    """The PIDs of the processes whose parent is ``pid`` (field 4 of /proc/PID/stat)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])  # the name in parentheses may hold spaces
+        except (OSError, IndexError, ValueError):  # a process that ended meanwhile
+            continue
+        if ppid == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def worker_pid(parent: subprocess.Popen, worker: str) -> int | None:
+    """The PID of the child of ``parent`` started with ``--worker WORKER`` (read from its /proc cmdline)."""
+    for pid in children(parent.pid):
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if any(a == b"--worker" and v == worker.encode() for a, v in zip(argv, argv[1:])):
+            return pid
+    return None
+
+
+def stopped(pid: int) -> bool:
+    """SIGSTOP ``pid``; True once /proc shows it stopped, False if it had ended first."""
+    try:
+        os.kill(pid, signal.SIGSTOP)
+        while (state := Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]) not in "TtZX":
+            time.sleep(0.01)
+    except (ProcessLookupError, FileNotFoundError):  # ended and already reaped by its parent
+        return False
+    return state in "Tt"
+
+
 @pytest.fixture(scope="module")
 def one_process(tmp_path_factory) -> Path:
     """The four smoke runs in one process (the reference for every split)."""
-    _ENV.update(JAX_COMPILATION_CACHE_DIR=str(tmp_path_factory.mktemp("jax-cache")),
-                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
     run = tmp_path_factory.mktemp("w") / "one"
-    proc = train("--episodes", "6", "--workers", "1", "--out", str(run))
+    proc = train("--episodes", str(EPISODES), "--workers", "1", "--out", str(run))
     assert proc.returncode == 0, proc.stderr
     return run
 
@@ -54,11 +104,12 @@ def one_process(tmp_path_factory) -> Path:
 def two_workers(one_process, tmp_path_factory) -> Path:
     """The same four runs on two worker processes."""
     run = tmp_path_factory.mktemp("w") / "two"
-    proc = train("--episodes", "6", "--workers", "2", "--out", str(run))
+    proc = train("--episodes", str(EPISODES), "--workers", "2", "--out", str(run))
     assert proc.returncode == 0, proc.stderr
     return run
 
 
+@integration
 def test_two_workers_match_one_process(one_process, two_workers):
     """metrics.csv of 2 workers (one group of 2 runs each) is byte-identical to one process's (4 runs in
     two groups of 2)."""
@@ -67,6 +118,7 @@ def test_two_workers_match_one_process(one_process, two_workers):
                                                                         "checkpoint-w1of2.npz"]
 
 
+@integration
 def test_summary_counts_every_worker_without_compilation(one_process, two_workers):
     """summary.json: env steps over all workers, training wall time with compilation recorded apart."""
     one = json.loads((one_process / "summary.json").read_text())
@@ -77,9 +129,20 @@ def test_summary_counts_every_worker_without_compilation(one_process, two_worker
     assert one["compile_seconds"] > 0
     for s in (one, two):
         assert s["env_steps_per_second"] == pytest.approx(s["env_steps"] / s["wall_seconds"])
-    assert two["runs"] == one["runs"] and two["episodes_done"] == [6] * 4
+    assert two["runs"] == one["runs"] and two["episodes_done"] == [EPISODES] * 4
 
 
+@integration
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="needs sched_getaffinity")
+def test_plain_workers_compile_for_every_core(two_workers):
+    """Workers started without --one-core-workers see every usable core at their start (their logs say so)."""
+    cores = len(os.sched_getaffinity(0))
+    seen = f"XLA compiles for the {cores} core{'s' if cores > 1 else ''} the process saw"
+    for k in range(2):
+        assert seen in (two_workers / f"worker-w{k}of2.log").read_text()
+
+
+@integration
 def test_eval_reads_worker_checkpoints(one_process, two_workers, tmp_path):
     """eval.py on a worker-trained run gives the results of the one-process run."""
     from jaxnav.experiment.pipeline import evaluate_run_dir
@@ -89,35 +152,38 @@ def test_eval_reads_worker_checkpoints(one_process, two_workers, tmp_path):
     assert [r["final"] for r in a["runs"]] == [r["final"] for r in b["runs"]]
 
 
+@integration
+@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="finds the worker's PID in /proc")
 def test_a_killed_worker_stops_the_run_and_resume_finishes(two_workers, tmp_path):
     """kill -9 of one worker: one message naming it and its runs, exit 2, checkpoints kept; --resume completes
     with the metrics of the uninterrupted run."""
     run = tmp_path / "killed"
-    parent = train("--episodes", "400", "--workers", "2", "--out", str(run), wait=False)
-    status = run / "status-w1of2.json"
-    deadline = time.time() + 300
-    while time.time() < deadline and parent.poll() is None:
-        if all((run / f"checkpoint-w{k}of2.npz").exists() for k in range(2)) and status.exists():
-            break
-        time.sleep(0.1)
+    parent = train("--episodes", str(EPISODES), "--workers", "2", "--out", str(run), wait=False)
+    deadline, worker = time.time() + 300, None
+    while time.time() < deadline and parent.poll() is None and worker is None:
+        if (run / "checkpoint-w1of2.npz").exists() and (run / "status-w1of2.json").exists():
+            worker = worker_pid(parent, "1/2")
+        time.sleep(0.02)
     assert parent.poll() is None, "the run ended before a worker could be killed"
-    worker = subprocess.run(["pgrep", "-f", "--", f"--out {run} --resume --no-progress --worker 1/2"], capture_output=True,
-                            text=True).stdout.split()
-    assert worker, "worker 1 not found"
-    os.kill(int(worker[0]), signal.SIGKILL)
+    assert worker is not None, "worker 1 not found among the children of train.py"
+    # Held from its first checkpoint until the kill, so the kill finds it training whatever the load.
+    assert stopped(worker), f"worker 1 finished its {EPISODES} episodes before it could be stopped"
+    while not (run / "checkpoint-w0of2.npz").exists() and parent.poll() is None:
+        time.sleep(0.02)
+    os.kill(worker, signal.SIGKILL)
     out, err = parent.communicate(timeout=300)
     assert parent.returncode == 2, out + err
     line = err.strip().splitlines()
     assert len(line) == 1 and "worker 1 (runs RFWSR/seed0, RFWSRAC/seed0) died (signal SIGKILL)" in line[0]
     assert (run / "checkpoint-w0of2.npz").exists() and (run / "checkpoint-w1of2.npz").exists()
+    assert json.loads((run / "status-w1of2.json").read_text())["episodes"] != [EPISODES] * 2  # stopped midway
     proc = train("--out", str(run), "--resume", "--workers", "2")
     assert proc.returncode == 0, proc.stderr
-    summary = json.loads((run / "summary.json").read_text())
-    assert summary["episodes_done"] == [400] * 4
-    rows = (run / "metrics.csv").read_text().splitlines()[1:]
-    assert len(rows) == 4 * 400 and rows[:6] == (two_workers / "metrics.csv").read_text().splitlines()[1:7]
+    assert json.loads((run / "summary.json").read_text())["episodes_done"] == [EPISODES] * 4
+    assert (run / "metrics.csv").read_bytes() == (two_workers / "metrics.csv").read_bytes()
 
 
+@integration
 def test_a_failing_worker_names_its_error(two_workers, tmp_path):
     """A worker that stops on an error (a corrupt checkpoint) ends the run with its message, exit 2."""
     run = copy_run(two_workers, tmp_path / "failing")
@@ -129,10 +195,15 @@ def test_a_failing_worker_names_its_error(two_workers, tmp_path):
     assert (run / "checkpoint-w0of2.npz").exists()
 
 
+@integration
 def test_two_hosts_then_merge(two_workers, tmp_path):
-    """Two processes playing two hosts (--worker 0/2, --worker 1/2) into one directory, then a merge."""
+    """Two processes playing two hosts (--worker 0/2, --worker 1/2) into one directory, then a merge.
+
+    The hosts run with the XLA flags that --workers gives its workers, so they load what two_workers
+    compiled; those flags change no bits (two_workers matches one_process, which runs without them)."""
     run = tmp_path / "hosts"
-    hosts = [train("--episodes", "6", "--out", str(run), "--worker", f"{k}/2", wait=False) for k in range(2)]
+    hosts = [train("--episodes", str(EPISODES), "--out", str(run), "--worker", f"{k}/2", wait=False,
+                   xla_flags=SINGLE_THREAD_XLA) for k in range(2)]
     for host in hosts:
         out, err = host.communicate(timeout=600)
         assert host.returncode == 0, out + err
@@ -142,6 +213,7 @@ def test_two_hosts_then_merge(two_workers, tmp_path):
     assert json.loads((run / "summary.json").read_text())["workers"] == 2
 
 
+@integration
 def test_resume_with_another_worker_count(two_workers, tmp_path):
     """A run checkpointed by 2 workers resumes in one process (its runs are found in the workers' files)."""
     run = copy_run(two_workers, tmp_path / "recount")
@@ -164,35 +236,37 @@ def test_worker_counts_and_shares():
         parse_worker("2/2")
 
 
+@integration
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
                     reason="needs two usable cores and sched_setaffinity")
 def test_one_core_workers_compute_what_a_one_core_process_computes(tmp_path):
     """--one-core-workers starts each worker on its core alone, so XLA compiles it for one core, as it
-    does a process started on one core: their metrics.csv are byte-identical. Plain workers see every
-    core at their start. No compilation cache is shared here: an executable built for every core must not
-    stand in for a one-core build."""
+    does a process started on one core: their metrics.csv are byte-identical. No compilation cache is
+    shared here: an executable built for every core must not stand in for a one-core build. The two
+    trainings run side by side (three one-core processes), which changes no bits."""
     core = min(os.sched_getaffinity(0))
-    one, two, plain = tmp_path / "one", tmp_path / "two", tmp_path / "plain"
+    one, two = tmp_path / "one", tmp_path / "two"
     common = [sys.executable, str(REPO / "train.py"), *SMOKE, "--episodes", "4"]
-    proc = subprocess.run(started_on_core(core, [*common[1:], "--workers", "1", "--out", str(one)]), cwd=REPO,
+    alone = subprocess.Popen(started_on_core(core, [*common[1:], "--workers", "1", "--out", str(one)]), cwd=REPO,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.run([*common, "--workers", "2", "--one-core-workers", "--out", str(two)], cwd=REPO,
                           capture_output=True, text=True, timeout=600)
+    _, err = alone.communicate(timeout=600)
+    assert alone.returncode == 0, err
     assert proc.returncode == 0, proc.stderr
-    for out, flags in ((two, ["--one-core-workers"]), (plain, [])):
-        proc = subprocess.run([*common, "--workers", "2", *flags, "--out", str(out)], cwd=REPO, capture_output=True,
-                              text=True, timeout=600)
-        assert proc.returncode == 0, proc.stderr
     assert (two / "metrics.csv").read_bytes() == (one / "metrics.csv").read_bytes()
-    cores = len(os.sched_getaffinity(0))
     for k in range(2):
         assert "XLA compiles for the 1 core the process saw" in (two / f"worker-w{k}of2.log").read_text()
-        assert f"XLA compiles for the {cores} cores the process saw" in (plain / f"worker-w{k}of2.log").read_text()
     assert json.loads((two / "config.json").read_text())["one_core_workers"] is True
 
 
-def test_one_core_workers_refuse_a_single_worker(tmp_path):
+def test_one_core_workers_refuse_a_single_worker(tmp_path, capsys):
     """With one worker the runs would train in this process, which has seen every core: refused, nothing made."""
-    proc = train("--episodes", "1", "--workers", "1", "--one-core-workers", "--out", str(tmp_path / "x"))
-    assert proc.returncode == 2 and "--one-core-workers needs 2 or more workers" in proc.stderr
+    from jaxnav.experiment import cli
+
+    code = cli.train_main([*SMOKE, "--episodes", "1", "--workers", "1", "--one-core-workers",
+                           "--out", str(tmp_path / "x")])
+    assert code == 2 and "--one-core-workers needs 2 or more workers" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
 
 
