@@ -81,6 +81,7 @@ def test_a_derived_policy_is_its_twins_actor(record):
 
 
 @pytest.mark.parametrize("record", RECORDS, ids=[r["file"] for r in RECORDS])
+@pytest.mark.integration
 def test_a_policy_drives_to_its_recorded_outcomes(record):
     """From the paper start the episode ends as recorded; from the recorded random starts (the sampler's seed
     and margin) it reaches the target as often as recorded, the controller likewise. Another CPU's floating

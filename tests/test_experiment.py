@@ -72,6 +72,7 @@ def trained(tmp_path_factory) -> Path:
     return run_dir
 
 
+@pytest.mark.integration
 def test_train_alone_leaves_table8_figures_and_gif(trained):
     """python train.py --preset smoke --out DIR is the whole reproduction: it ends by evaluating as eval.py
     does, so DIR holds Table 8, results.json, Figures 9-13, the training-success figure and the GIF."""
@@ -97,6 +98,7 @@ def evaluated(trained, tmp_path_factory):
 # ----------------------------------------------------------------------------------------------
 
 
+@pytest.mark.integration
 def test_eval_succeeds_and_writes_every_output(evaluated, trained):
     """eval.py exits 0, writes every output into --out and leaves the run directory untouched."""
     out, proc, before = evaluated
@@ -107,6 +109,7 @@ def test_eval_succeeds_and_writes_every_output(evaluated, trained):
         assert f"{variant}/seed0: ended" in proc.stdout
 
 
+@pytest.mark.integration
 def test_pngs_are_valid_figures(evaluated):
     """Figures 9-13 and the starts figure are real, non-blank PNGs of a sane size."""
     out, _, _ = evaluated
@@ -121,6 +124,7 @@ def test_pngs_are_valid_figures(evaluated):
         assert pixels.std() > 5.0, f"{name} looks blank"
 
 
+@pytest.mark.integration
 def test_gif_has_one_frame_per_step(evaluated, trained):
     """The evaluation GIF holds one frame per recorded pose (up to 100)."""
     out, _, _ = evaluated
@@ -132,6 +136,7 @@ def test_gif_has_one_frame_per_step(evaluated, trained):
         assert im.size[0] >= 300
 
 
+@pytest.mark.integration
 def test_table8_md_lists_the_variants_beside_the_paper(evaluated):
     """table8.md has a Table 8 block per variant with the paper's values, outcomes and random starts."""
     out, _, _ = evaluated
@@ -157,6 +162,7 @@ def test_table8_md_lists_the_variants_beside_the_paper(evaluated):
     assert episodes_counted == min(100, results["config"]["episodes"]) * len(VARIANTS)
 
 
+@pytest.mark.integration
 def test_results_json_is_consistent_with_eq17_eq18_and_the_trajectories(evaluated, trained):
     """results.json: Eq. 17/18 by hand on the final pose, which is the trajectory's pose at the last step."""
     out, _, _ = evaluated
@@ -186,6 +192,7 @@ def test_results_json_is_consistent_with_eq17_eq18_and_the_trajectories(evaluate
         assert r["n"] == STARTS and r["reached"] == sum(r["reached_per_start"])
 
 
+@pytest.mark.integration
 def test_scan_rollout_matches_a_step_by_step_episode(evaluated, trained):
     """The compiled, vmapped, masked rollout equals a plain Python loop over env.step_env."""
     out, _, _ = evaluated
@@ -342,6 +349,7 @@ def test_figures_draw_several_seeds_and_episodes_of_different_lengths(tmp_path):
         assert im.n_frames == frames == 8  # the first seed of each variant, up to its longest episode
 
 
+@pytest.mark.integration
 def test_training_curves_follow_metrics_csv(trained):
     """Figure 9/10 series are metrics.csv's columns per variant, in episode order."""
     exp, _ = load_trained(trained)
@@ -390,6 +398,7 @@ def test_training_figures_mark_where_seeds_stop_contributing(monkeypatch, tmp_pa
     assert not any("every seed" in t for t in labels[1])
 
 
+@pytest.mark.integration
 def test_random_start_poses_are_collision_free_and_fixed(trained):
     """Random starts keep clear of obstacles, the edge and the target, and are fixed by the seed."""
     exp, _ = load_trained(trained)
@@ -478,6 +487,7 @@ REFUSALS = {
 
 
 @pytest.mark.parametrize("case", list(REFUSALS))
+@pytest.mark.integration
 def test_eval_refuses_bad_run_dirs_and_writes_nothing(case, trained, tmp_path, capsys):
     """Each broken run directory: exit code 2, a one-line message, and no file written anywhere."""
     breaker, message = REFUSALS[case]
@@ -498,6 +508,7 @@ def test_eval_refuses_bad_run_dirs_and_writes_nothing(case, trained, tmp_path, c
         assert listing(run) == before
 
 
+@pytest.mark.integration
 def test_eval_reads_a_live_runs_metrics_ahead_of_its_checkpoint_but_refuses_stale_ones(trained, evaluated, tmp_path):
     """Metrics written after the checkpoint eval read (a run still training) hold extra episodes: eval
     uses the checkpoint's and gives the same results; metrics with fewer episodes are refused."""
@@ -535,6 +546,7 @@ def test_eval_reads_a_live_runs_metrics_ahead_of_its_checkpoint_but_refuses_stal
         held.close()
 
 
+@pytest.mark.integration
 def test_eval_refusal_exit_code_from_the_shell(trained, tmp_path):
     """The real process exits with status 2 and one line on stderr."""
     run = _copy(trained, tmp_path)
@@ -552,6 +564,7 @@ def test_eval_refusal_exit_code_from_the_shell(trained, tmp_path):
 # ----------------------------------------------------------------------------------------------
 
 
+@pytest.mark.integration
 def test_train_refuses_to_overwrite_a_run_dir(trained):
     """train.py into an existing run directory exits 2 and changes nothing."""
     before = listing(trained)
@@ -561,6 +574,7 @@ def test_train_refuses_to_overwrite_a_run_dir(trained):
     assert listing(trained) == before
 
 
+@pytest.mark.integration
 def test_train_refuses_a_run_dir_another_process_is_training(trained, tmp_path):
     """While a process holds a run directory's training lock, train.py --resume there exits 2 and changes
     nothing; the lock goes with the process that held it."""
@@ -595,6 +609,7 @@ print(r.chunks, int(np.asarray(r.states.episode).max()))
 """
 
 
+@pytest.mark.integration
 def test_train_resume_continues_an_interrupted_run(trained, tmp_path):
     """A run stopped after one chunk and resumed with --resume ends where the uninterrupted run ended."""
     run = tmp_path / "resumed"
@@ -626,6 +641,7 @@ def test_train_resume_continues_an_interrupted_run(trained, tmp_path):
             assert float(a[key]) == pytest.approx(float(b[key]), rel=1e-4, abs=1e-4)
 
 
+@pytest.mark.integration
 def test_extend_trains_a_finished_run_on_in_a_new_directory(trained, tmp_path):
     """train.py --extend RUN --episodes N --out NEW: NEW holds RUN's config with N episodes, starts from RUN's
     checkpoint (its first episodes are RUN's rows, as a longer run's are: tests/test_sac.py checks the bits),
@@ -667,6 +683,7 @@ def test_extend_trains_a_finished_run_on_in_a_new_directory(trained, tmp_path):
         parse_command_line(["--extend", str(trained), "--resume", "--out", str(longer)])
 
 
+@pytest.mark.integration
 def test_sigint_checkpoints_the_chunk_in_flight_and_resume_finishes(tmp_path):
     """Ctrl-C (SIGINT) during training: the chunk finishes, is checkpointed with metrics.csv, exit 130; --resume
     completes."""
@@ -725,6 +742,7 @@ def _copy_run(trained: Path, tmp_path: Path, rewards: str) -> Path:
     return run
 
 
+@pytest.mark.integration
 def test_derived_runs_match_trained_runs(trained, evaluated, tmp_path):
     """RFWSR and RFWSRAC derived from RFAC and RFWAC give the results of the trained runs, and are marked."""
     out, proc, _ = evaluated
@@ -748,6 +766,7 @@ def evaluate_outputs(run: Path, tmp_path: Path) -> Path:
     return out
 
 
+@pytest.mark.integration
 def test_derivation_refused_where_the_bonus_fired(trained, tmp_path):
     """A twin run whose training reached the target cannot stand in for the bonus-free variant."""
     run = _copy_run(trained, tmp_path, "RFAC,RFWAC")
@@ -772,6 +791,7 @@ def test_derivation_refused_where_the_bonus_fired(trained, tmp_path):
         pipeline.evaluate_run_dir(only_rfac, out=tmp_path / "ev", derive=["RFWSRAC"])
 
 
+@pytest.mark.integration
 def test_baseline_and_policy_export(trained, evaluated, tmp_path):
     """The controller's row is in results.json and table8.md; exported policies act as the trained actors."""
     import jaxnav
@@ -796,6 +816,7 @@ def test_baseline_and_policy_export(trained, evaluated, tmp_path):
         np.testing.assert_array_equal(np.asarray(policy.act(obs)), np.asarray(deterministic_action(mean)))
 
 
+@pytest.mark.integration
 def test_derive_policy_gives_the_trained_variants_policy_and_refuses_where_the_bonus_fired(trained, tmp_path, capsys):
     """experiments/derive_policy.py: RFWSR derived from an exported RFAC policy file is the trained RFWSR's
     policy (same actor, RFWSR's weights), and its card row is RFAC's, marked, with outcomes measured on
@@ -854,6 +875,7 @@ def test_derive_policy_gives_the_trained_variants_policy_and_refuses_where_the_b
     assert script.main([twin_file, "RFWSR", "--run", str(trained), "--force"]) == 0
 
 
+@pytest.mark.integration
 def test_publish_run_copies_the_small_outputs_only(trained, evaluated, tmp_path):
     """experiments/publish_run.py: a finished run's config, metrics and summary, and its evaluation's
     tables, trajectories and figures (no checkpoint, no GIF); an unfinished run is refused."""
@@ -889,6 +911,7 @@ def _published_subset(results: dict, rows: list[dict], config: dict, rewards, se
     return load_experiment("combine_published").Published(sub, [r for r in rows if keep(r)], config)
 
 
+@pytest.mark.integration
 def test_combine_published_derives_from_published_folders_as_eval_derive_does(trained, evaluated, tmp_path):
     """experiments/combine_published.py, from results.json, metrics.csv and config.json alone: RFWSR and
     RFWSRAC derived from RFAC and RFWAC reproduce the trained runs' evaluation and statistics; a run whose

@@ -138,6 +138,7 @@ def test_policy_files_need_only_the_world_and_the_actor():
     assert not {n for n in reachable("jaxnav.policy") if n.startswith("jaxnav.experiment")}
 
 
+@pytest.mark.integration
 def test_the_root_imports_nothing_of_the_experiment():
     """jaxnav/__init__.py names no jaxnav.experiment module, not even lazily: neither in an import statement
     nor by importing every attribute it offers."""

@@ -15,6 +15,7 @@ HEAVY = ("brax", "matplotlib", "tensorboardX", "torch", "gymnasium")
 SDIST_LIMIT = 5 * 2 ** 20  # bytes
 
 
+@pytest.mark.integration
 def test_import_jaxnav_loads_no_heavy_optional_library():
     code = ("import sys, jaxnav; env, params = jaxnav.make('paper'); "
             f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))")

@@ -250,6 +250,7 @@ def test_the_random_starts_regenerate_from_the_sampler(published):
 
 
 @pytest.mark.parametrize("name", ["faithful", "choice-empty", "remedy"])
+@pytest.mark.integration
 def test_the_controllers_recorded_episodes_regenerate(name):
     """The go-to-pose controller needs no checkpoint: rerun on the folder's robot and map, it ends its
     episode from the paper start and those from the random starts as recorded (a step or a borderline

@@ -442,6 +442,7 @@ def test_first_target_episodes():
     assert table8.first_target_episodes(rows) == {("A", 0): 2, ("A", 1): None}
 
 
+@pytest.mark.integration
 def test_remedy_screen_trains_resumes_and_reports(tmp_path):
     """experiments/remedy_screen.py: one episode of one run, then --resume on the finished screen only
     reports, with the same deterministic outcomes."""
@@ -729,6 +730,7 @@ def test_approach_judges_longer_episodes_at_the_budget_by_hand():
     assert [script.label(f, files) for f in files] == ["a/p.npz", "b/p.npz", "q.npz"]
 
 
+@pytest.mark.integration
 def test_approach_main_on_a_committed_policy(capsys, tmp_path):
     """approach.py's command line on a committed policy file: one row per file and the controller's, whose
     four counts add up to the starts, and the same counts with longer episodes (and a figure) for the file
@@ -764,6 +766,7 @@ def test_approach_main_on_a_committed_policy(capsys, tmp_path):
     assert "README.md" in capsys.readouterr().err
 
 
+@pytest.mark.integration
 def test_loiter_vs_reach_scores_path_progress_too():
     """experiments/loiter_vs_reach.py gives its scripted episodes the path-distance field, so PATH is scored
     on its own term: from the paper start, where the line to the target is clear, the path progress of the

@@ -281,6 +281,7 @@ def finished(tiny):
     return trainer, keys, spec, _run_to_end(trainer, keys)
 
 
+@pytest.mark.integration
 def test_runs_stop_after_their_episodes(finished):
     trainer, _, _, states = finished
     assert np.all(np.asarray(states.episode) == TINY.episodes)
@@ -292,6 +293,7 @@ def test_runs_stop_after_their_episodes(finished):
     assert trainer.trace_count == 1  # the chunk compiled once for every call
 
 
+@pytest.mark.integration
 def test_learning_happens_in_loop(finished):
     _, _, _, states = finished
     m = jax.device_get(states.metrics)
@@ -299,6 +301,7 @@ def test_learning_happens_in_loop(finished):
     assert np.all(np.asarray(states.buffer.size) == np.asarray(states.total_steps))
 
 
+@pytest.mark.integration
 def test_same_seed_same_metrics_and_seeds_differ(finished):
     trainer, keys, spec, states = finished
     _assert_trees_equal(states.metrics, _run_to_end(trainer, keys).metrics)
@@ -312,12 +315,14 @@ def test_same_seed_same_metrics_and_seeds_differ(finished):
                         jax.tree_util.tree_map(lambda x: x[2], states.metrics))
 
 
+@pytest.mark.integration
 def test_whole_loop_train_is_jittable():
     trainer, keys, _ = tiny_trainer(rewards=("RFAC",))
     states = jax.jit(trainer.train)(keys)
     assert int(states.episode[0]) == TINY.episodes
 
 
+@pytest.mark.integration
 def test_resume_is_bit_identical(tiny, finished, tmp_path):
     trainer, keys, _ = tiny
     full = finished[3]
@@ -330,6 +335,7 @@ def test_resume_is_bit_identical(tiny, finished, tmp_path):
     _assert_trees_equal(full, final)
 
 
+@pytest.mark.integration
 def test_a_longer_run_repeats_the_shorter_one_first_and_continues_it(finished):
     """Twice the episodes (so twice the replay capacity) trains the same first episodes bit for bit: a
     run's first N episodes do not depend on how many follow, so a longer screen pairs with its seed's
@@ -352,6 +358,7 @@ def test_a_longer_run_repeats_the_shorter_one_first_and_continues_it(finished):
     _assert_trees_equal(straight, fit(longer, jax.device_put(extended), progress=False).states)
 
 
+@pytest.mark.integration
 def test_extend_states_refuses_what_a_longer_run_would_not_hold(finished):
     """A wrapped buffer (more steps than slots), fewer episodes than the runs were sized for, and another
     config's state are refused with what to do."""
@@ -383,6 +390,7 @@ def test_checkpoint_from_other_config_is_refused(tiny, tmp_path):
         load_state(trainer, keys, path)
 
 
+@pytest.mark.integration
 def test_non_finite_loss_stops_with_run_name(tiny, tmp_path):
     trainer, keys, spec = tiny
     original = trainer.inputs
@@ -409,6 +417,7 @@ def test_memory_estimate_counts_the_buffers():
     assert buffers <= trainer.estimate_bytes() < buffers * 1.5
 
 
+@pytest.mark.integration
 def test_episode_schedule_learns_only_at_episode_ends():
     config = SACConfig(episodes=3, max_episode_steps=20, hidden=(16, 16), batch_size=8, chunk_steps=10,
                        update_schedule="episode", max_minibatches=5)

@@ -44,6 +44,7 @@ SHARDED_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.integration
 def test_eight_runs_on_four_devices_match_one_device():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
     proc = subprocess.run([sys.executable, "-c", SHARDED_SCRIPT], env=env, capture_output=True, text=True,
@@ -53,6 +54,7 @@ def test_eight_runs_on_four_devices_match_one_device():
 
 
 @pytest.mark.slow
+@pytest.mark.integration
 def test_sac_learns_to_reach_a_near_target():
     """Small open map, target 1.5 m straight ahead, 30-step episodes: SAC learns to reach it."""
     small = jaxnav.maps.empty_map(6.0, 0.1)

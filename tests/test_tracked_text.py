@@ -148,6 +148,7 @@ def test_the_rules_catch_process_text_and_machine_paths_and_pass_the_project_tex
     assert not [t for t in good if any(p.search(t) for p in rules)]
 
 
+@pytest.mark.integration
 def test_policy_headers_and_compressed_text_are_read(tracked_texts):
     """The checks see inside what is not plain text: each committed policy file's JSON header and the
     screens' compressed metrics."""
@@ -156,12 +157,14 @@ def test_policy_headers_and_compressed_text_are_read(tracked_texts):
     assert any(name.endswith(".xz") and tracked_texts[name].startswith("reward,") for name in tracked_texts)
 
 
+@pytest.mark.integration
 def test_no_tracked_text_holds_a_machine_path_or_process_words(checked):
     """No tracked text file holds a machine-local absolute path or words about how the work was done."""
     found, _ = checked
     assert not found, f"{len(found)} lines:\n" + "\n".join(found)
 
 
+@pytest.mark.integration
 def test_every_allowed_use_is_still_used(checked):
     """Each allow-list entry lets at least one line through (else it is stale and goes)."""
     _, used = checked

@@ -112,6 +112,7 @@ def test_brax_training_wrappers_see_truncation_and_auto_reset(use_ours):
     assert float(states.info["episode_metrics"]["length"][299, 0]) == 300
 
 
+@pytest.mark.integration
 def test_brax_sac_train_runs():
     from brax.training.agents.sac import networks as sac_networks
     from brax.training.agents.sac import train as sac
@@ -293,6 +294,7 @@ def test_gymnasium_time_limit_truncates():
     assert truncated and not terminated and info["done_reason"] == "truncated"
 
 
+@pytest.mark.integration
 def test_core_import_does_not_need_gymnasium():
     code = "import sys, jaxnav, jaxnav.render; assert 'gymnasium' not in sys.modules; print('ok')"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
