@@ -153,6 +153,7 @@ def test_out_pointing_at_a_file_is_one_line(tmp_path, capsys):
     assert "is a file" in err and len(err.splitlines()) == 1
 
 
+@pytest.mark.integration
 def test_resume_reads_config_json(finished, capsys):
     """`--out DIR --resume` alone continues the run with its own config; a finished run is left as it is."""
     before = (finished / CHECKPOINT_FILE).read_bytes()
@@ -161,6 +162,7 @@ def test_resume_reads_config_json(finished, capsys):
     assert (finished / CHECKPOINT_FILE).read_bytes() == before
 
 
+@pytest.mark.integration
 def test_resume_refuses_only_explicit_flags_that_differ(finished, capsys):
     """A flag given with --resume must agree with config.json; more episodes are refused, naming --extend."""
     assert cli.train_main(["--out", str(finished), "--resume", "--preset", "smoke", "--episodes", "2"]) == 0
@@ -172,6 +174,7 @@ def test_resume_refuses_only_explicit_flags_that_differ(finished, capsys):
     assert "dt: run has 0.1" in capsys.readouterr().err
 
 
+@pytest.mark.integration
 def test_resume_without_a_checkpoint_says_so(tmp_path, capsys):
     """A run directory stopped before its first checkpoint trains from the start, and says why."""
     run = tmp_path / "early"
@@ -186,6 +189,7 @@ def test_resume_without_a_checkpoint_says_so(tmp_path, capsys):
     assert (run / CHECKPOINT_FILE).exists()
 
 
+@pytest.mark.integration
 def test_checkpoint_mode_and_fingerprint(finished):
     """checkpoint.npz is 0644 like the other files and carries the config's fingerprint."""
     assert (finished / CHECKPOINT_FILE).stat().st_mode & 0o777 == 0o644
@@ -199,6 +203,7 @@ def _copy(run: Path, dest: Path) -> Path:
     return dest
 
 
+@pytest.mark.integration
 def test_eval_refuses_edited_config_cut_and_empty_metrics(finished, tmp_path, capsys):
     """An edited config.json, a metrics.csv cut at a line boundary and a 0-byte one are one-line refusals."""
     edited = _copy(finished, tmp_path / "edited")
@@ -217,6 +222,7 @@ def test_eval_refuses_edited_config_cut_and_empty_metrics(finished, tmp_path, ca
     assert not (tmp_path / "ev").exists()
 
 
+@pytest.mark.integration
 def test_bad_crc_is_one_line_in_eval_and_resume(finished, tmp_path, capsys):
     """A checkpoint with a flipped byte (bad CRC) is a one-line error with exit 2 for eval and --resume."""
     bad = _copy(finished, tmp_path / "bad")
@@ -229,6 +235,7 @@ def test_bad_crc_is_one_line_in_eval_and_resume(finished, tmp_path, capsys):
     assert "corrupt or truncated" in capsys.readouterr().err
 
 
+@pytest.mark.integration
 def test_full_disk_keeps_the_last_checkpoint(tmp_path, capsys, monkeypatch):
     """ENOSPC while writing a checkpoint: exit 2 with one line naming --resume; the earlier checkpoint is intact."""
     run = tmp_path / "full"
@@ -260,6 +267,7 @@ def test_tensorboard_does_not_relog_restored_episodes(tmp_path):
     logger.close()
 
 
+@pytest.mark.integration
 def test_help_shows_the_presets_values():
     """--help under --preset smoke shows smoke's values, and no empty '(default: )'."""
     proc = subprocess.run([sys.executable, str(REPO / "train.py"), "--preset", "smoke", "--help"],
@@ -270,6 +278,7 @@ def test_help_shows_the_presets_values():
     assert "(default: )" not in text and "(default: runs/<preset>)" in text
 
 
+@pytest.mark.integration
 def test_console_scripts_and_module_entry():
     """`python -m jaxnav` dispatches train/eval; the console scripts are declared."""
     proc = subprocess.run([sys.executable, "-m", "jaxnav", "eval", "--help"], capture_output=True, text=True,
@@ -288,6 +297,7 @@ def test_console_scripts_and_module_entry():
     assert (REPO / "tests" / "data" / "turtlebot3_world" / "LICENSE").is_file()
 
 
+@pytest.mark.integration
 def test_imports_are_quiet_and_register_gymnasium():
     """`import jaxnav.wrappers` prints nothing; gymnasium.make('jaxnav/Nav-v0') works after `import jaxnav`."""
     code = ("import jaxnav, jaxnav.wrappers, gymnasium; env = gymnasium.make('jaxnav/Nav-v0'); "
@@ -339,6 +349,7 @@ def test_a_map_of_many_boxes_warns(monkeypatch):
         jaxnav.maps.from_grid(grid[:10, :10], 0.1)  # 25 boxes: quiet
 
 
+@pytest.mark.integration
 def test_eval_export_writes_loadable_policies(finished, tmp_path):
     """eval.py --export-policies writes one file per run; the files need no run directory."""
     assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev"), "--export-policies",
@@ -353,6 +364,7 @@ def test_eval_export_writes_loadable_policies(finished, tmp_path):
     assert policy.act(jnp.zeros((46,))).shape == (2,)
 
 
+@pytest.mark.integration
 def test_export_runs_writes_the_chosen_policies_and_their_card(finished, tmp_path, capsys):
     """--export-runs writes only the named runs' files; DIR/README.md gains one row per file with its
     outcome from the paper start and its success from random starts beside the controller's on the same
@@ -399,6 +411,7 @@ def test_export_runs_writes_the_chosen_policies_and_their_card(finished, tmp_pat
     assert not (tmp_path / "ev4").exists()
 
 
+@pytest.mark.integration
 def test_a_loaded_policy_drives_the_episode_eval_reports_and_animates(finished, tmp_path):
     """Policy.episode() from a policy file alone reproduces eval.py's deterministic episode of that run
     (steps, ending, return, final pose), and its poses and scans animate into a GIF (the README example)."""
@@ -496,6 +509,7 @@ def test_config_json_format_version(tmp_path):
         read_config(tmp_path)
 
 
+@pytest.mark.integration
 def test_config_written_before_a_field_existed_still_resumes_and_evaluates(tmp_path, capsys):
     """A config.json without a field added later (here random_start_prob), and with the list fields in
     their older text form, trains, resumes and evaluates: the fingerprint is of the file as written, so
