@@ -27,7 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 def _train(*args: str) -> int:
     """train.py --preset smoke in this process; its exit code, whether returned or raised by argparse."""
     try:
-        return cli.train_main(["--preset", "smoke", "--no-progress", *args])
+        return cli.train_main(["--preset", "smoke", "--no-progress", "--no-evaluate", *args])
     except SystemExit as stop:
         return stop.code
 
