@@ -1,6 +1,6 @@
-"""Test-session setup: one persistent JAX compilation cache, fresh per session, in a temporary folder.
+"""Test run setup: one persistent JAX compilation cache, fresh per test session, in a temporary folder.
 
-A program compiled once in the session is loaded, not compiled again, by every later process that builds
+A program compiled once in the test session is loaded, not compiled again, by every later process that builds
 it: this process through ``jax.config`` (set before any test compiles), the subprocesses a test starts
 through the environment that the ``jax_cache_env`` fixture gives. Subprocesses get it only when a test asks
 for it (``os.environ`` is left alone), so a test can still start a process that must compile for itself.
@@ -30,7 +30,7 @@ def pytest_addoption(parser):
 
 
 def pytest_configure(config):
-    """Create the session's cache folder and point this process's JAX at it."""
+    """Create the test session's cache folder and point this process's JAX at it."""
     import jax
 
     path = tempfile.mkdtemp(prefix="jaxnav-jax-cache-")
@@ -43,7 +43,7 @@ def pytest_configure(config):
 
 
 def pytest_unconfigure(config):
-    """Remove the session's cache folder."""
+    """Remove the test session's cache folder."""
     path = _CACHE.pop("JAX_COMPILATION_CACHE_DIR", None)
     if path:
         shutil.rmtree(path, ignore_errors=True)
@@ -51,7 +51,7 @@ def pytest_unconfigure(config):
 
 @pytest.fixture(scope="session")
 def jax_cache_env() -> dict[str, str]:
-    """The environment variables that make a subprocess use the session's compilation cache."""
+    """The environment variables that make a subprocess use the test session's compilation cache."""
     return dict(_CACHE)
 
 

@@ -478,7 +478,7 @@ REFUSALS = {
     "missing": (_break_missing, "does not exist"),
     "partial": (_break_partial, "no checkpoint.npz"),
     "bad config.json": (_break_config, "corrupt config"),
-    "unknown config field": (_break_unknown_field, "unknown field"),
+    "unknown config field": (_break_unknown_field, "field(s) unknown here"),
     "truncated checkpoint": (_break_checkpoint, "corrupt or truncated"),
     "checkpoint of another config": (_break_other_config, "configuration"),
     "no metrics.csv": (_break_metrics, "no metrics.csv"),

@@ -52,6 +52,7 @@ class Allowed:
 
 ALLOWED = (
     Allowed("session", "tests/*.py", r"\b(?:test|pytest) session\b", "pytest's name for one run of the test suite"),
+    Allowed("session", "tests/*.py", r"scope=\"session\"", "pytest's fixture scope for one run of the suite"),
     Allowed("session", "jaxnav/experiment/config.py", r"\bSESSION\b",
             "the kind of config field that says where and how one command runs (out, resume, progress)"),
     Allowed("*", "tests/test_tracked_text.py", r".", "this file spells out the text it looks for"),

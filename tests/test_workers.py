@@ -1,6 +1,6 @@
 """One process per core: worker-split equality, a killed or failing worker, resume, summaries, two hosts.
 
-The tests that start train.py are marked integration. Their processes share the session's compilation
+The tests that start train.py are marked integration. Their processes share the test session's compilation
 cache (tests/conftest.py), except the one-core test's, which must compile for themselves; the runs that
 several tests read are trained once per module (``one_process``, ``two_workers``)."""
 
@@ -31,12 +31,12 @@ integration = pytest.mark.integration
 
 @pytest.fixture(scope="module", autouse=True)
 def _shared_cache(jax_cache_env):
-    """``train`` starts its processes with the session's compilation cache."""
+    """``train`` starts its processes with the test session's compilation cache."""
     _ENV.update(jax_cache_env)
 
 
 def train(*args: str, timeout: int = 600, wait: bool = True, xla_flags: str = ""):
-    """train.py in a subprocess that shares the session's compilation cache (``xla_flags`` added to XLA_FLAGS)."""
+    """train.py in a subprocess that shares the test session's compilation cache (``xla_flags`` added to XLA_FLAGS)."""
     command = [sys.executable, str(REPO / "train.py"), *SMOKE, *args]
     env = dict(os.environ, **_ENV)
     if xla_flags:
