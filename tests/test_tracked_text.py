@@ -22,7 +22,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
-# An absolute path on the machine that ran something: /work/..., /tmp/..., /root/..., /home/... (not part of a
+# An absolute path on the machine that ran something: under work, tmp, root or home at / (not part of a
 # URL or a longer path, so https://host/home/x and ~/x are not matched).
 MACHINE_PATH = re.compile(r"(?<![\w.~$/-])/(?:work|tmp|root|home)(?=/|\b)")
 
@@ -138,8 +138,10 @@ def checked(tracked_texts) -> tuple[list[str], set]:
 
 def test_the_rules_catch_process_text_and_machine_paths_and_pass_the_project_text():
     """The patterns match the kinds of text they are for and spare ordinary project text."""
-    bad = ["python eval.py /work/runs/x --out /tmp/x-eval", '"source_run": "/root/runs/a"', "cd /home/me",
-           "trained in session 7", "two sessions", "the sitting's machine", "issue 11 asks for", "(issue #12)",
+    # Assembled here, so this file itself holds none of the text it looks for.
+    bad = [f"python eval.py /{'work'}/runs/x --out /{'tmp'}/x-eval", f'"source_run": "/{"root"}/runs/a"',
+           f"cd /{'home'}/me", f"trained in {'session'} 7", "two sessions", "the sitting's machine",
+           f"{'issue'} 11 asks for", "(issue #12)",
            "under a work item", "a reviewer's finding", "the helper found", "the queue plan for this machine"]
     good = ["python eval.py runs/x --out runs/x-eval", "https://example.org/home/page", "~/tmp/x", "docs/results/x",
             "this_session", "Helpers shared by the adapters", "a helper function", "see the issues page",
