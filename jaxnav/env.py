@@ -445,19 +445,7 @@ INTEGER_FIELDS = {"max_steps": (1, 2 ** 31 - 1)}
 def as_pose(value, what: str, source: str | None = None) -> jax.Array:
     """``value`` as a (3,) float32 pose, or MapError (a JaxnavError) naming ``what`` unless it is three finite
     numbers, as ``maps.check_pose`` refuses it (``source``: the map's, for the message)."""
-    refusal = f"{what} must be a pose (x, y, theta): three finite numbers, got {value!r}"
-    if value is None or isinstance(value, (str, bytes, bool, dict)):
-        raise MapError(refusal, source)
-    try:
-        pose = np.asarray(value)
-    except (TypeError, ValueError):
-        raise MapError(refusal, source) from None
-    if pose.dtype.kind not in "iuf" or pose.size != 3:
-        raise MapError(refusal, source)
-    pose = pose.astype(np.float64).reshape(-1)
-    if not np.all(np.isfinite(pose)):
-        raise MapError(f"{what} must be a pose (x, y, theta): three finite numbers, got {pose.tolist()}",
-                       source)
+    pose = maps.finite_numbers(value, 3, f"{what} must be a pose (x, y, theta): three finite numbers", source)
     return jnp.asarray(pose, jnp.float32)
 
 

@@ -176,21 +176,27 @@ def _check_resolution(resolution, source) -> float:
     return value
 
 
-def _check_origin(origin, source) -> np.ndarray:
-    """``origin`` as a (2,) float64 array, or MapError unless it is two finite numbers (x, y)."""
-    refusal = f"origin must be two finite numbers (x, y), got {origin!r}"
-    if origin is None or isinstance(origin, (str, bytes)):
+def finite_numbers(value, size: int, rule: str, source: str | None = None) -> np.ndarray:
+    """``value`` as a flat (size,) float64 array, or MapError "<rule>, got <value>" unless it is ``size`` finite
+    real numbers (a non-finite one is named by the converted values, anything else by its repr)."""
+    refusal = f"{rule}, got {value!r}"
+    if value is None or isinstance(value, (str, bytes, bool, dict)):
         raise MapError(refusal, source)
     try:
-        values = np.asarray(origin)
+        values = np.asarray(value)
     except (TypeError, ValueError):
         raise MapError(refusal, source) from None
-    if values.dtype.kind not in "iuf" or values.size != 2:
+    if values.dtype.kind not in "iuf" or values.size != size:
         raise MapError(refusal, source)
     values = values.astype(np.float64).reshape(-1)
     if not np.all(np.isfinite(values)):
-        raise MapError(f"origin must be two finite numbers (x, y), got {values.tolist()}", source)
+        raise MapError(f"{rule}, got {values.tolist()}", source)
     return values
+
+
+def _check_origin(origin, source) -> np.ndarray:
+    """``origin`` as a (2,) float64 array, or MapError unless it is two finite numbers (x, y)."""
+    return finite_numbers(origin, 2, "origin must be two finite numbers (x, y)", source)
 
 
 def from_grid(grid, resolution: float = 0.1, origin=(0.0, 0.0), box_capacity: int | None = None,
@@ -693,18 +699,7 @@ def check_pose(occupancy_map: OccupancyMap, pose, what: str, min_clearance: floa
     With ``theta_limit`` (default 2 pi, SPEC section 5) the heading must also lie in
     (-theta_limit, theta_limit), or the episode would end on its first step.
     """
-    refusal = f"{what} pose must be three finite numbers (x, y, theta), got {pose!r}"
-    if pose is None or isinstance(pose, (str, bytes, bool)):
-        raise MapError(refusal, source)
-    try:
-        values = np.asarray(pose)
-    except (TypeError, ValueError):
-        raise MapError(refusal, source) from None
-    if values.dtype.kind not in "iuf" or values.size != 3:
-        raise MapError(refusal, source)
-    pose = values.astype(np.float64).reshape(-1)
-    if not np.all(np.isfinite(pose)):
-        raise MapError(f"{what} pose must be three finite numbers (x, y, theta), got {pose.tolist()}", source)
+    pose = finite_numbers(pose, 3, f"{what} pose must be three finite numbers (x, y, theta)", source)
     if np.ndim(occupancy_map.grid) != 2:
         raise MapError(f"cannot check the {what} pose against a stacked batch of maps; check each map")
     origin = np.asarray(occupancy_map.origin, dtype=np.float64)
