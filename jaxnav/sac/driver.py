@@ -146,11 +146,46 @@ def passes_checkpoint_mark(before, after, episodes: int, every: int) -> bool:
     return most_after // every > most_before // every
 
 
+PROBE_STEPS = 8  # the first chunk of a phase (filling, learning): short, to measure that phase's rate
+MAX_GROWTH = 4  # a chunk at most this many times longer than the last, so a rate that drops is seen early
+
+
+def next_chunk_steps(most: int, seconds: float | None, last_steps: int | None = None,
+                     last_seconds: float | None = None, fill_left: int = 0, same_phase: bool = False) -> int:
+    """How many env steps the next chunk takes so that it lasts about ``seconds`` (None or 0: ``most``).
+
+    ``most`` is the config's ``chunk_steps``. Filling the replay buffer (``fill_left`` steps before the first
+    update) costs far less per step than learning, so a chunk never crosses that boundary, and the first
+    chunk of each phase is a short probe (``PROBE_STEPS``) whose measured rate sizes the next; after that
+    each chunk is sized from the last one's rate (``same_phase``), growing at most ``MAX_GROWTH`` fold.
+    """
+    if not seconds:
+        return most
+    if same_phase and last_steps and last_seconds is not None:
+        sized = int(seconds * last_steps / max(last_seconds, 1e-9))
+        steps = max(1, min(sized, MAX_GROWTH * last_steps))
+    else:
+        steps = PROBE_STEPS
+    if fill_left > 0:
+        steps = min(steps, fill_left)
+    return min(steps, most)
+
+
+def _fill_left(trainer: Trainer, states: RunState) -> int:
+    """Env steps before the slowest run still training holds enough transitions to learn (0 once all do)."""
+    size = np.asarray(states.buffer.size)
+    training = (np.asarray(states.episode) < trainer.config.episodes) & ~np.asarray(states.failed)
+    if not training.any():
+        return 0
+    return max(0, int(trainer.config.min_fill) - int(size[training].min()))
+
+
 def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = None, checkpoint_path=None,
         checkpoint_every: int = 50, chunks_done: int = 0, progress: bool = True,
         on_chunk: Callable[[RunState, int], None] | None = None, max_chunks: int | None = None,
         wall_seconds_before: float = 0.0, on_checkpoint: Callable[[RunState], None] | None = None,
-        meta: dict | None = None) -> FitResult:
+        meta: dict | None = None, chunk_seconds: float | None = None,
+        agree: Callable[[RunState, bool], str] | None = None) -> FitResult:
     """Run chunks until every run has finished its episodes.
 
     ``labels`` name the runs in messages (a run that diverged). A checkpoint is written atomically
@@ -160,6 +195,12 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
     checkpoint's metadata holds ``wall_seconds``: ``wall_seconds_before`` (the training time already in the
     checkpoint resumed from) plus this call's, so a run resumed over several calls knows its total,
     and whatever ``meta`` holds. ``on_checkpoint(states)`` runs after each checkpoint is written.
+    ``chunk_seconds`` bounds a chunk's time (``next_chunk_steps``), and so how long a stop request waits,
+    whatever the number of runs; None: every chunk is ``chunk_steps`` long. A run's bits never depend on it.
+    ``agree(states, stop_requested)``, for several processes that each train some of the runs, is called
+    before every chunk (and in place of one while this process's runs are done and another's are not) and
+    returns what they all agreed: ``"train"``, ``"stop"`` (a stop was asked for, or a loss diverged, in some
+    process: each checkpoints and stops; one whose loss diverged raises TrainingDiverged) or ``"done"``.
     """
     cfg = trainer.config
     total_episodes = cfg.episodes * trainer.num_runs
@@ -185,6 +226,7 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
     start = time.perf_counter()
     chunks = chunks_done
     stop = _StopRequest()
+    last_steps, last_seconds, last_filling = None, None, None
 
     def save():
         checkpoint.save(checkpoint_path, states, {**(meta or {}), "chunks": chunks,
@@ -196,17 +238,34 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
     if threading.current_thread() is threading.main_thread():
         handlers = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        while not trainer.all_done(states):
+        while agree is not None or not trainer.all_done(states):
+            if agree is not None:
+                verdict = agree(states, stop.requested)
+                if verdict == "done":
+                    break
+                if verdict == "stop":
+                    _check_failed(states, labels)  # a diverged state is never checkpointed
+                    stop.requested = True
             if stop.requested:
                 if checkpoint_path is not None:
                     save()
                 raise TrainingInterrupted(states, chunks)
             if max_chunks is not None and chunks - chunks_done >= max_chunks:
                 break
-            states = trainer.chunk(states)
+            if agree is not None and trainer.all_done(states):
+                continue  # this process's runs are done: it waits for the others at the next agreement
+            fill_left = _fill_left(trainer, states) if chunk_seconds else 0
+            steps = next_chunk_steps(cfg.chunk_steps, chunk_seconds, last_steps, last_seconds, fill_left,
+                                     same_phase=(fill_left > 0) == last_filling)
+            tic = time.perf_counter()
+            states = trainer.chunk(states, steps)
             episodes = np.asarray(states.episode)  # host sync
+            last_steps, last_seconds, last_filling = steps, time.perf_counter() - tic, fill_left > 0
             chunks += 1
-            _check_failed(states, labels)
+            if agree is None:
+                _check_failed(states, labels)
+            elif np.asarray(states.failed).any():
+                continue  # told to every process at the next agreement, and never checkpointed
             if bar is not None:
                 done = int(np.minimum(episodes, cfg.episodes).sum())
                 bar.update(done - bar.n)

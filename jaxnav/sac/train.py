@@ -43,7 +43,7 @@ class SACConfig:
     hidden: tuple[int, ...] = (256, 256)  # hidden layer widths of actor and critics (Figures 3, 4)
     batch_size: int = 256  # minibatch size (Table 5)
     buffer_size: int = 1_000_000  # replay buffer size (Table 5); capped at episodes x max steps
-    chunk_steps: int = 1000  # env steps per compiled chunk between host syncs
+    chunk_steps: int = 1000  # the most env steps per chunk between host syncs (the driver may run fewer)
     learning_starts: int | None = None  # buffer fill before the first update; None = one minibatch
     update_schedule: str = "step"  # "step": one update per env step (MATLAB R2021-22); "episode": R2023
     max_minibatches: int = 100  # "episode" schedule: gradient steps at each episode end (MaxMiniBatchPerEpoch)
@@ -229,7 +229,8 @@ class Trainer:
         shard = {} if self._sharding is None else {"out_shardings": self._sharding}
         self._init = jax.jit(jax.vmap(self._init_run), **shard)
         chunk_shard = {} if self._sharding is None else {
-            "in_shardings": (self._sharding, self._sharding), "out_shardings": self._sharding}
+            "in_shardings": (self._sharding, self._sharding, _replicated(self._sharding)),
+            "out_shardings": self._sharding}
         self._chunk = jax.jit(self._chunk_impl, donate_argnums=0, **chunk_shard)
         self._compiled = None  # the chunk compiled ahead of time by ``compile``
         self.trace_count = 0  # Python-side traces of the chunk; a test asserts it stays at 1
@@ -369,30 +370,31 @@ class Trainer:
 
     # -- all runs -------------------------------------------------------------------------------
 
-    def _chunk_impl(self, states: RunState, inputs: RunInputs) -> RunState:
+    def _chunk_impl(self, states: RunState, inputs: RunInputs, steps: jax.Array) -> RunState:
         self.trace_count += 1
         size = self.config.run_group
         if not size:
-            return self._chunk_group(states, inputs)
+            return self._chunk_group(states, inputs, steps)
         # Always through lax.map, one group or many, so a group compiles to the same code either way.
         groups = self.num_runs // size
         split = lambda x: x.reshape((groups, size) + x.shape[1:])  # noqa: E731
-        grouped = jax.lax.map(lambda g: self._chunk_group(*g), jax.tree_util.tree_map(split, (states, inputs)))
+        grouped = jax.lax.map(lambda g: self._chunk_group(*g, steps), jax.tree_util.tree_map(split, (states, inputs)))
         return jax.tree_util.tree_map(lambda x: x.reshape((self.num_runs,) + x.shape[2:]), grouped)
 
-    def _chunk_group(self, states: RunState, inputs: RunInputs) -> RunState:
-        """``chunk_steps`` steps of every run in one vmapped group."""
+    def _chunk_group(self, states: RunState, inputs: RunInputs, steps: jax.Array) -> RunState:
+        """``steps`` env steps of every run in one vmapped group."""
         step = jax.vmap(self._step_run)
 
-        def body(carry, _):
+        def body(_, carry):
             new, keep = step(carry, inputs)
             # Once learning runs, every run keeps its update; skip the select over all parameters then.
             learner = jax.lax.cond(jnp.all(keep), lambda: new.learner,
                                    lambda: _select(keep, new.learner, carry.learner))
-            return new.replace(learner=learner), None
+            return new.replace(learner=learner)
 
-        states, _ = jax.lax.scan(body, states, None, length=self.config.chunk_steps)
-        return states
+        # The step count is traced, so the driver sizes every chunk (a bounded time per chunk) with one
+        # compilation; a run's steps never depend on where chunks end, so neither do its bits.
+        return jax.lax.fori_loop(0, steps, body, states)
 
     def init(self, keys: jax.Array) -> RunState:
         """Fresh state for every run from one PRNG key per run; refuses, before allocating, what cannot fit."""
@@ -424,14 +426,22 @@ class Trainer:
         if self._compiled is not None:
             return 0.0
         tic = time.perf_counter()
-        self._compiled = self._chunk.lower(states, self.inputs).compile()
+        self._compiled = self._chunk.lower(states, self.inputs, self._steps(None)).compile()
         return time.perf_counter() - tic
 
-    def chunk(self, states: RunState) -> RunState:
-        """Advance every run by ``config.chunk_steps`` env steps (finished runs stay frozen); donates ``states``."""
+    def _steps(self, steps: int | None) -> jax.Array:
+        """The chunk's traced step count: ``steps`` (default ``config.chunk_steps``), checked."""
+        steps = self.config.chunk_steps if steps is None else steps
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+            raise ConfigError(f"a chunk takes a positive integer number of steps, got {steps!r}")
+        return jnp.asarray(steps, jnp.int32)
+
+    def chunk(self, states: RunState, steps: int | None = None) -> RunState:
+        """Advance every run by ``steps`` env steps (default ``config.chunk_steps``; finished runs stay frozen);
+        donates ``states``. Any step count runs the one compiled chunk."""
         if self._compiled is not None:
-            return self._compiled(states, self.inputs)
-        return self._chunk(states, self.inputs)
+            return self._compiled(states, self.inputs, self._steps(steps))
+        return self._chunk(states, self.inputs, self._steps(steps))
 
     def all_done(self, states: RunState) -> bool:
         """Whether every run has finished its episodes or failed (one host sync)."""
@@ -443,7 +453,7 @@ class Trainer:
             return ~jnp.all((states.episode >= self.config.episodes) | states.failed)
 
         def body(states):
-            return self._chunk_impl(states, self.inputs)
+            return self._chunk_impl(states, self.inputs, self.config.chunk_steps)
 
         return jax.lax.while_loop(not_done, body, self._init(keys, self.inputs))
 
@@ -521,6 +531,11 @@ def _runs_sharding(num_runs: int, devices):
         return None
     mesh = jax.sharding.Mesh(np.asarray(devices[:usable]), ("runs",))
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
+
+
+def _replicated(sharding: jax.sharding.NamedSharding) -> jax.sharding.NamedSharding:
+    """The same mesh, every device holding the whole value (the chunk's step count)."""
+    return jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
 
 
 def make_train(config: SACConfig, env: NavEnv, env_params: EnvParams, hyper: SACHyperparams | None = None):
