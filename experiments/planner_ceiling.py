@@ -3,18 +3,18 @@
     python experiments/planner_ceiling.py --starts 100 --settings 64x20,128x30 --max-steps 800
     python experiments/planner_ceiling.py --starts 1000 --settings 128x30,256x40,512x50 --batch 1000   # a GPU
 
-The starts are eval.py's (``jaxnav.rollout.random_starts_for``, seed 0: the same positions and headings
-as ``eval.py --starts N``), with their headings as sampled, in [-pi, pi) (``sampled``), and, at the same
-positions, headings drawn uniformly in (pi, 2pi) by a generator seeded with ``--seed`` (``high``). Each
-episode runs up to ``--max-steps`` steps; its outcome within 300 steps is read off the same episode
-(the planner never looks at the step count, so its first 300 steps do not depend on the limit).
+The starts are eval.py's (``jaxnav.rollout.random_starts_for``, seed 0: the same poses as
+``eval.py --starts N --headings H``) for each heading range H of ``--headings``: ``wrapped``, [-pi, pi)
+(eval.py's default), ``high``, (pi, 2pi), and ``legal``, (-2pi, 2pi); the positions are the same in every
+range. Each episode runs up to ``--max-steps`` steps; its outcome within 300 steps is read off the same
+episode (the planner never looks at the step count, so its first 300 steps do not depend on the limit).
 
 Failures are split by cause: ``collision``, ``off_map``, ``theta_limit`` (the heading wound past
 +-2 pi), ``heading`` (the step limit came with the robot within the position tolerance of the target
 and its unwrapped heading not: it had not finished winding) and ``time`` (the step limit came
 elsewhere). Within 300 steps, an episode still running at step 300 is ``time`` or ``heading`` by where
 it stopped had the limit been 300, which is not recorded: it is counted as ``still running``, split by
-how it ended later.
+how it ended later (``jaxnav.planner.failure_cause``).
 
 The task is a policy's (``--task``, default ``remedy-seed0``: its robot, map, margins and endings), or
 ``paper`` for ``jaxnav.make("paper")``. The planner knows the map (its cost is the map's path field and
@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import collections
 import json
-import math
 import os
 import sys
 import time
@@ -37,11 +36,10 @@ import numpy as np
 
 import jaxnav
 from jaxnav.experiment.stats import wilson_interval
-from jaxnav.planner import make_planner
-from jaxnav.rollout import random_starts_for
+from jaxnav.planner import CAUSES, failure_cause, make_planner
+from jaxnav.rollout import HEADINGS, random_starts_for
 
 LIMIT = 300  # Table 5's episode length: the step limit eval.py's success rate is measured under
-CAUSES = ("collision", "off_map", "theta_limit", "heading", "time")
 
 
 def cpu_model() -> str:
@@ -75,31 +73,16 @@ def load_task(task: str):
     return policy.env, policy.params, task
 
 
-def heading_starts(params, n: int, seed: int) -> dict[str, np.ndarray]:
-    """eval.py's n starts with their sampled headings, and the same positions with headings in (pi, 2pi)."""
-    sampled = random_starts_for(params, n, seed=0)
-    high = sampled.copy()
-    rng = np.random.default_rng(seed)
-    high[:, 2] = rng.uniform(math.pi, 2 * math.pi, size=n)
-    high[:, 2] = np.where(high[:, 2] <= math.pi, np.nextafter(math.pi, 4.0), high[:, 2])  # open at pi
-    return {"sampled": sampled, "high": high}
-
-
-def cause(ended: str, pose, params) -> str:
-    """The cause of an episode's failure (module docstring)."""
-    if ended != "truncated":
-        return ended
-    target = np.asarray(params.target, float)
-    tolerance = float(params.goal_tolerance_xy)
-    at_position = abs(pose[0] - target[0]) < tolerance and abs(pose[1] - target[1]) < tolerance
-    return "heading" if at_position else "time"
+def heading_starts(params, n: int, ranges) -> dict[str, np.ndarray]:
+    """eval.py's n starts (seed 0) for each heading range named in ``ranges``."""
+    return {h: random_starts_for(params, n, seed=0, headings=h) for h in ranges}
 
 
 def summarize(out: dict, params) -> dict:
     """Success within 300 steps and within the episodes' step limit, with failures split by cause."""
     ended, steps, final = out["ended"], np.asarray(out["steps"]), np.asarray(out["final_pose"])
     n = len(ended)
-    causes = [None if e == "reached" else cause(e, p, params) for e, p in zip(ended, final)]
+    causes = [None if e == "reached" else failure_cause(e, p, params) for e, p in zip(ended, final)]
     steps = [int(s) for s in steps]
     reached_by_limit = sum(e == "reached" and s <= LIMIT for e, s in zip(ended, steps))
     within = {"reached": int(reached_by_limit)}
@@ -120,11 +103,12 @@ def main(argv=None) -> int:
     """Run the planner on the starts for every setting and heading range; print the table, write the JSON."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--starts", type=int, default=100, help="random start poses (default 100; eval.py's are 1000)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the (pi, 2pi) headings and of the planner (0)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the planner's sampling noise (default 0)")
     parser.add_argument("--settings", type=parse_settings, default=parse_settings("64x20,128x30"),
                         help="planner sizes SAMPLESxHORIZON, comma-separated (default 64x20,128x30)")
-    parser.add_argument("--headings", default="sampled,high",
-                        help="heading ranges: sampled ([-pi, pi), eval.py's), high ((pi, 2pi)) (default both)")
+    parser.add_argument("--headings", default="wrapped,high",
+                        help="heading ranges, comma-separated: wrapped ([-pi, pi), eval.py's default), high "
+                             "((pi, 2pi)), legal ((-2pi, 2pi)) (default wrapped,high)")
     parser.add_argument("--max-steps", type=int, default=800, help="step limit of each episode (default 800)")
     parser.add_argument("--task", default="remedy-seed0",
                         help="a policy (a committed one's name or a file) whose task the planner runs on, or "
@@ -135,11 +119,11 @@ def main(argv=None) -> int:
     if args.max_steps < LIMIT:
         parser.error(f"--max-steps must be at least {LIMIT}")
     ranges = [h.strip() for h in args.headings.split(",") if h.strip()]
-    if not ranges or any(h not in ("sampled", "high") for h in ranges):
-        parser.error(f"--headings takes sampled and/or high, got {args.headings!r}")
+    if not ranges or any(h not in HEADINGS for h in ranges):
+        parser.error(f"--headings takes {', '.join(HEADINGS)}, got {args.headings!r}")
     env, params, task = load_task(args.task)
     params = params.replace(max_steps=args.max_steps)
-    starts = heading_starts(params, args.starts, args.seed)
+    starts = heading_starts(params, args.starts, ranges)
     results = {"command": " ".join(["python", "experiments/planner_ceiling.py", *(sys.argv[1:] if argv is None
                                                                                   else argv)]),
                "task": task, "max_steps": args.max_steps, "starts": args.starts, "seed": args.seed,

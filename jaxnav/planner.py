@@ -185,11 +185,12 @@ class Planner:
         _, state = self.env.reset_to(start, params)
         plan = jnp.zeros((self.options["horizon"], self.env.action_size), jnp.float32)
         zero = jnp.zeros((), jnp.int32)
-        return state, plan, key, jnp.zeros((), bool), zero, zero
+        closest = jnp.linalg.norm(state.pose[:2] - params.target[:2])
+        return state, plan, key, jnp.zeros((), bool), zero, zero, closest
 
     def _control(self, carry, params, field):
         """One real env step under the planner (held once the episode has ended); (carry, step record)."""
-        state, plan, key, done, reason, steps = carry
+        state, plan, key, done, reason, steps, closest = carry
         key, k_plan = jax.random.split(key)
         action, next_plan = self._plan(state, plan, k_plan, params, field)
         _, new, reward, terminated, truncated, info = self.env.step_env(k_plan, state, action, params)
@@ -199,9 +200,10 @@ class Planner:
         ended = alive & (terminated | truncated)
         reason = jnp.where(ended, info["done_reason"], reason)
         steps = steps + alive.astype(jnp.int32)
+        closest = jnp.minimum(closest, jnp.linalg.norm(state.pose[:2] - params.target[:2]))
         record = (state.pose, state.ranges, jnp.where(alive, info["applied_action"], 0.0),
                   jnp.where(alive, reward, 0.0))
-        return (state, plan, key, done | terminated | truncated, reason, steps), record
+        return (state, plan, key, done | terminated | truncated, reason, steps, closest), record
 
     def _advance_one(self, carry, params, field):
         """CHUNK control steps of one episode, with the trajectory."""
@@ -256,7 +258,8 @@ class Planner:
     def episodes(self, starts, batch: int | None = 64) -> dict:
         """Episodes from every start of ``starts`` (n, 3), ``batch`` at a time in a vmapped pool of slots
         (a slot whose episode ends takes the next start), as numpy: ``final_pose`` (n, 3), ``steps`` (n,)
-        and ``ended`` (n names from ``DONE_REASONS``), as ``jaxnav.rollout.episodes_from`` returns them.
+        and ``ended`` (n names from ``DONE_REASONS``), as ``jaxnav.rollout.episodes_from`` returns them, and
+        ``closest`` (n,), the closest the robot came to the target position (m).
         Compiled once per (configuration, slot count); the slot count is ``min(batch, n)``."""
         starts = _check_starts(starts)
         n = len(starts)
@@ -269,6 +272,7 @@ class Planner:
         final = np.zeros((n, 3), np.float32)
         steps = np.zeros(n, np.int64)
         reason = np.zeros(n, np.int64)
+        closest = np.zeros(n, np.float32)
         refill = np.ones(slots, bool)
         while True:
             # Hand the next starts to the free slots (every slot in the first round).
@@ -285,15 +289,35 @@ class Planner:
                 break
             carry = self._episodes_fn(carry, jnp.asarray(refill), jnp.asarray(slot_starts), jnp.asarray(slot_keys),
                                       self.params, self.field)
-            state, _, _, done, why, taken = jax.device_get(carry)
+            state, _, _, done, why, taken, near = jax.device_get(carry)
             refill = np.zeros(slots, bool)
             for s in np.flatnonzero(done & (owner >= 0)):
                 i = owner[s]
-                final[i], steps[i], reason[i] = state.pose[s], taken[s], why[s]
+                final[i], steps[i], reason[i], closest[i] = state.pose[s], taken[s], why[s], near[s]
                 owner[s] = -1
                 refill[s] = True
             refill |= owner < 0  # idle slots stay idle (and held) until a start is left for them
-        return {"final_pose": final, "steps": steps, "ended": [DONE_REASONS[int(r)] for r in reason]}
+        return {"final_pose": final, "steps": steps, "ended": [DONE_REASONS[int(r)] for r in reason],
+                "closest": closest}
+
+
+# How an episode that did not reach the target ended, for splitting failures (``failure_cause``).
+CAUSES = ("collision", "off_map", "theta_limit", "heading", "time")
+
+
+def failure_cause(ended: str, final_pose, params: EnvParams) -> str:
+    """Why an episode that did not reach the target failed: its ending when it was terminated (``collision``,
+    ``off_map``, ``theta_limit``: the heading wound past +-2 pi); when it ran out of steps, ``heading`` if it
+    stopped inside the target's position box (its unwrapped heading not yet wound to the target's) and
+    ``time`` elsewhere."""
+    if ended == "reached":
+        raise JaxnavError("failure_cause() is for episodes that did not reach the target")
+    if ended != "truncated":
+        return ended
+    target = np.asarray(params.target, float)
+    tolerance = float(params.goal_tolerance_xy)
+    at_position = abs(final_pose[0] - target[0]) < tolerance and abs(final_pose[1] - target[1]) < tolerance
+    return "heading" if at_position else "time"
 
 
 def make_planner(env: NavEnv, params: EnvParams, **options) -> Planner:
@@ -306,4 +330,4 @@ def make_planner(env: NavEnv, params: EnvParams, **options) -> Planner:
     return Planner(env, params, check_options(options))
 
 
-__all__ = ["DEFAULTS", "CHUNK", "Planner", "make_planner", "check_options"]
+__all__ = ["DEFAULTS", "CHUNK", "CAUSES", "Planner", "make_planner", "check_options", "failure_cause"]

@@ -19,6 +19,7 @@ import numpy as np
 
 from jaxnav import maps
 from jaxnav.env import DONE_REASONS
+from jaxnav.errors import JaxnavError, did_you_mean
 
 
 def make_episode(env, act, max_steps: int, record: bool = True, record_ranges: bool = True):
@@ -108,16 +109,50 @@ def controller_policy(controller):
     return act
 
 
+# Start-heading ranges of ``sample_start_poses``: (low, high) of the uniform draw, and how it reads. The paper's
+# world allows any heading with |theta| < 2 pi (Table 4's theta limit) and compares the unwrapped heading with
+# the target's 3 pi/2, so a start heading's winding, not only its direction, decides how far the robot must turn.
+HEADINGS = {
+    "wrapped": ((-math.pi, math.pi), "[-π, π)"),  # the default, eval.py's starts before heading ranges existed
+    "high": ((math.pi, 2 * math.pi), "(π, 2π)"),  # the winding the target heading 3 pi/2 lies in
+    "legal": ((-2 * math.pi, 2 * math.pi), "(-2π, 2π)"),  # every heading that does not end the episode at once
+}
+
+
+def check_headings(headings: str) -> tuple[float, float]:
+    """The (low, high) of a start-heading range by name (``HEADINGS``), or JaxnavError naming the choices."""
+    if not isinstance(headings, str) or headings not in HEADINGS:
+        raise JaxnavError(f"unknown start-heading range {headings!r}{did_you_mean(str(headings), HEADINGS)}; "
+                          f"choose from {', '.join(HEADINGS)}")
+    return HEADINGS[headings][0]
+
+
+def _heading(rng, headings: str) -> float:
+    """One start heading drawn from the named range; the open ends are kept open (a draw of exactly the low
+    end, probability 2^-53, moves to the next float inside)."""
+    low, high = check_headings(headings)
+    theta = rng.uniform(low, high)
+    if headings != "wrapped" and theta <= low:  # "wrapped" keeps its historical [-pi, pi), bit for bit
+        theta = math.nextafter(low, high)
+    return theta
+
+
 def sample_start_poses(occupancy_map, n: int, seed: int = 0, clearance: float = 0.5, margin: float = 0.25,
-                       avoid=None, avoid_radius: float = 1.0, max_tries: int = 1000) -> np.ndarray:
-    """``n`` random start poses (x, y, theta), uniform over the map with theta uniform in [-pi, pi).
+                       avoid=None, avoid_radius: float = 1.0, max_tries: int = 1000,
+                       headings: str = "wrapped") -> np.ndarray:
+    """``n`` random start poses (x, y, theta), uniform over the map with theta uniform in the ``headings``
+    range: ``wrapped`` [-pi, pi) (the default), ``high`` (pi, 2pi) or ``legal`` (-2pi, 2pi).
 
     A pose is rejected when it is within ``clearance + margin`` of an occupied cell, within ``margin`` of
     the map's edge (leaving the map ends an episode), or within ``avoid_radius`` of the ``avoid`` point
     (the target, which would make the episode trivial). The generator is seeded, so the poses are fixed.
+    Every range draws the same numbers from the generator (one uniform each for x, y and theta), so for one
+    seed the positions are the same whatever the range, and the k-th heading is the same uniform draw
+    mapped onto each range.
     """
     if n < 0:
         raise ValueError(f"the number of start poses must be >= 0, got {n}")
+    check_headings(headings)
     rng = np.random.default_rng(seed)
     origin = np.asarray(occupancy_map.origin, float)
     extent = np.asarray(occupancy_map.extent, float)
@@ -129,7 +164,7 @@ def sample_start_poses(occupancy_map, n: int, seed: int = 0, clearance: float = 
         if tries > max_tries * max(n, 1):
             raise ValueError(f"found only {len(poses)} of {n} collision-free start poses on this map")
         xy = rng.uniform(low, high)
-        theta = rng.uniform(-math.pi, math.pi)
+        theta = _heading(rng, headings)
         if maps.clearance(occupancy_map, xy) <= clearance + margin:
             continue
         if avoid is not None and math.hypot(xy[0] - avoid[0], xy[1] - avoid[1]) < avoid_radius:
@@ -138,13 +173,13 @@ def sample_start_poses(occupancy_map, n: int, seed: int = 0, clearance: float = 
     return np.asarray(poses, np.float64).reshape(n, 3)
 
 
-def random_starts_for(params, n: int, seed: int = 0, margin: float = 0.25) -> np.ndarray:
-    """eval.py's ``n`` random start poses for a task (its ``--starts``, ``--seed`` and ``--margin``):
-    ``sample_start_poses`` on its map, clear of obstacles by its collision distance plus ``margin``, away
-    from its target."""
+def random_starts_for(params, n: int, seed: int = 0, margin: float = 0.25, headings: str = "wrapped") -> np.ndarray:
+    """eval.py's ``n`` random start poses for a task (its ``--starts``, ``--seed``, ``--margin`` and
+    ``--headings``): ``sample_start_poses`` on its map, clear of obstacles by its collision distance plus
+    ``margin``, away from its target."""
     return sample_start_poses(params.map, n, seed=seed, clearance=float(params.collision_distance), margin=margin,
-                              avoid=np.asarray(params.target, float)[:2])
+                              avoid=np.asarray(params.target, float)[:2], headings=headings)
 
 
-__all__ = ["make_episode", "episodes_from", "episodes_per_run", "controller_policy", "sample_start_poses",
-           "random_starts_for"]
+__all__ = ["HEADINGS", "check_headings", "make_episode", "episodes_from", "episodes_per_run", "controller_policy",
+           "sample_start_poses", "random_starts_for"]

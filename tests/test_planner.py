@@ -1,14 +1,21 @@
 """The MPPI planner (jaxnav.planner): it reaches the target from the paper start, refuses bad options by
-name, compiles once per configuration and returns what ``Policy.episode`` returns."""
+name, compiles once per configuration and returns what ``Policy.episode`` returns; and in eval.py
+(``--planner``, ``--headings``: jaxnav.experiment.planner_eval)."""
 
 from __future__ import annotations
+
+import json
+import math
 
 import numpy as np
 import pytest
 
 import jaxnav
 from jaxnav import JaxnavError
-from jaxnav.planner import DEFAULTS, make_planner
+from jaxnav.experiment import cli, planner_eval
+from jaxnav.experiment.build import build
+from jaxnav.experiment.config import parse_args
+from jaxnav.planner import CAUSES, DEFAULTS, failure_cause, make_planner
 from jaxnav.rollout import random_starts_for
 
 # Small enough for two CPU cores, large enough to reach the target from the paper start.
@@ -132,3 +139,82 @@ def test_the_path_field_is_the_tasks_own(paper):
     own = make_planner(remedy.env, remedy.params, **SMALL)
     assert own.margin == float(remedy.params.path_margin)
     assert own.field is not None and np.array_equal(np.asarray(own.field), np.asarray(remedy.params.path_distance))
+
+
+def test_episodes_record_the_closest_approach(tiny):
+    starts = random_starts_for(tiny.params, 3, seed=3)
+    out = tiny.episodes(starts, batch=3)  # the slot count of an earlier test: no new trace
+    target = np.asarray(tiny.params.target)[:2]
+    assert out["closest"].shape == (3,)
+    assert np.all(out["closest"] <= np.linalg.norm(starts[:, :2] - target, axis=1) + 1e-5)
+    assert np.all(out["closest"] <= np.linalg.norm(out["final_pose"][:, :2] - target, axis=1) + 1e-5)
+
+
+def test_failure_causes(paper):
+    params = paper[1]
+    x, y, theta = np.asarray(params.target, float)
+    assert [failure_cause(e, (x, y, theta - 2 * np.pi), params) for e in ("collision", "off_map", "theta_limit")] == [
+        "collision", "off_map", "theta_limit"]
+    assert failure_cause("truncated", (x + 0.3, y - 0.3, theta - 2 * np.pi), params) == "heading"
+    assert failure_cause("truncated", (x + 0.6, y, theta), params) == "time"
+    with pytest.raises(JaxnavError, match="did not reach"):
+        failure_cause("reached", (x, y, theta), params)
+    assert set(CAUSES) == {"collision", "off_map", "theta_limit", "heading", "time"}
+
+
+# -- eval.py's --planner and --headings -------------------------------------------------------------
+
+def test_eval_flags_default_to_no_planner_and_wrapped_headings(capsys):
+    args = cli.eval_args(["runs/x"])
+    assert args.planner is None and args.headings == "wrapped"
+    args = cli.eval_args(["runs/x", "--starts", "5", "--planner", "--headings", "high"])
+    assert args.planner == planner_eval.DEFAULT_SETTING and args.headings == "high"
+    assert cli.eval_args(["runs/x", "--starts", "5", "--planner", "16x8"]).planner == "16x8"
+    for argv, message in ((["--planner"], "--planner needs --starts N"),
+                          (["--starts", "5", "--planner", "16"], "SAMPLESxHORIZON"),
+                          (["--starts", "5", "--planner", "1x8"], "at least 2 samples"),
+                          (["--starts", "5", "--headings", "up"], "invalid choice")):
+        with pytest.raises(SystemExit):
+            cli.eval_args(["runs/x", *argv])
+        assert message in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def smoke_planner_record():
+    """A tiny planner's record from two high-heading starts of an untrained smoke experiment (20-step episodes)."""
+    exp = build(parse_args(["--preset", "smoke", "--max-steps", "20", "--rewards", "RFAC"]))
+    starts = random_starts_for(exp.params, 2, seed=1, headings="high")
+    return exp, starts, planner_eval.planner_record(exp, starts, "8x4")
+
+
+def test_the_planner_record_for_eval(smoke_planner_record):
+    exp, starts, record = smoke_planner_record
+    assert (record["reward"], record["samples"], record["horizon"]) == (planner_eval.PLANNER_NAME, 8, 4)
+    assert "knows the map" in record["note"]
+    r = record["starts"]
+    assert r["n"] == 2 and len(r["ended_per_start"]) == 2 and all(1 <= s <= 20 for s in r["steps_per_start"])
+    assert sum(record["failures"].values()) == r["n"] - r["reached"]
+    # the record's episodes are the planner's own from those starts
+    again = make_planner(exp.env, exp.params, samples=8, horizon=4).episodes(starts, batch=2)
+    assert again["ended"] == r["ended_per_start"] and list(again["steps"]) == r["steps_per_start"]
+    text = planner_eval.markdown_planner(record, {"variants": {"RFAC": {"pooled": {
+        "reached": 1, "n": 2, "interval": (0.1, 0.9)}}}})
+    assert "MPPI planner (knows the map)" in text and "a policy sees only its observation" in text
+    assert f"| {r['reached']}/2 |" in text and "| RFAC (policy, pooled over seeds) | 1/2 |" in text
+
+
+@pytest.mark.integration
+def test_eval_py_with_the_planner_and_high_headings(tmp_path):
+    """eval.py --starts 2 --headings high --planner 8x4 on a one-episode smoke run: results.json records the
+    heading range and the planner's row, and table8.md shows it with its note."""
+    run = tmp_path / "run"
+    assert cli.train_main(["--preset", "smoke", "--no-progress", "--no-evaluate", "--episodes", "1", "--rewards",
+                           "RFAC", "--max-steps", "20", "--out", str(run)]) == 0
+    assert cli.eval_main([str(run), "--starts", "2", "--headings", "high", "--planner", "8x4",
+                          "--out", str(tmp_path / "ev")]) == 0
+    results = json.loads((tmp_path / "ev" / "results.json").read_text())
+    assert results["starts"]["headings"] == "high"
+    assert all(math.pi < p[2] < 2 * math.pi for p in results["starts"]["poses"])
+    assert results["planner"]["starts"]["n"] == 2 and results["planner"]["samples"] == 8
+    report = (tmp_path / "ev" / "table8.md").read_text()
+    assert "theta uniform in (π, 2π)" in report and "MPPI planner (knows the map)" in report

@@ -17,9 +17,11 @@ from jaxnav.experiment import workers
 from jaxnav.experiment.config import parse_command_line
 from jaxnav.experiment.locks import RunDirBusy
 from jaxnav.experiment.pipeline import evaluate_run_dir
+from jaxnav.experiment.planner_eval import DEFAULT_SETTING, parse_setting
 from jaxnav.experiment.rundir import checkpoint_sources
 from jaxnav.experiment.training import settle_config, train
 from jaxnav.experiment.study import REWARD_NAMES
+from jaxnav.rollout import HEADINGS
 
 TRAIN_DOC = """Train SAC on the paper's navigation task: four reward variants x seeds in one compiled program.
 
@@ -34,6 +36,7 @@ EVAL_DOC = """Evaluate a trained run directory: Table 8 (Eq. 17, 18), Figures 9-
 
     python eval.py runs/paper                 # writes table8.md, results.json, fig9..fig13 PNGs, evaluation.gif
     python eval.py runs/paper --starts 50     # also: success rate from 50 random collision-free start poses
+    python eval.py runs/remedy --starts 100 --headings high --planner   # headings in (pi, 2pi); the planner too
     python eval.py runs/smoke --out runs/ev   # write the outputs elsewhere
     python eval.py runs/x --export-policies policies/   # one policy file per run (jaxnav.load_policy)
     python eval.py runs/x --starts 50 --export-policies policies/ --export-runs RFAC/seed0   # one, with its rates
@@ -163,6 +166,12 @@ def eval_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--margin", type=float, default=0.25, metavar="M",
                         help="start poses keep M metres more than the collision distance from obstacles "
                              "(default: 0.25)")
+    parser.add_argument("--headings", default="wrapped", choices=list(HEADINGS),
+                        help="the random starts' headings: wrapped [-pi, pi), high (pi, 2pi) or legal (-2pi, 2pi), "
+                             "every heading the theta limit allows (default: wrapped); the positions are the same")
+    parser.add_argument("--planner", nargs="?", const=DEFAULT_SETTING, default=None, metavar="SxH",
+                        help="with --starts N: also drive the MPPI planner (S samples x H steps, default "
+                             f"{DEFAULT_SETTING}) from the same starts; it knows the map, a policy does not")
     parser.add_argument("--export-policies", default=None, metavar="DIR",
                         help="also write each run's policy as DIR/[<preset>-]<reward>-seed<k>.npz (the preset named "
                              "unless it is paper; jaxnav.load_policy reads it)")
@@ -200,6 +209,13 @@ def eval_args(argv=None) -> argparse.Namespace:
         parser.error(f"--starts must be >= 0, got {args.starts}")
     if args.margin < 0:
         parser.error(f"--margin must be >= 0, got {args.margin}")
+    if args.planner is not None:
+        if args.starts == 0:
+            parser.error("--planner needs --starts N (it is evaluated on the random starts)")
+        try:
+            parse_setting(args.planner)
+        except JaxnavError as err:
+            parser.error(f"--planner: {err}")
     return args
 
 
@@ -219,7 +235,7 @@ def eval_main(argv=None) -> int:
     return _evaluate(_prog("eval"), args.run_dir, lambda: evaluate_run_dir(
         args.run_dir, out=args.out, starts=args.starts, seed=args.seed, margin=args.margin,
         export_policies=args.export_policies, export_runs=args.export_runs, derive=args.derive,
-        supplies=args.supplies, export_name=args.export_name))
+        supplies=args.supplies, export_name=args.export_name, headings=args.headings, planner=args.planner))
 
 
 def _print_results(results: dict) -> None:
@@ -236,6 +252,10 @@ def _print_results(results: dict) -> None:
     for variant, s in results.get("starts", {}).get("variants", {}).items():
         print(f"{variant:>8}: success from {results['starts']['n']} random starts "
               f"{100 * s['success_rate']['mean']:.0f} %")
+    if "planner" in results:
+        p = results["planner"]
+        print(f"MPPI planner {p['samples']}x{p['horizon']} (knows the map): success from the same starts "
+              f"{100 * p['starts']['success_rate']:.0f} % in {p['seconds']:.0f} s")
     print(f"wrote {len(results['written'])} files to {results['out']}: "
           f"{', '.join(Path(p).name for p in results['written'])}")
 

@@ -18,11 +18,12 @@ from jaxnav.experiment import table8
 from jaxnav.experiment.derive import derive_runs
 from jaxnav.experiment.evaluation import baseline_controller, evaluate, evaluate_controller, evaluate_starts
 from jaxnav.experiment.export import export_with_card, read_policy_records
+from jaxnav.experiment.planner_eval import parse_setting, planner_record
 from jaxnav.experiment.report import markdown_report
 from jaxnav.experiment.restore import load_run_dir
 from jaxnav.experiment.results import baseline_record, jsonable, run_record, starts_summary
 from jaxnav.experiment.rundir import RunDirError
-from jaxnav.rollout import random_starts_for
+from jaxnav.rollout import check_headings, random_starts_for
 
 # Output files written by ``evaluate_run_dir`` (the starts figure only with ``starts > 0``).
 TABLE_FILE = "table8.md"
@@ -51,11 +52,14 @@ def display_path(path) -> str:
 
 
 def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: float = 0.25,
-                     export_policies=None, export_runs=None, derive=(), supplies=(), export_name=None) -> dict:
+                     export_policies=None, export_runs=None, derive=(), supplies=(), export_name=None,
+                     headings: str = "wrapped", planner: str | None = None) -> dict:
     """The whole of ``eval.py``: validate, evaluate, write Table 8, results.json, Figures 9-13 and the GIF.
 
     Everything is validated and built before the first file is written; the outputs are produced in a
     temporary folder and moved into ``out`` (default: ``run_dir``) at the end. Returns the results dict.
+    ``headings`` names the random starts' heading range (``jaxnav.rollout.HEADINGS``); ``planner``, a
+    SAMPLESxHORIZON setting, also drives the MPPI planner from the random starts (``planner_eval``).
     """
     # matplotlib (an optional extra) loads for eval only: train.py imports this module through the CLI
     from jaxnav.experiment import figures
@@ -64,6 +68,11 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     out = run_dir if out is None else Path(out)
     if starts < 0:
         raise ValueError(f"--starts must be >= 0, got {starts}")
+    check_headings(headings)
+    if planner is not None:
+        parse_setting(planner)
+        if starts == 0:
+            raise ValueError("--planner needs --starts N: it is evaluated on the random starts")
     if out.exists() and not out.is_dir():
         raise RunDirError(f"{out}: --out exists and is not a directory")
     exp, states, rows = load_run_dir(run_dir)
@@ -104,11 +113,13 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     }
     start_poses = start_out = None
     if starts > 0:
-        start_poses = random_starts_for(exp.params, starts, seed=seed, margin=margin)
+        start_poses = random_starts_for(exp.params, starts, seed=seed, margin=margin, headings=headings)
         start_out = evaluate_starts(exp, states, start_poses)
-        results["starts"] = starts_summary(exp, start_poses, start_out, seed, margin)
+        results["starts"] = {**starts_summary(exp, start_poses, start_out, seed, margin), "headings": headings}
     baseline_rollout, baseline_starts = evaluate_controller(exp, baseline_controller(exp), start_poses)
     results["baseline"] = baseline_record(exp, baseline_rollout, baseline_starts)
+    if planner is not None:
+        results["planner"] = planner_record(exp, start_poses, planner, seed=seed)
 
     tmp = Path(tempfile.mkdtemp(prefix="jaxnav-eval-"))
     try:

@@ -4,6 +4,8 @@ success rates, the training episodes' endings and the random starts, from ``resu
 from __future__ import annotations
 
 from jaxnav.experiment import table8
+from jaxnav.experiment.planner_eval import markdown_planner
+from jaxnav.rollout import HEADINGS
 
 
 def derived_note(runs) -> str:
@@ -59,10 +61,13 @@ def markdown_report(results: dict, dt: float) -> str:
     if "starts" in results:
         s = results["starts"]
         lines += ["", "## Generalisation: random start poses", "",
-                  f"{s['n']} start poses drawn uniformly on the map (seed {s['seed']}), theta uniform in [-π, π), "
+                  f"{s['n']} start poses drawn uniformly on the map (seed {s['seed']}), theta uniform in "
+                  f"{HEADINGS[s.get('headings', 'wrapped')][1]}, "
                   f"rejecting poses within the collision distance + {s['margin']} m of an obstacle, within "
                   f"{s['margin']} m of the map edge, or within 1 m of the target; same target as above.", "",
                   table8.markdown_starts(s, results.get("baseline"))]
+        if "planner" in results:
+            lines += ["", markdown_planner(results["planner"], s)]
     return "\n".join(lines) + "\n"
 
 
