@@ -12,6 +12,9 @@ import pytest
 
 import jaxnav
 from jaxnav import maps
+from jaxnav.env import NavEnv, split_obs, target_frame_features
+from jaxnav.rewards import reward_weights
+from tests import jitted
 
 PI = math.pi
 KEY = jax.random.PRNGKey(0)
@@ -450,3 +453,165 @@ def test_action_sanitising(action, applied, flagged):
     np.testing.assert_allclose(info["applied_action"], applied)
     assert bool(info["action_nonfinite"]) == flagged
     assert np.all(np.isfinite(state.pose)) and np.isfinite(r)
+
+
+def test_forward_only_robot_maps_the_action_onto_forward_speeds():
+    """``min_linear_velocity=0``: the action's v in [-1, 1] maps linearly onto [0, 1] m/s (-1 stops the
+    robot, 0 drives at 0.5 m/s); the default -1 applies the action as Eq. 8 gives it, reversing included."""
+    pose = (8.0, 5.0, PI)
+    for command, applied in ((-1.0, 0.0), (-0.7, 0.15), (0.0, 0.5), (0.4, 0.7), (1.0, 1.0), (-3.0, 0.0)):
+        *_, info = jitted.step_from(pose, (command, 0.5), reward="POTENTIAL", min_linear_velocity=0.0)
+        np.testing.assert_allclose(info["applied_action"], [applied, 0.5], atol=1e-7)
+    _, stopped, *_ = jitted.step_from(pose, (-1.0, 0.5), reward="POTENTIAL", min_linear_velocity=0.0)
+    np.testing.assert_allclose(stopped.pose, [8.0, 5.0, PI + 0.05], atol=1e-6)
+    _, moved, *_ = jitted.step_from(pose, (-0.2, 0.0), reward="POTENTIAL", min_linear_velocity=0.0)
+    np.testing.assert_allclose(moved.pose[:2], [7.96, 5.0], atol=1e-5)  # 0.4 m/s for 0.1 s
+    for command in (-0.7, 0.3):
+        _, _, _, _, _, info = jitted.step_from(pose, (command, 0.5), reward="POTENTIAL")
+        assert info["applied_action"][0] == np.float32(command)  # the default: exactly the action
+    with pytest.raises(ValueError, match="min_linear_velocity"):
+        jaxnav.make("empty", min_linear_velocity=-2.0)
+
+
+def test_random_starts_are_clear_and_prob_zero_is_the_start():
+    """Random starts keep the clearance, the map margin and 1 m from the target; probability 0 is the start."""
+    env, params = jitted.made("paper", "SHAPED", random_start_prob=1.0)
+    assert env.random_starts
+    keys = jax.random.split(jax.random.PRNGKey(0), 256)
+    reset = jitted.batch_reset(env)  # the probability is data: one program for 1, 0 and 0.5
+    _, states = reset(keys, params)
+    poses = np.asarray(states.pose, np.float64)
+    assert len(np.unique(poses[:, 0])) == 256
+    clear = [maps.clearance(params.map, p[:2]) for p in poses]
+    assert min(clear) > 0.75
+    assert poses[:, :2].min() >= 0.25 and poses[:, :2].max() <= 24.75
+    assert np.hypot(poses[:, 0] - 5, poses[:, 1] - 5).min() >= 1.0
+    assert np.abs(poses[:, 2]).max() <= PI
+    np.testing.assert_array_equal(np.asarray(states.start), poses)  # D_ti is measured from the episode's start
+    never = params.replace(random_start_prob=0.0)
+    _, states = reset(keys, never)
+    np.testing.assert_array_equal(np.asarray(states.pose), np.broadcast_to(np.asarray(params.start), (256, 3)))
+    half = params.replace(random_start_prob=0.5)
+    _, states = reset(keys, half)
+    at_start = np.all(np.asarray(states.pose) == np.asarray(params.start), axis=1).mean()
+    assert 0.35 < at_start < 0.65
+
+
+def test_fixed_start_env_has_no_sampler():
+    """Without a random-start probability the env compiles no sampler (the paper's fixed start)."""
+    env, params = jaxnav.make("paper")
+    assert not env.random_starts
+    _, a = env.reset(jax.random.PRNGKey(0), params)
+    _, b = env.reset(jax.random.PRNGKey(1), params)
+    np.testing.assert_array_equal(a.pose, b.pose)
+
+
+def test_target_frame_features_by_hand():
+    """``target_frame=True`` appends [D_ct, cos b, sin b, dtheta, cos dtheta, sin dtheta] after the paper's
+    46 values, which stay as they were, at the reset and after a step."""
+    paper_env, params = jaxnav.make("paper")
+    env, _ = jaxnav.make("paper", target_frame=True)
+    assert (paper_env.observation_size, env.observation_size) == (46, 52) and env != paper_env
+    pose = jnp.asarray([12.0, 12.0, 0.0])
+    obs, state = jitted.reset_to(env)(pose, params)
+    paper_obs, paper_state = jitted.reset_to(paper_env)(pose, params)
+    np.testing.assert_array_equal(obs[:46], paper_obs)
+    # Target (5, 5) from (12, 12) facing +x: 7 sqrt 2 m away at bearing -3pi/4; heading to gain 3pi/2.
+    expected = [7 * math.sqrt(2), -math.sqrt(0.5), -math.sqrt(0.5), TARGET_THETA, 0.0, -1.0]
+    np.testing.assert_allclose(obs[46:], expected, atol=1e-5)
+    parts = env.split_obs(obs)
+    np.testing.assert_array_equal(parts.target_frame, obs[46:])
+    np.testing.assert_array_equal(parts.pose, pose)
+    assert parts.ranges.shape == (36,) and split_obs(paper_obs).target_frame.shape == (0,)
+    action = jnp.asarray([0.5, 0.3])
+    after = jitted.step_env(env)(None, state, action, params)
+    paper_after = jitted.step_env(paper_env)(None, paper_state, action, params)
+    np.testing.assert_array_equal(after[0][:46], paper_after[0])
+    np.testing.assert_array_equal(after[2], paper_after[2])
+    np.testing.assert_allclose(after[0][46:], target_frame_features(after[1].pose, params.target), atol=1e-6)
+    with pytest.raises(ValueError, match="no lidar beams"):
+        split_obs(jnp.zeros(15), target_frame=True)
+
+
+def _hint_direction(obs, pose):
+    """The world direction (unit x, y) of a path-hint observation's last two values, taken at ``pose``."""
+    c, s = float(obs[-2]), float(obs[-1])
+    cos_t, sin_t = math.cos(pose[2]), math.sin(pose[2])
+    return np.array([c * cos_t - s * sin_t, c * sin_t + s * cos_t])
+
+
+def test_path_hint_points_along_the_obstacle_free_path():
+    """``path_hint=True`` appends [P, cos h, sin h] after the paper's values (and the target frame): on the
+    empty map h is the target's bearing to within the 8-connected grid's 22.5 degrees and P the distance
+    to within its 8.3 %; behind the paper map's wall at x = 19 it points around the wall's end, not at
+    the target; the other values stay as they were."""
+    paper_env, empty = jaxnav.make("empty")
+    env, hinted = jaxnav.make("empty", path_hint=True)
+    assert env.observation_size == 49 and hinted.path_distance.shape == hinted.map.shape
+    assert jaxnav.make("paper", target_frame=True, path_hint=True)[0].observation_size == 55
+    for pose in ([15.0, 15.0, PI / 2], [20.0, 8.0, 0.0], [9.0, 21.0, -2.0], [8.0, 5.5, PI]):
+        obs, _ = jitted.reset_to(env)(jnp.asarray(pose, jnp.float32), hinted)
+        np.testing.assert_array_equal(obs[:46], jitted.reset_to(paper_env)(jnp.asarray(pose, jnp.float32), empty)[0])
+        np.testing.assert_allclose(float(np.hypot(obs[-2], obs[-1])), 1.0, atol=1e-5)
+        towards = np.array([5.0 - pose[0], 5.0 - pose[1]])
+        distance = float(np.hypot(*towards))
+        assert np.dot(_hint_direction(obs, pose), towards / distance) > math.cos(math.radians(22.5))
+        assert distance - 0.75 <= float(obs[-3]) <= distance * 1.083 + 0.75  # within a cell of the octile length
+        parts = env.split_obs(obs)
+        assert parts.path_hint.shape == (3,) and parts.target_frame.shape == (0,) and parts.ranges.shape == (36,)
+    env, params = jaxnav.make("paper", target_frame=True, path_hint=True)
+    pose = (21.0, 9.0, PI)  # east of the wall from (19, 5) to (19, 14); the target (5, 5) lies west
+    obs, _ = jitted.reset_to(env)(jnp.asarray(pose, jnp.float32), params)
+    direction = _hint_direction(obs, pose)
+    assert direction[1] < -0.6  # south, round the wall's end
+    parts = env.split_obs(obs)  # the hint after the target frame
+    np.testing.assert_array_equal(parts.target_frame, obs[46:52])
+    np.testing.assert_array_equal(parts.path_hint, obs[52:55])
+    np.testing.assert_allclose(obs[46:52], target_frame_features(jnp.asarray(pose, jnp.float32), params.target),
+                               atol=1e-5)
+    assert float(obs[52]) == pytest.approx(float(maps.path_distance_at(params.path_distance, params.map,
+                                                                        jnp.asarray(pose[:2], jnp.float32))), abs=1e-5)
+    assert NavEnv(path_hint=True).default_params().path_distance.shape == params.map.shape
+    with pytest.raises(ValueError, match="path_hint"):  # params without the field
+        env.reset_to(jnp.asarray(pose), params.replace(path_distance=jnp.zeros((0, 0), jnp.float32)))
+
+
+def test_ensure_path_distance_builds_the_field_only_where_it_is_read():
+    """``ensure_path_distance`` builds the field for a hinted observation or for any of the given reward
+    weights that weighs path_progress (the experiment's runs), keeps params without either as they are,
+    and never rebuilds a field the params hold."""
+    from jaxnav.env import ensure_path_distance
+
+    env, paper = jaxnav.make("paper", reward="RFAC")
+    assert ensure_path_distance(env, paper) is paper
+    built = ensure_path_distance(env, paper, [reward_weights("RFAC"), reward_weights("PATH")])
+    np.testing.assert_array_equal(built.path_distance, jaxnav.make("paper", reward="PATH")[1].path_distance)
+    assert ensure_path_distance(env, built) is built
+    assert ensure_path_distance(NavEnv(path_hint=True), paper).path_distance.shape == paper.map.shape
+    assert ensure_path_distance(env, paper, np.stack([reward_weights("RFAC")] * 3)) is paper
+
+
+def test_path_margin_widens_the_fields_clearance(capsys):
+    """``path_margin`` builds the field keeping the collision distance plus the margin from obstacles: the
+    same field as ``maps.path_distance_field`` with that clearance, longer than the margin-0 field where the
+    wider band forces a detour, equal far from the walls; the experiment's --path-margin reaches the
+    params, a negative one is refused, and the SPEC default 0 leaves the field as before."""
+    from jaxnav.experiment.config import parse_args
+    from jaxnav.experiment.build import make_env
+
+    _, hugging = jaxnav.make("paper", reward="PATH")
+    _, wide = jaxnav.make("paper", reward="PATH", path_margin=0.5)
+    np.testing.assert_array_equal(
+        wide.path_distance, maps.path_distance_field(wide.map, np.asarray(wide.target, float)[:2], clearance=1.0))
+    at = lambda params, xy: float(maps.path_distance_at(params.path_distance, params.map, jnp.asarray(xy)))  # noqa: E731
+    behind_the_wall = (22.0, 12.0)  # east of the vertical wall: the path passes round its end
+    assert at(wide, behind_the_wall) > at(hugging, behind_the_wall) + 0.1
+    assert at(wide, (6.0, 6.0)) == pytest.approx(at(hugging, (6.0, 6.0)), abs=1e-4)
+    _, params = make_env(parse_args(["--preset", "shaped-path-hint", "--path-margin", "0.5"]))
+    assert params.path_margin == 0.5
+    np.testing.assert_array_equal(params.path_distance, wide.path_distance)
+    with pytest.raises(SystemExit):
+        parse_args(["--preset", "shaped-path-hint", "--path-margin", "-0.1"])
+    assert "--path-margin must be in [0, inf], got -0.1" in capsys.readouterr().err
+    np.testing.assert_array_equal(make_env(parse_args(["--preset", "shaped-path-hint"]))[1].path_distance,
+                                  hugging.path_distance)

@@ -793,3 +793,28 @@ def test_random_map_edges_match_from_grid():
     boxes = np.asarray(one.boxes)
     assert np.isin(boxes[:, [0, 2]], x_lines).all() and np.isin(boxes[:, [1, 3]], y_lines).all()
     assert_exact_cover(one, disjoint=False)
+
+
+def test_path_distance_field_by_hand():
+    """On an open 5 x 5 grid of 1 m cells the field is the 8-connected (octile) distance to the goal cell;
+    a wall makes the path around it longer; the lookup is the field at cell centres, bilinear between."""
+    from jaxnav.env import EnvParams
+
+    open_map = maps.from_grid(np.zeros((5, 5), bool), 1.0)
+    field = maps.path_distance_field(open_map, (0.5, 0.5), clearance=0.0)
+    rows, cols = np.mgrid[0:5, 0:5]
+    octile = np.maximum(rows, cols) + (math.sqrt(2) - 1) * np.minimum(rows, cols)
+    np.testing.assert_allclose(field, octile, rtol=1e-6)
+    look = lambda f, m, xy: float(maps.path_distance_at(jnp.asarray(f), m, jnp.asarray(xy, jnp.float32)))  # noqa: E731
+    assert look(field, open_map, (2.5, 0.5)) == pytest.approx(2.0)
+    assert look(field, open_map, (3.0, 0.5)) == pytest.approx(2.5)  # halfway between the centres 2 and 3
+    walled = np.zeros((5, 5), bool)
+    walled[2, 0:4] = True  # a wall across row 2, open at the right-hand end
+    wall_map = maps.from_grid(walled, 1.0)
+    around = maps.path_distance_field(wall_map, (0.5, 0.5), clearance=0.1)
+    # From the top-left cell straight down is 4 m; around the wall's open end (row 2, column 4) it is
+    # 2 diagonal + 2 straight steps there and as many back: 2 (2 sqrt 2 + 2).
+    assert around[4, 0] == pytest.approx(2 * (2 * math.sqrt(2) + 2), rel=1e-6)
+    assert around[2, 0] == pytest.approx(10 * 1.0 + around[1, 0], rel=1e-6)  # leaving a wall cell costs 10x
+    assert np.all(np.isfinite(around)) and around[0, 0] == 0.0
+    assert EnvParams(map=wall_map).path_distance.shape == (0, 0)
