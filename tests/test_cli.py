@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import errno
 import json
+import os
 import subprocess
 import sys
 import warnings
@@ -153,6 +154,138 @@ def test_out_pointing_at_a_file_is_one_line(tmp_path, capsys):
     assert "is a file" in err and len(err.splitlines()) == 1
 
 
+def _unwritable(tmp_path: Path, kind: str) -> Path:
+    """An output folder no command can make: below a regular file, or in a read-only folder."""
+    if kind == "below a file":
+        (tmp_path / "a-file").write_text("x")
+        return tmp_path / "a-file" / "out"
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o555)
+    if os.access(locked, os.W_OK):
+        pytest.skip("this user writes into read-only folders (root)")
+    return locked / "out"
+
+
+def _explode(*args, **kwargs):
+    raise AssertionError("computed before the output folders were checked")
+
+
+@pytest.mark.parametrize("kind", ["below a file", "read-only folder"])
+@pytest.mark.parametrize("command", ["train", "extend", "eval", "export"])
+def test_every_command_checks_its_output_folders_before_computing(tmp_path, capsys, monkeypatch, command, kind):
+    """train, extend, eval and export refuse an output folder they cannot make before they build or load
+    anything: exit 2, one line naming the folder and its flag, and no new file anywhere."""
+    from jaxnav.experiment import config, extend, training
+
+    bad = _unwritable(tmp_path, kind)
+    source = tmp_path / "source"  # for extend: only read, and not even that far
+    source.mkdir()
+    (source / CONFIG_FILE).write_text(config.parse_args(["--preset", "smoke", "--episodes", "2"]).to_json())
+    for module, name in ((training, "build"), (extend, "build"), (pipeline, "load_run_dir")):
+        monkeypatch.setattr(module, name, _explode)
+    before = sorted(tmp_path.rglob("*"))
+    code = {"train": lambda: _train("--out", str(bad)),
+            "extend": lambda: _train("--extend", str(source), "--episodes", "3", "--out", str(bad)),
+            "eval": lambda: cli.eval_main([str(source), "--out", str(bad)]),
+            "export": lambda: cli.eval_main([str(source), "--out", str(tmp_path / "ev"), "--export-policies",
+                                             str(bad)])}[command]()
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    flag = "--export-policies" if command == "export" else "--out"
+    prog = "eval.py" if command in ("eval", "export") else "train.py"
+    assert err.startswith(f"{prog}: error: {bad}: {flag} cannot be made (") and len(err.splitlines()) == 1, err
+    assert sorted(tmp_path.rglob("*")) == before
+
+
+@pytest.mark.integration
+def test_a_failed_export_leaves_no_new_file(finished, tmp_path, capsys, monkeypatch):
+    """A disk that fills while the policies are written: exit 2, one line, and neither --out nor the
+    export folder holds a new file or a changed one (eval's outputs wait for the export)."""
+    from jaxnav.experiment import export
+
+    pol = tmp_path / "pol"
+    pol.mkdir()
+    (pol / "README.md").write_text("# Our policies\n")
+    saved = []
+
+    def save_then_fill(path, *args, **kwargs):
+        """The first policy file is written, then the disk is full."""
+        if saved:
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        saved.append(path)
+        return real_save(path, *args, **kwargs)
+
+    real_save = export.save_policy
+    monkeypatch.setattr(export, "save_policy", save_then_fill)
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev"), "--export-policies", str(pol)]) == 2
+    assert saved and {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
+    assert not (tmp_path / "ev").exists() and sorted(pol.iterdir()) == [pol / "README.md"]
+    err = capsys.readouterr().err.strip()
+    assert "No space left on device" in err and "no file was written" in err and len(err.splitlines()) == 1, err
+
+
+@pytest.mark.integration
+def test_a_failed_extend_takes_its_new_directory_back(finished, tmp_path, capsys, monkeypatch):
+    """An --extend whose checkpoint cannot be written removes the directory it made (a half-made one would
+    read as a run to resume) and says to run the same command again."""
+    from jaxnav.sac import checkpoint as checkpoints
+
+    def full(path, *args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(checkpoints, "save", full)
+    longer = tmp_path / "new" / "longer"
+    args = ["--extend", str(finished), "--episodes", "3", "--out", str(longer)]
+    assert _train(*args) == 2
+    err = capsys.readouterr().err.strip()
+    assert "No space left on device" in err and "nothing was kept" in err and len(err.splitlines()) == 1, err
+    assert f"`python train.py --preset smoke --no-progress --no-evaluate {' '.join(args)}` again" in err
+    assert not (tmp_path / "new").exists()
+
+
+def test_a_usage_error_shows_a_short_usage_and_help_stays_whole(capsys):
+    """A bad flag prints a one-line usage and the error (not a screen of flags above the line that matters),
+    for train.py and eval.py; --help still shows every option."""
+    from jaxnav.experiment.config import ExperimentConfig
+
+    assert _train("--gamma", "high") == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "usage: train.py [options]  (all options: train.py --help)",
+        "train.py: error: argument --gamma: invalid float value: 'high'"]
+    with pytest.raises(SystemExit) as stop:
+        cli.eval_main(["runs/x", "--starts", "-1"])
+    assert stop.value.code == 2 and capsys.readouterr().err.splitlines() == [
+        "usage: eval.py RUN_DIR [options]  (all options: eval.py --help)",
+        "eval.py: error: --starts must be >= 0, got -1"]
+    assert _train("--help") == 0
+    text = capsys.readouterr().out
+    assert text.startswith("usage: train.py [-h]") and all(
+        f"--{f.name.replace('_', '-')}" in text for f in dataclasses.fields(ExperimentConfig))
+    with pytest.raises(SystemExit):
+        cli.eval_main(["--help"])
+    text = capsys.readouterr().out
+    assert text.startswith("usage: eval.py [-h]") and all(flag in text for flag in (
+        "--starts", "--out", "--seed", "--margin", "--export-policies", "--export-runs", "--export-name", "--derive",
+        "--with"))
+
+
+@pytest.mark.parametrize("invocation, train, evaluate", [
+    ("script", "python train.py", "python eval.py"),
+    ("console", "jaxnav-train", "jaxnav-eval"),
+    ("module", "python -m jaxnav train", "python -m jaxnav eval"),
+])
+def test_messages_name_the_command_the_user_ran(monkeypatch, invocation, train, evaluate):
+    """The library names its commands jaxnav-train / jaxnav-eval (or a run's recorded `python train.py ...`);
+    the CLI's messages give them in the form the user called, and leave paths and other words alone."""
+    monkeypatch.setattr(cli, "_invocation", lambda: invocation)
+    message = ("runs/x: its metrics do not match; `jaxnav-train --out runs/x --resume` rewrites it. Train it: "
+               "python train.py --seeds 3 --out runs/jaxnav-train-x, then `jaxnav-eval runs/x`; see bin/jaxnav-eval")
+    assert cli._as_invoked(message) == (
+        f"runs/x: its metrics do not match; `{train} --out runs/x --resume` rewrites it. Train it: "
+        f"{train} --seeds 3 --out runs/jaxnav-train-x, then `{evaluate} runs/x`; see bin/jaxnav-eval")
+
+
 @pytest.mark.integration
 def test_resume_reads_config_json(finished, capsys):
     """`--out DIR --resume` alone continues the run with its own config; a finished run is left as it is."""
@@ -169,7 +302,8 @@ def test_resume_refuses_only_explicit_flags_that_differ(finished, capsys):
     capsys.readouterr()
     assert cli.train_main(["--out", str(finished), "--resume", "--episodes", "5"]) == 2
     err = capsys.readouterr().err
-    assert "episodes: run has 2, command line has 5" in err and f"--extend {finished} --episodes 5 --out NEW" in err
+    assert "episodes: run has 2, command line has 5" in err
+    assert f"`python train.py --extend {finished} --episodes 5 --out {finished}-5`" in err  # a full command
     assert cli.train_main(["--out", str(finished), "--resume", "--dt", "0.2"]) == 2
     assert "dt: run has 0.1" in capsys.readouterr().err
 
@@ -219,6 +353,8 @@ def test_eval_refuses_edited_config_cut_and_empty_metrics(finished, tmp_path, ca
         assert cli.eval_main([str(run), "--out", str(tmp_path / "ev")]) == 2
         err = capsys.readouterr().err.strip()
         assert message in err and len(err.splitlines()) == 1, err
+        if run is not edited:  # the remedy as a full command, in the form this command was called (eval.py)
+            assert f"`python train.py --out {run} --resume` rewrites it" in err and "jaxnav-train" not in err, err
     assert not (tmp_path / "ev").exists()
 
 
@@ -350,10 +486,14 @@ def test_a_map_of_many_boxes_warns(monkeypatch):
 
 
 @pytest.mark.integration
-def test_eval_export_writes_loadable_policies(finished, tmp_path):
-    """eval.py --export-policies writes one file per run; the files need no run directory."""
+def test_eval_export_writes_loadable_policies(finished, tmp_path, capsys):
+    """eval.py --export-policies writes one file per run; the files need no run directory; the last line
+    names each folder with the files written there."""
     assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev"), "--export-policies",
                           str(tmp_path / "pol")]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("wrote "))
+    names = {folder: ", ".join(sorted(p.name for p in (tmp_path / folder).iterdir())) for folder in ("ev", "pol")}
+    assert line == f"wrote 10 files to {tmp_path / 'ev'}: {names['ev']}; 6 files to {tmp_path / 'pol'}: {names['pol']}"
     files = sorted(p.name for p in (tmp_path / "pol").iterdir())
     # Named after the preset, since it is not the paper's.
     assert files == ["README.md", "policies.json"] + [f"smoke-{r}-seed0.npz" for r in ("RFAC", "RFWAC", "RFWSR",
@@ -381,7 +521,8 @@ def test_export_runs_writes_the_chosen_policies_and_their_card(finished, tmp_pat
     card = (pol / "README.md").read_text()
     row = next(line for line in card.splitlines() if line.startswith("| `smoke-RFWAC-seed0.npz`"))
     assert f"RFWAC seed 0, {run['episodes_trained']} episodes" in row
-    assert ("reached" if run["reached"] else "not reached") + f" ({run['ended']}, {run['steps']} steps)" in row
+    assert (f"| reached in {run['steps']} steps |" if run["reached"] else
+            f"| not reached ({run['ended']} after {run['steps']} steps) |") in row
     assert row.count(f"/{starts['n']} (") == 2 and f"| {starts['reached']}/3 (" in row
     assert f"| {control['reached']}/3 (" in row and "--preset smoke" in row
     (pol / "README.md").write_text(card.replace("# Trained policies", "# Trained policies\n\nOur own words."))

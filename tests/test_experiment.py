@@ -381,6 +381,42 @@ def test_training_success_counts_target_endings_per_seed(monkeypatch, tmp_path):
     np.testing.assert_allclose(lines[2].get_ydata(), [0.5, 0.5])  # the mean, over episodes 1-2 only
 
 
+def test_training_success_ticks_whole_episodes(monkeypatch, tmp_path):
+    """A short run's success figure ticks whole episodes only (matplotlib's default puts 1.5, 2.5, ... on it)."""
+    from types import SimpleNamespace
+
+    rows = [{"reward": "RFAC", "seed": 0, "episode": e, "ended": "truncated"} for e in (1, 2, 3)]
+    captured = []
+    monkeypatch.setattr(figures, "_save", lambda fig, path: captured.append(fig))
+    figures.training_success(rows, SimpleNamespace(rewards=("RFAC",), seeds=(0,)), tmp_path / "s.png")
+    ax = captured[0].axes[0]
+    low, high = ax.get_xlim()
+    ticks = [t for t in ax.get_xticks() if low <= t <= high]
+    assert len(ticks) >= 2 and all(float(t).is_integer() for t in ticks), ticks
+
+
+def test_an_eval_of_a_run_short_of_its_episodes_says_so(capsys):
+    """A run evaluated before its last episode (still training, or stopped): table8.md's header and its
+    footnote give the same count, and the console says so with the command that continues the run."""
+    from jaxnav.experiment import cli
+    from jaxnav.experiment.report import markdown_report
+
+    results = json.loads((REPO / "docs" / "results" / "choice-empty" / "results.json").read_text())
+    results["config"]["episodes"] = 300
+    for r in results["runs"]:
+        r["episodes_trained"] = 135
+    text = markdown_report(results, results["config"]["dt"])
+    header = next(line for line in text.splitlines() if line.startswith("Run directory"))
+    assert "135 of 300 training episodes" in header and "300 training episodes," not in header.replace("of 300", "")
+    first = results["runs"][0]
+    assert f"Note: {first['reward']}/seed{first['seed']} trained 135 of 300 episodes" in text
+    results["written"] = ["ev/table8.md"]
+    cli._print_results(results, "runs/x")
+    note = capsys.readouterr().out.strip().splitlines()[-1]
+    assert note.startswith(f"note: {first['reward']}/seed{first['seed']} trained 135 of 300 episodes")
+    assert note.endswith("`python train.py --out runs/x --resume`)")
+
+
 def test_training_figures_mark_where_seeds_stop_contributing(monkeypatch, tmp_path):
     """With seeds at different episode counts (a run still training), Figures 9/10 mark the last episode
     every seed reached; with equal counts they do not."""

@@ -12,5 +12,6 @@ Its modules, each one concern, importing only the world, the learner and the mod
 - ``table8``: Table 8 (Eq. 17, 18); ``evaluation``: deterministic episodes of the runs and the controller
 - ``results``: results.json's records; ``report``: table8.md; ``figures``: Figures 9-13 (matplotlib)
 - ``derive``: runs that need no training; ``export``: policy files of runs and their card
+- ``outputs``: a command's files moved into their folders together at the end, or none of them
 - ``pipeline``: eval.py's whole pipeline; ``cli``: the command lines
 """

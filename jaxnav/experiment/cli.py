@@ -9,14 +9,16 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import shlex
 import sys
 from pathlib import Path
 
 from jaxnav.errors import JaxnavError
 from jaxnav.experiment import workers
-from jaxnav.experiment.config import parse_command_line
+from jaxnav.experiment.config import BriefUsageParser, parse_command_line
 from jaxnav.experiment.locks import RunDirBusy
 from jaxnav.experiment.pipeline import evaluate_run_dir
+from jaxnav.experiment.report import undertrained_note
 from jaxnav.experiment.planner_eval import DEFAULT_SETTING, parse_setting
 from jaxnav.experiment.rundir import checkpoint_sources
 from jaxnav.experiment.training import settle_config, train
@@ -64,6 +66,16 @@ def _command(which: str) -> str:
             "module": f"python -m jaxnav {which}"}[_invocation()]
 
 
+def _as_invoked(message) -> str:
+    """A message with the commands it names in the form the user called us: the library names them
+    ``jaxnav-train`` / ``jaxnav-eval`` (and a run's recorded command ``python train.py ...``), which work
+    wherever jaxnav is installed, since it cannot know how it was called."""
+    text = str(message)
+    for which in ("train", "eval"):
+        text = re.sub(rf"(?<![\w./-])(?:python {which}\.py|jaxnav-{which})(?![\w.-])", _command(which), text)
+    return text
+
+
 def _os_error(err: OSError) -> str:
     """An OSError as one line: what failed, on which file."""
     where = f": {err.filename}" if getattr(err, "filename", None) else ""
@@ -79,7 +91,7 @@ def _train_all(cfg, explicit):
     if count == 1 and cfg.one_core_workers:  # in this process XLA has seen every core: other bits
         raise workers.WorkerFailed(
             "--one-core-workers needs 2 or more workers, and this run resolves to 1 (--workers, --run-group or "
-            "the usable cores); on one core `taskset -c K python train.py ...` computes the same bits")
+            f"the usable cores); on one core `taskset -c K {_command('train')} ...` computes the same bits")
     if count == 1:
         out, result = train(cfg)
         return out, result, result is not None
@@ -105,16 +117,21 @@ def train_main(argv=None) -> int:
         else:
             out, result, trained = _train_all(cfg, explicit)
     except RunDirBusy as err:
-        print(f"{_prog('train')}: error: {err}", file=sys.stderr)
+        print(f"{_prog('train')}: error: {_as_invoked(err)}", file=sys.stderr)
         return BUSY_EXIT_CODE
     except JaxnavError as err:
-        print(f"{_prog('train')}: error: {err}", file=sys.stderr)
+        print(f"{_prog('train')}: error: {_as_invoked(err)}", file=sys.stderr)
         return 2
     except OSError as err:
+        out_dir = cfg.out or "runs/" + cfg.preset
+        if not Path(out_dir).exists():  # an --extend takes its new directory back: nothing to resume
+            again = " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
+            print(f"{_prog('train')}: error: cannot write the run directory ({_os_error(err)}); nothing was kept, "
+                  f"run `{_command('train')} {again}` again once it can be written", file=sys.stderr)
+            return 2
         # full disk, unwritable directory: checkpoints are written atomically, so the last one is intact
         print(f"{_prog('train')}: error: cannot write the run directory ({_os_error(err)}); the last checkpoint is "
-              f"kept, continue with `{_command('train')} --out {cfg.out or 'runs/' + cfg.preset} --resume`",
-              file=sys.stderr)
+              f"kept, continue with `{_command('train')} --out {out_dir} --resume`", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         out_dir = cfg.out or "runs/" + cfg.preset
@@ -142,20 +159,19 @@ def _evaluate(prog: str, run_dir, run) -> int:
               f"pip install 'jaxnav[experiment]', then `{_command('eval')} {run_dir}`", file=sys.stderr)
         return 2
     except (JaxnavError, ValueError) as err:
-        print(f"{prog}: error: {' '.join(str(err).split())}", file=sys.stderr)
+        print(f"{prog}: error: {_as_invoked(' '.join(str(err).split()))}", file=sys.stderr)
         return 2
-    except OSError as err:
-        print(f"{prog}: error: cannot write the outputs ({_os_error(err)})", file=sys.stderr)
+    except OSError as err:  # the outputs move into place all or none (jaxnav.experiment.outputs)
+        print(f"{prog}: error: cannot write the outputs ({_os_error(err)}); no file was written", file=sys.stderr)
         return 2
-    _print_results(results)
+    _print_results(results, run_dir)
     return 0
 
 
 def eval_args(argv=None) -> argparse.Namespace:
     """The command line of eval.py / jaxnav-eval."""
-    parser = argparse.ArgumentParser(prog=_prog("eval"), description=EVAL_DOC.splitlines()[0],
-                                     epilog=EVAL_DOC.split("\n", 1)[1],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = BriefUsageParser(prog=_prog("eval"), description=EVAL_DOC.splitlines()[0],
+                              epilog=EVAL_DOC.split("\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run_dir", metavar="RUN_DIR",
                         help="run directory written by train.py (config.json, checkpoint.npz, metrics.csv)")
     parser.add_argument("--starts", type=int, default=0, metavar="N",
@@ -238,8 +254,9 @@ def eval_main(argv=None) -> int:
         supplies=args.supplies, export_name=args.export_name, headings=args.headings, planner=args.planner))
 
 
-def _print_results(results: dict) -> None:
-    """The console summary of an evaluation: each run's episode, the controller's, the files written."""
+def _print_results(results: dict, run_dir) -> None:
+    """The console summary of an evaluation: each run's episode, the controller's, the files written (by
+    folder) and, for runs short of their episodes, a notice."""
     for r in results["runs"]:
         x, y, theta = r["final"]
         print(f"{r['reward']:>8}/seed{r['seed']}: ended {r['ended']:<11} after {r['steps']:>3} steps at "
@@ -256,8 +273,15 @@ def _print_results(results: dict) -> None:
         p = results["planner"]
         print(f"MPPI planner {p['samples']}x{p['horizon']} (knows the map): success from the same starts "
               f"{100 * p['starts']['success_rate']:.0f} % in {p['seconds']:.0f} s")
-    print(f"wrote {len(results['written'])} files to {results['out']}: "
-          f"{', '.join(Path(p).name for p in results['written'])}")
+    folders: dict[str, list[str]] = {}
+    for path in results["written"]:
+        folders.setdefault(str(Path(path).parent), []).append(Path(path).name)
+    print("wrote " + "; ".join(f"{len(names)} file{'s' if len(names) > 1 else ''} to {folder}: {', '.join(names)}"
+                               for folder, names in folders.items()))
+    short = undertrained_note(results)
+    if short:
+        print(f"note: {short}; this evaluates the policies as they are now (a stopped run continues with "
+              f"`{_command('train')} --out {run_dir} --resume`)")
 
 
 def main(argv=None) -> int:

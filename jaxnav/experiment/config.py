@@ -387,13 +387,24 @@ def _default_text(name: str, value) -> str:
     return "none" if value == "" else format_value(name, value)
 
 
+class BriefUsageParser(argparse.ArgumentParser):
+    """An argument parser whose errors show a one-line usage above the error (``--help`` keeps the whole
+    usage), so the line that matters is not lost below a screen of flags."""
+
+    def error(self, message):
+        """Print the short usage and the error; exit 2."""
+        positionals = [a.metavar or a.dest for a in self._actions if not a.option_strings]
+        usage = " ".join([self.prog, *positionals, "[options]"])
+        self.exit(2, f"usage: {usage}  (all options: {self.prog} --help)\n{self.prog}: error: {message}\n")
+
+
 def parse_command_line(argv=None, description: str | None = None,
                        prog: str | None = None) -> tuple[ExperimentConfig, set[str]]:
     """Parse ``train.py`` flags: preset values first, explicit flags on top; also return the explicit flags."""
     preset_defaults = {**{f.name: f.default for f in fields(ExperimentConfig)}, **PRESETS[_preset_of(argv)]}
-    parser = argparse.ArgumentParser(prog=prog, description=description,
-                                     epilog="Preset values apply first; flags given explicitly override them. "
-                                            "Defaults shown are those of the preset on the command line.")
+    parser = BriefUsageParser(prog=prog, description=description,
+                              epilog="Preset values apply first; flags given explicitly override them. "
+                                     "Defaults shown are those of the preset on the command line.")
     for f in fields(ExperimentConfig):
         flag = "--" + f.name.replace("_", "-")
         help_text = f"{f.metadata.get('help', '')} (default: {_default_text(f.name, preset_defaults[f.name])})"

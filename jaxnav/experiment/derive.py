@@ -119,7 +119,7 @@ def derive_policy(twin, variant: str, rows: list[dict], config):
     missing = [k for k in ("reward", "seed", "episodes_trained", "training_command") if k not in twin.meta]
     if missing:
         raise RunDirError(f"the policy file does not say which run trained it (no {', '.join(missing)} in its "
-                          "meta); export it again with eval.py --export-policies")
+                          "meta); export it again with `jaxnav-eval RUN_DIR --export-policies DIR`")
     reward, seed, episodes = twin.meta["reward"], twin.meta["seed"], int(twin.meta["episodes_trained"])
     if reward not in REWARD_NAMES or not np.array_equal(np.asarray(twin.params.reward_weights),
                                                         named_weights(reward)):

@@ -30,8 +30,8 @@ def _percent(k: int, n: int, interval) -> str:
 
 def _card_row(e: dict) -> str:
     """One policy's row of the card table."""
-    paper = f"{'reached' if e['paper_start']['reached'] else 'not reached'} ({e['paper_start']['ended']}, " \
-            f"{e['paper_start']['steps']} steps)"
+    p = e["paper_start"]
+    paper = f"reached in {p['steps']} steps" if p["reached"] else f"not reached ({p['ended']} after {p['steps']} steps)"
     starts = ctrl = "not evaluated"
     if e.get("starts"):
         st = e["starts"]
@@ -65,16 +65,18 @@ def read_policy_records(out_dir) -> dict[str, dict]:
         raise PolicyError(f"{path}: unreadable policy records ({err}); move it away to start afresh") from None
 
 
-def write_policy_card(out_dir, entries: list[dict]) -> list[Path]:
+def write_policy_card(out_dir, entries: list[dict], stage=None) -> list[Path]:
     """Record ``entries`` (one per exported policy file, replacing older ones of the same file) in
     ``DIR/policies.json`` and regenerate the table between the markers of ``DIR/README.md``, whose other
     text is kept (a new README gets a heading and a loading example). Records whose file is gone are
-    dropped."""
+    dropped. With ``stage`` the two files are written there (DIR's to be, beside policy files staged
+    there), read from DIR."""
     out_dir = Path(out_dir)
-    data_path, card_path = out_dir / CARD_DATA_FILE, out_dir / CARD_FILE
+    into = out_dir if stage is None else Path(stage)
+    data_path, card_path = into / CARD_DATA_FILE, out_dir / CARD_FILE
     known = read_policy_records(out_dir)
     known.update({e["file"]: e for e in entries})
-    records = [known[name] for name in sorted(known) if (out_dir / name).exists()]
+    records = [known[name] for name in sorted(known) if (out_dir / name).exists() or (into / name).exists()]
     atomic_write(data_path, lambda f: f.write(json.dumps(records, indent=2) + "\n"))
     table = "\n".join([CARD_BEGIN, "| policy | trained | from the paper start (deterministic) | from random "
                        "collision-free starts | go-to-pose controller on the same starts | training command |",
@@ -91,8 +93,8 @@ def write_policy_card(out_dir, entries: list[dict]) -> list[Path]:
         text = text.rstrip("\n") + f"\n\n{CARD_BEGIN}\n{CARD_END}\n"
     head, rest = text.split(CARD_BEGIN, 1)
     text = head + table + rest.split(CARD_END, 1)[1]
-    atomic_write(card_path, lambda f: f.write(text))
-    return [data_path, card_path]
+    atomic_write(into / CARD_FILE, lambda f: f.write(text))
+    return [data_path, into / CARD_FILE]
 
 
 def policy_file_name(preset: str, reward: str, seed: int) -> str:
@@ -121,11 +123,13 @@ def export_run_policies(exp: Experiment, states, out_dir, labels=None, meta: dic
     return written
 
 
-def export_with_card(exp: Experiment, states, results: dict, out_dir, labels=None, name=None) -> list[str]:
+def export_with_card(exp: Experiment, states, results: dict, out_dir, labels=None, name=None,
+                     stage=None) -> list[str]:
     """Write the policy files of ``labels`` (default: every run; files named after ``name``, default the
-    preset) and their rows in ``DIR/README.md``."""
+    preset) and their rows in ``DIR/README.md``; with ``stage``, into that folder instead, to be moved
+    into DIR (``jaxnav.experiment.outputs``)."""
     command = training_command(exp.config)
-    files = export_run_policies(exp, states, out_dir, labels, name=name, meta={
+    files = export_run_policies(exp, states, out_dir if stage is None else stage, labels, name=name, meta={
         "source_run": results["run_dir"], "training_command": command,
         "trained_with": "jaxnav " + str(exp.config.preset)})
     by_run = {(r["reward"], r["seed"]): r for r in results["runs"]}
@@ -146,7 +150,7 @@ def export_with_card(exp: Experiment, states, results: dict, out_dir, labels=Non
             entry["controller_starts"] = {"reached": controller["reached"], "n": controller["n"],
                                           "interval": list(controller["success_interval"])}
         entries.append(entry)
-    return [str(p) for p in files] + [str(p) for p in write_policy_card(out_dir, entries)]
+    return [str(p) for p in files] + [str(p) for p in write_policy_card(out_dir, entries, stage)]
 
 
 __all__ = ["CARD_FILE", "CARD_DATA_FILE", "policy_file_name", "export_run_policies", "read_policy_records",

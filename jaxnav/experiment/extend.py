@@ -4,6 +4,7 @@ directory of its own, holding the bits of the same run trained that long from th
 from __future__ import annotations
 
 import dataclasses
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -56,13 +57,22 @@ def start_extension(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
         states = extend_states(restored.states, exp.trainer, exp.keys)
     except ExtendError as err:
         raise RunDirError(f"--extend {source}: {err}") from None
+    existed, made = out.exists(), out  # made: the outermost folder prepare_run_dir creates
+    while not made.parent.exists():
+        made = made.parent
     out, longer, _ = prepare_run_dir(longer)
-    checkpoint.save(out / CHECKPOINT_FILE, states, {
-        "config_fingerprint": stored_fingerprint(out), "labels": [list(x) for x in exp.spec.labels], "worker": [0, 1],
-        "chunks": restored.chunks, "wall_seconds": restored.wall_seconds,
-        "commits": merge_commits(restored.commits, summary_commits(source)),  # its runs' episodes so far
-        "extended_from": {"run_dir": str(source), "episodes_done": np.asarray(restored.states.episode).tolist()}})
-    write_metrics_csv(out / METRICS_FILE, metrics_table(states, exp.spec))
+    try:
+        checkpoint.save(out / CHECKPOINT_FILE, states, {
+            "config_fingerprint": stored_fingerprint(out), "labels": [list(x) for x in exp.spec.labels],
+            "worker": [0, 1], "chunks": restored.chunks, "wall_seconds": restored.wall_seconds,
+            "commits": merge_commits(restored.commits, summary_commits(source)),  # its runs' episodes so far
+            "extended_from": {"run_dir": str(source), "episodes_done": np.asarray(restored.states.episode).tolist()}})
+        write_metrics_csv(out / METRICS_FILE, metrics_table(states, exp.spec))
+    except BaseException:  # a half-made directory would read as a run to resume: take back what this made
+        shutil.rmtree(out if existed else made, ignore_errors=True)
+        if existed:  # it was there, empty: leave it so
+            out.mkdir(exist_ok=True)
+        raise
     low, high = int(np.min(restored.states.episode)), int(np.max(restored.states.episode))
     print(f"jaxnav: {out} continues {source} ({low if low == high else f'{low}-{high}'} of {stored.episodes} "
           f"episodes done) to {cfg.episodes} episodes", flush=True)

@@ -191,6 +191,7 @@ def training_success(rows, spec, path, window: int = SUCCESS_WINDOW) -> None:
             ax.legend(fontsize=8, loc="center left")
         ax.set_title(variant, fontsize=10)
         ax.set_xlabel("Episode")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # episodes are whole: no 2.5 on a short run
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
     fig.axes[0].set_ylabel(f"Ended on the target (last {window} episodes)")

@@ -1,15 +1,14 @@
 """The ``eval.py`` pipeline: a run directory in; Table 8, results.json, Figures 9-13, the GIF and policy files out.
 
-``evaluate_run_dir`` validates the run directory completely before anything is computed, builds every
-output in a temporary folder and only then moves the files into place, so a refused run directory
-leaves no file behind.
+``evaluate_run_dir`` checks its output folders and validates the run directory completely before anything
+is computed, builds every output (the policy files too) in a temporary folder and only then moves the
+files into place, all or none (``jaxnav.experiment.outputs``), so a refused or failed evaluation leaves
+no new file behind.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +21,8 @@ from jaxnav.experiment.planner_eval import parse_setting, planner_record
 from jaxnav.experiment.report import markdown_report
 from jaxnav.experiment.restore import load_run_dir
 from jaxnav.experiment.results import baseline_record, jsonable, run_record, starts_summary
-from jaxnav.experiment.rundir import RunDirError
+from jaxnav.experiment.outputs import StagedFiles
+from jaxnav.experiment.rundir import check_writable_dir
 from jaxnav.rollout import check_headings, random_starts_for
 
 # Output files written by ``evaluate_run_dir`` (the starts figure only with ``starts > 0``).
@@ -56,8 +56,9 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
                      headings: str = "wrapped", planner: str | None = None) -> dict:
     """The whole of ``eval.py``: validate, evaluate, write Table 8, results.json, Figures 9-13 and the GIF.
 
-    Everything is validated and built before the first file is written; the outputs are produced in a
-    temporary folder and moved into ``out`` (default: ``run_dir``) at the end. Returns the results dict.
+    Both output folders are checked and everything is validated and built before the first file is
+    written; the outputs are produced in a temporary folder and moved into ``out`` (default: ``run_dir``)
+    and ``export_policies`` at the end, all or none. Returns the results dict.
     ``headings`` names the random starts' heading range (``jaxnav.rollout.HEADINGS``); ``planner``, a
     SAMPLESxHORIZON setting, also drives the MPPI planner from the random starts (``planner_eval``).
     """
@@ -73,8 +74,9 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
         parse_setting(planner)
         if starts == 0:
             raise ValueError("--planner needs --starts N: it is evaluated on the random starts")
-    if out.exists() and not out.is_dir():
-        raise RunDirError(f"{out}: --out exists and is not a directory")
+    check_writable_dir(out, "--out")
+    if export_policies is not None:
+        check_writable_dir(export_policies, "--export-policies")
     exp, states, rows = load_run_dir(run_dir)
     others = [load_run_dir(d) for d in supplies]
     exp, states, rows, derived = derive_runs(exp, states, rows, derive, others)
@@ -121,8 +123,8 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     if planner is not None:
         results["planner"] = planner_record(exp, start_poses, planner, seed=seed)
 
-    tmp = Path(tempfile.mkdtemp(prefix="jaxnav-eval-"))
-    try:
+    with StagedFiles() as staged:
+        tmp = staged.folder(out)
         (tmp / RESULTS_FILE).write_text(json.dumps(jsonable(results), indent=2, allow_nan=True))
         (tmp / TABLE_FILE).write_text(markdown_report(results, rollouts.dt))
         np.savez_compressed(tmp / TRAJECTORIES_FILE, poses=rollouts.poses, ranges=rollouts.ranges,
@@ -138,15 +140,10 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
         figures.evaluation_gif(rollouts, exp.params, tmp / GIF_FILE)
         if start_out is not None:
             figures.starts_paths(exp.spec, start_poses, start_out, exp.params, tmp / STARTS_FIGURE_FILE)
-        out.mkdir(parents=True, exist_ok=True)
-        written = []
-        for path in sorted(tmp.iterdir()):
-            shutil.move(str(path), str(out / path.name))
-            written.append(str(out / path.name))
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    if export_policies is not None:
-        written += export_with_card(exp, states, results, export_policies, export_runs, export_name)
+        if export_policies is not None:
+            export_with_card(exp, states, results, export_policies, export_runs, export_name,
+                             stage=staged.folder(export_policies))
+        written = [str(p) for p in staged.commit()]
     results["out"] = str(out)
     results["written"] = written
     return results

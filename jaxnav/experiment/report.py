@@ -19,6 +19,26 @@ def derived_note(runs) -> str:
             "(jaxnav.experiment.derive).")
 
 
+def undertrained_note(results: dict) -> str:
+    """The runs that trained fewer episodes than their config.json asks (a run still training, or stopped)
+    or diverged, in one phrase ('' when none): the report's footnote and eval's console notice."""
+    total = results["config"]["episodes"]
+    return "; ".join(f"{r['reward']}/seed{r['seed']} trained {r['episodes_trained']} of {total} episodes"
+                     + (" (training diverged)" if r["training_diverged"] else "") for r in results["runs"]
+                     if r["episodes_trained"] < total or r["training_diverged"])
+
+
+def episodes_text(results: dict) -> str:
+    """'300 training episodes', or what the runs trained of them: '135 of 300 training episodes' ('130-135 of
+    300' over runs), as the footnote counts them."""
+    total = results["config"]["episodes"]
+    done = [r["episodes_trained"] for r in results["runs"]]
+    low, high = min(done, default=total), max(done, default=total)
+    if low >= total:
+        return f"{total} training episodes"
+    return f"{low if low == high else f'{low}-{high}'} of {total} training episodes"
+
+
 def markdown_report(results: dict, dt: float) -> str:
     """The ``table8.md`` report: Table 8 beside the paper's, outcomes, success rates and random starts."""
     cfg = results["config"]
@@ -28,7 +48,7 @@ def markdown_report(results: dict, dt: float) -> str:
     lines = [
         "# Table 8: result of the simulation (deterministic evaluation)",
         "",
-        f"Run directory `{results['run_dir']}`: preset `{cfg['preset']}`, {cfg['episodes']} training episodes, "
+        f"Run directory `{results['run_dir']}`: preset `{cfg['preset']}`, {episodes_text(results)}, "
         f"map `{cfg['map']}`, seed(s) {', '.join(map(str, seeds))}. One deterministic episode (action tanh(mean)) "
         f"per run from the start pose ({', '.join(f'{v:.2f}' for v in results['start'])}) to the target "
         f"({', '.join(f'{v:.2f}' for v in target)}), at most {cfg['max_steps']} steps of {dt:g} s.",
@@ -46,11 +66,8 @@ def markdown_report(results: dict, dt: float) -> str:
               + derived_note(results["runs"]), "",
               "## Success rate per reward variant", "",
               table8.markdown_success(results["variants"])]
-    undertrained = [r for r in results["runs"] if r["episodes_trained"] < cfg["episodes"] or r["training_diverged"]]
-    if undertrained:
-        lines += ["", "Note: " + "; ".join(
-            f"{r['reward']}/seed{r['seed']} trained {r['episodes_trained']} of {cfg['episodes']} episodes"
-            + (" (training diverged)" if r["training_diverged"] else "") for r in undertrained) + "."]
+    if undertrained_note(results):
+        lines += ["", f"Note: {undertrained_note(results)}."]
     if results.get("training"):
         last = next(iter(results["training"].values()))["last"]
         lines += ["", "## Training episodes: where they ended", "",
@@ -71,4 +88,4 @@ def markdown_report(results: dict, dt: float) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["markdown_report", "derived_note"]
+__all__ = ["markdown_report", "derived_note", "undertrained_note", "episodes_text"]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 from pathlib import Path
 
@@ -154,10 +155,25 @@ def default_out(cfg: ExperimentConfig) -> Path:
     return Path(cfg.out) if cfg.out else Path("runs") / cfg.preset
 
 
+def check_writable_dir(path, flag: str = "--out") -> None:
+    """Refuse an output folder (given as ``flag``) that is a file, would be made below a file or cannot be
+    written, in one line, so a command refuses before it computes anything."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise RunDirError(f"{path}: {flag} is a file, not a directory")
+    base = path
+    while not base.exists() and base != base.parent:  # the folder it would be made in
+        base = base.parent
+    if not base.is_dir():
+        raise RunDirError(f"{path}: {flag} cannot be made ({base} is a file)")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise RunDirError(f"{path}: {flag} is not writable" if base == path else
+                          f"{path}: {flag} cannot be made ({base} is not writable)")
+
+
 def check_out_dir(out: Path) -> None:
-    """Refuse an --out that is a file, before anything is built."""
-    if out.exists() and not out.is_dir():
-        raise RunDirError(f"{out}: --out is a file, not a directory")
+    """Refuse an --out that is a file or cannot be written, before anything is built."""
+    check_writable_dir(out, "--out")
 
 
 def resume_config(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
@@ -180,8 +196,8 @@ def resume_config(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
             continue
         line = f"{k}: run has {theirs!r}, command line has {ours!r}"
         if k == "episodes" and ours > theirs:
-            line += (f" (a run is continued for more episodes into a new directory: --extend {out} --episodes "
-                     f"{ours} --out NEW)")
+            line += (f" (a run is continued for more episodes into a new directory: `jaxnav-train --extend {out} "
+                     f"--episodes {ours} --out {out}-{ours}`)")
         diffs.append(line)
     if diffs:
         raise RunDirError(f"{out}: --resume with a different configuration (drop these flags, --resume reads "
@@ -215,8 +231,8 @@ def prepare_run_dir(cfg: ExperimentConfig, shared: bool = False) -> tuple[Path, 
             raise RunDirError(f"{out}: another configuration is training there (config.json differs)")
         return out, cfg, bool(checkpoint_sources(out))
     if out.exists() and any(out.iterdir()):
-        raise RunDirError(f"{out} already exists and is not empty; pass --resume to continue it or --out to "
-                          f"choose another directory (nothing was overwritten)")
+        raise RunDirError(f"{out} already exists and is not empty; continue it with `jaxnav-train --out {out} "
+                          f"--resume`, or choose another --out (nothing was overwritten)")
     out.mkdir(parents=True, exist_ok=True)
     cfg.out = str(out)
     write_text(out / CONFIG_FILE, cfg.to_json())
@@ -226,4 +242,5 @@ def prepare_run_dir(cfg: ExperimentConfig, shared: bool = False) -> tuple[Path, 
 __all__ = ["CONFIG_FILE", "METRICS_FILE", "CHECKPOINT_FILE", "SUMMARY_FILE", "TB_DIR", "RunDirError", "worker_tag",
            "checkpoint_file", "metrics_file", "status_file", "worker_log_file", "tb_dir", "checkpoint_sources",
            "write_text", "read_config", "fingerprint", "config_fingerprint", "stored_fingerprint",
-           "check_fingerprint", "default_out", "check_out_dir", "resume_config", "prepare_run_dir"]
+           "check_fingerprint", "default_out", "check_writable_dir", "check_out_dir", "resume_config",
+           "prepare_run_dir"]

@@ -34,6 +34,7 @@ def settle_config(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
     then resumed); with --resume the run's own config.json is read, which the fields in ``explicit`` (given
     on the command line; None: every field, for API callers) may not contradict; otherwise ``run_group``
     -1 is decided for this machine."""
+    check_out_dir(default_out(cfg))  # the output location first, before anything is built or computed
     if cfg.extend and not cfg.resume:
         cfg, explicit = start_extension(cfg, explicit), None
     return resume_config(cfg, explicit) if cfg.resume else resolve_run_group(cfg)
