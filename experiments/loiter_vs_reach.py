@@ -56,9 +56,10 @@ def components(policy, steps: int = 300):
     env, params = jaxnav.make("paper")
     params = with_path_distance(params)  # every term, path_progress included, whichever reward scores it
     obs, state = env.reset(jax.random.PRNGKey(0), params)
+    step, act = jax.jit(env.step_env), jax.jit(policy.act)  # compiled once, not dispatched op by op
     rows, reason = [], "running"
     for _ in range(steps):
-        obs, state, _, terminated, truncated, info = env.step_env(None, state, policy.act(obs), params)
+        obs, state, _, terminated, truncated, info = step(None, state, act(obs), params)
         rows.append(np.asarray(info["reward_components"], np.float64))
         if terminated or truncated:
             reason = jaxnav.DONE_REASONS[int(info["done_reason"])]
