@@ -27,8 +27,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 import jaxnav  # noqa: E402
@@ -61,7 +59,9 @@ def outcome(name: str, kind: str, task: str, out: dict, params, planner_n: int) 
 
 
 def rate(part: dict) -> str:
-    """'k/n = r % (lo-hi)'."""
+    """'k/n = r % (lo-hi)', or '-' for no starts."""
+    if not part["n"]:
+        return "-"
     low, high = part["interval"]
     return (f"{part['reached']}/{part['n']} = {100 * part['reached'] / part['n']:.1f} % "
             f"({100 * low:.0f}-{100 * high:.0f})")
@@ -73,19 +73,21 @@ def failures(part: dict) -> str:
 
 
 def markdown(rows: list[dict], ranges, n: int, m: int, setting: str) -> str:
-    """One table per heading range: every row on all starts and on the planner's starts."""
+    """One table per heading range: every row on all starts and, with a planner (``m`` > 0), on its starts."""
     lines = []
     for h in ranges:
-        lines += [f"Headings {h} {HEADINGS[h][1]}: {n} starts for the policies and controllers, the first {m} of them "
-                  f"for the planner ({setting})", "",
-                  f"| | task | reached, {n} starts (95 % CI) | failures | reached, the first {m} (95 % CI) | failures |",
-                  "|---|---|---|---|---|---|"]
+        planner = f", the first {m} of them for the planner ({setting})" if m else ""
+        subset = f" | reached, the first {m} (95 % CI) | failures" if m else ""
+        lines += [f"Headings {h} {HEADINGS[h][1]}: {n} starts for the policies and controllers{planner}", "",
+                  f"| | task | reached, {n} starts (95 % CI) | failures{subset} |",
+                  "|---|---|---|---|" + ("---|---|" if m else "")]
         for r in (r for r in rows if r["headings"] == h):
             name = r["name"] + (" (knows the map)" if r["kind"] == "planner" else "")
             whole = r["all"] if r["kind"] != "planner" else None
-            lines.append(f"| {name} | {r['task']} | {rate(whole) if whole else '-'} | "
-                         f"{failures(whole) if whole else '-'} | {rate(r['planner_starts'])} | "
-                         f"{failures(r['planner_starts'])} |")
+            cells = [name, r["task"], rate(whole) if whole else "-", failures(whole) if whole else "-"]
+            if m:
+                cells += [rate(r["planner_starts"]), failures(r["planner_starts"])]
+            lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
 
