@@ -103,8 +103,8 @@ def test_step_compiles_once_across_rewards_and_maps():
     step = jax.jit(counted_step)
     capacity = 16
     paper = maps.paper_map().with_box_capacity(capacity)
-    rnd = maps.random_map(jax.random.PRNGKey(3), shape=paper.shape, num_blocks=capacity,
-                          keep_clear=(START, TARGET)).with_box_capacity(capacity)
+    draw = jax.jit(lambda key: maps.random_map(key, shape=paper.shape, num_blocks=capacity, keep_clear=(START, TARGET)))
+    rnd = draw(jax.random.PRNGKey(3)).with_box_capacity(capacity)  # jitted: one program, not op by op
     assert not np.array_equal(np.asarray(paper.grid), np.asarray(rnd.grid))
     first_obs = []
     for occ in (paper, rnd):

@@ -320,7 +320,7 @@ def test_a_screen_keeps_its_config_and_metrics_only(screen, tmp_path):
 @pytest.mark.slow
 @pytest.mark.integration
 def test_loiter_vs_reach_regenerates():
-    """paper/loiter-vs-reach.md is experiments/loiter_vs_reach.py's output (about 4 minutes on two cores)."""
+    """paper/loiter-vs-reach.md is experiments/loiter_vs_reach.py's output."""
     script = load_experiment("loiter_vs_reach")
     recorded = (RESULTS / "paper" / "loiter-vs-reach.md").read_text()
     printed = subprocess.run([sys.executable, str(Path(script.__file__))], cwd=REPO, capture_output=True, text=True,
