@@ -1,4 +1,5 @@
-"""One process per core: worker-split equality, a killed or failing worker, resume, summaries, two hosts.
+"""Several processes, one jax.distributed job: --workers and processes started by hand (--coordinator), equal
+to one process byte for byte; stopped, killed or failing processes; resume with any count; summaries.
 
 The tests that start train.py are marked integration. Their processes share the test session's compilation
 cache (tests/conftest.py), except the one-core test's, which must compile for themselves; the runs that
@@ -16,9 +17,10 @@ from pathlib import Path
 
 import pytest
 
+from jaxnav.experiment.distributed import AFTER_ERROR_SECONDS
 from jaxnav.experiment.rundir import RunDirError
 from jaxnav.experiment.runs import shard_indices
-from jaxnav.experiment.workers import SINGLE_THREAD_XLA, parse_worker, resolve_workers, started_on_core
+from jaxnav.experiment.workers import SINGLE_THREAD_XLA, free_port, resolve_workers, started_on_core
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = ["--preset", "smoke", "--no-progress", "--no-evaluate", "--run-group", "2"]
@@ -68,16 +70,22 @@ def children(pid: int) -> list[int]:
     return found
 
 
-def worker_pid(parent: subprocess.Popen, worker: str) -> int | None:
-    """The PID of the child of ``parent`` started with ``--worker WORKER`` (read from its /proc cmdline)."""
-    for pid in children(parent.pid):
-        try:
-            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if any(a == b"--worker" and v == worker.encode() for a, v in zip(argv, argv[1:])):
-            return pid
-    return None
+def job(run: Path, *args: str, port: int | None = None) -> list[subprocess.Popen]:
+    """Two train.py processes started by hand as one jax.distributed job (--coordinator on the loopback), with
+    the XLA flags --workers gives its processes, so they load what ``two_workers`` compiled (those flags change
+    no bits: ``two_workers`` matches ``one_process``, which runs without them)."""
+    port = port or free_port()
+    return [train("--out", str(run), "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
+                  "--process-id", str(k), *args, wait=False, xla_flags=SINGLE_THREAD_XLA) for k in range(2)]
+
+
+def finish(procs: list[subprocess.Popen], timeout: int = 600) -> list[tuple[int, str, str]]:
+    """(exit code, stdout, stderr) of each process, once it ends."""
+    ended = []
+    for p in procs:
+        out, err = p.communicate(timeout=timeout)
+        ended.append((p.returncode, out, err))
+    return ended
 
 
 def stopped(pid: int) -> bool:
@@ -102,10 +110,12 @@ def one_process(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def two_workers(one_process, tmp_path_factory) -> Path:
-    """The same four runs on two worker processes."""
+    """The same four runs on two worker processes (--workers 2: a local jax.distributed job); the parent's
+    output, where process 0 speaks, is kept beside the run as ``two.out``."""
     run = tmp_path_factory.mktemp("w") / "two"
     proc = train("--episodes", str(EPISODES), "--workers", "2", "--out", str(run))
     assert proc.returncode == 0, proc.stderr
+    (run.parent / "two.out").write_text(proc.stdout)
     return run
 
 
@@ -135,11 +145,12 @@ def test_summary_counts_every_worker_without_compilation(one_process, two_worker
 @integration
 @pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="needs sched_getaffinity")
 def test_plain_workers_compile_for_every_core(two_workers):
-    """Workers started without --one-core-workers see every usable core at their start (their logs say so)."""
+    """Workers started without --one-core-workers see every usable core at their start (process 0 says so on
+    the terminal, process 1 in its log)."""
     cores = len(os.sched_getaffinity(0))
     seen = f"XLA compiles for the {cores} core{'s' if cores > 1 else ''} the process saw"
-    for k in range(2):
-        assert seen in (two_workers / f"worker-w{k}of2.log").read_text()
+    assert seen in (two_workers.parent / "two.out").read_text()
+    assert seen in (two_workers / "worker-w1of2.log").read_text()
 
 
 @integration
@@ -153,64 +164,86 @@ def test_eval_reads_worker_checkpoints(one_process, two_workers, tmp_path):
 
 
 @integration
-@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="finds the worker's PID in /proc")
-def test_a_killed_worker_stops_the_run_and_resume_finishes(two_workers, tmp_path):
-    """kill -9 of one worker: one message naming it and its runs, exit 2, checkpoints kept; --resume completes
-    with the metrics of the uninterrupted run."""
-    run = tmp_path / "killed"
-    parent = train("--episodes", str(EPISODES), "--workers", "2", "--out", str(run), wait=False)
-    deadline, worker = time.time() + 300, None
-    while time.time() < deadline and parent.poll() is None and worker is None:
-        if (run / "checkpoint-w1of2.npz").exists() and (run / "status-w1of2.json").exists():
-            worker = worker_pid(parent, "1/2")
-        time.sleep(0.02)
-    assert parent.poll() is None, "the run ended before a worker could be killed"
-    assert worker is not None, "worker 1 not found among the children of train.py"
-    # Held from its first checkpoint until the kill, so the kill finds it training whatever the load.
-    assert stopped(worker), f"worker 1 finished its {EPISODES} episodes before it could be stopped"
-    while not (run / "checkpoint-w0of2.npz").exists() and parent.poll() is None:
-        time.sleep(0.02)
-    os.kill(worker, signal.SIGKILL)
-    out, err = parent.communicate(timeout=300)
-    assert parent.returncode == 2, out + err
-    line = err.strip().splitlines()
-    assert len(line) == 1 and "worker 1 (runs RFWSR/seed0, RFWSRAC/seed0) died (signal SIGKILL)" in line[0]
-    assert (run / "checkpoint-w0of2.npz").exists() and (run / "checkpoint-w1of2.npz").exists()
+def test_two_processes_by_hand_match_one_process(two_workers, one_process, tmp_path):
+    """Two processes started by hand (--coordinator 127.0.0.1:PORT --num-processes 2 --process-id 0|1) train
+    one directory: its metrics.csv is byte-identical to one process's, and no file needs moving."""
+    run = tmp_path / "hand"
+    results = finish(job(run, "--episodes", str(EPISODES)))
+    assert [code for code, _, _ in results] == [0, 0], results
+    assert (run / "metrics.csv").read_bytes() == (one_process / "metrics.csv").read_bytes()
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["workers"] == 2 and summary["episodes_done"] == [EPISODES] * 4
+    done = [line for line in results[0][1].splitlines() if line.startswith("done:")]
+    session = summary["this_session"]
+    assert done == [f"done: {run} ({session['env_steps']:,} env steps in {session['wall_seconds']:,.1f} s on 2 "
+                    f"processes, {session['env_steps_per_second']:,.1f} steps/s)"]  # the final line is summary.json's
+    config = json.loads((run / "config.json").read_text())
+    assert config["coordinator"] == "" and config["process_id"] == -1  # how one command ran is not the run
+
+
+@integration
+def test_stopped_processes_resume_to_the_uninterrupted_run(two_workers, tmp_path):
+    """SIGINT to both processes of a job: each checkpoints and exits 130; the same two commands with --resume
+    end with the metrics of the uninterrupted run."""
+    run = tmp_path / "stopped"
+    procs = job(run, "--episodes", str(EPISODES))
+    deadline = time.time() + 300
+    while not all((run / f"checkpoint-w{k}of2.npz").exists() for k in range(2)) and time.time() < deadline:
+        assert all(p.poll() is None for p in procs), finish(procs)
+        time.sleep(0.05)
+    for p in procs:
+        p.send_signal(signal.SIGINT)
+    results = finish(procs)
+    assert [code for code, _, _ in results] == [130, 130], results
     assert json.loads((run / "status-w1of2.json").read_text())["episodes"] != [EPISODES] * 2  # stopped midway
-    proc = train("--out", str(run), "--resume", "--workers", "2")
-    assert proc.returncode == 0, proc.stderr
+    results = finish(job(run, "--resume"))
+    assert [code for code, _, _ in results] == [0, 0], results
+    assert (run / "metrics.csv").read_bytes() == (two_workers / "metrics.csv").read_bytes()
+
+
+@integration
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="holds the process with SIGSTOP, seen in /proc")
+def test_a_killed_process_stops_the_job_and_resume_finishes(two_workers, tmp_path):
+    """kill -9 of process 1: process 0 checkpoints and exits 2 within the documented time, with one line naming
+    process 1 and its runs; every checkpoint is kept; the same commands with --resume end with the metrics of
+    the uninterrupted run."""
+    run = tmp_path / "killed"
+    procs = job(run, "--episodes", str(EPISODES))
+    deadline = time.time() + 300
+    while not (run / "checkpoint-w1of2.npz").exists() and time.time() < deadline:
+        assert all(p.poll() is None for p in procs), finish(procs)
+        time.sleep(0.02)
+    # Held from its first checkpoint until the kill, so the kill finds it training whatever the load.
+    assert stopped(procs[1].pid), f"process 1 finished its {EPISODES} episodes before it could be stopped"
+    os.kill(procs[1].pid, signal.SIGKILL)
+    killed = time.monotonic()
+    code, _, err = finish(procs[:1])[0]
+    took = time.monotonic() - killed
+    procs[1].communicate(timeout=60)
+    assert code == 2, err
+    line = err.strip().splitlines()
+    assert len(line) == 1 and "process 1 of 2 (runs RFWSR/seed0, RFWSRAC/seed0) died" in line[0], err
+    assert took < AFTER_ERROR_SECONDS + 15, took  # docs/cluster.md: a killed process is named in about 5 s
+    assert (run / "checkpoint-w0of2.npz").exists() and (run / "checkpoint-w1of2.npz").exists()
+    (run / "checkpoint-w1of2.npz.k1ll3d.tmp").write_bytes(b"half")  # what a kill during a checkpoint leaves
+    results = finish(job(run, "--resume"))
+    assert [code for code, _, _ in results] == [0, 0], results
+    assert not (run / "checkpoint-w1of2.npz.k1ll3d.tmp").exists()
+    assert "removed what a killed process left half-written: checkpoint-w1of2.npz.k1ll3d.tmp" in results[1][1]
     assert json.loads((run / "summary.json").read_text())["episodes_done"] == [EPISODES] * 4
     assert (run / "metrics.csv").read_bytes() == (two_workers / "metrics.csv").read_bytes()
 
 
 @integration
-def test_a_failing_worker_names_its_error(two_workers, tmp_path):
-    """A worker that stops on an error (a corrupt checkpoint) ends the run with its message, exit 2."""
+def test_a_failing_process_names_its_error(two_workers, tmp_path):
+    """A process that refuses (a corrupt checkpoint part) stops the job with its message, exit 2, one line."""
     run = copy_run(two_workers, tmp_path / "failing")
     (run / "checkpoint-w1of2.npz").write_bytes(b"broken")
     proc = train("--out", str(run), "--resume", "--workers", "2")
     assert proc.returncode == 2
     err = proc.stderr.strip().splitlines()
-    assert len(err) == 1 and "died (exit code 2)" in err[0] and "corrupt or truncated" in err[0], err
+    assert len(err) == 1 and "corrupt or truncated" in err[0], err
     assert (run / "checkpoint-w0of2.npz").exists()
-
-
-@integration
-def test_two_hosts_then_merge(two_workers, tmp_path):
-    """Two processes playing two hosts (--worker 0/2, --worker 1/2) into one directory, then a merge.
-
-    The hosts run with the XLA flags that --workers gives its workers, so they load what two_workers
-    compiled; those flags change no bits (two_workers matches one_process, which runs without them)."""
-    run = tmp_path / "hosts"
-    hosts = [train("--episodes", str(EPISODES), "--out", str(run), "--worker", f"{k}/2", wait=False,
-                   xla_flags=SINGLE_THREAD_XLA) for k in range(2)]
-    for host in hosts:
-        out, err = host.communicate(timeout=600)
-        assert host.returncode == 0, out + err
-    proc = train("--out", str(run), "--resume", "--workers", "2")
-    assert proc.returncode == 0, proc.stderr
-    assert (run / "metrics.csv").read_bytes() == (two_workers / "metrics.csv").read_bytes()
-    assert json.loads((run / "summary.json").read_text())["workers"] == 2
 
 
 @integration
@@ -231,9 +264,6 @@ def test_worker_counts_and_shares():
         resolve_workers("0", 4)
     assert [list(shard_indices(10, k, 2, 5)) for k in range(2)] == [[0, 1, 2, 3, 4], [5, 6, 7, 8, 9]]
     assert [list(shard_indices(6, k, 2, 2)) for k in range(2)] == [[0, 1, 2, 3], [4, 5]]  # whole groups
-    assert parse_worker("1/2") == (1, 2)
-    with pytest.raises(RunDirError, match="0 <= k < n"):
-        parse_worker("2/2")
 
 
 @integration
@@ -255,8 +285,8 @@ def test_one_core_workers_compute_what_a_one_core_process_computes(tmp_path):
     assert alone.returncode == 0, err
     assert proc.returncode == 0, proc.stderr
     assert (two / "metrics.csv").read_bytes() == (one / "metrics.csv").read_bytes()
-    for k in range(2):
-        assert "XLA compiles for the 1 core the process saw" in (two / f"worker-w{k}of2.log").read_text()
+    for said in (proc.stdout, (two / "worker-w1of2.log").read_text()):  # process 0 here, process 1 in its log
+        assert "XLA compiles for the 1 core the process saw" in said
     assert json.loads((two / "config.json").read_text())["one_core_workers"] is True
 
 

@@ -8,7 +8,8 @@ Its modules, each one concern, importing only the world, the learner and the mod
 - ``rundir``: a run directory's files, config.json, fingerprints, creating and resuming one
 - ``metrics``: metrics.csv; ``locks``: who trains a directory now; ``summary``: summary.json, worker status
 - ``restore``: checkpoints read back (any worker layout); ``extend``: --extend; ``tb_logger``: TensorBoard
-- ``training``: the training of one process or worker; ``workers``: one worker process per core
+- ``distributed``: a jax.distributed job's processes, their agreement, the merged files
+- ``training``: the training of one process (or of one process's share); ``workers``: --workers' local job
 - ``table8``: Table 8 (Eq. 17, 18); ``evaluation``: deterministic episodes of the runs and the controller
 - ``results``: results.json's records; ``report``: table8.md; ``figures``: Figures 9-13 (matplotlib)
 - ``derive``: runs that need no training; ``export``: policy files of runs and their card

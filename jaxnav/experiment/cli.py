@@ -7,6 +7,7 @@ repository's top are thin wrappers, so a pip-installed package has the whole exp
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import shlex
@@ -14,9 +15,9 @@ import sys
 from pathlib import Path
 
 from jaxnav.errors import JaxnavError
-from jaxnav.experiment import workers
+from jaxnav.experiment import distributed, workers
 from jaxnav.experiment.config import BriefUsageParser, parse_command_line
-from jaxnav.experiment.locks import RunDirBusy
+from jaxnav.experiment.locks import RunDirBusy, held_by_parent
 from jaxnav.experiment.pipeline import evaluate_run_dir
 from jaxnav.experiment.report import undertrained_note
 from jaxnav.experiment.planner_eval import DEFAULT_SETTING, parse_setting
@@ -96,10 +97,59 @@ def _train_all(cfg, explicit):
         out, result = train(cfg)
         return out, result, result is not None
     out, summary = workers.train_workers(cfg, count)
-    print(f"done: {out} ({summary['this_session']['env_steps']:,} env steps in "
-          f"{summary['this_session']['wall_seconds']:,.0f} s on {count} workers, "
-          f"{summary['this_session']['env_steps_per_second']:,.1f} steps/s)")
+    _print_done(out, summary)
     return out, None, summary["this_session"]["env_steps"] > 0
+
+
+def _print_done(out, summary: dict) -> None:
+    """The final line of several processes' training, from summary.json (so the two agree)."""
+    session = summary["this_session"]
+    print(f"done: {out} ({session['env_steps']:,} env steps in {session['wall_seconds']:,.1f} s on "
+          f"{summary['workers']} processes, {session['env_steps_per_second']:,.1f} steps/s)")
+
+
+def _job_main(cfg, explicit) -> int:
+    """train.py as one process of a jax.distributed job: its share of the runs, its exit code. An outcome the
+    processes agreed on ends through JAX's shutdown barrier; one of this process alone, or another process
+    lost, ends it at once (``distributed.abandon``), its last word left for the others."""
+    prog = _prog("train")
+    try:
+        job = distributed.initialize(cfg)  # before anything starts a JAX backend
+    except JaxnavError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return 2
+    quiet = held_by_parent(cfg.out or "runs/" + cfg.preset)  # started by --workers, which reports for the job
+    try:
+        workers.pin_to_assigned_core()  # a process of --workers: on its own core once XLA has started
+        out, result = train(settle_config(cfg, explicit), job=job)
+    except distributed.ProcessLost as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        distributed.abandon(job, str(err), 2)
+    except BaseException as err:
+        stopped = isinstance(err, KeyboardInterrupt)
+        if not job.agreed_exit:  # the others learn it from here (a second Ctrl-C: at once)
+            word = " ".join(str(err).split()) or type(err).__name__
+            if not stopped:
+                print(f"{prog}: error: {word}", file=sys.stderr)
+            distributed.abandon(job, word, 130 if stopped else 2)
+        distributed.shutdown(job)
+        if stopped:
+            if not quiet:
+                print(f"\n{prog}: interrupted; every process checkpointed; continue with the same commands and "
+                      f"--resume", file=sys.stderr)
+            return 130
+        if isinstance(err, JaxnavError):
+            print(f"{prog}: error: {' '.join(str(err).split())}", file=sys.stderr)
+            return BUSY_EXIT_CODE if isinstance(err, RunDirBusy) else 2
+        raise
+    distributed.shutdown(job)
+    if not quiet:
+        if job.index == 0 and result is not None and job.count > 1:
+            _print_done(out, json.loads((Path(out) / "summary.json").read_text()))
+        elif result is not None:
+            print(f"done: {out}, process {job.index} of {job.count} ({result.env_steps:,} env steps)")
+        print(f"next: {_command('eval')} {out}")  # a job's processes leave the evaluation to eval.py
+    return 0
 
 
 BUSY_EXIT_CODE = 75  # EX_TEMPFAIL: another process trains the run directory now; try again later
@@ -108,14 +158,14 @@ BUSY_EXIT_CODE = 75  # EX_TEMPFAIL: another process trains the run directory now
 def train_main(argv=None) -> int:
     """train.py: parse, build, run, report."""
     cfg, explicit = parse_command_line(argv, description=TRAIN_DOC.splitlines()[0], prog=_prog("train"))
+    if distributed.requested(cfg):  # one process of a jax.distributed job (--workers starts such processes)
+        return _job_main(cfg, explicit)
     try:
-        if cfg.worker:  # one worker's share (started by --workers, or by hand on one of several hosts)
-            workers.pin_to_assigned_core()
-            worker = workers.parse_worker(cfg.worker)
-            out, result = train(settle_config(cfg, explicit), worker=worker)
-            trained = result is not None
-        else:
-            out, result, trained = _train_all(cfg, explicit)
+        out, result, trained = _train_all(cfg, explicit)
+    except workers.WorkerFailed as err:
+        if str(err):  # else process 0 of the job said why, on this terminal
+            print(f"{_prog('train')}: error: {err}", file=sys.stderr)
+        return 2
     except RunDirBusy as err:
         print(f"{_prog('train')}: error: {_as_invoked(err)}", file=sys.stderr)
         return BUSY_EXIT_CODE
@@ -143,7 +193,7 @@ def train_main(argv=None) -> int:
     if result is not None:
         rate = result.env_steps / max(result.wall_seconds, 1e-9)
         print(f"done: {out} ({result.env_steps:,} env steps in {result.wall_seconds:,.1f} s, {rate:,.1f} steps/s)")
-    if cfg.worker or not cfg.evaluate or not trained:  # a finished run resumed trains nothing: eval.py is there
+    if not cfg.evaluate or not trained:  # a finished run resumed trains nothing: eval.py is there
         print(f"next: {_command('eval')} {out}")
         return 0
     print(f"evaluating {out} (as {_command('eval')} does; --no-evaluate skips it)", flush=True)

@@ -48,6 +48,10 @@ CONFIG_FORMAT_NAME = "jaxnav-config"
 CONFIG_VERSION = 1
 CONFIG_FORMAT = f"{CONFIG_FORMAT_NAME}/{CONFIG_VERSION}"
 
+# Fields of older versions that config.json files may still hold, read and fingerprinted as if absent: worker
+# (--worker k/n, whose job a jax.distributed job's processes do now; it never changed what is computed).
+RETIRED_FIELDS = frozenset({"worker"})
+
 # The fields that count or space things out: each must be a positive integer.
 COUNT_FIELDS = ("episodes", "max_steps", "batch_size", "buffer_size", "max_minibatches", "chunk_steps",
                 "checkpoint_every")
@@ -227,8 +231,16 @@ class ExperimentConfig:
                                    free=PINNING)
     oversubscribe: bool = _opt(False, "allow --workers above the usable cores on a CPU (the workers then share "
                                       "cores, each slower)", free=PROCESSES)
-    worker: str = _opt("", "k/n: train only worker k's share of n (what --workers starts; on several hosts, "
-                           "host k runs --worker k/n)", free=PROCESSES)
+    distributed: bool = _opt(False, "be one process of a jax.distributed job whose coordinator, size and process "
+                                    "ids the cluster provides (SLURM, Open MPI, ...: jax.distributed.initialize() "
+                                    "detects them); each process trains its share of the runs (docs/cluster.md)",
+                             free=PROCESSES)
+    coordinator: str = _opt("", "HOST:PORT of process 0 of a jax.distributed job started by hand, with "
+                                "--num-processes and --process-id (docs/cluster.md)", free=PROCESSES)
+    num_processes: int = _opt(0, "processes of the jax.distributed job (with --coordinator; 0: not one)",
+                              free=PROCESSES)
+    process_id: int = _opt(-1, "this process's id in the jax.distributed job, 0 to --num-processes - 1 (with "
+                               "--coordinator; -1: not one)", free=PROCESSES)
     out: str = _opt("", "run directory (default runs/<preset>)", free=SESSION)
     resume: bool = _opt(False, "continue the run directory's last checkpoint instead of refusing to overwrite it",
                         free=SESSION)
@@ -263,13 +275,29 @@ class ExperimentConfig:
             if value < 1:
                 raise JaxnavError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
         self._check_workers()
-        if self.extend and (self.resume or self.worker):
-            raise ValueError(f"--extend starts a new run directory from another run; "
-                             f"{'--resume' if self.resume else '--worker'} "
-                             f"continues one (after an interruption, continue the new one with --resume alone)")
+        self._check_processes()
+        if self.extend and (self.resume or self.distributed or self.coordinator):
+            raise ValueError(f"--extend starts a new run directory from another run, in one process; "
+                             f"{'--resume' if self.resume else 'a jax.distributed job'} "
+                             f"continues one (after an interruption, continue the new one with --resume)")
         runs = self.num_runs
         if self.run_group < -1 or (self.run_group > 0 and runs % self.run_group):
             raise ValueError(f"--run-group must be -1, 0 or a divisor of the {runs} runs, got {self.run_group}")
+
+    def _check_processes(self) -> None:
+        """Refuse an incomplete or inconsistent jax.distributed job (--coordinator, --num-processes, --process-id),
+        or one combined with --workers."""
+        given = [bool(self.coordinator), self.num_processes != 0, self.process_id != -1]
+        if any(given) and not all(given) and not self.distributed:
+            raise JaxnavError("--coordinator HOST:PORT, --num-processes N and --process-id K go together (or "
+                              "--distributed, where the cluster provides them)")
+        if self.num_processes < 0 or (self.num_processes and not 0 <= self.process_id < self.num_processes) or (
+                self.process_id < -1):
+            raise JaxnavError(f"--process-id must be 0 to --num-processes - 1, got --process-id {self.process_id} "
+                              f"--num-processes {self.num_processes}")
+        if (any(given) or self.distributed) and str(self.workers) not in ("auto", "1"):
+            raise JaxnavError("--workers starts the processes of one host; a process of a jax.distributed job "
+                              "(--distributed, --coordinator) trains its share itself")
 
     def _check_workers(self) -> None:
         """Refuse a --workers that is not auto or a positive count, or (on a CPU, unless --oversubscribe) one
@@ -300,6 +328,8 @@ class ExperimentConfig:
         data = json.loads(text)
         if not isinstance(data, dict):
             raise ValueError("config.json must hold a JSON object")
+        for name in RETIRED_FIELDS:
+            data.pop(name, None)
         version = config_format_version(data.pop(FORMAT_KEY, CONFIG_FORMAT))
         known = {f.name: f for f in fields(cls)}
         unknown = sorted(set(data) - set(known))

@@ -1,7 +1,8 @@
 """Who trains a run directory now: advisory locks held while a process (or a layout of workers) trains it.
 
-One process (or the parent of ``--workers``) holds ``.train.lock`` exclusively; a worker holds its own
-``.train-w<k>of<n>.lock`` exclusively and ``.train.lock`` shared, unless its parent holds that for it.
+One process (or the parent of ``--workers``) holds ``.train.lock`` exclusively; process k of a job of n
+holds its own ``.train-w<k>of<n>.lock`` exclusively and ``.train.lock`` shared, unless its parent holds that
+for it.
 A lock goes when its process ends, however it ends, so a killed run never leaves a stale one.
 """
 
@@ -67,10 +68,16 @@ def training_lock(out, worker: tuple[int, int] = (0, 1)):
             lock.close()
 
 
+def held_by_parent(out) -> bool:
+    """Whether this process was started by ``--workers`` for ``out`` (its parent holds the lock and reports)."""
+    return os.environ.get(PARENT_LOCK_ENV) == str(Path(out).resolve())
+
+
 def training_elsewhere(run_dir) -> bool:
     """Whether a live process is training ``run_dir`` now (it holds one of the directory's locks)."""
     run_dir = Path(run_dir)
     return run_dir.is_dir() and any(is_locked(p) for p in run_dir.glob(".train*.lock"))
 
 
-__all__ = ["DIR_LOCK", "PARENT_LOCK_ENV", "RunDirBusy", "worker_lock_name", "training_lock", "training_elsewhere"]
+__all__ = ["DIR_LOCK", "PARENT_LOCK_ENV", "RunDirBusy", "worker_lock_name", "training_lock", "held_by_parent",
+           "training_elsewhere"]

@@ -2,13 +2,15 @@
 
 A run directory holds ``config.json`` (everything to rerun it), ``metrics.csv`` (one row per run and
 episode), ``checkpoint.npz`` (the full training state, atomic), ``summary.json`` and TensorBoard logs
-in ``tb/``. Worker k of n writes ``checkpoint-w<k>of<n>.npz``, ``metrics-w<k>of<n>.csv``,
-``status-w<k>of<n>.json`` and ``worker-w<k>of<n>.log`` instead; each name is built by one function
+in ``tb/``. Process k of a job of n (``jaxnav.experiment.distributed``) writes its part,
+``checkpoint-w<k>of<n>.npz`` with ``metrics-w<k>of<n>.csv``, and ``status-w<k>of<n>.json`` (``--workers``:
+also ``worker-w<k>of<n>.log``), and process 0 the merged ``metrics.csv``; each name is built by one function
 here. A directory is never overwritten silently: ``--resume`` continues it, anything else is refused.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -17,8 +19,8 @@ from pathlib import Path
 
 from jaxnav._files import atomic_write
 from jaxnav.errors import JaxnavError
-from jaxnav.experiment.config import (FINGERPRINT_FREE, FORMAT_KEY, NAME, RESUME_TAKES, ExperimentConfig,
-                                     NewerConfigError, free_fields)
+from jaxnav.experiment.config import (FINGERPRINT_FREE, FORMAT_KEY, NAME, PROCESSES, RESUME_TAKES, RETIRED_FIELDS,
+                                     ExperimentConfig, NewerConfigError, free_fields)
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
@@ -107,7 +109,7 @@ def read_config(run_dir) -> ExperimentConfig:
 def fingerprint(data: dict) -> str:
     """sha256 of a config's fields as JSON, without those that do not change what is computed
     (``config.FINGERPRINT_FREE``) and without the file's format key (files written before it keep their hash)."""
-    kept = {k: v for k, v in data.items() if k not in FINGERPRINT_FREE and k != FORMAT_KEY}
+    kept = {k: v for k, v in data.items() if k not in FINGERPRINT_FREE and k not in RETIRED_FIELDS and k != FORMAT_KEY}
     return hashlib.sha256(json.dumps(kept, sort_keys=True).encode()).hexdigest()
 
 
@@ -203,8 +205,9 @@ def resume_config(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
         raise RunDirError(f"{out}: --resume with a different configuration (drop these flags, --resume reads "
                           f"{CONFIG_FILE}):\n  " + "\n  ".join(diffs))
     # What this command says of how it runs; extend stays as config.json records it (an extended run's source).
-    stored.progress, stored.workers, stored.worker = cfg.progress, cfg.workers, cfg.worker
-    stored.oversubscribe = cfg.oversubscribe
+    stored.progress = cfg.progress
+    for name in free_fields(PROCESSES):  # how this command's processes split the runs
+        setattr(stored, name, getattr(cfg, name))
     stored.out = str(out)
     stored.resume = True
     return stored
@@ -226,7 +229,7 @@ def prepare_run_dir(cfg: ExperimentConfig, shared: bool = False) -> tuple[Path, 
         out.mkdir(parents=True, exist_ok=True)
         cfg.out = str(out)
         if not (out / CONFIG_FILE).exists():
-            write_text(out / CONFIG_FILE, cfg.to_json())
+            write_text(out / CONFIG_FILE, recorded(cfg).to_json())
         if config_fingerprint(read_config(out)) != config_fingerprint(cfg):
             raise RunDirError(f"{out}: another configuration is training there (config.json differs)")
         return out, cfg, bool(checkpoint_sources(out))
@@ -235,12 +238,30 @@ def prepare_run_dir(cfg: ExperimentConfig, shared: bool = False) -> tuple[Path, 
                           f"--resume`, or choose another --out (nothing was overwritten)")
     out.mkdir(parents=True, exist_ok=True)
     cfg.out = str(out)
-    write_text(out / CONFIG_FILE, cfg.to_json())
+    write_text(out / CONFIG_FILE, recorded(cfg).to_json())
     return out, cfg, False
+
+
+def recorded(cfg: ExperimentConfig) -> ExperimentConfig:
+    """``cfg`` as config.json records it: without the address and place of one jax.distributed process
+    (how one command ran, never what the run is)."""
+    return dataclasses.replace(cfg, distributed=False, coordinator="", num_processes=0, process_id=-1)
+
+
+def remove_leftovers(run_dir, mine) -> list[str]:
+    """Delete the temporary files that a killed process left half-written (``<name>.<random>.tmp`` of an
+    atomic write) of the files ``<name>`` for which ``mine(name)`` holds (those no other live process
+    writes). Returns the names removed."""
+    removed = []
+    for path in sorted(Path(run_dir).glob("*.tmp")):
+        if mine(path.name.rsplit(".", 2)[0]) and path.is_file():
+            path.unlink(missing_ok=True)
+            removed.append(path.name)
+    return removed
 
 
 __all__ = ["CONFIG_FILE", "METRICS_FILE", "CHECKPOINT_FILE", "SUMMARY_FILE", "TB_DIR", "RunDirError", "worker_tag",
            "checkpoint_file", "metrics_file", "status_file", "worker_log_file", "tb_dir", "checkpoint_sources",
            "write_text", "read_config", "fingerprint", "config_fingerprint", "stored_fingerprint",
            "check_fingerprint", "default_out", "check_writable_dir", "check_out_dir", "resume_config",
-           "prepare_run_dir"]
+           "prepare_run_dir", "recorded", "remove_leftovers"]

@@ -241,6 +241,8 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
         while agree is not None or not trainer.all_done(states):
             if agree is not None:
                 verdict = agree(states, stop.requested)
+                if chunks == chunks_done:  # the first agreement waits for the others' compilation: not training
+                    start = time.perf_counter()
                 if verdict == "done":
                     break
                 if verdict == "stop":

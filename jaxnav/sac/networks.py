@@ -5,6 +5,7 @@ Weights use Glorot-uniform initialisation with zero biases, MATLAB's defaults fo
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import flax.linen as nn
@@ -12,7 +13,9 @@ import jax
 import jax.numpy as jnp
 
 _KERNEL_INIT = nn.initializers.glorot_uniform()
-_LOG_SQRT_2PI = 0.5 * jnp.log(2.0 * jnp.pi)
+# A Python float (weakly typed: f32 in the f32 losses, the bits of jnp.log's f32 result), so that importing the
+# learner starts no JAX backend (jax.distributed.initialize must come first).
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
 class MLP(nn.Module):
