@@ -1,7 +1,12 @@
-"""Training throughput of one process against one worker process per core, for the four paper runs.
+"""Training throughput of one process against one process per core (``--workers``), for the four paper runs.
 
     python benchmarks/workers_throughput.py                 # 1 and 2 workers, 20 episodes each, prints a table
     python benchmarks/workers_throughput.py --record        # also writes the section into benchmarks/RESULTS.md
+    python benchmarks/workers_throughput.py --baseline 249a799 --no-peers --no-one-core   # against a commit
+
+``--workers N`` starts the N processes of one local jax.distributed job. ``--baseline COMMIT`` also measures
+every layout with that commit's train.py (a temporary ``git worktree``), the two alternating layout by
+layout so the load of a shared machine falls on both alike, with their metrics compared byte for byte.
 
 Each configuration is a real ``train.py`` run (paper preset, ``--run-group 2``, so both layouts compute the
 same bits) into a temporary directory; its ``summary.json`` gives env steps over the training wall time
@@ -34,13 +39,14 @@ PAPER_RUN_STEPS = 1_188_338  # the 1000-episode paper run's env steps (README, d
 BEGIN, END = "<!-- workers:begin -->", "<!-- workers:end -->"
 
 
-def run(workers: int, one_core: bool, episodes: int, out: Path) -> dict:
-    """One training run; its summary.json."""
-    command = [sys.executable, str(REPO / "train.py"), "--episodes", str(episodes), "--run-group", "2",
-               "--workers", str(workers), "--no-progress", "--out", str(out)]
+def run(workers: int, one_core: bool, episodes: int, out: Path, root: Path = REPO) -> dict:
+    """One training run with the train.py of the checkout at ``root``; its summary.json."""
+    command = [sys.executable, str(root / "train.py"), "--episodes", str(episodes), "--run-group", "2",
+               "--workers", str(workers), "--no-progress", "--no-evaluate", "--out", str(out)]
     if one_core:
         command.append("--one-core-workers")
-    proc = subprocess.run(command, cwd=REPO, capture_output=True, text=True)
+    env = dict(os.environ, PYTHONPATH=str(root))  # that checkout's jaxnav, in train.py and in its workers
+    proc = subprocess.run(command, cwd=root, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
         raise SystemExit(f"train.py failed ({workers} workers): {proc.stderr.strip()[-500:]}")
     return json.loads((out / "summary.json").read_text())
@@ -121,18 +127,33 @@ def main(argv=None) -> int:
     parser.add_argument("--sb3-seconds", type=float, default=20.0, help="SB3's timed window in seconds (default 20)")
     parser.add_argument("--one-core", action=argparse.BooleanOptionalAction, default=True,
                         help="also measure each worker count above 1 with --one-core-workers (default: yes)")
+    parser.add_argument("--baseline", default=None, metavar="COMMIT",
+                        help="also measure each layout with this commit's train.py (a temporary git worktree)")
     parser.add_argument("--record", action="store_true", help="write the table into benchmarks/RESULTS.md")
     args = parser.parse_args(argv)
     from jaxnav.experiment.host import usable_cores
 
     layouts = [(n, False) for n in args.workers] + [(n, True) for n in args.workers if n > 1 and args.one_core]
-    results, peers, sb3_of = {}, {}, {}
+    results, peers, sb3_of, baseline = {}, {}, {}, {}
     with tempfile.TemporaryDirectory(prefix="jaxnav-workers-") as tmp:
+        old = Path(tmp) / "baseline"
+        if args.baseline:
+            subprocess.run(["git", "worktree", "add", "--detach", str(old), args.baseline], cwd=REPO, check=True,
+                           capture_output=True)
+        try:
+            for n, one_core in layouts:
+                if args.baseline:  # first, so neither side always runs on the warmer machine
+                    out = Path(tmp) / f"old-w{n}{'-one-core' if one_core else ''}"
+                    baseline[n, one_core] = run(n, one_core, args.episodes, out, root=old)
+                    baseline[n, one_core]["metrics"] = (out / "metrics.csv").read_bytes()
+                out = Path(tmp) / f"w{n}{'-one-core' if one_core else ''}"
+                results[n, one_core] = run(n, one_core, args.episodes, out)
+                results[n, one_core]["metrics"] = (out / "metrics.csv").read_bytes()
+                results[n, one_core]["slot_use"] = slot_use(out, n)
+        finally:
+            if args.baseline:
+                subprocess.run(["git", "worktree", "remove", "--force", str(old)], cwd=REPO, capture_output=True)
         for n, one_core in layouts:
-            out = Path(tmp) / f"w{n}{'-one-core' if one_core else ''}"
-            results[n, one_core] = run(n, one_core, args.episodes, out)
-            results[n, one_core]["metrics"] = (out / "metrics.csv").read_bytes()
-            results[n, one_core]["slot_use"] = slot_use(out, n)
             if args.peers:
                 floor = concurrent_workers("jax", n, Path(tmp), ["--skip-pieces", "--steps", "64", "--chunks", "3"],
                                            one_core=one_core)
@@ -154,21 +175,27 @@ def main(argv=None) -> int:
         n, one_core = layout
         return f"{n}{' one-core' if one_core else ''}"
 
-    lines = [BEGIN, "## Training throughput: one process per core (`--workers`)", "",
+    lines = [BEGIN, "## Training throughput: one process per core (`--workers`, a local jax.distributed job)", "",
              f"`{command_line(__file__, argv if argv is not None else sys.argv[1:])}` on {cpu_model()}, "
              f"{os.cpu_count()} cores, load {load:.1f} when done, jaxnav {git_state(['jaxnav'])}. Four paper runs "
              f"(RFAC, RFWAC, RFWSR, RFWSRAC x seed 0), {args.episodes} episodes each, `--run-group 2`; rates over "
              "the training wall time, compilation excluded (`summary.json`). 'one-core': `--one-core-workers`, "
-             "each worker pinned to its core from its start, so XLA compiles it for one core.", "",
+             "each worker pinned to its core from its start, so XLA compiles it for one core."
+             + (f" Rows marked ({args.baseline}): that commit's train.py, measured just before the row above it."
+                if args.baseline else ""), "",
              "| workers | env steps | wall (s) | compile (s) | env steps/s | vs first "
              "| metrics.csv identical to first | "
              "paper preset projected |", "|---|---|---|---|---|---|---|---|"]
-    for layout, s in results.items():
+    rows = [(name(layout), s) for layout, s in results.items()]
+    if baseline:  # each baseline row after the current one of its layout
+        rows = [row for layout, s in results.items()
+                for row in ((name(layout), s), (f"{name(layout)} ({args.baseline})", baseline[layout]))]
+    for label, s in rows:
         rate = s["env_steps_per_second"]
         compile_s = s["compile_seconds"]
         compile_text = f"{max(compile_s):.1f}" if isinstance(compile_s, list) else f"{compile_s:.1f}"
         same = "yes" if s["metrics"] == base["metrics"] else "no"
-        lines.append(f"| {name(layout)} | {s['env_steps']:,} | {s['wall_seconds']:.1f} | {compile_text} "
+        lines.append(f"| {label} | {s['env_steps']:,} | {s['wall_seconds']:.1f} | {compile_text} "
                      f"| {rate:,.1f} | "
                      f"{rate / base['env_steps_per_second']:.2f}x | {same} | "
                      f"{PAPER_RUN_STEPS / rate / 3600:.2f} h |")
