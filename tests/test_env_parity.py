@@ -62,8 +62,10 @@ def _scenario(name):
                 ("forward", "turn", "back", "spin", "still", "uniform", "uniform"),
                 {"reached", "collision", "off_map", "theta_limit", "truncated"})
     if name == "random":
-        m = maps.random_map(jax.random.PRNGKey(4), shape=(100, 100), resolution=0.1, num_blocks=8,
-                            min_block_cells=5, max_block_cells=25, keep_clear=((2.0, 2.0), (8.0, 8.0)))
+        draw = jax.jit(lambda key: maps.random_map(key, shape=(100, 100), resolution=0.1, num_blocks=8,
+                                                   min_block_cells=5, max_block_cells=25,
+                                                   keep_clear=((2.0, 2.0), (8.0, 8.0))))
+        m = draw(jax.random.PRNGKey(4))  # jitted: one program, not op by op
         return (m, np.asarray(m.grid), 0.1, (0.0, 0.0), (2.0, 2.0, math.pi / 4), (8.0, 8.0, -math.pi / 4),
                 80, ("forward", "back", "uniform", "turn", "spin_cw", "still"),
                 {"collision", "off_map", "theta_limit", "truncated"})
