@@ -18,6 +18,7 @@ nav:
   - Getting started: getting-started.md
   - The environment: environment.md
   - Training: training.md
+  - Training on a cluster: cluster.md
   - Evaluation and policy files: evaluation.md
   - Reproducing the paper: reproduction.md
   - The remedy: remedy.md

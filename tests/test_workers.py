@@ -174,9 +174,9 @@ def test_two_processes_by_hand_match_one_process(two_workers, one_process, tmp_p
     summary = json.loads((run / "summary.json").read_text())
     assert summary["workers"] == 2 and summary["episodes_done"] == [EPISODES] * 4
     done = [line for line in results[0][1].splitlines() if line.startswith("done:")]
-    session = summary["this_session"]
-    assert done == [f"done: {run} ({session['env_steps']:,} env steps in {session['wall_seconds']:,.1f} s on 2 "
-                    f"processes, {session['env_steps_per_second']:,.1f} steps/s)"]  # the final line is summary.json's
+    latest = summary["this_session"]
+    assert done == [f"done: {run} ({latest['env_steps']:,} env steps in {latest['wall_seconds']:,.1f} s on 2 "
+                    f"processes, {latest['env_steps_per_second']:,.1f} steps/s)"]  # the final line is summary.json's
     config = json.loads((run / "config.json").read_text())
     assert config["coordinator"] == "" and config["process_id"] == -1  # how one command ran is not the run
 

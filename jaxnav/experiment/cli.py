@@ -103,9 +103,9 @@ def _train_all(cfg, explicit):
 
 def _print_done(out, summary: dict) -> None:
     """The final line of several processes' training, from summary.json (so the two agree)."""
-    session = summary["this_session"]
-    print(f"done: {out} ({session['env_steps']:,} env steps in {session['wall_seconds']:,.1f} s on "
-          f"{summary['workers']} processes, {session['env_steps_per_second']:,.1f} steps/s)")
+    latest = summary["this_session"]
+    print(f"done: {out} ({latest['env_steps']:,} env steps in {latest['wall_seconds']:,.1f} s on "
+          f"{summary['workers']} processes, {latest['env_steps_per_second']:,.1f} steps/s)")
 
 
 def _job_main(cfg, explicit) -> int:
