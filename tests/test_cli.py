@@ -633,12 +633,16 @@ def test_config_json_format_version(tmp_path):
 
     cfg = parse_args(["--preset", "smoke"])
     data = json.loads(cfg.to_json())
-    assert data["format"] == CONFIG_FORMAT == "jaxnav-config/1"
+    assert data["format"] == CONFIG_FORMAT == "jaxnav-config/2"
     (tmp_path / CONFIG_FILE).write_text(json.dumps({k: v for k, v in data.items() if k != "format"}))
     assert read_config(tmp_path) == cfg and stored_fingerprint(tmp_path) == config_fingerprint(cfg)
-    for newer, named in ((dict(data, format="jaxnav-config/2"), "format jaxnav-config/2"),
+    # A file without a field added since (format 1 had no chunk_seconds) still reads, with the default.
+    (tmp_path / CONFIG_FILE).write_text(json.dumps({k: v for k, v in dict(data, format="jaxnav-config/1").items()
+                                                    if k != "chunk_seconds"}))
+    assert read_config(tmp_path) == cfg
+    for newer, named in ((dict(data, format="jaxnav-config/3"), "format jaxnav-config/3"),
                          (dict(data, warp_drive=1, zeta=2), "field(s) unknown here: warp_drive, zeta"),
-                         (dict(data, format="jaxnav-config/3", zeta=2), "format jaxnav-config/3 and field(s)")):
+                         (dict(data, format="jaxnav-config/4", zeta=2), "format jaxnav-config/4 and field(s)")):
         (tmp_path / CONFIG_FILE).write_text(json.dumps(newer))
         with pytest.raises(RunDirError) as refused:
             read_config(tmp_path)

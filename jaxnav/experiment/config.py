@@ -45,7 +45,7 @@ SCHEDULE = "schedule"  # run_group, checkpoint_every, chunk_steps: how the runs 
 # bumps it, so an older jaxnav names the version instead of calling the file corrupt.
 FORMAT_KEY = "format"
 CONFIG_FORMAT_NAME = "jaxnav-config"
-CONFIG_VERSION = 1
+CONFIG_VERSION = 2  # 2 added chunk_seconds
 CONFIG_FORMAT = f"{CONFIG_FORMAT_NAME}/{CONFIG_VERSION}"
 
 # Fields of older versions that config.json files may still hold, read and fingerprinted as if absent: worker
@@ -216,6 +216,10 @@ class ExperimentConfig:
     max_minibatches: int = _opt(_SAC.max_minibatches,
                                 "gradient steps at each episode end under --update-schedule episode")
     chunk_steps: int = _opt(_SAC.chunk_steps, "env steps per compiled chunk between progress updates", free=SCHEDULE)
+    chunk_seconds: float = _opt(30.0, "the most seconds one training chunk should take: chunks run fewer than "
+                                      "--chunk-steps steps to fit, so a stop (Ctrl-C) or a progress update comes "
+                                      "within about that whatever the number of runs; 0: every chunk --chunk-steps",
+                                free=SESSION)
     checkpoint_every: int = _opt(50, "write a checkpoint every N episodes (of the most advanced run still training)",
                                  free=SCHEDULE)
     run_group: int = _opt(-1, "runs vmapped together (a run's float results depend on its group's size, never on "
@@ -268,6 +272,8 @@ class ExperimentConfig:
             if not low <= getattr(self, name) <= high:
                 raise ValueError(f"--{name.replace('_', '-')} must be in [{low:g}, {high:g}], "
                                  f"got {getattr(self, name)}")
+        if not (is_number(self.chunk_seconds, "iuf") and np.isfinite(self.chunk_seconds) and self.chunk_seconds >= 0):
+            raise JaxnavError(f"--chunk-seconds must be a number >= 0 (0: fixed chunks), got {self.chunk_seconds!r}")
         for name in COUNT_FIELDS:
             value = getattr(self, name)
             if not is_number(value, "iu"):

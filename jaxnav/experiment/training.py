@@ -146,7 +146,7 @@ def _train_holding_lock(cfg, exp, out: Path, job: Job | None, needed: int) -> tu
         result = fit(exp.trainer, states, labels=exp.spec.names, checkpoint_path=out / ckpt_name,
                      checkpoint_every=cfg.checkpoint_every, chunks_done=chunks_done,
                      progress=cfg.progress and job is None, wall_seconds_before=wall_before,
-                     on_checkpoint=save_metrics, agree=agreement,
+                     on_checkpoint=save_metrics, chunk_seconds=cfg.chunk_seconds, agree=agreement,
                      meta={"config_fingerprint": fingerprint, "labels": [list(x) for x in exp.spec.labels],
                            "worker": [k, n], "commits": commits})
     except TrainingInterrupted as stopped:
