@@ -1,7 +1,7 @@
 """Test run setup: one persistent JAX compilation cache, fresh per test session, in a temporary folder.
 
 A program compiled once in the test session is loaded, not compiled again, by every later process that builds
-it: this process through ``jax.config`` (set before any test compiles), the pytest-xdist workers of the session
+it: this process through ``jax.config`` (set before any test compiles), the pytest-xdist workers of the test session
 (the controller hands its folder to each), the subprocesses a test starts through the environment that the
 ``jax_cache_env`` fixture gives. Subprocesses get it only when a test asks
 for it (``os.environ`` is left alone), so a test can still start a process that must compile for itself.
@@ -51,11 +51,14 @@ def pytest_configure(config):
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    workeroutput = getattr(config, "workeroutput", None)
+    if workeroutput is not None:  # an xdist worker: the counts go to the controller as they stand at its end
+        workeroutput[_CPU_KEY] = _CPU_SECONDS
 
 
 @pytest.hookimpl(optionalhook=True)
 def pytest_configure_node(node):
-    """xdist controller: give each worker the session's cache folder, so a program one worker compiled is
+    """xdist controller: give each worker the test session's cache folder, so a program one worker compiled is
     loaded by the other."""
     node.workerinput[_CACHE_KEY] = _CACHE["JAX_COMPILATION_CACHE_DIR"]
 
@@ -64,13 +67,6 @@ def pytest_configure_node(node):
 def pytest_testnodedown(node, error):
     """xdist controller: collect a finished worker's per-test CPU seconds."""
     _CPU_SECONDS.update(getattr(node, "workeroutput", {}).get(_CPU_KEY, {}))
-
-
-def pytest_sessionfinish(session, exitstatus):
-    """xdist worker: send the per-test CPU seconds to the controller."""
-    workeroutput = getattr(session.config, "workeroutput", None)
-    if workeroutput is not None:
-        workeroutput[_CPU_KEY] = dict(_CPU_SECONDS)
 
 
 def pytest_unconfigure(config):
@@ -118,8 +114,8 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
     if count is None or not _CPU_SECONDS:
         return
     ranked = sorted(_CPU_SECONDS.items(), key=lambda item: -item[1])
-    # All of the session's CPU, imports, collection and xdist workers included (they have exited by now).
+    # All of the test session's CPU, imports, collection and xdist workers included (they have exited by now).
     terminalreporter.write_sep("=", f"most CPU time: {sum(_CPU_SECONDS.values()):.1f} s over {len(ranked)} tests "
-                                    f"({_cpu_seconds():.1f} s in the session's processes)")
+                                    f"({_cpu_seconds():.1f} s in the test session's processes)")
     for nodeid, seconds in ranked[:count or None]:
         terminalreporter.write_line(f"{seconds:8.2f}s {nodeid}")
