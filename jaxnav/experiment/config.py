@@ -45,7 +45,7 @@ SCHEDULE = "schedule"  # run_group, checkpoint_every, chunk_steps: how the runs 
 # bumps it, so an older jaxnav names the version instead of calling the file corrupt.
 FORMAT_KEY = "format"
 CONFIG_FORMAT_NAME = "jaxnav-config"
-CONFIG_VERSION = 2  # 2 added chunk_seconds
+CONFIG_VERSION = 2  # 2 added chunk_seconds and the jax.distributed fields, and retired worker
 CONFIG_FORMAT = f"{CONFIG_FORMAT_NAME}/{CONFIG_VERSION}"
 
 # Fields of older versions that config.json files may still hold, read and fingerprinted as if absent: worker
