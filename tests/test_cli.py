@@ -33,11 +33,17 @@ def _train(*args: str) -> int:
         return stop.code
 
 
+# The trainings here are of two shapes only, FINISHED and EXTENDED episodes of the smoke preset's four runs (the
+# compiled chunk depends on the episode count and the runs through its arrays' shapes), so each is compiled
+# once in this process and loaded from the compilation cache by every later training of that shape.
+FINISHED, EXTENDED = 2, 3
+
+
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory) -> Path:
     """A finished two-episode smoke run, trained in this process."""
     run = tmp_path_factory.mktemp("cli") / "run"
-    assert _train("--episodes", "2", "--out", str(run)) == 0
+    assert _train("--episodes", str(FINISHED), "--out", str(run)) == 0
     return run
 
 
@@ -135,8 +141,8 @@ def test_a_run_trained_under_two_commits_lists_both(tmp_path, monkeypatch):
     from jaxnav.experiment import summary, training
 
     source, longer = tmp_path / "source", tmp_path / "longer"
-    for commit, args in (("aaa", ["--episodes", "1", "--out", str(source)]),
-                         ("bbb", ["--extend", str(source), "--episodes", "2", "--out", str(longer)])):
+    for commit, args in (("aaa", ["--episodes", str(FINISHED), "--out", str(source)]),
+                         ("bbb", ["--extend", str(source), "--episodes", str(EXTENDED), "--out", str(longer)])):
         monkeypatch.setattr(summary, "code_version", lambda commit=commit: commit)
         monkeypatch.setattr(training, "code_version", lambda commit=commit: commit)
         assert _train(*args) == 0
@@ -236,7 +242,7 @@ def test_a_failed_extend_takes_its_new_directory_back(finished, tmp_path, capsys
 
     monkeypatch.setattr(checkpoints, "save", full)
     longer = tmp_path / "new" / "longer"
-    args = ["--extend", str(finished), "--episodes", "3", "--out", str(longer)]
+    args = ["--extend", str(finished), "--episodes", str(EXTENDED), "--out", str(longer)]
     assert _train(*args) == 2
     err = capsys.readouterr().err.strip()
     assert "No space left on device" in err and "nothing was kept" in err and len(err.splitlines()) == 1, err
@@ -315,7 +321,7 @@ def test_resume_without_a_checkpoint_says_so(tmp_path, capsys):
     run.mkdir()
     from jaxnav.experiment.config import parse_args
 
-    cfg = parse_args(["--preset", "smoke", "--episodes", "1", "--rewards", "RFAC"])
+    cfg = parse_args(["--preset", "smoke", "--episodes", str(FINISHED)])
     cfg.out = str(run)
     (run / CONFIG_FILE).write_text(cfg.to_json())
     assert cli.train_main(["--out", str(run), "--resume", "--no-progress"]) == 0
@@ -385,7 +391,7 @@ def test_full_disk_keeps_the_last_checkpoint(tmp_path, capsys, monkeypatch):
         real_save(path, tree, meta)
 
     monkeypatch.setattr(checkpoint, "save", save)
-    assert _train("--episodes", "3", "--rewards", "RFAC", "--out", str(run)) == 2
+    assert _train("--episodes", str(EXTENDED), "--out", str(run)) == 2  # smoke checkpoints every episode
     err = capsys.readouterr().err.strip()
     assert "No space left on device" in err and "--resume" in err and len(err.splitlines()) == 1
     meta = checkpoint.read_meta(run / CHECKPOINT_FILE)
@@ -663,10 +669,10 @@ def test_config_written_before_a_field_existed_still_resumes_and_evaluates(tmp_p
 
     run = tmp_path / "older"
     run.mkdir()
-    cfg = parse_args(["--preset", "smoke", "--episodes", "1", "--rewards", "RFAC,RFWAC"])
+    cfg = parse_args(["--preset", "smoke", "--episodes", str(FINISHED)])
     cfg.out = str(run)
     data = json.loads(cfg.to_json())
-    data.update(seeds="1", rewards="RFAC,RFWAC", hidden="32,32", start="15,15,1.5707963267948966",
+    data.update(seeds="1", rewards="RFAC,RFWAC,RFWSR,RFWSRAC", hidden="32,32", start="15,15,1.5707963267948966",
                 target="5,5,4.71238898038469")
     del data["random_start_prob"]
     (run / CONFIG_FILE).write_text(json.dumps(data, indent=2))
