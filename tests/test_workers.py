@@ -24,9 +24,10 @@ from jaxnav.experiment.workers import SINGLE_THREAD_XLA, free_port, resolve_work
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = ["--preset", "smoke", "--no-progress", "--no-evaluate", "--run-group", "2"]
-# Episodes of the shared runs. A smoke chunk is one episode and a checkpoint, so a run this long is still
-# training well after its first checkpoint, when a test stops one of its workers.
-EPISODES = 20
+# Episodes of the shared runs (the job tests retrain them). A smoke chunk is at most one episode and every
+# episode a checkpoint, so a run this long still has several episodes to go after its first checkpoint,
+# when a test holds its processes (SIGSTOP) to stop or kill them there.
+EPISODES = 6
 _ENV: dict[str, str] = {}
 integration = pytest.mark.integration
 
@@ -182,6 +183,7 @@ def test_two_processes_by_hand_match_one_process(two_workers, one_process, tmp_p
 
 
 @integration
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="holds the processes with SIGSTOP, seen in /proc")
 def test_stopped_processes_resume_to_the_uninterrupted_run(two_workers, tmp_path):
     """SIGINT to both processes of a job: each checkpoints and exits 130; the same two commands with --resume
     end with the metrics of the uninterrupted run."""
@@ -190,9 +192,13 @@ def test_stopped_processes_resume_to_the_uninterrupted_run(two_workers, tmp_path
     deadline = time.time() + 300
     while not all((run / f"checkpoint-w{k}of2.npz").exists() for k in range(2)) and time.time() < deadline:
         assert all(p.poll() is None for p in procs), finish(procs)
-        time.sleep(0.05)
+        time.sleep(0.02)
+    # Held from their first checkpoints until the signal is sent, so it finds them training whatever the load.
+    held = [stopped(p.pid) for p in procs]
     for p in procs:
         p.send_signal(signal.SIGINT)
+        p.send_signal(signal.SIGCONT)
+    assert all(held), f"a process finished its {EPISODES} episodes before it could be stopped"
     results = finish(procs)
     assert [code for code, _, _ in results] == [130, 130], results
     assert json.loads((run / "status-w1of2.json").read_text())["episodes"] != [EPISODES] * 2  # stopped midway
