@@ -13,8 +13,10 @@ import json
 import math
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import jax
@@ -44,9 +46,12 @@ EVAL_FILES = [pipeline.TABLE_FILE, pipeline.RESULTS_FILE, pipeline.TRAJECTORIES_
               pipeline.STARTS_FIGURE_FILE, *pipeline.FIGURE_FILES.values()]
 
 
-# The subprocesses share a persistent compilation cache (fresh per test session), so only the first one
-# compiles the training chunk and the evaluation rollout; the rest load the executables.
+# The subprocesses use the test session's persistent compilation cache (tests/conftest.py), the one this
+# process's own evaluations use, so a program is compiled once, by a subprocess or here, and the rest load it.
 _CACHE_ENV: dict[str, str] = {}
+# Episodes of the extended run and of the run stopped by SIGINT: both train the smoke preset's four runs, so
+# one compiled chunk serves the two.
+LONGER = 8
 
 
 def run_script(script: str, *args: str, timeout: int = 600) -> subprocess.CompletedProcess:
@@ -62,10 +67,9 @@ def listing(path: Path) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory) -> Path:
+def trained(tmp_path_factory, jax_cache_env) -> Path:
     """One smoke training run (4 reward variants x 1 seed), shared by the module."""
-    _CACHE_ENV.update(JAX_COMPILATION_CACHE_DIR=str(tmp_path_factory.mktemp("jax-cache")),
-                      JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    _CACHE_ENV.update(jax_cache_env)
     run_dir = tmp_path_factory.mktemp("train") / "smoke"
     proc = run_script("train.py", "--preset", "smoke", "--out", str(run_dir), "--no-progress")
     assert proc.returncode == 0, proc.stderr
@@ -688,20 +692,20 @@ def test_extend_trains_a_finished_run_on_in_a_new_directory(trained, tmp_path):
     before = (trained / CHECKPOINT_FILE).read_bytes()
     cfg = read_config(trained)
     longer = tmp_path / "longer"
-    proc = run_script("train.py", "--no-evaluate", "--extend", str(trained), "--episodes", str(cfg.episodes + 1),
+    proc = run_script("train.py", "--no-evaluate", "--extend", str(trained), "--episodes", str(LONGER),
                       "--out", str(longer), "--no-progress")
     assert proc.returncode == 0, proc.stderr
     assert f"continues {trained} ({cfg.episodes} of {cfg.episodes} episodes done)" in proc.stdout
     stored = read_config(longer)
-    assert (stored.episodes, stored.extend) == (cfg.episodes + 1, str(trained))
+    assert LONGER > cfg.episodes and (stored.episodes, stored.extend) == (LONGER, str(trained))
     assert dataclasses.replace(stored, episodes=cfg.episodes, extend="", out=cfg.out, workers=cfg.workers) == cfg
     assert (trained / CHECKPOINT_FILE).read_bytes() == before
     summary = json.loads((longer / "summary.json").read_text())
-    assert summary["episodes_done"] == [cfg.episodes + 1] * len(VARIANTS)
+    assert summary["episodes_done"] == [LONGER] * len(VARIANTS)
     assert 0 < summary["this_session"]["env_steps"] < summary["env_steps"]
     rows, first = list(csv.DictReader(open(longer / METRICS_FILE))), list(csv.DictReader(open(trained / METRICS_FILE)))
     assert [r for r in rows if int(r["episode"]) <= cfg.episodes] == first
-    assert len(rows) == len(first) + len(VARIANTS)
+    assert len(rows) == len(first) + (LONGER - cfg.episodes) * len(VARIANTS)
 
     def refused(*flags):
         parsed, explicit = parse_command_line(["--extend", str(trained), *flags])
@@ -719,35 +723,47 @@ def test_extend_trains_a_finished_run_on_in_a_new_directory(trained, tmp_path):
         parse_command_line(["--extend", str(trained), "--resume", "--out", str(longer)])
 
 
+def _stopped(pid: int) -> bool:
+    """SIGSTOP ``pid``; True once /proc shows it stopped, False if it had ended first."""
+    try:
+        os.kill(pid, signal.SIGSTOP)
+        while (state := Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]) not in "TtZX":
+            time.sleep(0.01)
+    except (ProcessLookupError, FileNotFoundError):  # ended and already reaped
+        return False
+    return state in "Tt"
+
+
 @pytest.mark.integration
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="holds the process with SIGSTOP, seen in /proc")
 def test_sigint_checkpoints_the_chunk_in_flight_and_resume_finishes(tmp_path):
     """Ctrl-C (SIGINT) during training: the chunk finishes, is checkpointed with metrics.csv, exit 130; --resume
     completes."""
-    import signal
-    import time
-
     run = tmp_path / "sigint"
-    command = [sys.executable, str(REPO / "train.py"), "--preset", "smoke", "--episodes", "40", "--rewards", "RFAC",
+    command = [sys.executable, str(REPO / "train.py"), "--preset", "smoke", "--episodes", str(LONGER),
                "--out", str(run), "--no-progress"]
     proc = subprocess.Popen(command, cwd=REPO, env=dict(os.environ, **_CACHE_ENV), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
     while not (run / CHECKPOINT_FILE).exists() and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.05)
-    assert proc.poll() is None, "training ended before it could be interrupted"
+        time.sleep(0.02)
+    # Held from its first checkpoint until the signal is sent, so the signal finds it training whatever the load.
+    held = _stopped(proc.pid)
     proc.send_signal(signal.SIGINT)
+    proc.send_signal(signal.SIGCONT)
+    assert held, "training ended before it could be interrupted"
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, out + err
     assert "--resume" in err and "finishing the current chunk" in out
     chunks = checkpoint.read_meta(run / CHECKPOINT_FILE)["chunks"]
     rows = list(csv.DictReader(open(run / METRICS_FILE)))
-    assert 0 < len(rows) < 40  # the metrics of the checkpointed state, not of a finished run
-    proc = run_script("train.py", "--no-evaluate", "--preset", "smoke", "--episodes", "40", "--rewards", "RFAC",
+    assert 0 < len(rows) < LONGER * len(VARIANTS)  # the metrics of the checkpointed state, not of a finished run
+    proc = run_script("train.py", "--no-evaluate", "--preset", "smoke", "--episodes", str(LONGER),
                       "--out", str(run), "--resume", "--no-progress")
     assert proc.returncode == 0, proc.stderr
     assert checkpoint.read_meta(run / CHECKPOINT_FILE)["chunks"] > chunks
     rows = list(csv.DictReader(open(run / METRICS_FILE)))
-    assert [int(r["episode"]) for r in rows] == list(range(1, 41))
+    assert [(r["reward"], int(r["episode"])) for r in rows] == [(v, e) for v in VARIANTS for e in range(1, LONGER + 1)]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -865,7 +881,7 @@ def test_derive_policy_gives_the_trained_variants_policy_and_refuses_where_the_b
 
     script = load_experiment("derive_policy")
     pol = tmp_path / "pol"
-    proc = run_script("eval.py", str(trained), "--out", str(tmp_path / "ev"), "--starts", "4",
+    proc = run_script("eval.py", str(trained), "--out", str(tmp_path / "ev"), "--starts", str(STARTS),
                       "--export-policies", str(pol), "--export-runs", "RFAC/seed0,RFWSR/seed0")
     assert proc.returncode == 0, proc.stderr
     trained_rfwsr = jaxnav.load_policy(pol / "smoke-RFWSR-seed0.npz")
