@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import math
 
 import jax
@@ -34,30 +33,17 @@ TABLE2 = {
 }
 
 
-@functools.lru_cache(maxsize=None)
-def _jit_step(env: jaxnav.NavEnv):
-    """A jitted ``step_env`` per static env configuration."""
-    return jax.jit(env.step_env)
-
-
-@functools.lru_cache(maxsize=None)
-def _jit_reset_to(env: jaxnav.NavEnv):
-    """A jitted ``reset_to`` per static env configuration."""
-    return jax.jit(env.reset_to)
-
-
-@functools.lru_cache(maxsize=None)
 def _params(map_name="empty", reward="RFAC", **overrides):
-    """``jaxnav.make`` parameters, cached."""
-    return jaxnav.make(map_name, reward=reward, **overrides)[1]
+    """``jaxnav.make`` parameters (built once per arguments by ``jitted.made``)."""
+    return jitted.made(map_name, reward=reward, **overrides)[1]
 
 
 def step_from(pose, action, params, env=jaxnav.NavEnv(), time=0):
     """One ``step_env`` from ``pose``, part-way through an episode that began at ``params.start`` (D_ti of
     Eq. 6 from there), with step count ``time``; returns (obs, state, reward, term, trunc, info)."""
-    _, state = _jit_reset_to(env)(jnp.asarray(pose, jnp.float32), params, episode_start=params.start)
+    _, state = jitted.reset_to(env)(jnp.asarray(pose, jnp.float32), params, episode_start=params.start)
     state = state.replace(time=jnp.asarray(time, jnp.int32))
-    out = _jit_step(env)(jax.random.PRNGKey(0), state, jnp.asarray(action, jnp.float32), params)
+    out = jitted.step_env(env)(jax.random.PRNGKey(0), state, jnp.asarray(action, jnp.float32), params)
     return jax.tree_util.tree_map(np.asarray, out)
 
 
@@ -92,7 +78,7 @@ def small_params(block, target=(1.0, 4.0, 0.0)):
 def test_theta_error_table1(current, target, expected):
     """Etheta in the observation follows the paper's Table 1 in the SPEC's order, quirks included."""
     params = _params().replace(target=jnp.array([5.0, 5.0, target], jnp.float32))
-    obs, _ = _jit_reset_to(jaxnav.NavEnv())(jnp.array([12.0, 12.0, current], jnp.float32), params)
+    obs, _ = jitted.reset_to(jaxnav.NavEnv())(jnp.array([12.0, 12.0, current], jnp.float32), params)
     np.testing.assert_allclose(float(obs[ETHETA]), expected, atol=2e-6)
 
 
@@ -107,7 +93,7 @@ def test_theta_error_wrapped_option(current, target, expected):
     """``theta_error="wrapped"`` gives atan2(sin(t - c), cos(t - c)) in the observation."""
     env = jaxnav.NavEnv(theta_error="wrapped")
     params = _params().replace(target=jnp.array([5.0, 5.0, target], jnp.float32))
-    obs, _ = _jit_reset_to(env)(jnp.array([12.0, 12.0, current], jnp.float32), params)
+    obs, _ = jitted.reset_to(env)(jnp.array([12.0, 12.0, current], jnp.float32), params)
     np.testing.assert_allclose(float(obs[ETHETA]), expected, atol=2e-6)
 
 
@@ -125,7 +111,7 @@ def test_wrapped_option_feeds_angle_correction():
 def test_observation_values_on_paper_map():
     """At (15, 10.5, 0) on the paper map: pose, target, Eq. 3-7 terms and four hand-measured beams."""
     params = _params("paper")
-    obs, state = _jit_reset_to(jaxnav.NavEnv())(jnp.array([15.0, 10.5, 0.0]), params, episode_start=params.start)
+    obs, state = jitted.reset_to(jaxnav.NavEnv())(jnp.array([15.0, 10.5, 0.0]), params, episode_start=params.start)
     obs = np.asarray(obs)
     assert obs.shape == (46,) and obs.dtype == np.float32
     np.testing.assert_allclose(obs[:3], [15.0, 10.5, 0.0])
@@ -146,9 +132,9 @@ def test_observation_values_on_paper_map():
 def test_distance_term_is_zero_at_start_and_grows_toward_target():
     """D_T = D_ti - D_ct (Eq. 7): 0 at the start, D_ti at the target of an episode begun at the start."""
     env, params = jaxnav.NavEnv(), _params("paper")
-    obs_start, _ = _jit_reset_to(env)(params.start, params)
+    obs_start, _ = jitted.reset_to(env)(params.start, params)
     np.testing.assert_allclose(obs_start[DT], 0.0, atol=1e-6)
-    obs_target, _ = _jit_reset_to(env)(jnp.array([5.0, 5.0, 0.0]), params, episode_start=params.start)
+    obs_target, _ = jitted.reset_to(env)(jnp.array([5.0, 5.0, 0.0]), params, episode_start=params.start)
     np.testing.assert_allclose(obs_target[DT], D_TI, rtol=1e-6)
 
 
@@ -160,21 +146,21 @@ def test_reset_to_starts_the_episode_at_its_pose(pose):
     env, params = jaxnav.NavEnv(), _params("paper")
     pose = jnp.asarray(pose, jnp.float32)
     moved = params.replace(start=pose)
-    obs, state = _jit_reset_to(env)(pose, params)
+    obs, state = jitted.reset_to(env)(pose, params)
     ref_obs, ref_state = jax.jit(env.reset)(jax.random.PRNGKey(0), moved)
     np.testing.assert_array_equal(np.asarray(obs), np.asarray(ref_obs))
     np.testing.assert_array_equal(np.asarray(state.start), np.asarray(pose))
     assert float(obs[DT]) == 0.0
     action = jnp.asarray([1.0, 0.3])
-    after = _jit_step(env)(KEY, state, action, params)
-    ref_after = _jit_step(env)(KEY, ref_state, action, moved)
+    after = jitted.step_env(env)(KEY, state, action, params)
+    ref_after = jitted.step_env(env)(KEY, ref_state, action, moved)
     for a, b in zip(jax.tree_util.tree_leaves(after), jax.tree_util.tree_leaves(ref_after)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     d_ti = math.hypot(float(pose[0]) - 5.0, float(pose[1]) - 5.0)
     d_ct = math.hypot(float(after[1].pose[0]) - 5.0, float(after[1].pose[1]) - 5.0)
     np.testing.assert_allclose(float(after[0][DT]), d_ti - d_ct, atol=1e-5)
     # Mid-task: the robot at ``pose`` in the episode that began at the paper's start (Table 6).
-    mid, mid_state = _jit_reset_to(env)(pose, params, episode_start=params.start)
+    mid, mid_state = jitted.reset_to(env)(pose, params, episode_start=params.start)
     np.testing.assert_array_equal(np.asarray(mid_state.start), np.asarray(params.start, np.float32))
     np.testing.assert_allclose(float(mid[DT]), D_TI - math.hypot(float(pose[0]) - 5.0, float(pose[1]) - 5.0),
                                atol=1e-5)
@@ -344,7 +330,7 @@ def test_termination_on_last_step_is_not_truncation():
 def test_truncation_after_300_steps():
     """With no termination, step 300 (Table 5) is truncated and the 299 before it are running."""
     env, params = jaxnav.NavEnv(), _params()
-    _, state = _jit_reset_to(env)(params.start, params)
+    _, state = jitted.reset_to(env)(params.start, params)
 
     def body(state, _):
         """One zero-action step."""
@@ -373,8 +359,8 @@ def test_max_steps_is_a_parameter():
 
 def _drive(env, pose, action, steps, params):
     """Apply ``action`` for ``steps`` steps of ``step_env`` and return the poses."""
-    _, state = _jit_reset_to(env)(jnp.asarray(pose, jnp.float32), params)
-    step = _jit_step(env)
+    _, state = jitted.reset_to(env)(jnp.asarray(pose, jnp.float32), params)
+    step = jitted.step_env(env)
     poses = []
     for _ in range(steps):
         _, state, *_ = step(jax.random.PRNGKey(0), state, jnp.asarray(action, jnp.float32), params)

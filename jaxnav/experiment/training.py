@@ -17,7 +17,7 @@ import numpy as np
 
 from jaxnav.experiment.build import build, sub_experiment
 from jaxnav.experiment.config import ExperimentConfig, resolve_run_group
-from jaxnav.experiment.distributed import Job, JobRefused, merge_metrics, summarise, superseded
+from jaxnav.experiment.distributed import Job, JobRefused, merge_metrics, summarise, summarise_names, superseded
 from jaxnav.experiment.extend import start_extension
 from jaxnav.experiment.locks import held_by_parent, training_lock
 from jaxnav.experiment.metrics import write_metrics_csv
@@ -135,7 +135,7 @@ def _train_holding_lock(cfg, exp, out: Path, job: Job | None, needed: int) -> tu
 
     names = run_names(exp.spec.labels)
     print(f"jaxnav: {len(exp.spec)} runs{'' if n == 1 else f' in process {k} of {n}'} "
-          f"({', '.join(names) if len(names) <= 8 else ', '.join(names[:8]) + f' and {len(names) - 8} more'}), "
+          f"({summarise_names(names, most=8)}), "
           f"{cfg.episodes} episodes each, ~{needed / 2**20:.0f} MiB state, devices: "
           f"{[str(d) for d in jax.local_devices()]}", flush=True)
     agreement = job.agreement(cfg.episodes, cfg.progress) if job is not None else None

@@ -256,7 +256,8 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
                 break
             if agree is not None and trainer.all_done(states):
                 continue  # this process's runs are done: it waits for the others at the next agreement
-            fill_left = _fill_left(trainer, states) if chunk_seconds else 0
+            # Buffers only grow within a call: once every run has filled, no chunk needs to look again.
+            fill_left = _fill_left(trainer, states) if chunk_seconds and last_filling is not False else 0
             steps = next_chunk_steps(cfg.chunk_steps, chunk_seconds, last_steps, last_seconds, fill_left,
                                      same_phase=(fill_left > 0) == last_filling)
             tic = time.perf_counter()
