@@ -13,7 +13,6 @@ only. The experiment writes these files for its runs (``jaxnav.experiment.export
 
 from __future__ import annotations
 
-import functools
 import importlib.resources
 import json
 from dataclasses import dataclass, field
@@ -25,11 +24,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav._files import atomic_write
+from jaxnav._memo import memoised
 from jaxnav.env import DONE_REASONS, SCALAR_RANGES, EnvParams, NavEnv, check_scalars
 from jaxnav.errors import JaxnavError
 from jaxnav.maps import OccupancyMap
 from jaxnav.rewards import REWARD_COMPONENTS
-from jaxnav.rollout import make_episode
+from jaxnav.rollout import episode_program
 from jaxnav.sac.networks import Actor, deterministic_action
 
 FORMAT = "jaxnav-policy/1"
@@ -76,12 +76,14 @@ class Policy:
                 "steps": steps, "ended": DONE_REASONS[int(out["done_reason"])],
                 "return": float(np.sum(out["rewards"][:steps]))}
 
-    @functools.cached_property
+    @property
     def _episode(self):
-        """The compiled episode function, built on first use and kept (one compilation per policy)."""
-        return jax.jit(make_episode(self.env, actor_policy(self.actor), int(self.params.max_steps)))
+        """The jitted episode function, shared by every policy of the same env, network and episode length
+        (one trace for all of them)."""
+        return episode_program(self.env, actor_policy(self.actor), int(self.params.max_steps))
 
 
+@memoised
 def actor_policy(actor):
     """``act(actor_params, obs)``: the deterministic action tanh(mean) of a trained actor (SPEC 6)."""
     def act(actor_params, obs):

@@ -210,10 +210,15 @@ def figure(figsize, dpi) -> Figure:
     return fig
 
 
+def _canvas_rgb(canvas) -> np.ndarray:
+    """What an Agg canvas holds now, as an (H, W, 3) uint8 array."""
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
 def _to_rgb(fig: Figure) -> np.ndarray:
     """The figure rendered as an (H, W, 3) uint8 array."""
     fig.canvas.draw()
-    return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    return _canvas_rgb(fig.canvas)
 
 
 def render(params, poses=None, ranges=None, trajectory=None, path: str | os.PathLike | None = None, *,
@@ -268,15 +273,25 @@ def animate(params, trajectories, path: str | os.PathLike, *, ranges=None, label
     draw(ax, params, trajectory=[t for _, t in trajs], labels=names, title=title, arrow_length=arrow_length)
     for line in ax.lines[: 2 * len(trajs)]:
         line.set_alpha(0.25)
+    # Moving layer, in drawing order (beams under paths under robots). Its artists are animated: the full
+    # draw below leaves them out, and each frame draws only them onto a copy of the static layer, so the
+    # axes, ticks and labels are rasterised once per GIF instead of once per frame.
     colors = [PALETTE[i % len(PALETTE)] for i in range(len(trajs))]
-    paths = [ax.plot([], [], "-", color=c, lw=2.0, zorder=4)[0] for c in colors]
-    first = np.stack([t[0, :3] for _, t in trajs])
-    arrows = _pose_arrows(ax, first, arrow_length, colors, zorder=7)
     beams = LineCollection([], linewidths=0.5, alpha=0.45, zorder=2)
     if ranges is not None:  # each robot's beams in its trajectory's colour
         beams.set_colors([c for c, r in zip(colors, ranges) for _ in range(r.shape[1])])
     ax.add_collection(beams)
+    paths = [ax.plot([], [], "-", color=c, lw=2.0, zorder=4)[0] for c in colors]
+    first = np.stack([t[0, :3] for _, t in trajs])
+    arrows = _pose_arrows(ax, first, arrow_length, colors, zorder=7)
     clock = ax.text(0.99, 0.01, "", transform=ax.transAxes, ha="right", va="bottom", fontsize=8)
+    legend = ax.get_legend()  # over the beams, as in a still figure
+    moving = [beams, *paths, arrows, clock, *([legend] if legend is not None else [])]
+    for artist in moving:
+        artist.set_animated(True)
+    canvas = fig.canvas
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
 
     images = []
     for k in steps:
@@ -290,7 +305,10 @@ def animate(params, trajectories, path: str | os.PathLike, *, ranges=None, label
             scan = np.stack([r[min(k, len(r) - 1)] for r in ranges])
             beams.set_segments(beam_segments(now, scan))
         clock.set_text(f"step {k}")
-        images.append(Image.fromarray(_to_rgb(fig)))
+        canvas.restore_region(background)
+        for artist in moving:
+            ax.draw_artist(artist)
+        images.append(Image.fromarray(_canvas_rgb(canvas)))
     frame_ms = int(round(1000.0 / fps))
     durations = [frame_ms] * len(images)
     durations[-1] += int(round(1000.0 * hold_s))  # hold the final poses

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import maps
+from jaxnav._memo import memoised
 from jaxnav.env import DONE_REASONS
 from jaxnav.errors import JaxnavError, did_you_mean
 
@@ -68,13 +69,21 @@ def make_episode(env, act, max_steps: int, record: bool = True, record_ranges: b
     return episode
 
 
+@memoised
+def episode_program(env, act, max_steps: int, record: bool = True, record_ranges: bool = True, in_axes=None):
+    """``make_episode(env, act, max_steps, record, record_ranges)`` jitted, vmapped with ``in_axes`` over
+    (policy params, env params, start pose) unless it is None. Equal arguments (env, policy, length and
+    layout) give the same jitted function, so a later evaluation of the same task reuses the trace."""
+    episode = make_episode(env, act, max_steps, record=record, record_ranges=record_ranges)
+    return jax.jit(episode if in_axes is None else jax.vmap(episode, in_axes=in_axes))
+
+
 def episodes_from(env, act, policy_params, params, starts, record: bool = False) -> dict:
     """Deterministic episodes of ``act`` from each start pose of ``starts`` (n, 3), vmapped and compiled once,
     as numpy: ``final_pose``, ``steps``, ``ended`` (names from ``DONE_REASONS``) and, with ``record``, the
     trajectories without their lidar scans (``poses``, ``actions``, ``rewards``)."""
-    episode = make_episode(env, act, int(params.max_steps), record=record, record_ranges=False)
-    out = jax.device_get(jax.jit(jax.vmap(episode, in_axes=(None, None, 0)))(
-        policy_params, params, jnp.asarray(starts, jnp.float32)))
+    program = episode_program(env, act, int(params.max_steps), record, False, (None, None, 0))
+    out = jax.device_get(program(policy_params, params, jnp.asarray(starts, jnp.float32)))
     result = {name: np.asarray(value) for name, value in out.items()}
     result["ended"] = [DONE_REASONS[int(r)] for r in result.pop("done_reason")]
     return result
@@ -85,6 +94,14 @@ def episodes_per_run(env, act, max_steps: int, policy_params, params, start_pose
     (x, y), final poses, steps, endings and the closest approach to the target (m), each (runs, starts,
     ...), as numpy. ``policy_axis`` is 0 for per-run parameters, None for one set shared by all runs (a
     controller's)."""
+    run_all = _per_run_program(env, act, max_steps, policy_axis)
+    out = jax.device_get(run_all(policy_params, params, jnp.asarray(start_poses, jnp.float32)))
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+@memoised
+def _per_run_program(env, act, max_steps: int, policy_axis):
+    """``episodes_per_run``'s jitted program (runs x starts), one per distinct task, policy and layout."""
     episode = make_episode(env, act, max_steps, record=True, record_ranges=False)
 
     def per_run(policy_p, run_params, poses):
@@ -95,11 +112,10 @@ def episodes_per_run(env, act, max_steps: int, policy_params, params, start_pose
         return {"paths": paths, "final_pose": out["final_pose"], "steps": out["steps"],
                 "done_reason": out["done_reason"], "closest": closest}
 
-    run_all = jax.jit(jax.vmap(per_run, in_axes=(policy_axis, 0, None)))
-    out = jax.device_get(run_all(policy_params, params, jnp.asarray(start_poses, jnp.float32)))
-    return {k: np.asarray(v) for k, v in out.items()}
+    return jax.jit(jax.vmap(per_run, in_axes=(policy_axis, 0, None)))
 
 
+@memoised
 def controller_policy(controller):
     """``act(_, obs)`` for a controller with ``act(obs)``, such as ``jaxnav.controller.GoToPose``."""
     def act(_params, obs):
@@ -181,5 +197,5 @@ def random_starts_for(params, n: int, seed: int = 0, margin: float = 0.25, headi
                               avoid=np.asarray(params.target, float)[:2], headings=headings)
 
 
-__all__ = ["HEADINGS", "check_headings", "make_episode", "episodes_from", "episodes_per_run", "controller_policy",
-           "sample_start_poses", "random_starts_for"]
+__all__ = ["HEADINGS", "check_headings", "make_episode", "episode_program", "episodes_from", "episodes_per_run",
+           "controller_policy", "sample_start_poses", "random_starts_for"]

@@ -205,11 +205,12 @@ def test_the_planner_record_for_eval(smoke_planner_record):
 
 @pytest.mark.integration
 def test_eval_py_with_the_planner_and_high_headings(tmp_path):
-    """eval.py --starts 2 --headings high --planner 8x4 on a one-episode smoke run: results.json records the
-    heading range and the planner's row, and table8.md shows it with its note."""
+    """eval.py --starts 2 --headings high --planner 8x4 on a two-episode smoke run: results.json records the
+    heading range and the planner's row, and table8.md shows it with its note. (The training is of a shape
+    tests/test_cli.py trains too, so one of them compiles it and the other loads it from the cache.)"""
     run = tmp_path / "run"
-    assert cli.train_main(["--preset", "smoke", "--no-progress", "--no-evaluate", "--episodes", "1", "--rewards",
-                           "RFAC", "--max-steps", "20", "--out", str(run)]) == 0
+    assert cli.train_main(["--preset", "smoke", "--no-progress", "--no-evaluate", "--episodes", "2",
+                           "--out", str(run)]) == 0
     assert cli.eval_main([str(run), "--starts", "2", "--headings", "high", "--planner", "8x4",
                           "--out", str(tmp_path / "ev")]) == 0
     results = json.loads((tmp_path / "ev" / "results.json").read_text())

@@ -25,27 +25,29 @@ TARGET_THETA = 3 * PI / 2
 
 
 @pytest.mark.integration
-def test_remedy_screen_trains_resumes_and_reports(tmp_path, jax_cache_env):
-    """experiments/remedy_screen.py: one episode of one run, then --resume on the finished screen only
-    reports, with the same deterministic outcomes."""
-    env = dict(os.environ, **jax_cache_env)  # the resumes load the first run's programs instead of compiling
+def test_remedy_screen_trains_resumes_and_reports(tmp_path, jax_cache_env, capsys):
+    """experiments/remedy_screen.py: one episode of one run (the script, in a subprocess), then --resume on the
+    finished screen only reports, with the same deterministic outcomes; a resume with other runs and an
+    unknown reward are refused (in this process, which loads the subprocess's programs from the cache)."""
+    env = dict(os.environ, **jax_cache_env)
     script = EXPERIMENTS / "remedy_screen.py"
-    command = [sys.executable, str(script), "--out", str(tmp_path / "s"), "--episodes", "1", "--rewards", "POTENTIAL",
-               "--probs", "0.5", "--seeds", "0", "--starts", "2"]
-    first = subprocess.run(command, capture_output=True, text=True, timeout=600, env=env)
+    args = ["--out", str(tmp_path / "s"), "--episodes", "1", "--rewards", "POTENTIAL", "--probs", "0.5",
+            "--seeds", "0", "--starts", "2"]
+    first = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=600,
+                           env=env)
     assert first.returncode == 0, first.stderr[-2000:]
     assert (tmp_path / "s" / "metrics.csv").read_text().count("\n") == 2  # header + one episode
     report = [line for line in first.stdout.splitlines() if "deterministic: paper start ->" in line]
     assert len(report) == 1 and "2 random starts" in report[0]
-    again = subprocess.run(command + ["--resume"], capture_output=True, text=True, timeout=600, env=env)
-    assert again.returncode == 0, again.stderr[-2000:]
-    assert [line for line in again.stdout.splitlines() if "deterministic" in line] == report
-    other = subprocess.run(command + ["--resume", "--variants", "POTENTIAL:0.5:0"], capture_output=True, text=True,
-                           timeout=600, env=env)
-    assert other.returncode == 2 and "was trained with the runs" in other.stderr, other.stderr[-2000:]
-    refused = subprocess.run(command[:-10] + ["--out", str(tmp_path / "t"), "--rewards", "NOPE"],
-                             capture_output=True, text=True, timeout=120, env=env)
-    assert refused.returncode == 2 and "unknown reward variant" in refused.stderr
+    screen = load_experiment("remedy_screen")
+    assert screen.main([*args, "--resume"]) == 0
+    assert [line for line in capsys.readouterr().out.splitlines() if "deterministic" in line] == report
+    with pytest.raises(SystemExit) as other:
+        screen.main([*args, "--resume", "--variants", "POTENTIAL:0.5:0"])
+    assert other.value.code == 2 and "was trained with the runs" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as refused:
+        screen.main([*args[:-10], "--out", str(tmp_path / "t"), "--rewards", "NOPE"])
+    assert refused.value.code == 2 and "unknown reward variant" in capsys.readouterr().err
     assert not (tmp_path / "t").exists()
 
 

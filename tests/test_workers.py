@@ -165,29 +165,12 @@ def test_eval_reads_worker_checkpoints(one_process, two_workers, tmp_path):
 
 
 @integration
-def test_two_processes_by_hand_match_one_process(two_workers, one_process, tmp_path):
-    """Two processes started by hand (--coordinator 127.0.0.1:PORT --num-processes 2 --process-id 0|1) train
-    one directory: its metrics.csv is byte-identical to one process's, and no file needs moving."""
-    run = tmp_path / "hand"
-    results = finish(job(run, "--episodes", str(EPISODES)))
-    assert [code for code, _, _ in results] == [0, 0], results
-    assert (run / "metrics.csv").read_bytes() == (one_process / "metrics.csv").read_bytes()
-    summary = json.loads((run / "summary.json").read_text())
-    assert summary["workers"] == 2 and summary["episodes_done"] == [EPISODES] * 4
-    done = [line for line in results[0][1].splitlines() if line.startswith("done:")]
-    latest = summary["this_session"]
-    assert done == [f"done: {run} ({latest['env_steps']:,} env steps in {latest['wall_seconds']:,.1f} s on 2 "
-                    f"processes, {latest['env_steps_per_second']:,.1f} steps/s)"]  # the final line is summary.json's
-    config = json.loads((run / "config.json").read_text())
-    assert config["coordinator"] == "" and config["process_id"] == -1  # how one command ran is not the run
-
-
-@integration
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="holds the processes with SIGSTOP, seen in /proc")
-def test_stopped_processes_resume_to_the_uninterrupted_run(two_workers, tmp_path):
-    """SIGINT to both processes of a job: each checkpoints and exits 130; the same two commands with --resume
-    end with the metrics of the uninterrupted run."""
-    run = tmp_path / "stopped"
+def test_processes_started_by_hand_stop_and_resume_to_the_uninterrupted_run(one_process, tmp_path):
+    """Two processes started by hand (--coordinator 127.0.0.1:PORT --num-processes 2 --process-id 0|1) train
+    one directory. SIGINT to both: each checkpoints and exits 130; the same two commands with --resume end
+    with a metrics.csv byte-identical to one process's, and no file needs moving."""
+    run = tmp_path / "hand"
     procs = job(run, "--episodes", str(EPISODES))
     deadline = time.time() + 300
     while not all((run / f"checkpoint-w{k}of2.npz").exists() for k in range(2)) and time.time() < deadline:
@@ -204,15 +187,23 @@ def test_stopped_processes_resume_to_the_uninterrupted_run(two_workers, tmp_path
     assert json.loads((run / "status-w1of2.json").read_text())["episodes"] != [EPISODES] * 2  # stopped midway
     results = finish(job(run, "--resume"))
     assert [code for code, _, _ in results] == [0, 0], results
-    assert (run / "metrics.csv").read_bytes() == (two_workers / "metrics.csv").read_bytes()
+    assert (run / "metrics.csv").read_bytes() == (one_process / "metrics.csv").read_bytes()
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["workers"] == 2 and summary["episodes_done"] == [EPISODES] * 4
+    done = [line for line in results[0][1].splitlines() if line.startswith("done:")]
+    latest = summary["this_session"]
+    assert done == [f"done: {run} ({latest['env_steps']:,} env steps in {latest['wall_seconds']:,.1f} s on 2 "
+                    f"processes, {latest['env_steps_per_second']:,.1f} steps/s)"]  # the final line is summary.json's
+    config = json.loads((run / "config.json").read_text())
+    assert config["coordinator"] == "" and config["process_id"] == -1  # how one command ran is not the run
 
 
 @integration
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="holds the process with SIGSTOP, seen in /proc")
 def test_a_killed_process_stops_the_job_and_resume_finishes(two_workers, tmp_path):
     """kill -9 of process 1: process 0 checkpoints and exits 2 within the documented time, with one line naming
-    process 1 and its runs; every checkpoint is kept; the same commands with --resume end with the metrics of
-    the uninterrupted run."""
+    process 1 and its runs; every checkpoint is kept; --resume in one process (a resume may take any process
+    count) finishes the job's runs from their parts and ends with the metrics of the uninterrupted run."""
     run = tmp_path / "killed"
     procs = job(run, "--episodes", str(EPISODES))
     deadline = time.time() + 300
@@ -232,11 +223,12 @@ def test_a_killed_process_stops_the_job_and_resume_finishes(two_workers, tmp_pat
     assert took < AFTER_ERROR_SECONDS + 15, took  # docs/cluster.md: a killed process is named in about 5 s
     assert (run / "checkpoint-w0of2.npz").exists() and (run / "checkpoint-w1of2.npz").exists()
     (run / "checkpoint-w1of2.npz.k1ll3d.tmp").write_bytes(b"half")  # what a kill during a checkpoint leaves
-    results = finish(job(run, "--resume"))
-    assert [code for code, _, _ in results] == [0, 0], results
+    proc = train("--out", str(run), "--resume", "--workers", "1")
+    assert proc.returncode == 0, proc.stderr
     assert not (run / "checkpoint-w1of2.npz.k1ll3d.tmp").exists()
-    assert "removed what a killed process left half-written: checkpoint-w1of2.npz.k1ll3d.tmp" in results[1][1]
-    assert json.loads((run / "summary.json").read_text())["episodes_done"] == [EPISODES] * 4
+    assert "removed what a killed process left half-written: checkpoint-w1of2.npz.k1ll3d.tmp" in proc.stdout
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["episodes_done"] == [EPISODES] * 4 and summary["workers"] == 1
     assert (run / "metrics.csv").read_bytes() == (two_workers / "metrics.csv").read_bytes()
 
 
@@ -250,16 +242,6 @@ def test_a_failing_process_names_its_error(two_workers, tmp_path):
     err = proc.stderr.strip().splitlines()
     assert len(err) == 1 and "corrupt or truncated" in err[0], err
     assert (run / "checkpoint-w0of2.npz").exists()
-
-
-@integration
-def test_resume_with_another_worker_count(two_workers, tmp_path):
-    """A run checkpointed by 2 workers resumes in one process (its runs are found in the workers' files)."""
-    run = copy_run(two_workers, tmp_path / "recount")
-    proc = train("--out", str(run), "--resume", "--workers", "1")
-    assert proc.returncode == 0, proc.stderr
-    assert "nothing to train" in proc.stdout
-    assert (run / "metrics.csv").read_bytes() == (two_workers / "metrics.csv").read_bytes()
 
 
 def test_worker_counts_and_shares():

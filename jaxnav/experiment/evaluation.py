@@ -17,7 +17,7 @@ import numpy as np
 from jaxnav.controller import GoToPose
 from jaxnav.experiment.build import Experiment
 from jaxnav.policy import actor_policy
-from jaxnav.rollout import controller_policy, episodes_per_run, make_episode
+from jaxnav.rollout import controller_policy, episode_program, episodes_per_run
 
 # The classical floor evaluated beside the learned policies (jaxnav.controller.GoToPose).
 BASELINE_NAME = "go-to-pose"
@@ -69,8 +69,8 @@ def evaluate(exp: Experiment, states) -> Rollouts:
     """One deterministic episode per run from the configured start pose, vmapped over runs (SPEC 7)."""
     params = batched_env_params(exp)
     actor_params = jax.device_get(states.learner.actor_params)
-    episode = make_episode(exp.env, actor_policy(exp.trainer.actor), exp.config.max_steps, record=True)
-    out = jax.jit(jax.vmap(episode))(actor_params, params, params.start)
+    program = episode_program(exp.env, actor_policy(exp.trainer.actor), exp.config.max_steps, True, True, 0)
+    out = program(actor_params, params, params.start)
     return rollouts_from(out, exp.spec.labels, exp.config.dt)
 
 
@@ -91,8 +91,8 @@ def evaluate_controller(exp: Experiment, controller, start_poses: np.ndarray | N
     and its outcomes from ``start_poses`` in ``evaluate_starts``' layout (None when there are none)."""
     params = jax.tree_util.tree_map(lambda x: x[0], batched_env_params(exp))
     act = controller_policy(controller)
-    episode = make_episode(exp.env, act, exp.config.max_steps, record=True)
-    out = jax.jit(jax.vmap(episode, in_axes=(None, None, 0)))(None, params, params.start[None])
+    program = episode_program(exp.env, act, exp.config.max_steps, True, True, (None, None, 0))
+    out = program(None, params, params.start[None])
     rollout = rollouts_from(out, [(BASELINE_NAME, 0)], exp.config.dt)
     if start_poses is None or len(start_poses) == 0:
         return rollout, None
