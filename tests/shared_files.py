@@ -1,7 +1,11 @@
-"""Test data shipped with the repository (real map files), found from any working directory."""
+"""Test data shipped with the repository (real map files), found from any working directory, and the helpers
+that several test files use to run the repository's commands and scripts."""
 
 from __future__ import annotations
 
+import contextlib
+import io
+import subprocess
 from pathlib import Path
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -27,3 +31,17 @@ def load_experiment(name: str):
     sys.modules[spec.name] = module  # registered, as an import would, so its dataclasses can find their module
     spec.loader.exec_module(module)
     return module
+
+
+def run_main(main, *args: str) -> subprocess.CompletedProcess:
+    """A command's entry point (``cli.train_main``, ``cli.eval_main``) in this process, which keeps the programs
+    it has traced and loaded for the next call: its exit code (returned, or raised by argparse), stdout and
+    stderr, as ``subprocess.run`` gives a script's. Tests of what only a separate process shows (the script's
+    own start, a signal, the shell's exit status, several processes) start one instead."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as stop:
+            code = stop.code
+    return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())

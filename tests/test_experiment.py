@@ -1,8 +1,11 @@
 """The experiment pipeline end to end: train.py --preset smoke, then eval.py (Table 8, Eq. 17/18, Figures 9-13).
 
-One smoke training run (module fixture, subprocess) is shared by every test; eval.py runs once on it as
-a subprocess. Refusals of missing/partial/corrupt run directories are checked for exit code 2, a
-one-line message and no file written; train.py's refusal to overwrite and --resume are checked too.
+One smoke training run (module fixture: train.py in a subprocess, as a user starts it) is shared by every
+test; eval.py's entry point runs once on it in this process. Refusals of missing/partial/corrupt run
+directories are checked for exit code 2, a one-line message and no file written; train.py's refusal to
+overwrite and --resume are checked too. The other commands run in this process (``run_main``), so what one
+has traced the next reuses; a subprocess only where the test is of the process (a signal, the shell's exit
+status).
 """
 
 from __future__ import annotations
@@ -27,14 +30,16 @@ from PIL import Image
 
 from jaxnav import rollout
 from jaxnav.env import DONE_REASONS
-from jaxnav.experiment import evaluation, figures, pipeline, restore, table8
+from jaxnav.experiment import cli, evaluation, figures, pipeline, restore, table8
 from jaxnav.experiment.export import policy_file_name
 from jaxnav.experiment.restore import load_trained
 from jaxnav.experiment.rundir import (CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, RunDirError, read_config,
                                       stored_fingerprint)
+from jaxnav.experiment.build import build
 from jaxnav.sac import checkpoint
+from jaxnav.sac.driver import fit
 from jaxnav.sac.networks import deterministic_action
-from tests.shared_files import load_experiment
+from tests.shared_files import load_experiment, run_main
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -93,7 +98,7 @@ def evaluated(trained, tmp_path_factory):
     """eval.py on the smoke run, outputs in a temporary --out folder, with random starts."""
     before = listing(trained)
     out = tmp_path_factory.mktemp("eval") / "out"
-    proc = run_script("eval.py", str(trained), "--out", str(out), "--starts", str(STARTS), "--seed", "3")
+    proc = run_main(cli.eval_main, str(trained), "--out", str(out), "--starts", str(STARTS), "--seed", "3")
     return out, proc, before
 
 
@@ -608,7 +613,7 @@ def test_eval_refusal_exit_code_from_the_shell(trained, tmp_path):
 def test_train_refuses_to_overwrite_a_run_dir(trained):
     """train.py into an existing run directory exits 2 and changes nothing."""
     before = listing(trained)
-    proc = run_script("train.py", "--no-evaluate", "--preset", "smoke", "--out", str(trained), "--no-progress")
+    proc = run_main(cli.train_main, "--no-evaluate", "--preset", "smoke", "--out", str(trained), "--no-progress")
     assert proc.returncode == 2
     assert "already exists" in proc.stderr and "--resume" in proc.stderr
     assert listing(trained) == before
@@ -626,27 +631,13 @@ def test_train_refuses_a_run_dir_another_process_is_training(trained, tmp_path):
     held = try_lock(run / DIR_LOCK)
     assert held is not None and training_elsewhere(run)
     before = listing(run)
-    proc = run_script("train.py", "--no-evaluate", "--out", str(run), "--resume", "--no-progress")
+    proc = run_main(cli.train_main, "--no-evaluate", "--out", str(run), "--resume", "--no-progress")
     assert proc.returncode == 75 and "being trained by another process" in proc.stderr
     assert listing(run) == before
     held.close()
     assert not training_elsewhere(run)
-    proc = run_script("train.py", "--no-evaluate", "--out", str(run), "--resume", "--no-progress")
+    proc = run_main(cli.train_main, "--no-evaluate", "--out", str(run), "--resume", "--no-progress")
     assert proc.returncode == 0 and "finished all" in proc.stdout, proc.stderr
-
-
-INTERRUPTED_RUN = """
-import sys
-import numpy as np
-from jaxnav.experiment.build import build
-from jaxnav.experiment.rundir import CHECKPOINT_FILE, read_config
-from jaxnav.sac.driver import fit
-run = sys.argv[1]
-exp = build(read_config(run))
-r = fit(exp.trainer, exp.trainer.init(exp.keys), labels=exp.spec.names, checkpoint_path=f"{run}/{CHECKPOINT_FILE}",
-        max_chunks=1, progress=False)
-print(r.chunks, int(np.asarray(r.states.episode).max()))
-"""
 
 
 @pytest.mark.integration
@@ -655,15 +646,17 @@ def test_train_resume_continues_an_interrupted_run(trained, tmp_path):
     run = tmp_path / "resumed"
     run.mkdir()
     shutil.copy(trained / CONFIG_FILE, run / CONFIG_FILE)
-    # Stop after one chunk, as an interrupted train.py would (in a subprocess, to reuse the compiled chunk).
-    proc = run_script("-c", INTERRUPTED_RUN, str(run))
-    assert proc.returncode == 0, proc.stderr
-    chunks, episodes = (int(v) for v in proc.stdout.split())
+    # Stop after one chunk and checkpoint it, as an interrupted train.py would.
+    exp = build(read_config(run))
+    stopped = fit(exp.trainer, exp.trainer.init(exp.keys), labels=exp.spec.names, checkpoint_path=run / CHECKPOINT_FILE,
+                  max_chunks=1, progress=False)
+    chunks, episodes = stopped.chunks, int(np.asarray(stopped.states.episode).max())
     cfg = read_config(run)
     meta = checkpoint.read_meta(run / CHECKPOINT_FILE)
     assert chunks == 1 and meta["chunks"] == 1 and meta["wall_seconds"] > 0
     assert 0 < episodes < cfg.episodes
-    proc = run_script("train.py", "--no-evaluate", "--preset", "smoke", "--out", str(run), "--resume", "--no-progress")
+    proc = run_main(cli.train_main, "--no-evaluate", "--preset", "smoke", "--out", str(run), "--resume",
+                    "--no-progress")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((run / "summary.json").read_text())
     assert summary["episodes_done"] == [cfg.episodes] * len(VARIANTS)
@@ -692,8 +685,8 @@ def test_extend_trains_a_finished_run_on_in_a_new_directory(trained, tmp_path):
     before = (trained / CHECKPOINT_FILE).read_bytes()
     cfg = read_config(trained)
     longer = tmp_path / "longer"
-    proc = run_script("train.py", "--no-evaluate", "--extend", str(trained), "--episodes", str(LONGER),
-                      "--out", str(longer), "--no-progress")
+    proc = run_main(cli.train_main, "--no-evaluate", "--extend", str(trained), "--episodes", str(LONGER),
+                    "--out", str(longer), "--no-progress")
     assert proc.returncode == 0, proc.stderr
     assert f"continues {trained} ({cfg.episodes} of {cfg.episodes} episodes done)" in proc.stdout
     stored = read_config(longer)
@@ -758,8 +751,8 @@ def test_sigint_checkpoints_the_chunk_in_flight_and_resume_finishes(tmp_path):
     chunks = checkpoint.read_meta(run / CHECKPOINT_FILE)["chunks"]
     rows = list(csv.DictReader(open(run / METRICS_FILE)))
     assert 0 < len(rows) < LONGER * len(VARIANTS)  # the metrics of the checkpointed state, not of a finished run
-    proc = run_script("train.py", "--no-evaluate", "--preset", "smoke", "--episodes", str(LONGER),
-                      "--out", str(run), "--resume", "--no-progress")
+    proc = run_main(cli.train_main, "--no-evaluate", "--preset", "smoke", "--episodes", str(LONGER),
+                    "--out", str(run), "--resume", "--no-progress")
     assert proc.returncode == 0, proc.stderr
     assert checkpoint.read_meta(run / CHECKPOINT_FILE)["chunks"] > chunks
     rows = list(csv.DictReader(open(run / METRICS_FILE)))
@@ -773,8 +766,6 @@ def test_sigint_checkpoints_the_chunk_in_flight_and_resume_finishes(tmp_path):
 
 def _copy_run(trained: Path, tmp_path: Path, rewards: str) -> Path:
     """A copy of the smoke run restricted to ``rewards`` (same seed): config, checkpoint and metrics."""
-    from jaxnav.experiment.build import build
-
     exp, states = load_trained(trained)
     keep = [i for i, (r, _) in enumerate(exp.spec.labels) if r in rewards.split(",")]
     run = tmp_path / "sub"
@@ -853,8 +844,8 @@ def test_baseline_and_policy_export(trained, evaluated, tmp_path):
     base = results["baseline"]
     assert base["reward"] == evaluation.BASELINE_NAME and base["starts"]["n"] == STARTS
     assert "go-to-pose (classical baseline)" in (out / pipeline.TABLE_FILE).read_text()
-    proc = run_script("eval.py", str(trained), "--out", str(tmp_path / "ev"), "--export-policies",
-                      str(tmp_path / "pol"))
+    proc = run_main(cli.eval_main, str(trained), "--out", str(tmp_path / "ev"), "--export-policies",
+                    str(tmp_path / "pol"))
     assert proc.returncode == 0, proc.stderr
     exp, states = load_trained(trained)
     for i, (reward, seed) in enumerate(exp.spec.labels):
@@ -881,8 +872,8 @@ def test_derive_policy_gives_the_trained_variants_policy_and_refuses_where_the_b
 
     script = load_experiment("derive_policy")
     pol = tmp_path / "pol"
-    proc = run_script("eval.py", str(trained), "--out", str(tmp_path / "ev"), "--starts", str(STARTS),
-                      "--export-policies", str(pol), "--export-runs", "RFAC/seed0,RFWSR/seed0")
+    proc = run_main(cli.eval_main, str(trained), "--out", str(tmp_path / "ev"), "--starts", str(STARTS),
+                    "--export-policies", str(pol), "--export-runs", "RFAC/seed0,RFWSR/seed0")
     assert proc.returncode == 0, proc.stderr
     trained_rfwsr = jaxnav.load_policy(pol / "smoke-RFWSR-seed0.npz")
     (pol / "smoke-RFWSR-seed0.npz").rename(tmp_path / "trained-RFWSR.npz")

@@ -2,8 +2,11 @@
 to one process byte for byte; stopped, killed or failing processes; resume with any count; summaries.
 
 The tests that start train.py are marked integration. Their processes share the test session's compilation
-cache (tests/conftest.py), except the one-core test's, which must compile for themselves; the runs that
-several tests read are trained once per module (``one_process``, ``two_workers``)."""
+cache (tests/conftest.py), except the one-core test's, which must compile for themselves. JAX writes that
+cache from process 0 only, and process 1 (its device numbered apart) never finds its program there, so every
+two-process job compiles process 1's chunk: the tests start as few jobs as they can. The runs that several
+tests read are trained once per module: ``one_process`` in this process, ``two_workers`` a --workers job that
+is stopped midway and resumed."""
 
 from __future__ import annotations
 
@@ -17,10 +20,12 @@ from pathlib import Path
 
 import pytest
 
+from jaxnav.experiment import cli
 from jaxnav.experiment.distributed import AFTER_ERROR_SECONDS
 from jaxnav.experiment.rundir import RunDirError
 from jaxnav.experiment.runs import shard_indices
 from jaxnav.experiment.workers import SINGLE_THREAD_XLA, free_port, resolve_workers, started_on_core
+from tests.shared_files import run_main
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = ["--preset", "smoke", "--no-progress", "--no-evaluate", "--run-group", "2"]
@@ -102,19 +107,51 @@ def stopped(pid: int) -> bool:
 
 @pytest.fixture(scope="module")
 def one_process(tmp_path_factory) -> Path:
-    """The four smoke runs in one process (the reference for every split)."""
+    """The four smoke runs in one process, this one (the reference for every split)."""
     run = tmp_path_factory.mktemp("w") / "one"
-    proc = train("--episodes", str(EPISODES), "--workers", "1", "--out", str(run))
+    proc = run_main(cli.train_main, *SMOKE, "--episodes", str(EPISODES), "--workers", "1", "--out", str(run))
     assert proc.returncode == 0, proc.stderr
     return run
 
 
+def signal_pending(pid: int, signum: int) -> bool:
+    """Whether ``signum`` waits, undelivered, for process ``pid`` (its /proc status masks)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    masks = [int(line.split()[1], 16) for line in status.splitlines() if line.startswith(("SigPnd:", "ShdPnd:"))]
+    return any(mask & (1 << (signum - 1)) for mask in masks)
+
+
 @pytest.fixture(scope="module")
 def two_workers(one_process, tmp_path_factory) -> Path:
-    """The same four runs on two worker processes (--workers 2: a local jax.distributed job); the parent's
-    output, where process 0 speaks, is kept beside the run as ``two.out``."""
+    """The same four runs on two worker processes (--workers 2: a local jax.distributed job), stopped by Ctrl-C
+    (SIGINT to the parent, which hands it to its processes) once both have checkpointed, then finished by the
+    same command with --resume. Beside the run: ``two.out``, the parent's output of the resume (process 0
+    speaks there), and ``stop.json``, how the stop ended."""
     run = tmp_path_factory.mktemp("w") / "two"
-    proc = train("--episodes", str(EPISODES), "--workers", "2", "--out", str(run))
+    parent = train("--episodes", str(EPISODES), "--workers", "2", "--out", str(run), wait=False)
+    deadline = time.time() + 300
+    while not all((run / f"checkpoint-w{k}of2.npz").exists() for k in range(2)) and time.time() < deadline:
+        assert parent.poll() is None, parent.communicate()
+        time.sleep(0.02)
+    # Held from their first checkpoints until the parent has handed them the signal, so it finds them training
+    # whatever the load.
+    workers = children(parent.pid)
+    held = len(workers) == 2 and all([stopped(pid) for pid in workers])
+    parent.send_signal(signal.SIGINT)
+    deadline = time.time() + 60
+    while not all(signal_pending(pid, signal.SIGINT) for pid in workers) and time.time() < deadline:
+        time.sleep(0.01)
+    for pid in workers:
+        os.kill(pid, signal.SIGCONT)
+    out, err = parent.communicate(timeout=600)
+    assert held, f"a process finished its {EPISODES} episodes before it could be stopped"
+    (run.parent / "stop.json").write_text(json.dumps({
+        "code": parent.returncode, "stdout": out, "stderr": err,
+        "episodes": [json.loads((run / f"status-w{k}of2.json").read_text())["episodes"] for k in range(2)]}))
+    proc = train("--out", str(run), "--resume", "--workers", "2")
     assert proc.returncode == 0, proc.stderr
     (run.parent / "two.out").write_text(proc.stdout)
     return run
@@ -122,8 +159,8 @@ def two_workers(one_process, tmp_path_factory) -> Path:
 
 @integration
 def test_two_workers_match_one_process(one_process, two_workers):
-    """metrics.csv of 2 workers (one group of 2 runs each) is byte-identical to one process's (4 runs in
-    two groups of 2)."""
+    """metrics.csv of 2 workers (one group of 2 runs each), stopped midway and resumed, is byte-identical to
+    one process's (4 runs in two groups of 2)."""
     assert (two_workers / "metrics.csv").read_bytes() == (one_process / "metrics.csv").read_bytes()
     assert sorted(p.name for p in two_workers.glob("checkpoint*.npz")) == ["checkpoint-w0of2.npz",
                                                                         "checkpoint-w1of2.npz"]
@@ -165,45 +202,28 @@ def test_eval_reads_worker_checkpoints(one_process, two_workers, tmp_path):
 
 
 @integration
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="holds the processes with SIGSTOP, seen in /proc")
-def test_processes_started_by_hand_stop_and_resume_to_the_uninterrupted_run(one_process, tmp_path):
-    """Two processes started by hand (--coordinator 127.0.0.1:PORT --num-processes 2 --process-id 0|1) train
-    one directory. SIGINT to both: each checkpoints and exits 130; the same two commands with --resume end
-    with a metrics.csv byte-identical to one process's, and no file needs moving."""
-    run = tmp_path / "hand"
-    procs = job(run, "--episodes", str(EPISODES))
-    deadline = time.time() + 300
-    while not all((run / f"checkpoint-w{k}of2.npz").exists() for k in range(2)) and time.time() < deadline:
-        assert all(p.poll() is None for p in procs), finish(procs)
-        time.sleep(0.02)
-    # Held from their first checkpoints until the signal is sent, so it finds them training whatever the load.
-    held = [stopped(p.pid) for p in procs]
-    for p in procs:
-        p.send_signal(signal.SIGINT)
-        p.send_signal(signal.SIGCONT)
-    assert all(held), f"a process finished its {EPISODES} episodes before it could be stopped"
-    results = finish(procs)
-    assert [code for code, _, _ in results] == [130, 130], results
-    assert json.loads((run / "status-w1of2.json").read_text())["episodes"] != [EPISODES] * 2  # stopped midway
-    results = finish(job(run, "--resume"))
-    assert [code for code, _, _ in results] == [0, 0], results
-    assert (run / "metrics.csv").read_bytes() == (one_process / "metrics.csv").read_bytes()
-    summary = json.loads((run / "summary.json").read_text())
-    assert summary["workers"] == 2 and summary["episodes_done"] == [EPISODES] * 4
-    done = [line for line in results[0][1].splitlines() if line.startswith("done:")]
+def test_ctrl_c_stops_every_worker_at_a_checkpoint_and_resume_finishes(two_workers):
+    """Ctrl-C to --workers 2: each process checkpoints midway and the command exits 130 with the --resume
+    command; the resume ends with the job's final line, read from summary.json."""
+    stop = json.loads((two_workers.parent / "stop.json").read_text())
+    assert stop["code"] == 130, stop["stderr"]
+    assert all(episodes != [EPISODES] * 2 for episodes in stop["episodes"]), stop["episodes"]  # stopped midway
+    assert f"--out {two_workers} --resume" in stop["stderr"]
+    summary = json.loads((two_workers / "summary.json").read_text())
     latest = summary["this_session"]
-    assert done == [f"done: {run} ({latest['env_steps']:,} env steps in {latest['wall_seconds']:,.1f} s on 2 "
-                    f"processes, {latest['env_steps_per_second']:,.1f} steps/s)"]  # the final line is summary.json's
-    config = json.loads((run / "config.json").read_text())
-    assert config["coordinator"] == "" and config["process_id"] == -1  # how one command ran is not the run
+    done = [line for line in (two_workers.parent / "two.out").read_text().splitlines() if line.startswith("done:")]
+    assert done == [f"done: {two_workers} ({latest['env_steps']:,} env steps in {latest['wall_seconds']:,.1f} s on 2 "
+                    f"processes, {latest['env_steps_per_second']:,.1f} steps/s)"]
 
 
 @integration
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="holds the process with SIGSTOP, seen in /proc")
-def test_a_killed_process_stops_the_job_and_resume_finishes(two_workers, tmp_path):
-    """kill -9 of process 1: process 0 checkpoints and exits 2 within the documented time, with one line naming
-    process 1 and its runs; every checkpoint is kept; --resume in one process (a resume may take any process
-    count) finishes the job's runs from their parts and ends with the metrics of the uninterrupted run."""
+def test_a_killed_process_stops_the_job_and_resume_finishes(one_process, two_workers, tmp_path):
+    """Two processes started by hand (--coordinator 127.0.0.1:PORT --num-processes 2 --process-id 0|1) train one
+    directory, and no file needs moving. kill -9 of process 1: process 0 checkpoints and exits 2 within the
+    documented time, with one line naming process 1 and its runs; every checkpoint is kept; --resume in one
+    process (a resume may take any process count) finishes the job's runs from their parts and ends with
+    the metrics of one process."""
     run = tmp_path / "killed"
     procs = job(run, "--episodes", str(EPISODES))
     deadline = time.time() + 300
@@ -223,13 +243,15 @@ def test_a_killed_process_stops_the_job_and_resume_finishes(two_workers, tmp_pat
     assert took < AFTER_ERROR_SECONDS + 15, took  # docs/cluster.md: a killed process is named in about 5 s
     assert (run / "checkpoint-w0of2.npz").exists() and (run / "checkpoint-w1of2.npz").exists()
     (run / "checkpoint-w1of2.npz.k1ll3d.tmp").write_bytes(b"half")  # what a kill during a checkpoint leaves
-    proc = train("--out", str(run), "--resume", "--workers", "1")
+    proc = run_main(cli.train_main, *SMOKE, "--out", str(run), "--resume", "--workers", "1")
     assert proc.returncode == 0, proc.stderr
     assert not (run / "checkpoint-w1of2.npz.k1ll3d.tmp").exists()
     assert "removed what a killed process left half-written: checkpoint-w1of2.npz.k1ll3d.tmp" in proc.stdout
     summary = json.loads((run / "summary.json").read_text())
     assert summary["episodes_done"] == [EPISODES] * 4 and summary["workers"] == 1
-    assert (run / "metrics.csv").read_bytes() == (two_workers / "metrics.csv").read_bytes()
+    assert (run / "metrics.csv").read_bytes() == (one_process / "metrics.csv").read_bytes()
+    config = json.loads((run / "config.json").read_text())
+    assert config["coordinator"] == "" and config["process_id"] == -1  # how one command ran is not the run
 
 
 @integration
@@ -258,19 +280,18 @@ def test_worker_counts_and_shares():
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
                     reason="needs two usable cores and sched_setaffinity")
 def test_one_core_workers_compute_what_a_one_core_process_computes(tmp_path):
-    """--one-core-workers starts each worker on its core alone, so XLA compiles it for one core, as it
-    does a process started on one core: their metrics.csv are byte-identical. No compilation cache is
-    shared here: an executable built for every core must not stand in for a one-core build. The two
-    trainings run side by side (three one-core processes), which changes no bits."""
+    """--one-core-workers starts each worker on its core alone, so XLA compiles it for one core, as it does a
+    process started on one core: their metrics.csv are byte-identical. No compilation cache is shared here:
+    an executable built for every core must not stand in for a one-core build. The two trainings run one
+    after the other, so that no more processes than cores compete (that changes no bits, but costs time)."""
     core = min(os.sched_getaffinity(0))
     one, two = tmp_path / "one", tmp_path / "two"
-    common = [sys.executable, str(REPO / "train.py"), *SMOKE, "--episodes", "4"]
-    alone = subprocess.Popen(started_on_core(core, [*common[1:], "--workers", "1", "--out", str(one)]), cwd=REPO,
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    proc = subprocess.run([*common, "--workers", "2", "--one-core-workers", "--out", str(two)], cwd=REPO,
-                          capture_output=True, text=True, timeout=600)
-    _, err = alone.communicate(timeout=600)
-    assert alone.returncode == 0, err
+    common = [str(REPO / "train.py"), *SMOKE, "--episodes", "4"]
+    alone = subprocess.run(started_on_core(core, [*common, "--workers", "1", "--out", str(one)]), cwd=REPO,
+                           capture_output=True, text=True, timeout=600)
+    assert alone.returncode == 0, alone.stderr
+    proc = subprocess.run([sys.executable, *common, "--workers", "2", "--one-core-workers", "--out", str(two)],
+                          cwd=REPO, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert (two / "metrics.csv").read_bytes() == (one / "metrics.csv").read_bytes()
     for said in (proc.stdout, (two / "worker-w1of2.log").read_text()):  # process 0 here, process 1 in its log
@@ -280,8 +301,6 @@ def test_one_core_workers_compute_what_a_one_core_process_computes(tmp_path):
 
 def test_one_core_workers_refuse_a_single_worker(tmp_path, capsys):
     """With one worker the runs would train in this process, which has seen every core: refused, nothing made."""
-    from jaxnav.experiment import cli
-
     code = cli.train_main([*SMOKE, "--episodes", "1", "--workers", "1", "--one-core-workers",
                            "--out", str(tmp_path / "x")])
     assert code == 2 and "--one-core-workers needs 2 or more workers" in capsys.readouterr().err
