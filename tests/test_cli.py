@@ -494,12 +494,12 @@ def test_a_map_of_many_boxes_warns(monkeypatch):
 @pytest.mark.integration
 def test_eval_export_writes_loadable_policies(finished, tmp_path, capsys):
     """eval.py --export-policies writes one file per run; the files need no run directory; the last line
-    names each folder with the files written there."""
-    assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev"), "--export-policies",
+    names each folder with the files written there (with --no-figures, the numbers alone in --out)."""
+    assert cli.eval_main([str(finished), "--no-figures", "--out", str(tmp_path / "ev"), "--export-policies",
                           str(tmp_path / "pol")]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("wrote "))
     names = {folder: ", ".join(sorted(p.name for p in (tmp_path / folder).iterdir())) for folder in ("ev", "pol")}
-    assert line == f"wrote 10 files to {tmp_path / 'ev'}: {names['ev']}; 6 files to {tmp_path / 'pol'}: {names['pol']}"
+    assert line == f"wrote 3 files to {tmp_path / 'ev'}: {names['ev']}; 6 files to {tmp_path / 'pol'}: {names['pol']}"
     files = sorted(p.name for p in (tmp_path / "pol").iterdir())
     # Named after the preset, since it is not the paper's.
     assert files == ["README.md", "policies.json"] + [f"smoke-{r}-seed0.npz" for r in ("RFAC", "RFWAC", "RFWSR",
@@ -517,8 +517,8 @@ def test_export_runs_writes_the_chosen_policies_and_their_card(finished, tmp_pat
     starts, as results.json has them; a later export adds rows and keeps the README's own text; an unknown
     run is refused before anything is written."""
     pol = tmp_path / "pol"
-    assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev"), "--starts", "3", "--export-policies",
-                          str(pol), "--export-runs", "RFWAC/seed0"]) == 0
+    assert cli.eval_main([str(finished), "--no-figures", "--out", str(tmp_path / "ev"), "--starts", "3",
+                          "--export-policies", str(pol), "--export-runs", "RFWAC/seed0"]) == 0
     assert sorted(p.name for p in pol.glob("*.npz")) == ["smoke-RFWAC-seed0.npz"]
     results = json.loads((tmp_path / "ev" / pipeline.RESULTS_FILE).read_text())
     run = next(r for r in results["runs"] if r["reward"] == "RFWAC")
@@ -532,7 +532,7 @@ def test_export_runs_writes_the_chosen_policies_and_their_card(finished, tmp_pat
     assert row.count(f"/{starts['n']} (") == 2 and f"| {starts['reached']}/3 (" in row
     assert f"| {control['reached']}/3 (" in row and "--preset smoke" in row
     (pol / "README.md").write_text(card.replace("# Trained policies", "# Trained policies\n\nOur own words."))
-    assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev2"), "--export-policies", str(pol),
+    assert cli.eval_main([str(finished), "--no-figures", "--out", str(tmp_path / "ev2"), "--export-policies", str(pol),
                           "--export-runs", "RFAC/0", "--export-name", "smoke-long"]) == 0  # named apart
     card = (pol / "README.md").read_text()
     assert "Our own words." in card
@@ -541,7 +541,7 @@ def test_export_runs_writes_the_chosen_policies_and_their_card(finished, tmp_pat
     assert "not evaluated" in rows[1] and "not evaluated" not in rows[0]
     assert jaxnav.load_policy(pol / "smoke-long-RFAC-seed0.npz").params is not None
     before = sorted(p.name for p in tmp_path.rglob("*"))
-    assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev3"), "--export-policies", str(pol),
+    assert cli.eval_main([str(finished), "--no-figures", "--out", str(tmp_path / "ev3"), "--export-policies", str(pol),
                           "--export-runs", "RFAC/seed7"]) == 2
     assert "RFAC/seed7 not in" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.rglob("*")) == before
@@ -562,8 +562,8 @@ def test_export_runs_writes_the_chosen_policies_and_their_card(finished, tmp_pat
 def test_a_loaded_policy_drives_the_episode_eval_reports_and_animates(finished, tmp_path):
     """Policy.episode() from a policy file alone reproduces eval.py's deterministic episode of that run
     (steps, ending, return, final pose), and its poses and scans animate into a GIF (the README example)."""
-    assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev"), "--export-policies", str(tmp_path / "pol"),
-                          "--export-runs", "RFWAC/seed0"]) == 0
+    assert cli.eval_main([str(finished), "--no-figures", "--out", str(tmp_path / "ev"), "--export-policies",
+                          str(tmp_path / "pol"), "--export-runs", "RFWAC/seed0"]) == 0
     run = next(r for r in json.loads((tmp_path / "ev" / pipeline.RESULTS_FILE).read_text())["runs"]
                if r["reward"] == "RFWAC")
     policy = jaxnav.load_policy(tmp_path / "pol" / "smoke-RFWAC-seed0.npz")
@@ -679,4 +679,4 @@ def test_config_written_before_a_field_existed_still_resumes_and_evaluates(tmp_p
     assert cli.train_main(["--out", str(run), "--resume", "--no-progress"]) == 0
     assert cli.train_main(["--out", str(run), "--resume"]) == 0
     assert "nothing to train" in capsys.readouterr().out
-    assert cli.eval_main([str(run), "--out", str(tmp_path / "ev")]) == 0
+    assert cli.eval_main([str(run), "--no-figures", "--out", str(tmp_path / "ev")]) == 0

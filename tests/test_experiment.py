@@ -786,26 +786,34 @@ def _copy_run(trained: Path, tmp_path: Path, rewards: str) -> Path:
 
 
 @pytest.mark.integration
-def test_derived_runs_match_trained_runs(trained, evaluated, tmp_path):
-    """RFWSR and RFWSRAC derived from RFAC and RFWAC give the results of the trained runs, and are marked."""
+def test_derived_runs_match_trained_runs(trained, evaluated, tmp_path, monkeypatch):
+    """RFWSR and RFWSRAC derived from RFAC and RFWAC give the results of the trained runs, and are marked.
+    Evaluated with figures=False (eval.py --no-figures): the numbers alone, and no figure code runs."""
     out, proc, _ = evaluated
     assert proc.returncode == 0, proc.stderr
+
+    def no_figures(*args):
+        raise AssertionError("figures were drawn")
+
+    monkeypatch.setattr(pipeline, "write_figures", no_figures)
     full = {(r["reward"], r["seed"]): r for r in json.loads((out / pipeline.RESULTS_FILE).read_text())["runs"]}
     run = _copy_run(trained, tmp_path, "RFAC,RFWAC")
-    results = pipeline.evaluate_run_dir(run, out=tmp_path / "ev", derive=["RFWSR", "RFWSRAC"])
+    results = pipeline.evaluate_run_dir(run, out=tmp_path / "ev", derive=["RFWSR", "RFWSRAC"], figures=False)
     got = {(r["reward"], r["seed"]): r for r in results["runs"]}
     assert set(got) == set(full)
     for label, row in got.items():
         assert row["final"] == full[label]["final"] and row["return"] == full[label]["return"], label
         assert row["derived_from"] == {"RFWSR": "RFAC", "RFWSRAC": "RFWAC"}.get(label[0])
     assert "RFWSR (derived)" in (tmp_path / "ev" / pipeline.TABLE_FILE).read_text()
+    assert sorted(p.name for p in (tmp_path / "ev").iterdir()) == sorted(
+        [pipeline.TABLE_FILE, pipeline.RESULTS_FILE, pipeline.TRAJECTORIES_FILE])
 
 
 def evaluate_outputs(run: Path, tmp_path: Path) -> Path:
     """eval of ``run`` into a fresh folder (its outputs' folder)."""
     out = tmp_path / "reference-eval"
     if not out.exists():
-        pipeline.evaluate_run_dir(run, out=out)
+        pipeline.evaluate_run_dir(run, out=out, figures=False)
     return out
 
 
@@ -822,7 +830,8 @@ def test_derivation_refused_where_the_bonus_fired(trained, tmp_path):
                                                    r"--preset smoke --rewards RFWSR --out \S+-RFWSR-seed0$"):
         pipeline.evaluate_run_dir(run, out=tmp_path / "ev", derive=["RFWSR"])
     # With a run directory of the same task that trained RFWSR/seed0, that run stands in (not derived).
-    results = pipeline.evaluate_run_dir(run, out=tmp_path / "ev2", derive=["RFWSR", "RFWSRAC"], supplies=[trained])
+    results = pipeline.evaluate_run_dir(run, out=tmp_path / "ev2", derive=["RFWSR", "RFWSRAC"], supplies=[trained],
+                                        figures=False)
     got = {r["reward"]: r for r in results["runs"]}
     assert got["RFWSR"]["derived_from"] is None and got["RFWSRAC"]["derived_from"] == "RFWAC"
     full = {r["reward"]: r for r in json.loads((evaluate_outputs(trained, tmp_path) / pipeline.RESULTS_FILE)
@@ -844,7 +853,7 @@ def test_baseline_and_policy_export(trained, evaluated, tmp_path):
     base = results["baseline"]
     assert base["reward"] == evaluation.BASELINE_NAME and base["starts"]["n"] == STARTS
     assert "go-to-pose (classical baseline)" in (out / pipeline.TABLE_FILE).read_text()
-    proc = run_main(cli.eval_main, str(trained), "--out", str(tmp_path / "ev"), "--export-policies",
+    proc = run_main(cli.eval_main, str(trained), "--no-figures", "--out", str(tmp_path / "ev"), "--export-policies",
                     str(tmp_path / "pol"))
     assert proc.returncode == 0, proc.stderr
     exp, states = load_trained(trained)
@@ -872,8 +881,8 @@ def test_derive_policy_gives_the_trained_variants_policy_and_refuses_where_the_b
 
     script = load_experiment("derive_policy")
     pol = tmp_path / "pol"
-    proc = run_main(cli.eval_main, str(trained), "--out", str(tmp_path / "ev"), "--starts", str(STARTS),
-                    "--export-policies", str(pol), "--export-runs", "RFAC/seed0,RFWSR/seed0")
+    proc = run_main(cli.eval_main, str(trained), "--no-figures", "--out", str(tmp_path / "ev"), "--starts",
+                    str(STARTS), "--export-policies", str(pol), "--export-runs", "RFAC/seed0,RFWSR/seed0")
     assert proc.returncode == 0, proc.stderr
     trained_rfwsr = jaxnav.load_policy(pol / "smoke-RFWSR-seed0.npz")
     (pol / "smoke-RFWSR-seed0.npz").rename(tmp_path / "trained-RFWSR.npz")

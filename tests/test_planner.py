@@ -211,7 +211,7 @@ def test_eval_py_with_the_planner_and_high_headings(tmp_path):
     run = tmp_path / "run"
     assert cli.train_main(["--preset", "smoke", "--no-progress", "--no-evaluate", "--episodes", "2",
                            "--out", str(run)]) == 0
-    assert cli.eval_main([str(run), "--starts", "2", "--headings", "high", "--planner", "8x4",
+    assert cli.eval_main([str(run), "--no-figures", "--starts", "2", "--headings", "high", "--planner", "8x4",
                           "--out", str(tmp_path / "ev")]) == 0
     results = json.loads((tmp_path / "ev" / "results.json").read_text())
     assert results["starts"]["headings"] == "high"

@@ -196,8 +196,8 @@ def test_eval_reads_worker_checkpoints(one_process, two_workers, tmp_path):
     """eval.py on a worker-trained run gives the results of the one-process run."""
     from jaxnav.experiment.pipeline import evaluate_run_dir
 
-    a = evaluate_run_dir(one_process, out=tmp_path / "a")
-    b = evaluate_run_dir(two_workers, out=tmp_path / "b")
+    a = evaluate_run_dir(one_process, out=tmp_path / "a", figures=False)
+    b = evaluate_run_dir(two_workers, out=tmp_path / "b", figures=False)
     assert [r["final"] for r in a["runs"]] == [r["final"] for r in b["runs"]]
 
 

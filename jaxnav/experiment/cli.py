@@ -238,6 +238,9 @@ def eval_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--planner", nargs="?", const=DEFAULT_SETTING, default=None, metavar="SxH",
                         help="with --starts N: also drive the MPPI planner (S samples x H steps, default "
                              f"{DEFAULT_SETTING}) from the same starts; it knows the map, a policy does not")
+    parser.add_argument("--no-figures", dest="figures", action="store_false",
+                        help="write the numbers only (table8.md, results.json, trajectories.npz): no figure, no GIF, "
+                             "and no need for matplotlib")
     parser.add_argument("--export-policies", default=None, metavar="DIR",
                         help="also write each run's policy as DIR/[<preset>-]<reward>-seed<k>.npz (the preset named "
                              "unless it is paper; jaxnav.load_policy reads it)")
@@ -301,7 +304,8 @@ def eval_main(argv=None) -> int:
     return _evaluate(_prog("eval"), args.run_dir, lambda: evaluate_run_dir(
         args.run_dir, out=args.out, starts=args.starts, seed=args.seed, margin=args.margin,
         export_policies=args.export_policies, export_runs=args.export_runs, derive=args.derive,
-        supplies=args.supplies, export_name=args.export_name, headings=args.headings, planner=args.planner))
+        supplies=args.supplies, export_name=args.export_name, headings=args.headings, planner=args.planner,
+        figures=args.figures))
 
 
 def _print_results(results: dict, run_dir) -> None:

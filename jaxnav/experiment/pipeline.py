@@ -53,7 +53,7 @@ def display_path(path) -> str:
 
 def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: float = 0.25,
                      export_policies=None, export_runs=None, derive=(), supplies=(), export_name=None,
-                     headings: str = "wrapped", planner: str | None = None) -> dict:
+                     headings: str = "wrapped", planner: str | None = None, figures: bool = True) -> dict:
     """The whole of ``eval.py``: validate, evaluate, write Table 8, results.json, Figures 9-13 and the GIF.
 
     Both output folders are checked and everything is validated and built before the first file is
@@ -61,10 +61,9 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     and ``export_policies`` at the end, all or none. Returns the results dict.
     ``headings`` names the random starts' heading range (``jaxnav.rollout.HEADINGS``); ``planner``, a
     SAMPLESxHORIZON setting, also drives the MPPI planner from the random starts (``planner_eval``).
+    ``figures=False`` writes the numbers alone (Table 8, results.json, the trajectories): no figure, no GIF,
+    and matplotlib need not be installed.
     """
-    # matplotlib (an optional extra) loads for eval only: train.py imports this module through the CLI
-    from jaxnav.experiment import figures
-
     run_dir = Path(run_dir)
     out = run_dir if out is None else Path(out)
     if starts < 0:
@@ -131,15 +130,8 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
                             actions=rollouts.actions, rewards=rollouts.rewards, steps=rollouts.steps,
                             done_reason=rollouts.done_reason,
                             labels=np.asarray([f"{r}/seed{s}" for r, s in rollouts.labels]))
-        figures.fig9_average_reward(rows, exp.spec, tmp / FIGURE_FILES["fig9"])
-        figures.fig10_average_steps(rows, exp.spec, tmp / FIGURE_FILES["fig10"], max_steps=cfg.max_steps)
-        figures.fig11_xy_over_time(rollouts, exp.params.target, tmp / FIGURE_FILES["fig11"])
-        figures.fig12_theta_over_time(rollouts, exp.params, tmp / FIGURE_FILES["fig12"])
-        figures.fig13_paths(rollouts, exp.params, tmp / FIGURE_FILES["fig13"])
-        figures.training_success(rows, exp.spec, tmp / FIGURE_FILES["success"])
-        figures.evaluation_gif(rollouts, exp.params, tmp / GIF_FILE)
-        if start_out is not None:
-            figures.starts_paths(exp.spec, start_poses, start_out, exp.params, tmp / STARTS_FIGURE_FILE)
+        if figures:
+            write_figures(tmp, exp, rows, rollouts, start_poses, start_out)
         if export_policies is not None:
             export_with_card(exp, states, results, export_policies, export_runs, export_name,
                              stage=staged.folder(export_policies))
@@ -149,5 +141,22 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     return results
 
 
-__all__ = ["evaluate_run_dir", "FIGURE_FILES", "GIF_FILE", "TABLE_FILE", "RESULTS_FILE", "TRAJECTORIES_FILE",
-           "STARTS_FIGURE_FILE"]
+def write_figures(folder: Path, exp, rows, rollouts, start_poses, start_out) -> None:
+    """Figures 9-13, the training-success figure, the evaluation GIF and, with random starts, their paths."""
+    # matplotlib (an optional extra) loads here only: train.py imports this module through the CLI, and an
+    # evaluation without figures needs none
+    from jaxnav.experiment import figures
+
+    figures.fig9_average_reward(rows, exp.spec, folder / FIGURE_FILES["fig9"])
+    figures.fig10_average_steps(rows, exp.spec, folder / FIGURE_FILES["fig10"], max_steps=exp.config.max_steps)
+    figures.fig11_xy_over_time(rollouts, exp.params.target, folder / FIGURE_FILES["fig11"])
+    figures.fig12_theta_over_time(rollouts, exp.params, folder / FIGURE_FILES["fig12"])
+    figures.fig13_paths(rollouts, exp.params, folder / FIGURE_FILES["fig13"])
+    figures.training_success(rows, exp.spec, folder / FIGURE_FILES["success"])
+    figures.evaluation_gif(rollouts, exp.params, folder / GIF_FILE)
+    if start_out is not None:
+        figures.starts_paths(exp.spec, start_poses, start_out, exp.params, folder / STARTS_FIGURE_FILE)
+
+
+__all__ = ["evaluate_run_dir", "write_figures", "FIGURE_FILES", "GIF_FILE", "TABLE_FILE", "RESULTS_FILE",
+           "TRAJECTORIES_FILE", "STARTS_FIGURE_FILE"]

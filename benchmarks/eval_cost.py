@@ -1,0 +1,121 @@
+"""CPU cost of one evaluation (eval.py's ``evaluate_run_dir``): the first in a process, a repeated one, and
+the evaluation GIF's share, for this checkout and, with ``--baseline COMMIT``, that commit's code.
+
+    python benchmarks/eval_cost.py --baseline d75295a            # ours against a commit, printed
+    python benchmarks/eval_cost.py --baseline d75295a --record   # and written into benchmarks/RESULTS.md
+
+Both sides evaluate the same smoke run (``train.py --preset smoke``, trained once here with this checkout) in
+processes of their own, with one compilation cache warmed beforehand by each side, so the figures are the
+evaluation's own work: tracing, loading the compiled programs, the episodes, the figures and the GIF. Each
+side's processes run one after another, alternating, and each figure is the median over ``--processes``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import REPO, command_line, cpu_model, git_state, load_average, report_section  # noqa: E402
+
+BEGIN, END = "<!-- eval_cost:begin -->", "<!-- eval_cost:end -->"
+
+# Run in a fresh interpreter with the side's checkout first on sys.path: CPU seconds of each evaluation and
+# of the GIF inside it, as JSON on the last line.
+MEASURE = r"""
+import json, shutil, sys, time
+root, run, out, calls, starts = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5])
+sys.path.insert(0, root)
+from jaxnav.experiment import figures, pipeline
+gif = []
+animate = figures.animate
+def timed(*args, **kwargs):
+    start = time.process_time()
+    try:
+        return animate(*args, **kwargs)
+    finally:
+        gif.append(time.process_time() - start)
+figures.animate = timed
+assert pipeline.__file__.startswith(root), pipeline.__file__
+seconds = []
+for _ in range(calls):
+    shutil.rmtree(out, ignore_errors=True)
+    start = time.process_time()
+    pipeline.evaluate_run_dir(run, out=out, starts=starts)
+    seconds.append(time.process_time() - start)
+print(json.dumps({"evaluations": seconds, "gif": gif}))
+"""
+
+
+def measure(root: Path, run: Path, out: Path, calls: int, starts: int, env: dict) -> dict:
+    """One process evaluating ``run`` ``calls`` times with ``root``'s code."""
+    proc = subprocess.run([sys.executable, "-c", MEASURE, str(root), str(run), str(out), str(calls), str(starts)],
+                          cwd=root, env=env, capture_output=True, text=True, timeout=1800)
+    if proc.returncode != 0:
+        raise SystemExit(f"eval_cost: the measurement with {root} failed:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Train the smoke run, measure each side, print (and with --record write) the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--baseline", default=None, metavar="COMMIT", help="also measure this commit's code")
+    parser.add_argument("--processes", type=int, default=3, help="measuring processes per side (median)")
+    parser.add_argument("--starts", type=int, default=3, help="random starts of each evaluation")
+    parser.add_argument("--record", action="store_true", help="write the table into benchmarks/RESULTS.md")
+    args = parser.parse_args(argv)
+    if args.processes < 1 or args.starts < 0:
+        parser.error("--processes must be >= 1 and --starts >= 0")
+    with tempfile.TemporaryDirectory(prefix="jaxnav-eval-cost-") as tmp:
+        tmp = Path(tmp)
+        env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(tmp / "cache"),
+                   JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+        run = tmp / "smoke"
+        subprocess.run([sys.executable, str(REPO / "train.py"), "--preset", "smoke", "--no-evaluate", "--no-progress",
+                        "--out", str(run)], cwd=REPO, env=env, check=True, capture_output=True, timeout=1800)
+        sides = {"this checkout": REPO}
+        if args.baseline:
+            sides[args.baseline] = tmp / "baseline"
+            subprocess.run(["git", "worktree", "add", "--detach", str(sides[args.baseline]), args.baseline], cwd=REPO,
+                           check=True, capture_output=True)
+        try:
+            for root in sides.values():  # warm the cache: each side's first measured call loads, not compiles
+                measure(root, run, tmp / "out", 1, args.starts, env)
+            samples = {name: [] for name in sides}
+            for _ in range(args.processes):
+                for name, root in sides.items():
+                    samples[name].append(measure(root, run, tmp / "out", 2, args.starts, env))
+        finally:
+            if args.baseline:
+                subprocess.run(["git", "worktree", "remove", "--force", str(sides[args.baseline])], cwd=REPO,
+                               capture_output=True)
+
+    def median(name: str, key: str, index: int) -> float:
+        return statistics.median(s[key][index] for s in samples[name])
+
+    ours = "this checkout"
+    lines = [BEGIN, "## Evaluation cost (CPU seconds of one `evaluate_run_dir` on the smoke run)", "",
+             f"{cpu_model()}, {load_average()}; this checkout: {git_state(['jaxnav'])}. Median of "
+             f"{args.processes} processes per side, each evaluating twice with {args.starts} random starts; one "
+             "compilation cache, warmed by each side first.", "",
+             "| code | first evaluation in a process (s) | a repeated one (s) | its GIF (s) | first, ratio | "
+             "repeated, ratio |", "|---|---:|---:|---:|---:|---:|"]
+    for name in samples:
+        first, again, gif = median(name, "evaluations", 0), median(name, "evaluations", 1), median(name, "gif", 1)
+        ratio = ("" if name == ours else
+                 f" {first / median(ours, 'evaluations', 0):.2f}x | {again / median(ours, 'evaluations', 1):.2f}x |")
+        lines.append(f"| {name} | {first:.2f} | {again:.2f} | {gif:.2f} |" + (ratio or " 1.00x | 1.00x |"))
+    lines += ["", "A ratio above 1 is the other code's cost over this checkout's. Command: "
+              f"`{command_line(__file__, sys.argv[1:] if argv is None else argv)}`", END]
+    report_section(lines, args.record)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
