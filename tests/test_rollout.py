@@ -1,5 +1,6 @@
 """Random start poses (jaxnav.rollout.sample_start_poses): the heading ranges, collision-free, reproducible by
-seed, and the default draw unchanged (the published results were evaluated from it)."""
+seed, and the default draw unchanged (the published results were evaluated from it); the episode programs,
+traced once for equal tasks and policies."""
 
 from __future__ import annotations
 
@@ -93,3 +94,34 @@ def test_a_draw_on_the_low_end_moves_inside():
     assert rollout._heading(LowEnd(), "high") == math.nextafter(math.pi, 2 * math.pi)
     assert rollout._heading(LowEnd(), "legal") == math.nextafter(-2 * math.pi, 2 * math.pi)
     assert rollout._heading(LowEnd(), "wrapped") == -math.pi  # the historical [-pi, pi)
+
+
+def test_equal_tasks_and_policies_share_one_episode_program():
+    """An equal env, policy and episode layout give the same jitted episode (``episode_program``), so a second
+    evaluation traces nothing; equal actors and controllers give the same policy function; another episode
+    length is another program; a policy that cannot be hashed still runs, traced afresh."""
+    import jax.numpy as jnp
+
+    from jaxnav.controller import GoToPose
+    from jaxnav.policy import actor_policy
+    from jaxnav.sac.networks import Actor
+
+    traces = []
+
+    def act(_params, obs):
+        """Stop at once; counts its traces."""
+        traces.append(1)
+        return jnp.zeros(2)
+
+    starts = np.array([[15.0, 15.0, 1.0], [10.0, 15.0, 0.0]])
+    env, params = jaxnav.make("paper", max_steps=4)
+    first = rollout.episodes_from(env, act, None, params, starts)
+    again = rollout.episodes_from(jaxnav.make("paper", max_steps=4)[0], act, None, params, starts)
+    assert len(traces) == 1 and first["ended"] == again["ended"] == ["truncated", "truncated"]
+    assert rollout.episode_program(env, act, 4) is rollout.episode_program(jaxnav.make("paper")[0], act, 4)
+    assert rollout.episode_program(env, act, 4) is not rollout.episode_program(env, act, 5)
+    assert actor_policy(Actor(hidden=(8, 8))) is actor_policy(Actor(hidden=(8, 8)))
+    controller = GoToPose.for_env(env, params)
+    assert rollout.controller_policy(controller) is rollout.controller_policy(GoToPose.for_env(env, params))
+    unhashable = Actor(hidden=[8, 8])  # a list field: nothing to key on
+    assert actor_policy(unhashable) is not actor_policy(unhashable)
