@@ -1,5 +1,7 @@
-"""CPU cost of one evaluation (eval.py's ``evaluate_run_dir``): the first in a process, a repeated one, and
-the evaluation GIF's share, for this checkout and, with ``--baseline COMMIT``, that commit's code.
+"""CPU cost of one evaluation (eval.py's evaluate_run_dir), for this checkout and a baseline commit.
+
+The first evaluation in a process, a repeated one, and the evaluation GIF's share, for this checkout and,
+with ``--baseline COMMIT``, that commit's code.
 
     python benchmarks/eval_cost.py --baseline d75295a            # ours against a commit, printed
     python benchmarks/eval_cost.py --baseline d75295a --record   # and written into benchmarks/RESULTS.md
