@@ -21,7 +21,7 @@ from tests.shared_files import POLICIES, load_experiment
 
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 RECORDS = json.loads((POLICIES / "policies.json").read_text())
-FOLDER_LIMIT = 3 * 2 ** 20  # bytes: the policies ship in the package
+FOLDER_LIMIT = 5 * 2 ** 20  # bytes: the policies ship in the package (the six faithful ones and five remedy seeds fit)
 
 
 def _published_run(record) -> tuple[Path, dict]:

@@ -12,7 +12,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 HEAVY = ("brax", "matplotlib", "tensorboardX", "torch", "gymnasium")
-SDIST_LIMIT = 5 * 2 ** 20  # bytes
+SDIST_LIMIT = 6 * 2 ** 20  # bytes; the committed policies are most of it (about 0.45 MB per remedy seed)
 
 
 @pytest.mark.integration
