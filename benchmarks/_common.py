@@ -9,6 +9,8 @@ import shlex
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -59,6 +61,21 @@ def report_section(lines: list[str], record: bool) -> None:
     print(section)
     if record:
         write_section(REPO / "benchmarks" / "RESULTS.md", section + "\n", lines[0], lines[-1])
+
+
+@contextmanager
+def baseline_checkout(commit: str | None, where: Path) -> Iterator[Path | None]:
+    """A detached ``git worktree`` of ``commit`` at ``where`` for the block's duration, removed afterwards even on
+    failure; yields None (and checks out nothing) when ``commit`` is None."""
+    if commit is None:
+        yield None
+        return
+    subprocess.run(["git", "worktree", "add", "--detach", str(where), commit], cwd=REPO, check=True,
+                   capture_output=True)
+    try:
+        yield where
+    finally:
+        subprocess.run(["git", "worktree", "remove", "--force", str(where)], cwd=REPO, capture_output=True)
 
 
 def command_line(script: str, argv: list[str]) -> str:

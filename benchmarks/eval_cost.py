@@ -24,7 +24,7 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import REPO, command_line, cpu_model, git_state, load_average, report_section  # noqa: E402
+from _common import REPO, baseline_checkout, command_line, cpu_model, git_state, load_average, report_section  # noqa: E402
 
 BEGIN, END = "<!-- eval_cost:begin -->", "<!-- eval_cost:end -->"
 
@@ -81,22 +81,14 @@ def main(argv: list[str] | None = None) -> int:
         run = tmp / "smoke"
         subprocess.run([sys.executable, str(REPO / "train.py"), "--preset", "smoke", "--no-evaluate", "--no-progress",
                         "--out", str(run)], cwd=REPO, env=env, check=True, capture_output=True, timeout=1800)
-        sides = {"this checkout": REPO}
-        if args.baseline:
-            sides[args.baseline] = tmp / "baseline"
-            subprocess.run(["git", "worktree", "add", "--detach", str(sides[args.baseline]), args.baseline], cwd=REPO,
-                           check=True, capture_output=True)
-        try:
+        with baseline_checkout(args.baseline, tmp / "baseline") as old:
+            sides = {"this checkout": REPO} | ({args.baseline: old} if old else {})
             for root in sides.values():  # warm the cache: each side's first measured call loads, not compiles
                 measure(root, run, tmp / "out", 1, args.starts, env)
             samples = {name: [] for name in sides}
             for _ in range(args.processes):
                 for name, root in sides.items():
                     samples[name].append(measure(root, run, tmp / "out", 2, args.starts, env))
-        finally:
-            if args.baseline:
-                subprocess.run(["git", "worktree", "remove", "--force", str(sides[args.baseline])], cwd=REPO,
-                               capture_output=True)
 
     def median(name: str, key: str, index: int) -> float:
         return statistics.median(s[key][index] for s in samples[name])

@@ -31,7 +31,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import REPO, command_line, cpu_model, git_state, positive_int_list, report_section
+from _common import REPO, baseline_checkout, command_line, cpu_model, git_state, positive_int_list, report_section
 
 RUNS = 4  # the four paper runs
 
@@ -136,13 +136,9 @@ def main(argv=None) -> int:
     layouts = [(n, False) for n in args.workers] + [(n, True) for n in args.workers if n > 1 and args.one_core]
     results, peers, sb3_of, baseline = {}, {}, {}, {}
     with tempfile.TemporaryDirectory(prefix="jaxnav-workers-") as tmp:
-        old = Path(tmp) / "baseline"
-        if args.baseline:
-            subprocess.run(["git", "worktree", "add", "--detach", str(old), args.baseline], cwd=REPO, check=True,
-                           capture_output=True)
-        try:
+        with baseline_checkout(args.baseline, Path(tmp) / "baseline") as old:
             for n, one_core in layouts:
-                if args.baseline:  # first, so neither side always runs on the warmer machine
+                if old:  # first, so neither side always runs on the warmer machine
                     out = Path(tmp) / f"old-w{n}{'-one-core' if one_core else ''}"
                     baseline[n, one_core] = run(n, one_core, args.episodes, out, root=old)
                     baseline[n, one_core]["metrics"] = (out / "metrics.csv").read_bytes()
@@ -150,9 +146,6 @@ def main(argv=None) -> int:
                 results[n, one_core] = run(n, one_core, args.episodes, out)
                 results[n, one_core]["metrics"] = (out / "metrics.csv").read_bytes()
                 results[n, one_core]["slot_use"] = slot_use(out, n)
-        finally:
-            if args.baseline:
-                subprocess.run(["git", "worktree", "remove", "--force", str(old)], cwd=REPO, capture_output=True)
         for n, one_core in layouts:
             if args.peers:
                 floor = concurrent_workers("jax", n, Path(tmp), ["--skip-pieces", "--steps", "64", "--chunks", "3"],

@@ -33,3 +33,23 @@ def test_docs_site_builds_in_strict_mode(tmp_path):
                           capture_output=True, text=True, env=env)
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-4000:]
     assert (tmp_path / "site" / "api" / "world" / "index.html").stat().st_size > 10_000  # the API was rendered
+
+
+def test_benchmarks_baseline_checkout_is_removed_even_on_failure(tmp_path):
+    if not (ROOT / ".git").exists() or shutil.which("git") is None:
+        pytest.skip("needs the git checkout")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        from _common import baseline_checkout
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    with baseline_checkout(None, tmp_path / "none") as old:
+        assert old is None and not (tmp_path / "none").exists()
+    where = tmp_path / "baseline"
+    with pytest.raises(RuntimeError, match="inside"):
+        with baseline_checkout("HEAD", where) as old:
+            assert (old / "train.py").is_file()
+            raise RuntimeError("inside")
+    assert not where.exists()
+    listed = subprocess.run(["git", "worktree", "list"], cwd=ROOT, capture_output=True, text=True).stdout
+    assert str(where) not in listed
