@@ -1,4 +1,4 @@
-"""A sampling-based model-predictive controller on the env's own step: the ceiling a learned policy is measured by.
+"""Model-predictive controllers on the env's own step that know the map: the references a policy is measured by.
 
 Not in the paper. At every control step the planner samples ``samples`` action sequences of ``horizon``
 steps around its current plan, rolls each out with ``NavEnv.step_env`` (vmapped over the samples, inside
@@ -35,8 +35,17 @@ target pose earns ``reach_bonus`` and pays nothing after.
 dynamics, lidar and termination tests. A learned policy sees only its observation (46 values, plus the
 path hint where its env has one). Its success is an upper reference for the task, not a competitor.
 
+**Or the time-to-go planner** (``method="time-to-go"``): no sampling. ``jaxnav.time_to_go`` first solves
+the task's minimum time to the target pose over a grid of (x, y, theta) by value iteration on the robot's
+kinematics; then at every control step each action of a lattice (``speeds`` x ``turn_rates`` commands) is
+held for ``hold`` steps of the env's own ``step_env`` and scored by the steps it takes to reach the target,
+``failure_cost`` if it ends otherwise, or ``hold`` plus the time-to-go where it stops. The cheapest action's
+first step is applied. A rollout of a few steps suffices because the value function carries the rest of
+the way, the winding of the heading included. It also knows the map.
+
     env, params = jaxnav.make("paper")
     planner = make_planner(env, params, samples=256, horizon=40)
+    ceiling = make_planner(env, params, method="time-to-go")   # solves the value function first
     out = planner.episode()                       # the keys of Policy.episode
     many = planner.episodes(starts)               # (n, 3) starts: ended, steps, final_pose
 """
@@ -50,12 +59,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import maps
+from jaxnav import maps, time_to_go
 from jaxnav.env import COLLISION, DONE_REASONS, REACHED, RUNNING, EnvParams, NavEnv, validate_params
 from jaxnav.errors import JaxnavError, did_you_mean, integer, is_number
 
+METHODS = ("mppi", "time-to-go")
 DEFAULTS = {"samples": 256, "horizon": 40, "iterations": 1, "temperature": 0.1, "noise": 0.5, "seed": 0,
             "heading_weight": 1.0, "reach_bonus": 1000.0, "failure_cost": 1000.0, "margin": None}
+# The time-to-go planner's options: its value function's (``jaxnav.time_to_go.DEFAULTS``), and what an action
+# that ends the episode otherwise than on the target costs (far above any time-to-go).
+TIME_TO_GO_DEFAULTS = {**time_to_go.DEFAULTS, "failure_cost": 2 * time_to_go.UNREACHABLE}
 # Control steps per compiled call: the host checks for ended episodes this often.
 CHUNK = 10
 
@@ -73,13 +86,24 @@ def _real(name, value, low, closed=False, allow_none=False):
 
 
 def check_options(options: dict) -> dict:
-    """The planner's options with defaults filled in, or JaxnavError naming an unknown or bad option."""
-    unknown = sorted(set(options) - set(DEFAULTS))
+    """The planner's options with defaults filled in (``method`` among them), or JaxnavError naming an unknown
+    or bad option."""
+    options = dict(options)
+    method = options.pop("method", "mppi")
+    if method not in METHODS:
+        raise JaxnavError(f"method must be one of {', '.join(map(repr, METHODS))}, got {method!r}"
+                          f"{did_you_mean(str(method), METHODS)}")
+    defaults = DEFAULTS if method == "mppi" else TIME_TO_GO_DEFAULTS
+    unknown = sorted(set(options) - set(defaults))
     if unknown:
-        raise JaxnavError(f"make_planner() got unknown option {unknown[0]!r}{did_you_mean(unknown[0], DEFAULTS)} "
-                          f"(options: {', '.join(DEFAULTS)})")
-    o = {**DEFAULTS, **options}
-    return {"samples": integer("samples", o["samples"], low=2), "horizon": integer("horizon", o["horizon"], low=1),
+        raise JaxnavError(f"make_planner(method={method!r}) got unknown option {unknown[0]!r}"
+                          f"{did_you_mean(unknown[0], defaults)} (options: method, {', '.join(defaults)})")
+    o = {**defaults, **options}
+    if method == "time-to-go":
+        failure_cost = _real("failure_cost", o.pop("failure_cost"), 0.0, closed=True)
+        return {"method": method, **time_to_go.check_options(o), "failure_cost": failure_cost}
+    return {"method": method,
+            "samples": integer("samples", o["samples"], low=2), "horizon": integer("horizon", o["horizon"], low=1),
             "iterations": integer("iterations", o["iterations"], low=1),
             "temperature": _real("temperature", o["temperature"], 0.0),
             "noise": _real("noise", o["noise"], 0.0), "seed": integer("seed", o["seed"], low=0, high=2 ** 31 - 1),
@@ -102,20 +126,30 @@ def _check_starts(starts) -> np.ndarray:
 
 
 class Planner:
-    """MPPI on ``NavEnv.step_env`` (module docstring): ``.episode(start)`` and the batched ``.episodes(starts)``."""
+    """MPPI or the time-to-go planner on ``NavEnv.step_env`` (module docstring): ``.episode(start)`` and the
+    batched ``.episodes(starts)``."""
 
     def __init__(self, env: NavEnv, params: EnvParams, options: dict):
         self.env = env
         self.params = params
         self.options = options
-        margin = float(params.path_margin) if options["margin"] is None else options["margin"]
-        if np.asarray(params.path_distance).size and options["margin"] in (None, float(params.path_margin)):
-            self.field = jnp.asarray(params.path_distance, jnp.float32)  # the field the task's PATH reward reads
+        self.method = options["method"]
+        self.time_to_go = None
+        self.margin = None
+        if self.method == "time-to-go":
+            ttg = {k: v for k, v in options.items() if k in time_to_go.DEFAULTS}
+            self.time_to_go = time_to_go.time_to_go(env, params, **ttg)
+            self.field = self.time_to_go
+            self.actions = time_to_go.lattice_actions(options["speeds"], options["turn_rates"])
         else:
-            self.field = jnp.asarray(maps.path_distance_field(
-                params.map, np.asarray(params.target, np.float64)[:2],
-                clearance=float(params.collision_distance) + margin))
-        self.margin = margin
+            margin = float(params.path_margin) if options["margin"] is None else options["margin"]
+            if np.asarray(params.path_distance).size and options["margin"] in (None, float(params.path_margin)):
+                self.field = jnp.asarray(params.path_distance, jnp.float32)  # the field the task's PATH reward reads
+            else:
+                self.field = jnp.asarray(maps.path_distance_field(
+                    params.map, np.asarray(params.target, np.float64)[:2],
+                    clearance=float(params.collision_distance) + margin))
+            self.margin = margin
         self._traces = collections.Counter()
         self._init_fn = jax.jit(self._init)
         self._init_many = jax.jit(jax.vmap(self._init, in_axes=(0, 0, None)))
@@ -161,7 +195,35 @@ class Planner:
         (_, _, cost), _ = jax.lax.scan(body, init, actions)
         return cost
 
+    def _held_cost(self, state, action, params, ttg):
+        """The time-to-go planner's score of holding ``action`` from ``state``: the step it reaches the target,
+        ``failure_cost`` if the episode ends otherwise first, else ``hold`` plus the time-to-go where it stops."""
+        key = jax.random.PRNGKey(0)  # step_env is deterministic; the key is unused
+
+        def body(carry, step):
+            """One imagined step of the held action; after an ending the state and outcome are held."""
+            state, cost, open_ = carry
+            _, new, _, terminated, _, info = self.env.step_env(key, state, action, params)
+            state = jax.tree_util.tree_map(lambda n, s: jnp.where(open_, n, s), new, state)
+            reached = open_ & (info["done_reason"] == REACHED)
+            failed = open_ & terminated & ~reached
+            cost = jnp.where(reached, step.astype(jnp.float32), jnp.where(failed, self.options["failure_cost"], cost))
+            return (state, cost, open_ & ~terminated), None
+
+        hold = self.options["hold"]
+        init = (state, jnp.zeros((), jnp.float32), jnp.ones((), bool))
+        (state, cost, open_), _ = jax.lax.scan(body, init, jnp.arange(1, hold + 1))
+        return jnp.where(open_, hold + ttg.at(state.pose), cost)
+
     def _plan(self, state, plan, key, params, field):
+        """One control step: (action, next plan). MPPI: sampled updates of ``plan``; time-to-go: the cheapest
+        held lattice action (``plan`` is unused)."""
+        if self.method == "time-to-go":
+            costs = jax.vmap(self._held_cost, in_axes=(None, 0, None, None))(state, self.actions, params, field)
+            return self.actions[jnp.argmin(costs)], plan
+        return self._mppi(state, plan, key, params, field)
+
+    def _mppi(self, state, plan, key, params, field):
         """One control step: MPPI updates of ``plan`` (horizon, 2) from ``state``; (action, shifted plan)."""
         o = self.options
 
@@ -183,7 +245,8 @@ class Planner:
     def _init(self, start, key, params):
         """The planner's carry at the start of an episode at ``start``."""
         _, state = self.env.reset_to(start, params)
-        plan = jnp.zeros((self.options["horizon"], self.env.action_size), jnp.float32)
+        length = self.options["horizon"] if self.method == "mppi" else 1  # the time-to-go planner keeps no plan
+        plan = jnp.zeros((length, self.env.action_size), jnp.float32)
         zero = jnp.zeros((), jnp.int32)
         closest = jnp.linalg.norm(state.pose[:2] - params.target[:2])
         return state, plan, key, jnp.zeros((), bool), zero, zero, closest
@@ -229,7 +292,7 @@ class Planner:
 
     def _keys(self, n: int) -> np.ndarray:
         """The planner's noise keys for the episodes of starts 0..n-1 (fixed by ``seed``, whatever the batch)."""
-        base = jax.random.PRNGKey(self.options["seed"])
+        base = jax.random.PRNGKey(self.options.get("seed", 0))  # the time-to-go planner draws no noise
         return np.asarray(jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(n)))
 
     def episode(self, start=None) -> dict:
@@ -321,13 +384,16 @@ def failure_cause(ended: str, final_pose, params: EnvParams) -> str:
 
 
 def make_planner(env: NavEnv, params: EnvParams, **options) -> Planner:
-    """The MPPI planner for ``env`` and ``params`` (module docstring), options checked by name: ``samples``,
-    ``horizon``, ``iterations``, ``temperature``, ``noise``, ``seed``, ``heading_weight``, ``reach_bonus``,
-    ``failure_cost``, ``margin`` (m beyond the collision distance for the path field; None: the params')."""
+    """A planner for ``env`` and ``params`` (module docstring), options checked by name. ``method="mppi"`` (the
+    default): ``samples``, ``horizon``, ``iterations``, ``temperature``, ``noise``, ``seed``,
+    ``heading_weight``, ``reach_bonus``, ``failure_cost``, ``margin`` (m beyond the collision distance for the
+    path field; None: the params'). ``method="time-to-go"``: ``cell``, ``heading_cell``, ``speeds``,
+    ``turn_rates``, ``hold``, ``max_sweeps`` (``jaxnav.time_to_go``) and ``failure_cost``."""
     if not isinstance(env, NavEnv):
         raise JaxnavError(f"env must be a jaxnav NavEnv, got {type(env).__name__}")
     validate_params(params)
     return Planner(env, params, check_options(options))
 
 
-__all__ = ["DEFAULTS", "CHUNK", "CAUSES", "Planner", "make_planner", "check_options", "failure_cause"]
+__all__ = ["METHODS", "DEFAULTS", "TIME_TO_GO_DEFAULTS", "CHUNK", "CAUSES", "Planner", "make_planner", "check_options",
+           "failure_cause"]
