@@ -1,7 +1,9 @@
-"""What the MPPI planner (jaxnav.planner) costs: milliseconds per control step and env steps per second.
+"""What the planners (jaxnav.planner) cost: milliseconds per control step and env steps per second.
 
-One control step of the planner is ``samples x horizon x iterations`` imagined env steps (``step_env``,
-vmapped over the samples) and one real one. Measured here for a few (samples, horizon) settings, on
+One control step of the MPPI planner is ``samples x horizon x iterations`` imagined env steps (``step_env``,
+vmapped over the samples) and one real one; one of the time-to-go planner is ``speeds x turn_rates x hold``
+imagined steps and the real one, after its value function is solved once (``build s``). Measured here for a
+few settings (MPPI's SAMPLESxHORIZON, or ``time-to-go``), on
 episodes from the paper start cut at ``--steps`` control steps (so every episode has the same length),
 one episode at a time (``Planner.episode``) and ``--slots`` episodes at once (``Planner.episodes``, the
 vmapped pool eval-style runs use). Each measurement compiles on a first call (timed apart), then takes
@@ -27,17 +29,18 @@ SECTION_BEGIN = "<!-- planner_cost:begin -->"
 SECTION_END = "<!-- planner_cost:end -->"
 
 
-def parse_settings(text: str) -> list[tuple[int, int]]:
-    """'64x20,128x30' -> [(64, 20), (128, 30)] (samples x horizon)."""
+def parse_settings(text: str) -> list[str]:
+    """'64x20,time-to-go' -> ['64x20', 'time-to-go'], each checked by ``planner_eval.parse_setting``."""
+    from jaxnav.errors import JaxnavError
+    from jaxnav.experiment.planner_eval import parse_setting
+
     out = []
-    for part in text.split(","):
+    for part in (p.strip().lower() for p in text.split(",")):
         try:
-            samples, horizon = (int(v) for v in part.lower().split("x"))
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"a setting is SAMPLESxHORIZON, e.g. 128x30, got {part!r}") from None
-        if samples < 2 or horizon < 1:
-            raise argparse.ArgumentTypeError(f"samples must be >= 2 and horizon >= 1, got {part!r}")
-        out.append((samples, horizon))
+            parse_setting(part)
+        except JaxnavError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+        out.append(part)
     return out
 
 
@@ -58,8 +61,11 @@ def measure(planner, starts, slots: int, repeats: int) -> dict:
         steps = call()
         best = min(best, time.perf_counter() - t0)
     o = planner.options
-    imagined = o["samples"] * o["horizon"] * o["iterations"] + 1
-    return {"samples": o["samples"], "horizon": o["horizon"], "slots": slots, "control_steps": steps,
+    if o["method"] == "mppi":
+        imagined = o["samples"] * o["horizon"] * o["iterations"] + 1
+    else:
+        imagined = o["speeds"] * o["turn_rates"] * o["hold"] + 1
+    return {"slots": slots, "control_steps": steps,
             "first_call_s": first, "best_s": best, "ms_per_control_step": 1000 * best / steps * slots,
             "control_steps_per_s": steps / best, "env_steps_per_s": imagined * steps / best}
 
@@ -68,8 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     """Measure every setting and slot count, print the table and, with --record, write it into RESULTS.md."""
     argv = sys.argv[1:] if argv is None else list(argv)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--settings", type=parse_settings, default=parse_settings("32x20,64x20,128x30,256x40"),
-                   help="planner sizes SAMPLESxHORIZON, comma-separated (default 32x20,64x20,128x30,256x40)")
+    p.add_argument("--settings", type=parse_settings, default="32x20,64x20,128x30,256x40,time-to-go",
+                   help="planners, comma-separated: MPPI's SAMPLESxHORIZON or time-to-go "
+                        "(default 32x20,64x20,128x30,256x40,time-to-go)")
     p.add_argument("--slots", type=positive_int_list("slots"), default=[1, 16],
                    help="episodes at once: 1 is Planner.episode, more is Planner.episodes (default 1,16)")
     p.add_argument("--steps", type=int, default=30, help="control steps per episode (default 30)")
@@ -84,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
 
     import jaxnav
+    from jaxnav.experiment.planner_eval import parse_setting, planner_label
     from jaxnav.planner import make_planner
     from jaxnav.rollout import random_starts_for
 
@@ -92,20 +100,26 @@ def main(argv: list[str] | None = None) -> int:
     params = params.replace(max_steps=args.steps)
     starts = np.concatenate([np.asarray(params.start)[None], random_starts_for(params, max(args.slots) - 1)])
     rows = []
-    for samples, horizon in args.settings:
-        planner = make_planner(env, params, samples=samples, horizon=horizon)
+    for setting in args.settings:
+        log(f"{setting}: building")
+        t0 = time.perf_counter()
+        planner = make_planner(env, params, **parse_setting(setting))
+        built = time.perf_counter() - t0  # the time-to-go planner solves its value function here
         for slots in args.slots:
-            log(f"{samples}x{horizon}, {slots} slot(s)")
-            rows.append(measure(planner, starts, slots, args.repeats))
+            log(f"{setting}, {slots} slot(s)")
+            rows.append({"label": planner_label(setting), "build_s": built if planner.time_to_go else None,
+                         **measure(planner, starts, slots, args.repeats)})
     load_after = load_average()
 
     device = jax.devices()[0]
-    lines = [SECTION_BEGIN, "## MPPI planner cost (jaxnav.planner)", "",
-             "| samples x horizon | episodes at once | ms per control step | control steps/s | env steps/s "
-             "| first call s |", "|---|---:|---:|---:|---:|---:|"]
+    lines = [SECTION_BEGIN, "## Planner cost (jaxnav.planner)", "",
+             "| planner | episodes at once | ms per control step | control steps/s | env steps/s "
+             "| first call s | build s |", "|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        lines.append(f"| {r['samples']}x{r['horizon']} | {r['slots']} | {r['ms_per_control_step']:.1f} | "
-                     f"{r['control_steps_per_s']:,.0f} | {r['env_steps_per_s']:,.0f} | {r['first_call_s']:.1f} |")
+        build = "–" if r["build_s"] is None else f"{r['build_s']:.1f}"
+        lines.append(f"| {r['label']} | {r['slots']} | {r['ms_per_control_step']:.1f} | "
+                     f"{r['control_steps_per_s']:,.0f} | {r['env_steps_per_s']:,.0f} | {r['first_call_s']:.1f} "
+                     f"| {build} |")
     lines += ["",
               f"- Command: `{command_line(__file__, argv)}`, from the repository root; code "
               f"{git_state(['jaxnav', 'benchmarks/planner_cost.py'])}",
@@ -115,8 +129,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{args.repeats} timed calls is kept)",
               f"- Task: `jaxnav.make(\"paper\")`, episodes from the paper start and eval.py's first random "
               f"starts, cut at {args.steps} control steps. A control step is samples x horizon imagined "
-              "`step_env` calls plus the real one; env steps/s counts both. With several episodes at once, "
-              "ms per control step is the wall time of one control step of all of them.",
+              "`step_env` calls plus the real one (time-to-go: 3 speeds x 5 turn rates x 2 held steps plus the "
+              "real one); env steps/s counts both. With several episodes at once, ms per control step is the wall "
+              "time of one control step of all of them. Build s: solving the time-to-go value function "
+              "(`jaxnav.time_to_go`, 100 x 100 x 126 cells), once per planner.",
               SECTION_END]
     report_section(lines, args.record)
     return 0

@@ -1,20 +1,22 @@
-"""Every committed policy, the go-to-pose controller and the MPPI planner on the same random starts, by heading range.
+"""Every committed policy, the go-to-pose controller and a planner on the same random starts, by heading range.
 
     python experiments/heading_ranges.py --starts 1000 --planner-starts 200 --headings wrapped,high
+    python experiments/heading_ranges.py --starts 1000 --planner-starts 1000 --planner time-to-go --batch 1000
 
 The starts are eval.py's (``jaxnav.rollout.random_starts_for``, ``--seed``, margin 0.25 m), one set per heading
 range (``eval.py --starts N --headings H``): ``wrapped`` [-pi, pi), eval.py's default; ``high`` (pi, 2pi);
 ``legal`` (-2pi, 2pi). The positions are the same in every range. Each committed policy
 (``jaxnav.load_policy``) drives deterministic episodes from all ``--starts`` on its own task; the go-to-pose
 controller drives them on each task the policies come from (the paper's robot, and the remedy's forward-only
-robot with its margins); the planner (``jaxnav.planner``, ``--planner`` samples x horizon) drives the first
+robot with its margins); the planner (``jaxnav.planner``: ``--planner`` SxH for MPPI's samples x horizon, or
+``time-to-go`` for the time-to-go planner) drives the first
 ``--planner-starts`` of them on the tasks of ``--planner-tasks``, which are the first starts of the larger set
 (the sampler draws in order). Every episode has its task's own step limit (Table 5: 300 steps).
 
 Failures are split by cause (``jaxnav.planner.failure_cause``): ``collision``, ``off_map``, ``theta_limit``
 (the heading wound past +-2 pi), ``heading`` (the step limit came inside the target's position box with the
 unwrapped heading not yet wound to 3 pi/2) and ``time`` (it came elsewhere). The planner knows the map (its cost
-is the map's path field and it steps the true env); a policy sees only its observation. Prints the markdown
+is computed on the map and it steps the true env); a policy sees only its observation. Prints the markdown
 tables and writes the JSON (``--out``).
 """
 
@@ -31,7 +33,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 import jaxnav  # noqa: E402
 from jaxnav.controller import GoToPose  # noqa: E402
-from jaxnav.experiment.planner_eval import KNOWS_MAP, parse_setting  # noqa: E402
+from jaxnav.errors import JaxnavError  # noqa: E402
+from jaxnav.experiment.planner_eval import KNOWS_MAP, TIME_TO_GO_KNOWS_MAP, parse_setting, planner_label  # noqa: E402,E501
 from jaxnav.experiment.stats import wilson_interval  # noqa: E402
 from jaxnav.planner import CAUSES, failure_cause, make_planner  # noqa: E402
 from jaxnav.policy import actor_policy  # noqa: E402
@@ -98,7 +101,8 @@ def main(argv=None) -> int:
     parser.add_argument("--starts", type=int, default=1000, help="random starts for policies and controllers (1000)")
     parser.add_argument("--planner-starts", type=int, default=100,
                         help="the first M of them for the planner (default 100; 0: no planner)")
-    parser.add_argument("--planner", default="128x30", help="the planner's SAMPLESxHORIZON (default 128x30)")
+    parser.add_argument("--planner", default="128x30",
+                        help="the planner: MPPI's SAMPLESxHORIZON (default 128x30) or time-to-go")
     parser.add_argument("--planner-tasks", default="remedy-seed0",
                         help="policies whose tasks the planner runs on, comma-separated (default remedy-seed0)")
     parser.add_argument("--batch", type=int, default=25, help="planner episodes run at once (default 25)")
@@ -112,14 +116,22 @@ def main(argv=None) -> int:
         parser.error(f"--headings takes {', '.join(HEADINGS)}, got {args.headings!r}")
     if args.starts < 1 or not 0 <= args.planner_starts <= args.starts:
         parser.error("--starts must be >= 1 and --planner-starts in [0, --starts]")
-    samples, horizon = parse_setting(args.planner)
+    try:
+        options = parse_setting(args.planner)
+    except JaxnavError as err:
+        parser.error(f"--planner: {err}")
+    if options["method"] == "mppi":
+        options["seed"] = args.seed
+    planner_name = planner_label(args.planner)
+    note = KNOWS_MAP if options["method"] == "mppi" else TIME_TO_GO_KNOWS_MAP
+    planners = {}  # per task: the time-to-go planner's value function is solved once for every heading range
     policies = {name: jaxnav.load_policy(name) for name in args.policies.split(",") if name}
     planner_tasks = [t for t in args.planner_tasks.split(",") if t] if args.planner_starts else []
     tasks = {t: jaxnav.load_policy(t) for t in {*TASKS, *planner_tasks}}
     results = {"command": " ".join(["python", "experiments/heading_ranges.py", *(sys.argv[1:] if argv is None
                                                                                   else argv)]),
                "starts": args.starts, "planner_starts": args.planner_starts, "planner": args.planner,
-               "seed": args.seed, "note": f"the planner: {KNOWS_MAP}", "rows": []}
+               "seed": args.seed, "note": f"the planner: {note}", "rows": []}
     for h in ranges:
         for name, policy in policies.items():
             starts = random_starts_for(policy.params, args.starts, seed=args.seed, headings=h)
@@ -139,16 +151,17 @@ def main(argv=None) -> int:
         for task in planner_tasks:
             policy = tasks[task]
             starts = random_starts_for(policy.params, args.planner_starts, seed=args.seed, headings=h)
-            planner = make_planner(policy.env, policy.params, samples=samples, horizon=horizon, seed=args.seed)
             t0 = time.perf_counter()
-            out = planner.episodes(starts, batch=args.batch)
+            if task not in planners:
+                planners[task] = make_planner(policy.env, policy.params, **options)
+            out = planners[task].episodes(starts, batch=args.batch)
             seconds = time.perf_counter() - t0
-            row = outcome(f"MPPI planner {args.planner}", "planner", task, out, policy.params, args.planner_starts)
+            row = outcome(planner_name, "planner", task, out, policy.params, args.planner_starts)
             results["rows"].append({"headings": h, "seconds": round(seconds, 1), **row})
             print(f"{h} planner on {task}: {rate(row['all'])} ({seconds:.0f} s)", file=sys.stderr, flush=True)
             args.out.write_text(json.dumps(results, indent=1))  # after each planner run, so a cut run keeps it
     args.out.write_text(json.dumps(results, indent=1))
-    print(f"Every committed policy, the go-to-pose controller and the MPPI planner (which knows the map; a policy "
+    print(f"Every committed policy, the go-to-pose controller and the {planner_name} (which knows the map; a policy "
           f"does not) on eval.py's random starts (seed {args.seed}); `{results['command']}`\n")
     print(markdown(results["rows"], ranges, args.starts, args.planner_starts, args.planner))
     print(f"wrote {args.out}")

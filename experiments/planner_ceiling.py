@@ -1,5 +1,6 @@
-"""The ceiling: the MPPI planner's success on eval.py's random starts, by planner size and start heading.
+"""The ceiling: the planners' success on eval.py's random starts, by planner and start heading.
 
+    python experiments/planner_ceiling.py --starts 1000 --settings time-to-go --headings wrapped,high,legal --batch 1000
     python experiments/planner_ceiling.py --starts 100 --settings 64x20,128x30 --max-steps 800
     python experiments/planner_ceiling.py --starts 1000 --settings 128x30,256x40,512x50 --batch 1000   # a GPU
 
@@ -7,7 +8,9 @@ The starts are eval.py's (``jaxnav.rollout.random_starts_for``, seed 0: the same
 ``eval.py --starts N --headings H``) for each heading range H of ``--headings``: ``wrapped``, [-pi, pi)
 (eval.py's default), ``high``, (pi, 2pi), and ``legal``, (-2pi, 2pi); the positions are the same in every
 range. Each episode runs up to ``--max-steps`` steps; its outcome within 300 steps is read off the same
-episode (the planner never looks at the step count, so its first 300 steps do not depend on the limit).
+episode (neither planner looks at the step count, so its first 300 steps do not depend on the limit). For the
+time-to-go planner the JSON also holds its value function's own estimate at each start (``predicted_steps``)
+and how many of them it puts within 300 steps.
 
 Failures are split by cause: ``collision``, ``off_map``, ``theta_limit`` (the heading wound past
 +-2 pi), ``heading`` (the step limit came with the robot within the position tolerance of the target
@@ -17,8 +20,8 @@ it stopped had the limit been 300, which is not recorded: it is counted as ``sti
 how it ended later (``jaxnav.planner.failure_cause``).
 
 The task is a policy's (``--task``, default ``remedy-seed0``: its robot, map, margins and endings), or
-``paper`` for ``jaxnav.make("paper")``. The planner knows the map (its cost is the map's path field and
-it steps the true env); a policy does not. Prints a table and writes the JSON (``--out``).
+``paper`` for ``jaxnav.make("paper")``. A planner knows the map (its cost is computed on the map and it
+steps the true env); a policy does not. Prints a table and writes the JSON (``--out``).
 """
 
 from __future__ import annotations
@@ -35,6 +38,8 @@ import jax
 import numpy as np
 
 import jaxnav
+from jaxnav.errors import JaxnavError
+from jaxnav.experiment.planner_eval import parse_setting, planner_label
 from jaxnav.experiment.stats import wilson_interval
 from jaxnav.planner import CAUSES, failure_cause, make_planner
 from jaxnav.rollout import HEADINGS, random_starts_for
@@ -51,15 +56,15 @@ def cpu_model() -> str:
     return next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "unknown")
 
 
-def parse_settings(text: str) -> list[tuple[int, int]]:
-    """'128x30,256x40' -> [(128, 30), (256, 40)] (samples x horizon)."""
+def parse_settings(text: str) -> list[str]:
+    """'128x30,time-to-go' -> ['128x30', 'time-to-go']: planner settings (``planner_eval.parse_setting``)."""
     out = []
-    for part in text.split(","):
+    for part in (p.strip() for p in text.split(",")):
         try:
-            samples, horizon = (int(v) for v in part.lower().split("x"))
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"a setting is SAMPLESxHORIZON, e.g. 128x30, got {part!r}") from None
-        out.append((samples, horizon))
+            parse_setting(part)
+        except JaxnavError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+        out.append(part.lower())
     return out
 
 
@@ -105,7 +110,7 @@ def main(argv=None) -> int:
     parser.add_argument("--starts", type=int, default=100, help="random start poses (default 100; eval.py's are 1000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the planner's sampling noise (default 0)")
     parser.add_argument("--settings", type=parse_settings, default=parse_settings("64x20,128x30"),
-                        help="planner sizes SAMPLESxHORIZON, comma-separated (default 64x20,128x30)")
+                        help="planners, comma-separated: MPPI's SAMPLESxHORIZON or time-to-go (default 64x20,128x30)")
     parser.add_argument("--headings", default="wrapped,high",
                         help="heading ranges, comma-separated: wrapped ([-pi, pi), eval.py's default), high "
                              "((pi, 2pi)), legal ((-2pi, 2pi)) (default wrapped,high)")
@@ -131,26 +136,37 @@ def main(argv=None) -> int:
                            "backend": jax.default_backend()},
                "runs": []}
     rows = []
-    for samples, horizon in args.settings:
-        planner = make_planner(env, params, samples=samples, horizon=horizon, seed=args.seed)
+    for setting in args.settings:
+        options = parse_setting(setting)
+        if options["method"] == "mppi":
+            options["seed"] = args.seed
+        t0 = time.perf_counter()
+        planner = make_planner(env, params, **options)
+        built = time.perf_counter() - t0  # the time-to-go planner's value function; MPPI builds nothing
         for heading in ranges:
             t0 = time.perf_counter()
             out = planner.episodes(starts[heading], batch=args.batch)
             seconds = time.perf_counter() - t0
             summary = summarize(out, params)
-            run = {"samples": samples, "horizon": horizon, "headings": heading, "seconds": round(seconds, 1),
-                   **summary, "episodes": {"ended": out["ended"], "steps": np.asarray(out["steps"]).tolist()}}
+            run = {"setting": setting, "label": planner_label(setting), "headings": heading,
+                   "seconds": round(seconds, 1), "build_seconds": round(built, 1), **summary,
+                   "episodes": {"ended": out["ended"], "steps": np.asarray(out["steps"]).tolist()}}
+            if planner.time_to_go is not None:  # the value function's own estimate at each start
+                predicted = np.asarray(planner.time_to_go.at(starts[heading]))
+                run["predicted_within_300"] = int((predicted <= LIMIT).sum())
+                run["predicted_steps"] = [round(float(v), 1) for v in predicted]
+                run["sweeps"], run["converged"] = planner.time_to_go.sweeps, planner.time_to_go.converged
             results["runs"].append(run)
             rows.append(run)
-            print(f"{samples}x{horizon} {heading}: {100 * summary['success_300']:.1f} % within 300, "
+            print(f"{setting} {heading}: {100 * summary['success_300']:.1f} % within 300, "
                   f"{100 * summary['success_max_steps']:.1f} % within {args.max_steps} ({seconds:.0f} s)",
                   file=sys.stderr, flush=True)
             # After every run, so a run cut off keeps what it measured.
             args.out.write_text(json.dumps(results, indent=1, default=int))
 
     lim = args.max_steps
-    print(f"MPPI planner (knows the map) on {task}: {args.starts} of eval.py's starts, episodes up to {lim} steps")
-    print(f"| samples x horizon | headings | reached <= 300 (95 % CI) | failures <= 300 | reached <= {lim} | "
+    print(f"Planners (they know the map) on {task}: {args.starts} of eval.py's starts, episodes up to {lim} steps")
+    print(f"| planner | headings | reached <= 300 (95 % CI) | failures <= 300 | reached <= {lim} | "
           f"failures <= {lim} | median steps | s |")
     print("|---|---|---|---|---|---|---:|---:|")
     for r in rows:
@@ -163,7 +179,7 @@ def main(argv=None) -> int:
             fails = (fails + "; " if fails else "") + f"still running {running['total']} (then {later})"
         u = r["within_max_steps"]
         ufails = ", ".join(f"{k} {u[k]}" for k in CAUSES if u[k]) or "-"
-        print(f"| {r['samples']}x{r['horizon']} | {r['headings']} | {w['reached']}/{r['starts']} = "
+        print(f"| {r['label']} | {r['headings']} | {w['reached']}/{r['starts']} = "
               f"{100 * r['success_300']:.1f} % ({100 * low:.0f}-{100 * high:.0f}) | {fails or '-'} | "
               f"{u['reached']}/{r['starts']} | {ufails} | {r['median_steps_reached']} | {r['seconds']:.0f} |")
     print(f"wrote {args.out}")

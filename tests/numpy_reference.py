@@ -327,3 +327,58 @@ def paper_grid(resolution: float = 0.1) -> np.ndarray:
         grid[int(round(y0 / resolution)):int(round(y1 / resolution)),
              int(round(x0 / resolution)):int(round(x1 / resolution))] = True
     return grid
+
+
+def time_to_go_reference(boxes, size, target, tolerance_xy, tolerance_theta, collision, theta_limit, dt,
+                         cells, lattice, hold, sweeps) -> np.ndarray:
+    """Minimum steps to the target pose on a (x, y, theta) grid by plain value iteration (float64, loops over
+    actions): ``cells`` = (nx, ny, ntheta) tile [0, size]^2 x (-theta_limit, theta_limit); ``lattice`` holds
+    (v m/s, omega rad/s) pairs, each held ``hold`` arc steps; a pose fails within ``collision`` of a box, off the
+    map or at the theta limit; interpolation is trilinear between cell centres, clamped at the edges."""
+    unreachable = 1e4
+    nx, ny, nt = cells
+    step = np.array([size / nx, size / ny, 2 * theta_limit / nt])
+    low = np.array([0.0, 0.0, -theta_limit]) + step / 2
+    grid = np.stack(np.meshgrid(*[low[d] + step[d] * np.arange(cells[d]) for d in range(3)], indexing="ij"))
+
+    def failed(x, y, theta):
+        dx = np.maximum(np.maximum(boxes[:, 0, None, None, None] - x, x - boxes[:, 2, None, None, None]), 0)
+        dy = np.maximum(np.maximum(boxes[:, 1, None, None, None] - y, y - boxes[:, 3, None, None, None]), 0)
+        near = np.sqrt(dx * dx + dy * dy).min(axis=0) < collision
+        return near | (x < 0) | (x > size) | (y < 0) | (y > size) | (np.abs(theta) >= theta_limit)
+
+    def reached(x, y, theta):
+        return ((np.abs(x - target[0]) < tolerance_xy) & (np.abs(y - target[1]) < tolerance_xy)
+                & (np.abs(theta - target[2]) < tolerance_theta))
+
+    moves = []
+    for v, omega in lattice:
+        x, y, theta = grid
+        fixed = np.full(cells, -1.0)
+        for j in range(1, hold + 1):
+            if abs(omega) < _STRAIGHT_OMEGA:  # the textbook arc (as arc_step), on arrays
+                x, y, theta = x + v * np.cos(theta) * dt, y + v * np.sin(theta) * dt, theta + omega * dt
+            else:
+                th1 = theta + omega * dt
+                x, y = x + v / omega * (np.sin(th1) - np.sin(theta)), y - v / omega * (np.cos(th1) - np.cos(theta))
+                theta = th1
+            fixed = np.where((fixed < 0) & reached(x, y, theta), j, fixed)
+            fixed = np.where((fixed < 0) & failed(x, y, theta), unreachable, fixed)
+        u = [np.clip((c - low[d]) / step[d], 0, cells[d] - 1) for d, c in enumerate((x, y, theta))]
+        moves.append((u, fixed))
+    failing = failed(*grid)
+    values = np.full(cells, unreachable)
+    for _ in range(sweeps):
+        best = np.full(cells, unreachable)
+        for u, fixed in moves:
+            lo = [np.minimum(np.floor(u[d]).astype(int), cells[d] - 2) for d in range(3)]
+            f = [u[d] - lo[d] for d in range(3)]
+            through = np.zeros(cells)
+            for corner in np.ndindex(2, 2, 2):
+                weight = np.ones(cells)
+                for d in range(3):
+                    weight = weight * (f[d] if corner[d] else 1 - f[d])
+                through += weight * values[lo[0] + corner[0], lo[1] + corner[1], lo[2] + corner[2]]
+            best = np.minimum(best, np.where(fixed >= 0, fixed, hold + through))
+        values = np.where(failing, unreachable, np.minimum(best, unreachable))
+    return values

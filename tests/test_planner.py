@@ -203,6 +203,39 @@ def test_the_planner_record_for_eval(smoke_planner_record):
     assert f"| {r['reached']}/2 |" in text and "| RFAC (policy, pooled over seeds) | 1/2 |" in text
 
 
+def test_the_time_to_go_record_for_eval(smoke_planner_record):
+    exp, starts, _ = smoke_planner_record
+    record = planner_eval.planner_record(exp, starts, "time-to-go:1x0.5")
+    assert (record["reward"], record["method"], record["cell"], record["heading_cell"]) == (
+        planner_eval.TIME_TO_GO_NAME, "time-to-go", 1.0, 0.5)
+    assert record["label"] == "time-to-go planner on 1 m x 0.5 rad cells" and "samples" not in record
+    assert "value function is solved on the map" in record["note"]
+    r = record["starts"]
+    again = make_planner(exp.env, exp.params, method="time-to-go", cell=1.0, heading_cell=0.5).episodes(starts)
+    assert again["ended"] == r["ended_per_start"] and list(again["steps"]) == r["steps_per_start"]
+    text = planner_eval.markdown_planner(record, {})
+    assert "the time-to-go planner (`jaxnav.planner`" in text and "| time-to-go planner (knows the map) |" in text
+
+
+@pytest.mark.parametrize("setting, options", [
+    ("128x30", {"method": "mppi", "samples": 128, "horizon": 30}),
+    ("time-to-go", {"method": "time-to-go"}),
+    ("Time-To-Go:0.5x0.2", {"method": "time-to-go", "cell": 0.5, "heading_cell": 0.2}),
+])
+def test_planner_settings_parse_to_make_planner_options(setting, options):
+    assert planner_eval.parse_setting(setting) == options
+
+
+@pytest.mark.parametrize("setting, message", [
+    ("ttg", "SAMPLESxHORIZON \\(MPPI\\), e.g. 128x30, or time-to-go"),
+    ("time-to-go:1", "time-to-go:CELLxHEADING_CELL"),
+    ("time-to-go:0x0.2", "cell must be a finite number > 0"),
+])
+def test_bad_planner_settings_are_refused(setting, message):
+    with pytest.raises(JaxnavError, match=message):
+        planner_eval.parse_setting(setting)
+
+
 @pytest.mark.integration
 def test_eval_py_with_the_planner_and_high_headings(tmp_path):
     """eval.py --starts 2 --headings high --planner 8x4 on a two-episode smoke run: results.json records the

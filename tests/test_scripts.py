@@ -1,5 +1,6 @@
 """The scripts in experiments/ behind the remedy's numbers (remedy_screen, driving_direction, training_status,
-start_failures, approach, loiter_vs_reach, start_split): their rows by hand and their command lines."""
+start_failures, approach, loiter_vs_reach, start_split, planner_ceiling, heading_ranges): their rows by hand and
+their command lines."""
 
 from __future__ import annotations
 
@@ -287,3 +288,34 @@ def test_start_split_tells_the_paper_start_from_random_starts_by_the_return(tmp_
     assert "| POTENTIAL/seed0 | 1-2 | 1/1 | 0/1 (0-79 %) |" in script.markdown(rows)
     with pytest.raises(ValueError, match="RFAC weighs avoid"):
         script.check_reward("RFAC")
+
+
+@pytest.mark.integration
+def test_planner_ceiling_and_heading_ranges_with_the_time_to_go_planner(capsys, tmp_path):
+    """planner_ceiling.py and heading_ranges.py with a coarse time-to-go planner on three of eval.py's starts:
+    the ceiling's JSON holds the value function's own estimate per start, each row's outcomes add up to the
+    starts, and the planner's row in heading_ranges is named after it; a bad setting is a usage error."""
+    import json
+
+    ceiling = load_experiment("planner_ceiling")
+    out = tmp_path / "ceiling.json"
+    assert ceiling.main(["--starts", "3", "--settings", "time-to-go:1x0.5", "--headings", "wrapped",
+                         "--max-steps", "300", "--batch", "3", "--out", str(out)]) == 0
+    run = json.loads(out.read_text())["runs"][0]
+    assert run["label"] == "time-to-go planner on 1 m x 0.5 rad cells" and len(run["predicted_steps"]) == 3
+    assert run["within_300"]["reached"] + sum(run["within_300"][c] for c in ceiling.CAUSES) == 3
+    assert run["predicted_within_300"] == sum(v <= 300 for v in run["predicted_steps"])
+    assert "| time-to-go planner on 1 m x 0.5 rad cells | wrapped |" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        ceiling.main(["--settings", "ttg"])
+    assert "SAMPLESxHORIZON" in capsys.readouterr().err
+
+    ranges = load_experiment("heading_ranges")
+    out = tmp_path / "ranges.json"
+    assert ranges.main(["--starts", "3", "--planner-starts", "3", "--planner", "time-to-go:1x0.5", "--policies", "",
+                        "--headings", "high", "--batch", "3", "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    planner = [r for r in rows if r["kind"] == "planner"]
+    assert [r["name"] for r in planner] == ["time-to-go planner on 1 m x 0.5 rad cells"]
+    assert planner[0]["all"]["n"] == 3 and planner[0]["all"]["reached"] == sum(planner[0]["reached_per_start"])
+    assert "| time-to-go planner on 1 m x 0.5 rad cells (knows the map) | remedy-seed0 |" in capsys.readouterr().out

@@ -235,9 +235,10 @@ def eval_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--headings", default="wrapped", choices=list(HEADINGS),
                         help="the random starts' headings: wrapped [-pi, pi), high (pi, 2pi) or legal (-2pi, 2pi), "
                              "every heading the theta limit allows (default: wrapped); the positions are the same")
-    parser.add_argument("--planner", nargs="?", const=DEFAULT_SETTING, default=None, metavar="SxH",
-                        help="with --starts N: also drive the MPPI planner (S samples x H steps, default "
-                             f"{DEFAULT_SETTING}) from the same starts; it knows the map, a policy does not")
+    parser.add_argument("--planner", nargs="?", const=DEFAULT_SETTING, default=None, metavar="SxH|time-to-go",
+                        help="with --starts N: also drive a planner from the same starts: MPPI (S samples x H steps, "
+                             f"default {DEFAULT_SETTING}) or time-to-go (the task's minimum-time value function); "
+                             "it knows the map, a policy does not")
     parser.add_argument("--no-figures", dest="figures", action="store_false",
                         help="write the numbers only (table8.md, results.json, trajectories.npz): no figure, no GIF, "
                              "and no need for matplotlib")
@@ -325,7 +326,7 @@ def _print_results(results: dict, run_dir) -> None:
               f"{100 * s['success_rate']['mean']:.0f} %")
     if "planner" in results:
         p = results["planner"]
-        print(f"MPPI planner {p['samples']}x{p['horizon']} (knows the map): success from the same starts "
+        print(f"{p['label']} (knows the map): success from the same starts "
               f"{100 * p['starts']['success_rate']:.0f} % in {p['seconds']:.0f} s")
     folders: dict[str, list[str]] = {}
     for path in results["written"]:

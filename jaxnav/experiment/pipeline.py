@@ -60,7 +60,8 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     written; the outputs are produced in a temporary folder and moved into ``out`` (default: ``run_dir``)
     and ``export_policies`` at the end, all or none. Returns the results dict.
     ``headings`` names the random starts' heading range (``jaxnav.rollout.HEADINGS``); ``planner``, a
-    SAMPLESxHORIZON setting, also drives the MPPI planner from the random starts (``planner_eval``).
+    setting (SAMPLESxHORIZON for MPPI, or 'time-to-go'), also drives that planner from the random starts
+    (``planner_eval``).
     ``figures=False`` writes the numbers alone (Table 8, results.json, the trajectories): no figure, no GIF,
     and matplotlib need not be installed.
     """

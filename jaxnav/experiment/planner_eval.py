@@ -1,9 +1,9 @@
-"""The MPPI planner (``jaxnav.planner``) in eval.py: its episodes from the random starts the policies and the
-go-to-pose controller drive, with its failures split by cause, and its table in ``table8.md``.
+"""A planner (``jaxnav.planner``: MPPI, or the time-to-go planner) in eval.py: its episodes from the random starts
+the policies and the go-to-pose controller drive, with its failures split by cause, and its table in ``table8.md``.
 
-The planner knows the map (its cost is the map's obstacle-free path field and its rollouts step the true
-env); a learned policy sees only its observation. Its row is a reference for what the task allows, not a
-rival method, and every table that shows it says so.
+A planner knows the map (its cost is computed on the map and its rollouts step the true env); a learned
+policy sees only its observation. Its row is a reference for what the task allows, not a rival method, and
+every table that shows it says so.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import time
 import jax
 import numpy as np
 
+from jaxnav import time_to_go
 from jaxnav.env import DONE_REASONS
 from jaxnav.errors import JaxnavError
 from jaxnav.experiment.build import Experiment
@@ -23,38 +24,74 @@ from jaxnav.experiment.table8 import NEAR_M
 from jaxnav.planner import CAUSES, failure_cause, make_planner
 
 PLANNER_NAME = "MPPI planner"
-# eval.py's planner: the smallest size in docs/planner.md that reaches its ceiling within 300 steps (88 % of
+TIME_TO_GO = "time-to-go"  # the setting that names the time-to-go planner
+TIME_TO_GO_NAME = "time-to-go planner"
+# eval.py's MPPI planner: the smallest size in docs/planner.md that reaches its ceiling within 300 steps (88 % of
 # 100 starts, level with 256 samples); 64 samples x 20 steps reached 57 %.
 DEFAULT_SETTING = "128x30"
-BATCH = 25  # episodes run at once (vmapped slots)
+BATCH = 25  # MPPI episodes run at once (vmapped slots)
+TIME_TO_GO_BATCH = 1000  # the time-to-go planner's episodes are cheap: 15 lattice actions x 2 steps a step
 KNOWS_MAP = ("it knows the map (its cost is the map's obstacle-free path field, and its rollouts step the true "
              "env); a policy sees only its observation")
+TIME_TO_GO_KNOWS_MAP = ("it knows the map (its value function is solved on the map, and its rollouts step the true "
+                        "env); a policy sees only its observation")
 
 
-def parse_setting(text: str) -> tuple[int, int]:
-    """'128x30' -> (128, 30): the planner's samples x horizon, or JaxnavError."""
+def parse_setting(text: str) -> dict:
+    """A planner setting as ``make_planner`` options: 'SxH' (e.g. '128x30') -> MPPI with S samples x H steps;
+    'time-to-go' -> the time-to-go planner at its defaults, 'time-to-go:CxT' (e.g. 'time-to-go:0.5x0.2') with
+    cells of C m and T rad. JaxnavError for anything else."""
+    text = str(text).lower()
+    if text == TIME_TO_GO or text.startswith(TIME_TO_GO + ":"):
+        grid = text[len(TIME_TO_GO) + 1:]
+        if not grid:
+            return {"method": "time-to-go"}
+        try:
+            cell, heading_cell = (float(v) for v in grid.split("x"))
+        except ValueError:
+            raise JaxnavError(f"a time-to-go setting is {TIME_TO_GO} or {TIME_TO_GO}:CELLxHEADING_CELL (m x rad), "
+                              f"e.g. {TIME_TO_GO}:0.5x0.2, got {text!r}") from None
+        options = {"method": "time-to-go", "cell": cell, "heading_cell": heading_cell}
+        time_to_go.check_options({k: v for k, v in options.items() if k != "method"})
+        return options
     try:
         samples, horizon = (int(v) for v in str(text).lower().split("x"))
     except ValueError:
-        raise JaxnavError(f"a planner setting is SAMPLESxHORIZON, e.g. {DEFAULT_SETTING}, got {text!r}") from None
+        raise JaxnavError(f"a planner setting is SAMPLESxHORIZON (MPPI), e.g. {DEFAULT_SETTING}, or {TIME_TO_GO}, "
+                          f"got {text!r}") from None
     if samples < 2 or horizon < 1:
         raise JaxnavError(f"a planner setting needs at least 2 samples and a horizon of 1, got {text!r}")
-    return samples, horizon
+    return {"method": "mppi", "samples": samples, "horizon": horizon}
+
+
+def planner_label(setting: str) -> str:
+    """How tables name the planner of ``setting``: 'MPPI planner 128x30' or 'time-to-go planner'."""
+    options = parse_setting(setting)
+    if options["method"] == "time-to-go":
+        grid = f" on {options['cell']:g} m x {options['heading_cell']:g} rad cells" if "cell" in options else ""
+        return TIME_TO_GO_NAME + grid
+    return f"{PLANNER_NAME} {options['samples']}x{options['horizon']}"
 
 
 def planner_episodes(env, params, start_poses: np.ndarray, setting: str = DEFAULT_SETTING, seed: int = 0,
                      batch: int = BATCH) -> dict:
     """The planner's episodes from ``start_poses`` on ``params``' task, in ``jaxnav.rollout.episodes_per_run``'s
     layout for one run (``final_pose``, ``steps``, ``done_reason``, ``closest``, each with a leading axis of 1),
-    and the wall-clock seconds they took."""
-    samples, horizon = parse_setting(setting)
-    planner = make_planner(env, params, samples=samples, horizon=horizon, seed=seed)
-    t0 = time.perf_counter()
+    the planner's ``options``, and the wall-clock seconds they took (the time-to-go planner's value function included). ``seed`` is
+    MPPI's noise; the time-to-go planner draws none."""
+    options = parse_setting(setting)
+    t0 = time.perf_counter()  # the time-to-go planner solves its value function here: part of its cost
+    if options["method"] == "mppi":
+        planner = make_planner(env, params, **options, seed=seed)
+    else:
+        planner = make_planner(env, params, **options)
+        batch = max(batch, TIME_TO_GO_BATCH)
     out = planner.episodes(start_poses, batch=batch)
     seconds = time.perf_counter() - t0
     reasons = np.asarray([DONE_REASONS.index(e) for e in out["ended"]], np.int64)
     return {"final_pose": np.asarray(out["final_pose"])[None], "steps": np.asarray(out["steps"])[None],
-            "done_reason": reasons[None], "closest": np.asarray(out["closest"])[None], "seconds": seconds}
+            "done_reason": reasons[None], "closest": np.asarray(out["closest"])[None], "seconds": seconds,
+            "options": dict(planner.options)}
 
 
 def failure_split(record: dict, params) -> dict:
@@ -69,11 +106,17 @@ def planner_record(exp: Experiment, start_poses: np.ndarray, setting: str = DEFA
     ``results.json``: its setting, the starts record the policies have, failures by cause, and the note."""
     params = jax.tree_util.tree_map(lambda x: np.asarray(x)[0], batched_env_params(exp))
     out = planner_episodes(exp.env, params, start_poses, setting, seed=seed)
-    record = starts_runs([(PLANNER_NAME, 0)], out)[0]
-    samples, horizon = parse_setting(setting)
-    return {"reward": PLANNER_NAME, "samples": samples, "horizon": horizon, "seed": int(seed),
-            "note": KNOWS_MAP, "seconds": round(float(out["seconds"]), 1), "starts": record,
-            "failures": failure_split(record, params)}
+    options = parse_setting(setting)
+    mppi = options["method"] == "mppi"
+    name = PLANNER_NAME if mppi else TIME_TO_GO_NAME
+    record = starts_runs([(name, 0)], out)[0]
+    if mppi:
+        sizes = {"samples": options["samples"], "horizon": options["horizon"], "seed": int(seed)}
+    else:  # the grid and lattice the value function was solved on
+        sizes = {k: out["options"][k] for k in ("cell", "heading_cell", "speeds", "turn_rates", "hold")}
+    return {"reward": name, "method": options["method"], "label": planner_label(setting), **sizes,
+            "note": KNOWS_MAP if mppi else TIME_TO_GO_KNOWS_MAP, "seconds": round(float(out["seconds"]), 1),
+            "starts": record, "failures": failure_split(record, params)}
 
 
 def markdown_planner(planner: dict, starts: dict) -> str:
@@ -83,12 +126,17 @@ def markdown_planner(planner: dict, starts: dict) -> str:
     low, high = r["success_interval"]
     failures = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in planner["failures"].items() if v) or "none"
     far = sum(c > NEAR_M for c in r["closest_per_start"])
-    lines = [f"Beside them, the MPPI planner (`jaxnav.planner`, {planner['samples']} samples x {planner['horizon']} "
-             f"steps, seed {planner['seed']}) on the same {r['n']} starts. It is not a policy: {KNOWS_MAP}. "
+    if planner.get("method", "mppi") == "mppi":
+        which = (f"the MPPI planner (`jaxnav.planner`, {planner['samples']} samples x {planner['horizon']} steps, "
+                 f"seed {planner['seed']})")
+    else:
+        which = ("the time-to-go planner (`jaxnav.planner`, `method=\"time-to-go\"`: the task's minimum time to the "
+                 "target pose by value iteration, and the cheapest held lattice action by it)")
+    lines = [f"Beside them, {which} on the same {r['n']} starts. It is not a policy: {planner['note']}. "
              "Its rate is a reference for what the task allows within the step limit.", "",
              f"| Driven by | Reached from the same starts | Success rate, 95 % Wilson interval | Failures by cause "
              f"| Never within {NEAR_M:g} m of the target | Wall clock |", "|---|---|---|---|---|---|",
-             f"| {PLANNER_NAME} (knows the map) | {r['reached']}/{r['n']} | {100 * r['success_rate']:.0f} % "
+             f"| {planner['reward']} (knows the map) | {r['reached']}/{r['n']} | {100 * r['success_rate']:.0f} % "
              f"({100 * low:.0f}-{100 * high:.0f} %) | {failures} | {far}/{r['n']} | {planner['seconds']:.0f} s |"]
     for variant, v in starts.get("variants", {}).items():
         pooled = v["pooled"]
@@ -101,5 +149,5 @@ def markdown_planner(planner: dict, starts: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["PLANNER_NAME", "DEFAULT_SETTING", "KNOWS_MAP", "parse_setting", "planner_episodes", "failure_split",
-           "planner_record", "markdown_planner"]
+__all__ = ["PLANNER_NAME", "TIME_TO_GO", "TIME_TO_GO_NAME", "DEFAULT_SETTING", "KNOWS_MAP", "TIME_TO_GO_KNOWS_MAP",
+           "parse_setting", "planner_label", "planner_episodes", "failure_split", "planner_record", "markdown_planner"]
