@@ -43,6 +43,7 @@ from jaxnav.experiment.planner_eval import parse_setting, planner_label
 from jaxnav.experiment.stats import wilson_interval
 from jaxnav.planner import CAUSES, failure_cause, make_planner
 from jaxnav.rollout import HEADINGS, random_starts_for
+from jaxnav.time_to_go import UNREACHABLE
 
 LIMIT = 300  # Table 5's episode length: the step limit eval.py's success rate is measured under
 
@@ -104,6 +105,45 @@ def summarize(out: dict, params) -> dict:
             "median_steps_reached": float(np.median(reached_steps)) if len(reached_steps) else None}
 
 
+FIGURE_HEADINGS = (3 * np.pi / 2, np.pi / 2, -np.pi / 2)  # the target's, and a half and a whole turn short of it
+HEADING_NAMES = ("3\u03c0/2 (the target's)", "\u03c0/2", "-\u03c0/2")
+
+
+def time_to_go_figure(planner, params, episodes: dict, path: Path) -> None:
+    """The value function over the map at three headings (the target's and one and two half turns short of it),
+    with the planner's path from the paper start on the first and, on each, the starts it did not reach
+    within 300 steps (``episodes``: heading range -> (starts, outcome))."""
+    from matplotlib.lines import Line2D
+
+    from jaxnav.render import draw, figure
+
+    ttg = planner.time_to_go
+    paper = planner.episode()  # from the paper start
+    values = np.asarray(ttg.values)
+    low, cell = np.asarray(ttg.low), np.asarray(ttg.cell)
+    edges = [low[d] - cell[d] / 2 for d in range(2)]
+    extent = (edges[0], edges[0] + cell[0] * values.shape[0], edges[1], edges[1] + cell[1] * values.shape[1])
+    fig = figure((4.8 * len(FIGURE_HEADINGS), 4.6), 100)
+    for n, heading in enumerate(FIGURE_HEADINGS):
+        ax = fig.add_subplot(1, len(FIGURE_HEADINGS), n + 1)
+        k = int(np.clip(round((heading - low[2]) / cell[2]), 0, values.shape[2] - 1))
+        shown = np.ma.masked_greater_equal(values[:, :, k].T, 0.5 * UNREACHABLE)  # failing cells: the map shows
+        trail = {"trajectory": [paper["poses"]], "labels": [f"the paper start: {paper['ended']}, {paper['steps']} "
+                                                            "steps"]} if n == 0 else {}
+        draw(ax, params, show_start=False, legend=n == 0, title=f"heading {HEADING_NAMES[n]}", **trail)
+        image = ax.imshow(shown, origin="lower", extent=extent, cmap="viridis", vmin=0, vmax=300, zorder=0.5)
+        missed = [s[i] for s, out in episodes.values() for i, e in enumerate(out["ended"])
+                  if not (e == "reached" and out["steps"][i] <= LIMIT)]
+        if missed:
+            xy = np.asarray(missed)
+            ax.plot(xy[:, 0], xy[:, 1], "x", color="#d62728", ms=5, zorder=6)
+    fig.colorbar(image, ax=fig.axes, shrink=0.8, label="fewest env steps to the target pose")
+    handles = [Line2D([], [], color="#d62728", marker="x", ls="",
+                      label="a start not reached within 300 steps, from any heading range run")]
+    fig.legend(handles=handles, loc="lower center", fontsize=8)
+    fig.savefig(path, format="png", dpi=100, bbox_inches="tight")
+
+
 def main(argv=None) -> int:
     """Run the planner on the starts for every setting and heading range; print the table, write the JSON."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -120,6 +160,8 @@ def main(argv=None) -> int:
                              "'paper' (default remedy-seed0)")
     parser.add_argument("--batch", type=int, default=25, help="episodes run at once (vmapped slots; default 25)")
     parser.add_argument("--out", type=Path, default=Path("planner_ceiling.json"), help="the JSON written")
+    parser.add_argument("--figure", type=Path, default=None,
+                        help="with a time-to-go setting: draw its value function and the starts it missed (PNG)")
     args = parser.parse_args(argv)
     if args.max_steps < LIMIT:
         parser.error(f"--max-steps must be at least {LIMIT}")
@@ -135,7 +177,10 @@ def main(argv=None) -> int:
                "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "jax": jax.__version__,
                            "backend": jax.default_backend()},
                "runs": []}
+    if args.figure and not any(parse_setting(s)["method"] == "time-to-go" for s in args.settings):
+        parser.error("--figure draws a time-to-go planner's value function: add a time-to-go setting")
     rows = []
+    drawn = None  # the first time-to-go planner, with its episodes by heading range
     for setting in args.settings:
         options = parse_setting(setting)
         if options["method"] == "mppi":
@@ -151,6 +196,8 @@ def main(argv=None) -> int:
             run = {"setting": setting, "label": planner_label(setting), "headings": heading,
                    "seconds": round(seconds, 1), "build_seconds": round(built, 1), **summary,
                    "episodes": {"ended": out["ended"], "steps": np.asarray(out["steps"]).tolist()}}
+            if planner.time_to_go is not None and (drawn is None or drawn[0] is planner):
+                drawn = (planner, {**(drawn[1] if drawn else {}), heading: (starts[heading], out)})
             if planner.time_to_go is not None:  # the value function's own estimate at each start
                 predicted = np.asarray(planner.time_to_go.at(starts[heading]))
                 run["predicted_within_300"] = int((predicted <= LIMIT).sum())
@@ -164,6 +211,8 @@ def main(argv=None) -> int:
             # After every run, so a run cut off keeps what it measured.
             args.out.write_text(json.dumps(results, indent=1, default=int))
 
+    if args.figure:
+        time_to_go_figure(drawn[0], params, drawn[1], args.figure)
     lim = args.max_steps
     print(f"Planners (they know the map) on {task}: {args.starts} of eval.py's starts, episodes up to {lim} steps")
     print(f"| planner | headings | reached <= 300 (95 % CI) | failures <= 300 | reached <= {lim} | "
@@ -182,7 +231,7 @@ def main(argv=None) -> int:
         print(f"| {r['label']} | {r['headings']} | {w['reached']}/{r['starts']} = "
               f"{100 * r['success_300']:.1f} % ({100 * low:.0f}-{100 * high:.0f}) | {fails or '-'} | "
               f"{u['reached']}/{r['starts']} | {ufails} | {r['median_steps_reached']} | {r['seconds']:.0f} |")
-    print(f"wrote {args.out}")
+    print(f"wrote {args.out}" + (f" and {args.figure}" if args.figure else ""))
     return 0
 
 

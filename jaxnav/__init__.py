@@ -23,7 +23,8 @@ from jaxnav._adapters import register_gymnasium_on_import as _register_gymnasium
 _register_gymnasium_on_import()
 
 # Modules with heavier optional imports (matplotlib, brax, gymnasium, flax) load on first attribute access.
-_LAZY_MODULES = ("render", "wrappers", "gymnasium_env", "sac", "policy", "rollout", "controller", "planner")
+_LAZY_MODULES = ("render", "wrappers", "gymnasium_env", "sac", "policy", "rollout", "controller", "planner",
+                 "time_to_go")
 
 
 def __getattr__(name: str):
@@ -39,4 +40,5 @@ def __getattr__(name: str):
 
 __all__ = ["JaxnavError", "make", "NavEnv", "EnvParams", "EnvState", "OccupancyMap", "MapError", "REWARDS",
            "REWARD_COMPONENTS", "DONE_REASONS", "validate_params", "maps", "lidar", "robot", "rewards",
-           "render", "wrappers", "gymnasium_env", "sac", "policy", "rollout", "controller", "planner", "load_policy"]
+           "render", "wrappers", "gymnasium_env", "sac", "policy", "rollout", "controller", "planner", "time_to_go",
+           "load_policy"]

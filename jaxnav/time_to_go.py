@@ -17,7 +17,10 @@ moves by more than 1e-3 steps (``converged``) or ``max_sweeps`` run out.
 collision distance. The lidar's nearest range is never shorter than that distance, so this set holds every
 pose the env's lidar test ends (and, between beams, a few it does not): the values are upper bounds in that
 respect. Trilinear interpolation blends failing cells' ``UNREACHABLE`` into their neighbours, so poses near
-obstacles look slower than they are; in open space it can shorten a value by a fraction of a cell. The
+obstacles look slower than they are, and the planner keeps away from walls; in open space it can shorten a
+value by a fraction of a cell. (Leaving unreachable corners out of the blend instead, with the other corners'
+weights renormalised, makes poses beside a wall look as fast as open space: on the remedy's task the planner
+then reached 946 of eval.py's first 1000 starts within 300 steps instead of 995, stopping at wall corners.) The
 values are a model's, and the planner that uses them (``jaxnav.planner``, ``method="time-to-go"``) drives the
 true env: what it reaches is what the task allows.
 

@@ -294,13 +294,16 @@ def test_start_split_tells_the_paper_start_from_random_starts_by_the_return(tmp_
 def test_planner_ceiling_and_heading_ranges_with_the_time_to_go_planner(capsys, tmp_path):
     """planner_ceiling.py and heading_ranges.py with a coarse time-to-go planner on three of eval.py's starts:
     the ceiling's JSON holds the value function's own estimate per start, each row's outcomes add up to the
-    starts, and the planner's row in heading_ranges is named after it; a bad setting is a usage error."""
+    starts, the figure is written, and the planner's row in heading_ranges is named after it; a bad setting and
+    a figure without a time-to-go planner are usage errors."""
     import json
 
     ceiling = load_experiment("planner_ceiling")
     out = tmp_path / "ceiling.json"
+    figure = tmp_path / "ttg.png"
     assert ceiling.main(["--starts", "3", "--settings", "time-to-go:1x0.5", "--headings", "wrapped",
-                         "--max-steps", "300", "--batch", "3", "--out", str(out)]) == 0
+                         "--max-steps", "300", "--batch", "3", "--out", str(out), "--figure", str(figure)]) == 0
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     run = json.loads(out.read_text())["runs"][0]
     assert run["label"] == "time-to-go planner on 1 m x 0.5 rad cells" and len(run["predicted_steps"]) == 3
     assert run["within_300"]["reached"] + sum(run["within_300"][c] for c in ceiling.CAUSES) == 3
@@ -309,6 +312,9 @@ def test_planner_ceiling_and_heading_ranges_with_the_time_to_go_planner(capsys, 
     with pytest.raises(SystemExit):
         ceiling.main(["--settings", "ttg"])
     assert "SAMPLESxHORIZON" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        ceiling.main(["--settings", "8x4", "--figure", str(figure)])
+    assert "--figure draws a time-to-go planner's value function" in capsys.readouterr().err
 
     ranges = load_experiment("heading_ranges")
     out = tmp_path / "ranges.json"

@@ -39,7 +39,7 @@ EVAL_DOC = """Evaluate a trained run directory: Table 8 (Eq. 17, 18), Figures 9-
 
     python eval.py runs/paper                 # writes table8.md, results.json, fig9..fig13 PNGs, evaluation.gif
     python eval.py runs/paper --starts 50     # also: success rate from 50 random collision-free start poses
-    python eval.py runs/remedy --starts 100 --headings high --planner   # headings in (pi, 2pi); the planner too
+    python eval.py runs/remedy --starts 100 --headings high --planner   # headings in (pi, 2pi); the ceiling planner too
     python eval.py runs/smoke --out runs/ev   # write the outputs elsewhere
     python eval.py runs/x --export-policies policies/   # one policy file per run (jaxnav.load_policy)
     python eval.py runs/x --starts 50 --export-policies policies/ --export-runs RFAC/seed0   # one, with its rates
@@ -235,10 +235,10 @@ def eval_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--headings", default="wrapped", choices=list(HEADINGS),
                         help="the random starts' headings: wrapped [-pi, pi), high (pi, 2pi) or legal (-2pi, 2pi), "
                              "every heading the theta limit allows (default: wrapped); the positions are the same")
-    parser.add_argument("--planner", nargs="?", const=DEFAULT_SETTING, default=None, metavar="SxH|time-to-go",
-                        help="with --starts N: also drive a planner from the same starts: MPPI (S samples x H steps, "
-                             f"default {DEFAULT_SETTING}) or time-to-go (the task's minimum-time value function); "
-                             "it knows the map, a policy does not")
+    parser.add_argument("--planner", nargs="?", const=DEFAULT_SETTING, default=None, metavar="SETTING",
+                        help="with --starts N: also drive a planner from the same starts: time-to-go (the default: "
+                             "the task's minimum-time value function; time-to-go:CxT for C m x T rad cells) or "
+                             "MPPI's SxH (S samples x H steps); it knows the map, a policy does not")
     parser.add_argument("--no-figures", dest="figures", action="store_false",
                         help="write the numbers only (table8.md, results.json, trajectories.npz): no figure, no GIF, "
                              "and no need for matplotlib")

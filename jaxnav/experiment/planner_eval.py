@@ -26,9 +26,9 @@ from jaxnav.planner import CAUSES, failure_cause, make_planner
 PLANNER_NAME = "MPPI planner"
 TIME_TO_GO = "time-to-go"  # the setting that names the time-to-go planner
 TIME_TO_GO_NAME = "time-to-go planner"
-# eval.py's MPPI planner: the smallest size in docs/planner.md that reaches its ceiling within 300 steps (88 % of
-# 100 starts, level with 256 samples); 64 samples x 20 steps reached 57 %.
-DEFAULT_SETTING = "128x30"
+# eval.py's planner: the time-to-go planner, the task's ceiling (docs/planner.md: 995 of 1000 starts within 300
+# steps, where MPPI at 128x30 reached 83 % of 500), in about 40 s for 1000 starts where MPPI takes minutes.
+DEFAULT_SETTING = TIME_TO_GO
 BATCH = 25  # MPPI episodes run at once (vmapped slots)
 TIME_TO_GO_BATCH = 1000  # the time-to-go planner's episodes are cheap: 15 lattice actions x 2 steps a step
 KNOWS_MAP = ("it knows the map (its cost is the map's obstacle-free path field, and its rollouts step the true "
@@ -77,8 +77,8 @@ def planner_episodes(env, params, start_poses: np.ndarray, setting: str = DEFAUL
                      batch: int = BATCH) -> dict:
     """The planner's episodes from ``start_poses`` on ``params``' task, in ``jaxnav.rollout.episodes_per_run``'s
     layout for one run (``final_pose``, ``steps``, ``done_reason``, ``closest``, each with a leading axis of 1),
-    the planner's ``options``, and the wall-clock seconds they took (the time-to-go planner's value function included). ``seed`` is
-    MPPI's noise; the time-to-go planner draws none."""
+    the planner's ``options``, and the wall-clock seconds they took (the time-to-go planner's value function
+    included). ``seed`` is MPPI's noise; the time-to-go planner draws none."""
     options = parse_setting(setting)
     t0 = time.perf_counter()  # the time-to-go planner solves its value function here: part of its cost
     if options["method"] == "mppi":
