@@ -22,7 +22,7 @@ nav:
   - Evaluation and policy files: evaluation.md
   - Reproducing the paper: reproduction.md
   - The remedy: remedy.md
-  - The planner: planner.md
+  - The planners: planner.md
   - Published results: results/README.md
   - Benchmarks: benchmarks.md
   - Specification: SPEC.md
