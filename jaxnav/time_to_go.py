@@ -46,7 +46,9 @@ from jaxnav.errors import JaxnavError, integer, is_number
 # episode's length, and finite so that interpolating next to such a pose stays a number.
 UNREACHABLE = 1e4
 TOLERANCE = 1e-3  # steps: a sweep that moves no value by more than this has converged
-DEFAULTS = {"cell": 0.25, "heading_cell": 0.1, "speeds": 3, "turn_rates": 5, "hold": 2, "max_sweeps": None}
+# max_sweeps: a cap far above the ~240 sweeps the paper's map needs to converge; the values do not depend on the
+# episode's step limit, so neither does the cap.
+DEFAULTS = {"cell": 0.25, "heading_cell": 0.1, "speeds": 3, "turn_rates": 5, "hold": 2, "max_sweeps": 2000}
 
 
 @struct.dataclass
@@ -84,7 +86,7 @@ def check_options(options: dict) -> dict:
             "speeds": integer("speeds", o["speeds"], low=2),
             "turn_rates": integer("turn_rates", o["turn_rates"], low=2),
             "hold": integer("hold", o["hold"], low=1),
-            "max_sweeps": None if o["max_sweeps"] is None else integer("max_sweeps", o["max_sweeps"], low=1)}
+            "max_sweeps": integer("max_sweeps", o["max_sweeps"], low=1)}
 
 
 def lattice_actions(speeds: int, turn_rates: int) -> jax.Array:
@@ -199,13 +201,13 @@ def _solve(successors, failing, shape, hold: int, max_sweeps: int):
 def time_to_go(env: NavEnv, params: EnvParams, **options) -> TimeToGo:
     """The minimum-time value function of ``params``' task (module docstring). Options, checked by name:
     ``cell`` (m, 0.25), ``heading_cell`` (rad, 0.1), ``speeds`` (3) and ``turn_rates`` (5) of the action
-    lattice, ``hold`` (steps each action is held, 2), ``max_sweeps`` (default: 4 x max_steps / hold)."""
+    lattice, ``hold`` (steps each action is held, 2), ``max_sweeps`` (2000)."""
     if not isinstance(env, NavEnv):
         raise JaxnavError(f"env must be a jaxnav NavEnv, got {type(env).__name__}")
     validate_params(params)
     o = check_options(options)
     shape, low, size = _grid(params, o["cell"], o["heading_cell"])
-    max_sweeps = o["max_sweeps"] or int(math.ceil(4 * int(params.max_steps) / o["hold"]))
+    max_sweeps = o["max_sweeps"]
 
     @jax.jit
     def build(params):
