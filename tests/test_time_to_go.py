@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav import JaxnavError, robot
+from jaxnav import JaxnavError, maps, robot
 from jaxnav.planner import make_planner
 from jaxnav.time_to_go import UNREACHABLE, lattice_actions, time_to_go
 from tests.numpy_reference import time_to_go_reference
@@ -22,22 +22,22 @@ ABOVE = (5.25, 9.25, -2 * math.pi + 110.5 * (4 * math.pi / 126))
 
 @pytest.fixture(scope="module")
 def empty():
-    """The empty map with a forward-only robot, and its value function on 0.5 m cells."""
-    env, params = jaxnav.make("empty", min_linear_velocity=0.0)
+    """A 12 m empty map with a forward-only robot, and its value function on 0.5 m cells."""
+    env, params = jaxnav.make(maps.empty_map(12.0), min_linear_velocity=0.0, start=(10.0, 10.0, 0.0))
     return env, params, time_to_go(env, params, cell=0.5)
 
 
 def test_times_on_the_empty_map_match_the_hand_computed_ones(empty):
     env, params, ttg = empty
-    assert ttg.converged and ttg.values.shape == (50, 50, 126)
+    assert ttg.converged and ttg.values.shape == (24, 24, 126)
     assert float(ttg.at(params.target)) == pytest.approx(1.0)  # on the target: one step of standing still
     above = float(ttg.at(np.asarray(ABOVE)))
     assert 38 - 1 <= above <= 38 * 1.1  # interpolating the heading's neighbours over-estimates a little
     # Turning in place from the target's heading one turn lower: 2pi - 0.25 - 0.025 rad at 1 rad/s -> 61 steps.
     wound = float(ttg.at(np.array([5.25, 5.25, ABOVE[2] - 2 * math.pi])))
     assert 61 - 2 <= wound <= 61 + 2
-    # Farther is slower: a start 21 m away takes at least 150 steps (15 m per axis at 1 m/s).
-    assert 150 < float(ttg.at(np.array([20.0, 20.0, 0.0]))) < UNREACHABLE
+    # Farther is slower: a start 8.5 m away takes at least 85 steps at 1 m/s.
+    assert 85 < float(ttg.at(np.array([11.0, 11.0, 0.0]))) < UNREACHABLE
 
 
 def test_the_time_to_go_planner_drives_the_fewest_steps_on_the_empty_map(empty):

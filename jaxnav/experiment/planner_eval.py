@@ -57,7 +57,7 @@ def parse_setting(text: str) -> dict:
     try:
         samples, horizon = (int(v) for v in str(text).lower().split("x"))
     except ValueError:
-        raise JaxnavError(f"a planner setting is SAMPLESxHORIZON (MPPI), e.g. {DEFAULT_SETTING}, or {TIME_TO_GO}, "
+        raise JaxnavError(f"a planner setting is SAMPLESxHORIZON (MPPI), e.g. 128x30, or {TIME_TO_GO}, "
                           f"got {text!r}") from None
     if samples < 2 or horizon < 1:
         raise JaxnavError(f"a planner setting needs at least 2 samples and a horizon of 1, got {text!r}")
