@@ -32,6 +32,7 @@ each. The paper's map at the defaults (0.25 m, 0.1 rad: 100 x 100 x 126 cells, 1
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -207,17 +208,21 @@ def time_to_go(env: NavEnv, params: EnvParams, **options) -> TimeToGo:
     validate_params(params)
     o = check_options(options)
     shape, low, size = _grid(params, o["cell"], o["heading_cell"])
-    max_sweeps = o["max_sweeps"]
-
-    @jax.jit
-    def build(params):
-        """Successors, then value iteration, in one program."""
-        successors, failing = _successors(env, params, shape, low, size, o)
-        return _solve(successors, failing, shape, o["hold"], max_sweeps)
-
-    values, sweeps, converged = build(params)
+    grid = (shape, tuple(float(v) for v in low), tuple(float(v) for v in size))
+    lattice = tuple(sorted(o.items()))
+    values, sweeps, converged = _build(params, env, grid, lattice)
     return TimeToGo(values=values, low=jnp.asarray(low), cell=jnp.asarray(size), sweeps=int(sweeps),
                     converged=bool(converged))
+
+
+@partial(jax.jit, static_argnames=("env", "grid", "lattice"))
+def _build(params, env, grid, lattice):
+    """Successors, then value iteration, in one program; compiled once per env, grid and options, so a second
+    solve of the same configuration (another task's params of the same shapes) is not traced again."""
+    shape, low, size = grid
+    o = dict(lattice)
+    successors, failing = _successors(env, params, shape, low, size, o)
+    return _solve(successors, failing, shape, o["hold"], o["max_sweeps"])
 
 
 __all__ = ["UNREACHABLE", "TOLERANCE", "DEFAULTS", "TimeToGo", "time_to_go", "lattice_actions", "in_target", "fails",
