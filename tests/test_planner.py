@@ -203,6 +203,7 @@ def test_the_planner_record_for_eval(smoke_planner_record):
     assert f"| {r['reached']}/2 |" in text and "| RFAC (policy, pooled over seeds) | 1/2 |" in text
 
 
+@pytest.mark.integration
 def test_the_time_to_go_record_for_eval(smoke_planner_record):
     exp, starts, _ = smoke_planner_record
     record = planner_eval.planner_record(exp, starts, "time-to-go:1x0.5")
