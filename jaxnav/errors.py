@@ -4,6 +4,7 @@ the host-side argument checks that raise it, naming the argument."""
 from __future__ import annotations
 
 import difflib
+import math
 from typing import Callable
 
 import jax
@@ -51,6 +52,20 @@ def integer(name: str, value, low: int | None = None, high: int | None = None,
     return number
 
 
+def real(name: str, value, low: float, closed: bool = False, allow_none: bool = False,
+         error: Callable[[str], Exception] = JaxnavError) -> float | None:
+    """``value`` as a float (None passes when ``allow_none``), or ``error`` naming ``name`` unless it is a finite
+    number above ``low`` (at or above it when ``closed``)."""
+    if value is None and allow_none:
+        return None
+    if not is_number(value, "iuf"):
+        raise error(f"{name} must be a number, got {value!r} ({type(value).__name__})")
+    number = float(value)
+    if not math.isfinite(number) or (number < low if closed else number <= low):
+        raise error(f"{name} must be a finite number {'>=' if closed else '>'} {low:g}, got {value!r}")
+    return number
+
+
 def flag(name: str, value, error: Callable[[str], Exception] = JaxnavError) -> bool:
     """``value`` as a bool, or ``error`` naming ``name`` unless it is True or False."""
     if not isinstance(value, (bool, np.bool_)):
@@ -66,4 +81,4 @@ def choice(name: str, value, choices, error: Callable[[str], Exception] = Jaxnav
     return value
 
 
-__all__ = ["JaxnavError", "did_you_mean", "is_number", "integer", "flag", "choice"]
+__all__ = ["JaxnavError", "did_you_mean", "is_number", "integer", "real", "flag", "choice"]

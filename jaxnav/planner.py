@@ -53,7 +53,6 @@ the way, the winding of the heading included. It also knows the map.
 from __future__ import annotations
 
 import collections
-import math
 
 import jax
 import jax.numpy as jnp
@@ -61,7 +60,7 @@ import numpy as np
 
 from jaxnav import maps, time_to_go
 from jaxnav.env import COLLISION, DONE_REASONS, REACHED, RUNNING, EnvParams, NavEnv, validate_params
-from jaxnav.errors import JaxnavError, did_you_mean, integer, is_number
+from jaxnav.errors import JaxnavError, did_you_mean, integer, real
 
 METHODS = ("mppi", "time-to-go")
 DEFAULTS = {"samples": 256, "horizon": 40, "iterations": 1, "temperature": 0.1, "noise": 0.5, "seed": 0,
@@ -71,18 +70,6 @@ DEFAULTS = {"samples": 256, "horizon": 40, "iterations": 1, "temperature": 0.1, 
 TIME_TO_GO_DEFAULTS = {**time_to_go.DEFAULTS, "failure_cost": 2 * time_to_go.UNREACHABLE}
 # Control steps per compiled call: the host checks for ended episodes this often.
 CHUNK = 10
-
-
-def _real(name, value, low, closed=False, allow_none=False):
-    """``value`` as a float, or JaxnavError naming ``name`` unless it is a finite number above ``low``."""
-    if value is None and allow_none:
-        return None
-    if not is_number(value, "iuf"):
-        raise JaxnavError(f"{name} must be a number, got {value!r} ({type(value).__name__})")
-    v = float(value)
-    if not math.isfinite(v) or (v < low if closed else v <= low):
-        raise JaxnavError(f"{name} must be a finite number {'>=' if closed else '>'} {low:g}, got {value!r}")
-    return v
 
 
 def check_options(options: dict) -> dict:
@@ -100,17 +87,17 @@ def check_options(options: dict) -> dict:
                           f"{did_you_mean(unknown[0], defaults)} (options: method, {', '.join(defaults)})")
     o = {**defaults, **options}
     if method == "time-to-go":
-        failure_cost = _real("failure_cost", o.pop("failure_cost"), 0.0, closed=True)
+        failure_cost = real("failure_cost", o.pop("failure_cost"), 0.0, closed=True)
         return {"method": method, **time_to_go.check_options(o), "failure_cost": failure_cost}
     return {"method": method,
             "samples": integer("samples", o["samples"], low=2), "horizon": integer("horizon", o["horizon"], low=1),
             "iterations": integer("iterations", o["iterations"], low=1),
-            "temperature": _real("temperature", o["temperature"], 0.0),
-            "noise": _real("noise", o["noise"], 0.0), "seed": integer("seed", o["seed"], low=0, high=2 ** 31 - 1),
-            "heading_weight": _real("heading_weight", o["heading_weight"], 0.0, closed=True),
-            "reach_bonus": _real("reach_bonus", o["reach_bonus"], 0.0, closed=True),
-            "failure_cost": _real("failure_cost", o["failure_cost"], 0.0, closed=True),
-            "margin": _real("margin", o["margin"], 0.0, closed=True, allow_none=True)}
+            "temperature": real("temperature", o["temperature"], 0.0),
+            "noise": real("noise", o["noise"], 0.0), "seed": integer("seed", o["seed"], low=0, high=2 ** 31 - 1),
+            "heading_weight": real("heading_weight", o["heading_weight"], 0.0, closed=True),
+            "reach_bonus": real("reach_bonus", o["reach_bonus"], 0.0, closed=True),
+            "failure_cost": real("failure_cost", o["failure_cost"], 0.0, closed=True),
+            "margin": real("margin", o["margin"], 0.0, closed=True, allow_none=True)}
 
 
 def _check_starts(starts) -> np.ndarray:

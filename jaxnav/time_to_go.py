@@ -41,7 +41,7 @@ from flax import struct
 
 from jaxnav import maps, robot
 from jaxnav.env import EnvParams, NavEnv, validate_params
-from jaxnav.errors import JaxnavError, integer, is_number
+from jaxnav.errors import JaxnavError, integer, real
 
 # Steps: the value of a pose from which the target cannot be reached (or that has failed). Far above any
 # episode's length, and finite so that interpolating next to such a pose stays a number.
@@ -79,11 +79,7 @@ def check_options(options: dict) -> dict:
     if unknown:
         raise JaxnavError(f"unknown time-to-go option {unknown[0]!r} (options: {', '.join(DEFAULTS)})")
     o = {**DEFAULTS, **options}
-    for name in ("cell", "heading_cell"):
-        value = o[name]
-        if not is_number(value, "iuf") or not math.isfinite(float(value)) or float(value) <= 0:
-            raise JaxnavError(f"{name} must be a finite number > 0, got {value!r}")
-    return {"cell": float(o["cell"]), "heading_cell": float(o["heading_cell"]),
+    return {"cell": real("cell", o["cell"], 0.0), "heading_cell": real("heading_cell", o["heading_cell"], 0.0),
             "speeds": integer("speeds", o["speeds"], low=2),
             "turn_rates": integer("turn_rates", o["turn_rates"], low=2),
             "hold": integer("hold", o["hold"], low=1),

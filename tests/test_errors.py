@@ -249,6 +249,30 @@ def test_case_ids_are_unique():
     assert len(ids) == len(set(ids))
 
 
+@pytest.mark.parametrize("value, kwargs, expected", [
+    ("1", {}, "x must be a number, got '1' (str)"),
+    (True, {}, "x must be a number"),
+    (None, {}, "x must be a number"),
+    (0.0, {}, "x must be a finite number > 0, got 0.0"),
+    (-1, {"closed": True}, "x must be a finite number >= 0, got -1"),
+    (math.inf, {}, "x must be a finite number > 0, got inf"),
+    (math.nan, {"closed": True}, "x must be a finite number >= 0, got nan"),
+])
+def test_real_refuses_what_is_not_a_finite_number_above_low(value, kwargs, expected):
+    """``errors.real``, the check behind the planner's and the time-to-go solver's real options, names the
+    argument and the bound it missed."""
+    with pytest.raises(JaxnavError) as excinfo:
+        jaxnav.errors.real("x", value, 0.0, **kwargs)
+    assert expected in str(excinfo.value)
+
+
+def test_real_passes_numbers_as_floats():
+    """Accepted values come back as Python floats; None only where allowed; the closed bound is included."""
+    assert jaxnav.errors.real("x", np.int32(3), 0.0) == 3.0 and type(jaxnav.errors.real("x", 3, 0.0)) is float
+    assert jaxnav.errors.real("x", 0, 0.0, closed=True) == 0.0
+    assert jaxnav.errors.real("x", None, 0.0, allow_none=True) is None
+
+
 def test_map_refusals_are_map_errors():
     """Refusals of a map or of a pose on it stay MapErrors (a JaxnavError), with the map's source named."""
     with pytest.raises(MapError, match="no-such-map.yaml: file not found"):
