@@ -142,6 +142,8 @@ class Planner:
         self._init_many = jax.jit(jax.vmap(self._init, in_axes=(0, 0, None)))
         self._episode_fn = jax.jit(self._advance_one)
         self._episodes_fn = jax.jit(self._advance_many)
+        self._commands_fn = jax.jit(self._commands)
+        self._max_steps = int(params.max_steps)  # static: the length of a demonstration's scan
 
     def __repr__(self) -> str:
         shown = ", ".join(f"{k}={v!r}" for k, v in self.options.items())
@@ -149,7 +151,8 @@ class Planner:
 
     @property
     def traces(self) -> dict:
-        """How often each compiled function was traced: {'episode': n, 'episodes': m} (one per configuration)."""
+        """How often each compiled function was traced: {'episode': n, 'episodes': m, 'commands': k} (one per
+        configuration)."""
         return dict(self._traces)
 
     # -- the model-predictive controller (pure, jittable) ------------------------------------------
@@ -252,7 +255,7 @@ class Planner:
         steps = steps + alive.astype(jnp.int32)
         closest = jnp.minimum(closest, jnp.linalg.norm(state.pose[:2] - params.target[:2]))
         record = (state.pose, state.ranges, jnp.where(alive, info["applied_action"], 0.0),
-                  jnp.where(alive, reward, 0.0))
+                  jnp.where(alive, reward, 0.0), jnp.where(alive, action, 0.0))
         return (state, plan, key, done | terminated | truncated, reason, steps, closest), record
 
     def _advance_one(self, carry, params, field):
@@ -274,6 +277,19 @@ class Planner:
 
         carry, _ = jax.lax.scan(body, carry, None, length=CHUNK)
         return carry
+
+    def _commands(self, starts, keys, params, field):
+        """Whole episodes (``max_steps`` control steps) from every start: the commands the planner gave
+        (zero once an episode has ended), the steps taken and how each ended."""
+        self._traces["commands"] += 1
+
+        def one(start, key):
+            """One episode from ``start``."""
+            carry, record = jax.lax.scan(lambda c, _: self._control(c, params, field),
+                                         self._init(start, key, params), None, length=self._max_steps)
+            return record[4], carry[5], carry[4]
+
+        return jax.vmap(one)(starts, keys)
 
     # -- episodes (host) -------------------------------------------------------------------------
 
@@ -298,7 +314,7 @@ class Planner:
             if bool(carry[3]):
                 break
         steps = int(carry[5])
-        poses, ranges, actions, rewards = (np.concatenate(parts)[:steps] for parts in zip(*chunks))
+        poses, ranges, actions, rewards, _ = (np.concatenate(parts)[:steps] for parts in zip(*chunks))
         first = np.asarray(start)[None]
         return {"poses": np.concatenate([first, poses]),
                 "ranges": np.concatenate([np.asarray(first_ranges)[None], ranges]),
@@ -349,6 +365,18 @@ class Planner:
             refill |= owner < 0  # idle slots stay idle (and held) until a start is left for them
         return {"final_pose": final, "steps": steps, "ended": [DONE_REASONS[int(r)] for r in reason],
                 "closest": closest}
+
+    def demonstrations(self, starts) -> dict:
+        """The planner's commands from every start of ``starts`` (n, 3), as numpy: ``commands``
+        (n, max_steps, 2), the actions in [-1, 1] it gave ``step_env`` (zero after the episode's end),
+        ``steps`` (n,) and ``ended`` (n names from ``DONE_REASONS``). Replayed with
+        ``jaxnav.rollout.replay`` they give the transitions a learner can take as demonstrations.
+        Compiled once per (configuration, start count)."""
+        starts = _check_starts(starts)
+        commands, steps, reason = jax.device_get(self._commands_fn(
+            jnp.asarray(starts), jnp.asarray(self._keys(len(starts))), self.params, self.field))
+        return {"commands": np.asarray(commands), "steps": np.asarray(steps),
+                "ended": [DONE_REASONS[int(r)] for r in reason]}
 
 
 # How an episode that did not reach the target ended, for splitting failures (``failure_cause``).

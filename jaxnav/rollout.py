@@ -69,6 +69,30 @@ def make_episode(env, act, max_steps: int, record: bool = True, record_ranges: b
     return episode
 
 
+def replay(env, params, start, commands) -> dict:
+    """The transitions of ``commands`` (T, 2), actions in [-1, 1] applied in turn from ``start`` with
+    ``step_env`` (pure, jittable, vmappable): ``obs``, ``action``, ``reward``, ``next_obs``, ``terminal``
+    (1.0 only where the episode terminated, so a learner does not bootstrap there) and ``valid`` (the steps
+    before the episode ended), each with a leading T axis. The env is deterministic, so commands recorded
+    under one reward replay the same path under another, with that reward's values."""
+    key = jax.random.PRNGKey(0)  # step_env is deterministic; the key is unused
+    params = params.replace(start=jnp.asarray(start, jnp.float32))
+    obs, state = env.reset_to(params.start, params)
+
+    def body(carry, action):
+        """One step while the episode runs; held (and invalid) once it has ended."""
+        obs, state, done = carry
+        obs_n, state_n, reward, terminated, truncated, _ = env.step_env(key, state, action, params)
+        alive = ~done
+        out = {"obs": obs, "action": action, "reward": reward, "next_obs": obs_n,
+               "terminal": terminated.astype(jnp.float32), "valid": alive}
+        state = jax.tree_util.tree_map(lambda n, o: jnp.where(alive, n, o), state_n, state)
+        return (jnp.where(alive, obs_n, obs), state, done | terminated | truncated), out
+
+    _, out = jax.lax.scan(body, (obs, state, jnp.zeros((), bool)), jnp.asarray(commands, jnp.float32))
+    return out
+
+
 @memoised
 def episode_program(env, act, max_steps: int, record: bool = True, record_ranges: bool = True, in_axes=None):
     """``make_episode(env, act, max_steps, record, record_ranges)`` jitted, vmapped with ``in_axes`` over
@@ -198,4 +222,4 @@ def random_starts_for(params, n: int, seed: int = 0, margin: float = 0.25, headi
 
 
 __all__ = ["HEADINGS", "check_headings", "make_episode", "episode_program", "episodes_from", "episodes_per_run",
-           "controller_policy", "sample_start_poses", "random_starts_for"]
+           "replay", "controller_policy", "sample_start_poses", "random_starts_for"]

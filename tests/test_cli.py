@@ -65,6 +65,10 @@ def finished(tmp_path_factory) -> Path:
     (["--start", "1,2"], "--start must be x,y,theta"),
     (["--hidden", "32,0"], "--hidden must be positive integers"),
     (["--rewards", "RFAC,NOPE"], "unknown reward variant(s) ['NOPE']"),
+    (["--demo-starts", "10"], "--demo-starts and --demo-batch go together (both 0: no demonstrations), got 10 and 0"),
+    (["--demo-batch", "4"], "--demo-starts and --demo-batch go together"),
+    (["--demo-starts", "-1"], "--demo-starts must be an integer >= 0, got -1"),
+    (["--demo-starts", "2", "--demo-batch", "16"], "demo_batch must be in [0, batch_size - 1] = [0, 15]"),
 ])
 def test_a_refused_configuration_creates_nothing(tmp_path, capsys, flags, message):
     """Every refusal comes before the run directory is made, so the corrected command just works."""

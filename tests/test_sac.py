@@ -17,7 +17,7 @@ import pytest
 
 import jaxnav
 from jaxnav.sac import checkpoint, losses
-from jaxnav.sac.buffer import Transition, buffer_add, buffer_add_sample, buffer_init, buffer_sample
+from jaxnav.sac.buffer import Transition, buffer_add, buffer_add_sample, buffer_from, buffer_init, buffer_sample
 from jaxnav.sac.driver import ExtendError, TrainingDiverged, extend_states, fit, load_state
 from jaxnav.sac.networks import Actor, TwinCritic, log_prob_tanh_gaussian
 from jaxnav.experiment.runs import build_runs
@@ -551,3 +551,74 @@ def test_sac_learns_to_reach_a_near_target():
     early, late = reached[:, :50].sum(axis=1), reached[:, -50:].sum(axis=1)
     assert late.max() >= 15, f"no seed learned to reach the target: early {early}, late {late}"
     assert late.sum() >= 3 * max(early.sum(), 1), f"success did not grow with training: early {early}, late {late}"
+
+
+# ----------------------------------------------------------------------------------------------
+# Demonstrations in the minibatch (demo_batch)
+# ----------------------------------------------------------------------------------------------
+
+
+def test_buffer_from_keeps_the_valid_rows_padded_to_the_capacity():
+    rows = Transition(obs=np.arange(12.0).reshape(4, 3), action=np.ones((4, 2)), reward=np.arange(4.0),
+                      next_obs=np.zeros((4, 3)), terminal=np.zeros(4))
+    buf = buffer_from(rows, [True, False, True, False], capacity=5)
+    assert buf.capacity == 5 and int(buf.size) == 2
+    np.testing.assert_array_equal(buf.data.reward, [0.0, 2.0, 0.0, 0.0, 0.0])
+    assert set(np.asarray(buffer_sample(buf, jax.random.PRNGKey(0), 200).reward)) == {0.0, 2.0}
+    with pytest.raises(ValueError, match="1 to 5 valid transitions, got 0"):
+        buffer_from(rows, [False] * 4, capacity=5)
+
+
+def _demo_buffers(env, runs, reward=42.0, rows=6):
+    """``runs`` demonstration buffers of ``rows`` transitions whose reward is ``reward``."""
+    one = Transition(obs=np.zeros((rows, env.observation_size)), action=np.zeros((rows, env.action_size)),
+                     reward=np.full(rows, reward), next_obs=np.zeros((rows, env.observation_size)),
+                     terminal=np.zeros(rows))
+    buf = buffer_from(one, np.ones(rows, bool))
+    return jax.tree_util.tree_map(lambda x: jnp.stack([x] * runs), buf)
+
+
+def test_demonstrations_are_given_exactly_when_the_minibatch_draws_from_them():
+    env, params = jaxnav.make("paper", max_steps=TINY.max_episode_steps)
+    batched, _, _ = build_runs(params, ["RFAC"], [0, 1])
+    demo_config = dataclasses.replace(TINY, demo_batch=4)
+    with pytest.raises(ConfigError, match="demo_batch=4 draws from demonstrations, but none were given"):
+        Trainer(demo_config, env, batched)
+    with pytest.raises(ConfigError, match="demo_batch is 0"):
+        Trainer(TINY, env, batched, demos=_demo_buffers(env, 2))
+    with pytest.raises(ConfigError, match=r"demos.data.obs must have shape \(runs=2, capacity\)"):
+        Trainer(demo_config, env, batched, demos=_demo_buffers(env, 3))
+    with pytest.raises(ConfigError, match=r"demo_batch must be in \[0, batch_size - 1\] = \[0, 7\]"):
+        dataclasses.replace(TINY, demo_batch=8)
+    assert dataclasses.replace(TINY, demo_batch=3).own_batch == 5 == dataclasses.replace(TINY, demo_batch=3).min_fill
+
+
+def test_a_minibatch_ends_with_demo_batch_demonstrations():
+    env, params = jaxnav.make("paper", max_steps=TINY.max_episode_steps)
+    batched, _, _ = build_runs(params, ["RFAC"], [0])
+    trainer = Trainer(dataclasses.replace(TINY, demo_batch=3), env, batched, demos=_demo_buffers(env, 1))
+    own = Transition(obs=jnp.ones((5, env.observation_size)), action=jnp.ones((5, 2)), reward=jnp.full(5, -1.0),
+                     next_obs=jnp.ones((5, env.observation_size)), terminal=jnp.zeros(5))
+    demos = jax.tree_util.tree_map(lambda x: x[0], trainer.inputs.demos)
+    batch = trainer._with_demos(own, demos, jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(batch.reward, [-1.0] * 5 + [42.0] * 3)
+    assert batch.obs.shape == (8, env.observation_size)
+
+
+@pytest.mark.integration
+def test_training_with_demonstrations_learns_from_them():
+    """Runs with demonstrations of reward 1000 train, and their critics, fed those rewards, differ from the
+    same runs' without demonstrations (whose bits are a run's without the option)."""
+    env, params = jaxnav.make("paper", max_steps=TINY.max_episode_steps)
+    batched, keys, _ = build_runs(params, ["RFAC"], [0, 1])
+    config = dataclasses.replace(TINY, demo_batch=4)
+    with_demos = Trainer(config, env, batched, demos=_demo_buffers(env, 2, reward=1000.0))
+    states = fit(with_demos, with_demos.init(keys), progress=False).states
+    plain = Trainer(TINY, env, batched)
+    reference = fit(plain, plain.init(keys), progress=False).states
+    assert (np.asarray(states.episode) == TINY.episodes).all() and not np.asarray(states.failed).any()
+    np.testing.assert_array_equal(states.metrics.steps[:, 0], reference.metrics.steps[:, 0])  # before learning
+    q_demo = np.abs(np.asarray(jax.tree_util.tree_leaves(states.learner.critic_params)[0]))
+    q_plain = np.abs(np.asarray(jax.tree_util.tree_leaves(reference.learner.critic_params)[0]))
+    assert not np.allclose(q_demo, q_plain)
+    assert np.nanmean(states.metrics.critic_loss) > 10 * np.nanmean(reference.metrics.critic_loss)

@@ -92,3 +92,33 @@ def test_the_planner_refuses_options_of_the_other_method(empty):
         make_planner(env, params, method="time-to-go", samples=8)
     with pytest.raises(JaxnavError, match="unknown option 'cell'"):
         make_planner(env, params, cell=0.5)
+
+
+def test_demonstrations_replay_to_the_planners_own_episodes(empty):
+    """``Planner.demonstrations`` gives the commands of the planner's episodes; ``rollout.replay`` of them
+    follows the same path with the same rewards, the transitions chained (next_obs is the next obs) and
+    valid exactly for the episode's steps; under another reward the path is the same and the rewards that
+    reward's."""
+    import jax
+
+    from jaxnav.rollout import replay
+
+    env, params, _ = empty
+    planner = make_planner(env, params, method="time-to-go", cell=0.5)
+    starts = np.asarray([ABOVE, (10.0, 10.0, 0.0)], np.float32)
+    demo = planner.demonstrations(starts)
+    assert demo["commands"].shape == (2, int(params.max_steps), 2) and demo["ended"] == ["reached", "reached"]
+    own = planner.episode(starts[1])
+    assert demo["steps"][1] == own["steps"] and planner.traces["commands"] == 1
+    out = jax.device_get(replay(env, params, starts[1], demo["commands"][1]))
+    steps = own["steps"]
+    assert out["valid"].sum() == steps and out["valid"][:steps].all()
+    np.testing.assert_allclose(out["reward"][:steps], own["rewards"], rtol=1e-6)
+    np.testing.assert_array_equal(out["next_obs"][:steps - 1], out["obs"][1:steps])
+    assert out["terminal"][steps - 1] == 1.0 and out["terminal"][:steps - 1].sum() == 0
+    other = params.replace(reward_weights=jaxnav.rewards.reward_weights("RFWSR"))
+    replayed = jax.device_get(replay(env, other, starts[1], demo["commands"][1]))
+    np.testing.assert_array_equal(replayed["obs"], out["obs"])
+    assert not np.allclose(replayed["reward"][:steps], out["reward"][:steps])
+    assert planner.demonstrations(starts[::-1])["steps"].tolist() == demo["steps"][::-1].tolist()
+    assert planner.traces["commands"] == 1  # the same start count: no new trace

@@ -13,11 +13,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import maps
+from jaxnav import maps, rollout
 from jaxnav.env import EnvParams, NavEnv, ensure_path_distance, make
 from jaxnav.experiment.config import ExperimentConfig
 from jaxnav.experiment.runs import RunSpec, build_runs, variant_weights
+from jaxnav.planner import make_planner
+from jaxnav.sac.buffer import ReplayBuffer, Transition, buffer_from
 from jaxnav.sac.train import ConfigError, SACConfig, SACHyperparams, Trainer
+
+# The key the demonstrations' starts are drawn with: one set of starts for every run and seed, part of the task
+# like the map, so a run's demonstrations never depend on its seed or on the other runs.
+DEMO_KEY = 0
 
 
 @dataclass
@@ -37,7 +43,7 @@ def sac_config(cfg: ExperimentConfig) -> SACConfig:
     return SACConfig(episodes=cfg.episodes, max_episode_steps=cfg.max_steps, hidden=cfg.hidden,
                      batch_size=cfg.batch_size, buffer_size=cfg.buffer_size, chunk_steps=cfg.chunk_steps,
                      update_schedule=cfg.update_schedule, max_minibatches=cfg.max_minibatches,
-                     run_group=max(cfg.run_group, 0))
+                     demo_batch=cfg.demo_batch, run_group=max(cfg.run_group, 0))
 
 
 def hyperparams(cfg: ExperimentConfig) -> SACHyperparams:
@@ -63,9 +69,34 @@ def make_env(cfg: ExperimentConfig, weights=None):
     return env, ensure_path_distance(env, params, weights)
 
 
-def build(cfg: ExperimentConfig) -> Experiment:
+def demonstrations(env: NavEnv, params: EnvParams, batched: EnvParams, starts: int) -> ReplayBuffer:
+    """One demonstration buffer per run of ``batched`` (leading runs axis): the time-to-go planner's episodes
+    from ``starts`` starts drawn as the env draws a training episode's start (from ``DEMO_KEY``), replayed
+    under each run's params, so each run's rewards are its own."""
+    keys = jax.random.split(jax.random.PRNGKey(DEMO_KEY), starts)
+    _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    poses = np.asarray(jax.device_get(states.pose))
+    commands = make_planner(env, params, method="time-to-go").demonstrations(poses)["commands"]
+    replayed = _replay_program(env)(batched, jnp.asarray(poses), jnp.asarray(commands))
+    replayed = {k: np.asarray(v).reshape((v.shape[0], -1) + v.shape[3:]) for k, v in jax.device_get(replayed).items()}
+    valid = replayed.pop("valid")
+    capacity = int(valid.sum(axis=1).max())
+    buffers = [buffer_from(Transition(**{k: v[r] for k, v in replayed.items()}), valid[r], capacity)
+               for r in range(valid.shape[0])]
+    return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *buffers)
+
+
+def _replay_program(env: NavEnv):
+    """``rollout.replay`` jitted over runs (their params) x starts (poses and commands)."""
+    per_start = jax.vmap(lambda p, start, commands: rollout.replay(env, p, start, commands), in_axes=(None, 0, 0))
+    return jax.jit(jax.vmap(per_start, in_axes=(0, None, None)))
+
+
+def build(cfg: ExperimentConfig, demos: bool = True) -> Experiment:
     """Build env, runs and trainer (no device allocation of the training state yet); ConfigError or
-    MapError name what cannot be built. The reward names become weights here, once."""
+    MapError name what cannot be built. The reward names become weights here, once. ``demos=False``: the
+    trainer without the config's demonstrations (its state has the same shapes), for loading, checking or
+    evaluating a run without planning them."""
     weights = variant_weights(cfg.rewards)
     try:
         env, params = make_env(cfg, weights)
@@ -74,7 +105,11 @@ def build(cfg: ExperimentConfig) -> Experiment:
     except (ValueError, TypeError) as err:
         raise ConfigError(str(err)) from None
     batched, keys, spec = build_runs(params, cfg.rewards, cfg.seeds, weights)
-    trainer = Trainer(sac_config(cfg), env, batched, hyperparams(cfg))
+    sac = sac_config(cfg)
+    planned = demonstrations(env, params, batched, cfg.demo_starts) if cfg.demo_starts and demos else None
+    if planned is None:
+        sac = dataclasses.replace(sac, demo_batch=0)
+    trainer = Trainer(sac, env, batched, hyperparams(cfg), demos=planned)
     return Experiment(config=cfg, env=env, params=params, spec=spec, keys=keys, trainer=trainer)
 
 
@@ -83,8 +118,11 @@ def sub_experiment(exp: Experiment, indices) -> Experiment:
     indices = np.asarray(indices)
     take = lambda x: jnp.asarray(np.asarray(x)[indices])  # noqa: E731 - one slice of the runs axis
     env_params = jax.tree_util.tree_map(take, jax.device_get(exp.trainer.inputs.env_params))
-    trainer = Trainer(exp.trainer.config, exp.env, env_params, hyperparams(exp.config))
+    demos = exp.trainer.inputs.demos
+    demos = None if demos is None else jax.tree_util.tree_map(take, jax.device_get(demos))
+    trainer = Trainer(exp.trainer.config, exp.env, env_params, hyperparams(exp.config), demos=demos)
     return dataclasses.replace(exp, spec=exp.spec.subset(indices), keys=take(exp.keys), trainer=trainer)
 
 
-__all__ = ["Experiment", "sac_config", "hyperparams", "make_env", "build", "sub_experiment"]
+__all__ = ["Experiment", "DEMO_KEY", "sac_config", "hyperparams", "make_env", "demonstrations", "build",
+           "sub_experiment"]

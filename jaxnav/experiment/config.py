@@ -215,6 +215,11 @@ class ExperimentConfig:
                                 choices=("step", "episode"))
     max_minibatches: int = _opt(_SAC.max_minibatches,
                                 "gradient steps at each episode end under --update-schedule episode")
+    demo_starts: int = _opt(0, "demonstrations in every run's replay: the time-to-go planner's episodes (it knows "
+                               "the map) from this many training starts, replayed under the run's reward (not the "
+                               "paper's; 0: none)")
+    demo_batch: int = _opt(_SAC.demo_batch, "transitions of each minibatch drawn from the demonstrations, the rest "
+                                            "from the run's own buffer (RLPD: half the batch)")
     chunk_steps: int = _opt(_SAC.chunk_steps, "env steps per compiled chunk between progress updates", free=SCHEDULE)
     chunk_seconds: float = _opt(30.0, "the most seconds one training chunk should take: chunks run fewer than "
                                       "--chunk-steps steps to fit, so a stop (Ctrl-C) or a progress update comes "
@@ -280,6 +285,13 @@ class ExperimentConfig:
                 raise JaxnavError(f"--{name.replace('_', '-')} must be an integer, got {value!r}")
             if value < 1:
                 raise JaxnavError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+        for name in ("demo_starts", "demo_batch"):
+            value = getattr(self, name)
+            if not is_number(value, "iu") or value < 0:
+                raise JaxnavError(f"--{name.replace('_', '-')} must be an integer >= 0, got {value!r}")
+        if (self.demo_starts > 0) != (self.demo_batch > 0):
+            raise JaxnavError(f"--demo-starts and --demo-batch go together (both 0: no demonstrations), got "
+                              f"{self.demo_starts} and {self.demo_batch}")
         self._check_workers()
         self._check_processes()
         if self.extend and (self.resume or self.distributed or self.coordinator):

@@ -86,7 +86,7 @@ def derive_runs(exp: Experiment, states, rows: list[dict], variants: Sequence[st
                 f"{training_command(dataclasses.replace(cfg, rewards=(v,), seeds=(s,)))} --out {cfg.out}-{v}-seed{s}"
                 for v, s, _ in missing))
     cfg = dataclasses.replace(exp.config, rewards=tuple(trained + new), run_group=0)  # evaluated, not trained
-    extended = build(cfg)
+    extended = build(cfg, demos=False)
     own = {label: i for i, label in enumerate(exp.spec.labels)}
     fired_labels = {(v, s) for v, s, _ in fired}
     mine = jax.device_get((states.learner.actor_params, states.episode, states.failed))

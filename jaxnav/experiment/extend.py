@@ -51,7 +51,7 @@ def start_extension(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
                                  progress=cfg.progress, workers=cfg.workers, one_core_workers=cfg.one_core_workers,
                                  oversubscribe=cfg.oversubscribe)
     exp = build(longer)
-    src_exp = build(stored)
+    src_exp = build(stored, demos=False)  # only restored
     restored = restore(src_exp, source, stored_fingerprint(source))
     try:
         states = extend_states(restored.states, exp.trainer, exp.keys)

@@ -112,7 +112,7 @@ def load_trained(run_dir, with_rows: bool = False):
     run_dir = Path(run_dir)
     cfg = read_config(run_dir)
     try:
-        exp = build(cfg)
+        exp = build(cfg, demos=False)  # evaluation draws no minibatches
     except (ValueError, MapError) as err:
         raise RunDirError(f"{run_dir}: config.json cannot be built ({err})") from None
     restored = restore(exp, run_dir, stored_fingerprint(run_dir))

@@ -72,6 +72,9 @@ def _share(cfg: ExperimentConfig, job: Job | None):
     """The experiment of this process's share of the runs (all of them in one process), and its state's bytes."""
     k, n = (job.index, job.count) if job is not None else (0, 1)
     check_out_dir(default_out(cfg))
+    if cfg.demo_starts and k == 0:
+        print(f"jaxnav: planning the demonstrations (the time-to-go planner from {cfg.demo_starts} starts; about a "
+              "minute on a CPU)...", flush=True)
     full = build(cfg)
     groups = len(full.spec) // cfg.run_group if cfg.run_group else 1
     if n > groups:

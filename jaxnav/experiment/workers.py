@@ -118,7 +118,7 @@ def free_port() -> int:
 def train_workers(cfg: ExperimentConfig, workers: int) -> tuple[Path, dict]:
     """Train ``cfg``'s runs (settled: ``training.settle_config``) as a local jax.distributed job of ``workers``
     processes, one per core; returns (run dir, summary)."""
-    build(cfg)  # validate everything before the directory exists
+    build(cfg, demos=False)  # validate everything before the directory exists (each process plans its own)
     out, cfg, _ = prepare_run_dir(cfg)
     with training_lock(out):  # for the job's processes too (PARENT_LOCK_ENV)
         return _train_workers_holding_lock(cfg, out, workers)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 
@@ -42,6 +43,23 @@ def buffer_init(capacity: int, obs_size: int, action_size: int) -> ReplayBuffer:
         terminal=jnp.zeros((capacity,), jnp.float32),
     )
     return ReplayBuffer(data=data, position=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
+
+
+def buffer_from(transitions: Transition, valid, capacity: int | None = None) -> ReplayBuffer:
+    """A buffer holding the ``valid`` rows of ``transitions`` (leading axis: rows), zero-padded to ``capacity``
+    (default: the valid count), for fixed data such as demonstrations, sampled but never written. Host-side:
+    the capacity is a shape."""
+    keep = np.flatnonzero(np.asarray(valid))
+    capacity = keep.size if capacity is None else capacity
+    if not 1 <= keep.size <= capacity:
+        raise ValueError(f"buffer_from needs 1 to {capacity} valid transitions, got {keep.size}")
+
+    def column(values):
+        rows = np.asarray(values, np.float32)[keep]
+        return jnp.asarray(np.concatenate([rows, np.zeros((capacity - keep.size,) + rows.shape[1:], np.float32)]))
+
+    return ReplayBuffer(data=jax.tree_util.tree_map(column, transitions), position=jnp.zeros((), jnp.int32),
+                        size=jnp.asarray(keep.size, jnp.int32))
 
 
 def buffer_add(buffer: ReplayBuffer, transition: Transition, write=True) -> ReplayBuffer:

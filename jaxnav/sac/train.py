@@ -47,6 +47,9 @@ class SACConfig:
     learning_starts: int | None = None  # buffer fill before the first update; None = one minibatch
     update_schedule: str = "step"  # "step": one update per env step (MATLAB R2021-22); "episode": R2023
     max_minibatches: int = 100  # "episode" schedule: gradient steps at each episode end (MaxMiniBatchPerEpoch)
+    # Of each minibatch, transitions drawn from fixed demonstrations (``Trainer(demos=...)``), the rest from the
+    # run's own buffer, side by side as RLPD samples them (Ball et al. 2023: half and half). 0: none.
+    demo_batch: int = 0
     # Runs vmapped together; groups run one after another (lax.map). XLA compiles a vmap's arithmetic
     # per batch size, so a run's float results depend on its group's size (never on other runs' data):
     # the same group size gives the same bits whatever the number of groups, and so whatever the
@@ -69,13 +72,17 @@ class SACConfig:
             problems.append(f"update_schedule must be 'step' or 'episode', got {self.update_schedule!r}")
         if self.max_minibatches < 1:
             problems.append(f"max_minibatches must be at least 1, got {self.max_minibatches}")
+        if not 0 <= self.demo_batch < self.batch_size:
+            problems.append(f"demo_batch must be in [0, batch_size - 1] = [0, {self.batch_size - 1}] (the rest of "
+                            f"the minibatch is the run's own), got {self.demo_batch}")
         if self.run_group < 0:
             problems.append(f"run_group must be >= 0 (0: all runs in one vmap), got {self.run_group}")
         if not self.hidden or any(int(w) < 1 for w in self.hidden):
             problems.append(f"hidden widths must be positive, got {self.hidden}")
-        if not problems and self.batch_size > self.capacity:
-            problems.append(f"batch_size {self.batch_size} is larger than the replay buffer capacity "
-                            f"{self.capacity} (= min(buffer_size, episodes x max_episode_steps))")
+        if not problems and self.own_batch > self.capacity:
+            problems.append(f"the minibatch's own part {self.own_batch} (batch_size - demo_batch) is larger than the "
+                            f"replay buffer capacity {self.capacity} (= min(buffer_size, episodes x "
+                            f"max_episode_steps))")
         if self.learning_starts is not None and not (1 <= self.learning_starts <= self.capacity):
             problems.append(f"learning_starts must be in [1, {self.capacity}], got {self.learning_starts}")
         if problems:
@@ -87,9 +94,14 @@ class SACConfig:
         return min(self.buffer_size, self.episodes * self.max_episode_steps)
 
     @property
+    def own_batch(self) -> int:
+        """Transitions per minibatch from the run's own buffer (the rest come from the demonstrations)."""
+        return self.batch_size - self.demo_batch
+
+    @property
     def min_fill(self) -> int:
         """Transitions needed before the first gradient step."""
-        return self.batch_size if self.learning_starts is None else self.learning_starts
+        return self.own_batch if self.learning_starts is None else self.learning_starts
 
 
 @struct.dataclass
@@ -184,10 +196,12 @@ class UpdateLoop:
 
 @struct.dataclass
 class RunInputs:
-    """Per-run constants: the environment parameters (reward weights differ) and hyperparameters."""
+    """Per-run constants: the environment parameters (reward weights differ), hyperparameters and the
+    demonstrations (None without)."""
 
     env_params: EnvParams
     hyper: SACHyperparams
+    demos: ReplayBuffer | None = None
 
 
 def _adam(learning_rate):
@@ -204,7 +218,8 @@ class Trainer:
     """Builds the per-run step, the compiled chunk and the whole-loop ``train``; see the module docstring."""
 
     def __init__(self, config: SACConfig, env: NavEnv, env_params: EnvParams,
-                 hyper: SACHyperparams | None = None, devices: Sequence[jax.Device] | None = None):
+                 hyper: SACHyperparams | None = None, devices: Sequence[jax.Device] | None = None,
+                 demos: ReplayBuffer | None = None):
         self.config = config
         self.env = env
         self.actor = Actor(action_size=env.action_size, hidden=tuple(config.hidden))
@@ -222,7 +237,8 @@ class Trainer:
             jnp.asarray(env_params.max_steps, jnp.int32), (self.num_runs,)))
         hyper = SACHyperparams() if hyper is None else hyper
         hyper.validate()
-        self.inputs = RunInputs(env_params=env_params, hyper=_broadcast_runs(hyper, self.num_runs))
+        self.inputs = RunInputs(env_params=env_params, hyper=_broadcast_runs(hyper, self.num_runs),
+                                demos=_check_demos(demos, config, env, self.num_runs))
         self._sharding = _runs_sharding(self.num_runs, devices)
         if self._sharding is not None:
             self.inputs = jax.device_put(self.inputs, self._sharding)
@@ -300,15 +316,16 @@ class Trainer:
             new_learner = _select(keep_new, new_learner, learner)
         return new_learner, jnp.where(learn, loss_values, 0.0), learn.astype(jnp.int32), nonfinite, keep_new
 
-    def _learn_many(self, learner: Learner, buffer: ReplayBuffer, key, hyper, count):
+    def _learn_many(self, learner: Learner, buffer: ReplayBuffer, key, inputs: RunInputs, count):
         """``count`` updates in a while loop (stopping at a non-finite loss); returns summed losses."""
         def cond(loop: UpdateLoop):
             return (loop.done < count) & ~loop.nonfinite
 
         def body(loop: UpdateLoop):
             key, k_batch, k_update = jax.random.split(loop.key, 3)
-            batch = buffer_sample(buffer, k_batch, self.config.batch_size)
-            learner, losses_i, _, bad, _ = self._learn_once(loop.learner, batch, k_update, hyper, jnp.asarray(True))
+            batch = self._with_demos(buffer_sample(buffer, k_batch, self.config.own_batch), inputs.demos, k_batch)
+            learner, losses_i, _, bad, _ = self._learn_once(loop.learner, batch, k_update, inputs.hyper,
+                                                            jnp.asarray(True))
             return UpdateLoop(learner=learner, loss_sums=loop.loss_sums + jnp.where(bad, 0.0, losses_i),
                               done=loop.done + 1, nonfinite=bad, key=key)
 
@@ -316,6 +333,14 @@ class Trainer:
                           nonfinite=jnp.zeros((), bool), key=key)
         loop = jax.lax.while_loop(cond, body, init)
         return loop.learner, loop.loss_sums, loop.done - loop.nonfinite.astype(jnp.int32), loop.nonfinite
+
+    def _with_demos(self, batch: Transition, demos: ReplayBuffer | None, key) -> Transition:
+        """``batch`` followed by ``demo_batch`` demonstrations (their key folded from the batch's, so the run's
+        own draws, and without demonstrations its bits, are those of a run without them)."""
+        if not self.config.demo_batch:
+            return batch
+        drawn = buffer_sample(demos, jax.random.fold_in(key, 1), self.config.demo_batch)
+        return jax.tree_util.tree_map(lambda own, demo: jnp.concatenate([own, demo]), batch, drawn)
 
     def _step_run(self, state: RunState, inputs: RunInputs) -> tuple[RunState, jax.Array]:
         """One env step and its learning for one run; returns the new state and whether to keep its learner.
@@ -334,16 +359,17 @@ class Trainer:
                                 terminal=terminated.astype(jnp.float32))
         episode_end = active & (terminated | truncated)
         if cfg.update_schedule == "step":  # MATLAB R2021-R2022: one gradient step per env step
-            buffer, batch = buffer_add_sample(state.buffer, transition, active, k_batch, cfg.batch_size)
+            buffer, batch = buffer_add_sample(state.buffer, transition, active, k_batch, cfg.own_batch)
+            batch = self._with_demos(batch, inputs.demos, k_batch)
             learner, loss_sums, updates, nonfinite, keep = self._learn_once(
                 state.learner, batch, k_update, inputs.hyper, active & (buffer.size >= cfg.min_fill), select=False)
         else:  # MATLAB R2023: at each episode end, up to max_minibatches gradient steps
             buffer = buffer_add(state.buffer, transition, active)
             filled = buffer.size >= cfg.min_fill
-            count = jnp.minimum(cfg.max_minibatches, buffer.size // cfg.batch_size)
+            count = jnp.minimum(cfg.max_minibatches, buffer.size // cfg.own_batch)
             count = jnp.where(episode_end & filled, count, 0)
             learner, loss_sums, updates, nonfinite = self._learn_many(
-                state.learner, buffer, k_update, inputs.hyper, count)
+                state.learner, buffer, k_update, inputs, count)
             keep = jnp.asarray(True)
 
         acc = state.current
@@ -515,6 +541,28 @@ def _leading_size(x, expected_ndim: int) -> int:
         raise ConfigError(f"env_params must carry a leading runs axis (reward_weights of shape (runs, 6)); "
                           f"got shape {x.shape}")
     return int(x.shape[0])
+
+
+def _check_demos(demos: ReplayBuffer | None, config: SACConfig, env: NavEnv, runs: int) -> ReplayBuffer | None:
+    """``demos`` if they fit ``config`` and the env (one buffer per run: leading runs axis), else ConfigError:
+    demonstrations are given exactly when ``demo_batch`` draws from them."""
+    if demos is None:
+        if config.demo_batch:
+            raise ConfigError(f"demo_batch={config.demo_batch} draws from demonstrations, but none were given")
+        return None
+    if not config.demo_batch:
+        raise ConfigError("demonstrations were given but demo_batch is 0, so no minibatch would draw from them")
+    if not isinstance(demos, ReplayBuffer):
+        raise ConfigError(f"demos must be a ReplayBuffer (jaxnav.sac.buffer_from), got {type(demos).__name__}")
+    shapes = {"obs": (env.observation_size,), "action": (env.action_size,), "reward": (), "next_obs":
+              (env.observation_size,), "terminal": ()}
+    for name, tail in shapes.items():
+        shape = tuple(np.shape(getattr(demos.data, name)))
+        if len(shape) != 2 + len(tail) or shape[0] != runs or shape[2:] != tail:
+            raise ConfigError(f"demos.data.{name} must have shape (runs={runs}, capacity) + {tail}, got {shape}")
+    if np.shape(demos.size) != (runs,) or int(np.min(demos.size)) < 1:
+        raise ConfigError(f"demos must hold at least one transition for each of the {runs} runs")
+    return demos
 
 
 def _broadcast_runs(tree, runs: int):
