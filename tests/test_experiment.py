@@ -843,6 +843,23 @@ def test_derivation_refused_where_the_bonus_fired(trained, tmp_path):
         pipeline.evaluate_run_dir(only_rfac, out=tmp_path / "ev", derive=["RFWSRAC"])
 
 
+def test_derivation_refused_for_runs_that_learned_from_demonstrations():
+    """Demonstrations replayed under each variant's reward hold the bonus from the first update, so no twin
+    stands in for another, for a run directory or a policy file."""
+    from types import SimpleNamespace
+
+    from jaxnav.experiment.config import parse_args
+    from jaxnav.experiment.derive import derive_policy, derive_runs
+
+    cfg = parse_args(["--preset", "smoke", "--rewards", "RFAC", "--demo-starts", "2", "--demo-batch", "4"])
+    exp = SimpleNamespace(config=cfg, spec=SimpleNamespace(rewards=("RFAC",), seeds=(0,)))
+    with pytest.raises(RunDirError, match=r"cannot derive RFWSR: the runs learned from demonstrations \(--demo"):
+        derive_runs(exp, None, [], ["RFWSR"])
+    twin = SimpleNamespace(meta={"reward": "RFAC", "seed": 0, "episodes_trained": 2, "training_command": "x"})
+    with pytest.raises(RunDirError, match="cannot derive RFWSR: the runs learned from demonstrations"):
+        derive_policy(twin, "RFWSR", [], cfg)
+
+
 @pytest.mark.integration
 def test_baseline_and_policy_export(trained, evaluated, tmp_path):
     """The controller's row is in results.json and table8.md; exported policies act as the trained actors."""

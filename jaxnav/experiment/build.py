@@ -76,9 +76,14 @@ def demonstrations(env: NavEnv, params: EnvParams, batched: EnvParams, starts: i
     keys = jax.random.split(jax.random.PRNGKey(DEMO_KEY), starts)
     _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
     poses = np.asarray(jax.device_get(states.pose))
-    commands = make_planner(env, params, method="time-to-go").demonstrations(poses)["commands"]
-    replayed = _replay_program(env)(batched, jnp.asarray(poses), jnp.asarray(commands))
-    replayed = {k: np.asarray(v).reshape((v.shape[0], -1) + v.shape[3:]) for k, v in jax.device_get(replayed).items()}
+    planned = make_planner(env, params, method="time-to-go").demonstrations(poses)
+    replayed = _replay_program(env)(batched, jnp.asarray(poses), jnp.asarray(planned["commands"]))
+    replayed = {k: np.asarray(v) for k, v in jax.device_get(replayed).items()}
+    lengths = replayed["valid"].sum(axis=-1)  # (runs, starts)
+    if not (lengths == planned["steps"]).all():  # the replay must follow the planner's episodes step for step
+        raise ConfigError(f"the demonstrations replayed to other episode lengths than the planner drove "
+                          f"({int((lengths != planned['steps']).sum())} of {lengths.size} run x start episodes)")
+    replayed = {k: v.reshape((v.shape[0], -1) + v.shape[3:]) for k, v in replayed.items()}
     valid = replayed.pop("valid")
     capacity = int(valid.sum(axis=1).max())
     buffers = [buffer_from(Transition(**{k: v[r] for k, v in replayed.items()}), valid[r], capacity)

@@ -37,6 +37,15 @@ def bonus_twin(variant: str, trained: Sequence[str]) -> str | None:
     return None
 
 
+def _refuse_demonstrations(config, variants) -> None:
+    """RunDirError where the runs learned from demonstrations: replayed under each run's own reward they
+    pay the bonus from the first update, so twins differ although no training episode reached the target."""
+    if config.demo_starts:
+        raise RunDirError(f"cannot derive {', '.join(variants)}: the runs learned from demonstrations "
+                          f"(--demo-starts {config.demo_starts}), whose rewards under each variant hold the "
+                          f"bonus from the first update; train them")
+
+
 def _same_task(a, b) -> list[str]:
     """The config fields in which two configs differ, other than which runs and how they were scheduled
     (``config.SAME_TASK_FREE``: the fields a directory that supplies trained runs, ``--with``, may differ in)."""
@@ -58,6 +67,7 @@ def derive_runs(exp: Experiment, states, rows: list[dict], variants: Sequence[st
     new = [v for v in variants if v not in trained]
     if not new:
         return exp, states, rows, {}
+    _refuse_demonstrations(exp.config, new)
     twins = {}
     for variant in new:
         twin = bonus_twin(variant, trained)
@@ -121,6 +131,7 @@ def derive_policy(twin, variant: str, rows: list[dict], config):
         raise RunDirError(f"the policy file does not say which run trained it (no {', '.join(missing)} in its "
                           "meta); export it again with `jaxnav-eval RUN_DIR --export-policies DIR`")
     reward, seed, episodes = twin.meta["reward"], twin.meta["seed"], int(twin.meta["episodes_trained"])
+    _refuse_demonstrations(config, [variant])
     if reward not in REWARD_NAMES or not np.array_equal(np.asarray(twin.params.reward_weights),
                                                         named_weights(reward)):
         raise RunDirError(f"the policy file says {reward!r}, but its reward weights are not that variant's")

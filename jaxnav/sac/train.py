@@ -48,7 +48,9 @@ class SACConfig:
     update_schedule: str = "step"  # "step": one update per env step (MATLAB R2021-22); "episode": R2023
     max_minibatches: int = 100  # "episode" schedule: gradient steps at each episode end (MaxMiniBatchPerEpoch)
     # Of each minibatch, transitions drawn from fixed demonstrations (``Trainer(demos=...)``), the rest from the
-    # run's own buffer, side by side as RLPD samples them (Ball et al. 2023: half and half). 0: none.
+    # run's own buffer, side by side as RLPD samples them (Ball et al. 2023: half and half). 0: none. The own
+    # part sets when learning starts (min_fill) and, under the "episode" schedule, how many minibatches the
+    # buffer holds (size // own_batch).
     demo_batch: int = 0
     # Runs vmapped together; groups run one after another (lax.map). XLA compiles a vmap's arithmetic
     # per batch size, so a run's float results depend on its group's size (never on other runs' data):
