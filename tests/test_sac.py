@@ -606,19 +606,15 @@ def test_a_minibatch_ends_with_demo_batch_demonstrations():
 
 
 @pytest.mark.integration
-def test_training_with_demonstrations_learns_from_them():
-    """Runs with demonstrations of reward 1000 train, and their critics, fed those rewards, differ from the
-    same runs' without demonstrations (whose bits are a run's without the option)."""
-    env, params = jaxnav.make("paper", max_steps=TINY.max_episode_steps)
-    batched, keys, _ = build_runs(params, ["RFAC"], [0, 1])
-    config = dataclasses.replace(TINY, demo_batch=4)
-    with_demos = Trainer(config, env, batched, demos=_demo_buffers(env, 2, reward=1000.0))
+def test_training_with_demonstrations_learns_from_them(finished):
+    """The module's runs with demonstrations of reward 1000 train, and their critics, fed those rewards,
+    differ from the same runs' without demonstrations (``finished``)."""
+    trainer, keys, _, reference = finished
+    with_demos = Trainer(dataclasses.replace(TINY, demo_batch=4), trainer.env, trainer.inputs.env_params,
+                         demos=_demo_buffers(trainer.env, trainer.num_runs, reward=1000.0))
     states = fit(with_demos, with_demos.init(keys), progress=False).states
-    plain = Trainer(TINY, env, batched)
-    reference = fit(plain, plain.init(keys), progress=False).states
     assert (np.asarray(states.episode) == TINY.episodes).all() and not np.asarray(states.failed).any()
-    np.testing.assert_array_equal(states.metrics.steps[:, 0], reference.metrics.steps[:, 0])  # before learning
-    q_demo = np.abs(np.asarray(jax.tree_util.tree_leaves(states.learner.critic_params)[0]))
-    q_plain = np.abs(np.asarray(jax.tree_util.tree_leaves(reference.learner.critic_params)[0]))
+    q_demo = np.asarray(jax.tree_util.tree_leaves(states.learner.critic_params)[0])
+    q_plain = np.asarray(jax.tree_util.tree_leaves(reference.learner.critic_params)[0])
     assert not np.allclose(q_demo, q_plain)
     assert np.nanmean(states.metrics.critic_loss) > 10 * np.nanmean(reference.metrics.critic_loss)

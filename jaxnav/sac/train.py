@@ -318,16 +318,15 @@ class Trainer:
             new_learner = _select(keep_new, new_learner, learner)
         return new_learner, jnp.where(learn, loss_values, 0.0), learn.astype(jnp.int32), nonfinite, keep_new
 
-    def _learn_many(self, learner: Learner, buffer: ReplayBuffer, key, inputs: RunInputs, count):
+    def _learn_many(self, learner: Learner, buffer: ReplayBuffer, key, hyper, count, demos=None):
         """``count`` updates in a while loop (stopping at a non-finite loss); returns summed losses."""
         def cond(loop: UpdateLoop):
             return (loop.done < count) & ~loop.nonfinite
 
         def body(loop: UpdateLoop):
             key, k_batch, k_update = jax.random.split(loop.key, 3)
-            batch = self._with_demos(buffer_sample(buffer, k_batch, self.config.own_batch), inputs.demos, k_batch)
-            learner, losses_i, _, bad, _ = self._learn_once(loop.learner, batch, k_update, inputs.hyper,
-                                                            jnp.asarray(True))
+            batch = self._with_demos(buffer_sample(buffer, k_batch, self.config.own_batch), demos, k_batch)
+            learner, losses_i, _, bad, _ = self._learn_once(loop.learner, batch, k_update, hyper, jnp.asarray(True))
             return UpdateLoop(learner=learner, loss_sums=loop.loss_sums + jnp.where(bad, 0.0, losses_i),
                               done=loop.done + 1, nonfinite=bad, key=key)
 
@@ -371,7 +370,7 @@ class Trainer:
             count = jnp.minimum(cfg.max_minibatches, buffer.size // cfg.own_batch)
             count = jnp.where(episode_end & filled, count, 0)
             learner, loss_sums, updates, nonfinite = self._learn_many(
-                state.learner, buffer, k_update, inputs, count)
+                state.learner, buffer, k_update, inputs.hyper, count, inputs.demos)
             keep = jnp.asarray(True)
 
         acc = state.current
