@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav import lidar, maps, robot
+from jaxnav import lidar, maps, min_time, robot
 from jaxnav.errors import JaxnavError, did_you_mean, is_number
 from jaxnav.errors import choice as _choice
 from jaxnav.errors import flag as _flag
@@ -137,6 +137,10 @@ class EnvParams:
     # path field charges a step 10 times its length (a planner's safety margin); 0 hugs obstacles at the
     # collision distance. Read on the host when the field is built (``with_path_distance``), not in the step.
     path_margin: float = 0.0
+    # Not in the paper (docs/SPEC.md section 9): the task's minimum steps to the target pose over (x, y, theta)
+    # (``jaxnav.time_to_go``), read by the time_progress reward term; no cells when no reward uses it
+    # (``with_time_to_go``). A training-time signal: exported policies leave it out.
+    time_to_go: min_time.ValueGrid = struct.field(default_factory=min_time.empty_grid)
 
 
 @struct.dataclass
@@ -355,7 +359,9 @@ class NavEnv:
                          reached=reached, failed=failed, angle_radius=jnp.asarray(params.angle_radius, jnp.float32),
                          shaping_radius=jnp.asarray(params.shaping_radius, jnp.float32),
                          path_before=self._path_distance(pose_before, params),
-                         path_after=self._path_distance(pose_after, params))
+                         path_after=self._path_distance(pose_after, params),
+                         time_before=self._time_to_go(pose_before, params),
+                         time_after=self._time_to_go(pose_after, params))
 
     @staticmethod
     def _path_distance(pose, params: EnvParams) -> jax.Array:
@@ -363,6 +369,13 @@ class NavEnv:
         if params.path_distance.size == 0:
             return jnp.zeros((), jnp.float32)
         return maps.path_distance_at(params.path_distance, params.map, pose[:2])
+
+    @staticmethod
+    def _time_to_go(pose, params: EnvParams) -> jax.Array:
+        # As the path field: the grid's shape is static, so params without one cost nothing here.
+        if params.time_to_go.values.size == 0:
+            return jnp.zeros((), jnp.float32)
+        return params.time_to_go.at(pose)
 
     def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None):
         """Step with auto-reset; ``info["final_obs"]`` holds the observation that ended the episode."""
@@ -421,6 +434,37 @@ def ensure_path_distance(env: NavEnv, params: EnvParams, weights=None) -> EnvPar
     return with_path_distance(params)
 
 
+_TIME_TERM = REWARD_COMPONENTS.index("time_progress")
+
+
+def uses_time_to_go(weights) -> bool:
+    """Whether any of these reward weight vectors (any leading axes) weighs the time_progress term."""
+    return bool(np.any(np.asarray(weights)[..., _TIME_TERM] != 0))
+
+
+def with_time_to_go(env: NavEnv, params: EnvParams) -> EnvParams:
+    """``params`` holding the task's minimum-time values (``jaxnav.time_to_go`` at its default grid, solved
+    for ``env``'s integrator), as the time_progress term reads them (SPEC section 9). Deterministic: the same
+    task on the same backend gives the same bits, so a resumed run re-derives what it trained with."""
+    found, _, _ = min_time.solve(params.replace(time_to_go=min_time.empty_grid()), env.integrator)
+    return params.replace(time_to_go=found)
+
+
+def ensure_time_to_go(env: NavEnv, params: EnvParams, weights=None) -> EnvParams:
+    """``params`` with the time-to-go values if they lack them and a reward reads them: ``weights`` (reward
+    weight vectors, any leading axes), else the params' own."""
+    weights = params.reward_weights if weights is None else weights
+    if params.time_to_go.values.size or not uses_time_to_go(weights):
+        return params
+    return with_time_to_go(env, params)
+
+
+def without_time_to_go(params: EnvParams) -> EnvParams:
+    """``params`` without the time-to-go values: what a deployed policy keeps (its reward's time_progress
+    term then reads 0; the values are a training-time signal, and 5 MB on the paper's map)."""
+    return params.replace(time_to_go=min_time.empty_grid())
+
+
 _ENV_OPTIONS = ("num_beams", "theta_error", "integrator", "target_frame", "path_hint")
 _MAKE_ARGS = ("map", "reward", "validate")
 
@@ -477,7 +521,8 @@ def check_scalars(values: dict) -> None:
 def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **overrides):
     """Build ``(env, params)``: ``map`` is a name, file path, array or OccupancyMap; overrides go to
     ``NavEnv`` (num_beams, theta_error, integrator, target_frame, path_hint) or to ``EnvParams`` (start,
-    target, dt, ...). The path-distance field is built when the reward or the observation reads it.
+    target, dt, ...). The path-distance field is built when the reward or the observation reads it, and the
+    time-to-go values (a solve of about 30 s on the paper's map on two CPU cores) when the reward does.
 
     Everything is checked here, on the host, before anything is traced: a refusal is a JaxnavError (a
     MapError for the map and the poses on it) that names the argument."""
@@ -499,7 +544,7 @@ def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **over
     env = NavEnv(**env_kwargs, random_starts=float(overrides.get("random_start_prob", 0.0)) > 0)
     occupancy_map = maps.load(map)
     params = EnvParams(map=occupancy_map, reward_weights=jnp.asarray(reward_weights(reward)), **overrides)
-    params = ensure_path_distance(env, params)
+    params = ensure_time_to_go(env, ensure_path_distance(env, params))
     if validate:
         validate_params(params, source=source)
     return env, params
@@ -507,4 +552,4 @@ def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **over
 
 __all__ = ["NavEnv", "EnvParams", "EnvState", "ObsParts", "split_obs", "target_frame_features", "path_hint_features",
            "make", "validate_params", "check_scalars", "as_pose", "with_path_distance", "ensure_path_distance",
-           "uses_path_distance", "DONE_REASONS", "REWARD_COMPONENTS", "MapError", "JaxnavError"]
+           "uses_path_distance", "uses_time_to_go", "with_time_to_go", "ensure_time_to_go", "without_time_to_go", "DONE_REASONS", "REWARD_COMPONENTS", "MapError", "JaxnavError"]

@@ -112,7 +112,10 @@ def save_policy(path, env: NavEnv, params: EnvParams, actor_params, hidden, meta
                                         "integrator": env.integrator, "random_starts": env.random_starts,
                                         "target_frame": env.target_frame, "path_hint": env.path_hint},
               "hidden": [int(h) for h in hidden], "meta": meta or {}}
-    arrays = {**_flatten(jax.device_get(params), "env_params"), **_flatten(jax.device_get(actor_params), "actor")}
+    # The time-to-go values are a training-time signal (SPEC section 9): the file keeps what the policy sees.
+    state = flax.serialization.to_state_dict(jax.device_get(params))
+    state.pop("time_to_go", None)
+    arrays = {**_flatten(state, "env_params"), **_flatten(jax.device_get(actor_params), "actor")}
     payload = np.frombuffer(json.dumps(header).encode(), np.uint8)
     atomic_write(path, lambda f: np.savez_compressed(f, __header__=payload, **arrays), binary=True)
     return path

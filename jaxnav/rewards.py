@@ -58,6 +58,8 @@ class StepTerms:
     angle_radius: jax.Array  # Eq. 13: AC is paid within this distance of the target
     path_before: jax.Array  # obstacle-free path distance to the target (0 where the params hold no field)
     path_after: jax.Array
+    time_before: jax.Array  # the task's minimum steps to the target pose (0 where the params hold no values)
+    time_after: jax.Array
 
 
 def _closeness(obs: ObsTerms, radius):
@@ -87,6 +89,17 @@ def _angle_correction(t: StepTerms):
     return jnp.where(t.after.d_ct < t.angle_radius, jnp.pi - jnp.abs(t.after.etheta), 0.0)
 
 
+# Steps: the time-to-go potential counts at most this. Beside obstacles the solved values blend with the solver's
+# UNREACHABLE (1e4), and a pose that cannot reach the target has it; capped, one step's time_progress stays
+# within +-TIME_CAP, while no cell of the paper's task that can reach the target needs more than 355 steps.
+TIME_CAP = 500.0
+
+
+def _time_potential(steps):
+    # Phi_t = -min(T, TIME_CAP): minus the steps the task needs from here, capped (above).
+    return -jnp.minimum(steps, TIME_CAP)
+
+
 # The terms, in the order of a weight vector. The first six are the paper's (Eq. 9-13); the others are
 # shaping terms beyond the paper (docs/SPEC.md section 9): differences of a potential
 # (Ng, Harada and Russell 1999), so any path that returns to where it began earns nothing from them.
@@ -105,6 +118,7 @@ REWARD_TERMS: dict[str, Callable[[StepTerms], jax.Array]] = {
     - _approach_potential(t.before, t.heading_before, t.shaping_radius),  # gain of the never-negative heading potential
     "path_progress": lambda t: t.path_before - t.path_after,  # metres gained along the obstacle-free path
     "step": lambda t: jnp.ones_like(t.v),  # 1 on every step: with a negative weight, the cost of time
+    "time_progress": lambda t: _time_potential(t.time_after) - _time_potential(t.time_before),  # steps gained
 }
 REWARD_COMPONENTS = tuple(REWARD_TERMS)
 
@@ -118,6 +132,10 @@ REWARD_TABLE: dict[str, dict[str, float]] = {
     # path, the gain of a never-negative heading potential within 2 m of the target, the paper's bonus on
     # the target pose and a failure cost. The rewards screened on the way to it are jaxnav.experiment.study's.
     "PATH": {"path_progress": 100, "approach_heading": 30, "accomplish": 2000, "failure": -1000},
+    # PATH with the task's minimum time to the target pose as a potential (docs/SPEC.md section 9): 10 per step
+    # gained, what a step at 1 m/s gains along the path, so choosing the winding at the start is paid at once.
+    "PATHTIME": {"path_progress": 100, "approach_heading": 30, "accomplish": 2000, "failure": -1000,
+                 "time_progress": 10},
 }
 PAPER_REWARDS = ("RFAC", "RFWAC", "RFWSR", "RFWSRAC")
 

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import maps, rollout
-from jaxnav.env import EnvParams, NavEnv, ensure_path_distance, make
+from jaxnav.env import EnvParams, NavEnv, ensure_path_distance, ensure_time_to_go, make
 from jaxnav.experiment.config import ExperimentConfig
 from jaxnav.experiment.runs import RunSpec, build_runs, variant_weights
 from jaxnav.planner import make_planner
@@ -65,8 +65,8 @@ def make_env(cfg: ExperimentConfig, weights=None):
                        max_wheel_speed=cfg.max_wheel_speed, random_start_prob=cfg.random_start_prob,
                        min_linear_velocity=cfg.min_linear_velocity, target_frame=cfg.target_frame,
                        path_hint=cfg.path_hint, path_margin=cfg.path_margin)
-    # The runs' rewards are set per run later; the field must be there if any of them reads it.
-    return env, ensure_path_distance(env, params, weights)
+    # The runs' rewards are set per run later; the fields must be there if any of them reads them.
+    return env, ensure_time_to_go(env, ensure_path_distance(env, params, weights), weights)
 
 
 def demonstrations(env: NavEnv, params: EnvParams, batched: EnvParams, starts: int) -> ReplayBuffer:

@@ -158,6 +158,8 @@ PRESET_DOCS: dict[str, str] = {
     "paper-stats": "10 seeds",
     "remedy": "a policy that navigates, not the paper's: PATH reward, forward-only, random starts, 5 seeds "
               "x 3000 episodes",
+    "remedy-time": "the remedy's task under PATHTIME: the PATH reward plus the task's minimum time to the "
+                   "target pose as a potential, 5 seeds x 3000 episodes",
     "smoke": "the whole pipeline in about a minute",
 }
 
@@ -173,7 +175,7 @@ class ExperimentConfig:
                                         "5 alone)", parse=parse_seeds, free=RUNS)
     rewards: tuple[str, ...] = _opt(PAPER_REWARDS, "comma list of reward variants (Table 2; "
                                     + ", ".join(r for r in REWARDS if r not in PAPER_REWARDS)
-                                    + " is the remedy's, not the paper's)", parse=parse_rewards, free=RUNS)
+                                    + " are the remedies', not the paper's)", parse=parse_rewards, free=RUNS)
     map: str = _opt("paper", "map name (paper, empty) or a .yaml/.png/.pgm/.txt map file")
     resolution: float = _opt(0.1, "cell size in metres of a named, ASCII or image map (a map_server YAML sets its own)")
     start: tuple[float, float, float] = _opt(TABLE6_START, "start pose x,y,theta (Table 6)",
@@ -400,6 +402,8 @@ CORE_PRESETS: dict[str, dict[str, Any]] = {
     # frame and the obstacle-free path's length and direction, every episode from a random start, a path
     # field 0.5 m clear of obstacles, 3000 episodes.
     "remedy": {**STUDY_PRESETS["shaped-path-hint-long-margin"], "episodes": 3000},
+    # docs/SPEC.md section 9: the remedy's task with the time-to-go potential added to its reward.
+    "remedy-time": {**STUDY_PRESETS["shaped-path-hint-long-margin"], "episodes": 3000, "rewards": "PATHTIME"},
     "smoke": {"episodes": 3, "max_steps": 40, "hidden": "32,32", "batch_size": 16, "chunk_steps": 40,
               "checkpoint_every": 1, "workers": "1", "run_group": 0},
 }

@@ -61,6 +61,8 @@ STUDY_PRESETS: dict[str, dict[str, Any]] = {
     "shaped-path-hint-long-margin-3000": {**_MARGIN, "episodes": 3000},  # the remedy's former name
     # The remedy's task with demonstrations: the time-to-go planner's episodes as half of every minibatch.
     "remedy-demos": {**_MARGIN, "episodes": 1000, "demo_starts": 200, "demo_batch": 128},
+    # remedy-demos under PATHTIME: the demonstrations' returns then pay for the winding they show.
+    "remedy-time-demos": {**_MARGIN, "rewards": "PATHTIME", "episodes": 1000, "demo_starts": 200, "demo_batch": 128},
 }
 
 STUDY_PRESET_DOCS: dict[str, str] = {
@@ -75,6 +77,7 @@ STUDY_PRESET_DOCS: dict[str, str] = {
     "shaped-path-hint-long-margin-3000": "the remedy preset under its former name",
     "remedy-demos": "the remedy's task for 1000 episodes with the time-to-go planner's episodes from 200 "
                     "training starts as half of each minibatch (RLPD's sampling)",
+    "remedy-time-demos": "remedy-demos under the PATHTIME reward (the time-to-go potential added to PATH)",
 }
 
 __all__ = ["STUDY_REWARDS", "REWARD_NAMES", "named_weights", "STUDY_PRESETS", "STUDY_PRESET_DOCS"]
