@@ -446,7 +446,7 @@ def with_time_to_go(env: NavEnv, params: EnvParams) -> EnvParams:
     """``params`` holding the task's minimum-time values (``jaxnav.time_to_go`` at its default grid, solved
     for ``env``'s integrator), as the time_progress term reads them (SPEC section 9). Deterministic: the same
     task on the same backend gives the same bits, so a resumed run re-derives what it trained with."""
-    found, _, _ = min_time.solve(params.replace(time_to_go=min_time.empty_grid()), env.integrator)
+    found, _, _ = min_time.solve(params, env.integrator)
     return params.replace(time_to_go=found)
 
 
@@ -552,4 +552,5 @@ def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **over
 
 __all__ = ["NavEnv", "EnvParams", "EnvState", "ObsParts", "split_obs", "target_frame_features", "path_hint_features",
            "make", "validate_params", "check_scalars", "as_pose", "with_path_distance", "ensure_path_distance",
-           "uses_path_distance", "uses_time_to_go", "with_time_to_go", "ensure_time_to_go", "without_time_to_go", "DONE_REASONS", "REWARD_COMPONENTS", "MapError", "JaxnavError"]
+           "uses_path_distance", "uses_time_to_go", "with_time_to_go", "ensure_time_to_go", "without_time_to_go",
+           "DONE_REASONS", "REWARD_COMPONENTS", "MapError", "JaxnavError"]

@@ -178,6 +178,8 @@ def solve(params, integrator: str, **options) -> tuple[ValueGrid, int, bool]:
     grid, the sweeps run and whether the last one converged. Options as ``check_options`` fills them."""
     o = check_options(options)
     shape, low, size = grid(params, o["cell"], o["heading_cell"])
+    # The solve reads neither field; without them every task of one map size shares one compiled program.
+    params = params.replace(time_to_go=empty_grid(), path_distance=jnp.zeros((0, 0), jnp.float32))
     cells = (shape, tuple(float(v) for v in low), tuple(float(v) for v in size))
     values, sweeps, converged = _build(params, integrator, cells, tuple(sorted(o.items())))
     return (ValueGrid(values=values, low=jnp.asarray(low), cell=jnp.asarray(size)), int(sweeps),
