@@ -251,7 +251,7 @@ class NavEnv:
     def random_start(self, key: jax.Array, params: EnvParams) -> jax.Array:
         """A pose uniform over the map, theta uniform in [-pi, pi), clear of obstacles, map edge and target.
 
-        The same distribution as ``jaxnav.experiment.evaluate.sample_start_poses``; ``params.start`` when
+        The same distribution as ``jaxnav.rollout.sample_start_poses``; ``params.start`` when
         none of ``START_CANDIDATES`` candidates is clear (a map with almost no free space).
         """
         k_xy, k_theta = jax.random.split(key)

@@ -96,3 +96,25 @@ def test_resume_cleans_up_what_a_killed_process_and_an_earlier_layout_left(tmp_p
     assert sorted(p.name for p in superseded(tmp_path, 1)) == [
         "checkpoint-w0of2.npz", "checkpoint-w0of3.npz", "metrics-w0of2.csv", "metrics-w0of3.csv", "status-w0of2.json",
         "status-w2of3.json"]
+
+
+def test_the_private_coordination_client_is_where_jaxnav_looks_in_the_installed_jax():
+    """JAX has no public accessor for its key-value client: this fails when the private name moves or when jax
+    is newer than the releases it was tested on (then test the multi-process job again and widen the fence)."""
+    import jax._src.distributed as jax_distributed
+
+    from jaxnav.experiment.distributed import CLIENT_TESTED, coordination_client, jax_version
+
+    assert CLIENT_TESTED[0] <= jax_version() <= CLIENT_TESTED[1]
+    assert hasattr(jax_distributed.global_state, "client")
+    assert coordination_client() is jax_distributed.global_state.client  # None outside a job
+
+
+def test_the_stop_rule_counts_a_failed_run_as_done():
+    """The stop rule is one function: a run whose loss went non-finite trains no more, so a job whose other runs
+    have finished agrees on 'done' as the loop and the driver do (the divergence itself stops it first)."""
+    from jaxnav.sac.train import still_training
+
+    episode, failed = np.array([5, 3]), np.array([False, True])
+    assert not still_training(episode, failed, 5).any()
+    assert still_training(episode, np.array([False, False]), 5).tolist() == [False, True]

@@ -154,3 +154,14 @@ def test_the_experiment_defers_no_sibling_import():
     one), but the figures module's, which brings matplotlib."""
     local = {m: imports_of(p, local_only=True) for m, p in MODULES.items() if m.startswith("jaxnav.experiment")}
     assert {m: names - DEFERRED_OK for m, names in local.items() if names - DEFERRED_OK} == {}
+
+
+def test_the_experiment_package_map_names_every_module_it_has():
+    """jaxnav/experiment/__init__.py maps the package module by module: every module named exactly once, and
+    nothing named that is not a module."""
+    import re
+
+    named = re.findall(r"``(\w+)``", (PACKAGE / "experiment" / "__init__.py").read_text().split('"""')[1])
+    modules = {p.stem for p in (PACKAGE / "experiment").glob("*.py")} - {"__init__"}
+    assert sorted(named) == sorted(modules), (f"missing: {sorted(modules - set(named))}, "
+                                              f"not modules: {sorted(set(named) - modules)}")

@@ -10,7 +10,9 @@ Its modules, each one concern, importing only the world, the learner and the mod
 - ``restore``: checkpoints read back (any worker layout); ``extend``: --extend; ``tb_logger``: TensorBoard
 - ``distributed``: a jax.distributed job's processes, their agreement, the merged files
 - ``training``: the training of one process (or of one process's share); ``workers``: --workers' local job
+- ``study``: the rewards and presets screened on the way to the remedy, which published screens name
 - ``table8``: Table 8 (Eq. 17, 18); ``evaluation``: deterministic episodes of the runs and the controller
+- ``planner_eval``: the planner settings eval.py takes (--planner) and their episodes
 - ``results``: results.json's records; ``report``: table8.md; ``figures``: Figures 9-13 (matplotlib)
 - ``derive``: runs that need no training; ``export``: policy files of runs and their card
 - ``outputs``: a command's files moved into their folders together at the end, or none of them

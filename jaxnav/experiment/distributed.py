@@ -40,6 +40,7 @@ from jaxnav.experiment.metrics import read_metrics_csv, rows_table, write_metric
 from jaxnav.experiment.rundir import (METRICS_FILE, RunDirError, checkpoint_file, checkpoint_sources, metrics_file,
                                       status_file)
 from jaxnav.experiment.summary import merge_commits, read_status, summary_record, write_summary
+from jaxnav.sac.train import still_training
 
 BEAT_SECONDS = 0.5  # how often each process bumps its heartbeat counter
 STALE_SECONDS = 20.0  # a process whose heartbeat has not moved for this long is taken for dead (hung, stopped, cut off)
@@ -72,6 +73,29 @@ def summarise_names(names, most: int = 6) -> str:
     return ", ".join(names[:most]) + f" and {len(names) - most} more"
 
 
+# JAX has no public accessor for its coordination service's key-value client, so the one private name used
+# here is fenced: the jax releases it is tested on, and tests/test_distributed.py fails when the name moves.
+CLIENT_TESTED = ((0, 4, 30), (0, 10, 2))
+
+
+def jax_version() -> tuple[int, ...]:
+    """The installed jax's version as numbers (0.10.2 -> (0, 10, 2))."""
+    return tuple(int(part) for part in jax.__version__.split(".")[:3] if part.isdigit())
+
+
+def coordination_client():
+    """This process's client of JAX's coordination service (``jax._src.distributed.global_state.client``);
+    JaxnavError naming the jax release where that private name is not found."""
+    try:
+        from jax._src import distributed as jax_distributed
+
+        return jax_distributed.global_state.client
+    except (ImportError, AttributeError) as err:
+        low, high = (".".join(map(str, v)) for v in CLIENT_TESTED)
+        raise JaxnavError(f"jax {jax.__version__} has no coordination client where jaxnav looks for it ({err}); "
+                          f"multi-process training is tested with jax {low} to {high}") from None
+
+
 @dataclass
 class Job:
     """This process's place in a jax.distributed job: its index, the process count, and what each trains."""
@@ -88,9 +112,7 @@ class Job:
     @property
     def client(self):
         """The coordination service's client of this process (the key-value store JAX's own utilities use)."""
-        from jax._src import distributed as jax_distributed  # no public accessor in jax 0.10
-
-        return jax_distributed.global_state.client
+        return coordination_client()
 
     def describe(self, j: int) -> str:
         """'process 1 of 2 (runs RFWSR/seed0, RFWSRAC/seed0)'."""
@@ -251,7 +273,8 @@ class Agreement:
         """One round: this process's flags and counts out, everyone's in, the verdict back."""
         episode = np.asarray(states.episode)
         steps = int(np.asarray(states.total_steps).sum())
-        row = [stop_requested, bool(np.asarray(states.failed).any()), bool((episode >= self.episodes).all()),
+        failed = np.asarray(states.failed)
+        row = [stop_requested, bool(failed.any()), not still_training(episode, failed, self.episodes).any(),
                int(np.minimum(episode, self.episodes).sum()), steps >> 20, steps & (2**20 - 1)]
         try:
             rows = self.job.gather(row).astype(np.int64)
@@ -385,4 +408,4 @@ def superseded(run_dir: Path, processes: int) -> list[Path]:
 
 __all__ = ["Job", "Agreement", "ProcessLost", "JobRefused", "requested", "initialize", "shutdown", "abandon",
            "summarise_names", "merge_metrics", "summarise", "superseded", "BEAT_SECONDS", "STALE_SECONDS",
-           "JAX_HEARTBEAT_SECONDS"]
+           "JAX_HEARTBEAT_SECONDS", "CLIENT_TESTED", "jax_version", "coordination_client"]

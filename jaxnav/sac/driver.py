@@ -13,7 +13,7 @@ import numpy as np
 
 from jaxnav.errors import JaxnavError
 from jaxnav.sac import checkpoint
-from jaxnav.sac.train import RunState, Trainer
+from jaxnav.sac.train import RunState, Trainer, still_training
 
 
 class TrainingDiverged(JaxnavError, RuntimeError):
@@ -174,7 +174,7 @@ def next_chunk_steps(most: int, seconds: float | None, last_steps: int | None = 
 def _fill_left(trainer: Trainer, states: RunState) -> int:
     """Env steps before the slowest run still training holds enough transitions to learn (0 once all do)."""
     size = np.asarray(states.buffer.size)
-    training = (np.asarray(states.episode) < trainer.config.episodes) & ~np.asarray(states.failed)
+    training = still_training(np.asarray(states.episode), np.asarray(states.failed), trainer.config.episodes)
     if not training.any():
         return 0
     return max(0, int(trainer.config.min_fill) - int(size[training].min()))

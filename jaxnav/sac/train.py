@@ -1,4 +1,9 @@
-"""The SAC training loop on the device: env, replay buffer and updates inside ``lax.scan``.
+"""The SAC training loop on the device: env, replay buffer and updates in one compiled loop.
+
+The loop is a ``lax.while_loop`` over chunks, each chunk a ``lax.fori_loop`` of env steps with a traced
+count, until every run meets the stop rule (``still_training``). Not ``lax.scan``: a scan's length is
+static, and a run's length is set by its episodes (which end at data-dependent steps) and a stop on a
+non-finite loss, so a bounded loop with a traced count serves every chunk size with one compilation.
 
 A *run* is one set of env params and one PRNG key. Runs are a leading array axis: every
 function here is written for one run and ``vmap``-ed over runs, so the four rewards x any number of
@@ -206,6 +211,12 @@ class RunInputs:
     demos: ReplayBuffer | None = None
 
 
+def still_training(episode, failed, episodes: int):
+    """The stop rule, for one run or many (NumPy or JAX arrays): a run trains on while it has episodes left and
+    no loss has gone non-finite. The loop, the driver and a multi-process job all stop by it."""
+    return (episode < episodes) & ~failed
+
+
 def _adam(learning_rate):
     return optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate)
 
@@ -349,7 +360,7 @@ class Trainer:
         The returned state holds the *updated* learner; ``_chunk_impl`` reverts it where the flag is False.
         """
         cfg = self.config
-        active = (state.episode < cfg.episodes) & ~state.failed
+        active = still_training(state.episode, state.failed, cfg.episodes)
         key, k_act, k_env, k_batch, k_update = jax.random.split(state.key, 5)
 
         mean, std = self.actor.apply(state.learner.actor_params, state.obs)
@@ -472,12 +483,12 @@ class Trainer:
 
     def all_done(self, states: RunState) -> bool:
         """Whether every run has finished its episodes or failed (one host sync)."""
-        return bool(jnp.all((states.episode >= self.config.episodes) | states.failed))
+        return not bool(jnp.any(still_training(states.episode, states.failed, self.config.episodes)))
 
     def train(self, keys: jax.Array) -> RunState:
         """The whole loop on the device: chunks in a ``lax.while_loop`` until every run is done (jittable)."""
         def not_done(states):
-            return ~jnp.all((states.episode >= self.config.episodes) | states.failed)
+            return jnp.any(still_training(states.episode, states.failed, self.config.episodes))
 
         def body(states):
             return self._chunk_impl(states, self.inputs, self.config.chunk_steps)
@@ -539,7 +550,7 @@ def _record_episode(metrics: EpisodeMetrics, index, write, acc: EpisodeAccumulat
 def _leading_size(x, expected_ndim: int) -> int:
     x = jnp.asarray(x)
     if x.ndim != expected_ndim:
-        raise ConfigError(f"env_params must carry a leading runs axis (reward_weights of shape (runs, 6)); "
+        raise ConfigError(f"env_params must carry a leading runs axis (reward_weights of shape (runs, terms)); "
                           f"got shape {x.shape}")
     return int(x.shape[0])
 
@@ -592,4 +603,5 @@ def make_train(config: SACConfig, env: NavEnv, env_params: EnvParams, hyper: SAC
     return Trainer(config, env, env_params, hyper).train
 
 
-__all__ = ["SACConfig", "SACHyperparams", "Trainer", "RunState", "EpisodeMetrics", "make_train", "ConfigError"]
+__all__ = ["SACConfig", "SACHyperparams", "Trainer", "RunState", "EpisodeMetrics", "make_train", "ConfigError",
+           "still_training"]
