@@ -130,7 +130,8 @@ CASES = [
     ("make-reward-misspelt", lambda: jaxnav.make("paper", reward="RFACC"), ["did you mean 'RFAC'"]),
     ("make-reward-term", lambda: jaxnav.make("paper", reward={"speed": 1.0}), ["unknown reward term", "speed"]),
     ("make-reward-weight", lambda: jaxnav.make("paper", reward={"avoid": "x"}), ["reward term 'avoid'", "'x'"]),
-    ("make-reward-length", lambda: jaxnav.make("paper", reward=[1.0, 2.0]), ["reward weights must be 12"]),
+    ("make-reward-length", lambda: jaxnav.make("paper", reward=[1.0, 2.0]),
+     [f"reward weights must be {len(jaxnav.REWARD_COMPONENTS)}"]),
     ("make-reward-none", lambda: jaxnav.make("paper", reward=None), ["reward must be", "None"]),
     # jaxnav.make: maps
     ("make-map-missing", lambda: jaxnav.make("no-such-map.yaml"), ["no-such-map.yaml", "file not found"]),
