@@ -552,4 +552,5 @@ def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **over
 
 __all__ = ["NavEnv", "EnvParams", "EnvState", "ObsParts", "split_obs", "target_frame_features", "path_hint_features",
            "make", "validate_params", "check_scalars", "as_pose", "with_path_distance", "ensure_path_distance",
-           "uses_path_distance", "uses_time_to_go", "with_time_to_go", "ensure_time_to_go", "without_time_to_go", "DONE_REASONS", "REWARD_COMPONENTS", "MapError", "JaxnavError"]
+           "uses_path_distance", "uses_time_to_go", "with_time_to_go", "ensure_time_to_go", "without_time_to_go",
+           "DONE_REASONS", "REWARD_COMPONENTS", "MapError", "JaxnavError"]

@@ -317,4 +317,4 @@ def animate(params, trajectories, path: str | os.PathLike, *, ranges=None, label
     return len(steps)
 
 
-__all__ = ["render", "draw", "animate", "beam_segments", "PALETTE", "START_COLOR", "TARGET_COLOR"]
+__all__ = ["render", "draw", "animate", "beam_segments", "PALETTE", "START_COLOR", "TARGET_COLOR", "figure"]

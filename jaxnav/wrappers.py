@@ -210,6 +210,7 @@ def __getattr__(name: str):
 
 # The gymnasium id is registered by `import jaxnav` (as soon as gymnasium is imported), not here.
 
-# GymnasiumNavEnv is the lazy attribute above, which static analysis cannot see.
-__all__ = ["BraxNavEnv",  # noqa: F822 "NavEpisodeWrapper", "wrap_for_training", "LogWrapper", "LogEnvState",
-           "GymnasiumNavEnv", "register_gymnasium", "GYMNASIUM_ID", "REWARD_METRICS", "DONE_METRICS"]
+# GymnasiumNavEnv is the lazy attribute above, which static analysis cannot see (F822 on its line only).
+__all__ = ["BraxNavEnv", "NavEpisodeWrapper", "wrap_for_training", "LogWrapper", "LogEnvState",
+           "GymnasiumNavEnv",  # noqa: F822
+           "register_gymnasium", "GYMNASIUM_ID", "REWARD_METRICS", "DONE_METRICS"]

@@ -349,4 +349,4 @@ def main(argv=None) -> int:
     return commands[argv[0]](argv[1:])
 
 
-__all__ = ["train_main", "eval_main", "main"]
+__all__ = ["train_main", "eval_main", "main", "eval_args"]

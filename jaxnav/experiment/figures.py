@@ -342,4 +342,5 @@ def starts_paths(spec, start_poses, out: dict, params, path) -> None:
 
 __all__ = ["moving_average", "training_curves", "fig9_average_reward", "fig10_average_steps",
            "fig11_xy_over_time", "fig12_theta_over_time", "fig13_paths", "evaluation_gif", "starts_paths",
-           "EPISODE_MANAGER_WINDOW", "VARIANT_COLORS"]
+           "EPISODE_MANAGER_WINDOW", "VARIANT_COLORS", "line_width", "color_of", "target_endings",
+           "training_success"]

@@ -160,4 +160,4 @@ def write_figures(folder: Path, exp, rows, rollouts, start_poses, start_out) -> 
 
 
 __all__ = ["evaluate_run_dir", "write_figures", "FIGURE_FILES", "GIF_FILE", "TABLE_FILE", "RESULTS_FILE",
-           "TRAJECTORIES_FILE", "STARTS_FIGURE_FILE"]
+           "TRAJECTORIES_FILE", "STARTS_FIGURE_FILE", "display_path"]

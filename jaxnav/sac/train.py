@@ -592,4 +592,5 @@ def make_train(config: SACConfig, env: NavEnv, env_params: EnvParams, hyper: SAC
     return Trainer(config, env, env_params, hyper).train
 
 
-__all__ = ["SACConfig", "SACHyperparams", "Trainer", "RunState", "EpisodeMetrics", "make_train", "ConfigError"]
+__all__ = ["SACConfig", "SACHyperparams", "Trainer", "RunState", "EpisodeMetrics", "make_train", "ConfigError",
+           "Learner", "EpisodeAccumulator", "UpdateLoop", "RunInputs", "available_device_bytes"]
