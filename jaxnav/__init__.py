@@ -1,8 +1,8 @@
 """jaxnav: the SAC mobile-robot navigation experiment of Jurnal Teknologi 86(2) 2024, in pure JAX.
 
 The world (``maps``, ``lidar``, ``robot``, ``rewards``, ``env``, ``rollout``, ``controller``; ``render``
-and the brax/gymnasium adapters in ``wrappers``/``gymnasium_env``), the learner (``jaxnav.sac``), the
-policy files (``jaxnav.policy``: the world and the learner's actor) and the experiment
+and the brax/gymnasium/gymnax adapters in ``wrappers``/``gymnasium_env``/``gymnax``), the learner
+(``jaxnav.sac``), the policy files (``jaxnav.policy``: the world and the learner's actor) and the experiment
 (``jaxnav.experiment``, imported on its own) are separate packages; data flows one way through them.
 """
 
@@ -22,9 +22,9 @@ from jaxnav._adapters import register_gymnasium_on_import as _register_gymnasium
 
 _register_gymnasium_on_import()
 
-# Modules with heavier optional imports (matplotlib, brax, gymnasium, flax) load on first attribute access.
-_LAZY_MODULES = ("render", "wrappers", "gymnasium_env", "sac", "policy", "rollout", "controller", "planner",
-                 "time_to_go")
+# Modules with heavier optional imports (matplotlib, brax, gymnasium, gymnax, flax) load on first attribute access.
+_LAZY_MODULES = ("render", "wrappers", "gymnasium_env", "gymnax", "sac", "policy", "rollout", "controller",
+                 "planner", "time_to_go")
 
 
 def __getattr__(name: str):
@@ -40,5 +40,5 @@ def __getattr__(name: str):
 
 __all__ = ["JaxnavError", "make", "NavEnv", "EnvParams", "EnvState", "OccupancyMap", "MapError", "REWARDS",
            "REWARD_COMPONENTS", "DONE_REASONS", "validate_params", "maps", "lidar", "robot", "rewards",
-           "render", "wrappers", "gymnasium_env", "sac", "policy", "rollout", "controller", "planner", "time_to_go",
-           "load_policy"]
+           "render", "wrappers", "gymnasium_env", "gymnax", "sac", "policy", "rollout", "controller", "planner",
+           "time_to_go", "load_policy"]

@@ -142,6 +142,11 @@ class EnvParams:
     # (``with_time_to_go``). A training-time signal: exported policies leave it out.
     time_to_go: min_time.ValueGrid = struct.field(default_factory=min_time.empty_grid)
 
+    @property
+    def max_steps_in_episode(self):
+        """``max_steps`` under the name gymnax's params give it (rejax's evaluation reads it)."""
+        return self.max_steps
+
 
 @struct.dataclass
 class EnvState:

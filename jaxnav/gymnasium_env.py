@@ -19,40 +19,7 @@ from jaxnav.env import DONE_REASONS, EnvParams, NavEnv, as_pose
 from jaxnav.errors import JaxnavError, did_you_mean
 from jaxnav.rewards import REWARD_COMPONENTS
 from jaxnav._adapters import build as _build
-from jaxnav._adapters import register_gymnasium
-
-
-def observation_bounds(env: NavEnv, params: EnvParams, slack: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
-    """Finite (low, high) of every observation reachable from a start inside the map and theta limits.
-
-    An episode ends on the first step that leaves the map or the theta range, and one step moves at most
-    dt (|v|, |omega| <= 1), so pose, errors and D_T stay within one step of those limits. D_T = D_ti - D_ct
-    is bounded for any start on the map (``reset(options={"pose": ...})`` and random starts measure D_ti
-    from the episode's own start, Eq. 6): D_ti lies in [0, the map's farthest corner from the target].
-    """
-    n = env.num_beams
-    dt = float(params.dt)
-    ox, oy = (float(v) for v in np.asarray(params.map.origin))
-    width, height = (float(v) for v in np.asarray(params.map.extent))
-    xlo, xhi, ylo, yhi = ox - dt, ox + width + dt, oy - dt, oy + height + dt
-    theta_max = float(params.theta_limit) + dt
-    tx, ty, tt = (float(v) for v in np.asarray(params.target))
-    d_ti_max = max(np.hypot(x - tx, y - ty) for x in (ox, ox + width) for y in (oy, oy + height))
-    d_max = max(np.hypot(x - tx, y - ty) for x in (xlo, xhi) for y in (ylo, yhi))
-    e_theta = abs(tt) + theta_max + np.pi  # bounds every case of Table 1 and the wrapped error
-    low = [xlo, ylo, -theta_max] + [0.0] * n + [tx, ty, tt, xlo - tx, ylo - ty, -e_theta, -d_max]
-    high = [xhi, yhi, theta_max] + [float(params.lidar_range)] * n + [tx, ty, tt, xhi - tx, yhi - ty, e_theta,
-                                                                       d_ti_max]
-    if env.target_frame:  # [D_ct, cos b, sin b, dtheta, cos dtheta, sin dtheta] (jaxnav.env.target_frame_features)
-        low += [0.0, -1.0, -1.0, tt - theta_max, -1.0, -1.0]
-        high += [d_max, 1.0, 1.0, tt + theta_max, 1.0, 1.0]
-    if env.path_hint:  # [P, cos h, sin h] (jaxnav.env.path_hint_features); P is at most the field's largest value
-        low += [0.0, -1.0, -1.0]
-        high += [float(np.max(np.asarray(params.path_distance))), 1.0, 1.0]
-    low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
-    pad = slack * np.maximum(1.0, np.abs(np.concatenate([low, high]))).reshape(2, -1).max(0)
-    pad[3:3 + n] = 0.0  # lidar is exactly within [0, range]
-    return (low - pad).astype(np.float32), (high + pad).astype(np.float32)
+from jaxnav._adapters import observation_bounds, register_gymnasium
 
 
 RESET_OPTIONS = ("pose",)

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-HEAVY = ("brax", "matplotlib", "tensorboardX", "torch", "gymnasium")
+HEAVY = ("brax", "matplotlib", "tensorboardX", "torch", "gymnasium", "gymnax", "rejax")
 SDIST_LIMIT = 6 * 2 ** 20  # bytes; the committed policies are most of it (about 0.45 MB per remedy seed)
 
 
