@@ -364,58 +364,23 @@ def worker_sb3(args: argparse.Namespace) -> dict:
 
 
 def worker_rejax(args: argparse.Namespace) -> dict:
-    """rejax SAC on a gymnax adapter of NavEnv, train_iteration vmapped over the runs in a scan."""
+    """rejax SAC on jaxnav's gymnax adapter (jaxnav.gymnax), train_iteration vmapped over the runs in a scan."""
     import gymnax  # noqa: F401 - rejax needs it; imported first so a missing install fails clearly
     import jax
     import jax.numpy as jnp
     import rejax
-    from gymnax.environments import environment, spaces
 
     import jaxnav
     from jaxnav.experiment.runs import build_runs
+    from jaxnav.gymnax import GymnaxNavEnv
     from jaxnav.sac import SACConfig
-
-    class GymnaxNav(environment.Environment):
-        """``NavEnv`` with gymnax's pre-1.0 API: step_env returns (obs, state, reward, done, info)."""
-
-        def __init__(self, nav, params):
-            """Wrap ``nav`` with its default ``params``."""
-            super().__init__()
-            self.nav, self._params = nav, params
-
-        @property
-        def default_params(self):
-            """The paper task's parameters."""
-            return self._params
-
-        def step_env(self, key, state, action, params):
-            """One step; done = terminated or truncated (gymnax's step auto-resets on it)."""
-            obs, state, reward, terminated, truncated, info = self.nav.step_env(key, state, action, params)
-            return obs, state, reward, terminated | truncated, {"done_reason": info["done_reason"]}
-
-        def reset_env(self, key, params):
-            """Start at the paper's fixed start pose."""
-            return self.nav.reset_env(key, params)
-
-        def observation_space(self, params):
-            """Box(observation_size,) float32 (46 for the paper's env)."""
-            return spaces.Box(-jnp.inf, jnp.inf, (self.nav.observation_size,), jnp.float32)
-
-        def action_space(self, params):
-            """Box(2,) in [-1, 1] (v, omega)."""
-            return spaces.Box(-1.0, 1.0, (self.nav.action_size,), jnp.float32)
-
-        @property
-        def num_actions(self) -> int:
-            """Action dimensions."""
-            return self.nav.action_size
 
     runs, steps, chunks = args.worker_runs, args.steps, args.chunks
     rewards, seeds = run_layout(runs)
     nav, params = jaxnav.make("paper")
     batched, keys, _ = build_runs(params, rewards, seeds)
     config = SACConfig()
-    env = GymnaxNav(nav, params)
+    env = GymnaxNavEnv(nav, params)
     algo = rejax.SAC.create(
         env=env, env_params=params, hidden_layer_sizes=tuple(config.hidden), batch_size=config.batch_size,
         buffer_size=config.capacity, fill_buffer=config.batch_size, learning_rate=1e-3, gamma=0.99,

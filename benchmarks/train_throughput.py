@@ -21,14 +21,14 @@ each step carrying one SAC update.
   ``cores // processes`` torch threads, timed over the same ``--sb3-seconds`` window (a file barrier
   starts them together); the total is the sum of their rates. More processes than cores cannot add
   throughput on a CPU, so for N > cores this is an upper bound of N concurrent SB3 learners.
-* rejax: ``rejax.SAC`` 0.1.3 (pure JAX) on a gymnax adapter of ``NavEnv`` written below, with
+* rejax: ``rejax.SAC`` 0.1.3 (pure JAX) on ``jaxnav.gymnax.GymnaxNavEnv`` (the package's gymnax adapter), with
   hidden (256, 256), batch 256, lr 1e-3 (one rate for actor, critics and temperature, rejax's only
   choice), gamma 0.99, polyak 0.999, target update every step, buffer 300,000, fill 256,
   ``num_envs=1``, ``num_epochs=1``; its ``train_iteration`` ``vmap``-ed over the runs (each with its
   own reward weights) in a ``lax.scan`` like ours; rejax's periodic evaluation is not run.
-  rejax's collect step unpacks gymnax's pre-1.0 five-tuple ``step``; it lives in its own venv that
-  reuses the main environment's jax/jaxlib/flax/optax (so both JAX measurements use the same XLA)
-  and never changes them::
+  rejax's collect step unpacks gymnax's pre-1.0 five-tuple ``step``, which the ``gymnax`` extra pins
+  (``pip install -e .[gymnax]``, in ``dev``). It may also live in its own venv that reuses the main
+  environment's jax/jaxlib/flax/optax (so both JAX measurements use the same XLA) and never changes them::
 
       python -m venv --system-site-packages ~/venvs/rejax
       ~/venvs/rejax/bin/pip install rejax==0.1.3 "gymnax<1.0"
