@@ -300,3 +300,138 @@ def test_core_import_does_not_need_gymnasium():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().endswith("ok")
+
+
+def test_gymnasium_refused_step_leaves_env_as_it_was():
+    """A refused action (wrong length) changes nothing: the next valid step, through gymnasium.make's passive
+    checker, is the step a fresh env takes."""
+    gymnasium = pytest.importorskip("gymnasium")
+    env, fresh = gymnasium.make("jaxnav/Nav-v0"), gymnasium.make("jaxnav/Nav-v0")
+    env.reset(seed=0)
+    fresh.reset(seed=0)
+    with pytest.raises(jaxnav.JaxnavError, match="2 values"):
+        env.step(np.zeros(3))
+    np.testing.assert_array_equal(env.unwrapped.pose, fresh.unwrapped.pose)
+    got, want = env.step(np.array([1.0, 0.0], np.float32)), fresh.step(np.array([1.0, 0.0], np.float32))
+    np.testing.assert_array_equal(got[0], want[0])
+    assert got[1:4] == want[1:4] and env.unwrapped.trajectory.shape == (2, 3)
+
+
+@pytest.mark.integration  # SB3 imports torch
+def test_sb3_check_env_passes():
+    pytest.importorskip("gymnasium")
+    env_checker = pytest.importorskip("stable_baselines3.common.env_checker",
+                                      reason="stable-baselines3 (and torch) are in the bench extra")
+    from jaxnav.wrappers import GymnasiumNavEnv
+
+    env_checker.check_env(GymnasiumNavEnv(target_frame=True), warn=True)
+
+
+# ------------------------------------------------------------------------------------------------
+# GymnasiumNavVectorEnv
+# ------------------------------------------------------------------------------------------------
+
+VECTOR_ACTIONS = np.array([[1.0, 0.0], [0.0, 0.0], [0.6, 0.8]], np.float32)  # collides at 35, truncates at 40, turns
+
+
+def assert_same(got, want, path="out"):
+    """Equal nested vector-env outputs: arrays (object arrays of arrays included) close, masks and names equal."""
+    if isinstance(want, tuple):  # (obs, info) or (obs, rewards, terminations, truncations, info)
+        assert isinstance(got, tuple) and len(got) == len(want), path
+        for i, (g, w) in enumerate(zip(got, want)):
+            assert_same(g, w, f"{path}[{i}]")
+    elif isinstance(want, dict):
+        assert sorted(got) == sorted(want), path
+        for key in want:
+            assert_same(got[key], want[key], f"{path}[{key!r}]")
+    elif isinstance(want, np.ndarray) and want.dtype == object:
+        assert got.dtype == object and got.shape == want.shape, path
+        for g, w in zip(got, want):
+            if isinstance(w, np.ndarray):
+                np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-5, err_msg=path)
+            else:
+                assert g == w, path
+    else:
+        want = np.asarray(want)
+        assert np.asarray(got).dtype == want.dtype and np.asarray(got).shape == want.shape, path
+        if want.dtype.kind in "fc":
+            np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5, err_msg=path)
+        else:
+            np.testing.assert_array_equal(got, want, err_msg=path)
+
+
+@pytest.mark.parametrize("mode", ["NextStep", "SameStep", "Disabled"])
+def test_vector_env_matches_sync_vector_env(mode):
+    """make_vec's jitted vector env returns what Gymnasium's own SyncVectorEnv of the single env returns, step by
+    step through collisions, time limits and autoresets, in each of Gymnasium's autoreset modes."""
+    gymnasium = pytest.importorskip("gymnasium")
+    from gymnasium.vector import AutoresetMode
+
+    from jaxnav.gymnasium_env import GymnasiumNavVectorEnv
+
+    vec = gymnasium.make_vec("jaxnav/Nav-v0", num_envs=3, max_steps=40, autoreset_mode=mode)
+    sync = gymnasium.make_vec("jaxnav/Nav-v0", num_envs=3, max_steps=40, vectorization_mode="sync",
+                              vector_kwargs={"autoreset_mode": AutoresetMode(mode)})
+    assert isinstance(vec, GymnasiumNavVectorEnv) and isinstance(vec, gymnasium.vector.VectorEnv)
+    assert vec.metadata["autoreset_mode"] == AutoresetMode(mode) == sync.metadata["autoreset_mode"]
+    assert vec.observation_space == sync.observation_space and vec.action_space == sync.action_space
+    assert_same(vec.reset(seed=0), sync.reset(seed=0))
+    ends = 0
+    for _ in range(45):
+        got, want = vec.step(VECTOR_ACTIONS), sync.step(VECTOR_ACTIONS)
+        assert_same(got, want)
+        done = want[2] | want[3]
+        ends += int(done.sum())
+        if mode == "Disabled" and done.any():
+            assert_same(vec.reset(options={"reset_mask": done}), sync.reset(options={"reset_mask": done.copy()}))
+    assert ends >= 2  # the collision and the time limit, at least
+    assert vec.observation_space.contains(got[0])
+
+
+def test_vector_env_seeds_as_gymnasium_defines():
+    """reset(seed=s) starts env i as a single env reset with seed s + i (random starts); a list gives each env its
+    seed; reset_mask resets only the envs it names; refusals name the argument and change nothing."""
+    gymnasium = pytest.importorskip("gymnasium")
+    vec = gymnasium.make_vec("jaxnav/Nav-v0", num_envs=3, random_start_prob=1.0)
+    single = gymnasium.make("jaxnav/Nav-v0", random_start_prob=1.0)
+    obs, _ = vec.reset(seed=7)
+    for i in range(3):
+        np.testing.assert_allclose(obs[i], single.reset(seed=7 + i)[0], rtol=1e-6)
+    listed, _ = vec.reset(seed=[9, 7, 8])
+    np.testing.assert_allclose(listed[[1, 2]], obs[[0, 1]], rtol=1e-6)
+    again, _ = vec.reset()  # unseeded: each env's own key moves on
+    assert not np.allclose(again[:, :3], listed[:, :3])
+    mask = np.array([False, True, False])
+    masked, info = vec.reset(seed=7, options={"reset_mask": mask})
+    np.testing.assert_allclose(masked[[0, 2]], again[[0, 2]], rtol=1e-6)
+    np.testing.assert_allclose(masked[1], single.reset(seed=8)[0], rtol=1e-6)
+    assert info["_done_reason"].tolist() == [False, True, False]
+
+    for call, message in [(lambda: vec.step(np.zeros((3, 3))), r"shape \(3, 2\)"),
+                          (lambda: vec.step("x"), "actions must be numbers"),
+                          (lambda: vec.reset(seed="x"), "seed must be"),
+                          (lambda: vec.reset(options={"pose": [1, 2, 0]}), "unknown vector reset option"),
+                          (lambda: vec.reset(options={"reset_mask": np.zeros(3, bool)}), "resets no env")]:
+        with pytest.raises(jaxnav.JaxnavError, match=message):
+            call()
+    after, *_ = vec.step(np.zeros((3, 2), np.float32))
+    np.testing.assert_allclose(after[:, :3], masked[:, :3], atol=1e-6)  # standing still from where they were
+    for kwargs, message in [({"num_envs": 0}, "num_envs"), ({"autoreset_mode": "Later"}, "autoreset_mode"),
+                            ({"render_mode": "rgb_array"}, "does not render")]:
+        with pytest.raises(jaxnav.JaxnavError, match=message):
+            gymnasium.make_vec("jaxnav/Nav-v0", **{"num_envs": 2, **kwargs})
+
+
+def test_gymnasium_vector_wrappers_run_on_vector_env():
+    """Gymnasium's own vector RecordEpisodeStatistics reads the episodes off the next-step autoreset."""
+    gymnasium = pytest.importorskip("gymnasium")
+    from gymnasium.wrappers.vector import RecordEpisodeStatistics
+
+    vec = RecordEpisodeStatistics(gymnasium.make_vec("jaxnav/Nav-v0", num_envs=3, max_steps=40))
+    vec.reset(seed=0)
+    lengths = {}
+    for _ in range(41):
+        *_, info = vec.step(VECTOR_ACTIONS)
+        if "episode" in info:
+            lengths.update({int(i): int(info["episode"]["l"][i]) for i in np.flatnonzero(info["_episode"])})
+    assert lengths == {0: 35, 1: 40, 2: lengths.get(2, 0)} and lengths[2] > 0
