@@ -11,6 +11,7 @@ Terminated and truncated follow SPEC section 5; ``info["done_reason"]`` names th
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import gymnasium
@@ -55,16 +56,13 @@ class GymnasiumNavEnv(gymnasium.Env):
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.env.action_size,), dtype=np.float32)
         self.metadata = dict(self.metadata, render_fps=int(round(1.0 / float(self.params.dt))))
-        self._reset_fn = jax.jit(self.env.reset_env)
-        self._reset_to_fn = jax.jit(self.env.reset_to)
-        self._step_fn = jax.jit(self._step_with_key)
+        # Programs shared by every env of the same NavEnv configuration (compiled once, not once per env).
+        self._reset_fn = functools.partial(_single_reset, self.env)
+        self._reset_to_fn = functools.partial(_single_reset_to, self.env)
+        self._step_fn = functools.partial(_single_step, self.env)
         self._key = None
         self._state = None
         self._poses: list[np.ndarray] = []
-
-    def _step_with_key(self, key, state, action, params):
-        key, sub = jax.random.split(key)
-        return key, self.env.step_env(sub, state, action, params)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode as ``NavEnv.reset`` does (at ``params.start``, or a random start when the env
@@ -189,49 +187,11 @@ class GymnasiumNavVectorEnv(gymnasium.vector.VectorEnv):
         self.single_action_space = spaces.Box(-1.0, 1.0, shape=(self.env.action_size,), dtype=np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self._reset_fn = jax.jit(self._reset_masked)
-        self._step_fn = jax.jit(self._step_all)
+        self._reset_fn = functools.partial(_vector_reset, self.env)
+        self._step_fn = functools.partial(_vector_step, self.env, mode)
         self._keys = None  # (N, 2) device keys, one per env
         self._states = None  # EnvState with a leading N axis, on the device
         self._autoreset = np.zeros(self.num_envs, bool)  # envs whose episode ended on the last step
-
-    # -- the jitted programs ----------------------------------------------------------------------
-
-    def _reset_masked(self, keys, states, mask, params):
-        """Reset the envs in ``mask`` (each splits its key as ``GymnasiumNavEnv.reset`` does) and keep the others;
-        returns (keys, states, obs) of every env."""
-        split = jax.vmap(jax.random.split)(keys)
-        obs, fresh = jax.vmap(self.env.reset_env, in_axes=(0, None))(split[:, 1], params)
-        if states is None:  # the first reset: every env
-            return split[:, 0], fresh, obs
-        states = jax.tree_util.tree_map(lambda a, b: jnp.where(_rows(mask, a), a, b), fresh, states)
-        # A kept env's observation is that of its state, as its last step returned it.
-        obs = jax.vmap(self.env.get_obs, in_axes=(0, None))(states, params)
-        return jnp.where(mask[:, None], split[:, 0], keys), states, obs
-
-    def _step_all(self, keys, states, autoreset, actions, params):
-        """Step every env (one vmapped ``NavEnv.step_env``) and reset those the autoreset mode says."""
-        split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
-        keys, step_keys, reset_keys = split[:, 0], split[:, 1], split[:, 2]
-        obs, stepped, reward, terminated, truncated, info = jax.vmap(self.env.step_env, in_axes=(0, 0, 0, None))(
-            step_keys, states, actions, params)
-        final_obs = obs
-        if self.autoreset_mode == AutoresetMode.DISABLED:
-            return keys, stepped, obs, reward, terminated, truncated, info, final_obs
-        reset = autoreset if self.autoreset_mode == AutoresetMode.NEXT_STEP else terminated | truncated
-
-        def with_resets(_):
-            """The reset envs' start observations and states in place of their stepped ones."""
-            obs_r, states_r = jax.vmap(self.env.reset_env, in_axes=(0, None))(reset_keys, params)
-            pick = jax.tree_util.tree_map(lambda a, b: jnp.where(_rows(reset, a), a, b), states_r, stepped)
-            return jnp.where(reset[:, None], obs_r, obs), pick
-
-        # Most steps reset no env: the reset is computed only when one is due.
-        obs, states = jax.lax.cond(jnp.any(reset), with_resets, lambda _: (obs, stepped), None)
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP:  # a reset step has no reward and does not end
-            reward = jnp.where(reset, 0.0, reward)
-            terminated, truncated = terminated & ~reset, truncated & ~reset
-        return keys, states, obs, reward, terminated, truncated, info, final_obs
 
     # -- gymnasium's API --------------------------------------------------------------------------
 
@@ -330,6 +290,65 @@ class GymnasiumNavVectorEnv(gymnasium.vector.VectorEnv):
         self._autoreset = done.copy()
         return (np.asarray(obs, np.float32).copy(), np.asarray(reward, np.float64), terminated.astype(bool),
                 truncated.astype(bool), out_info)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _single_reset(env: NavEnv, key, params):
+    """``NavEnv.reset_env``, jitted once per env configuration."""
+    return env.reset_env(key, params)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _single_reset_to(env: NavEnv, pose, params):
+    """``NavEnv.reset_to``, jitted once per env configuration."""
+    return env.reset_to(pose, params)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _single_step(env: NavEnv, key, state, action, params):
+    """``NavEnv.step_env`` with the next key split off, jitted once per env configuration."""
+    key, sub = jax.random.split(key)
+    return key, env.step_env(sub, state, action, params)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _vector_reset(env: NavEnv, keys, states, mask, params):
+    """Reset the envs in ``mask`` (each splits its key as ``GymnasiumNavEnv.reset`` does) and keep the others;
+    returns (keys, states, obs) of every env."""
+    split = jax.vmap(jax.random.split)(keys)
+    obs, fresh = jax.vmap(env.reset_env, in_axes=(0, None))(split[:, 1], params)
+    if states is None:  # the first reset: every env
+        return split[:, 0], fresh, obs
+    states = jax.tree_util.tree_map(lambda a, b: jnp.where(_rows(mask, a), a, b), fresh, states)
+    # A kept env's observation is that of its state, as its last step returned it.
+    obs = jax.vmap(env.get_obs, in_axes=(0, None))(states, params)
+    return jnp.where(mask[:, None], split[:, 0], keys), states, obs
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _vector_step(env: NavEnv, mode: AutoresetMode, keys, states, autoreset, actions, params):
+    """Step every env (one vmapped ``NavEnv.step_env``) and reset those the autoreset mode says."""
+    split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
+    keys, step_keys, reset_keys = split[:, 0], split[:, 1], split[:, 2]
+    obs, stepped, reward, terminated, truncated, info = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))(
+        step_keys, states, actions, params)
+    final_obs = obs
+    if mode == AutoresetMode.DISABLED:
+        return keys, stepped, obs, reward, terminated, truncated, info, final_obs
+    reset = autoreset if mode == AutoresetMode.NEXT_STEP else terminated | truncated
+
+    def with_resets(_):
+        """The reset envs' start observations and states in place of their stepped ones."""
+        obs_r, states_r = jax.vmap(env.reset_env, in_axes=(0, None))(reset_keys, params)
+        pick = jax.tree_util.tree_map(lambda a, b: jnp.where(_rows(reset, a), a, b), states_r, stepped)
+        return jnp.where(reset[:, None], obs_r, obs), pick
+
+    # Most steps reset no env: the reset is computed only when one is due.
+    obs, states = jax.lax.cond(jnp.any(reset), with_resets, lambda _: (obs, stepped), None)
+    if mode == AutoresetMode.NEXT_STEP:  # a reset step has no reward and does not end
+        reward = jnp.where(reset, 0.0, reward)
+        terminated, truncated = terminated & ~reset, truncated & ~reset
+    return keys, states, obs, reward, terminated, truncated, info, final_obs
 
 
 def _rows(mask: jax.Array, leaf: jax.Array) -> jax.Array:
