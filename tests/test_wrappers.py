@@ -435,3 +435,23 @@ def test_gymnasium_vector_wrappers_run_on_vector_env():
         if "episode" in info:
             lengths.update({int(i): int(info["episode"]["l"][i]) for i in np.flatnonzero(info["_episode"])})
     assert lengths == {0: 35, 1: 40, 2: lengths.get(2, 0)} and lengths[2] > 0
+
+
+def test_vector_env_benchmark_quick_mode(capsys):
+    """benchmarks/vector_env_throughput.py --quick measures both vector envs at each size and prints their ratio
+    (at 3 envs, whose programs the tests above compiled)."""
+    pytest.importorskip("gymnasium")
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "vector_env_throughput.py"
+    spec = importlib.util.spec_from_file_location("vector_env_throughput", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.main(["--quick", "--envs", "3"]) == 0
+    rows = [line.split("|")[1:-1] for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
+    assert [r[0].strip() for r in rows[1:]] == ["3"]  # after the header row
+    for row in rows[1:]:
+        vector, sync = (float(cell.split()[0].replace(",", "")) for cell in row[1:3])
+        assert vector > 0 and sync > 0
+        assert float(row[3].strip().rstrip("x")) == pytest.approx(vector / sync, rel=0.06)
