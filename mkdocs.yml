@@ -17,6 +17,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - The environment: environment.md
+  - Using jaxnav with your trainer: ecosystem.md
   - Training: training.md
   - Training on a cluster: cluster.md
   - Evaluation and policy files: evaluation.md

@@ -40,3 +40,16 @@ def test_drive_policy_reaches_and_animates(tmp_path, capsys):
     ended = load("drive_policy").main(["--policy", "remedy", "--out", str(gif), "--frames", "5"])
     assert ended["paper"] == "reached"
     assert gif.stat().st_size > 0
+
+
+def test_the_trainer_page_shows_examples_the_tests_run():
+    """docs/ecosystem.md includes its examples from examples/ (pymdownx.snippets), and a test runs each one."""
+    import re
+
+    page = (EXAMPLES.parent / "docs" / "ecosystem.md").read_text()
+    shown = re.findall(r'^--8<-- "examples/(\w+)\.py"$', page, re.M)
+    assert shown == ["rejax_train", "purejaxrl_ppo", "brax_sac", "sb3_sac", "cleanrl_collect"]
+    tests = "".join(p.read_text() for p in Path(__file__).resolve().parent.glob("test_*.py"))
+    for name in shown:
+        assert (EXAMPLES / f"{name}.py").is_file()
+        assert f'load_example("{name}")' in tests, f"no test runs examples/{name}.py"

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-import functools
+import importlib.util
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -17,9 +18,18 @@ from jaxnav.env import COLLISION, RUNNING, TRUNCATED
 from jaxnav.rewards import REWARD_COMPONENTS
 from jaxnav.wrappers import DONE_METRICS, REWARD_METRICS, BraxNavEnv, LogWrapper, wrap_for_training
 
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 KEY = jax.random.PRNGKey(0)
 STRAIGHT = jnp.array([1.0, 0.0])  # from (15, 15, pi/2) straight at wall A (y = 19): collision at step 35
 STILL = jnp.array([0.0, 0.0])  # stands still at the start until the 300-step limit
+
+
+def load_example(name: str):
+    """Import examples/<name>.py as a module (examples/ is not a package)."""
+    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def rollout(env, state, action, steps):
@@ -114,15 +124,11 @@ def test_brax_training_wrappers_see_truncation_and_auto_reset(use_ours):
 
 @pytest.mark.integration
 def test_brax_sac_train_runs():
-    from brax.training.agents.sac import networks as sac_networks
-    from brax.training.agents.sac import train as sac
-
+    """examples/brax_sac.py: brax's own SAC trainer with wrap_for_training, on tiny sizes."""
     progress = []
-    make_policy, params, metrics = sac.train(
-        BraxNavEnv(reward="RFAC"), num_timesteps=400, episode_length=300, wrap_env_fn=wrap_for_training,
-        num_envs=4, num_eval_envs=2, batch_size=16, min_replay_size=64, max_replay_size=1000, num_evals=1,
-        network_factory=functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=(8, 8)),
-        seed=0, progress_fn=lambda steps, m: progress.append(steps))
+    make_policy, params, metrics = load_example("brax_sac").train(
+        num_timesteps=400, num_envs=4, batch_size=16, hidden=(8, 8), min_replay_size=64, max_replay_size=1000,
+        num_evals=1, seed=0, progress=lambda steps, m: progress.append(steps))
     assert progress[-1] >= 400
     leaves = jax.tree_util.tree_leaves(params)
     assert leaves and all(np.all(np.isfinite(np.asarray(x))) for x in leaves
@@ -441,10 +447,7 @@ def test_vector_env_benchmark_quick_mode(capsys):
     """benchmarks/vector_env_throughput.py --quick measures both vector envs at each size and prints their ratio
     (at 3 envs, whose programs the tests above compiled)."""
     pytest.importorskip("gymnasium")
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parent.parent / "benchmarks" / "vector_env_throughput.py"
+    path = EXAMPLES.parent / "benchmarks" / "vector_env_throughput.py"
     spec = importlib.util.spec_from_file_location("vector_env_throughput", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
@@ -455,3 +458,34 @@ def test_vector_env_benchmark_quick_mode(capsys):
         vector, sync = (float(cell.split()[0].replace(",", "")) for cell in row[1:3])
         assert vector > 0 and sync > 0
         assert float(row[3].strip().rstrip("x")) == pytest.approx(vector / sync, rel=0.06)
+
+
+@pytest.mark.integration  # SB3 imports torch and trains
+def test_sb3_sac_trains_on_gymnasium_env():
+    """examples/sb3_sac.py: Stable-Baselines3's SAC learns on gymnasium.make('jaxnav/Nav-v0'), on tiny sizes."""
+    pytest.importorskip("gymnasium")
+    pytest.importorskip("stable_baselines3", reason="stable-baselines3 (and torch) are in the bench extra")
+    model = load_example("sb3_sac").train(300, learning_starts=100, batch_size=32, buffer_size=300,
+                                          policy_kwargs={"net_arch": [16, 16]})
+    assert model.num_timesteps == 300 and model.replay_buffer.size() == 300 and model._n_updates > 0
+    params = [p.detach().numpy() for p in model.policy.parameters()]
+    assert all(np.all(np.isfinite(p)) for p in params)
+    action, _ = model.predict(np.zeros(46, np.float32), deterministic=True)
+    assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
+
+
+def test_cleanrl_collection_loop_on_vector_env():
+    """examples/cleanrl_collect.py: with same-step autoreset, a transition that ended an episode stores that
+    episode's last observation; every other one the observation the next step starts from."""
+    pytest.importorskip("gymnasium")
+    straight = np.tile(np.array([[1.0, 0.0]], np.float32), (3, 1))  # every env collides at step 35
+    data, episodes = load_example("cleanrl_collect").collect(num_envs=3, steps=40, policy=lambda obs: straight)
+    assert data["obs"].shape == data["next_obs"].shape == (120, 46) and data["rewards"].shape == (120,)
+    assert episodes == [(35, episodes[0][1])] * 3 and np.isfinite(episodes[0][1])
+    ended = np.flatnonzero(data["terminations"])
+    assert ended.tolist() == [102, 103, 104]  # step 35 of each of the 3 envs
+    start = data["obs"][0]
+    for i in ended:
+        assert not np.allclose(data["next_obs"][i], start)  # the collision, not the reset
+        np.testing.assert_allclose(data["obs"][i + 3], start, rtol=1e-6)  # the next step starts from the reset
+    np.testing.assert_allclose(data["next_obs"][:99], data["obs"][3:102], rtol=1e-6)
