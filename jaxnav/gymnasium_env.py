@@ -271,20 +271,22 @@ class GymnasiumNavVectorEnv(gymnasium.vector.VectorEnv):
                               "reset them first with reset(options={'reset_mask': mask})")
         out = self._step_fn(self._keys, self._states, jnp.asarray(self._autoreset), jnp.asarray(actions), self.params)
         self._keys, self._states = out[0], out[1]
-        obs, reward, terminated, truncated, info, final_obs = jax.device_get(out[2:])
+        # One transfer to the host; the last observations only where the same-step mode returns them.
+        same_step = self.autoreset_mode == AutoresetMode.SAME_STEP
+        obs, reward, terminated, truncated, info, *final = jax.device_get(out[2:] if same_step else out[2:7])
         stepped = np.ones(self.num_envs, bool)
         reset = np.zeros(self.num_envs, bool)
         done = terminated | truncated
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             reset, stepped = self._autoreset, ~self._autoreset
-        elif self.autoreset_mode == AutoresetMode.SAME_STEP:
+        elif same_step:
             reset, stepped = done, ~done
         out_info = _vector_info(info["done_reason"], info, stepped, reset)
-        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
-            final = np.full(self.num_envs, None, dtype=object)
+        if same_step and done.any():
+            last = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(done):
-                final[i] = np.asarray(final_obs[i], np.float32).copy()
-            out_info.update(final_obs=final, _final_obs=done.copy(),
+                last[i] = np.asarray(final[0][i], np.float32).copy()
+            out_info.update(final_obs=last, _final_obs=done.copy(),
                             final_info=_vector_info(info["done_reason"], info, done, np.zeros_like(done)),
                             _final_info=done.copy())
         self._autoreset = done.copy()

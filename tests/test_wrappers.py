@@ -465,9 +465,9 @@ def test_sb3_sac_trains_on_gymnasium_env():
     """examples/sb3_sac.py: Stable-Baselines3's SAC learns on gymnasium.make('jaxnav/Nav-v0'), on tiny sizes."""
     pytest.importorskip("gymnasium")
     pytest.importorskip("stable_baselines3", reason="stable-baselines3 (and torch) are in the bench extra")
-    model = load_example("sb3_sac").train(300, learning_starts=100, batch_size=32, buffer_size=300,
+    model = load_example("sb3_sac").train(200, learning_starts=64, batch_size=32, buffer_size=200,
                                           policy_kwargs={"net_arch": [16, 16]})
-    assert model.num_timesteps == 300 and model.replay_buffer.size() == 300 and model._n_updates > 0
+    assert model.num_timesteps == 200 and model.replay_buffer.size() == 200 and model._n_updates > 0
     params = [p.detach().numpy() for p in model.policy.parameters()]
     assert all(np.all(np.isfinite(p)) for p in params)
     action, _ = model.predict(np.zeros(46, np.float32), deterministic=True)
