@@ -604,4 +604,4 @@ def make_train(config: SACConfig, env: NavEnv, env_params: EnvParams, hyper: SAC
 
 
 __all__ = ["SACConfig", "SACHyperparams", "Trainer", "RunState", "EpisodeMetrics", "make_train", "ConfigError",
-           "still_training"]
+           "Learner", "EpisodeAccumulator", "UpdateLoop", "RunInputs", "available_device_bytes", "still_training"]
