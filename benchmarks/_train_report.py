@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import math
 
-from _common import one_minute_load
 from _train_flops import analytic_update_flops
 from _train_workers import SB3_WARMUP
 
 SECTION_BEGIN = "<!-- train_throughput:begin (written by benchmarks/train_throughput.py --record) -->"
 SECTION_END = "<!-- train_throughput:end -->"
 
-TARGETS = {"floor": 0.95, "sb3": 2.0, "rejax": 1.5}  # the issue: ours / X at 4 runs
+TARGETS = {"floor": 0.95, "sb3": 2.0, "rejax": 1.5}  # the goals: ours / X at TARGET_RUNS runs
 
 
 TARGET_RUNS = 4
@@ -62,7 +61,7 @@ def rows(results: dict) -> list[dict]:
         row = {"runs": runs, "ours": ours, "floor": floor, "sb3": _get(sb, "per_s"),
                "rejax": _get(rj, "rejax", "per_s"),
                "ours_median": _get(j, "ours", "per_s_median"), "floor_median": _get(j, "floor", "per_s_median"),
-               "rejax_median": _get(rj, "rejax", "per_s_median"),
+               "rejax_median": _get(rj, "rejax", "per_s_median"), "sb3_median": _get(sb, "per_s_median"),
                "ours_gflops": ours * step_flops / 1e9 if ours else None,
                "floor_gflops": floor * update_flops / 1e9 if floor else None, "peak_gflops": peak_gflops,
                "sb3_gflops": _get(sb, "per_s") * update_flops / 1e9 if _get(sb, "per_s") else None,
@@ -129,7 +128,7 @@ def format_tables(results: dict) -> str:
                      f"{_num(r['rejax'], 1)} | {_ratio(r['ours'], r['floor'])} | {_ratio(r['ours'], r['sb3'])} | "
                      f"{_ratio(r['ours'], r['rejax'])} |")
     lines += ["", "| runs | GFLOP/s (% of matmul peak) ours / floor / SB3 / rejax | compile s ours / floor / rejax | "
-              "peak RSS MiB ours+floor / rejax / SB3 per process | median steps/s ours / floor / rejax | "
+              "peak RSS MiB ours+floor / rejax / SB3 per process | median steps/s ours / floor / rejax / SB3 | "
               "SB3 processes x threads |", "|---:|---:|---:|---:|---:|---:|"]
     for r in table:
         def pct(g):
@@ -142,7 +141,8 @@ def format_tables(results: dict) -> str:
                      f"{pct(r['rejax_gflops'])} | "
                      f"{_num(r['ours_compile'], 1)} / {_num(r['floor_compile'], 1)} / {_num(r['rejax_compile'], 1)} | "
                      f"{_num(r['jax_rss'])} / {_num(r['rejax_rss'])} / {_num(r['sb3_rss'])} | "
-                     f"{_num(r['ours_median'], 1)} / {_num(r['floor_median'], 1)} / {_num(r['rejax_median'], 1)} | "
+                     f"{_num(r['ours_median'], 1)} / {_num(r['floor_median'], 1)} / {_num(r['rejax_median'], 1)} / "
+                     f"{_num(r['sb3_median'], 1)} | "
                      f"{sb3} |")
     return "\n".join(lines)
 
@@ -152,7 +152,9 @@ def flops_lines(results: dict) -> list[str]:
     f = analytic(results)
     peak = results.get("peak", {})
     xla = _get(peak, "xla_update_flops")
-    lines = [f"FLOPs per update (batch 256, 256x256 actor and twin critics): analytic {f['update_flops'] / 1e6:.1f} "
+    sizes = _get(peak, "sizes") or {"hidden": [256, 256], "batch_size": 256}
+    lines = [f"FLOPs per update (batch {sizes['batch_size']}, {'x'.join(map(str, sizes['hidden']))} actor and twin "
+             f"critics): analytic {f['update_flops'] / 1e6:.1f} "
              f"MFLOP of matmuls (critic loss {f['critic_loss_flops'] / 1e6:.1f}, actor loss "
              f"{f['actor_loss_flops'] / 1e6:.1f}); XLA cost_analysis "
              + (f"{xla / 1e6:.1f} MFLOP (analytic / XLA = {f['update_flops'] / xla:.3f})" if xla else "unavailable")
@@ -168,15 +170,16 @@ def flops_lines(results: dict) -> list[str]:
     return lines
 
 
-def format_record(results: dict) -> str:
-    """The RESULTS.md section: tables, targets, diagnosis, machine, load, settings and the command."""
+def format_record(results: dict, marks: list[str] = ()) -> str:
+    """The RESULTS.md section: tables, targets, diagnosis, machine, load, settings and the command; ``marks``
+    (a recording under load says so) under its heading."""
     m, a = results["machine"], results["args"]
     table = rows(results)
     jv = next((_get(v, "versions") for v in results["jax"].values() if _get(v, "versions")), {}) or {}
     sb3v = next((_get(v, "versions") for v in results["sb3"].values() if _get(v, "versions")), {}) or {}
     rjv = next((_get(v, "versions") for v in results["rejax"].values() if _get(v, "versions")), {}) or {}
     lines = [SECTION_BEGIN, "## SAC training throughput (total env steps/s over all runs, one update per step)", "",
-             format_tables(results), ""]
+             *marks, format_tables(results), ""]
     lines += [f"**{v}**" if "MISSED" in v or "MET" in v else v for v in verdicts(table)]
     lines.append("")
     lines += [f"- {x}" for x in flops_lines(results)]
@@ -187,35 +190,35 @@ def format_record(results: dict) -> str:
             trials = ", ".join(f"{t} torch thread(s) {v:.1f} steps/s" for t, v in r["sb3_trials"].items())
             lines.append(f"- SB3, {r['runs']} run(s), one process: {trials} (the table keeps the faster).")
         elif len(r["sb3_per_process"]) > 1:
-            each = " + ".join(f"{v:.1f}" for v in r["sb3_per_process"])
+            each = " + ".join(f"{v:.1f}" for v in r["sb3_per_process"])  # each process's best window
             lines.append(f"- SB3, {r['runs']} runs: {each} steps/s from its {len(r['sb3_per_process'])} concurrent "
                          f"processes.")
     for r in table:
         for part, err in r["errors"].items():
             lines.append(f"- {r['runs']} runs, {part}: not measured ({err}).")
-    if results.get("rejax_missing"):
-        lines.append(f"- rejax: {results['rejax_missing']}.")
+    for part, why in results.get("skipped", {}).items():
+        lines.append(f"- {part}: skipped ({why}).")
     lines += [
         f"- Command: `{results['command']}` (commit {results['commit']}, {results['date']})",
         f"- Machine: {m['cpu']}; {m['logical_cores']} logical cores ({m['usable_cores']} usable); Python "
         f"{m['python']}; jax {jv.get('jax')} / jaxlib {jv.get('jaxlib')} ({jv.get('backend')}, {jv.get('devices')} "
         f"device), flax {jv.get('flax')}, optax {jv.get('optax')}; torch {sb3v.get('torch')}, stable-baselines3 "
         f"{sb3v.get('stable-baselines3')}, gymnasium {sb3v.get('gymnasium')}; rejax {rjv.get('rejax')} with gymnax "
-        f"{rjv.get('gymnax')} (its own venv, `--rejax-python VENV/bin/python`, jax {rjv.get('jax')})",
-        f"- Load before: `{results['load_before']}`; after: `{results['load_after']}`",
+        f"{rjv.get('gymnax')} (its own venv, `python benchmarks/make_peer_venvs.py`, jax {rjv.get('jax')})",
+        f"- Load before: `{results['load_before']}`; after: `{results['load_after']}`"
+        + (f"; other work {others:.2f} cores during the run" if (others := (results.get("load_watch") or {})
+                                                                  .get("others")) is not None else ""),
     ]
-    busy = one_minute_load(results["load_before"])
-    if busy is not None and busy > 0.5 * m["usable_cores"]:
-        lines.append(f"  **The machine was busy (1-min load {busy:g} on {m['usable_cores']} cores): indicative "
-                     f"numbers only; rerun the command on a quiet machine.**")
     lines += [
         f"- Settings: paper env and SAC (256x256, batch 256, buffer 300,000, Adam 1e-3, gamma 0.99, tau 1e-3, one "
         f"update per env step after 256 transitions); runs = 4 rewards x N/4 seeds (RFAC x N seeds when N is not a "
         f"multiple of 4); ours and rejax: {a['steps']} steps per compiled chunk, best (and median) of {a['chunks']} "
         f"timed chunks after the fill; floor: the bare `Trainer.update` vmapped over the runs, {a['steps']} per "
         f"call on random minibatches, its calls alternating with ours in one process; SB3: concurrent learners "
-        f"(processes x torch threads above), one {a['sb3_seconds']:g} s window each after {SB3_WARMUP} steps past "
-        f"learning_starts, rates summed (for runs > processes an upper bound of that many SB3 learners).",
+        f"(processes x torch threads above), {a['chunks']} windows of {a['sb3_seconds']:g} s after {SB3_WARMUP} "
+        f"steps past learning_starts, rates summed per window, best (and median) window (for runs > processes an "
+        f"upper bound of that many SB3 learners). Ours, rejax and SB3 in processes of their own take turns: each "
+        f"one's set-up, then {a['chunks']} rounds of one timed chunk or window each, the others idle meanwhile.",
         "- Compile: `jit(...).lower(...).compile()` timed; peak RSS: `ru_maxrss` of each measuring process (ours "
         "and the floor share one).",
         SECTION_END]

@@ -6,8 +6,9 @@ import argparse
 import statistics
 import time
 
-from _common import log, peak_rss_mb, versions
-from _train_flops import aot_compile, analytic_update_flops, timed
+from _common import QUICK_SAC, log, peak_rss_mb, versions
+from _train_flops import aot_compile, analytic_update_flops, memory_of, timed
+from _turns import Turn
 
 RESULT_PREFIX = "RESULT_JSON "
 
@@ -33,6 +34,18 @@ def rate_summary(work: float, seconds: list[float]) -> dict:
     return {"seconds": seconds, "per_s": work / min(seconds), "per_s_median": work / statistics.median(seconds)}
 
 
+def sac_config(args: argparse.Namespace, **fields):
+    """The paper's SACConfig (``QUICK_SAC``'s tiny one under ``--quick``) with ``fields`` set."""
+    from jaxnav.sac import SACConfig
+
+    return SACConfig(**{**(QUICK_SAC if args.quick else {}), **fields})
+
+
+def turn_of(args: argparse.Namespace, name: str) -> Turn:
+    """This process's side of the parent's turns (no turns without ``--turns``)."""
+    return Turn(args.turns, args.turn_name or name, args.worker_index, args.timeout)
+
+
 def jax_versions() -> dict:
     """jax/jaxlib/flax/optax versions and the default backend of this interpreter."""
     import jax
@@ -50,7 +63,7 @@ def worker_peak(args: argparse.Namespace) -> dict:
     from jaxnav.sac import SACConfig, Trainer, sample_action
 
     out = {"versions": jax_versions()}
-    n = 1024 if args.quick else 2048
+    n = 256 if args.quick else 2048
     a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
     b = jax.random.normal(jax.random.PRNGKey(1), (n, n), jnp.float32)
     dot = jax.jit(jnp.dot)
@@ -71,7 +84,7 @@ def worker_peak(args: argparse.Namespace) -> dict:
     log(f"fp32 matmul: {out['matmul_large']['gflops']:.1f} GFLOP/s at {n}^3, "
         f"{out['matmul_256']['gflops']:.1f} GFLOP/s at 256^3")
 
-    config = SACConfig()
+    config = sac_config(args)
     env, params = jaxnav.make("paper", max_steps=config.batch_size)
     batched, keys, _ = build_runs(params, ["RFAC"], [0])
     # Only the learner's shapes matter here: a one-episode config keeps the buffer small.
@@ -96,6 +109,7 @@ def worker_peak(args: argparse.Namespace) -> dict:
                                             jnp.zeros(env.action_size), env_params)[3]
     out["analytic"] = analytic_update_flops(env.observation_size, env.action_size, tuple(config.hidden),
                                             config.batch_size)
+    out["sizes"] = {"hidden": list(config.hidden), "batch_size": config.batch_size}
     out["peak_rss_mb"] = peak_rss_mb()
     return out
 
@@ -149,14 +163,15 @@ def worker_jax(args: argparse.Namespace) -> dict:
     import jax.numpy as jnp
     import jaxnav
     from jaxnav.experiment.runs import build_runs
-    from jaxnav.sac import SACConfig, Trainer
+    from jaxnav.sac import Trainer
 
     runs, steps, chunks = args.worker_runs, args.steps, args.chunks
     rewards, seeds = run_layout(runs)
     env, params = jaxnav.make("paper")
     batched, keys, spec = build_runs(params, rewards, seeds)
-    config = SACConfig(chunk_steps=steps)
+    config = sac_config(args, chunk_steps=steps)
     trainer = Trainer(config, env, batched)
+    turn = turn_of(args, "jax")
     out = {"runs": runs, "rewards": rewards, "seeds": seeds, "steps": steps, "chunks": chunks,
            "capacity": config.capacity, "batch_size": config.batch_size, "hidden": list(config.hidden),
            "min_fill": config.min_fill, "versions": jax_versions(), "state_bytes": trainer.estimate_bytes()}
@@ -167,26 +182,22 @@ def worker_jax(args: argparse.Namespace) -> dict:
     out["buffer_bytes"] = sum(x.size * x.dtype.itemsize for x in buffer_leaves)
     out["largest_buffer_column_bytes"] = max(x.size * x.dtype.itemsize for x in buffer_leaves)
 
-    # ours: compile the Trainer's own jitted chunk ahead of time, so compile time is separate.
-    jitted = getattr(trainer, "_chunk", None)
-    if jitted is not None and hasattr(jitted, "lower"):
-        compiled, out["ours_compile_s"], out["ours_xla_memory"], _ = aot_compile(jitted, states, trainer.inputs)
+    # ours: the Trainer's own chunk, compiled ahead of time through its public API (so compile time is apart
+    # and a changed chunk signature cannot leave this benchmark behind); XLA's sizes from that executable.
+    out["ours_compile_s"] = trainer.compile(states)
+    out["ours_xla_memory"] = memory_of(getattr(trainer, "_compiled", None))
 
-        def ours_chunk(s):
-            """One compiled chunk of every run (donates ``s``)."""
-            return compiled(s, trainer.inputs)
-    else:  # the Trainer changed shape: fall back to its public chunk, compile = first call - steady call
-        ours_chunk, compiled = trainer.chunk, None
-        out["ours_compile_s"], out["ours_xla_memory"] = None, None
-    log(f"{runs} runs: ours compiled in {out['ours_compile_s'] or float('nan'):.1f} s")
+    def ours_chunk(s):
+        """One compiled chunk of ``steps`` env steps of every run (donates ``s``)."""
+        return trainer.chunk(s)
+
+    log(f"{runs} runs: ours compiled in {out['ours_compile_s']:.1f} s")
 
     # Fill every buffer past a minibatch; from then on every step of every run updates.
     t0 = time.perf_counter()
-    first_call = None
     filled_chunks = 0
     while True:
-        states, secs = timed(ours_chunk, states)
-        first_call = secs if first_call is None else first_call
+        states, _ = timed(ours_chunk, states)
         filled_chunks += 1
         if int(jnp.min(states.buffer.size)) >= config.min_fill:
             break
@@ -204,14 +215,17 @@ def worker_jax(args: argparse.Namespace) -> dict:
     floor_c, out["floor_compile_s"], out["floor_xla_memory"], _ = aot_compile(floor_jit, learner0, key, pool, hyper)
     log(f"{runs} runs: floor compiled in {out['floor_compile_s']:.1f} s")
     learner, key, _ = jax.block_until_ready(floor_c(learner0, key, pool, hyper))  # warm-up
+    turn.end(0)
 
     steps_before = int(jnp.sum(states.total_steps))
     ours_s, floor_s = [], []
     for i in range(chunks):
+        turn.begin(i + 1)
         (learner, key, losses), secs = timed(floor_c, learner, key, pool, hyper)
         floor_s.append(secs)
         states, secs = timed(ours_chunk, states)
         ours_s.append(secs)
+        turn.end(i + 1)
         log(f"{runs} runs: chunk {i + 1}/{chunks}: ours {runs * steps / ours_s[-1]:.1f} steps/s, "
             f"floor {runs * steps / floor_s[-1]:.1f} updates/s")
     done = int(jnp.sum(states.total_steps)) - steps_before
@@ -221,10 +235,10 @@ def worker_jax(args: argparse.Namespace) -> dict:
     out["finite_floor_losses"] = bool(jnp.all(jnp.isfinite(losses)))
     out["ours"] = rate_summary(done / chunks, ours_s)
     out["floor"] = rate_summary(runs * steps, floor_s)
-    if compiled is None:
-        out["ours_compile_s"] = max(0.0, first_call - min(ours_s))
     if not args.skip_pieces:
+        turn.begin(chunks + 1)
         out["pieces"] = time_pieces(trainer, env, states, runs, steps, chunks)
+        turn.end(chunks + 1)
     out["peak_rss_mb"] = peak_rss_mb()
     return out
 
@@ -298,7 +312,7 @@ def time_pieces(trainer, env, states, runs: int, steps: int, chunks: int) -> dic
 
 
 def worker_sb3(args: argparse.Namespace) -> dict:
-    """One SB3 SAC learner on the gymnasium adapter, timed over the shared window."""
+    """One SB3 SAC learner on the gymnasium adapter, timed over ``--chunks`` windows, each on its turn."""
     import torch
 
     torch.set_num_threads(args.worker_threads)
@@ -306,9 +320,8 @@ def worker_sb3(args: argparse.Namespace) -> dict:
     from stable_baselines3.common.callbacks import BaseCallback
 
     from jaxnav.gymnasium_env import GymnasiumNavEnv
-    from jaxnav.sac import SACConfig
 
-    config = SACConfig()
+    config = sac_config(args)
     rewards, seeds = run_layout(args.worker_runs)
     labels = [(r, s) for r in rewards for s in seeds]
     reward, seed = labels[args.worker_index % len(labels)]
@@ -319,46 +332,50 @@ def worker_sb3(args: argparse.Namespace) -> dict:
                 ent_coef="auto_1.0", target_entropy=-float(env.action_space.shape[0]),
                 policy_kwargs={"net_arch": list(config.hidden)}, device="cpu", seed=seed, verbose=0)
     setup_s = time.perf_counter() - t0
-    barrier, index, seconds = args.barrier, args.worker_index, args.sb3_seconds
+    turn, seconds, windows = turn_of(args, "sb3"), args.sb3_seconds, args.chunks
     warm = config.batch_size + SB3_WARMUP
 
-    class Window(BaseCallback):
-        """Counts env steps (each followed by one update) inside the shared timed window, then stops."""
+    class Windows(BaseCallback):
+        """Counts env steps (each followed by one update) in ``windows`` timed windows, each of ``seconds`` and
+        opened on its turn; learning stops after the last."""
 
         def __init__(self):
             """Nothing timed yet."""
             super().__init__()
-            self.start = None
-            self.start_steps = 0
-            self.rate = None
-            self.steps = 0
-            self.elapsed = 0.0
+            self.window = 0  # the window open (0 during the warm-up)
+            self.start = self.start_steps = None
+            self.steps, self.seconds = [], []
+
+        def _open(self) -> None:
+            """Wait for the next window's turn and start its clock."""
+            self.window += 1
+            turn.begin(self.window)
+            self.start, self.start_steps = time.perf_counter(), self.num_timesteps
 
         def _on_step(self) -> bool:
-            """Open the window after the warm-up (and the barrier), close it after ``seconds``."""
-            if self.start is None:
+            """Open the first window after the warm-up, close each after ``seconds``."""
+            if self.window == 0:
                 if self.num_timesteps < warm:
                     return True
-                if barrier is not None:
-                    (barrier / f"ready-{index}").touch()
-                    deadline = time.time() + 900
-                    while not (barrier / "go").exists():
-                        if time.time() > deadline:
-                            raise RuntimeError("SB3 barrier timed out")
-                        time.sleep(0.01)
-                self.start, self.start_steps = time.perf_counter(), self.num_timesteps
+                turn.end(0)
+                self._open()
                 return True
-            self.elapsed = time.perf_counter() - self.start
-            if self.elapsed >= seconds:
-                self.steps = self.num_timesteps - self.start_steps
-                self.rate = self.steps / self.elapsed
+            elapsed = time.perf_counter() - self.start
+            if elapsed < seconds:
+                return True
+            self.steps.append(self.num_timesteps - self.start_steps)
+            self.seconds.append(elapsed)
+            turn.end(self.window)
+            if self.window == windows:
                 return False
+            self._open()
             return True
 
-    window = Window()
-    model.learn(total_timesteps=10 ** 9, callback=window)
+    cb = Windows()
+    model.learn(total_timesteps=10 ** 9, callback=cb)
+    rates = [n / s for n, s in zip(cb.steps, cb.seconds)]
     return {"reward": reward, "seed": seed, "threads": args.worker_threads, "setup_s": setup_s,
-            "steps": window.steps, "seconds": window.elapsed, "per_s": window.rate,
+            "steps": cb.steps, "seconds": cb.seconds, "rates": rates, "per_s": max(rates),
             "updates": int(model._n_updates), "peak_rss_mb": peak_rss_mb(),
             "versions": versions("stable-baselines3", "torch", "gymnasium")}
 
@@ -373,7 +390,6 @@ def worker_rejax(args: argparse.Namespace) -> dict:
 
     import jaxnav
     from jaxnav.experiment.runs import build_runs
-    from jaxnav.sac import SACConfig
 
     class GymnaxNav(environment.Environment):
         """``NavEnv`` with gymnax's pre-1.0 API: step_env returns (obs, state, reward, done, info)."""
@@ -414,7 +430,7 @@ def worker_rejax(args: argparse.Namespace) -> dict:
     rewards, seeds = run_layout(runs)
     nav, params = jaxnav.make("paper")
     batched, keys, _ = build_runs(params, rewards, seeds)
-    config = SACConfig()
+    config = sac_config(args)
     env = GymnaxNav(nav, params)
     algo = rejax.SAC.create(
         env=env, env_params=params, hidden_layer_sizes=tuple(config.hidden), batch_size=config.batch_size,
@@ -449,11 +465,15 @@ def worker_rejax(args: argparse.Namespace) -> dict:
             break
     ts, _ = timed(compiled, ts, batched)
     out["fill_chunks"], out["fill_s"] = fill + 1, time.perf_counter() - t0
+    turn = turn_of(args, "rejax")
+    turn.end(0)
     before = int(jnp.sum(ts.global_step))
     secs = []
     for i in range(chunks):
+        turn.begin(i + 1)
         ts, s = timed(compiled, ts, batched)
         secs.append(s)
+        turn.end(i + 1)
         log(f"{runs} runs: rejax chunk {i + 1}/{chunks}: {runs * steps / s:.1f} steps/s")
     done = int(jnp.sum(ts.global_step)) - before
     out["rejax"] = rate_summary(done / chunks, secs)

@@ -18,8 +18,8 @@ each step carrying one SAC update.
   with the same sizes, batch, lr, gamma, tau, buffer, ``train_freq=1``, ``gradient_steps=1``,
   ``learning_starts=256``, ``ent_coef="auto_1.0"``, ``target_entropy=-2``. N runs are N independent
   learners: ``min(N, --sb3-procs)`` concurrent processes (default: one per usable core), each with
-  ``cores // processes`` torch threads, timed over the same ``--sb3-seconds`` window (a file barrier
-  starts them together); the total is the sum of their rates. More processes than cores cannot add
+  ``cores // processes`` torch threads, timed over ``--chunks`` windows of ``--sb3-seconds`` that
+  they run together; a window's total is the sum of their rates. More processes than cores cannot add
   throughput on a CPU, so for N > cores this is an upper bound of N concurrent SB3 learners.
 * rejax: ``rejax.SAC`` 0.1.3 (pure JAX) on a gymnax adapter of ``NavEnv`` written below, with
   hidden (256, 256), batch 256, lr 1e-3 (one rate for actor, critics and temperature, rejax's only
@@ -28,13 +28,15 @@ each step carrying one SAC update.
   own reward weights) in a ``lax.scan`` like ours; rejax's periodic evaluation is not run.
   rejax's collect step unpacks gymnax's pre-1.0 five-tuple ``step``; it lives in its own venv that
   reuses the main environment's jax/jaxlib/flax/optax (so both JAX measurements use the same XLA)
-  and never changes them::
+  and never changes them, made by ``python benchmarks/make_peer_venvs.py``. It runs in a subprocess
+  of the interpreter ``benchmarks/_peers.py`` finds (``--rejax-python``, ``$REJAX_PYTHON``, that
+  venv, or this interpreter if it has rejax) with this checkout's jaxnav first on its path; without
+  one it is skipped, saying why.
 
-      python -m venv --system-site-packages ~/venvs/rejax
-      ~/venvs/rejax/bin/pip install rejax==0.1.3 "gymnax<1.0"
-      ~/venvs/rejax/bin/pip install -e . --no-deps    # jaxnav, from the repository root
-
-  The rejax part runs in a subprocess of ``--rejax-python`` (default ``$REJAX_PYTHON``; skipped without one).
+Ours, rejax and SB3 run in processes of their own, started together, and take turns (``_turns.py``): each
+part's set-up (compile, buffer fill, SB3's warm-up) in turn, then ``--chunks`` rounds in which each part runs
+one timed chunk (ours: one floor call and one chunk; SB3: one window) while the others sleep. Every ratio so
+comes from one run with ours and its peer alternated.
 
 Also reported: FLOPs per update (counted analytically from the layer sizes, cross-checked with XLA's
 ``cost_analysis()``), achieved GFLOP/s against this machine's fp32 matmul rate measured here (one
@@ -43,14 +45,14 @@ large ``jnp.dot``, and a chain of 256x256x256 products, the update's own shape),
 (``resource.getrusage``), XLA's temporary allocation of each compiled program, and a breakdown of
 ours into pieces timed alone (update = the floor, policy + env step, buffer add + sample).
 
-Each part runs in its own subprocess. SB3 needs the ``bench`` extra (``pip install -e .[bench]``;
-it pins ``torch==2.13.0``, the CPU wheel).
+SB3 needs the ``bench`` extra (``pip install -e .[bench]``; it pins ``torch==2.13.0``, the CPU wheel);
+without it SB3 is skipped, saying why. ``--record`` refuses a busy machine (``_common.LoadWatch``).
 
 Usage (from the repository root)::
 
     python benchmarks/train_throughput.py                # 1, 4 and 16 runs, all four implementations
     python benchmarks/train_throughput.py --record       # ... and update the train section of RESULTS.md
-    python benchmarks/train_throughput.py --quick        # smoke test: 1 and 4 runs, short timings
+    python benchmarks/train_throughput.py --quick        # smoke test of the script: a tiny SAC, seconds
     python benchmarks/train_throughput.py --runs 4 --skip-sb3 --skip-rejax
     python benchmarks/train_throughput.py --json out.json   # ... later: --report-from out.json --record
 """
@@ -59,22 +61,26 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import importlib.util
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import (REPO, command_line, cpu_model, git_state, load_average, log, positive_int_list,  # noqa: E402
-                     set_log_role, usable_cores, write_section)
+from _common import (REFUSED, REPO, LoadWatch, add_record_flags, command_line, cpu_model,  # noqa: E402
+                     finish_record, git_state, log, peer_env, positive_int_list, refuse_busy_start,
+                     refuse_quick_record, set_log_role, usable_cores, write_section)
+from _peers import peer_python  # noqa: E402
 from _train_report import (SECTION_BEGIN, SECTION_END, diagnosis, flops_lines, format_record,  # noqa: E402
                            format_tables, rows, verdicts)
 from _train_workers import (RESULT_PREFIX, worker_jax, worker_peak, worker_rejax,  # noqa: E402
                             worker_sb3)
+from _turns import Turn, Turns  # noqa: E402
 RESULTS_PATH = REPO / "benchmarks" / "RESULTS.md"
 
 
@@ -86,27 +92,28 @@ parse_runs = positive_int_list("--runs")
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface (the worker flags are internal)."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--runs", type=parse_runs, default=None, help="parallel runs to measure (default 1,4,16; quick 1,4)")
+    p.add_argument("--runs", type=parse_runs, default=None, help="parallel runs to measure (default 1,4,16; quick 4)")
     p.add_argument("--steps", type=int, default=None,
                    help="env steps per compiled chunk for ours and rejax, updates per call for the floor "
-                        "(default 64; quick 16)")
-    p.add_argument("--chunks", type=int, default=None, help="timed chunks per measurement (default 3; quick 2)")
+                        "(default 64; quick 8)")
+    p.add_argument("--chunks", type=int, default=None,
+                   help="rounds of turns: timed chunks (SB3: windows) per part (default 3; quick 2)")
     p.add_argument("--skip-sb3", action="store_true", help="do not measure stable-baselines3")
     p.add_argument("--skip-rejax", action="store_true", help="do not measure rejax")
     p.add_argument("--skip-pieces", action="store_true", help="do not time ours' pieces (policy + env, buffer)")
     p.add_argument("--rejax-python", default=None,
                    help="interpreter with rejax installed (default $REJAX_PYTHON; rejax is skipped without one)")
     p.add_argument("--sb3-seconds", type=float, default=None,
-                   help="length of SB3's timed window (default 20; quick 4)")
+                   help="length of each of SB3's timed windows (default 10; quick 0.5)")
     p.add_argument("--sb3-procs", type=int, default=None,
                    help="most concurrent SB3 processes (default: the usable cores)")
     p.add_argument("--sb3-threads", type=int, default=None,
                    help="torch threads per SB3 process (default cores // processes; with one process the "
                         "faster of all cores and 1)")
     p.add_argument("--timeout", type=float, default=3600.0, help="seconds before a measuring subprocess is abandoned")
-    p.add_argument("--quick", action="store_true", help="smoke test: runs 1,4, short chunks and windows")
-    p.add_argument("--record", action="store_true",
-                   help=f"write/update the train section of {RESULTS_PATH.relative_to(REPO)}")
+    p.add_argument("--quick", action="store_true",
+                   help="smoke test of the script: 4 runs of a tiny SAC (_common.QUICK_SAC), short chunks and windows")
+    add_record_flags(p, f"the train section of {RESULTS_PATH.relative_to(REPO)}")
     p.add_argument("--results", type=Path, default=RESULTS_PATH, help="the file that --record updates")
     p.add_argument("--json", type=Path, default=None, help="also write every raw measurement to this JSON file")
     p.add_argument("--report-from", type=Path, default=None,
@@ -117,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--worker-index", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--worker-threads", type=int, default=1, help=argparse.SUPPRESS)
     p.add_argument("--worker-out", type=Path, default=None, help=argparse.SUPPRESS)
-    p.add_argument("--barrier", type=Path, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--turns", type=Path, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--turn-name", default=None, help=argparse.SUPPRESS)
     return p
 
 
@@ -125,13 +133,13 @@ def resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
     """Fill in the --quick-dependent defaults and check the numbers."""
     q = args.quick
     if args.runs is None:
-        args.runs = [1, 4] if q else [1, 4, 16]
+        args.runs = [4] if q else [1, 4, 16]
     if args.steps is None:
-        args.steps = 16 if q else 64
+        args.steps = 8 if q else 64
     if args.chunks is None:
         args.chunks = 2 if q else 3
     if args.sb3_seconds is None:
-        args.sb3_seconds = 4.0 if q else 20.0
+        args.sb3_seconds = 0.5 if q else 10.0
     if args.sb3_procs is None:
         args.sb3_procs = usable_cores()
     if args.steps < 1 or args.chunks < 1 or args.sb3_seconds <= 0 or args.sb3_procs < 1:
@@ -144,7 +152,8 @@ def resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
 def worker_command(python: str, kind: str, args: argparse.Namespace, out: Path, **extra) -> list[str]:
     """The command line of one measuring subprocess."""
     cmd = [python, str(Path(__file__).resolve()), "--worker", kind, "--worker-out", str(out),
-           "--steps", str(args.steps), "--chunks", str(args.chunks), "--sb3-seconds", str(args.sb3_seconds)]
+           "--steps", str(args.steps), "--chunks", str(args.chunks), "--sb3-seconds", str(args.sb3_seconds),
+           "--timeout", str(args.timeout)]
     if args.quick:
         cmd.append("--quick")
     if args.skip_pieces:
@@ -155,12 +164,12 @@ def worker_command(python: str, kind: str, args: argparse.Namespace, out: Path, 
 
 
 def run_worker(python: str, kind: str, args: argparse.Namespace, tmp: Path, **extra) -> dict:
-    """Run one measurement in a subprocess; its JSON result, or {"error": ...}."""
+    """Run one measurement in a subprocess on its own; its JSON result, or {"error": ...}."""
     out = tmp / f"{kind}-{extra.get('worker_runs', 0)}-{extra.get('worker_index', 0)}.json"
     cmd = worker_command(python, kind, args, out, **extra)
     log(f"running {kind} {extra or ''}")
     try:
-        proc = subprocess.run(cmd, cwd=REPO, timeout=args.timeout, stdout=sys.stderr)
+        proc = subprocess.run(cmd, cwd=REPO, env=peer_env(), timeout=args.timeout, stdout=sys.stderr)
     except subprocess.TimeoutExpired:
         return {"error": f"timed out after {args.timeout:g} s"}
     if proc.returncode != 0 or not out.exists():
@@ -168,97 +177,130 @@ def run_worker(python: str, kind: str, args: argparse.Namespace, tmp: Path, **ex
     return json.loads(out.read_text())
 
 
-def run_sb3_group(args: argparse.Namespace, runs: int, procs: int, threads: int, tmp: Path) -> dict:
-    """``procs`` concurrent SB3 learners with ``threads`` torch threads each, started together; summed rate."""
-    barrier = Path(tempfile.mkdtemp(prefix=f"sb3-{runs}-{threads}-", dir=tmp))
-    children = []
-    for i in range(procs):
-        out = barrier / f"out-{i}.json"
-        cmd = worker_command(sys.executable, "sb3", args, out, worker_runs=runs, worker_index=i,
-                             worker_threads=threads, barrier=barrier)
-        children.append((subprocess.Popen(cmd, cwd=REPO, stdout=sys.stderr), out))
-    log(f"SB3, {runs} runs: {procs} processes x {threads} torch threads; waiting for the warm-up")
-    deadline = time.time() + args.timeout
-    while len(list(barrier.glob("ready-*"))) < procs:
-        if any(p.poll() is not None for p, _ in children) or time.time() > deadline:
-            break
-        time.sleep(0.05)
-    (barrier / "go").touch()
-    results, errors = [], []
-    for p, out in children:
-        try:
-            code = p.wait(timeout=max(1.0, deadline - time.time()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            code = "timeout"
-        if code == 0 and out.exists():
-            results.append(json.loads(out.read_text()))
-        else:
-            errors.append(f"process exit {code}")
-    if errors or not results or any(r.get("per_s") is None for r in results):
-        return {"error": "; ".join(errors) or "no timed window", "processes": results}
-    rate = sum(r["per_s"] for r in results)
-    log(f"SB3, {runs} runs, {procs} x {threads}: {rate:.1f} steps/s")
-    return {"runs": runs, "processes_run": procs, "threads": threads, "per_s": rate, "per_process": results,
-            "peak_rss_mb_max": max(r["peak_rss_mb"] for r in results), "versions": results[0]["versions"]}
-
-
-def run_sb3(args: argparse.Namespace, runs: int, tmp: Path) -> dict:
-    """SB3 with ``runs`` learners: ``min(runs, --sb3-procs)`` processes; with one process, the faster of
-    all-cores and one torch thread (torch's thread pool can collapse on a loaded machine)."""
+def sb3_candidates(args: argparse.Namespace, runs: int) -> tuple[int, list[int]]:
+    """SB3's processes for ``runs`` learners, ``min(runs, --sb3-procs)``, and the torch threads to try: one process
+    tries all cores and one thread (torch's thread pool can collapse on a loaded machine)."""
     cores = usable_cores()
     procs = min(runs, args.sb3_procs)
     if args.sb3_threads:
-        candidates = [args.sb3_threads]
-    elif procs == 1 and cores > 1:
-        candidates = [cores, 1]
-    else:
-        candidates = [max(1, cores // procs)]
-    trials = [run_sb3_group(args, runs, procs, t, tmp) for t in candidates]
-    good = [t for t in trials if "error" not in t]
+        return procs, [args.sb3_threads]
+    if procs == 1 and cores > 1:
+        return procs, [cores, 1]
+    return procs, [max(1, cores // procs)]
+
+
+def measure_runs(args: argparse.Namespace, runs: int, py_rejax: str | None, sb3: bool, tmp: Path) -> dict:
+    """Ours and the floor, rejax and SB3 at ``runs`` runs, each in its processes, taking turns: every part's
+    set-up in turn, then ``--chunks`` rounds of one timed chunk (SB3: window) each, then ours' pieces."""
+    folder = Path(tempfile.mkdtemp(prefix=f"turns-{runs}-", dir=tmp))
+    turns = Turns(folder, args.timeout)
+    parts: dict[str, list[tuple[subprocess.Popen, Path]]] = {}
+
+    def start(name: str, python: str, kind: str, count: int = 1, **extra) -> None:
+        """Start ``count`` processes of participant ``name``."""
+        procs = []
+        for i in range(count):
+            out = folder / f"{name}-{i}.json"
+            cmd = worker_command(python, kind, args, out, worker_runs=runs, worker_index=i, turns=folder,
+                                 turn_name=name, **extra)
+            procs.append((subprocess.Popen(cmd, cwd=REPO, env=peer_env(), stdout=sys.stderr), out))
+        parts[name] = procs
+
+    start("jax", sys.executable, "jax")
+    if py_rejax:
+        start("rejax", py_rejax, "rejax")
+    procs, threads = sb3_candidates(args, runs)
+    if sb3:
+        for t in threads:
+            start(f"sb3-{t}", sys.executable, "sb3", procs, worker_threads=t)
+    failed: dict[str, str] = {}
+    last = {name: args.chunks for name in parts} | ({} if args.skip_pieces else {"jax": args.chunks + 1})
+    for phase in range(max(last.values()) + 1):
+        for name, group in parts.items():
+            if name in failed or phase > last[name]:
+                continue
+            log(f"{runs} runs: {name}, {'set-up' if phase == 0 else f'turn {phase}'}")
+            if not turns.grant(name, phase, [p for p, _ in group]):
+                failed[name] = f"stopped in its {'set-up' if phase == 0 else f'turn {phase}'}"
+                for p, _ in group:
+                    p.kill()
+    results = {}
+    for name, group in parts.items():
+        outs = []
+        for p, out in group:
+            try:
+                code = p.wait(timeout=args.timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                code = "timeout"
+            if code != 0 or not out.exists():
+                failed.setdefault(name, f"exit status {code}")
+            else:
+                outs.append(json.loads(out.read_text()))
+        results[name] = {"error": failed[name]} if name in failed else outs
+    measured = {"jax": results["jax"] if "error" in results["jax"] else results["jax"][0]}
+    if py_rejax:
+        measured["rejax"] = results["rejax"] if "error" in results["rejax"] else results["rejax"][0]
+    if sb3:
+        measured["sb3"] = sb3_summary(runs, procs, {t: results[f"sb3-{t}"] for t in threads})
+    return measured
+
+
+def sb3_summary(runs: int, procs: int, trials: dict[int, list[dict] | dict]) -> dict:
+    """SB3's rate at ``runs``: per thread count, the total over its processes of each window; the best window of
+    the best thread count."""
+    good = {t: r for t, r in trials.items() if "error" not in r}
     if not good:
-        return trials[0]
-    best = dict(max(good, key=lambda t: t["per_s"]))
-    best["thread_trials"] = {str(t["threads"]): t["per_s"] for t in good}
-    return best
+        return next(iter(trials.values()))
+    totals = {t: [sum(w) for w in zip(*(q["rates"] for q in r))] for t, r in good.items()}
+    best = max(good, key=lambda t: max(totals[t]))
+    per_process = good[best]
+    rate = max(totals[best])
+    log(f"SB3, {runs} runs, {procs} x {best}: {rate:.1f} steps/s")
+    return {"runs": runs, "processes_run": procs, "threads": best, "per_s": rate,
+            "per_s_median": statistics.median(totals[best]), "per_process": per_process,
+            "thread_trials": {str(t): max(v) for t, v in totals.items()},
+            "peak_rss_mb_max": max(q["peak_rss_mb"] for q in per_process), "versions": per_process[0]["versions"]}
 
 
-def rejax_python(args: argparse.Namespace) -> str | None:
-    """The interpreter that has rejax: --rejax-python, then $REJAX_PYTHON (None if neither)."""
-    for candidate in (args.rejax_python, os.environ.get("REJAX_PYTHON")):
-        if candidate and Path(candidate).exists():
-            return candidate
-    return None
-
-
-def measure(args: argparse.Namespace, argv: list[str]) -> dict:
-    """Run every part in its subprocess; the raw results."""
+def measure(args: argparse.Namespace, argv: list[str], watch: LoadWatch) -> dict:
+    """Run every part in its subprocesses, taking turns; the raw results."""
     results = {"command": command_line(__file__, argv),
                "commit": git_state(["jaxnav", "benchmarks/train_throughput.py"]),
                "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
                "machine": {"cpu": cpu_model(), "logical_cores": os.cpu_count(), "usable_cores": usable_cores(),
                            "python": platform.python_version(), "platform": platform.platform()},
-               "load_before": load_average(),
+               "load_before": watch.before,
                "args": {k: getattr(args, k) for k in ("runs", "steps", "chunks", "sb3_seconds", "sb3_procs", "quick")},
-               "jax": {}, "rejax": {}, "sb3": {}}
+               "jax": {}, "rejax": {}, "sb3": {}, "skipped": {}}
     log(f"load before: {results['load_before']}")
-    py_rejax = None if args.skip_rejax else rejax_python(args)
-    if not args.skip_rejax and py_rejax is None:
-        results["rejax_missing"] = ("no rejax interpreter (tried --rejax-python, $REJAX_PYTHON); see the module "
-                                    "docstring for its venv")
-        log(results["rejax_missing"])
+    py_rejax = None
+    if args.skip_rejax:
+        results["skipped"]["rejax"] = "--skip-rejax"
+    else:
+        py_rejax, how = peer_python("rejax", args.rejax_python)
+        if py_rejax is None:
+            results["skipped"]["rejax"] = how
+        else:
+            log(f"rejax: {py_rejax} ({how})")
     results["rejax_python"] = py_rejax
+    sb3 = not args.skip_sb3
+    if args.skip_sb3:
+        results["skipped"]["SB3"] = "--skip-sb3"
+    elif importlib.util.find_spec("stable_baselines3") is None or importlib.util.find_spec("torch") is None:
+        sb3 = False
+        results["skipped"]["SB3"] = ("stable_baselines3 or torch is not importable by this interpreter; "
+                                     "pip install -e '.[bench]'")
     with tempfile.TemporaryDirectory(prefix="train_throughput-") as tmp_name:
         tmp = Path(tmp_name)
         results["peak"] = run_worker(sys.executable, "peak", args, tmp)
         for runs in args.runs:
-            results["jax"][str(runs)] = run_worker(sys.executable, "jax", args, tmp, worker_runs=runs)
-            if py_rejax:
-                results["rejax"][str(runs)] = run_worker(py_rejax, "rejax", args, tmp, worker_runs=runs)
-        if not args.skip_sb3:
-            for runs in args.runs:
-                results["sb3"][str(runs)] = run_sb3(args, runs, tmp)
-    results["load_after"] = load_average()
+            measured = measure_runs(args, runs, py_rejax, sb3, tmp)
+            for part, value in measured.items():
+                results[part][str(runs)] = value
+    watch.stop()
+    results["load_after"] = watch.after
+    results["load_watch"] = watch.as_dict()
     log(f"load after: {results['load_after']}")
     return results
 
@@ -270,9 +312,13 @@ def main(argv: list[str] | None = None) -> int:
     """Dispatch a worker, or run every measurement, print the tables and optionally record them."""
     argv = sys.argv[1:] if argv is None else list(argv)
     set_log_role("train_throughput")
-    args = resolve_defaults(build_parser().parse_args(argv))
+    parser = build_parser()
+    args = resolve_defaults(parser.parse_args(argv))
     if args.worker:
         set_log_role("train_throughput", f"{args.worker}{args.worker_runs if args.worker != 'peak' else ''}")
+        # Under turns, all of a worker's set-up (imports included) is its turn 0: the others' compile times stay
+        # their own.
+        Turn(args.turns, args.turn_name or args.worker, args.worker_index, args.timeout).begin(0)
         from jaxnav.experiment.workers import pin_to_assigned_core
 
         pin_to_assigned_core()  # as a train.py worker does, when workers_throughput.py gives it a core
@@ -284,10 +330,17 @@ def main(argv: list[str] | None = None) -> int:
             print(RESULT_PREFIX + json.dumps(result))
         return 0
 
+    refuse_quick_record(parser, args)
     if args.report_from:
         results = json.loads(args.report_from.read_text())
+        watch = LoadWatch(results.get("load_watch") or {"before": results["load_before"],
+                                                         "after": results["load_after"], "others": None})
+        refuse_quick_record(parser, argparse.Namespace(quick=results["args"].get("quick"), record=args.record,
+                                                        record_anyway=args.record_anyway))
     else:
-        results = measure(args, argv)
+        watch = LoadWatch()
+        refuse_busy_start(args, watch)
+        results = measure(args, argv, watch)
     table = rows(results)
     print("\nSAC training throughput (total env steps/s, one update per env step)\n")
     print(format_tables(results))
@@ -297,11 +350,16 @@ def main(argv: list[str] | None = None) -> int:
     for r in table:
         for part, err in r["errors"].items():
             print(f"{r['runs']} runs, {part}: not measured ({err})")
-    print(f"load before: {results['load_before']}\nload after:  {results['load_after']}")
+    for part, why in results.get("skipped", {}).items():
+        print(f"{part}: skipped ({why})")
+    print(watch.summary())
     if args.json and not args.report_from:
         args.json.write_text(json.dumps(results, indent=2))
+    marks = finish_record(args, watch)
+    if marks is None:
+        return REFUSED
     if args.record:
-        write_section(args.results, format_record(results), SECTION_BEGIN, SECTION_END)
+        write_section(args.results, format_record(results, marks), SECTION_BEGIN, SECTION_END)
         log(f"recorded in {args.results}")
     return 0
 

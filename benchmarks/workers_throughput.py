@@ -28,10 +28,11 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-from _common import REPO, baseline_checkout, command_line, cpu_model, git_state, positive_int_list, report_section
+from _common import (REPO, baseline_checkout, command_line, cpu_model, git_state,
+                     peer_env, positive_int_list, report_section)
+from _turns import Turns
 
 RUNS = 4  # the four paper runs
 
@@ -88,7 +89,7 @@ def concurrent_workers(kind: str, workers: int, tmp: Path, extra: list[str], thr
     from jaxnav.experiment.workers import CORE_ENV, SINGLE_THREAD_XLA, started_on_core
 
     cores = usable_cores()
-    env = dict(os.environ, XLA_FLAGS=SINGLE_THREAD_XLA) if workers > 1 else dict(os.environ)
+    env = dict(peer_env(), XLA_FLAGS=SINGLE_THREAD_XLA) if workers > 1 else peer_env()
     barrier = Path(tempfile.mkdtemp(prefix=f"{kind}-{workers}-", dir=tmp))
     children = []
     for k in range(workers):
@@ -96,8 +97,8 @@ def concurrent_workers(kind: str, workers: int, tmp: Path, extra: list[str], thr
         command = [sys.executable, str(REPO / "benchmarks" / "train_throughput.py"), "--worker", kind,
                    "--worker-runs", str(RUNS // workers if kind == "jax" else RUNS), "--worker-index", str(k),
                    "--worker-threads", str(threads), "--worker-out", str(out), *extra]
-        if kind == "sb3":
-            command += ["--barrier", str(barrier)]
+        if kind == "sb3":  # its learners warm up, then run one timed window together
+            command += ["--turns", str(barrier), "--turn-name", "sb3", "--chunks", "1"]
         child_env = env
         if workers > 1 and one_core:
             command = started_on_core(cores[k % len(cores)], command[1:])
@@ -105,9 +106,10 @@ def concurrent_workers(kind: str, workers: int, tmp: Path, extra: list[str], thr
             child_env = dict(env, **{CORE_ENV: str(cores[k % len(cores)])})
         children.append((subprocess.Popen(command, cwd=REPO, env=child_env, stdout=subprocess.DEVNULL), out))
     if kind == "sb3":  # open the shared timing window once every learner is warm
-        while len(list(barrier.glob("ready-*"))) < workers and all(p.poll() is None for p, _ in children):
-            time.sleep(0.05)
-        (barrier / "go").touch()
+        turns = Turns(barrier)
+        for phase in (0, 1):
+            if not turns.grant("sb3", phase, [p for p, _ in children]):
+                break
     results = []
     for proc, out in children:
         if proc.wait() != 0 or not out.exists():
