@@ -6,12 +6,15 @@ parallel environments (default 1, 64, 1024, 4096).
 * ours: ``jaxnav.make("paper")`` (25 m x 25 m, 0.1 m cells, 36 beams, 20 m range), ``jit`` of a
   ``lax.scan`` over ``--steps`` steps of ``vmap(env.step)`` (auto-reset included); the map and params
   are passed as traced arguments, the way a trainer uses them.
-* JaxNav: ``jaxmarl.environments.jaxnav.JaxNav`` configured as close to ours as it allows: 1 agent,
+* JaxNav, our task: ``jaxmarl.environments.jaxnav.JaxNav`` configured as close to ours as it allows: 1 agent,
   our paper map as its ``Grid-Rand-Poly-Single`` map at ``cell_size=0.1`` (250 x 250 cells = 25 m), 36
   beams over the full circle, 20 m range sampled every 0.05 m (``lidar_range_resolution``, 400 points
   per beam), v and omega in [-1, 1] with no acceleration limit, dt 0.1 s, 300 steps, and the fixed
   start (15, 15, pi/2) / goal (5, 5) given to ``step`` as ``reset_state`` (its own random reset assumes
   1 m cells). Same jit/scan/vmap driver, ``--jaxmarl-steps`` steps per call.
+* JaxNav, its defaults: ``JaxNav()`` as its users get it (2 robots per env on a random 11 x 11 map of 1 m
+  cells, 200 beams of 6 m, its acceleration limits, 500 steps, its own random reset); the same driver, with
+  every robot's action random. Its column counts robot steps (env steps x 2), ours being one robot per env.
 * NumPy: ``tests/numpy_reference.py: NumpyNavEnv`` on the same grid; N environments are a Python loop
   over N instances (reset on terminated/truncated); each batch size runs for at most ``--steps`` sweeps
   and at most ``--numpy-seconds`` seconds, and the steps actually executed are counted.
@@ -19,23 +22,21 @@ parallel environments (default 1, 64, 1024, 4096).
 Each JAX measurement compiles first (trace + lower + compile, timed separately), runs once to warm up,
 then ``--repeats`` timed samples, each of enough back-to-back calls (``block_until_ready`` on each)
 to last ``--min-time`` seconds; the table reports the best sample (least disturbed by other processes
-on a shared machine) and the median.
+on a shared machine) and the median. Ours runs in this process, each JaxNav configuration in a process of its
+own, and they take turns (``_turns.py``): for each batch size, each one's set-up, then ``--repeats`` rounds of
+one timed sample each while the others sleep, so each ratio comes from one run with ours and JaxNav alternated.
 
-jaxmarl is not a dependency of the package: jaxmarl 0.2.0 needs gymnax, which pins gymnasium<1.4 and
-jax<0.12, so installing it into the main environment would replace its gymnasium. It lives in a venv
-that reuses the main environment's jax/jaxlib/flax (same XLA build for both measurements)::
-
-    python -m venv --system-site-packages ~/venvs/jaxmarl
-    ~/venvs/jaxmarl/bin/pip install jaxmarl==0.2.0
-
-If ``jaxmarl`` is importable by this interpreter the JaxNav part runs in-process; otherwise it runs
-in a subprocess of ``--jaxmarl-python`` (default: ``$JAXMARL_PYTHON``).
+jaxmarl is not a dependency of the package: jaxmarl 0.2.0 needs gymnax, which pins other gymnasium and jax
+ranges than jaxnav's. It lives in a venv that reuses the main environment's jax/jaxlib/flax (same XLA build for
+both measurements), made by ``python benchmarks/make_peer_venvs.py``; the interpreter is found as
+``benchmarks/_peers.py`` says (``--jaxmarl-python``, ``$JAXMARL_PYTHON``, that venv, or this interpreter if it
+has jaxmarl). Without one JaxNav is skipped, saying why.
 
 Usage::
 
     python benchmarks/env_throughput.py                 # full run, prints the tables
     python benchmarks/env_throughput.py --record        # ... and updates benchmarks/RESULTS.md
-    python benchmarks/env_throughput.py --quick         # smoke test (small batches, few steps)
+    python benchmarks/env_throughput.py --quick         # smoke test of the script (tiny batches, seconds)
 """
 
 from __future__ import annotations
@@ -59,13 +60,16 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import (REPO, command_line, cpu_model, git_state, load_average, positive_int_list,  # noqa: E402
-                     write_section)
+from _common import (REFUSED, REPO, LoadWatch, add_record_flags, command_line, cpu_model,  # noqa: E402
+                     finish_record, git_state, peer_env, positive_int_list, refuse_busy_start,
+                     refuse_quick_record, write_section)
+from _peers import peer_python  # noqa: E402
+from _turns import Turn, Turns  # noqa: E402
 RESULTS_PATH = REPO / "benchmarks" / "RESULTS.md"
 NUMPY_REFERENCE = REPO / "tests" / "numpy_reference.py"
 SECTION_BEGIN = "<!-- env_throughput:begin (written by benchmarks/env_throughput.py --record) -->"
 SECTION_END = "<!-- env_throughput:end -->"
-TARGET_RATIO, TARGET_BATCH = 100.0, 1024  # the issue's target: ours >= 100x JaxNav at 1024 envs
+TARGET_RATIO, TARGET_BATCH = 100.0, 1024  # the goal: ours >= 100x JaxNav (at our task's settings) at 1024 envs
 
 # The paper task (SPEC sections 1-2, Table 6), shared by the three implementations.
 START = (15.0, 15.0, float(np.pi / 2))
@@ -86,29 +90,29 @@ def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--batch-sizes", type=parse_batch_sizes, default=None,
-                   help="comma-separated numbers of parallel envs (default 1,64,1024,4096; quick: 1,64)")
+                   help="comma-separated numbers of parallel envs (default 1,64,1024,4096; quick: 1,8)")
     p.add_argument("--steps", type=int, default=None,
-                   help="scan length for ours, and the max sweeps for NumPy (default 100; quick: 10)")
+                   help="scan length for ours, and the max sweeps for NumPy (default 100; quick: 4)")
     p.add_argument("--jaxmarl-steps", type=int, default=None,
-                   help="scan length for JaxNav, which is ~100x slower (default 20; quick: 5)")
+                   help="scan length for JaxNav, which is ~100x slower (default 20; quick: 2)")
     p.add_argument("--repeats", type=int, default=None,
-                   help="timed calls per measurement after the warm-up (default 3; quick: 1)")
+                   help="timed samples per measurement after the warm-up (default 3; quick: 2)")
     p.add_argument("--min-time", type=float, default=None,
                    help="a JAX timed sample repeats the call until it lasts this many seconds (default 0.5; "
-                        "quick: 0.1)")
+                        "quick: 0.02)")
     p.add_argument("--numpy-seconds", type=float, default=None,
-                   help="time budget per batch size for the NumPy loop (default 5; quick: 1)")
+                   help="time budget per batch size for the NumPy loop (default 5; quick: 0.2)")
     p.add_argument("--seed", type=int, default=0, help="random seed for the actions")
     p.add_argument("--skip-jaxmarl", action="store_true", help="do not measure jaxmarl's JaxNav")
     p.add_argument("--skip-numpy", action="store_true", help="do not measure the NumPy reference")
     p.add_argument("--jaxmarl-python", default=None,
-                   help="interpreter with jaxmarl installed; the JaxNav part runs in a subprocess of it "
-                        "(default: in-process if jaxmarl is importable, else $JAXMARL_PYTHON)")
+                   help="interpreter with jaxmarl installed (default: $JAXMARL_PYTHON, the venv of "
+                        "benchmarks/make_peer_venvs.py, or this one if it has jaxmarl); JaxNav runs in its "
+                        "subprocesses")
     p.add_argument("--jaxmarl-timeout", type=float, default=3600.0,
                    help="seconds before the JaxNav subprocess is abandoned (default 3600)")
-    p.add_argument("--quick", action="store_true", help="smoke-test mode: small batches, few steps, 1 repeat")
-    p.add_argument("--record", action="store_true",
-                   help=f"write/update the env-throughput section of {RESULTS_PATH.relative_to(REPO)}")
+    p.add_argument("--quick", action="store_true", help="smoke test of the script: tiny batches, few steps, seconds")
+    add_record_flags(p, f"the env-throughput section of {RESULTS_PATH.relative_to(REPO)}")
     p.add_argument("--results", type=Path, default=RESULTS_PATH, help="the results file that --record updates")
     p.add_argument("--json", type=Path, default=None, help="also write all raw measurements to this JSON file")
     # Internal: the JaxNav measurement run inside the jaxmarl interpreter.
@@ -116,6 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grid", type=Path, default=None, help=argparse.SUPPRESS)
     p.add_argument("--resolution", type=float, default=0.1, help=argparse.SUPPRESS)
     p.add_argument("--worker-out", type=Path, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--jaxmarl-config", choices=["task", "defaults"], default="task", help=argparse.SUPPRESS)
+    p.add_argument("--turns", type=Path, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--turn-name", default=None, help=argparse.SUPPRESS)
     return p
 
 
@@ -123,17 +130,17 @@ def resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
     """Fill in the defaults that depend on --quick and validate the numbers."""
     quick = args.quick
     if args.batch_sizes is None:
-        args.batch_sizes = [1, 64] if quick else [1, 64, 1024, 4096]
+        args.batch_sizes = [1, 8] if quick else [1, 64, 1024, 4096]
     if args.steps is None:
-        args.steps = 10 if quick else 100
+        args.steps = 4 if quick else 100
     if args.jaxmarl_steps is None:
-        args.jaxmarl_steps = 5 if quick else 20
+        args.jaxmarl_steps = 2 if quick else 20
     if args.repeats is None:
-        args.repeats = 1 if quick else 3
+        args.repeats = 2 if quick else 3
     if args.min_time is None:
-        args.min_time = 0.1 if quick else 0.5
+        args.min_time = 0.02 if quick else 0.5
     if args.numpy_seconds is None:
-        args.numpy_seconds = 1.0 if quick else 5.0
+        args.numpy_seconds = 0.2 if quick else 5.0
     for name in ("steps", "jaxmarl_steps", "repeats"):
         if getattr(args, name) < 1:
             raise SystemExit(f"--{name.replace('_', '-')} must be at least 1")
@@ -143,21 +150,6 @@ def resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
 
 
 # -- machine description --------------------------------------------------------------------------
-
-def load_note(load: str, cores: int | None) -> str | None:
-    """A warning when the 1-minute load average exceeds half the cores (other work was running)."""
-    try:
-        one_minute = float(load.split("load average")[-1].strip(": ").split(",")[0])
-    except (ValueError, IndexError):
-        try:
-            one_minute = float(load.split()[1])  # "loadavg 0.10 0.20 ..."
-        except (ValueError, IndexError):
-            return None
-    if cores and one_minute > 0.5 * cores:
-        return (f"**The machine was busy (1-min load {one_minute:g} on {cores} cores): these numbers are "
-                f"indicative only; rerun the command on a quiet machine.**")
-    return None
-
 
 def jax_info() -> dict:
     """Versions and backend of the jax in this interpreter."""
@@ -189,54 +181,79 @@ def summarize(batch: int, steps: int, compile_s: float, times: list[float], call
             "steps_per_s_median": env_steps / statistics.median(times)}
 
 
-def time_jax_rollout(rollout, args: tuple, batch: int, steps: int, repeats: int, seed: int,
-                     min_time: float) -> dict:
-    """Compile ``rollout(key, *args)`` (timed), warm it up, then take ``repeats`` timed samples.
+class Rollouts:
+    """One implementation's timed rollouts, batch size by batch size: ``setup`` compiles (timed) and warms up a
+    batch size, each ``sample`` times one sample of it, ``row`` sums it up. A sample is enough back-to-back
+    calls (each blocked on) to last ``min_time`` seconds, so that sub-millisecond calls at small batch sizes are
+    not dominated by timer and dispatch noise. A failed batch size (e.g. out of memory) becomes an error row."""
 
-    A sample is enough back-to-back calls (each blocked on) to last ``min_time`` seconds, so that
-    sub-millisecond calls at small batch sizes are not dominated by timer and dispatch noise.
-    """
-    import jax
+    def __init__(self, name: str, build, steps: int, seed: int, min_time: float):
+        """``build(batch) -> (rollout, args)``, ``rollout(key, *args)`` scanning ``steps`` steps of the batch."""
+        self.name, self.build, self.steps, self.seed, self.min_time = name, build, steps, seed, min_time
 
-    t0 = time.perf_counter()
-    compiled = jax.jit(rollout).lower(jax.random.key(seed), *args).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(jax.random.key(seed), *args))  # warm-up
-    t0 = time.perf_counter()
-    jax.block_until_ready(compiled(jax.random.key(seed + 1), *args))
-    calls = max(1, min(10_000, math.ceil(min_time / max(time.perf_counter() - t0, 1e-6))))
-    times = []
-    for r in range(repeats):
-        keys = [jax.random.key(seed + 2 + r * calls + i) for i in range(calls)]
+    def setup(self, batch: int) -> None:
+        """Compile and warm up ``batch`` environments; size a sample."""
+        import jax
+
+        self.batch, self.times, self.error = batch, [], None
+        log(f"{self.name}: {batch} envs x {self.steps} steps")
+        try:
+            rollout, args = self.build(batch)
+            t0 = time.perf_counter()
+            self.compiled = jax.jit(rollout).lower(jax.random.key(self.seed), *args).compile()
+            self.compile_s = time.perf_counter() - t0
+            self.args = args
+            jax.block_until_ready(self.compiled(jax.random.key(self.seed), *args))  # warm-up
+            t0 = time.perf_counter()
+            jax.block_until_ready(self.compiled(jax.random.key(self.seed + 1), *args))
+            self.calls = max(1, min(10_000, math.ceil(self.min_time / max(time.perf_counter() - t0, 1e-6))))
+        except Exception as exc:  # keep the other measurements when one batch size fails (e.g. memory)
+            log(f"{self.name} failed at {batch} envs: {exc!r}")
+            self.error = repr(exc)[:300]
+
+    def sample(self, r: int) -> None:
+        """Time sample ``r`` (nothing after a failed set-up)."""
+        import jax
+
+        if self.error:
+            return
+        keys = [jax.random.key(self.seed + 2 + r * self.calls + i) for i in range(self.calls)]
         t0 = time.perf_counter()
         for key in keys:
-            out = compiled(key, *args)
+            out = self.compiled(key, *self.args)
             jax.block_until_ready(out)
-        times.append((time.perf_counter() - t0) / calls)
-    checksum = float(np.asarray(out[-1]))
-    if not np.isfinite(checksum):
-        raise FloatingPointError(f"non-finite checksum {checksum} at batch {batch}")
-    return summarize(batch, steps, compile_s, times, calls)
+        self.times.append((time.perf_counter() - t0) / self.calls)
+        checksum = float(np.asarray(out[-1]))
+        if not np.isfinite(checksum):
+            self.error = f"non-finite checksum {checksum} at batch {self.batch}"
+
+    def row(self) -> dict:
+        """Steps/s of this batch size (best and median sample), or its error."""
+        if self.error:
+            return {"batch": self.batch, "steps": self.steps, "error": self.error}
+        row = summarize(self.batch, self.steps, self.compile_s, self.times, self.calls)
+        log(f"{self.name}: {row['steps_per_s']:,.0f} steps/s")
+        return row
 
 
-def scan_rollout(step_batch, num_steps: int):
+def scan_rollout(step_batch, num_steps: int, action_shape: tuple[int, ...] = (2,)):
     """A function (key, state, *extra) -> (state, checksum) scanning ``num_steps`` batched random steps.
 
-    ``step_batch(keys, state, actions, *extra) -> (obs, state, reward)``; the checksum sums rewards and
-    observations so that nothing the step computes can be dropped as dead code.
+    ``step_batch(keys, state, actions, *extra) -> (obs, state, reward)`` with actions (batch, *action_shape); the
+    checksum sums rewards and observations so that nothing the step computes can be dropped as dead code.
     """
     import jax
     import jax.numpy as jnp
 
     def rollout(key, state, *extra):
-        """Scan ``num_steps`` steps of uniformly random actions in [-1, 1]^2 over the whole batch."""
+        """Scan ``num_steps`` steps of uniformly random actions in [-1, 1] over the whole batch."""
         batch = jax.tree_util.tree_leaves(state)[0].shape[0]
 
         def body(carry, _):
             """One batched step: fresh keys and actions, step, fold outputs into the checksum."""
             key, state, acc = carry
             key, k_act, k_step = jax.random.split(key, 3)
-            actions = jax.random.uniform(k_act, (batch, 2), minval=-1.0, maxval=1.0)
+            actions = jax.random.uniform(k_act, (batch, *action_shape), minval=-1.0, maxval=1.0)
             obs, state, reward = step_batch(jax.random.split(k_step, batch), state, actions, *extra)
             acc = acc + jnp.sum(reward) + jnp.sum(obs)
             return (key, state, acc), None
@@ -261,34 +278,33 @@ def paper_env():
     return env, params
 
 
-def bench_ours(batch_sizes: list[int], steps: int, repeats: int, seed: int, min_time: float) -> list[dict]:
-    """Steps/s of jaxnav's paper env at each batch size."""
+def ours_rollouts(steps: int, seed: int, min_time: float) -> Rollouts:
+    """jaxnav's paper env: batched step with auto-reset, the params shared (traced) across the batch."""
     import jax
 
     env, params = paper_env()
     step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
 
     def step_batch(keys, state, actions, params):
-        """Batched jaxnav step with auto-reset, params shared (traced) across the batch."""
+        """Batched jaxnav step with auto-reset."""
         obs, state, reward, _, _, _ = step(keys, state, actions, params)
         return obs, state, reward
 
-    rows = []
-    for batch in batch_sizes:
-        log(f"ours: {batch} envs x {steps} steps")
-        try:
-            _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(seed), batch), params)
-            row = time_jax_rollout(scan_rollout(step_batch, steps), (state, params), batch, steps, repeats, seed,
-                                   min_time)
-        except Exception as exc:  # keep the other measurements when one batch size fails (e.g. memory)
-            log(f"ours failed at {batch} envs: {exc!r}")
-            row = {"batch": batch, "steps": steps, "error": repr(exc)[:300]}
-        rows.append(row)
-        log(f"ours: {row.get('steps_per_s', float('nan')):,.0f} steps/s")
-    return rows
+    def build(batch):
+        """The rollout and its arguments at ``batch`` envs."""
+        _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(seed), batch), params)
+        return scan_rollout(step_batch, steps), (state, params)
+
+    return Rollouts("ours", build, steps, seed, min_time)
 
 
 # -- jaxmarl's JaxNav -----------------------------------------------------------------------------
+
+JAXMARL_CONFIGS = {  # how the table names each JaxNav configuration
+    "task": "JaxNav, our task",
+    "defaults": "JaxNav, its defaults",
+}
+
 
 def make_jaxmarl_env(grid: np.ndarray, resolution: float):
     """JaxNav with 1 agent, our map at ``resolution``, 36 beams, 20 m at 0.05 m, and the fixed start/goal state."""
@@ -316,109 +332,125 @@ def make_jaxmarl_env(grid: np.ndarray, resolution: float):
     return env, reset_state
 
 
-def jaxmarl_config(env) -> dict:
+def jaxmarl_config(env, which: str) -> dict:
     """The JaxNav settings that matter for the comparison, read back from the env object."""
     m = env.map_obj
-    return {"num_agents": env.num_agents, "map_id": "Grid-Rand-Poly-Single", "cell_size": float(m.cell_size),
+    return {"which": which, "num_agents": env.num_agents, "map": type(m).__name__, "cell_size": float(m.cell_size),
             "map_cells": [int(m.width), int(m.height)],
             "map_metres": [float(m.width * m.cell_size), float(m.height * m.cell_size)],
             "lidar_num_beams": int(env.lidar_num_beams), "lidar_max_range": float(env.lidar_max_range),
             "lidar_range_resolution": float(env.lidar_range_resolution),
             "lidar_samples_per_beam": int(env.lidar_ranges.shape[0]),
-            "lidar_angles": "linspace(-pi, pi, 36) + heading", "v_range": [env.min_v, env.max_v],
-            "w_range": [-env.max_w, env.max_w], "dt": env.dt, "max_steps": env.max_steps,
-            "agent_radius": env.rad, "reset": "fixed start (15, 15, pi/2), goal (5, 5) via step(reset_state=)"}
+            "v_range": [float(env.min_v), float(env.max_v)], "w_range": [-float(env.max_w), float(env.max_w)],
+            "acc_limits": [float(env.max_v_acc), float(env.max_w_acc)], "dt": float(env.dt),
+            "max_steps": int(env.max_steps), "agent_radius": float(env.rad),
+            "reset": ("fixed start (15, 15, pi/2), goal (5, 5) via step(reset_state=)" if which == "task" else
+                      "its own: a new random map, starts and goals (step's auto-reset)")}
 
 
-def bench_jaxmarl(grid: np.ndarray, resolution: float, batch_sizes: list[int], steps: int, repeats: int,
-                  seed: int, min_time: float) -> dict:
-    """Steps/s of jaxmarl's JaxNav at each batch size, with its configuration and versions."""
-    import importlib.metadata
-
+def jaxmarl_rollouts(which: str, grid: np.ndarray, resolution: float, steps: int, seed: int,
+                     min_time: float) -> tuple[Rollouts, dict]:
+    """JaxNav as configured for ``which`` ("task": ours, as close as it allows; "defaults": ``JaxNav()``, its
+    own map generator and reset) and its settings."""
     import jax
     import jax.numpy as jnp
+    from jaxmarl.environments.jaxnav import JaxNav
 
     warnings.filterwarnings("ignore", category=FutureWarning)  # jaxmarl's bool scatter in its lidar
-    env, reset_state = make_jaxmarl_env(grid, resolution)
-    agent = env.agents[0]
+    if which == "task":
+        env, reset_state = make_jaxmarl_env(grid, resolution)
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            env, reset_state = JaxNav(), None
+    agents = env.agents
 
-    def step_one(key, state, action, reset_state):
-        """One JaxNav step with auto-reset to the fixed start state."""
-        obs, state, reward, _, _ = env.step(key, state, {agent: action}, reset_state=reset_state)
-        return obs[agent], state, reward[agent]
+    def step_one(key, state, actions, reset_state):
+        """One JaxNav step of every agent with auto-reset (to the fixed start state for our task)."""
+        obs, state, reward, _, _ = env.step(key, state, {a: actions[i] for i, a in enumerate(agents)},
+                                            reset_state=reset_state)
+        return (jnp.stack([obs[a] for a in agents]), state, sum(reward[a] for a in agents))
 
     step_batch = jax.vmap(step_one, in_axes=(0, 0, 0, None))
-    rows = []
-    for batch in batch_sizes:
-        log(f"JaxNav: {batch} envs x {steps} steps")
-        try:
+
+    def build(batch):
+        """The rollout and its arguments at ``batch`` envs (our task: all at the fixed start; defaults: reset)."""
+        if reset_state is not None:
             state = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x), (batch,) + jnp.shape(x)),
                                            reset_state)
-            row = time_jax_rollout(scan_rollout(step_batch, steps), (state, reset_state), batch, steps,
-                                   repeats, seed, min_time)
-        except Exception as exc:  # keep the other measurements when one batch size fails (e.g. memory)
-            log(f"JaxNav failed at {batch} envs: {exc!r}")
-            row = {"batch": batch, "steps": steps, "error": repr(exc)[:300]}
-        rows.append(row)
-        log(f"JaxNav: {row.get('steps_per_s', float('nan')):,.0f} steps/s")
-    return {"rows": rows, "config": jaxmarl_config(env), "jaxmarl": importlib.metadata.version("jaxmarl"),
-            "python": sys.executable, **jax_info()}
+        else:
+            _, state = jax.vmap(env.reset)(jax.random.split(jax.random.key(seed), batch))
+        return scan_rollout(step_batch, steps, (len(agents), 2)), (state, reset_state)
 
-
-def jaxmarl_python(args: argparse.Namespace) -> str | None:
-    """The interpreter for the JaxNav part: None for in-process, else a path (see --jaxmarl-python)."""
-    if args.jaxmarl_python:
-        return args.jaxmarl_python
-    if importlib.util.find_spec("jaxmarl") is not None:
-        return None
-    if os.environ.get("JAXMARL_PYTHON"):
-        return os.environ["JAXMARL_PYTHON"]
-    raise RuntimeError("jaxmarl is not importable here and no --jaxmarl-python / $JAXMARL_PYTHON was given; "
-                       "see the docstring of benchmarks/env_throughput.py for the venv command")
-
-
-def run_jaxmarl(args: argparse.Namespace, grid: np.ndarray, resolution: float) -> dict:
-    """Measure JaxNav in-process or in a subprocess of the jaxmarl interpreter; errors become a result."""
-    try:
-        python = jaxmarl_python(args)
-    except RuntimeError as exc:
-        log(str(exc))
-        return {"error": str(exc), "rows": []}
-    if python is None:
-        log("JaxNav: jaxmarl is importable, measuring in-process")
-        try:
-            return {"mode": "in-process", **bench_jaxmarl(grid, resolution, args.batch_sizes, args.jaxmarl_steps,
-                                                          args.repeats, args.seed, args.min_time)}
-        except Exception as exc:
-            log(f"JaxNav failed: {exc!r}")
-            return {"error": repr(exc)[:500], "rows": []}
-    with tempfile.TemporaryDirectory(prefix="env_throughput_") as tmp:
-        grid_path, out_path = Path(tmp) / "grid.npy", Path(tmp) / "jaxmarl.json"
-        np.save(grid_path, np.asarray(grid, bool))
-        cmd = [python, str(Path(__file__).resolve()), "--worker", "jaxmarl", "--grid", str(grid_path),
-               "--resolution", repr(resolution), "--worker-out", str(out_path),
-               "--batch-sizes", ",".join(map(str, args.batch_sizes)), "--jaxmarl-steps", str(args.jaxmarl_steps),
-               "--repeats", str(args.repeats), "--seed", str(args.seed), "--min-time", repr(args.min_time)]
-        log(f"JaxNav: running in a subprocess of {python}")
-        try:
-            proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, timeout=args.jaxmarl_timeout)
-        except (OSError, subprocess.TimeoutExpired) as exc:
-            log(f"JaxNav subprocess failed: {exc!r}")
-            return {"error": repr(exc)[:500], "rows": [], "python": python}
-        if proc.returncode != 0 or not out_path.exists():
-            msg = f"JaxNav subprocess exited with status {proc.returncode}"
-            log(msg)
-            return {"error": msg, "rows": [], "python": python}
-        return {"mode": "subprocess", **json.loads(out_path.read_text())}
+    return Rollouts(JAXMARL_CONFIGS[which], build, steps, seed, min_time), jaxmarl_config(env, which)
 
 
 def jaxmarl_worker(args: argparse.Namespace) -> int:
-    """--worker jaxmarl: measure JaxNav on the given grid and write the JSON result."""
+    """--worker jaxmarl: JaxNav (``--jaxmarl-config``) at every batch size, taking the parent's turns: each batch
+    size's set-up, then one turn per timed sample; writes the JSON result."""
+    import importlib.metadata
+
+    turn = Turn(args.turns, args.turn_name or args.jaxmarl_config, timeout=args.jaxmarl_timeout)
+    phase = 0
+    turn.begin(phase)
     grid = np.load(args.grid)
-    result = bench_jaxmarl(grid, args.resolution, args.batch_sizes, args.jaxmarl_steps, args.repeats, args.seed,
-                           args.min_time)
-    args.worker_out.write_text(json.dumps(result))
+    bench, config = jaxmarl_rollouts(args.jaxmarl_config, grid, args.resolution, args.jaxmarl_steps, args.seed,
+                                     args.min_time)
+    rows = []
+    for batch in args.batch_sizes:
+        if phase:
+            turn.begin(phase)
+        bench.setup(batch)
+        turn.end(phase)
+        phase += 1
+        for r in range(args.repeats):
+            turn.begin(phase)
+            bench.sample(r)
+            turn.end(phase)
+            phase += 1
+        rows.append(bench.row())
+    args.worker_out.write_text(json.dumps({"rows": rows, "config": config,
+                                           "jaxmarl": importlib.metadata.version("jaxmarl"),
+                                           "python": sys.executable, **jax_info()}))
     return 0
+
+
+def start_jaxmarl(args: argparse.Namespace, grid: np.ndarray, resolution: float, tmp: Path) -> dict:
+    """Start one JaxNav process per configuration, waiting for turns; {config: (process, out)}, or the reason
+    JaxNav is skipped."""
+    python, how = peer_python("jaxmarl", args.jaxmarl_python)
+    if python is None:
+        return {"skipped": how}
+    log(f"JaxNav: {python} ({how})")
+    np.save(tmp / "grid.npy", np.asarray(grid, bool))
+    procs = {}
+    for which in JAXMARL_CONFIGS:
+        out = tmp / f"jaxmarl-{which}.json"
+        cmd = [python, str(Path(__file__).resolve()), "--worker", "jaxmarl", "--jaxmarl-config", which,
+               "--grid", str(tmp / "grid.npy"), "--resolution", repr(resolution), "--worker-out", str(out),
+               "--batch-sizes", ",".join(map(str, args.batch_sizes)), "--jaxmarl-steps", str(args.jaxmarl_steps),
+               "--repeats", str(args.repeats), "--seed", str(args.seed), "--min-time", repr(args.min_time),
+               "--jaxmarl-timeout", str(args.jaxmarl_timeout), "--turns", str(tmp / "turns"), "--turn-name", which]
+        procs[which] = (subprocess.Popen(cmd, env=peer_env(), stdout=subprocess.DEVNULL), out)
+    return {"procs": procs, "python": python}
+
+
+def finish_jaxmarl(started: dict, failed: dict[str, str]) -> dict:
+    """Each JaxNav configuration's results (or error), once its process is done."""
+    if "skipped" in started:
+        return {"skipped": started["skipped"]}
+    out = {}
+    for which, (proc, path) in started["procs"].items():
+        try:
+            code = proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            code = "timeout"
+        if which in failed or code != 0 or not path.exists():
+            out[which] = {"error": failed.get(which, f"its process exited with status {code}"), "rows": []}
+        else:
+            out[which] = json.loads(path.read_text())
+    return out
 
 
 # -- the NumPy reference --------------------------------------------------------------------------
@@ -500,49 +532,87 @@ def _fmt_seconds(row: dict | None, key: str) -> str:
     return f"{row[key]:.2f}"
 
 
+def _per_robot(row: dict | None, agents: int) -> dict | None:
+    """A JaxNav row in robot steps/s (env steps/s x agents per env), comparable with ours' one robot per env."""
+    if row is None or "error" in row:
+        return row
+    return {**row, "steps_per_s": row["steps_per_s"] * agents, "steps_per_s_median": row["steps_per_s_median"] * agents}
+
+
+def jaxnav_rows(results: dict, which: str) -> dict[int, dict]:
+    """JaxNav's rows of configuration ``which`` by batch size, in robot steps/s."""
+    jm = results.get("jaxmarl", {}).get(which, {})
+    agents = jm.get("config", {}).get("num_agents", 1)
+    return {b: _per_robot(r, agents) for b, r in _by_batch(jm.get("rows", [])).items()}
+
+
 def target_verdict(results: dict) -> str:
-    """Whether the issue's target (ours >= 100x JaxNav steps/s at 1024 envs) was met in this run."""
+    """Whether the goal (ours >= 100x JaxNav steps/s at 1024 envs, JaxNav at our task) was met in this run."""
     ours = _by_batch(results["ours"]).get(TARGET_BATCH)
-    theirs = _by_batch(results.get("jaxmarl", {}).get("rows", [])).get(TARGET_BATCH)
+    theirs = jaxnav_rows(results, "task").get(TARGET_BATCH)
+    goal = f"target (ours >= {TARGET_RATIO:.0f}x {JAXMARL_CONFIGS['task']} at {TARGET_BATCH} envs)"
     if ours is None or theirs is None or "error" in ours or "error" in theirs:
-        return f"target (ours >= {TARGET_RATIO:.0f}x JaxNav at {TARGET_BATCH} envs): not measured in this run"
+        return f"{goal}: not measured in this run"
     ratio = ours["steps_per_s"] / theirs["steps_per_s"]
-    met = "MET" if ratio >= TARGET_RATIO else "NOT MET"
-    return f"target (ours >= {TARGET_RATIO:.0f}x JaxNav at {TARGET_BATCH} envs): {met} ({ratio:,.0f}x)"
+    return f"{goal}: {'MET' if ratio >= TARGET_RATIO else 'NOT MET'} ({ratio:,.0f}x)"
 
 
 def format_tables(results: dict) -> str:
-    """The Markdown tables: steps/s and ratios (best call), then compile times and medians."""
+    """The Markdown tables: steps/s and ratios (best sample), then compile times and medians."""
     ours = _by_batch(results["ours"])
-    jm = _by_batch(results.get("jaxmarl", {}).get("rows", []))
+    task, defaults = jaxnav_rows(results, "task"), jaxnav_rows(results, "defaults")
     npy = _by_batch(results.get("numpy", {}).get("rows", []))
-    lines = ["| envs | ours steps/s | JaxNav steps/s | NumPy steps/s | ours / JaxNav | ours / NumPy |",
-             "|---:|---:|---:|---:|---:|---:|"]
+    agents = results.get("jaxmarl", {}).get("defaults", {}).get("config", {}).get("num_agents")
+    per = f" ({agents} robots per env)" if agents else ""
+    lines = [f"| envs | ours steps/s | {JAXMARL_CONFIGS['task']}: steps/s | {JAXMARL_CONFIGS['defaults']}: robot "
+             f"steps/s{per} | NumPy steps/s | ours / JaxNav, our task | ours / JaxNav, its defaults (per robot "
+             "step) | ours / NumPy |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for b in results["batch_sizes"]:
-        lines.append(f"| {b} | {_fmt_rate(ours.get(b))} | {_fmt_rate(jm.get(b))} | {_fmt_rate(npy.get(b))} | "
-                     f"{_fmt_ratio(ours.get(b), jm.get(b))} | {_fmt_ratio(ours.get(b), npy.get(b))} |")
-    lines += ["", "| envs | ours compile s | JaxNav compile s | ours median steps/s | JaxNav median steps/s "
-                  "| NumPy steps timed |",
-              "|---:|---:|---:|---:|---:|---:|"]
+        o = ours.get(b)
+        lines.append(f"| {b} | {_fmt_rate(o)} | {_fmt_rate(task.get(b))} | {_fmt_rate(defaults.get(b))} | "
+                     f"{_fmt_rate(npy.get(b))} | {_fmt_ratio(o, task.get(b))} | {_fmt_ratio(o, defaults.get(b))} | "
+                     f"{_fmt_ratio(o, npy.get(b))} |")
+    lines += ["", "| envs | compile s ours / JaxNav, our task / JaxNav, its defaults | median steps/s ours / JaxNav, "
+                  "our task / JaxNav, its defaults (robot steps) | NumPy steps timed |",
+              "|---:|---:|---:|---:|"]
     for b in results["batch_sizes"]:
         n = npy.get(b)
         timed = "-" if n is None else f"{n['env_steps']:,} in {n['seconds']:.1f} s"
-        lines.append(f"| {b} | {_fmt_seconds(ours.get(b), 'compile_s')} | {_fmt_seconds(jm.get(b), 'compile_s')} | "
-                     f"{_fmt_rate(ours.get(b), 'steps_per_s_median')} | "
-                     f"{_fmt_rate(jm.get(b), 'steps_per_s_median')} | {timed} |")
+        rows3 = (ours.get(b), task.get(b), defaults.get(b))
+        lines.append(f"| {b} | {' / '.join(_fmt_seconds(r, 'compile_s') for r in rows3)} | "
+                     f"{' / '.join(_fmt_rate(r, 'steps_per_s_median') for r in rows3)} | {timed} |")
     return "\n".join(lines)
 
 
-def format_record(results: dict) -> str:
-    """The RESULTS.md section: table, verdict, machine, load, configuration and the exact command."""
-    m, a = results["machine"], results["args"]
+def jaxnav_lines(results: dict) -> list[str]:
+    """What each JaxNav configuration is, or why it was not measured."""
     jm = results.get("jaxmarl", {})
-    lines = [SECTION_BEGIN, "## Environment throughput (env steps/s, uniformly random actions)", ""]
-    if a["quick"]:
-        lines += ["**QUICK MODE (smoke test): not a measurement to quote.**", ""]
-    note = load_note(results["load_before"], m["usable_cores"])
-    if note:
-        lines += [note, ""]
+    if "skipped" in jm:
+        return [f"JaxNav: skipped ({jm['skipped']})"]
+    lines = []
+    for which, name in JAXMARL_CONFIGS.items():
+        r = jm.get(which, {})
+        if "config" not in r:
+            lines.append(f"{name}: not measured ({r.get('error', 'no result')})")
+            continue
+        c = r["config"]
+        lines.append(
+            f"{name}: jaxmarl {r['jaxmarl']} (jax {r.get('jax')}, backend `{r.get('backend')}`): {c['num_agents']} "
+            f"agent(s), map `{c['map']}` of {c['map_cells'][0]} x {c['map_cells'][1]} cells of {c['cell_size']:g} m "
+            f"({c['map_metres'][0]:g} m x {c['map_metres'][1]:g} m), {c['lidar_num_beams']} beams, "
+            f"{c['lidar_max_range']:g} m sampled every {c['lidar_range_resolution']} m ({c['lidar_samples_per_beam']} "
+            f"points per beam), v in {c['v_range']}, omega in {c['w_range']}, acceleration limits {c['acc_limits']}, "
+            f"dt {c['dt']}, {c['max_steps']} steps, reset: {c['reset']}.")
+    return lines
+
+
+def format_record(results: dict, marks: list[str] = ()) -> str:
+    """The RESULTS.md section: table, verdict, machine, load, configuration and the exact command; ``marks`` (a
+    recording under load says so) under its heading."""
+    m, a = results["machine"], results["args"]
+    w = results.get("load_watch") or {}
+    lines = [SECTION_BEGIN, "## Environment throughput (env steps/s, uniformly random actions)", "", *marks]
     lines += [format_tables(results), "", f"**{target_verdict(results)}.**", "",
               f"- Command: `{results['command']}`, run from the repository root ({results['date']})",
               f"- Code: commit {results['commit']}",
@@ -550,32 +620,21 @@ def format_record(results: dict) -> str:
               f"jax {m['jax']} / jaxlib {m['jaxlib']}, backend `{m['backend']}`; Python {m['python']}; "
               f"NumPy {m['numpy']}",
               f"- Load before: `{results['load_before']}`",
-              f"- Load after: `{results['load_after']}`",
-              "  (the machine is shared; steps/s is the best of the timed samples, the median is in the "
-              "second table)",
+              f"- Load after: `{results['load_after']}`"
+              + (f"; other work {w['others']:.2f} cores during the run" if w.get("others") is not None else ""),
               f"- Timing: jit(lax.scan(vmap(step))) with auto-reset, {a['steps']} steps per call for ours and "
               f"{a['jaxmarl_steps']} for JaxNav; compile (trace + lower + compile) timed separately; one "
               f"warm-up call, then {a['repeats']} timed samples, each of back-to-back calls (block_until_ready on "
-              f"each) lasting at least {a['min_time']:g} s.",
+              f"each) lasting at least {a['min_time']:g} s; steps/s is the best sample, the median is in the second "
+              "table. Ours and each JaxNav (its own process) take turns: each one's set-up of a batch size, then "
+              "its samples in rounds, one implementation at a time.",
               "- ours: `jaxnav.make(\"paper\")`, 25 m x 25 m at 0.1 m cells (250 x 250), 36 beams, 20 m, "
               "exact box lidar; map/params passed as traced arguments."]
-    if "config" in jm:
-        c = jm["config"]
-        lines.append(
-            f"- JaxNav: jaxmarl {jm['jaxmarl']} ({jm.get('mode')}, jax {jm.get('jax')}, backend "
-            f"`{jm.get('backend')}`): {c['num_agents']} agent, `{c['map_id']}` with our paper grid at "
-            f"cell_size {c['cell_size']:g} ({c['map_cells'][0]} x {c['map_cells'][1]} cells = "
-            f"{c['map_metres'][0]:g} m x {c['map_metres'][1]:g} m), {c['lidar_num_beams']} beams "
-            f"({c['lidar_angles']}), {c['lidar_max_range']:g} m sampled every {c['lidar_range_resolution']} m "
-            f"({c['lidar_samples_per_beam']} points per beam, hit = first sample in an occupied cell), "
-            f"v in {c['v_range']}, omega in {c['w_range']}, "
-            f"no acceleration limit, dt {c['dt']}, {c['max_steps']} steps, {c['reset']}.")
-        lines.append("  jaxmarl is not a package dependency (its gymnax pins gymnasium<1.4); it is installed "
-                     "in a venv sharing the main jax: `python -m venv --system-site-packages "
-                     "~/venvs/jaxmarl && ~/venvs/jaxmarl/bin/pip install jaxmarl==0.2.0`, used via "
-                     "`--jaxmarl-python` (default: that venv).")
-    elif "error" in jm:
-        lines.append(f"- JaxNav: not measured ({jm['error']}).")
+    lines += [f"- {x}" for x in jaxnav_lines(results)]
+    if "skipped" not in results.get("jaxmarl", {"skipped": ""}):
+        lines.append("  jaxmarl is not a package dependency (its gymnax pins other gymnasium and jax ranges); it "
+                     "runs from its own venv sharing the main jax, made by `python benchmarks/make_peer_venvs.py`. "
+                     "Its defaults put 2 robots in each env: that column counts robot steps, ours 1 robot per env.")
     npy = results.get("numpy")
     if npy:
         lines.append(f"- NumPy: `{npy['class']}` ({npy['dtype']}, brute-force lidar over every occupied "
@@ -585,14 +644,44 @@ def format_record(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def measure_jax(args: argparse.Namespace, grid: np.ndarray, resolution: float, tmp: Path) -> tuple[list, dict]:
+    """Ours (in this process) and each JaxNav configuration (a process of its own) at every batch size, taking
+    turns: each one's set-up, then ``--repeats`` rounds of one timed sample each."""
+    ours = ours_rollouts(args.steps, args.seed, args.min_time)
+    started = {"skipped": "--skip-jaxmarl"} if args.skip_jaxmarl else start_jaxmarl(args, grid, resolution, tmp)
+    peers = started.get("procs", {})
+    turns, failed, phase, rows = Turns(tmp / "turns", args.jaxmarl_timeout), {}, 0, []
+
+    def peer_turn() -> None:
+        """Each JaxNav configuration's turn of this phase."""
+        for which, (proc, _) in peers.items():
+            if which not in failed and not turns.grant(which, phase, [proc]):
+                failed[which] = f"its process stopped at turn {phase}"
+                proc.kill()
+
+    for batch in args.batch_sizes:
+        ours.setup(batch)
+        peer_turn()
+        phase += 1
+        for r in range(args.repeats):
+            ours.sample(r)
+            peer_turn()
+            phase += 1
+        rows.append(ours.row())
+    return rows, finish_jaxmarl(started, failed)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the measurements, print the tables and optionally record them."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = resolve_defaults(build_parser().parse_args(argv))
+    parser = build_parser()
+    args = resolve_defaults(parser.parse_args(argv))
     if args.worker == "jaxmarl":
         return jaxmarl_worker(args)
-
-    load_before = load_average()
+    refuse_quick_record(parser, args)
+    watch = LoadWatch()
+    refuse_busy_start(args, watch)
+    load_before = watch.before
     log(f"load before: {load_before}")
     env, params = paper_env()
     grid = np.asarray(params.map.grid, bool)
@@ -604,13 +693,13 @@ def main(argv: list[str] | None = None) -> int:
                "machine": machine_info(), "load_before": load_before, "batch_sizes": args.batch_sizes,
                "args": {k: v for k, v in vars(args).items() if k in (
                    "steps", "jaxmarl_steps", "repeats", "min_time", "numpy_seconds", "seed", "quick")}}
-    results["ours"] = bench_ours(args.batch_sizes, args.steps, args.repeats, args.seed, args.min_time)
-    if not args.skip_jaxmarl:
-        results["jaxmarl"] = run_jaxmarl(args, grid, resolution)
+    with tempfile.TemporaryDirectory(prefix="env_throughput_") as tmp:
+        results["ours"], results["jaxmarl"] = measure_jax(args, grid, resolution, Path(tmp))
     if not args.skip_numpy:
         results["numpy"] = bench_numpy(grid, resolution, args.batch_sizes, args.steps, args.numpy_seconds,
                                        args.seed)
-    results["load_after"] = load_average()
+    watch.stop()
+    results["load_after"], results["load_watch"] = watch.after, watch.as_dict()
     log(f"load after: {results['load_after']}")
 
     m = results["machine"]
@@ -618,14 +707,18 @@ def main(argv: list[str] | None = None) -> int:
           f"({m['backend']}); best of {args.repeats} timed samples\n")
     print(format_tables(results))
     print(f"\n{target_verdict(results)}")
-    print(f"load before: {load_before}\nload after:  {results['load_after']}")
-    note = load_note(load_before, m["usable_cores"])
-    if note:
-        print(note.strip("*"))
+    for line in jaxnav_lines(results):
+        print(line)
+    if args.skip_numpy:
+        print("NumPy: skipped (--skip-numpy)")
+    print(watch.summary())
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
+    marks = finish_record(args, watch)
+    if marks is None:
+        return REFUSED
     if args.record:
-        write_section(args.results, format_record(results), SECTION_BEGIN, SECTION_END)
+        write_section(args.results, format_record(results, marks), SECTION_BEGIN, SECTION_END)
         log(f"recorded in {args.results}")
     return 0
 
