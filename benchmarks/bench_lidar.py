@@ -3,6 +3,7 @@
     python benchmarks/bench_lidar.py [--envs 1024] [--samples 10] [--maps paper,turtlebot3]
                                      [--variant NAME=path/to/lidar.py ...]
     python benchmarks/bench_lidar.py --variant before=benchmarks/lidar_variants/broadcast_slab.py
+    python benchmarks/bench_lidar.py --quick        # smoke test of the script: 4 envs, one sample, seconds
 
 Times ``jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))`` at ``--envs`` envs and prints, per map
 and lidar implementation, the real boxes in the map's cover, the box capacity, and steps/s: batch calls
@@ -19,6 +20,7 @@ import argparse
 import importlib.util
 import os
 import time
+import sys
 from pathlib import Path
 
 import jax
@@ -77,14 +79,20 @@ def _time_once(step, args, calls: int = 3) -> float:
     return (time.perf_counter() - t0) / calls
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     """Parse the command line, compile every (map, variant), time them interleaved, print a table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--envs", type=int, default=1024)
-    parser.add_argument("--samples", type=int, default=10)
+    parser.add_argument("--envs", type=int, default=None, help="batched envs (default 1024; quick 4)")
+    parser.add_argument("--samples", type=int, default=None, help="timed samples of each (default 10; quick 1)")
     parser.add_argument("--maps", default="paper,turtlebot3")
     parser.add_argument("--variant", action="append", default=[], help="NAME=path/to/lidar.py")
-    args = parser.parse_args()
+    parser.add_argument("--quick", action="store_true", help="smoke test of the script: 4 envs, one sample")
+    args = parser.parse_args(argv)
+    args.envs = args.envs or (4 if args.quick else 1024)
+    args.samples = args.samples or (1 if args.quick else 10)
+    unknown = sorted(set(args.maps.split(",")) - set(MAPS))
+    if unknown:
+        parser.error(f"--maps: unknown map {unknown[0]!r} (maps: {', '.join(MAPS)})")
     variants = [("current", lidar.cast_rays)] + [_load_variant(v) for v in args.variant]
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} cpus, {args.envs} envs, "
           f"load {os.getloadavg()[0]:.1f}")
@@ -104,7 +112,8 @@ def main() -> None:
               f"best {best * 1e3:7.2f} ms = {1 / best:7.1f} batch steps/s = {args.envs / best:11,.0f} env-steps/s"
               f"  (median {median * 1e3:7.2f} ms)")
     print(f"load after {os.getloadavg()[0]:.1f}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

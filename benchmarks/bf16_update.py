@@ -2,6 +2,7 @@
 
     python benchmarks/bf16_update.py                  # runs 1,2,4,16, prints a table
     python benchmarks/bf16_update.py --record         # also writes the section into benchmarks/RESULTS.md
+    python benchmarks/bf16_update.py --quick          # smoke test of the script: a tiny SAC, seconds
 
 Each layer's matmul takes bf16 inputs and accumulates in f32 (``preferred_element_type``); parameters,
 optimizer state and every other op stay f32. The gradient is a ``custom_vjp``: the cotangent is cast to
@@ -21,7 +22,8 @@ import os
 import sys
 import time
 
-from _common import command_line, cpu_model, git_state, positive_int_list, write_section
+from _common import (QUICK_SAC, LoadWatch, add_record_flags, command_line, cpu_model, git_state, positive_int_list,
+                     refuse_busy_start, refuse_quick_record, report_section)
 
 BEGIN, END = "<!-- bf16:begin -->", "<!-- bf16:end -->"
 TARGET = 1.3  # keep the option only at >= 1.3x the f32 update floor
@@ -66,7 +68,7 @@ def bf16_dense_patch():
     return Linen()
 
 
-def update_chunk(runs: int, steps: int, bf16: bool):
+def update_chunk(runs: int, steps: int, bf16: bool, quick: bool = False):
     """A compiled chunk of ``steps`` vmapped bare updates over ``runs`` paper runs, its learner and inputs."""
     import jax
     import jaxnav
@@ -80,7 +82,7 @@ def update_chunk(runs: int, steps: int, bf16: bool):
     try:
         env, params = jaxnav.make("paper")
         batched, keys, _ = build_runs(params, *run_layout(runs))
-        trainer = Trainer(SACConfig(chunk_steps=steps), env, batched)
+        trainer = Trainer(SACConfig(chunk_steps=steps, **(QUICK_SAC if quick else {})), env, batched)
         learner = trainer.init(keys).learner
         hyper = trainer.inputs.hyper
         pool = random_batches(jax.random.PRNGKey(123), (POOL, runs, trainer.config.batch_size),
@@ -92,13 +94,13 @@ def update_chunk(runs: int, steps: int, bf16: bool):
     return compiled, learner
 
 
-def measure(runs: int, steps: int, chunks: int) -> dict:
+def measure(runs: int, steps: int, chunks: int, quick: bool = False) -> dict:
     """Best and median updates/s of both variants, alternating chunks, and their first-chunk losses."""
     import jax
     import numpy as np
 
     out = {}
-    variants = {name: update_chunk(runs, steps, name == "bf16") for name in ("f32", "bf16")}
+    variants = {name: update_chunk(runs, steps, name == "bf16", quick) for name in ("f32", "bf16")}
     state = {}
     for name, (compiled, learner) in variants.items():
         learner, key, losses = jax.block_until_ready(compiled(learner, jax.random.PRNGKey(0)))  # warm-up
@@ -122,14 +124,21 @@ def measure(runs: int, steps: int, chunks: int) -> dict:
 def main(argv=None) -> int:
     """Measure each run count, print the table, optionally record it."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=positive_int_list("--runs"), default=[1, 2, 4, 16],
-                        help="vmapped runs to measure, comma list (default 1,2,4,16)")
-    parser.add_argument("--updates", type=int, default=800, help="updates per timed chunk over all runs (default 800)")
-    parser.add_argument("--chunks", type=int, default=5, help="timed chunks per variant (default 5)")
+    parser.add_argument("--runs", type=positive_int_list("--runs"), default=None,
+                        help="vmapped runs to measure, comma list (default 1,2,4,16; quick 2)")
+    parser.add_argument("--updates", type=int, default=None,
+                        help="updates per timed chunk over all runs (default 800; quick 8)")
+    parser.add_argument("--chunks", type=int, default=None, help="timed chunks per variant (default 5; quick 1)")
     parser.add_argument("--core", type=int, default=None,
                         help="the core to pin to (default: the first usable one); name a quiet one")
-    parser.add_argument("--record", action="store_true", help="write the table into benchmarks/RESULTS.md")
+    parser.add_argument("--quick", action="store_true",
+                        help="smoke test of the script: 2 runs of a tiny SAC (_common.QUICK_SAC), one short chunk")
+    add_record_flags(parser)
     args = parser.parse_args(argv)
+    refuse_quick_record(parser, args)
+    args.runs = args.runs or ([2] if args.quick else [1, 2, 4, 16])
+    args.updates = args.updates or (8 if args.quick else 800)
+    args.chunks = args.chunks or (1 if args.quick else 5)
     from jaxnav.experiment.workers import SINGLE_THREAD_XLA
 
     if os.environ.get("XLA_FLAGS") != SINGLE_THREAD_XLA:  # the worker layout: one core, one XLA thread
@@ -140,23 +149,28 @@ def main(argv=None) -> int:
         parser.error(f"--core {args.core} is not one of the usable cores {usable}")
     core = usable[0] if args.core is None else args.core
     os.sched_setaffinity(0, {core})
+    watch = LoadWatch()
+    refuse_busy_start(args, watch)
     rows = []
     for runs in args.runs:  # the losses are only checked to be finite: bf16 changes the arithmetic
-        steps = max(args.updates // runs, 25)
-        m = measure(runs, steps, args.chunks)
+        steps = max(args.updates // runs, 4 if args.quick else 25)
+        m = measure(runs, steps, args.chunks, args.quick)
         ratio, ratio_median = m["bf16"]["best"] / m["f32"]["best"], m["bf16"]["median"] / m["f32"]["median"]
         rows.append((runs, steps, m, ratio, ratio_median))
         print(f"{runs} runs: f32 {m['f32']['best']:.1f} (median {m['f32']['median']:.1f}), "
               f"bf16 {m['bf16']['best']:.1f} "
               f"(median {m['bf16']['median']:.1f}) updates/s: {ratio:.2f}x (median {ratio_median:.2f}x); "
               f"finite {m['f32']['finite'] and m['bf16']['finite']}", flush=True)
+    watch.stop()
+    sizes = (f"widths {'x'.join(map(str, QUICK_SAC['hidden']))}, batch {QUICK_SAC['batch_size']}" if args.quick else
+             "paper widths, batch 256")
     load = os.getloadavg()[0]
     held = all(min(r[3], r[4]) >= TARGET for r in rows)
     lines = [BEGIN, "## A bf16 compute dtype", "",
              f"`{command_line(__file__, argv if argv is not None else sys.argv[1:])}` on {cpu_model()}, pinned to "
              f"core {core} with single-threaded XLA, load {load:.1f} when done, "
              f"jaxnav {git_state(['jaxnav', 'benchmarks'])}. "
-             "The bare SAC update (paper widths, batch 256) vmapped over the runs; bf16 matmul inputs with f32 "
+             f"The bare SAC update ({sizes}) vmapped over the runs; bf16 matmul inputs with f32 "
              "accumulation, parameters and optimizer (the script's docstring gives the construction); the two "
              "variants' timed chunks alternate in one process.", "",
              "| runs | updates per chunk | f32 updates/s (median) | bf16 updates/s (median) | bf16 / f32 (median) "
@@ -167,14 +181,10 @@ def main(argv=None) -> int:
                      f"{m['bf16']['best']:.1f} ({m['bf16']['median']:.1f}) | {ratio:.2f}x ({ratio_median:.2f}x) | "
                      f"{'yes' if m['f32']['finite'] and m['bf16']['finite'] else 'no'} |")
     lines += ["", f"**bf16 >= {TARGET}x the f32 floor at every run count, best and median: "
-                  f"{'HELD' if held else 'NOT HELD'}.**", ""]
-    section = "\n".join(lines) + "\n" + END + "\n"
-    print(section)
-    if args.record:
-        from _common import REPO
-
-        write_section(REPO / "benchmarks" / "RESULTS.md", section, BEGIN, END)
-    return 0
+                  f"{'HELD' if held else 'NOT HELD'}.**", "", f"Load before: `{watch.before}`; after: `{watch.after}`"
+              + (f"; other work {watch.others:.2f} cores during the run" if watch.others is not None else ""), "",
+              END]
+    return report_section(lines, args, watch)
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ the best of ``--repeats`` timed calls.
     python benchmarks/planner_cost.py                       # prints the table
     python benchmarks/planner_cost.py --record              # ... and writes its section of benchmarks/RESULTS.md
     python benchmarks/planner_cost.py --settings 512x50 --slots 1,1000   # a GPU
+    python benchmarks/planner_cost.py --quick               # smoke test of the script: tiny planners, seconds
 """
 
 from __future__ import annotations
@@ -22,11 +23,13 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import (command_line, cpu_model, git_state, load_average, log, positive_int_list,  # noqa: E402
-                     report_section, set_log_role, usable_cores)
+from _common import (LoadWatch, add_record_flags, command_line, cpu_model, git_state, log,  # noqa: E402
+                     positive_int_list, refuse_busy_start, refuse_quick_record, report_section, set_log_role,
+                     usable_cores)
 
 SECTION_BEGIN = "<!-- planner_cost:begin -->"
 SECTION_END = "<!-- planner_cost:end -->"
+QUICK_SETTINGS = "4x2,time-to-go:2.5x1.0"  # --quick: a tiny MPPI and a coarse time-to-go grid
 
 
 def parse_settings(text: str) -> list[str]:
@@ -74,15 +77,22 @@ def main(argv: list[str] | None = None) -> int:
     """Measure every setting and slot count, print the table and, with --record, write it into RESULTS.md."""
     argv = sys.argv[1:] if argv is None else list(argv)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--settings", type=parse_settings, default="32x20,64x20,128x30,256x40,time-to-go",
+    p.add_argument("--settings", type=parse_settings, default=None,
                    help="planners, comma-separated: MPPI's SAMPLESxHORIZON or time-to-go "
-                        "(default 32x20,64x20,128x30,256x40,time-to-go)")
-    p.add_argument("--slots", type=positive_int_list("slots"), default=[1, 16],
-                   help="episodes at once: 1 is Planner.episode, more is Planner.episodes (default 1,16)")
-    p.add_argument("--steps", type=int, default=30, help="control steps per episode (default 30)")
-    p.add_argument("--repeats", type=int, default=3, help="timed calls after the compiling one (default 3)")
-    p.add_argument("--record", action="store_true", help="write the section into benchmarks/RESULTS.md")
+                        f"(default 32x20,64x20,128x30,256x40,time-to-go; quick {QUICK_SETTINGS})")
+    p.add_argument("--slots", type=positive_int_list("slots"), default=None,
+                   help="episodes at once: 1 is Planner.episode, more is Planner.episodes (default 1,16; quick 1,2)")
+    p.add_argument("--steps", type=int, default=None, help="control steps per episode (default 30; quick 2)")
+    p.add_argument("--repeats", type=int, default=None, help="timed calls after the compiling one (default 3; quick 1)")
+    p.add_argument("--quick", action="store_true", help="smoke test of the script: tiny planners, short episodes")
+    add_record_flags(p)
     args = p.parse_args(argv)
+    refuse_quick_record(p, args)
+    q = args.quick
+    args.settings = args.settings or parse_settings(QUICK_SETTINGS if q else "32x20,64x20,128x30,256x40,time-to-go")
+    args.slots = args.slots or ([1, 2] if q else [1, 16])
+    args.steps = args.steps or (2 if q else 30)
+    args.repeats = args.repeats or (1 if q else 3)
     if args.steps < 1 or args.repeats < 1:
         p.error("--steps and --repeats must be at least 1")
     set_log_role("planner_cost")
@@ -95,21 +105,24 @@ def main(argv: list[str] | None = None) -> int:
     from jaxnav.planner import make_planner
     from jaxnav.rollout import random_starts_for
 
-    load_before = load_average()
+    watch = LoadWatch()
+    refuse_busy_start(args, watch)
     env, params = jaxnav.make("paper")
     params = params.replace(max_steps=args.steps)
     starts = np.concatenate([np.asarray(params.start)[None], random_starts_for(params, max(args.slots) - 1)])
-    rows = []
+    rows, grids = [], []
     for setting in args.settings:
         log(f"{setting}: building")
         t0 = time.perf_counter()
         planner = make_planner(env, params, **parse_setting(setting))
         built = time.perf_counter() - t0  # the time-to-go planner solves its value function here
+        if planner.time_to_go:
+            grids.append(" x ".join(map(str, planner.time_to_go.values.shape)))
         for slots in args.slots:
             log(f"{setting}, {slots} slot(s)")
             rows.append({"label": planner_label(setting), "build_s": built if planner.time_to_go else None,
                          **measure(planner, starts, slots, args.repeats)})
-    load_after = load_average()
+    watch.stop()
 
     device = jax.devices()[0]
     lines = [SECTION_BEGIN, "## Planner cost (jaxnav.planner)", "",
@@ -125,17 +138,17 @@ def main(argv: list[str] | None = None) -> int:
               f"{git_state(['jaxnav', 'benchmarks/planner_cost.py'])}",
               f"- Machine: {cpu_model()}, {usable_cores()} usable cores; jax {jax.__version__}, backend "
               f"`{jax.default_backend()}` ({device.device_kind})",
-              f"- Load before: `{load_before}`; after: `{load_after}` (a shared machine: the best of "
-              f"{args.repeats} timed calls is kept)",
+              f"- Load before: `{watch.before}`; after: `{watch.after}`"
+              + (f", other work {watch.others:.2f} cores during the run" if watch.others is not None else "")
+              + f" (the best of {args.repeats} timed calls is kept)",
               f"- Task: `jaxnav.make(\"paper\")`, episodes from the paper start and eval.py's first random "
               f"starts, cut at {args.steps} control steps. A control step is samples x horizon imagined "
               "`step_env` calls plus the real one (time-to-go: 3 speeds x 5 turn rates x 2 held steps plus the "
               "real one); env steps/s counts both. With several episodes at once, ms per control step is the wall "
               "time of one control step of all of them. Build s: solving the time-to-go value function "
-              "(`jaxnav.time_to_go`, 100 x 100 x 126 cells), once per planner.",
+              f"(`jaxnav.time_to_go`, {', '.join(grids) or 'no'} cells), once per planner.",
               SECTION_END]
-    report_section(lines, args.record)
-    return 0
+    return report_section(lines, args, watch)
 
 
 if __name__ == "__main__":

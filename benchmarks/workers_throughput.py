@@ -3,6 +3,7 @@
     python benchmarks/workers_throughput.py                 # 1 and 2 workers, 20 episodes each, prints a table
     python benchmarks/workers_throughput.py --record        # also writes the section into benchmarks/RESULTS.md
     python benchmarks/workers_throughput.py --baseline 249a799 --no-peers --no-one-core   # against a commit
+    python benchmarks/workers_throughput.py --quick         # smoke test of the script: smoke-sized runs
 
 ``--workers N`` starts the N processes of one local jax.distributed job. ``--baseline COMMIT`` also measures
 every layout with that commit's train.py (a temporary ``git worktree``), the two alternating layout by
@@ -16,13 +17,14 @@ compiles for one core: faster, other bits). Beside it, at the same layout (n pro
 core with single-threaded XLA, the four runs split over them), the floor (the bare vmapped update, from
 train_throughput.py's measuring worker) and stable-baselines3 (one learner per process, one torch thread),
 their rates summed over the processes. The metrics of the layouts are compared byte for byte, and the paper preset's
-projected wall time on this machine is the measured rate applied to the paper run's 1,188,338 env steps
-(docs/paper_run). Run it on a quiet machine: every core is used.
+projected wall time on this machine is the measured rate applied to the paper run's env steps
+(``PAPER_RUN_STEPS``). Run it on a quiet machine: every core is used (``--record`` refuses a busy one).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import subprocess
@@ -30,20 +32,26 @@ import sys
 import tempfile
 from pathlib import Path
 
-from _common import (REPO, baseline_checkout, command_line, cpu_model, git_state,
-                     peer_env, positive_int_list, report_section)
+from _common import (REPO, LoadWatch, add_record_flags, baseline_checkout, command_line, cpu_model,
+                     git_state, peer_env, positive_int_list, refuse_busy_start, refuse_quick_record,
+                     report_section)
 from _turns import Turns
 
 RUNS = 4  # the four paper runs
 
-PAPER_RUN_STEPS = 1_188_338  # the 1000-episode paper run's env steps (README, docs/paper_run)
+# The env steps of the 1000-episode paper run that docs/results/paper publishes (its config.json there; the
+# count is its summary.json's env_steps, as the README reported the run when it finished, commit 3130d10).
+PAPER_RUN_STEPS = 1_188_338
 BEGIN, END = "<!-- workers:begin -->", "<!-- workers:end -->"
 
 
-def run(workers: int, one_core: bool, episodes: int, out: Path, root: Path = REPO) -> dict:
+QUICK_TRAIN = ["--preset", "smoke"]  # --quick: train.py's smoke-sized runs (the four rewards, tiny networks)
+
+
+def run(workers: int, one_core: bool, episodes: int, out: Path, root: Path = REPO, quick: bool = False) -> dict:
     """One training run with the train.py of the checkout at ``root``; its summary.json."""
-    command = [sys.executable, str(root / "train.py"), "--episodes", str(episodes), "--run-group", "2",
-               "--workers", str(workers), "--no-progress", "--no-evaluate", "--out", str(out)]
+    command = [sys.executable, str(root / "train.py"), *(QUICK_TRAIN if quick else []), "--episodes", str(episodes),
+               "--run-group", "2", "--workers", str(workers), "--no-progress", "--no-evaluate", "--out", str(out)]
     if one_core:
         command.append("--one-core-workers")
     env = dict(os.environ, PYTHONPATH=str(root))  # that checkout's jaxnav, in train.py and in its workers
@@ -121,20 +129,31 @@ def concurrent_workers(kind: str, workers: int, tmp: Path, extra: list[str], thr
 def main(argv=None) -> int:
     """Measure, compare, print, and optionally record."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=20, help="episodes per run (default 20)")
+    parser.add_argument("--episodes", type=int, default=None, help="episodes per run (default 20; quick 1)")
     parser.add_argument("--workers", type=positive_int_list("--workers"), default=[1, 2],
                         help="worker counts to measure, comma list (default 1,2)")
     parser.add_argument("--peers", action=argparse.BooleanOptionalAction, default=True,
                         help="also measure the floor and SB3 at each layout (default: yes)")
-    parser.add_argument("--sb3-seconds", type=float, default=20.0, help="SB3's timed window in seconds (default 20)")
+    parser.add_argument("--sb3-seconds", type=float, default=None,
+                        help="SB3's timed window in seconds (default 20; quick 0.5)")
     parser.add_argument("--one-core", action=argparse.BooleanOptionalAction, default=True,
                         help="also measure each worker count above 1 with --one-core-workers (default: yes)")
     parser.add_argument("--baseline", default=None, metavar="COMMIT",
                         help="also measure each layout with this commit's train.py (a temporary git worktree)")
-    parser.add_argument("--record", action="store_true", help="write the table into benchmarks/RESULTS.md")
+    parser.add_argument("--quick", action="store_true",
+                        help="smoke test of the script: one-episode smoke-preset runs, the peers a tiny SAC")
+    add_record_flags(parser)
     args = parser.parse_args(argv)
+    refuse_quick_record(parser, args)
+    args.episodes = args.episodes or (1 if args.quick else 20)
+    args.sb3_seconds = args.sb3_seconds or (0.5 if args.quick else 20.0)
     from jaxnav.experiment.host import usable_cores
 
+    watch = LoadWatch()
+    refuse_busy_start(args, watch)
+    quick = ["--quick"] if args.quick else []
+    sb3_missing = (None if importlib.util.find_spec("stable_baselines3") and importlib.util.find_spec("torch") else
+                   "stable_baselines3 or torch is not importable by this interpreter; pip install -e '.[bench]'")
     layouts = [(n, False) for n in args.workers] + [(n, True) for n in args.workers if n > 1 and args.one_core]
     results, peers, sb3_of, baseline = {}, {}, {}, {}
     with tempfile.TemporaryDirectory(prefix="jaxnav-workers-") as tmp:
@@ -142,26 +161,31 @@ def main(argv=None) -> int:
             for n, one_core in layouts:
                 if old:  # first, so neither side always runs on the warmer machine
                     out = Path(tmp) / f"old-w{n}{'-one-core' if one_core else ''}"
-                    baseline[n, one_core] = run(n, one_core, args.episodes, out, root=old)
+                    baseline[n, one_core] = run(n, one_core, args.episodes, out, root=old, quick=args.quick)
                     baseline[n, one_core]["metrics"] = (out / "metrics.csv").read_bytes()
                 out = Path(tmp) / f"w{n}{'-one-core' if one_core else ''}"
-                results[n, one_core] = run(n, one_core, args.episodes, out)
+                results[n, one_core] = run(n, one_core, args.episodes, out, quick=args.quick)
                 results[n, one_core]["metrics"] = (out / "metrics.csv").read_bytes()
                 results[n, one_core]["slot_use"] = slot_use(out, n)
         for n, one_core in layouts:
             if args.peers:
-                floor = concurrent_workers("jax", n, Path(tmp), ["--skip-pieces", "--steps", "64", "--chunks", "3"],
+                floor = concurrent_workers("jax", n, Path(tmp), ["--skip-pieces", "--steps", "8" if quick else "64",
+                                                                 "--chunks", "1" if quick else "3", *quick],
                                            one_core=one_core)
                 # SB3 (torch: no XLA, so once per worker count) in one process: the faster of one torch
                 # thread and one per core (its thread pool can lose to a single thread here), as
                 # train_throughput.py does; several processes: one thread each.
-                if n not in sb3_of:
-                    sb3 = max((concurrent_workers("sb3", n, Path(tmp), ["--sb3-seconds", str(args.sb3_seconds)], t)
+                if n not in sb3_of and sb3_missing:
+                    sb3_of[n] = None
+                elif n not in sb3_of:
+                    sb3 = max((concurrent_workers("sb3", n, Path(tmp), ["--sb3-seconds", str(args.sb3_seconds), *quick],
+                                                  t)
                                for t in sorted({1, len(usable_cores()) if n == 1 else 1})),
                               key=lambda group: sum(r["per_s"] for r in group))
                     sb3_of[n] = sum(r["per_s"] for r in sb3)
                 peers[n, one_core] = {"floor": sum(r["floor"]["per_s"] for r in floor),
                                       "chunk": sum(r["ours"]["per_s"] for r in floor), "sb3": sb3_of[n]}
+    watch.stop()
     base = results[layouts[0]]
     load = os.getloadavg()[0]
 
@@ -211,13 +235,17 @@ def main(argv=None) -> int:
         for layout, p in peers.items():
             rate, use = results[layout]["env_steps_per_second"], results[layout]["slot_use"]
             lines.append(f"| {name(layout)} | {rate:,.1f} | {p['chunk']:,.1f} | {use:.1%} | {p['chunk'] * use:,.1f} | "
-                         f"{rate / (p['chunk'] * use):.2f}x | {p['floor']:,.1f} | {p['sb3']:,.1f} | "
-                         f"{rate / p['floor']:.2f}x | {rate / p['sb3']:.2f}x |")
+                         f"{rate / (p['chunk'] * use):.2f}x | {p['floor']:,.1f} | "
+                         + (f"{p['sb3']:,.1f} | " if p["sb3"] else "— | ")
+                         + f"{rate / p['floor']:.2f}x | " + (f"{rate / p['sb3']:.2f}x |" if p["sb3"] else "— |"))
+        if sb3_missing:
+            lines += ["", f"SB3: skipped ({sb3_missing})."]
         lines += ["", "Chunk slots used: env steps over the step slots of the compiled chunks train.py ran (each "
                       "process's runs go chunk by chunk in lockstep until its last run is done), so `chunk x "
                       "slots used` is what train.py would reach if nothing but its chunks took time."]
-    report_section([*lines, END], args.record)
-    return 0
+    lines += ["", f"Load before: `{watch.before}`; after: `{watch.after}`"
+              + (f"; other work {watch.others:.2f} cores during the run." if watch.others is not None else ".")]
+    return report_section([*lines, END], args, watch)
 
 
 if __name__ == "__main__":
