@@ -282,6 +282,8 @@ def finish_record(args, watch: LoadWatch) -> list[str] | None:
     None, printing one line why, when ``--record`` must refuse (the caller exits ``REFUSED``, writing nothing)."""
     if watch.after is None:
         watch.stop()
+    if getattr(args, "record_anyway", False):
+        args.record = True
     if not getattr(args, "record", False) or not watch.reasons():
         return []
     why = ", ".join(watch.reasons())

@@ -174,13 +174,13 @@ def main(argv=None) -> int:
                                            one_core=one_core)
                 # SB3 (torch: no XLA, so once per worker count) in one process: the faster of one torch
                 # thread and one per core (its thread pool can lose to a single thread here), as
-                # train_throughput.py does; several processes: one thread each.
+                # train_throughput.py does (--quick: one thread); several processes: one thread each.
                 if n not in sb3_of and sb3_missing:
                     sb3_of[n] = None
                 elif n not in sb3_of:
                     sb3 = max((concurrent_workers("sb3", n, Path(tmp), ["--sb3-seconds", str(args.sb3_seconds), *quick],
                                                   t)
-                               for t in sorted({1, len(usable_cores()) if n == 1 else 1})),
+                               for t in sorted({1, len(usable_cores()) if n == 1 and not args.quick else 1})),
                               key=lambda group: sum(r["per_s"] for r in group))
                     sb3_of[n] = sum(r["per_s"] for r in sb3)
                 peers[n, one_core] = {"floor": sum(r["floor"]["per_s"] for r in floor),

@@ -187,6 +187,22 @@ def test_load_watch_verdicts():
     assert _common.load_limit() == pytest.approx(0.75 * os.cpu_count())
 
 
+def test_peer_python_is_found_in_order_or_says_why_not(tmp_path, monkeypatch):
+    monkeypatch.setenv(_peers.VENVS_ENV, str(tmp_path))
+    monkeypatch.delenv("JAXMARL_PYTHON", raising=False)
+    python, why = _peers.peer_python("jaxmarl", str(tmp_path / "nowhere" / "python"))
+    assert python is None and why == f"--jaxmarl-python is {tmp_path / 'nowhere' / 'python'}, which does not exist"
+    if importlib.util.find_spec("jaxmarl") is None:
+        python, why = _peers.peer_python("jaxmarl")
+        assert python is None and "make_peer_venvs.py" in why and str(tmp_path / "jaxmarl") in why
+    venv = tmp_path / "jaxmarl" / "bin" / "python"
+    venv.parent.mkdir(parents=True)
+    venv.touch()
+    assert _peers.peer_python("jaxmarl") == (str(venv), "the venv of make_peer_venvs.py")
+    monkeypatch.setenv("JAXMARL_PYTHON", sys.executable)
+    assert _peers.peer_python("jaxmarl") == (sys.executable, "$JAXMARL_PYTHON")
+
+
 # -- the other scripts --------------------------------------------------------------------------------
 
 @pytest.mark.integration
