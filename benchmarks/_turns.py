@@ -50,11 +50,25 @@ class Turns:
     def grant(self, name: str, phase: int, procs: list[subprocess.Popen]) -> bool:
         """Let every process of ``name`` do ``phase`` (together) and wait until all have; False if one exited
         first or the turn timed out."""
-        (self.folder / f"go-{name}-{phase}").touch()
-        done = [self.folder / f"done-{name}-{phase}-{i}" for i in range(len(procs))]
+        return self.grant_together({name: procs}, phase)[name]
+
+    def grant_together(self, parts: dict[str, list[subprocess.Popen]], phase: int) -> dict[str, bool]:
+        """``phase`` for every participant of ``parts`` at once (a smoke test's set-ups, which time nothing
+        that is compared); which of them finished it."""
+        for name in parts:
+            (self.folder / f"go-{name}-{phase}").touch()
+        done = {name: [self.folder / f"done-{name}-{phase}-{i}" for i in range(len(procs))]
+                for name, procs in parts.items()}
+        ok = {}
         deadline = time.monotonic() + self.timeout
-        while not all(d.exists() for d in done):
-            if any(p.poll() is not None and not d.exists() for p, d in zip(procs, done)) or time.monotonic() > deadline:
-                return False
+        while len(ok) < len(parts):
+            for name, procs in parts.items():
+                if name in ok:
+                    continue
+                if all(d.exists() for d in done[name]):
+                    ok[name] = True
+                elif any(p.poll() is not None and not d.exists() for p, d in zip(procs, done[name])) or \
+                        time.monotonic() > deadline:
+                    ok[name] = False
             time.sleep(POLL_S)
-        return True
+        return ok

@@ -191,7 +191,8 @@ def sb3_candidates(args: argparse.Namespace, runs: int) -> tuple[int, list[int]]
 
 def measure_runs(args: argparse.Namespace, runs: int, py_rejax: str | None, sb3: bool, tmp: Path) -> dict:
     """Ours and the floor, rejax and SB3 at ``runs`` runs, each in its processes, taking turns: every part's
-    set-up in turn, then ``--chunks`` rounds of one timed chunk (SB3: window) each, then ours' pieces."""
+    set-up in turn (under ``--quick`` all at once), then ``--chunks`` rounds of one timed chunk (SB3: window)
+    each, then ours' pieces."""
     folder = Path(tempfile.mkdtemp(prefix=f"turns-{runs}-", dir=tmp))
     turns = Turns(folder, args.timeout)
     parts: dict[str, list[tuple[subprocess.Popen, Path]]] = {}
@@ -215,7 +216,15 @@ def measure_runs(args: argparse.Namespace, runs: int, py_rejax: str | None, sb3:
             start(f"sb3-{t}", sys.executable, "sb3", procs, worker_threads=t)
     failed: dict[str, str] = {}
     last = {name: args.chunks for name in parts} | ({} if args.skip_pieces else {"jax": args.chunks + 1})
-    for phase in range(max(last.values()) + 1):
+    phases = range(max(last.values()) + 1)
+    if args.quick:  # a smoke test: the set-ups (which it does not compare) all at once, to be quick
+        for name, ok in turns.grant_together({n: [p for p, _ in g] for n, g in parts.items()}, 0).items():
+            if not ok:
+                failed[name] = "stopped in its set-up"
+                for p, _ in parts[name]:
+                    p.kill()
+        phases = phases[1:]
+    for phase in phases:
         for name, group in parts.items():
             if name in failed or phase > last[name]:
                 continue
