@@ -15,19 +15,20 @@ import numpy as np
 
 # Table 2: weights on (R^2, v^2, omega^2, D_T, P, AC) for Eq. 9-12, written out from the paper.
 # Weights on (R^2, v^2, omega^2, D_T, P, AC) and the remedy's shaping terms (distance gained, unwrapped
-# heading error gained, failure, never-negative heading potential gained, path distance gained, 1 per step).
+# heading error gained, failure, never-negative heading potential gained, path distance gained, 1 per step,
+# minimum time to the target pose gained: the reference reads no time-to-go values, so it refuses a weight there).
 REFERENCE_REWARDS = {
-    "RFAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 9
-    "RFWAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 10
-    "RFWSR": (0.01, 1.0, -1.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 11
-    "RFWSRAC": (0.01, 1.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 12
-    "SHAPED": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 10.0, 10.0, -100.0, 0.0, 0.0, 0.0),  # docs/SPEC.md section 9
-    "GUIDED": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 30.0, 0.0, 0.0, 0.0, 0.0),  # docs/SPEC.md section 9
-    "HOMING": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 0.0, 0.0, 30.0, 0.0, 0.0),  # docs/SPEC.md section 9
-    "POTENTIAL": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 100.0, 0.0, -1000.0, 30.0, 0.0, 0.0),  # docs/SPEC.md section 9
-    "TURNING": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 100.0, 0.0, -1000.0, 300.0, 0.0, 0.0),  # docs/SPEC.md section 9
-    "PATH": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 0.0, 0.0, -1000.0, 30.0, 100.0, 0.0),  # docs/SPEC.md section 9
-    "PATHSTEP": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 0.0, 0.0, -1000.0, 30.0, 100.0, -1.0),  # docs/SPEC.md section 9
+    "RFAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 9
+    "RFWAC": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 10
+    "RFWSR": (0.01, 1.0, -1.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 11
+    "RFWSRAC": (0.01, 1.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # Eq. 12
+    "SHAPED": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 10.0, 10.0, -100.0, 0.0, 0.0, 0.0, 0.0),  # docs/SPEC.md section 9
+    "GUIDED": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 30.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # docs/SPEC.md section 9
+    "HOMING": (0.01, 1.0, -1.0, 1.0, 2000.0, 0.0, 0.0, 0.0, 0.0, 30.0, 0.0, 0.0, 0.0),  # docs/SPEC.md section 9
+    "POTENTIAL": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 100.0, 0.0, -1000.0, 30.0, 0.0, 0.0, 0.0),  # docs/SPEC.md section 9
+    "TURNING": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 100.0, 0.0, -1000.0, 300.0, 0.0, 0.0, 0.0),  # docs/SPEC.md section 9
+    "PATH": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 0.0, 0.0, -1000.0, 30.0, 100.0, 0.0, 0.0),  # docs/SPEC.md section 9
+    "PATHSTEP": (0.0, 0.0, 0.0, 0.0, 2000.0, 0.0, 0.0, 0.0, -1000.0, 30.0, 100.0, -1.0, 0.0),  # docs/SPEC.md section 9
 }
 
 DONE_REASONS = ("running", "reached", "collision", "theta_limit", "off_map", "truncated")
@@ -306,9 +307,11 @@ class NumpyNavEnv:
         failed = terminated and not reached
         # Only a reward that weighs it needs the field (jaxnav.make builds it only then, too).
         path_gain = self.path_distance(before) - self.path_distance((x, y)) if self.weights[10] else 0.0
+        if self.weights[12]:
+            raise NotImplementedError("the NumPy reference holds no time-to-go values (time_progress)")
         components = np.array([min_range ** 2, v ** 2, omega ** 2, d_t, 1.0 if reached else 0.0,
                                angle_correction, d_before - d_ct, heading_gain, 1.0 if failed else 0.0,
-                               approach_gain, path_gain, 1.0])
+                               approach_gain, path_gain, 1.0, 0.0])
         reward = float(self.weights @ components)
         info = {
             "done_reason": reason,

@@ -18,6 +18,7 @@ import pytest
 
 import jaxnav
 from jaxnav import maps
+from jaxnav.env import uses_time_to_go
 from jaxnav.experiment.study import STUDY_REWARDS
 from tests.numpy_reference import NumpyNavEnv, paper_grid, raycast_bruteforce
 
@@ -170,11 +171,16 @@ def _run_parity(scenario: str, reward: str, seed: int, min_v: float = -1.0):
     return seen
 
 
-@pytest.mark.parametrize("reward", list(jaxnav.REWARDS))
+# The reference reads no time-to-go values, so the rewards that weigh time_progress are checked against the
+# planner's own values instead (tests/test_time_to_go.py).
+REFERENCE_REWARDS = [r for r in jaxnav.REWARDS if not uses_time_to_go(jaxnav.REWARDS[r])]
+
+
+@pytest.mark.parametrize("reward", REFERENCE_REWARDS)
 @pytest.mark.parametrize("scenario", ["paper", "hand", "random"])
 def test_parity_random_episodes(scenario, reward):
     """JAX ``step_env`` matches the NumPy reference step by step for every reward on three maps."""
-    seed = 10 * ["paper", "hand", "random"].index(scenario) + list(jaxnav.REWARDS).index(reward)
+    seed = 10 * ["paper", "hand", "random"].index(scenario) + REFERENCE_REWARDS.index(reward)
     seen = _run_parity(scenario, reward, seed)
     required = _scenario(scenario)[-1]
     assert required <= set(seen), f"episodes ended by {seen}; the plan must exercise {sorted(required)}"
