@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import (command_line, cpu_model, git_state, load_average, positive_int_list,  # noqa: E402
-                     report_section, usable_cores)
+from _common import (LoadWatch, add_record_flags, command_line, cpu_model, git_state,  # noqa: E402
+                     positive_int_list, refuse_busy_start, report_section, usable_cores)
 
 SECTION_BEGIN, SECTION_END = "<!-- vector_env:begin -->", "<!-- vector_env:end -->"
 KINDS = ("vector", "sync")
@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--min-steps", type=int, default=None, help="least vector steps per sample (default 20; quick 2)")
     p.add_argument("--repeats", type=int, default=None, help="timed samples per measurement (default 3; quick 1)")
     p.add_argument("--quick", action="store_true", help="smoke test: one short sample per measurement")
-    p.add_argument("--record", action="store_true", help="write the section into benchmarks/RESULTS.md")
+    add_record_flags(p)
     args = p.parse_args(argv)
     quick = args.quick
     envs = args.envs or [1, 64, 1024]
@@ -97,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
 
     import jax
 
-    load_before = load_average()
+    watch = LoadWatch()
+    refuse_busy_start(args, watch)
     rows = []
     for n in envs:
         row = {}
@@ -105,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
             log(f"{kind}, {n} envs")
             row[kind] = measure(kind, n, seconds, min_steps, repeats)
         rows.append((n, row))
-    load_after = load_average()
+    watch.stop()
 
     lines = [SECTION_BEGIN, "## Gymnasium vector env (env steps/s through Gymnasium's API)", "",
              "| envs | jaxnav vector env | SyncVectorEnv of the single env | vector / sync | first step s vector "
@@ -119,15 +120,14 @@ def main(argv: list[str] | None = None) -> int:
               f"{git_state(['jaxnav', 'benchmarks/vector_env_throughput.py'])}",
               f"- Machine: {cpu_model()}, {usable_cores()} usable cores; jax {jax.__version__}, backend "
               f"`{jax.default_backend()}`",
-              f"- Load before: `{load_before}`; after: `{load_after}` (a shared machine: best (median) of {repeats} "
-              f"sample(s) of at least {seconds:g} s and {min_steps} vector steps)",
+              f"- Load before: `{watch.before}`; after: `{watch.after}`; best (median) of {repeats} "
+              f"sample(s) of at least {seconds:g} s and {min_steps} vector steps",
               "- Task: `jaxnav.make(\"paper\")`, uniformly random actions, next-step autoreset in both; vector: "
               "`gymnasium.make_vec(\"jaxnav/Nav-v0\", num_envs=N)` (one jitted vmapped call per step); sync: the "
               "same with `vectorization_mode=\"sync\"` (one jitted call per env per step). First step s: the step "
               "after reset, which compiles.",
               SECTION_END]
-    report_section(lines, args.record)
-    return 0
+    return report_section(lines, args, watch)
 
 
 if __name__ == "__main__":
