@@ -8,6 +8,7 @@ import math
 from typing import Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -16,6 +17,11 @@ class JaxnavError(ValueError):
 
     A ``ValueError``, so code written against the plain errors jaxnav raised before keeps catching them.
     """
+
+
+def one_line(err) -> str:
+    """An exception's message (or any text) on one line, as the command lines print a refusal."""
+    return " ".join(str(err).split())
 
 
 def did_you_mean(name, choices) -> str:
@@ -81,4 +87,50 @@ def choice(name: str, value, choices, error: Callable[[str], Exception] = Jaxnav
     return value
 
 
-__all__ = ["JaxnavError", "did_you_mean", "is_number", "integer", "real", "flag", "choice"]
+def key_problem(key) -> str | None:
+    """Why ``key`` is not one PRNG key (a typed key or a raw uint32 (2,) array), or None; reads only the
+    static shape and dtype, so a traced key (under jit or vmap) is checked too."""
+    shape, dtype = getattr(key, "shape", None), getattr(key, "dtype", None)
+    expected = "key must be a jax PRNG key (jax.random.key(0) or jax.random.PRNGKey(0)), got"
+    if shape is None or dtype is None:
+        return f"{expected} {key!r}"
+    if jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key):
+        if tuple(shape) == ():
+            return None
+        return f"key must be one PRNG key, got a batch of shape {tuple(shape)} (vmap over the keys)"
+    if dtype == jnp.uint32 and tuple(shape) == (2,):
+        return None
+    return f"{expected} {dtype} of shape {tuple(shape)}"
+
+
+def check_key(key, error: Callable[[str], Exception] = JaxnavError) -> None:
+    """``error`` unless ``key`` is one PRNG key (``key_problem``); jit- and vmap-safe."""
+    problem = key_problem(key)
+    if problem:
+        raise error(problem)
+
+
+def numbers(name: str, value, rule: str, error: Callable[[str], Exception] = JaxnavError) -> jax.Array:
+    """``value`` as a float32 array, or ``error`` "<name> must be <rule>, got ..." unless it holds numbers (not
+    text, None or objects). A traced value passes (only its static dtype is read), so this runs inside jit;
+    the caller checks the shape, which is static too."""
+    if not isinstance(value, (jax.Array, jax.core.Tracer)):
+        try:
+            kind = np.asarray(value).dtype.kind
+        except (TypeError, ValueError):  # ragged nesting
+            kind = "O"
+        if value is None or kind not in "biuf":
+            raise error(f"{name} must be {rule}, got {_short(value)} ({type(value).__name__})")
+    elif not (jnp.issubdtype(value.dtype, jnp.number) or jnp.issubdtype(value.dtype, jnp.bool_)):
+        raise error(f"{name} must be {rule}, got an array of {value.dtype}")
+    return jnp.asarray(value, jnp.float32)
+
+
+def _short(value, most: int = 60) -> str:
+    """``repr(value)``, cut to ``most`` characters (a refused array can be long)."""
+    text = repr(value)
+    return text if len(text) <= most else text[: most - 3] + "..."
+
+
+__all__ = ["JaxnavError", "one_line", "did_you_mean", "is_number", "integer", "real", "flag", "choice", "key_problem",
+           "check_key", "numbers"]

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav.errors import JaxnavError, did_you_mean
+from jaxnav.errors import JaxnavError, did_you_mean, key_problem
 from jaxnav.errors import flag as _flag
 from jaxnav.errors import integer as _integer
 
@@ -536,7 +536,7 @@ ASCII_SUFFIXES = (".txt", ".map", ".ascii")
 def check_map(occupancy_map: OccupancyMap, source: str | None = None) -> OccupancyMap:
     """``occupancy_map`` if its fields have the shapes and types of a map (or of a stacked batch of maps),
     else MapError naming the field: a bool (..., H, W) grid, (..., B, 4) float boxes, a positive finite
-    resolution and a finite (..., 2) origin. Host-side (``load`` and ``jaxnav.make`` call it)."""
+    resolution and a finite (..., 2) origin; every box finite. Host-side (``load`` and ``jaxnav.make`` call it)."""
     if not isinstance(occupancy_map, OccupancyMap):
         raise MapError(f"expected an OccupancyMap, got {type(occupancy_map).__name__}", source)
     fields = {}
@@ -556,6 +556,9 @@ def check_map(occupancy_map: OccupancyMap, source: str | None = None) -> Occupan
     if boxes.dtype.kind != "f" or boxes.shape[:-2] != batch or boxes.ndim != grid.ndim or boxes.shape[-1] != 4:
         raise MapError(f"OccupancyMap.boxes must be float [x0, y0, x1, y1] rows of shape {batch + ('B', 4)}, "
                        f"got {boxes.dtype} of shape {boxes.shape}", source)
+    if not np.all(np.isfinite(boxes)):  # a NaN box is never hit: the lidar would see through an obstacle
+        raise MapError("OccupancyMap.boxes must be finite numbers (padding slots are far away, not NaN), got "
+                       f"{int(np.sum(~np.isfinite(boxes)))} non-finite values", source)
     positive = np.all(np.isfinite(resolution) & (resolution > 0)) if resolution.dtype.kind == "f" else False
     if resolution.shape != batch or not positive:
         raise MapError(f"OccupancyMap.resolution must be a positive finite float of shape {batch}, got "
@@ -736,22 +739,6 @@ def _random_map_error(problem: str) -> MapError:
     return MapError(problem, "random_map")
 
 
-def _key_error(key) -> str | None:
-    """Why ``key`` is not one PRNG key (a typed key or a raw uint32 (2,) array), or None; reads only the
-    static shape and dtype, so a traced key (under vmap) is checked too."""
-    shape, dtype = getattr(key, "shape", None), getattr(key, "dtype", None)
-    expected = "key must be a jax PRNG key (jax.random.key(0) or jax.random.PRNGKey(0)), got"
-    if shape is None or dtype is None:
-        return f"{expected} {key!r}"
-    if jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key):
-        if tuple(shape) == ():
-            return None
-        return f"key must be one PRNG key, got a batch of shape {tuple(shape)} (vmap random_map over keys)"
-    if dtype == jnp.uint32 and tuple(shape) == (2,):
-        return None
-    return f"{expected} {dtype} of shape {tuple(shape)}"
-
-
 def random_map(key, shape=(250, 250), resolution: float = 0.1, num_blocks: int = 8,
                min_block_cells: int = 5, max_block_cells: int = 30, keep_clear=None, clear_radius: float = 0.6,
                origin=(0.0, 0.0)) -> OccupancyMap:
@@ -765,7 +752,7 @@ def random_map(key, shape=(250, 250), resolution: float = 0.1, num_blocks: int =
     boxes is the first hit on one of them. Everything but ``key`` is static (Python numbers). Box edges are
     the same float32 numbers ``from_grid`` would give.
     """
-    problem = _key_error(key)
+    problem = key_problem(key)
     if problem:
         raise _random_map_error(problem)
     if isinstance(shape, (str, bytes)) or not hasattr(shape, "__len__") or len(shape) != 2:

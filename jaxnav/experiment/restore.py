@@ -11,6 +11,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from jaxnav.errors import one_line
 from jaxnav.experiment.build import Experiment, build
 from jaxnav.experiment.locks import training_elsewhere
 from jaxnav.experiment.metrics import read_metrics_csv
@@ -162,11 +163,6 @@ def _load_run_dir_once(run_dir: Path) -> tuple[Experiment, object, list[dict]]:
                           f"in the checkpoint: {', '.join(short)}); the file was cut, emptied or is stale. "
                           f"`jaxnav-train --out {run_dir} --resume` rewrites it from the checkpoint")
     return exp, states, rows
-
-
-def one_line(err) -> str:
-    """An exception's message on one line."""
-    return " ".join(str(err).split())
 
 
 __all__ = ["Restored", "restore", "restored_rows", "load_trained", "load_run_dir", "one_line"]
