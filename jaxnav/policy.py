@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import importlib.resources
 import json
+import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,10 +25,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxnav import maps
 from jaxnav._files import atomic_write
 from jaxnav._memo import memoised
-from jaxnav.env import DONE_REASONS, SCALAR_RANGES, EnvParams, NavEnv, check_scalars
-from jaxnav.errors import JaxnavError
+from jaxnav.env import DONE_REASONS, SCALAR_RANGES, EnvParams, NavEnv, as_pose, check_scalars, validate_params
+from jaxnav.errors import JaxnavError, did_you_mean, integer, numbers, one_line
 from jaxnav.maps import OccupancyMap
 from jaxnav.rewards import REWARD_COMPONENTS
 from jaxnav.rollout import episode_program
@@ -55,20 +58,22 @@ class Policy:
         return Actor(action_size=self.env.action_size, hidden=self.hidden)
 
     def act(self, obs: jax.Array) -> jax.Array:
-        """Deterministic action tanh(mean) for one observation or a batch (SPEC 6)."""
-        mean, _ = self.actor.apply(self.actor_params, jnp.asarray(obs, jnp.float32))
+        """Deterministic action tanh(mean) for one observation or a batch (any leading axes; SPEC 6).
+        JaxnavError unless ``obs`` ends in the env's ``observation_size`` values (checked on the static
+        shape, so under jit and vmap too)."""
+        obs = numbers("obs", obs, "an observation: an array of numbers")
+        if obs.ndim < 1 or obs.shape[-1] != self.env.observation_size:
+            raise JaxnavError(f"obs must end in the policy env's {self.env.observation_size} observation values, got "
+                              f"shape {obs.shape} (an observation of another env? policy.env.reset gives this one's)")
+        mean, _ = self.actor.apply(self.actor_params, obs)
         return deterministic_action(mean)
 
     def episode(self, start=None) -> dict:
         """One deterministic episode from ``start`` (x, y, theta; default: the pose it trained from), as
         eval.py runs it: ``poses`` (steps + 1, 3), ``ranges`` (steps + 1, beams), ``actions`` and
-        ``rewards`` (steps, ...), ``steps``, ``ended`` (one of ``DONE_REASONS``) and ``return``."""
-        if start is None:
-            start = self.params.start
-        else:
-            start = np.asarray(start, np.float32)
-            if start.shape != (3,) or not np.all(np.isfinite(start)):
-                raise ValueError(f"start must be three finite numbers x, y, theta, got {start.tolist()!r}")
+        ``rewards`` (steps, ...), ``steps``, ``ended`` (one of ``DONE_REASONS``) and ``return``. A ``start`` that
+        is not three finite numbers is a JaxnavError."""
+        start = self.params.start if start is None else as_pose(start, "start")
         out = jax.device_get(self._episode(self.actor_params, self.params, jnp.asarray(start)))
         steps = int(out["steps"])
         return {"poses": np.asarray(out["poses"][: steps + 1]), "ranges": np.asarray(out["ranges"][: steps + 1]),
@@ -97,11 +102,6 @@ def actor_policy(actor):
 def _flatten(tree, prefix: str) -> dict[str, np.ndarray]:
     flat = flax.traverse_util.flatten_dict(flax.serialization.to_state_dict(tree), sep="/")
     return {f"{prefix}/{k}": np.asarray(v) for k, v in flat.items()}
-
-
-def _unflatten(arrays, prefix: str) -> dict:
-    flat = {k[len(prefix) + 1:]: np.asarray(arrays[k]) for k in arrays.files if k.startswith(prefix + "/")}
-    return flax.traverse_util.unflatten_dict(flat, sep="/")
 
 
 def save_policy(path, env: NavEnv, params: EnvParams, actor_params, hidden, meta: dict | None = None) -> Path:
@@ -138,6 +138,9 @@ def committed() -> list[str]:
 
 def resolve_policy(name_or_path) -> Path:
     """The file a ``load_policy`` argument names: an existing path, else a committed policy's name."""
+    if not isinstance(name_or_path, (str, os.PathLike)) or not isinstance(os.fspath(name_or_path), str):
+        raise PolicyError(f"a policy is a file path or a committed policy's name ({', '.join(committed())}), got "
+                          f"{name_or_path!r} ({type(name_or_path).__name__})")
     path = Path(name_or_path)
     if path.is_file():
         return path
@@ -146,7 +149,11 @@ def resolve_policy(name_or_path) -> Path:
         committed_file = _committed_dir() / f"{ALIASES.get(text, text)}.npz"
         if committed_file.is_file():
             return committed_file
-        raise PolicyError(f"{text!r} is neither a policy file nor a committed policy "
+    if path.is_dir():
+        raise PolicyError(f"{path}: a directory, not a policy file (a policy file is one .npz, as "
+                          "`jaxnav-eval RUN_DIR --export-policies DIR` writes them into DIR)")
+    if path.suffix == "" and "/" not in text and "\\" not in text:
+        raise PolicyError(f"{text!r} is neither a policy file nor a committed policy{did_you_mean(text, committed())} "
                           f"(committed: {', '.join(committed())})")
     raise PolicyError(f"{path}: no such policy file")
 
@@ -161,50 +168,143 @@ def _format_refusal(path, found) -> str:
     return f"{path}: not a jaxnav policy file (format {found!r})"
 
 
-def load_policy(path) -> Policy:
-    """Load a policy file written by ``save_policy`` (``eval.py --export-policies``), or a committed one by
-    name (``committed()``: for example ``"remedy"`` or ``"RFAC-seed3"``)."""
-    path = resolve_policy(path)
+# What every jaxnav-policy/1 file holds of the env: the map and the EnvParams fields there were when the format
+# began. A field added to EnvParams since is optional in a file (it loads at its default, the value the file's
+# policy trained under); time_to_go is never in one (save_policy leaves it out).
+FORMAT_FIELDS = ("map/grid", "map/boxes", "map/resolution", "map/origin", "start", "target", "reward_weights",
+                 "dt", "max_steps", "lidar_range", "collision_distance", "goal_tolerance_xy",
+                 "goal_tolerance_theta", "theta_limit", "angle_radius", "wheel_radius", "track_width",
+                 "max_wheel_speed")
+HEADER_KEYS = {"format": str, "env": dict, "hidden": list, "meta": dict}
+
+
+def _read(path: Path) -> tuple[dict, dict, dict]:
+    """The header, the env params' arrays and the actor's arrays of a policy file, each named as written."""
+    not_policy = f"{path}: not a jaxnav policy file"
+    if not zipfile.is_zipfile(path):  # numpy would offer to unpickle it: a policy file never holds pickles
+        raise PolicyError(f"{not_policy} (not an .npz archive)")
     try:
         with np.load(path, allow_pickle=False) as arrays:
+            if "__header__" not in arrays.files:
+                raise PolicyError(f"{not_policy} (an .npz without a jaxnav header)")
             header = json.loads(bytes(arrays["__header__"]).decode())
-            if header.get("format") != FORMAT:
-                raise PolicyError(_format_refusal(path, header.get("format")))
-            env_state = _unflatten(arrays, "env_params")
-            actor_state = _unflatten(arrays, "actor")
+            if not isinstance(header, dict) or header.get("format") != FORMAT:
+                raise PolicyError(_format_refusal(path, header.get("format") if isinstance(header, dict) else None))
+            env_arrays = {k[len("env_params/"):]: np.asarray(arrays[k]) for k in arrays.files
+                          if k.startswith("env_params/")}
+            actor_arrays = {k[len("actor/"):]: np.asarray(arrays[k]) for k in arrays.files if k.startswith("actor/")}
     except PolicyError:
         raise
-    except Exception as err:  # noqa: BLE001 - any failure here means the file is unusable
-        raise PolicyError(f"{path}: corrupt policy file ({type(err).__name__}: {err})") from None
+    except ValueError as err:
+        if "pickle" in str(err):  # object arrays in the archive: jaxnav never writes them
+            raise PolicyError(f"{not_policy} (it holds Python objects, which policy files never do)") from None
+        raise PolicyError(f"{path}: corrupt policy file ({type(err).__name__}: {one_line(err)})") from None
+    except Exception as err:  # noqa: BLE001 - any other failure here means the file is unusable
+        raise PolicyError(f"{path}: corrupt policy file ({type(err).__name__}: {one_line(err)})") from None
+    bad = [f"{k} ({kind.__name__})" for k, kind in HEADER_KEYS.items() if not isinstance(header.get(k), kind)]
+    if bad:
+        raise PolicyError(f"{path}: its header lacks {', '.join(bad)} or holds another type (an edited or cut "
+                          "file); export the policy again")
+    missing = [f"env_params/{k}" for k in FORMAT_FIELDS if k not in env_arrays]
+    if missing:
+        raise PolicyError(f"{path}: its arrays lack {', '.join(missing)} (an edited or cut file); export the policy "
+                          "again")
+    return header, env_arrays, actor_arrays
+
+
+def _params(path: Path, env: NavEnv, env_arrays: dict) -> EnvParams:
+    """The EnvParams a file's arrays hold, checked as ``jaxnav.make`` checks its own (PolicyError otherwise)."""
+    m = {k[len("map/"):]: v for k, v in env_arrays.items() if k.startswith("map/")}
+    occupancy_map = OccupancyMap(grid=m["grid"], boxes=m["boxes"], resolution=m["resolution"], origin=m["origin"])
     try:
-        env = NavEnv(**header["env"])
-    except (KeyError, TypeError, ValueError) as err:  # no options, an option this version lacks, a bad value
-        raise PolicyError(f"{path}: its environment options {header.get('env')} do not build a NavEnv here "
-                          f"({type(err).__name__}: {err}): an unknown option (a newer jaxnav?) or a bad "
-                          "value") from None
-    m = env_state["map"]
-    template = EnvParams(map=OccupancyMap(grid=m["grid"], boxes=m["boxes"], resolution=m["resolution"],
-                                          origin=m["origin"]))
+        maps.check_map(occupancy_map)
+    except JaxnavError as err:
+        raise PolicyError(f"{path}: its map is not a map ({one_line(err)})") from None
+    template = EnvParams(map=occupancy_map)
+    defaults = flax.serialization.to_state_dict(template)
+    unknown = sorted({k.split("/")[0] for k in env_arrays} - set(defaults))
+    if unknown:
+        raise PolicyError(f"{path}: its environment holds field(s) this jaxnav lacks ({', '.join(unknown)}): "
+                          "written by a newer jaxnav? upgrade jaxnav to load it")
     # Scalars come back as the Python numbers EnvParams holds by default; arrays (the map, poses,
     # weights) as the device arrays they were.
-    env_state = {k: (v.item() if k != "map" and np.ndim(v) == 0 else v) for k, v in env_state.items()}
-    # A field added to EnvParams after the file was written takes its default, the value the file's
-    # policy was trained under.
-    env_state = {**flax.serialization.to_state_dict(template), **env_state}
+    values = {k: (v.item() if np.ndim(v) == 0 else v) for k, v in env_arrays.items() if "/" not in k}
     try:
-        check_scalars({k: v for k, v in env_state.items() if k in SCALAR_RANGES or k == "max_steps"})
+        check_scalars({k: v for k, v in values.items() if k in SCALAR_RANGES or k == "max_steps"})
     except ValueError as err:
         raise PolicyError(f"{path}: its environment is out of range ({err})") from None
     # Reward terms are only ever appended (jaxnav.rewards), so a file from before a term existed gives
     # it weight 0, which leaves its reward bit-identical.
-    weights = np.asarray(env_state["reward_weights"], np.float32)
-    env_state["reward_weights"] = np.pad(weights, (0, len(REWARD_COMPONENTS) - weights.shape[-1]))
-    params = flax.serialization.from_state_dict(template, env_state)
+    weights = np.asarray(values["reward_weights"])
+    if weights.ndim != 1 or weights.dtype.kind != "f" or len(weights) > len(REWARD_COMPONENTS):
+        raise PolicyError(f"{path}: its reward_weights must be at most {len(REWARD_COMPONENTS)} floats, got "
+                          f"{weights.dtype} of shape {weights.shape}")
+    values["reward_weights"] = np.pad(weights.astype(np.float32), (0, len(REWARD_COMPONENTS) - len(weights)))
+    for name in ("start", "target", "path_distance"):
+        if name in values and np.asarray(values[name]).dtype.kind != "f":
+            raise PolicyError(f"{path}: its {name} must be floats, got {np.asarray(values[name]).dtype}")
+    # A field added to EnvParams after the file was written takes its default, the value the file's
+    # policy was trained under.
+    state = {**defaults, **values, "map": defaults["map"]}
+    params = flax.serialization.from_state_dict(template, state)
     params = jax.tree_util.tree_map(lambda x: x if isinstance(x, (int, float)) else jnp.asarray(x), params)
-    hidden = tuple(header["hidden"])
+    try:
+        validate_params(params)  # poses on the map, the path field's shape, NaNs (the path is named below)
+    except JaxnavError as err:
+        raise PolicyError(f"{path}: its environment is not valid ({one_line(err)})") from None
+    if env.path_hint and not np.asarray(params.path_distance).size:
+        raise PolicyError(f"{path}: its env has path_hint but its params hold no path_distance field")
+    return params
+
+
+def _actor_params(path: Path, env: NavEnv, hidden: tuple[int, ...], actor_arrays: dict) -> dict:
+    """The actor's parameters, checked against the network the header describes (PolicyError otherwise)."""
     actor = Actor(action_size=env.action_size, hidden=hidden)
-    actor_template = actor.init(jax.random.PRNGKey(0), jnp.zeros((env.observation_size,), jnp.float32))
-    actor_params = jax.tree_util.tree_map(jnp.asarray, flax.serialization.from_state_dict(actor_template, actor_state))
+    template = jax.eval_shape(actor.init, jax.random.PRNGKey(0), jnp.zeros((env.observation_size,), jnp.float32))
+    want = flax.traverse_util.flatten_dict(flax.serialization.to_state_dict(template), sep="/")
+    network = f"the actor of its header (hidden {list(hidden)}, {env.observation_size} observation values)"
+    if set(want) != set(actor_arrays):
+        gone, extra = sorted(set(want) - set(actor_arrays)), sorted(set(actor_arrays) - set(want))
+        raise PolicyError(f"{path}: its weights are not those of {network}: "
+                          + "; ".join(part for part in (f"missing {', '.join(gone)}" if gone else "",
+                                                        f"unexpected {', '.join(extra)}" if extra else "") if part))
+    for name, spec in want.items():
+        got = actor_arrays[name]
+        if got.shape != spec.shape or got.dtype.kind != "f":
+            raise PolicyError(f"{path}: its weights are not those of {network}: {name} is {got.dtype} of shape "
+                              f"{got.shape}, the network's {spec.dtype} of shape {spec.shape}")
+        if not np.all(np.isfinite(got)):
+            raise PolicyError(f"{path}: its weight {name} holds non-finite values (a diverged or damaged policy)")
+    return flax.traverse_util.unflatten_dict({k: jnp.asarray(actor_arrays[k], spec.dtype) for k, spec in want.items()},
+                                             sep="/")
+
+
+def load_policy(path) -> Policy:
+    """Load a policy file written by ``save_policy`` (``eval.py --export-policies``), or a committed one by
+    name (``committed()``: for example ``"remedy"`` or ``"RFAC-seed3"``).
+
+    Everything in the file is checked before it is used: its header, its env options, the env params as
+    ``jaxnav.make`` checks them (a map of finite boxes, poses on it, scalars in range) and the actor's
+    weights against the network its header names. A refusal is a PolicyError (a JaxnavError) naming the
+    file and the problem.
+    """
+    path = resolve_policy(path)
+    header, env_arrays, actor_arrays = _read(path)
+    try:
+        env = NavEnv(**header["env"])
+    except (KeyError, TypeError, ValueError) as err:  # no options, an option this version lacks, a bad value
+        raise PolicyError(f"{path}: its environment options {header.get('env')} do not build a NavEnv here "
+                          f"({type(err).__name__}: {one_line(err)}): an unknown option (a newer jaxnav?) or a bad "
+                          "value") from None
+    try:
+        hidden = tuple(integer("hidden", h, low=1) for h in header["hidden"])
+    except JaxnavError as err:
+        raise PolicyError(f"{path}: its header's hidden widths {header['hidden']} are not positive integers "
+                          f"({one_line(err)})") from None
+    if not hidden:
+        raise PolicyError(f"{path}: its header names no hidden layer")
+    params = _params(path, env, env_arrays)
+    actor_params = _actor_params(path, env, hidden, actor_arrays)
     return Policy(env=env, params=params, actor_params=actor_params, hidden=hidden, meta=header["meta"])
 
 

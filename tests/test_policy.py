@@ -69,7 +69,7 @@ def test_policy_file_errors(tmp_path):
         load_policy(tmp_path / "missing.npz")
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a zip file")
-    with pytest.raises(PolicyError, match="corrupt"):
+    with pytest.raises(PolicyError, match="not a jaxnav policy file"):
         load_policy(bad)
     other = tmp_path / "other.npz"
     np.savez(other, __header__=np.frombuffer(b'{"format": "x"}', np.uint8))
@@ -86,3 +86,100 @@ def test_policy_file_errors(tmp_path):
     np.savez(tmp_path / "newer.npz", **files)
     with pytest.raises(PolicyError, match="newer jaxnav"):
         load_policy(tmp_path / "newer.npz")
+
+
+def _small_policy(tmp_path, reward="RFAC"):
+    """A policy file on a 12 m empty map with an (8,)-wide actor, and its arrays as written."""
+    env, params = jaxnav.make(jaxnav.maps.empty_map(12.0), reward=reward, start=(3.0, 3.0, 0.0),
+                              target=(8.0, 8.0, 0.0))
+    actor = Actor(action_size=2, hidden=(8,))
+    path = save_policy(tmp_path / "small.npz", env, params, actor.init(jax.random.PRNGKey(0),
+                       jnp.zeros((env.observation_size,))), (8,), {"seed": 0})
+    with np.load(path) as arrays:
+        return path, {k: arrays[k] for k in arrays.files}
+
+
+def _edited(tmp_path, files, name, header=None, **arrays):
+    """A copy of a policy file's arrays with ``arrays`` replaced (None: removed) and the header edited."""
+    files = dict(files)
+    if header is not None:
+        files["__header__"] = np.frombuffer(json.dumps(header).encode(), np.uint8)
+    for key, value in arrays.items():
+        key = key.replace("__", "/")
+        if value is None:
+            files.pop(key)
+        else:
+            files[key] = value
+    np.savez(tmp_path / name, **files)
+    return tmp_path / name
+
+
+def test_an_edited_policy_file_is_refused_before_it_drives(tmp_path):
+    """Everything load_policy reads is checked: NaN map boxes, a header whose network or beams differ from the
+    weights, a wrongly shaped or non-finite weight, a header or array left out, poses off the map."""
+    path, files = _small_policy(tmp_path)
+    header = json.loads(bytes(files["__header__"]).decode())
+    boxes = files["env_params/map/boxes"].copy()
+    boxes[0, 0] = np.nan
+    kernel = "actor/params/MLP_0/Dense_0/kernel"
+    cases = [
+        ("nan-boxes", {"env_params__map__boxes": boxes}, None, "OccupancyMap.boxes must be finite"),
+        ("hidden", {}, dict(header, hidden=[7, 7]), "not those of the actor of its header (hidden [7, 7]"),
+        ("beams", {}, dict(header, env=dict(header["env"], num_beams=12)), "22 observation values"),
+        ("kernel", {kernel.replace("/", "__"): np.zeros((5, 8), np.float32)}, None,
+         "MLP_0/Dense_0/kernel is float32 of shape (5, 8)"),
+        ("nan-weight", {kernel.replace("/", "__"): np.full_like(files[kernel], np.nan)}, None, "non-finite"),
+        ("no-meta", {}, {k: v for k, v in header.items() if k != "meta"}, "its header lacks meta"),
+        ("hidden-text", {}, dict(header, hidden=["8"]), "hidden widths ['8'] are not positive integers"),
+        ("no-dt", {"env_params__dt": None}, None, "its arrays lack env_params/dt"),
+        ("no-bias", {"actor__params__mean__bias": None}, None, "missing params/mean/bias"),
+        ("start-off-map", {"env_params__start": np.array([30.0, 3.0, 0.0], np.float32)}, None,
+         "its environment is not valid"),
+        ("start-shape", {"env_params__start": np.zeros((2,), np.float32)}, None, "start pose must be three finite"),
+        ("weights-2d", {"env_params__reward_weights": np.ones((2, 12), np.float32)}, None,
+         f"reward_weights must be at most {len(jaxnav.REWARD_COMPONENTS)} floats"),
+        ("unknown-field", {"env_params__wheels": np.float32(4)}, None, "field(s) this jaxnav lacks (wheels)"),
+    ]
+    for name, arrays, edited_header, expected in cases:
+        with pytest.raises(PolicyError) as excinfo:
+            load_policy(_edited(tmp_path, files, f"{name}.npz", edited_header, **arrays))
+        assert expected in str(excinfo.value), (name, str(excinfo.value))
+        assert "\n" not in str(excinfo.value)
+    assert load_policy(path).hidden == (8,)  # the file as written loads
+
+
+def test_a_policy_file_without_time_to_go_loads(tmp_path):
+    """save_policy leaves the time-to-go values out (a training-time signal), and such a file is valid: its
+    reward's time_progress weight is kept and the values load empty."""
+    env, params = jaxnav.make(jaxnav.maps.empty_map(12.0), reward="PATH", start=(3.0, 3.0, 0.0),
+                              target=(8.0, 8.0, 0.0))
+    grid = jaxnav.min_time.ValueGrid(values=jnp.ones((2, 2, 2)), low=jnp.zeros(3), cell=jnp.ones(3))
+    params = params.replace(reward_weights=jnp.asarray(reward_weights("PATHTIME")), time_to_go=grid)
+    actor = Actor(action_size=2, hidden=(8,))
+    path = save_policy(tmp_path / "t.npz", env, params, actor.init(jax.random.PRNGKey(0),
+                       jnp.zeros((env.observation_size,))), (8,))
+    with np.load(path) as arrays:
+        assert not any("time_to_go" in k for k in arrays.files)
+    policy = load_policy(path)
+    assert policy.params.time_to_go.values.size == 0
+    np.testing.assert_array_equal(np.asarray(policy.params.reward_weights), reward_weights("PATHTIME"))
+
+
+def test_what_is_not_a_policy_file_is_named(tmp_path):
+    """A file that is no policy file is "not a jaxnav policy file" (never an invitation to unpickle it), a
+    directory is a directory, a misspelt committed name gets the closest one, a number is refused by type."""
+    text = tmp_path / "notes.npz"
+    text.write_text("hello")
+    pickled = tmp_path / "objects.npz"
+    np.savez(pickled, __header__=np.array([{"format": "jaxnav-policy/1"}], dtype=object))
+    for path in (text, pickled):
+        with pytest.raises(PolicyError) as excinfo:
+            load_policy(path)
+        assert "not a jaxnav policy file" in str(excinfo.value) and "unsafe" not in str(excinfo.value)
+    with pytest.raises(PolicyError, match="a directory, not a policy file"):
+        load_policy(tmp_path)
+    with pytest.raises(PolicyError, match="did you mean 'remedy'"):
+        load_policy("remedyy")
+    for value in (123, None, b"remedy"):
+        with pytest.raises(PolicyError, match="a policy is a file path or a committed policy's name"):
+            load_policy(value)
