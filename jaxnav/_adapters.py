@@ -34,6 +34,8 @@ def build(env: NavEnv | None, params: EnvParams | None, make_kwargs: dict) -> tu
 
 def register_gymnasium(env_id: str = GYMNASIUM_ID) -> bool:
     """Register ``env_id`` with gymnasium if it is installed; returns whether the id is registered."""
+    if not isinstance(env_id, str) or not env_id:
+        raise JaxnavError(f"env_id must be a gymnasium id such as {GYMNASIUM_ID!r}, got {env_id!r}")
     if importlib.util.find_spec("gymnasium") is None:
         return False
     import gymnasium

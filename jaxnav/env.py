@@ -17,7 +17,7 @@ import numpy as np
 from flax import struct
 
 from jaxnav import lidar, maps, min_time, robot
-from jaxnav.errors import JaxnavError, did_you_mean, is_number
+from jaxnav.errors import JaxnavError, check_key, did_you_mean, is_number, numbers
 from jaxnav.errors import choice as _choice
 from jaxnav.errors import flag as _flag
 from jaxnav.errors import integer as _integer
@@ -60,6 +60,9 @@ class ObsParts:
 def split_obs(obs: jax.Array, target_frame: bool = False, path_hint: bool = False) -> ObsParts:
     """Name the parts of an observation (any leading axes) of an env with or without ``target_frame`` and
     ``path_hint``; the beam count is what remains of its length."""
+    obs = numbers("obs", obs, "an observation: an array of numbers")
+    if obs.ndim < 1:
+        raise JaxnavError("obs must be an observation vector (or a batch of them), got a single number")
     frame = TARGET_FRAME_SIZE if target_frame else 0
     hint = PATH_HINT_SIZE if path_hint else 0
     n = obs.shape[-1] - OBS_SIZE_EXTRA - frame - hint
@@ -210,13 +213,52 @@ class NavEnv:
     def default_params(self, occupancy_map: OccupancyMap | None = None) -> EnvParams:
         """Paper defaults on ``occupancy_map`` (the paper map if None), with the path-distance field when
         this env's observation reads it (``path_hint``)."""
+        if occupancy_map is not None and not isinstance(occupancy_map, OccupancyMap):
+            raise JaxnavError(f"occupancy_map must be a jaxnav OccupancyMap or None, got "
+                              f"{type(occupancy_map).__name__} (jaxnav.maps.load reads a name or a file; "
+                              "jaxnav.make takes either)")
         return ensure_path_distance(self, EnvParams(map=maps.paper_map() if occupancy_map is None else occupancy_map))
+
+    # -- argument checks: static (types, shapes, dtypes), so they hold under jit and vmap too --------
+
+    @staticmethod
+    def _check_params(params) -> EnvParams:
+        """``params``, or JaxnavError unless they are EnvParams holding an OccupancyMap."""
+        if not isinstance(params, EnvParams):
+            raise JaxnavError(f"params must be jaxnav EnvParams (jaxnav.make builds them), got {type(params).__name__}")
+        if not isinstance(params.map, OccupancyMap):
+            raise JaxnavError(f"params.map must be a jaxnav OccupancyMap, got {type(params.map).__name__} "
+                              "(jaxnav.make or jaxnav.maps.load builds one)")
+        return params
+
+    def _check_state(self, state) -> EnvState:
+        """``state``, or JaxnavError unless it is an EnvState of this env's shapes (as ``reset`` returns it)."""
+        if not isinstance(state, EnvState):
+            raise JaxnavError(f"state must be the jaxnav EnvState that reset or step returned, got "
+                              f"{type(state).__name__}")
+        want = {"pose": (3,), "ranges": (self.num_beams,), "time": (), "start": (3,)}
+        for name, shape in want.items():
+            got = tuple(getattr(getattr(state, name), "shape", (None,)))
+            if got != shape:  # static shapes: checked under jit and vmap (per env) too
+                raise JaxnavError(f"state.{name} must have shape {shape}, got {got} (a state of another env, or a "
+                                  "batch of states: vmap over them)")
+        return state
+
+    @staticmethod
+    def _pose(name: str, pose) -> jax.Array:
+        """``pose`` as a (3,) float32 array, or JaxnavError unless it is three numbers (x, y, theta)."""
+        rule = "three numbers (x, y, theta)"
+        pose = numbers(name, pose, rule)
+        if pose.shape != (3,):  # a static shape: refused at trace time too
+            raise JaxnavError(f"{name} must be {rule}, got shape {pose.shape}")
+        return pose
 
     # -- pure functions ---------------------------------------------------------------------------
 
     def scan(self, pose: jax.Array, params: EnvParams) -> jax.Array:
         """Lidar ranges at ``pose``."""
-        return lidar.scan(params.map, pose, self.num_beams, params.lidar_range)
+        params = self._check_params(params)
+        return lidar.scan(params.map, self._pose("pose", pose), self.num_beams, params.lidar_range)
 
     def reset_to(self, pose: jax.Array, params: EnvParams, episode_start: jax.Array | None = None
                  ) -> tuple[jax.Array, EnvState]:
@@ -226,15 +268,20 @@ class NavEnv:
 
         To place the robot at ``pose`` part-way through an episode that began at another pose, name that
         pose: ``reset_to(pose, params, episode_start=params.start)`` measures D_ti from ``episode_start``.
-        Jittable and unchecked; check a pose on the host first with ``maps.check_pose`` (as ``make`` checks
-        ``start``), since a pose inside an obstacle starts an episode that collides on its first step.
+        Jittable. Only the pose's shape is checked (JaxnavError unless it is three numbers): check where it
+        lies on the host first with ``maps.check_pose`` (as ``make`` checks ``start``), since a pose inside an
+        obstacle starts an episode that collides on its first step.
         """
-        return self._begin(pose, pose if episode_start is None else episode_start, params)
+        pose = self._pose("pose", pose)
+        start = pose if episode_start is None else self._pose("episode_start", episode_start)
+        return self._begin(pose, start, self._check_params(params))
 
     def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
         """Start an episode at ``params.start`` (the paper), or, when the env has ``random_starts``, with
         probability ``params.random_start_prob`` at a random collision-free pose (which is then the
         episode's initial position of Eq. 6)."""
+        check_key(key)
+        params = self._check_params(params)
         if not self.random_starts:
             return self._begin(params.start, params.start, params)
         k_use, k_pose = jax.random.split(key)
@@ -254,6 +301,8 @@ class NavEnv:
         The same distribution as ``jaxnav.experiment.evaluate.sample_start_poses``; ``params.start`` when
         none of ``START_CANDIDATES`` candidates is clear (a map with almost no free space).
         """
+        check_key(key)
+        params = self._check_params(params)
         k_xy, k_theta = jax.random.split(key)
         occupancy = params.map
         low = occupancy.origin + params.start_margin
@@ -273,17 +322,24 @@ class NavEnv:
 
     def observation_terms(self, pose: jax.Array, start: jax.Array, params: EnvParams):
         """The Eq. 3-7 terms at ``pose`` for an episode that began at ``start``."""
-        return observation_terms(pose, start, params.target, self._theta_error)
+        pose, start = self._pose("pose", pose), self._pose("start", start)
+        return observation_terms(pose, start, self._check_params(params).target, self._theta_error)
 
     def get_obs(self, state: EnvState, params: EnvParams) -> jax.Array:
         """The 46-value observation [x, y, theta, lidar.., tx, ty, ttheta, Ex, Ey, Etheta, D_T] (Eq. 3-7),
         then ``target_frame_features`` when the env has ``target_frame`` and ``path_hint_features`` when it
         has ``path_hint``."""
+        state = self._check_state(state)
         terms = self.observation_terms(state.pose, state.start, params)
         return self._obs(state, terms, params)
 
     def split_obs(self, obs: jax.Array) -> ObsParts:
-        """Name the parts of this env's observations (any leading axes)."""
+        """Name the parts of this env's observations (any leading axes); JaxnavError unless their length is
+        this env's ``observation_size``."""
+        obs = numbers("obs", obs, "an observation: an array of numbers")
+        if obs.ndim < 1 or obs.shape[-1] != self.observation_size:
+            raise JaxnavError(f"obs must end in this env's {self.observation_size} observation values, got shape "
+                              f"{obs.shape} (an observation of another env?)")
         return split_obs(obs, self.target_frame, self.path_hint)
 
     def _obs(self, state: EnvState, terms, params: EnvParams) -> jax.Array:
@@ -297,10 +353,13 @@ class NavEnv:
             parts.append(path_hint_features(state.pose, params.path_distance, params.map, params.target))
         return jnp.concatenate(parts).astype(jnp.float32)
 
-    def step_env(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
-        """One step without auto-reset: (obs, state, reward, terminated, truncated, info)."""
-        del key
-        action = jnp.asarray(action, jnp.float32)
+    def step_env(self, key: jax.Array | None, state: EnvState, action: jax.Array, params: EnvParams):
+        """One step without auto-reset: (obs, state, reward, terminated, truncated, info). The step is
+        deterministic: ``key`` (gymnax's signature) is unused, and may be None."""
+        if key is not None:
+            check_key(key)
+        state, params = self._check_state(state), self._check_params(params)
+        action = numbers("action", action, f"({self.action_size},) numbers (v, omega)")
         if action.shape != (self.action_size,):  # a static shape: refused at trace time, never in the step
             raise JaxnavError(f"action must have shape ({self.action_size},) = (v, omega), got {action.shape}")
         action, nonfinite = robot.sanitize_action(action)
@@ -353,7 +412,8 @@ class NavEnv:
         omega) and ending. A shaping term's sum over an episode is the difference of its potential at the
         episode's two ends, so one step from the start to the last pose gives that sum
         (experiments/start_split.py)."""
-        target = params.target
+        pose_before, pose_after = self._pose("pose_before", pose_before), self._pose("pose_after", pose_after)
+        target = self._check_params(params).target
         return StepTerms(before=before, after=after, heading_before=jnp.abs(pose_before[2] - target[2]),
                          heading_after=jnp.abs(pose_after[2] - target[2]), min_range=min_range, v=v, omega=omega,
                          reached=reached, failed=failed, angle_radius=jnp.asarray(params.angle_radius, jnp.float32),
@@ -379,6 +439,7 @@ class NavEnv:
 
     def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None):
         """Step with auto-reset; ``info["final_obs"]`` holds the observation that ended the episode."""
+        check_key(key)
         params = self.default_params() if params is None else params
         key_step, key_reset = jax.random.split(key)
         obs, state_st, reward, terminated, truncated, info = self.step_env(key_step, state, action, params)
@@ -552,4 +613,5 @@ def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **over
 
 __all__ = ["NavEnv", "EnvParams", "EnvState", "ObsParts", "split_obs", "target_frame_features", "path_hint_features",
            "make", "validate_params", "check_scalars", "as_pose", "with_path_distance", "ensure_path_distance",
-           "uses_path_distance", "uses_time_to_go", "with_time_to_go", "ensure_time_to_go", "without_time_to_go", "DONE_REASONS", "REWARD_COMPONENTS", "MapError", "JaxnavError"]
+           "uses_path_distance", "uses_time_to_go", "with_time_to_go", "ensure_time_to_go", "without_time_to_go",
+           "DONE_REASONS", "REWARD_COMPONENTS", "MapError", "JaxnavError"]

@@ -18,6 +18,7 @@ import matplotlib
 matplotlib.use("Agg", force=False)  # no-op if a backend is already chosen; we never use pyplot anyway
 
 import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
@@ -26,7 +27,8 @@ from matplotlib.patches import Circle, Rectangle  # noqa: E402
 from PIL import Image  # noqa: E402
 
 from jaxnav import lidar  # noqa: E402
-from jaxnav.errors import JaxnavError  # noqa: E402
+from jaxnav._files import atomic_write  # noqa: E402
+from jaxnav.errors import JaxnavError, flag, integer, one_line, real  # noqa: E402
 
 _MAP_CMAP = ListedColormap(["#ffffff", "#2b2b2b"])
 PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
@@ -58,6 +60,46 @@ def _split_params(params) -> tuple[Any, np.ndarray | None, np.ndarray | None, di
     return occupancy_map, start, target, extras
 
 
+def _floats(name: str, value) -> np.ndarray:
+    """``value`` as a float array, or JaxnavError naming ``name`` unless it holds numbers."""
+    if isinstance(value, (str, bytes)):
+        raise JaxnavError(f"{name} must be an array of numbers, got {value!r}")
+    try:
+        return np.asarray(value, float)
+    except (TypeError, ValueError):
+        raise JaxnavError(f"{name} must be an array of numbers, got {type(value).__name__}") from None
+
+
+def _output_path(path, suffix: str) -> str:
+    """``path`` as text, or JaxnavError before anything is drawn unless it names a file that can be made: not
+    a directory, in a folder that exists."""
+    if not isinstance(path, (str, os.PathLike)) or not isinstance(os.fspath(path), str):
+        raise JaxnavError(f"path must be a file path such as 'scene{suffix}', got {path!r} ({type(path).__name__})")
+    text = os.fspath(path)
+    if os.path.isdir(text):
+        raise JaxnavError(f"{text}: a directory; name the file to write, e.g. {os.path.join(text, 'scene' + suffix)}")
+    folder = os.path.dirname(os.path.abspath(text))
+    if not os.path.isdir(folder):
+        raise JaxnavError(f"{text}: its folder {folder} does not exist; make it first")
+    return text
+
+
+def _write(path: str, write) -> None:
+    """Write ``path`` atomically through ``write(file)``; JaxnavError naming the file where that fails."""
+    try:
+        atomic_write(path, write, binary=True)
+    except OSError as err:
+        raise JaxnavError(f"{path}: cannot be written ({err.strerror or one_line(err)})") from None
+
+
+def _figure_options(figsize, dpi) -> tuple[tuple[float, float], int]:
+    """(figsize, dpi) checked: two positive inches and a positive integer."""
+    size = _floats("figsize", figsize)
+    if size.shape != (2,) or not np.all(np.isfinite(size) & (size > 0)):
+        raise JaxnavError(f"figsize must be (width, height) in inches, two positive numbers, got {figsize!r}")
+    return (float(size[0]), float(size[1])), integer("dpi", dpi, low=1)
+
+
 def _map_bounds(occupancy_map) -> tuple[float, float, float, float]:
     """(x0, x1, y0, y1) of the map in world coordinates."""
     rows, cols = np.shape(occupancy_map.grid)
@@ -75,16 +117,18 @@ def _as_trajectories(trajectory, labels=None) -> list[tuple[str | None, np.ndarr
     elif isinstance(trajectory, (list, tuple)) and len(trajectory) and np.ndim(trajectory[0]) >= 2:
         items = [(None, t) for t in trajectory]  # a list of trajectories
     else:
-        arr = np.asarray(trajectory, float)  # one (T, k) trajectory, or a (N, T, k) batch
+        arr = _floats("trajectory", trajectory)  # one (T, k) trajectory, or a (N, T, k) batch
         items = [(None, a) for a in arr] if arr.ndim == 3 else [(None, arr)]
     if labels is not None:
+        if isinstance(labels, (str, bytes)) or not hasattr(labels, "__len__"):
+            raise JaxnavError(f"labels must be a sequence of names, one per trajectory, got {labels!r}")
         labels = list(labels)
         if len(labels) != len(items):
             raise JaxnavError(f"{len(labels)} labels for {len(items)} trajectories")
         items = [(None if lab is None else str(lab), t) for lab, (_, t) in zip(labels, items)]
     out = []
     for label, t in items:
-        t = np.asarray(t, float)
+        t = _floats("trajectory", t)
         if t.ndim != 2 or t.shape[1] < 2 or len(t) == 0:
             raise JaxnavError(f"a trajectory must be a non-empty (T, 2) or (T, 3) array, got shape {t.shape}")
         out.append((label, t))
@@ -95,7 +139,7 @@ def _as_poses(poses) -> np.ndarray:
     """(N, 3) array of poses from one (3,) pose or several."""
     if poses is None:
         return np.zeros((0, 3))
-    p = np.asarray(poses, float)
+    p = _floats("poses", poses)
     p = p.reshape(1, 3) if p.shape == (3,) else p
     if p.ndim != 2 or p.shape[1] != 3:
         raise JaxnavError(f"poses must be (3,) or (N, 3), got shape {np.shape(poses)}")
@@ -106,7 +150,7 @@ def _as_ranges(ranges, num_poses: int) -> np.ndarray | None:
     """(N, B) lidar ranges matching ``num_poses`` poses."""
     if ranges is None:
         return None
-    r = np.asarray(ranges, float)
+    r = _floats("ranges", ranges)
     r = r.reshape(1, -1) if r.ndim == 1 else r
     if r.ndim != 2 or r.shape[0] != num_poses:
         raise JaxnavError(f"ranges must be (B,) or (N, B) for {num_poses} pose(s), got shape {np.shape(ranges)}")
@@ -114,9 +158,10 @@ def _as_ranges(ranges, num_poses: int) -> np.ndarray | None:
 
 
 def beam_segments(poses: np.ndarray, ranges: np.ndarray) -> np.ndarray:
-    """(N * B, 2, 2) line segments from each pose along its beams (heading + k 2pi/B) to the reading."""
-    poses, ranges = np.asarray(poses, float).reshape(-1, 3), np.asarray(ranges, float)
-    ranges = ranges.reshape(len(poses), -1)
+    """(N * B, 2, 2) line segments from each pose along its beams (heading + k 2pi/B) to the reading:
+    ``poses`` (3,) or (N, 3), ``ranges`` (B,) or (N, B)."""
+    poses = _as_poses(poses)
+    ranges = _as_ranges(ranges, len(poses))
     num_beams = ranges.shape[1]
     angles = poses[:, 2:3] + lidar.beam_offsets(num_beams).astype(float)
     ends = poses[:, None, :2] + ranges[..., None] * np.stack([np.cos(angles), np.sin(angles)], -1)
@@ -150,12 +195,22 @@ def _pose_arrows(ax, poses: np.ndarray, length: float, color, zorder=5, **kwargs
 def draw(ax, params, poses=None, ranges=None, trajectory=None, *, labels: Sequence[str] | None = None,
          show_start: bool = True, show_target: bool = True, title: str | None = None,
          arrow_length: float | None = None, legend: bool = True):
-    """Draw map, start/target, robot pose arrows, lidar beams and trajectories onto matplotlib ``ax``."""
+    """Draw map, start/target, robot pose arrows, lidar beams and trajectories onto matplotlib ``ax``.
+
+    The arguments are ``render``'s; ``ax`` is a matplotlib ``Axes``. Returns ``ax``.
+    """
+    if not isinstance(ax, Axes):
+        raise JaxnavError(f"ax must be a matplotlib Axes (figure.add_subplot()), got {type(ax).__name__}")
+    show_start, show_target, legend = (flag(n, v) for n, v in (("show_start", show_start),
+                                                              ("show_target", show_target), ("legend", legend)))
+    if title is not None and not isinstance(title, str):
+        raise JaxnavError(f"title must be text or None, got {title!r}")
+    arrow_length = real("arrow_length", arrow_length, 0.0, allow_none=True)
     occupancy_map, start, target, extras = _split_params(params)
     bounds = _map_bounds(occupancy_map)
     x0, x1, y0, y1 = bounds
     size = max(x1 - x0, y1 - y0)
-    arrow_length = 0.04 * size if arrow_length is None else float(arrow_length)
+    arrow_length = 0.04 * size if arrow_length is None else arrow_length
     poses = _as_poses(poses)
     ranges = _as_ranges(ranges, len(poses))
     trajectories = _as_trajectories(trajectory, labels)
@@ -229,15 +284,17 @@ def render(params, poses=None, ranges=None, trajectory=None, path: str | os.Path
 
     ``params`` is an ``EnvParams`` (map, start, target) or an ``OccupancyMap``; ``poses`` one (3,) pose or
     (N, 3); ``ranges`` their lidar readings (B,) or (N, B); ``trajectory`` a (T, 2|3) array, a list of
-    them, or a {label: array} dict.
+    them, or a {label: array} dict. A refusal (a JaxnavError) comes before anything is drawn or written.
     """
+    figsize, dpi = _figure_options(figsize, dpi)
+    path = None if path is None else _output_path(path, ".png")
     fig = figure(figsize, dpi)
     ax = fig.add_axes((0.1, 0.08, 0.86, 0.86))
     draw(ax, params, poses, ranges, trajectory, labels=labels, show_start=show_start, show_target=show_target,
          title=title, arrow_length=arrow_length)
     rgb = _to_rgb(fig)
     if path is not None:
-        fig.savefig(path, format="png", dpi=dpi)
+        _write(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
     return rgb
 
 
@@ -248,8 +305,15 @@ def animate(params, trajectories, path: str | os.PathLike, *, ranges=None, label
 
     ``trajectories`` as in ``render`` (but with theta); ``ranges`` optionally one (T, B) lidar array per
     trajectory to draw each robot's beams. Episodes of different lengths stop at their last pose. At most
-    ``max_frames`` evenly spaced time steps are drawn, and the last frame is held ``hold_s`` seconds.
+    ``max_frames`` evenly spaced time steps are drawn, and the last frame is held ``hold_s`` seconds. A refusal
+    (a JaxnavError) comes before anything is drawn or written.
     """
+    path = _output_path(path, ".gif")
+    fps, hold_s = real("fps", fps, 0.0), real("hold_s", hold_s, 0.0, closed=True)
+    max_frames = integer("max_frames", max_frames, low=1)
+    figsize, dpi = _figure_options(figsize, dpi)
+    if title is not None and not isinstance(title, str):
+        raise JaxnavError(f"title must be text or None, got {title!r}")
     trajs = _as_trajectories(trajectories, labels)
     if not trajs:
         raise JaxnavError("animate needs at least one trajectory")
@@ -257,12 +321,12 @@ def animate(params, trajectories, path: str | os.PathLike, *, ranges=None, label
         if t.shape[1] < 3:
             raise JaxnavError(f"animate needs (T, 3) poses with theta, got shape {t.shape} for {label or 'a path'}")
     if ranges is not None:
-        ranges = [np.asarray(r, float) for r in (ranges if isinstance(ranges, (list, tuple)) else [ranges])]
-        if len(ranges) != len(trajs) or any(len(r) != len(t) for r, (_, t) in zip(ranges, trajs)):
+        ranges = [_floats("ranges", r) for r in (ranges if isinstance(ranges, (list, tuple)) else [ranges])]
+        if len(ranges) != len(trajs) or any(r.ndim != 2 or len(r) != len(t) for r, (_, t) in zip(ranges, trajs)):
             raise JaxnavError("ranges must hold one (T, B) array per trajectory, with the trajectory's T")
     occupancy_map, _, _, extras = _split_params(params)
     x0, x1, y0, y1 = _map_bounds(occupancy_map)
-    arrow_length = 0.04 * max(x1 - x0, y1 - y0) if arrow_length is None else float(arrow_length)
+    arrow_length = 0.04 * max(x1 - x0, y1 - y0) if arrow_length is None else real("arrow_length", arrow_length, 0.0)
     horizon = max(len(t) for _, t in trajs)
     steps = np.unique(np.round(np.linspace(0, horizon - 1, min(horizon, max(int(max_frames), 2)))).astype(int))
 
@@ -312,8 +376,8 @@ def animate(params, trajectories, path: str | os.PathLike, *, ranges=None, label
     frame_ms = int(round(1000.0 / fps))
     durations = [frame_ms] * len(images)
     durations[-1] += int(round(1000.0 * hold_s))  # hold the final poses
-    images[0].save(os.fspath(path), format="GIF", save_all=True, append_images=images[1:], duration=durations,
-                   loop=0)
+    _write(path, lambda f: images[0].save(f, format="GIF", save_all=True, append_images=images[1:],
+                                          duration=durations, loop=0))
     return len(steps)
 
 

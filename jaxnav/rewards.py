@@ -171,6 +171,10 @@ def reward_weights(reward) -> np.ndarray:
     if weights.shape != (len(REWARD_COMPONENTS),) or not np.all(np.isfinite(weights)):
         raise JaxnavError(f"reward weights must be {len(REWARD_COMPONENTS)} finite numbers for "
                           f"{REWARD_COMPONENTS}, got {weights.tolist()}")
+    if not np.any(weights != 0):  # every step would score 0: SAC would learn nothing, silently
+        raise JaxnavError("reward weights are all 0, so every step would score 0 and nothing is learnt; give at least "
+                          f"one term a weight (terms: {', '.join(REWARD_COMPONENTS)}), or name a reward "
+                          f"({', '.join(REWARDS)})")
     return weights
 
 

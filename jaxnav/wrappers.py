@@ -35,7 +35,7 @@ from jaxnav._compat import ensure_brax_compat
 from jaxnav._adapters import GYMNASIUM_ID, register_gymnasium
 from jaxnav._adapters import build as _build
 from jaxnav.env import DONE_REASONS, RUNNING, TRUNCATED, EnvParams, EnvState, NavEnv
-from jaxnav.errors import JaxnavError
+from jaxnav.errors import JaxnavError, check_key, integer
 from jaxnav.errors import flag as _flag
 from jaxnav.rewards import REWARD_COMPONENTS
 
@@ -84,7 +84,9 @@ class BraxNavEnv(BraxEnv):
         return metrics
 
     def reset(self, rng: jax.Array) -> BraxState:
-        """Start an episode at ``params.start``; ``rng`` is kept in ``info["rng"]`` for later steps."""
+        """Start an episode at ``params.start``; ``rng`` (one PRNG key, else a JaxnavError) is kept in
+        ``info["rng"]`` for later steps."""
+        check_key(rng)
         rng, key = jax.random.split(rng)
         obs, env_state = self.env.reset_env(key, self.params)
         zero = jnp.zeros((), jnp.float32)
@@ -101,7 +103,10 @@ class BraxNavEnv(BraxEnv):
                          metrics=self._metrics(components, reason, jnp.zeros((), bool)), info=info)
 
     def step(self, state: BraxState, action: jax.Array) -> BraxState:
-        """One bare ``NavEnv.step_env``: done = terminated or truncated, no reset."""
+        """One bare ``NavEnv.step_env``: done = terminated or truncated, no reset. ``state`` is the brax State
+        ``reset`` or ``step`` returned, ``action`` (v, omega) (else a JaxnavError)."""
+        if not isinstance(state, BraxState) or not isinstance(state.info, dict) or "rng" not in state.info:
+            raise JaxnavError(f"state must be the brax State that reset or step returned, got {type(state).__name__}")
         rng, key = jax.random.split(state.info["rng"])
         obs, env_state, reward, terminated, truncated, env_info = self.env.step_env(
             key, state.pipeline_state, action, self.params)
@@ -122,8 +127,16 @@ class BraxNavEnv(BraxEnv):
 class NavEpisodeWrapper(EpisodeWrapper):
     """brax ``EpisodeWrapper`` that also keeps the inner env's own time-limit truncation."""
 
+    def __init__(self, env: BraxEnv, episode_length: int, action_repeat: int):
+        if not isinstance(env, BraxEnv):
+            raise JaxnavError(f"env must be a brax Env (BraxNavEnv, or one wrapping it), got {type(env).__name__}")
+        super().__init__(env, integer("episode_length", episode_length, low=1),
+                         integer("action_repeat", action_repeat, low=1))
+
     def step(self, state: BraxState, action: jax.Array) -> BraxState:
         """brax episode step, then truncation = brax's time limit OR the env's ``done_reason == truncated``."""
+        if not isinstance(state, BraxState):
+            raise JaxnavError(f"state must be the brax State that reset or step returned, got {type(state).__name__}")
         state = super().step(state, action)
         env_truncated = (state.info["done_reason"] == TRUNCATED).astype(jnp.float32)
         state.info["truncation"] = jnp.maximum(state.info["truncation"], env_truncated)
@@ -136,6 +149,8 @@ def wrap_for_training(env: BraxEnv, episode_length: int = 1000, action_repeat: i
     if randomization_fn is not None:
         raise JaxnavError("randomization_fn is not supported: jaxnav has no brax System to randomise; vary "
                           "EnvParams instead")
+    if not isinstance(env, BraxEnv):
+        raise JaxnavError(f"env must be a brax Env (BraxNavEnv), got {type(env).__name__}")
     return AutoResetWrapper(NavEpisodeWrapper(VmapWrapper(env), episode_length, action_repeat))
 
 
@@ -160,6 +175,8 @@ class LogWrapper:
     """Wrap ``NavEnv`` (auto-resetting ``step``) to record episode returns, lengths and end reasons."""
 
     def __init__(self, env: NavEnv):
+        if not isinstance(env, NavEnv):
+            raise JaxnavError(f"env must be a jaxnav NavEnv, got {type(env).__name__}")
         self.env = env
 
     def __getattr__(self, name: str):
@@ -176,6 +193,8 @@ class LogWrapper:
 
     def step(self, key: jax.Array, state: LogEnvState, action: jax.Array, params: EnvParams | None = None):
         """Auto-resetting step; ``info`` gains ``returned_episode`` and the last episode's statistics."""
+        if not isinstance(state, LogEnvState):
+            raise JaxnavError(f"state must be the LogEnvState that reset or step returned, got {type(state).__name__}")
         obs, env_state, reward, terminated, truncated, info = self.env.step(key, state.env_state, action, params)
         done = terminated | truncated
         ret = state.episode_return + reward
@@ -211,5 +230,5 @@ def __getattr__(name: str):
 # The gymnasium id is registered by `import jaxnav` (as soon as gymnasium is imported), not here.
 
 # GymnasiumNavEnv is the lazy attribute above, which static analysis cannot see.
-__all__ = ["BraxNavEnv",  # noqa: F822 "NavEpisodeWrapper", "wrap_for_training", "LogWrapper", "LogEnvState",
+__all__ = ["BraxNavEnv", "NavEpisodeWrapper", "wrap_for_training", "LogWrapper", "LogEnvState",  # noqa: F822
            "GymnasiumNavEnv", "register_gymnasium", "GYMNASIUM_ID", "REWARD_METRICS", "DONE_METRICS"]

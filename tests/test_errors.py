@@ -35,6 +35,13 @@ def _step_with(action):
     return jax.jit(env.step)(KEY, state, jnp.asarray(action, jnp.float32), params)
 
 
+def _step_with_raw(action):
+    """``env.step`` from the paper start with ``action`` as given (not converted first)."""
+    env, params = _paper()
+    _, state = env.reset(KEY, params)
+    return env.step(KEY, state, action, params)
+
+
 def _map_with(**fields):
     """The paper map with some fields replaced (bypassing the constructors' checks)."""
     return _paper()[1].map.replace(**fields)
@@ -130,7 +137,8 @@ CASES = [
     ("make-reward-misspelt", lambda: jaxnav.make("paper", reward="RFACC"), ["did you mean 'RFAC'"]),
     ("make-reward-term", lambda: jaxnav.make("paper", reward={"speed": 1.0}), ["unknown reward term", "speed"]),
     ("make-reward-weight", lambda: jaxnav.make("paper", reward={"avoid": "x"}), ["reward term 'avoid'", "'x'"]),
-    ("make-reward-length", lambda: jaxnav.make("paper", reward=[1.0, 2.0]), ["reward weights must be 12"]),
+    ("make-reward-length", lambda: jaxnav.make("paper", reward=[1.0, 2.0]),
+     [f"reward weights must be {len(jaxnav.REWARD_COMPONENTS)}"]),
     ("make-reward-none", lambda: jaxnav.make("paper", reward=None), ["reward must be", "None"]),
     # jaxnav.make: maps
     ("make-map-missing", lambda: jaxnav.make("no-such-map.yaml"), ["no-such-map.yaml", "file not found"]),
@@ -196,7 +204,22 @@ CASES = [
     ("reward-weights-none", lambda: reward_weights(None), ["reward must be"]),
     ("reward-weights-bool-weight", lambda: reward_weights({"avoid": True}), ["reward term 'avoid'"]),
     ("reward-weights-nan", lambda: reward_weights([NAN] * len(jaxnav.REWARD_COMPONENTS)), ["reward weights"]),
+    ("make-reward-empty", lambda: jaxnav.make("paper", reward={}), ["reward weights are all 0", "accomplish"]),
+    ("make-reward-zeros", lambda: jaxnav.make("paper", reward=[0.0] * len(jaxnav.REWARD_COMPONENTS)),
+     ["reward weights are all 0"]),
+    ("make-map-boxes-nan", lambda: jaxnav.make(_map_with(boxes=_paper()[1].map.boxes.at[0, 0].set(NAN))),
+     ["OccupancyMap.boxes must be finite"]),
+    # reset_to: a pose is three numbers, whatever it is, also under jit (the shape is static)
+    ("reset-to-four-numbers", lambda: _paper()[0].reset_to(jnp.zeros(4), _paper()[1]),
+     ["pose must be three numbers (x, y, theta)", "(4,)"]),
+    ("reset-to-two-numbers", lambda: _paper()[0].reset_to(jnp.zeros(2), _paper()[1]), ["pose must be", "(2,)"]),
+    ("reset-to-batch", lambda: _paper()[0].reset_to(jnp.zeros((2, 3)), _paper()[1]), ["pose must be", "(2, 3)"]),
+    ("reset-to-text", lambda: _paper()[0].reset_to("abc", _paper()[1]), ["pose must be", "'abc'"]),
+    ("reset-to-under-jit", lambda: jax.jit(_paper()[0].reset_to)(jnp.zeros(4), _paper()[1]), ["pose must be"]),
+    ("reset-to-episode-start", lambda: _paper()[0].reset_to(jnp.zeros(3), _paper()[1], episode_start=(1.0, 2.0)),
+     ["episode_start must be three numbers"]),
     # the step and the observation
+    ("step-action-text", lambda: _step_with_raw("ab"), ["action must be (2,) numbers (v, omega)", "'ab'"]),
     ("step-action-3", lambda: _step_with(jnp.zeros(3)), ["action must have shape (2,)", "(3,)"]),
     ("step-action-2x2", lambda: _step_with(jnp.zeros((2, 2))), ["action must have shape (2,)"]),
     ("split-obs", lambda: split_obs(jnp.zeros(15), target_frame=True), ["observation of length 15"]),
@@ -348,3 +371,206 @@ def test_validation_stays_off_the_traced_path():
         np.testing.assert_array_equal(np.asarray(out[1].pose[i]), np.asarray(single[1].pose))
     with pytest.raises(JaxnavError, match="on the host"):
         jax.jit(lambda dt: check_scalars({"dt": dt}))(0.1)
+
+
+# ----------------------------------------------------------------------------------------------
+# The public API walked with wrong types and shapes: every refusal is a JaxnavError
+# ----------------------------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=None)
+def _small():
+    """A task on a 12 m empty map, reset once: (env, params, obs, state)."""
+    env, params = jaxnav.make(maps.empty_map(12.0), start=(3.0, 3.0, 0.0), target=(8.0, 8.0, 0.0))
+    obs, state = env.reset(KEY, params)
+    return env, params, obs, state
+
+
+@functools.lru_cache(maxsize=None)
+def _committed_policy():
+    """The committed remedy policy."""
+    return jaxnav.load_policy("remedy")
+
+
+@functools.lru_cache(maxsize=None)
+def _brax_small():
+    """A BraxNavEnv of the small task and its first state."""
+    from jaxnav.wrappers import BraxNavEnv
+
+    env, params, _, _ = _small()
+    brax_env = BraxNavEnv(env, params)
+    return brax_env, brax_env.reset(KEY)
+
+
+def _axes():
+    """A matplotlib Axes on a figure of jaxnav's own (no pyplot)."""
+    from jaxnav.render import figure
+
+    return figure((2.0, 2.0), 50).add_subplot()
+
+
+def _env(method, *args, **kwargs):
+    """``NavEnv.<method>`` of the small task's env."""
+    return getattr(_small()[0], method)(*args, **kwargs)
+
+
+def _wrappers():
+    """jaxnav.wrappers (brax is a dependency)."""
+    from jaxnav import wrappers
+
+    return wrappers
+
+
+def _pictures():
+    """jaxnav.render (matplotlib: the experiment extra, a dev dependency)."""
+    from jaxnav import render
+
+    return render
+
+
+def _sac():
+    """jaxnav.sac.train."""
+    from jaxnav.sac import train
+
+    return train
+
+
+_P = lambda: _small()[1]  # noqa: E731 - the small task's params
+_S = lambda: _small()[3]  # noqa: E731 - its reset state
+_WRONG_STATE = lambda: _S().replace(pose=jnp.zeros(2))  # noqa: E731 - a state of the wrong shape
+
+# Each public callable (qualified name) with calls that give it wrong types or shapes. test_the_walk_covers...
+# below fails when a public function or method has no entry here.
+WALK = {
+    # jaxnav's top-level exports
+    "jaxnav.make": [lambda: jaxnav.make(maps.empty_map(12.0), dt="0.1"), lambda: jaxnav.make(3.5),
+                    lambda: jaxnav.make("paper", reward=7)],
+    "jaxnav.validate_params": [lambda: validate_params(None), lambda: validate_params(_P().replace(dt="x"))],
+    "jaxnav.load_policy": [lambda: jaxnav.load_policy(123), lambda: jaxnav.load_policy(["remedy"])],
+    "jaxnav.NavEnv": [lambda: jaxnav.NavEnv(num_beams="36"), lambda: jaxnav.NavEnv(integrator=None)],
+    "jaxnav.EnvParams": [lambda: _env("reset", KEY, jaxnav.EnvParams(map="paper")),
+                         lambda: validate_params(_P().replace(start=jnp.zeros(2)))],
+    "jaxnav.EnvState": [lambda: _env("step", KEY, _WRONG_STATE(), jnp.zeros(2), _P()),
+                        lambda: _env("get_obs", _S().replace(ranges=jnp.zeros(5)), _P())],
+    "jaxnav.OccupancyMap": [lambda: jaxnav.make(jaxnav.OccupancyMap(grid=np.zeros((3, 3)), boxes=np.zeros((1, 4)),
+                                                                     resolution=np.float32(0.1),
+                                                                     origin=np.zeros(2, np.float32)))],
+    # the env's methods
+    "NavEnv.default_params": [lambda: _env("default_params", "paper")],
+    "NavEnv.reset": [lambda: _env("reset", 0, _P()), lambda: _env("reset", KEY, "paper"),
+                     lambda: _env("reset", jax.random.split(KEY, 2), _P())],
+    "NavEnv.reset_env": [lambda: _env("reset_env", KEY, None), lambda: _env("reset_env", "key", _P())],
+    "NavEnv.reset_to": [lambda: _env("reset_to", jnp.zeros(4), _P()), lambda: _env("reset_to", [[1, 2, 3]], _P()),
+                        lambda: _env("reset_to", None, _P())],
+    "NavEnv.random_start": [lambda: _env("random_start", None, _P()), lambda: _env("random_start", KEY, 1.0)],
+    "NavEnv.scan": [lambda: _env("scan", jnp.zeros(2), _P()), lambda: _env("scan", "x", _P())],
+    "NavEnv.get_obs": [lambda: _env("get_obs", "state", _P()), lambda: _env("get_obs", _S(), None)],
+    "NavEnv.observation_terms": [lambda: _env("observation_terms", jnp.zeros(2), jnp.zeros(3), _P()),
+                                 lambda: _env("observation_terms", jnp.zeros(3), "start", _P())],
+    "NavEnv.split_obs": [lambda: _env("split_obs", jnp.zeros(47)), lambda: _env("split_obs", "x"),
+                         lambda: _env("split_obs", 1.0)],
+    "NavEnv.step": [lambda: _env("step", KEY, _S(), "ab", _P()), lambda: _env("step", 0, _S(), jnp.zeros(2), _P()),
+                    lambda: _env("step", KEY, "state", jnp.zeros(2), _P()),
+                    lambda: _env("step", KEY, _S(), jnp.zeros(2), "params"),
+                    lambda: jax.jit(_small()[0].step)(KEY, _S(), jnp.zeros((1, 2)), _P())],
+    "NavEnv.step_env": [lambda: _env("step_env", None, _S(), ["a", "b"], _P()),
+                        lambda: _env("step_env", None, _S(), jnp.zeros(3), _P()),
+                        lambda: _env("step_env", "key", _S(), jnp.zeros(2), _P())],
+    "NavEnv.step_terms": [lambda: _env("step_terms", jnp.zeros(2), jnp.zeros(3), _P(), before=None, after=None,
+                                       min_range=0.0, v=0.0, omega=0.0, reached=False, failed=False)],
+    # a trained policy's methods
+    "Policy.act": [lambda: _committed_policy().act(jnp.zeros(5)), lambda: _committed_policy().act("obs"),
+                   lambda: jax.jit(jax.vmap(_committed_policy().act))(jnp.zeros((3, 46)))],
+    "Policy.episode": [lambda: _committed_policy().episode((1.0, 2.0)), lambda: _committed_policy().episode("x"),
+                       lambda: _committed_policy().episode((1.0, NAN, 0.0))],
+    # render
+    "render.render": [lambda tmp: _pictures().render(_P(), path=tmp), lambda: _pictures().render(_P(), poses="ab"),
+                      lambda: _pictures().render(_P(), dpi="x"), lambda: _pictures().render(_P(), figsize=(1.0,)),
+                      lambda tmp: _pictures().render(_P(), path=tmp / "missing" / "scene.png")],
+    "render.draw": [lambda: _pictures().draw("axes", _P()), lambda: _pictures().draw(_axes(), _P(), trajectory="ab"),
+                    lambda: _pictures().draw(_axes(), _P(), show_start="yes")],
+    "render.animate": [lambda tmp: _pictures().animate(_P(), np.zeros((3, 3)), tmp),
+                       lambda tmp: _pictures().animate(_P(), np.zeros((3, 3)), tmp / "a.gif", fps="x"),
+                       lambda tmp: _pictures().animate(_P(), np.zeros((3, 3)), tmp / "a.gif", max_frames=0),
+                       lambda tmp: _pictures().animate(_P(), np.zeros((3, 3)), tmp / "a.gif", ranges="ab"),
+                       lambda: _pictures().animate(_P(), np.zeros((3, 3)), 5)],
+    "render.beam_segments": [lambda: _pictures().beam_segments("x", np.zeros(4)),
+                             lambda: _pictures().beam_segments(np.zeros((2, 3)), np.zeros((3, 4)))],
+    # the trainer's configuration
+    "SACConfig": [lambda: _sac().SACConfig(episodes="abc"), lambda: _sac().SACConfig(episodes=2.5),
+                  lambda: _sac().SACConfig(hidden=5), lambda: _sac().SACConfig(hidden="ab"),
+                  lambda: _sac().SACConfig(learning_starts="x"), lambda: _sac().SACConfig(batch_size=None)],
+    "SACHyperparams.validate": [lambda: _sac().SACHyperparams(gamma="x").validate(),
+                                lambda: _sac().SACHyperparams(actor_lr=-1.0).validate(),
+                                lambda: _sac().SACHyperparams(tau=[0.5, 2.0]).validate()],
+    # the adapters (the Gymnasium adapter has its own cases above)
+    "BraxNavEnv": [lambda: _wrappers().BraxNavEnv(env="paper"), lambda: _wrappers().BraxNavEnv(time_limit="no")],
+    "BraxNavEnv.reset": [lambda: _brax_small()[0].reset(0), lambda: _brax_small()[0].reset("x")],
+    "BraxNavEnv.step": [lambda: _brax_small()[0].step("state", jnp.zeros(2)),
+                        lambda: _brax_small()[0].step(_brax_small()[1], "ab"),
+                        lambda: _brax_small()[0].step(_brax_small()[1], jnp.zeros(3))],
+    "NavEpisodeWrapper": [lambda: _wrappers().NavEpisodeWrapper("x", 10, 1),
+                          lambda: _wrappers().NavEpisodeWrapper(_brax_small()[0], "x", 1)],
+    "NavEpisodeWrapper.step": [lambda: _wrappers().NavEpisodeWrapper(_brax_small()[0], 10, 1).step("s", jnp.zeros(2))],
+    "wrap_for_training": [lambda: _wrappers().wrap_for_training("x"),
+                          lambda: _wrappers().wrap_for_training(_brax_small()[0], episode_length="x")],
+    "LogWrapper": [lambda: _wrappers().LogWrapper("x")],
+    "LogWrapper.reset": [lambda: _wrappers().LogWrapper(_small()[0]).reset(0, _P())],
+    "LogWrapper.step": [lambda: _wrappers().LogWrapper(_small()[0]).step(KEY, _S(), jnp.zeros(2), _P()),
+                        lambda: (lambda w: w.step(KEY, w.reset(KEY, _P())[1], "ab", _P()))(
+                            _wrappers().LogWrapper(_small()[0]))],
+    "LogEnvState": [lambda: _wrappers().LogWrapper(_small()[0]).step(
+        KEY, _wrappers().LogEnvState(_WRONG_STATE(), *(jnp.zeros(()),) * 5), jnp.zeros(2), _P())],
+    "register_gymnasium": [lambda: _wrappers().register_gymnasium(123)],
+}
+
+
+def _walk_cases():
+    """(id, call) for every call of WALK."""
+    return [pytest.param(call, id=f"{name}-{i}") for name, calls in WALK.items() for i, call in enumerate(calls)]
+
+
+@pytest.mark.parametrize("call", _walk_cases())
+def test_the_public_api_refuses_wrong_types_and_shapes_with_a_jaxnav_error(call, tmp_path):
+    """docs/environment.md's promise, for every public function: a wrong type or shape is a JaxnavError (a
+    ValueError) with a one-line message, never a TypeError, AttributeError or a failure inside jax or flax."""
+    with pytest.raises(JaxnavError) as excinfo:
+        call(tmp_path) if call.__code__.co_argcount else call()
+    assert isinstance(excinfo.value, ValueError) and "\n" not in str(excinfo.value), str(excinfo.value)
+
+
+def _public_callables() -> set[str]:
+    """The qualified names the walk must cover: jaxnav's callable exports, the public methods of NavEnv,
+    Policy, the brax adapter and the logger, render's functions, SACConfig and SACHyperparams.validate, and the
+    adapters' callables (the Gymnasium adapter's are CASES' above)."""
+    import inspect
+
+    from jaxnav.policy import Policy
+
+    names = {f"jaxnav.{n}" for n in jaxnav.__all__ if callable(getattr(jaxnav, n)) and not inspect.ismodule(
+        getattr(jaxnav, n)) and not (inspect.isclass(getattr(jaxnav, n)) and issubclass(getattr(jaxnav, n),
+                                                                                         Exception))}
+
+    def methods(cls, prefix):
+        """The public methods ``cls`` defines (flax.struct's generated ``replace`` is dataclasses.replace)."""
+        return {f"{prefix}.{n}" for n, v in vars(cls).items() if not n.startswith("_") and n != "replace"
+                and (inspect.isfunction(v) or isinstance(v, staticmethod))}
+
+    wrappers = _wrappers()
+    names |= methods(jaxnav.NavEnv, "NavEnv") | methods(Policy, "Policy")
+    names |= {f"render.{n}" for n in _pictures().__all__ if inspect.isfunction(getattr(_pictures(), n))} - {
+        "render.figure"}
+    names |= {"SACConfig", "SACHyperparams.validate"}
+    adapters = {n for n in wrappers.__all__ if n != "GymnasiumNavEnv" and callable(getattr(wrappers, n))}
+    names |= adapters
+    for n in adapters:
+        if inspect.isclass(getattr(wrappers, n)):
+            names |= methods(getattr(wrappers, n), n)
+    return names
+
+
+def test_the_walk_covers_the_public_api():
+    """Every public callable has calls in WALK (a new one without them fails here), and WALK names no other."""
+    public = _public_callables()
+    assert public - set(WALK) == set(), "public callables without wrong-input calls in WALK"
+    assert set(WALK) - public == set(), "WALK names callables that are not public"

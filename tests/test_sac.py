@@ -255,7 +255,7 @@ def test_unknown_reward_and_bad_seeds():
         build_runs(params, ["RFAC", "RFXX"], [0])
     with pytest.raises(ConfigError, match="distinct"):
         build_runs(params, ["RFAC"], [1, 1])
-    with pytest.raises(ConfigError, match="invalid SAC hyperparameters: gamma=1.5"):
+    with pytest.raises(ConfigError, match=r"gamma must be a number in \[0, 1\] \(default 0.99\), got 1.5"):
         SACHyperparams(gamma=1.5).validate()
 
 

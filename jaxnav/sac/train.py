@@ -11,6 +11,7 @@ Python driver can run it in pieces with progress, checkpoints and resume (``jaxn
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from dataclasses import dataclass
@@ -23,7 +24,7 @@ import optax
 from flax import struct
 
 from jaxnav.env import EnvParams, EnvState, NavEnv
-from jaxnav.errors import JaxnavError
+from jaxnav.errors import JaxnavError, integer, is_number
 from jaxnav.sac import losses
 from jaxnav.sac.buffer import (ReplayBuffer, Transition, buffer_add, buffer_add_sample, buffer_init,
                                buffer_sample)
@@ -59,27 +60,34 @@ class SACConfig:
     run_group: int = 0
 
     def __post_init__(self):
+        # Types first, each by name (a frozen dataclass: the checked values are stored back, so a list of
+        # widths becomes the tuple a static argument must be), then the ranges, all problems at once.
+        for name, low in (("episodes", 1), ("max_episode_steps", 1), ("batch_size", 1), ("buffer_size", 1),
+                          ("chunk_steps", 1), ("max_minibatches", 1), ("demo_batch", 0), ("run_group", 0)):
+            value = getattr(self, name)
+            if not is_number(value, "iu"):
+                raise ConfigError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
+            object.__setattr__(self, name, int(value))
+        if self.learning_starts is not None:
+            object.__setattr__(self, "learning_starts", integer("learning_starts", self.learning_starts,
+                                                                error=ConfigError))
+        hidden = self.hidden
+        if isinstance(hidden, (str, bytes)) or not hasattr(hidden, "__iter__") or not all(
+                is_number(w, "iu") for w in hidden):
+            raise ConfigError(f"hidden must be a sequence of layer widths (integers), got {hidden!r}")
+        object.__setattr__(self, "hidden", tuple(int(w) for w in hidden))
         problems = []
-        if self.episodes < 1:
-            problems.append(f"episodes must be at least 1, got {self.episodes}")
-        if self.max_episode_steps < 1:
-            problems.append(f"max_episode_steps must be at least 1, got {self.max_episode_steps}")
-        if self.batch_size < 1:
-            problems.append(f"batch_size must be at least 1, got {self.batch_size}")
-        if self.buffer_size < 1:
-            problems.append(f"buffer_size must be at least 1, got {self.buffer_size}")
-        if self.chunk_steps < 1:
-            problems.append(f"chunk_steps must be at least 1, got {self.chunk_steps}")
+        for name in ("episodes", "max_episode_steps", "batch_size", "buffer_size", "chunk_steps", "max_minibatches"):
+            if getattr(self, name) < 1:
+                problems.append(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.update_schedule not in ("step", "episode"):
             problems.append(f"update_schedule must be 'step' or 'episode', got {self.update_schedule!r}")
-        if self.max_minibatches < 1:
-            problems.append(f"max_minibatches must be at least 1, got {self.max_minibatches}")
         if not 0 <= self.demo_batch < self.batch_size:
             problems.append(f"demo_batch must be in [0, batch_size - 1] = [0, {self.batch_size - 1}] (the rest of "
                             f"the minibatch is the run's own), got {self.demo_batch}")
         if self.run_group < 0:
             problems.append(f"run_group must be >= 0 (0: all runs in one vmap), got {self.run_group}")
-        if not self.hidden or any(int(w) < 1 for w in self.hidden):
+        if not self.hidden or any(w < 1 for w in self.hidden):
             problems.append(f"hidden widths must be positive, got {self.hidden}")
         if not problems and self.own_batch > self.capacity:
             problems.append(f"the minibatch's own part {self.own_batch} (batch_size - demo_batch) is larger than the "
@@ -119,14 +127,51 @@ class SACHyperparams:
     target_entropy: float = -2.0
 
     def validate(self) -> None:
-        """Raise ConfigError on out-of-range values."""
-        checks = {
-            "actor_lr": self.actor_lr > 0, "critic_lr": self.critic_lr > 0, "alpha_lr": self.alpha_lr >= 0,
-            "gamma": 0 <= self.gamma <= 1, "tau": 0 < self.tau <= 1, "initial_alpha": self.initial_alpha > 0,
-        }
-        bad = [f"{k}={getattr(self, k)}" for k, ok in checks.items() if not bool(np.all(ok))]
-        if bad:
-            raise ConfigError(f"invalid SAC hyperparameters: {', '.join(bad)}")
+        """Raise ConfigError naming the first value that is not a number in its range (``HYPER_RANGES``)."""
+        problem = hyper_problem({name: getattr(self, name) for name in HYPER_RANGES})
+        if problem:
+            raise ConfigError(problem)
+
+
+# Where each SAC hyperparameter must lie: (low, high, low included, high included); a value may be one number or
+# one per run. The rules are stated with the defaults (Table 5 and MATLAB's), so a refusal says what is allowed.
+HYPER_RANGES = {
+    "actor_lr": (0.0, math.inf, False, False), "critic_lr": (0.0, math.inf, False, False),
+    "alpha_lr": (0.0, math.inf, True, False), "gamma": (0.0, 1.0, True, True), "tau": (0.0, 1.0, False, True),
+    "initial_alpha": (0.0, math.inf, False, False), "target_entropy": (-math.inf, math.inf, False, False),
+}
+
+
+def _allowed(low: float, high: float, low_in: bool, high_in: bool) -> str:
+    """A range in words: 'in [0, 1]', 'in (0, 1]', '> 0', '>= 0' or 'finite'."""
+    if math.isinf(low) and math.isinf(high):
+        return "finite"
+    if math.isinf(high):
+        return f"{'>=' if low_in else '>'} {low:g}"
+    return f"in {'[' if low_in else '('}{low:g}, {high:g}{']' if high_in else ')'}"
+
+
+def hyper_problem(values: dict, spell=lambda name: name) -> str | None:
+    """Why the first of ``values`` (hyperparameter name -> number or per-run numbers) is not allowed, naming it
+    as ``spell(name)`` (the command line names them as flags) with its range and default; None if all are."""
+    for name, (low, high, low_in, high_in) in HYPER_RANGES.items():
+        if name not in values:
+            continue
+        value = values[name]
+        try:
+            array = np.asarray(value)
+        except (TypeError, ValueError):
+            array = np.asarray(None)
+        default = SACHyperparams.__dataclass_fields__[name].default
+        rule = f"{spell(name)} must be a number {_allowed(low, high, low_in, high_in)} (default {default:g})"
+        if isinstance(value, (bool, str, bytes)) or array.dtype.kind not in "iuf":
+            return f"{rule}, got {value!r}"
+        ok = np.isfinite(array) & ((array >= low) if low_in else (array > low)) & (
+            (array <= high) if high_in else (array < high))
+        if not bool(np.all(ok)):
+            shown = array.item() if array.ndim == 0 else array.tolist()
+            return f"{rule}, got {shown}"
+    return None
 
 
 @struct.dataclass
@@ -432,16 +477,11 @@ class Trainer:
         return self._init(keys, self.inputs)
 
     def check_memory(self) -> int:
-        """Raise ConfigError when the runs' state would not fit in device memory; return the bytes needed."""
-        needed = self.estimate_bytes()
-        devices = 1 if self._sharding is None else len(self._sharding.mesh.devices.flat)
-        free = available_device_bytes()
-        if free is not None and needed / devices > free:
-            raise ConfigError(
-                f"training state needs {needed / 2**30:.2f} GiB ({self.num_runs} runs x replay capacity "
-                f"{self.config.capacity:,}) but the device has {free / 2**30:.2f} GiB free; use fewer runs, "
-                f"fewer episodes or a smaller buffer_size")
-        return needed
+        """Raise ConfigError when the runs' state would not fit in device memory (``check_fits``); return the
+        bytes needed."""
+        parts = self.memory_parts()
+        check_fits(parts, self.num_runs, 1 if self._sharding is None else len(self._sharding.mesh.devices.flat))
+        return sum(parts.values())
 
     @property
     def compiled(self) -> bool:
@@ -484,11 +524,45 @@ class Trainer:
 
         return jax.lax.while_loop(not_done, body, self._init(keys, self.inputs))
 
-    def estimate_bytes(self) -> int:
-        """Device bytes for all runs' replay buffers and learner state (what the loop allocates)."""
+    def memory_parts(self) -> dict[str, int]:
+        """Device bytes of all runs' training state (what ``init`` allocates) by part: the replay buffers, the
+        per-episode records (sized by ``episodes``), and the networks, optimisers and the rest of the carry."""
         shapes = jax.eval_shape(self._init, jax.ShapeDtypeStruct((self.num_runs, 2), jnp.uint32), self.inputs)
-        per_copy = sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree_util.tree_leaves(shapes))
-        return per_copy
+        parts = {"replay buffers": tree_bytes(shapes.buffer), "episode records": tree_bytes(shapes.metrics)}
+        parts["networks and optimisers"] = tree_bytes(shapes) - sum(parts.values())
+        return parts
+
+    def estimate_bytes(self) -> int:
+        """Device bytes for all runs' replay buffers, episode records and learner state (what the loop allocates)."""
+        return sum(self.memory_parts().values())
+
+
+def tree_bytes(tree) -> int:
+    """Bytes of a pytree of arrays or shape structures."""
+    return sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(tree))
+
+
+# What shrinks each part of the training state, for a refusal that names the largest.
+_SHRINKS = {"replay buffers": "a smaller buffer_size (a run's buffer holds at most episodes x max steps) or fewer "
+                              "runs",
+            "episode records": "fewer episodes (every episode keeps a record of its return, length, end and losses) "
+                               "or fewer runs",
+            "networks and optimisers": "fewer runs or narrower hidden layers",
+            "env params": "fewer runs (each holds its own copy of the task: map, poses, reward)"}
+
+
+def check_fits(parts: dict[str, int], runs: int, devices: int = 1) -> None:
+    """ConfigError when ``parts`` (bytes over all runs, by name; see ``Trainer.memory_parts``), split over
+    ``devices``, exceed the free memory of one (``available_device_bytes``), naming the largest part and what
+    shrinks it."""
+    needed = sum(parts.values())
+    free = available_device_bytes()
+    if free is None or needed / devices <= free:
+        return
+    largest = max(parts, key=parts.get)
+    listed = ", ".join(f"{name} {size / 2**30:.2f} GiB" for name, size in sorted(parts.items(), key=lambda kv: -kv[1]))
+    raise ConfigError(f"training state needs {needed / 2**30:.2f} GiB for {runs:,} runs ({listed}) but the device has "
+                      f"{free / 2**30:.2f} GiB free; the {largest} take the most: use {_SHRINKS.get(largest, 'less')}")
 
 
 def _select(keep, new, old):
@@ -572,10 +646,16 @@ def _broadcast_runs(tree, runs: int):
         if jnp.ndim(x) == 0 else jnp.asarray(x, jnp.float32), tree)
 
 
+def sharded_devices(num_runs: int, devices=None) -> int:
+    """How many local devices (or of ``devices``) the runs are sharded over: the most that divide the run count."""
+    count = len(jax.local_devices() if devices is None else devices)
+    return max(d for d in range(1, count + 1) if num_runs % d == 0)
+
+
 def _runs_sharding(num_runs: int, devices):
     """A 1-D mesh over the largest number of local devices that divides the run count (None for one)."""
     devices = list(jax.local_devices() if devices is None else devices)
-    usable = max(d for d in range(1, len(devices) + 1) if num_runs % d == 0)
+    usable = sharded_devices(num_runs, devices)
     if usable == 1:
         return None
     mesh = jax.sharding.Mesh(np.asarray(devices[:usable]), ("runs",))
@@ -592,4 +672,5 @@ def make_train(config: SACConfig, env: NavEnv, env_params: EnvParams, hyper: SAC
     return Trainer(config, env, env_params, hyper).train
 
 
-__all__ = ["SACConfig", "SACHyperparams", "Trainer", "RunState", "EpisodeMetrics", "make_train", "ConfigError"]
+__all__ = ["SACConfig", "SACHyperparams", "HYPER_RANGES", "hyper_problem", "Trainer", "RunState", "EpisodeMetrics",
+           "make_train", "ConfigError", "check_fits", "tree_bytes", "available_device_bytes", "sharded_devices"]
