@@ -640,6 +640,40 @@ def test_train_refuses_a_run_dir_another_process_is_training(trained, tmp_path):
     assert proc.returncode == 0 and "finished all" in proc.stdout, proc.stderr
 
 
+def test_a_lock_file_goes_with_its_last_holder(tmp_path):
+    """training_lock removes its lock file when it ends, however it ends; a shared lock's file stays while
+    another holder has it; a process that opened the file before it was removed locks the name anew, so two
+    processes never both hold it."""
+    import threading
+
+    from jaxnav._files import is_locked, release_lock, try_lock
+    from jaxnav.experiment.locks import DIR_LOCK, training_lock
+
+    path = tmp_path / DIR_LOCK
+    with pytest.raises(RuntimeError):
+        with training_lock(tmp_path):
+            assert path.exists() and is_locked(path)
+            raise RuntimeError("a refusal after the lock was taken")
+    assert not path.exists() and not is_locked(path) and not path.exists()  # the probe makes no file
+    a, b = try_lock(path, shared=True), try_lock(path, shared=True)
+    release_lock(a, path)
+    assert path.exists() and is_locked(path)
+    release_lock(b, path)
+    assert not path.exists()
+    first = try_lock(path)
+    taken = {}
+    waiting = threading.Thread(target=lambda: taken.setdefault("lock", try_lock(path, wait=5.0)))
+    waiting.start()  # opens the file, then waits for the lock
+    time.sleep(0.3)
+    release_lock(first, path)  # removes the file the waiting one opened
+    waiting.join()
+    assert taken["lock"] is not None and path.exists() and os.path.samestat(os.fstat(taken["lock"].fileno()),
+                                                                           os.stat(path))
+    assert try_lock(path, wait=0.0) is None  # held: nobody else gets it
+    release_lock(taken["lock"], path)
+    assert not path.exists()
+
+
 @pytest.mark.integration
 def test_train_resume_continues_an_interrupted_run(trained, tmp_path):
     """A run stopped after one chunk and resumed with --resume ends where the uninterrupted run ended."""

@@ -3,7 +3,8 @@
 One process (or the parent of ``--workers``) holds ``.train.lock`` exclusively; process k of a job of n
 holds its own ``.train-w<k>of<n>.lock`` exclusively and ``.train.lock`` shared, unless its parent holds that
 for it.
-A lock goes when its process ends, however it ends, so a killed run never leaves a stale one.
+A lock goes when its process ends, however it ends, so a killed run never leaves a stale one; a process that
+ends its training (or is refused) removes the lock file too, unless another process holds it.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import os
 import re
 from pathlib import Path
 
-from jaxnav._files import is_locked, try_lock
+from jaxnav._files import is_locked, release_lock, try_lock
 from jaxnav.experiment.rundir import RunDirError, worker_tag
 
 DIR_LOCK = ".train.lock"
@@ -50,7 +51,7 @@ def training_lock(out, worker: tuple[int, int] = (0, 1)):
         if lock is None:
             raise RunDirBusy(f"{out} is being trained by another process now (it holds {out / name}); wait for "
                              f"it to finish or stop it first")
-        held.append(lock)
+        held.append((lock, out / name))
 
     try:
         if n == 1 or os.environ.get(PARENT_LOCK_ENV) != str(out.resolve()):
@@ -64,8 +65,8 @@ def training_lock(out, worker: tuple[int, int] = (0, 1)):
             take(worker_lock_name(k, n))
         yield
     finally:
-        for lock in held:
-            lock.close()
+        for lock, path in reversed(held):
+            release_lock(lock, path)
 
 
 def held_by_parent(out) -> bool:
