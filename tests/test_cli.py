@@ -6,6 +6,7 @@ import dataclasses
 import errno
 import json
 import os
+import shutil
 import subprocess
 import sys
 import warnings
@@ -54,7 +55,9 @@ def finished(tmp_path_factory) -> Path:
     (["--chunk-steps", "0"], "--chunk-steps must be at least 1"),
     (["--buffer-size", "0"], "--buffer-size must be at least 1"),
     (["--max-minibatches", "0"], "--max-minibatches must be at least 1"),
-    (["--gamma", "1.5"], "gamma=1.5"),
+    (["--gamma", "1.5"], "--gamma must be a number in [0, 1] (default 0.99), got 1.5"),
+    (["--actor-lr", "-1"], "--actor-lr must be a number > 0 (default 0.001), got -1.0"),
+    (["--tau", "0"], "--tau must be a number in (0, 1] (default 0.001), got 0.0"),
     (["--map", "/nope.yaml"], "not found"),
     (["--dt", "0"], "dt must be > 0"),
     (["--max-steps", "0"], "--max-steps must be at least 1"),
@@ -684,3 +687,145 @@ def test_config_written_before_a_field_existed_still_resumes_and_evaluates(tmp_p
     assert cli.train_main(["--out", str(run), "--resume"]) == 0
     assert "nothing to train" in capsys.readouterr().out
     assert cli.eval_main([str(run), "--no-figures", "--out", str(tmp_path / "ev")]) == 0
+
+
+def test_a_run_count_that_cannot_fit_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
+    """40,000 runs (--seeds 10000 x 4 rewards) on a machine whose memory they exceed are refused in seconds,
+    before the runs are stacked (which took minutes at that count), naming the largest part of the state;
+    nothing is written."""
+    import time
+
+    from jaxnav.sac import train as sac_train
+
+    monkeypatch.setattr(sac_train, "available_device_bytes", lambda device=None: 2**30)
+    run = tmp_path / "run"
+    tic = time.perf_counter()
+    assert _train("--seeds", "10000", "--out", str(run)) == 2
+    assert time.perf_counter() - tic < 30
+    err = capsys.readouterr().err
+    assert "for 40,000 runs" in err and "GiB free; the" in err and len(err.splitlines()) == 1
+    assert not run.exists()
+
+
+def test_episodes_beyond_memory_blame_the_episode_records(tmp_path, capsys):
+    """--episodes 10**12 fits the replay buffer (its size is capped) but not the per-episode records: the
+    refusal says so, and what to change."""
+    run = tmp_path / "run"
+    assert _train("--episodes", str(10**12), "--out", str(run)) == 2
+    err = capsys.readouterr().err
+    assert "the episode records take the most: use fewer episodes" in err and not run.exists()
+
+
+def test_ctrl_c_while_setting_up_says_nothing_was_written(tmp_path, capsys, monkeypatch):
+    """Ctrl-C before the run directory exists says nothing was written and how to start again, not to
+    --resume a directory that was never made."""
+    from jaxnav.experiment import training
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(training, "build", interrupted)
+    run = tmp_path / "run"
+    assert _train("--out", str(run)) == 130
+    err = capsys.readouterr().err
+    assert "interrupted before the run directory was made; nothing was written" in err and "--resume" not in err
+    assert f"--out {run}" in err and not run.exists()
+
+
+def test_a_malformed_coordinator_is_refused_by_name(tmp_path, capsys):
+    """--coordinator must be HOST:PORT: anything else is a usage error naming it, not an IndexError from inside
+    jax.distributed."""
+    for address in ("notaport", "host:", ":1234", "host:70000"):
+        assert _train("--coordinator", address, "--num-processes", "2", "--process-id", "0",
+                      "--out", str(tmp_path / "run")) == 2
+        assert "--coordinator must be HOST:PORT" in capsys.readouterr().err
+    from jaxnav.experiment.config import ExperimentConfig
+
+    for address in ("127.0.0.1:1234", "[::1]:80", "node-7.cluster:5000"):
+        ExperimentConfig(coordinator=address, num_processes=2, process_id=0).validate()
+
+
+def test_train_help_names_the_default_once_and_ends_with_examples(capsys):
+    """--help gives --out's default once, and ends with the examples, in the form the command was called."""
+    assert _train("--help") == 0
+    text = capsys.readouterr().out
+    assert text.count("runs/<preset>") == 1
+    examples = text.split("examples:\n", 1)[1]
+    assert "python train.py --preset smoke" in examples and "--extend runs/x" in examples
+
+
+def test_resume_keeps_the_runs_evaluate_unless_told(tmp_path):
+    """--resume takes evaluate from config.json (a run made with --no-evaluate stays one) unless the command
+    line gives it."""
+    from jaxnav.experiment.config import parse_args, parse_command_line
+    from jaxnav.experiment.rundir import resume_config
+
+    cfg = parse_args(["--preset", "smoke", "--no-evaluate", "--out", str(tmp_path)])
+    (tmp_path / CONFIG_FILE).write_text(cfg.to_json())
+    resumed, explicit = parse_command_line(["--out", str(tmp_path), "--resume"])
+    assert resume_config(resumed, explicit).evaluate is False
+    resumed, explicit = parse_command_line(["--out", str(tmp_path), "--resume", "--evaluate"])
+    assert resume_config(resumed, explicit).evaluate is True
+
+
+@pytest.mark.integration
+def test_a_resumed_no_evaluate_run_is_not_evaluated(tmp_path, capsys):
+    """A run made with --no-evaluate and resumed trains on and says how to evaluate it, evaluating nothing."""
+    from jaxnav.experiment.config import parse_args
+
+    run = tmp_path / "early"
+    run.mkdir()
+    cfg = parse_args(["--preset", "smoke", "--episodes", str(FINISHED), "--no-evaluate"])
+    cfg.out = str(run)
+    (run / CONFIG_FILE).write_text(cfg.to_json())
+    assert cli.train_main(["--out", str(run), "--resume", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "evaluating" not in out and f"next: python eval.py {run}" in out
+    assert (run / CHECKPOINT_FILE).exists() and not (run / pipeline.RESULTS_FILE).exists()
+
+
+@pytest.mark.integration
+def test_lock_files_go_with_the_training_that_held_them(finished, tmp_path, capsys):
+    """A finished run keeps no lock file; a --resume refused after it took the lock (a config.json edited after
+    training) leaves none either."""
+    assert not list(finished.glob(".train*.lock"))
+    run = tmp_path / "edited"
+    shutil.copytree(finished, run)
+    data = json.loads((run / CONFIG_FILE).read_text())
+    (run / CONFIG_FILE).write_text(json.dumps(dict(data, lidar_range=19.0)))
+    assert cli.train_main(["--out", str(run), "--resume", "--no-progress"]) == 2
+    assert "does not match the configuration" in capsys.readouterr().err
+    assert not list(run.glob(".train*.lock"))
+
+
+@pytest.mark.integration
+def test_an_export_never_replaces_a_policy_file(finished, tmp_path, capsys):
+    """--export-policies into a folder that already holds a file of the same name is refused before anything is
+    computed, naming the file; the user's file and the folder stay as they were."""
+    pol = tmp_path / "pol"
+    pol.mkdir()
+    (pol / "smoke-RFAC-seed0.npz").write_bytes(b"mine")
+    assert cli.eval_main([str(finished), "--no-figures", "--out", str(tmp_path / "ev"), "--export-policies",
+                          str(pol)]) == 2
+    err = capsys.readouterr().err
+    assert "already holds smoke-RFAC-seed0.npz" in err and "--export-name" in err
+    assert (pol / "smoke-RFAC-seed0.npz").read_bytes() == b"mine" and sorted(p.name for p in pol.iterdir()) == [
+        "smoke-RFAC-seed0.npz"]
+    assert not (tmp_path / "ev").exists()
+
+
+@pytest.mark.integration
+def test_eval_starts_beyond_memory_and_ctrl_c_are_one_line(finished, tmp_path, capsys, monkeypatch):
+    """--starts N whose paths cannot fit is refused before a start is drawn, naming a count that fits; Ctrl-C
+    during an evaluation is one line (exit 130), not a traceback, and writes nothing."""
+    assert cli.eval_main([str(finished), "--starts", str(10**9), "--out", str(tmp_path / "ev")]) == 2
+    err = capsys.readouterr().err
+    assert "--starts 1,000,000,000 needs about" in err and "or fewer" in err and not (tmp_path / "ev").exists()
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "evaluate", interrupted)
+    assert cli.eval_main([str(finished), "--out", str(tmp_path / "ev")]) == 130
+    assert "interrupted; no output was written" in capsys.readouterr().err
+    assert not (tmp_path / "ev").exists()

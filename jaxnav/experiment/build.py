@@ -19,7 +19,8 @@ from jaxnav.experiment.config import ExperimentConfig
 from jaxnav.experiment.runs import RunSpec, build_runs, variant_weights
 from jaxnav.planner import make_planner
 from jaxnav.sac.buffer import ReplayBuffer, Transition, buffer_from
-from jaxnav.sac.train import ConfigError, SACConfig, SACHyperparams, Trainer
+from jaxnav.sac.train import (ConfigError, SACConfig, SACHyperparams, Trainer, check_fits, sharded_devices,
+                              tree_bytes)
 
 # The key the demonstrations' starts are drawn with: one set of starts for every run and seed, part of the task
 # like the map, so a run's demonstrations never depend on its seed or on the other runs.
@@ -109,6 +110,7 @@ def build(cfg: ExperimentConfig, demos: bool = True) -> Experiment:
         raise
     except (ValueError, TypeError) as err:
         raise ConfigError(str(err)) from None
+    check_size(cfg, env, params, weights)
     batched, keys, spec = build_runs(params, cfg.rewards, cfg.seeds, weights)
     sac = sac_config(cfg)
     planned = demonstrations(env, params, batched, cfg.demo_starts) if cfg.demo_starts and demos else None
@@ -116,6 +118,19 @@ def build(cfg: ExperimentConfig, demos: bool = True) -> Experiment:
         sac = dataclasses.replace(sac, demo_batch=0)
     trainer = Trainer(sac, env, batched, hyperparams(cfg), demos=planned)
     return Experiment(config=cfg, env=env, params=params, spec=spec, keys=keys, trainer=trainer)
+
+
+def check_size(cfg: ExperimentConfig, env: NavEnv, params: EnvParams, weights) -> None:
+    """Refuse, before the runs are stacked, a config whose runs would not fit in memory: one run's training state
+    and env params, measured on shapes alone (nothing is allocated), times the run count (``sac.train.check_fits``
+    names the largest part). Stacking thousands of runs takes time and memory of its own, so a refusal comes
+    first."""
+    runs = len(cfg.rewards) * len(cfg.seeds)
+    one, _, _ = build_runs(params, cfg.rewards[:1], cfg.seeds[:1], weights[:1])
+    probe = Trainer(dataclasses.replace(sac_config(cfg), run_group=0, demo_batch=0), env, one, hyperparams(cfg))
+    parts = {name: size * runs for name, size in probe.memory_parts().items()}
+    parts["env params"] = tree_bytes(one) * runs
+    check_fits(parts, runs, sharded_devices(runs))
 
 
 def sub_experiment(exp: Experiment, indices) -> Experiment:
@@ -130,4 +145,4 @@ def sub_experiment(exp: Experiment, indices) -> Experiment:
 
 
 __all__ = ["Experiment", "DEMO_KEY", "sac_config", "hyperparams", "make_env", "demonstrations", "build",
-           "sub_experiment"]
+           "check_size", "sub_experiment"]

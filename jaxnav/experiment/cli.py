@@ -21,7 +21,7 @@ from jaxnav.experiment.locks import RunDirBusy, held_by_parent
 from jaxnav.experiment.pipeline import evaluate_run_dir
 from jaxnav.experiment.report import undertrained_note
 from jaxnav.experiment.planner_eval import DEFAULT_SETTING, parse_setting
-from jaxnav.experiment.rundir import checkpoint_sources
+from jaxnav.experiment.rundir import CONFIG_FILE, checkpoint_sources
 from jaxnav.experiment.training import settle_config, train
 from jaxnav.experiment.study import REWARD_NAMES
 from jaxnav.rollout import HEADINGS
@@ -77,6 +77,17 @@ def _as_invoked(message) -> str:
     return text
 
 
+def _again(argv) -> str:
+    """This command's arguments, quoted for the shell, to run it again."""
+    return " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
+
+
+def _examples(doc: str) -> str:
+    """The example lines of a command's doc (all but its first line) as the ``--help``'s examples section, with
+    the commands in the form the user called us."""
+    return "examples:\n" + _as_invoked(doc.split("\n", 1)[1].strip("\n"))
+
+
 def _os_error(err: OSError) -> str:
     """An OSError as one line: what failed, on which file."""
     where = f": {err.filename}" if getattr(err, "filename", None) else ""
@@ -84,8 +95,8 @@ def _os_error(err: OSError) -> str:
 
 
 def _train_all(cfg, explicit):
-    """Every run of the config, in this process or in one worker process per core: (out, this process's
-    FitResult or None, whether anything was trained)."""
+    """Every run of the config, in this process or in one worker process per core: (the settled config, out,
+    this process's FitResult or None, whether anything was trained)."""
     # Settled once (an --extend's new directory made here, its workers then resume it).
     cfg = settle_config(cfg, explicit)
     count = workers.resolve_workers(cfg.workers, cfg.num_runs, cfg.run_group)
@@ -95,10 +106,10 @@ def _train_all(cfg, explicit):
             f"the usable cores); on one core `taskset -c K {_command('train')} ...` computes the same bits")
     if count == 1:
         out, result = train(cfg)
-        return out, result, result is not None
+        return cfg, out, result, result is not None
     out, summary = workers.train_workers(cfg, count)
     _print_done(out, summary)
-    return out, None, summary["this_session"]["env_steps"] > 0
+    return cfg, out, None, summary["this_session"]["env_steps"] > 0
 
 
 def _print_done(out, summary: dict) -> None:
@@ -157,11 +168,12 @@ BUSY_EXIT_CODE = 75  # EX_TEMPFAIL: another process trains the run directory now
 
 def train_main(argv=None) -> int:
     """train.py: parse, build, run, report."""
-    cfg, explicit = parse_command_line(argv, description=TRAIN_DOC.splitlines()[0], prog=_prog("train"))
+    cfg, explicit = parse_command_line(argv, description=TRAIN_DOC.splitlines()[0], prog=_prog("train"),
+                                       examples=_examples(TRAIN_DOC))
     if distributed.requested(cfg):  # one process of a jax.distributed job (--workers starts such processes)
         return _job_main(cfg, explicit)
     try:
-        out, result, trained = _train_all(cfg, explicit)
+        settled, out, result, trained = _train_all(cfg, explicit)
     except workers.WorkerFailed as err:
         if str(err):  # else process 0 of the job said why, on this terminal
             print(f"{_prog('train')}: error: {err}", file=sys.stderr)
@@ -175,9 +187,8 @@ def train_main(argv=None) -> int:
     except OSError as err:
         out_dir = cfg.out or "runs/" + cfg.preset
         if not Path(out_dir).exists():  # an --extend takes its new directory back: nothing to resume
-            again = " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
             print(f"{_prog('train')}: error: cannot write the run directory ({_os_error(err)}); nothing was kept, "
-                  f"run `{_command('train')} {again}` again once it can be written", file=sys.stderr)
+                  f"run `{_command('train')} {_again(argv)}` again once it can be written", file=sys.stderr)
             return 2
         # full disk, unwritable directory: checkpoints are written atomically, so the last one is intact
         print(f"{_prog('train')}: error: cannot write the run directory ({_os_error(err)}); the last checkpoint is "
@@ -185,7 +196,11 @@ def train_main(argv=None) -> int:
         return 2
     except KeyboardInterrupt:
         out_dir = cfg.out or "runs/" + cfg.preset
-        where = ("from the last checkpoint" if Path(out_dir).is_dir() and checkpoint_sources(out_dir)
+        if not (Path(out_dir) / CONFIG_FILE).exists():  # stopped while setting up: there is nothing to resume
+            print(f"\n{_prog('train')}: interrupted before the run directory was made; nothing was written, run "
+                  f"`{_command('train')} {_again(argv)}` again to start", file=sys.stderr)
+            return 130
+        where = ("from the last checkpoint" if checkpoint_sources(out_dir)
                  else "(no checkpoint was written yet, so it starts from the beginning)")
         print(f"\n{_prog('train')}: interrupted; continue {where} with "
               f"`{_command('train')} --out {out_dir} --resume`", file=sys.stderr)
@@ -193,7 +208,7 @@ def train_main(argv=None) -> int:
     if result is not None:
         rate = result.env_steps / max(result.wall_seconds, 1e-9)
         print(f"done: {out} ({result.env_steps:,} env steps in {result.wall_seconds:,.1f} s, {rate:,.1f} steps/s)")
-    if not cfg.evaluate or not trained:  # a finished run resumed trains nothing: eval.py is there
+    if not settled.evaluate or not trained:  # a finished run resumed trains nothing: eval.py is there
         print(f"next: {_command('eval')} {out}")
         return 0
     print(f"evaluating {out} (as {_command('eval')} does; --no-evaluate skips it)", flush=True)
@@ -214,6 +229,10 @@ def _evaluate(prog: str, run_dir, run) -> int:
     except OSError as err:  # the outputs move into place all or none (jaxnav.experiment.outputs)
         print(f"{prog}: error: cannot write the outputs ({_os_error(err)}); no file was written", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # the same: staged files are removed, none was moved into place
+        print(f"\n{prog}: interrupted; no output was written (they move into place together at the end); run "
+              f"`{_command('eval')} {run_dir} ...` again to evaluate", file=sys.stderr)
+        return 130
     _print_results(results, run_dir)
     return 0
 
@@ -221,7 +240,7 @@ def _evaluate(prog: str, run_dir, run) -> int:
 def eval_args(argv=None) -> argparse.Namespace:
     """The command line of eval.py / jaxnav-eval."""
     parser = BriefUsageParser(prog=_prog("eval"), description=EVAL_DOC.splitlines()[0],
-                              epilog=EVAL_DOC.split("\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+                              epilog=_examples(EVAL_DOC), formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run_dir", metavar="RUN_DIR",
                         help="run directory written by train.py (config.json, checkpoint.npz, metrics.csv)")
     parser.add_argument("--starts", type=int, default=0, metavar="N",

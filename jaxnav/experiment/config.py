@@ -18,7 +18,12 @@ from jaxnav.errors import JaxnavError, is_number
 from jaxnav.experiment.host import usable_cores
 from jaxnav.experiment.study import REWARD_NAMES, STUDY_PRESETS, STUDY_REWARDS
 from jaxnav.rewards import PAPER_REWARDS, REWARDS
-from jaxnav.sac.train import SACConfig, SACHyperparams
+from jaxnav.sac.train import HYPER_RANGES, SACConfig, SACHyperparams, hyper_problem
+
+
+def _flag_name(name: str) -> str:
+    """A config field as its train.py flag: ``actor_lr`` -> ``--actor-lr``."""
+    return "--" + name.replace("_", "-")
 
 
 def _opt(default, doc: str, **kw):
@@ -252,7 +257,7 @@ class ExperimentConfig:
                               free=PROCESSES)
     process_id: int = _opt(-1, "this process's id in the jax.distributed job, 0 to --num-processes - 1 (with "
                                "--coordinator; -1: not one)", free=PROCESSES)
-    out: str = _opt("", "run directory (default runs/<preset>)", free=SESSION)
+    out: str = _opt("", "run directory", free=SESSION)
     resume: bool = _opt(False, "continue the run directory's last checkpoint instead of refusing to overwrite it",
                         free=SESSION)
     extend: str = _opt("", "a run directory to train on for more --episodes, into a new --out (it stays as it is): "
@@ -294,6 +299,9 @@ class ExperimentConfig:
         if (self.demo_starts > 0) != (self.demo_batch > 0):
             raise JaxnavError(f"--demo-starts and --demo-batch go together (both 0: no demonstrations), got "
                               f"{self.demo_starts} and {self.demo_batch}")
+        problem = hyper_problem({name: getattr(self, name) for name in HYPER_RANGES}, spell=_flag_name)
+        if problem:
+            raise JaxnavError(problem)
         self._check_workers()
         self._check_processes()
         if self.extend and (self.resume or self.distributed or self.coordinator):
@@ -307,6 +315,9 @@ class ExperimentConfig:
     def _check_processes(self) -> None:
         """Refuse an incomplete or inconsistent jax.distributed job (--coordinator, --num-processes, --process-id),
         or one combined with --workers."""
+        if self.coordinator and not _is_address(self.coordinator):  # jax.distributed would fail inside, unnamed
+            raise JaxnavError(f"--coordinator must be HOST:PORT, the address of process 0 with a port 1-65535 (e.g. "
+                              f"10.0.0.1:1234), got {self.coordinator!r}")
         given = [bool(self.coordinator), self.num_processes != 0, self.process_id != -1]
         if any(given) and not all(given) and not self.distributed:
             raise JaxnavError("--coordinator HOST:PORT, --num-processes N and --process-id K go together (or "
@@ -363,6 +374,13 @@ class ExperimentConfig:
                 data[name] = float(value)
         data.setdefault("run_group", 0)  # run directories from before groups: all runs in one vmap
         return cls(**data)
+
+
+def _is_address(text) -> bool:
+    """Whether ``text`` is HOST:PORT (an IPv6 host in brackets) with a port 1-65535."""
+    host, sep, port = str(text).rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    return bool(sep and host and port.isdigit() and 1 <= int(port) <= 65535 and not any(c.isspace() for c in host))
 
 
 def config_format_version(value) -> int:
@@ -450,13 +468,16 @@ class BriefUsageParser(argparse.ArgumentParser):
         self.exit(2, f"usage: {usage}  (all options: {self.prog} --help)\n{self.prog}: error: {message}\n")
 
 
-def parse_command_line(argv=None, description: str | None = None,
-                       prog: str | None = None) -> tuple[ExperimentConfig, set[str]]:
-    """Parse ``train.py`` flags: preset values first, explicit flags on top; also return the explicit flags."""
+def parse_command_line(argv=None, description: str | None = None, prog: str | None = None,
+                       examples: str | None = None) -> tuple[ExperimentConfig, set[str]]:
+    """Parse ``train.py`` flags: preset values first, explicit flags on top; also return the explicit flags.
+    ``examples`` (text as it is to show) end the ``--help``."""
     preset_defaults = {**{f.name: f.default for f in fields(ExperimentConfig)}, **PRESETS[_preset_of(argv)]}
+    epilog = ("Preset values apply first; flags given explicitly override them. Defaults shown are those of\n"
+              "the preset on the command line.")
     parser = BriefUsageParser(prog=prog, description=description,
-                              epilog="Preset values apply first; flags given explicitly override them. "
-                                     "Defaults shown are those of the preset on the command line.")
+                              epilog=epilog if examples is None else f"{epilog}\n\n{examples}",
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
     for f in fields(ExperimentConfig):
         flag = "--" + f.name.replace("_", "-")
         help_text = f"{f.metadata.get('help', '')} (default: {_default_text(f.name, preset_defaults[f.name])})"

@@ -103,6 +103,17 @@ def policy_file_name(preset: str, reward: str, seed: int) -> str:
     return f"{'' if preset == 'paper' else preset + '-'}{reward}-seed{seed}.npz"
 
 
+def check_export_free(exp: Experiment, out_dir, labels=None, name: str | None = None) -> None:
+    """Refuse an export that would replace a policy file already in ``out_dir`` (nothing is ever overwritten
+    silently), before anything is computed."""
+    taken = [file for reward, seed in exp.spec.labels if labels is None or (reward, seed) in labels
+             if (Path(out_dir) / (file := policy_file_name(name or exp.config.preset, reward, seed))).exists()]
+    if taken:
+        raise PolicyError(f"{out_dir} already holds {', '.join(taken)}: an export never replaces a policy file; move "
+                          "it away first, or export into another --export-policies folder or under another "
+                          "--export-name (nothing was written)")
+
+
 def export_run_policies(exp: Experiment, states, out_dir, labels=None, meta: dict | None = None,
                         name: str | None = None) -> list[Path]:
     """One policy file (``policy_file_name`` of ``name``, default the run's preset) per run of a trained
@@ -153,5 +164,6 @@ def export_with_card(exp: Experiment, states, results: dict, out_dir, labels=Non
     return [str(p) for p in files] + [str(p) for p in write_policy_card(out_dir, entries, stage)]
 
 
-__all__ = ["CARD_FILE", "CARD_DATA_FILE", "policy_file_name", "export_run_policies", "read_policy_records",
+__all__ = ["CARD_FILE", "CARD_DATA_FILE", "policy_file_name", "check_export_free", "export_run_policies",
+           "read_policy_records",
            "write_policy_card", "export_with_card"]

@@ -16,7 +16,8 @@ import numpy as np
 from jaxnav.experiment import table8
 from jaxnav.experiment.derive import derive_runs
 from jaxnav.experiment.evaluation import baseline_controller, evaluate, evaluate_controller, evaluate_starts
-from jaxnav.experiment.export import export_with_card, read_policy_records
+from jaxnav.errors import JaxnavError
+from jaxnav.experiment.export import check_export_free, export_with_card, read_policy_records
 from jaxnav.experiment.planner_eval import parse_setting, planner_record
 from jaxnav.experiment.report import markdown_report
 from jaxnav.experiment.restore import load_run_dir
@@ -24,6 +25,7 @@ from jaxnav.experiment.results import baseline_record, jsonable, run_record, sta
 from jaxnav.experiment.outputs import StagedFiles
 from jaxnav.experiment.rundir import check_writable_dir
 from jaxnav.rollout import check_headings, random_starts_for
+from jaxnav.sac.train import available_device_bytes
 
 # Output files written by ``evaluate_run_dir`` (the starts figure only with ``starts > 0``).
 TABLE_FILE = "table8.md"
@@ -88,6 +90,9 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
         if unknown:
             raise ValueError(f"--export-runs: {', '.join(unknown)} not in {run_dir} (its runs: "
                              f"{', '.join(f'{r}/seed{k}' for r, k in exp.spec.labels)})")
+    if export_policies is not None:
+        check_export_free(exp, export_policies, export_runs, export_name)
+    check_starts_fit(len(exp.spec), starts, exp.config.max_steps)
     rollouts = evaluate(exp, states)
     first_target = table8.first_target_episodes(rows)
     episodes_done = np.asarray(states.episode)
@@ -142,6 +147,19 @@ def evaluate_run_dir(run_dir, out=None, starts: int = 0, seed: int = 0, margin: 
     return results
 
 
+def check_starts_fit(runs: int, starts: int, max_steps: int) -> None:
+    """Refuse, before a start is drawn, a ``--starts`` whose episodes' paths would not fit in memory: every run
+    and the controller drive from every start, and each path keeps ``max_steps + 1`` (x, y) positions on the
+    device and again on the host."""
+    per_start = (runs + 1) * (max_steps + 1) * 2 * 4 * 2
+    free = available_device_bytes()
+    if free is None or starts * per_start <= free:
+        return
+    raise JaxnavError(f"--starts {starts:,} needs about {starts * per_start / 2**30:,.1f} GiB for the paths of {runs} "
+                      f"run{'s' if runs > 1 else ''} and the controller from every start ({max_steps + 1} poses each), "
+                      f"and {free / 2**30:.1f} GiB is free; use --starts {max(free // per_start, 1):,} or fewer")
+
+
 def write_figures(folder: Path, exp, rows, rollouts, start_poses, start_out) -> None:
     """Figures 9-13, the training-success figure, the evaluation GIF and, with random starts, their paths."""
     # matplotlib (an optional extra) loads here only: train.py imports this module through the CLI, and an
@@ -159,5 +177,5 @@ def write_figures(folder: Path, exp, rows, rollouts, start_poses, start_out) -> 
         figures.starts_paths(exp.spec, start_poses, start_out, exp.params, folder / STARTS_FIGURE_FILE)
 
 
-__all__ = ["evaluate_run_dir", "write_figures", "FIGURE_FILES", "GIF_FILE", "TABLE_FILE", "RESULTS_FILE",
-           "TRAJECTORIES_FILE", "STARTS_FIGURE_FILE"]
+__all__ = ["evaluate_run_dir", "check_starts_fit", "write_figures", "FIGURE_FILES", "GIF_FILE", "TABLE_FILE",
+           "RESULTS_FILE", "TRAJECTORIES_FILE", "STARTS_FIGURE_FILE"]

@@ -15,6 +15,7 @@ import hashlib
 import json
 import os
 import re
+import shutil
 from pathlib import Path
 
 from jaxnav._files import atomic_write
@@ -173,6 +174,22 @@ def check_writable_dir(path, flag: str = "--out") -> None:
                           f"{path}: {flag} cannot be made ({base} is not writable)")
 
 
+def check_disk(out, state_bytes: int) -> None:
+    """Refuse a training whose checkpoint (the whole training state, ``state_bytes``) would not fit on the file
+    system of ``out``: each is written in full beside the last before it replaces it (``_files.atomic_write``)."""
+    base = Path(out)
+    while not base.exists() and base != base.parent:  # the folder it will be made in
+        base = base.parent
+    try:
+        free = shutil.disk_usage(base).free
+    except OSError:  # a file system that does not say: the write itself reports a full disk
+        return
+    if state_bytes > free:
+        raise RunDirError(f"{out}: a checkpoint of this training takes about {state_bytes / 2**30:.2f} GiB (the "
+                          f"training state), and the file system there has {free / 2**30:.2f} GiB free; free some "
+                          "space, choose another --out, or train fewer runs or episodes")
+
+
 def check_out_dir(out: Path) -> None:
     """Refuse an --out that is a file or cannot be written, before anything is built."""
     check_writable_dir(out, "--out")
@@ -204,8 +221,11 @@ def resume_config(cfg: ExperimentConfig, explicit=None) -> ExperimentConfig:
     if diffs:
         raise RunDirError(f"{out}: --resume with a different configuration (drop these flags, --resume reads "
                           f"{CONFIG_FILE}):\n  " + "\n  ".join(diffs))
-    # What this command says of how it runs; extend stays as config.json records it (an extended run's source).
+    # What this command says of how it runs; extend stays as config.json records it (an extended run's source),
+    # and so does evaluate unless the command line gives it (a run made with --no-evaluate stays one).
     stored.progress = cfg.progress
+    if explicit is None or "evaluate" in explicit:
+        stored.evaluate = cfg.evaluate
     for name in free_fields(PROCESSES):  # how this command's processes split the runs
         setattr(stored, name, getattr(cfg, name))
     stored.out = str(out)
@@ -263,5 +283,5 @@ def remove_leftovers(run_dir, mine) -> list[str]:
 __all__ = ["CONFIG_FILE", "METRICS_FILE", "CHECKPOINT_FILE", "SUMMARY_FILE", "TB_DIR", "RunDirError", "worker_tag",
            "checkpoint_file", "metrics_file", "status_file", "worker_log_file", "tb_dir", "checkpoint_sources",
            "write_text", "read_config", "fingerprint", "config_fingerprint", "stored_fingerprint",
-           "check_fingerprint", "default_out", "check_writable_dir", "check_out_dir", "resume_config",
+           "check_fingerprint", "default_out", "check_writable_dir", "check_disk", "check_out_dir", "resume_config",
            "prepare_run_dir", "recorded", "remove_leftovers"]

@@ -81,7 +81,9 @@ def build_runs(env_params: EnvParams, rewards: Sequence[str], seeds: Sequence[in
     n = len(spec)
     batched = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n,) + jnp.shape(x)), env_params)
     batched = batched.replace(reward_weights=jnp.asarray(weights))
-    keys = jnp.stack([jax.random.PRNGKey(seed) for _, seed in spec.labels])
+    # Stacked on the host: jnp.stack of thousands of device arrays compiles one concatenate of them all, in
+    # time that grows with the square of the run count (minutes for 10,000 runs, beyond the reach of Ctrl-C).
+    keys = jnp.asarray(np.stack([np.asarray(jax.random.PRNGKey(seed)) for _, seed in spec.labels]))
     return batched, keys, spec
 
 

@@ -29,7 +29,8 @@ from jaxnav.experiment.config import ExperimentConfig
 from jaxnav.experiment.distributed import summarise_names
 from jaxnav.experiment.host import usable_cores
 from jaxnav.experiment.locks import PARENT_LOCK_ENV, training_lock
-from jaxnav.experiment.rundir import SUMMARY_FILE, RunDirError, checkpoint_sources, prepare_run_dir, worker_log_file
+from jaxnav.experiment.rundir import (SUMMARY_FILE, RunDirError, check_disk, checkpoint_sources, default_out,
+                                      prepare_run_dir, worker_log_file)
 from jaxnav.experiment.runs import shard_indices
 from jaxnav.experiment.summary import run_names
 
@@ -118,7 +119,8 @@ def free_port() -> int:
 def train_workers(cfg: ExperimentConfig, workers: int) -> tuple[Path, dict]:
     """Train ``cfg``'s runs (settled: ``training.settle_config``) as a local jax.distributed job of ``workers``
     processes, one per core; returns (run dir, summary)."""
-    build(cfg, demos=False)  # validate everything before the directory exists (each process plans its own)
+    exp = build(cfg, demos=False)  # validate everything before the directory exists (each process plans its own)
+    check_disk(default_out(cfg), exp.trainer.estimate_bytes())
     out, cfg, _ = prepare_run_dir(cfg)
     with training_lock(out):  # for the job's processes too (PARENT_LOCK_ENV)
         return _train_workers_holding_lock(cfg, out, workers)
