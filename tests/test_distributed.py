@@ -5,6 +5,7 @@ hand, stopped, killed, resumed) are tests/test_workers.py's."""
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 from types import SimpleNamespace
@@ -56,7 +57,8 @@ def _states(episode, steps, failed=None):
     """The fields of a RunState the agreement reads."""
     episode = np.asarray(episode)
     return SimpleNamespace(episode=episode, total_steps=np.asarray(steps),
-                           failed=np.zeros(len(episode), bool) if failed is None else np.asarray(failed))
+                           failed=np.zeros(len(episode), bool) if failed is None else np.asarray(failed),
+                           current=SimpleNamespace(steps=np.zeros(len(episode), np.int32)))
 
 
 def test_agreement_verdicts_in_a_job_of_one():
@@ -70,6 +72,20 @@ def test_agreement_verdicts_in_a_job_of_one():
     assert agree(_states([1, 2], [10, 20]), True) == "stop" and agree.stopped_by == [0]
     assert agree(_states([1, 2], [10, 20], failed=[False, True]), False) == "stop" and agree.diverged == [0]
     assert agree.stop_reason() == "a non-finite loss in process 0 of 1 (runs RFAC/seed0, RFWAC/seed0)"
+
+
+def test_a_jobs_compilation_is_timed_at_its_first_agreement(capsys):
+    """With several processes the compile line gets its time where the processes first agree (each compiles
+    before it), as one process's does; the bar then shows the time left from the env steps left."""
+    job = Job(index=0, count=1, runs=[["RFAC/seed0"]])
+    agree = Agreement(job, episodes=3, progress=True, max_steps=10)
+    assert capsys.readouterr().out == "compiling the training chunk... "
+    assert agree(_states([0], [0]), False) == "train"
+    out = capsys.readouterr().out
+    assert re.fullmatch(r"\d+\.\d s\n", out), out
+    agree(_states([1], [10]), False)
+    agree.close()
+    assert "left" in capsys.readouterr().err  # 2 episodes x 10 steps at the job's rate
 
 
 def test_long_run_lists_are_summarised():

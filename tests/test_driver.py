@@ -13,7 +13,8 @@ import pytest
 
 import jaxnav
 from jaxnav.experiment.runs import build_runs
-from jaxnav.sac.driver import MAX_GROWTH, PROBE_STEPS, TrainingInterrupted, fit, next_chunk_steps
+from jaxnav.sac.driver import (BAR_FORMAT, MAX_GROWTH, PROBE_STEPS, TrainingInterrupted, eta_text, fit,
+                               next_chunk_steps, steps_left)
 from jaxnav.sac.train import ConfigError, SACConfig, Trainer
 
 
@@ -91,3 +92,17 @@ def test_a_stop_comes_within_the_chunk_time_bound_whatever_the_chunk_steps(train
     assert stopped.value.chunks > 1
     assert trainer.trace_count == 1
     assert waited < 5.0, f"the stop took {waited:.1f} s for a 0.2 s chunk bound"
+
+
+def test_time_left_counts_env_steps_to_the_step_limit():
+    """The time left is the env steps the runs can still take at most (every episode left to its step limit, the
+    one in progress less its steps; finished and diverged runs none) at the learning rate, not the episode rate,
+    so it does not grow as episodes lengthen; the bar shows it in place of tqdm's episode-rate estimate."""
+    from types import SimpleNamespace
+
+    states = SimpleNamespace(episode=np.array([10, 3, 0, 7]), current=SimpleNamespace(steps=np.array([0, 40, 5, 9])),
+                             failed=np.array([False, False, False, True]))
+    # run 0 done; run 1: 7 left x 300 - 40; run 2: 10 x 300 - 5; run 3 diverged
+    assert steps_left(states, episodes=10, max_steps=300) == 7 * 300 - 40 + 10 * 300 - 5
+    assert eta_text(9000, 1.0) == "at most 2:30:00 left" and eta_text(9000, 0.0) == ""
+    assert "{remaining}" not in BAR_FORMAT and "{postfix}" in BAR_FORMAT

@@ -40,6 +40,7 @@ from jaxnav.experiment.metrics import read_metrics_csv, rows_table, write_metric
 from jaxnav.experiment.rundir import (METRICS_FILE, RunDirError, checkpoint_file, checkpoint_sources, metrics_file,
                                       status_file)
 from jaxnav.experiment.summary import merge_commits, read_status, summary_record, write_summary
+from jaxnav.sac.driver import BAR_FORMAT, eta_text, steps_left
 
 BEAT_SECONDS = 0.5  # how often each process bumps its heartbeat counter
 STALE_SECONDS = 20.0  # a process whose heartbeat has not moved for this long is taken for dead (hung, stopped, cut off)
@@ -230,17 +231,24 @@ class Job:
             raise JobRefused(f"{self.describe(j)} refused: {self.posted(j) or 'see its output'}")
         return result
 
-    def agreement(self, episodes: int, progress: bool):
+    def agreement(self, episodes: int, progress: bool, max_steps: int = 300):
         """The ``agree`` hook of ``sac.driver.fit`` for this process (see there); on process 0 with
-        ``progress`` it also drives the job's progress bar, with a rate and an ETA from training time only."""
-        return Agreement(self, episodes, progress and self.index == 0)
+        ``progress`` it also shows how long the job's compilation took and drives the job's progress bar, with
+        a rate and a time left from training time only (``sac.driver.eta_text``, episodes of ``max_steps``)."""
+        return Agreement(self, episodes, progress and self.index == 0, max_steps)
 
 
 class Agreement:
     """What the processes agree on before every chunk: train on, stop, or done (``fit``'s ``agree``)."""
 
-    def __init__(self, job: Job, episodes: int, progress: bool):
-        self.job, self.episodes, self.progress = job, episodes, progress
+    def __init__(self, job: Job, episodes: int, progress: bool, max_steps: int = 300):
+        self.job, self.episodes, self.progress, self.max_steps = job, episodes, progress, max_steps
+        # Every process compiles before its first agreement, so the first one is where the job's compilation
+        # ends: its time is shown there, as one process's compilation is.
+        self.compiling_since = None
+        if progress:
+            print("compiling the training chunk...", end=" ", flush=True)
+            self.compiling_since = time.perf_counter()
         self.bar = None
         self.start = None  # (time, env steps) at the first agreement: training time starts there
         self.diverged: list[int] = []  # processes whose loss went non-finite
@@ -251,18 +259,23 @@ class Agreement:
         """One round: this process's flags and counts out, everyone's in, the verdict back."""
         episode = np.asarray(states.episode)
         steps = int(np.asarray(states.total_steps).sum())
+        left = steps_left(states, self.episodes, self.max_steps)
         row = [stop_requested, bool(np.asarray(states.failed).any()), bool((episode >= self.episodes).all()),
-               int(np.minimum(episode, self.episodes).sum()), steps >> 20, steps & (2**20 - 1)]
+               int(np.minimum(episode, self.episodes).sum()), steps >> 20, steps & (2**20 - 1), left >> 20,
+               left & (2**20 - 1)]
         try:
             rows = self.job.gather(row).astype(np.int64)
         except ProcessLost as lost:  # stop here too: this process checkpoints, then reports it
             self.lost = lost
             return "stop"
         total_steps = int((rows[:, 4] << 20).sum() + rows[:, 5].sum())
+        if self.compiling_since is not None:
+            print(f"{time.perf_counter() - self.compiling_since:.1f} s", flush=True)
+            self.compiling_since = None
         if self.start is None:
             self.start = (time.perf_counter(), total_steps)
         if self.progress:
-            self._show(rows, total_steps)
+            self._show(rows, total_steps, int((rows[:, 6] << 20).sum() + rows[:, 7].sum()))
         self.diverged = np.flatnonzero(rows[:, 1]).tolist()
         self.stopped_by = np.flatnonzero(rows[:, 0]).tolist()
         if self.diverged or self.stopped_by:
@@ -274,17 +287,19 @@ class Agreement:
         seconds = time.perf_counter() - self.start[0]
         return (total_steps - self.start[1]) / max(seconds, 1e-9)
 
-    def _show(self, rows, total_steps: int) -> None:
-        """The job's bar: episodes over every process, the rate over every process, min episode."""
+    def _show(self, rows, total_steps: int, left: int) -> None:
+        """The job's bar: episodes over every process, the rate over every process, the time left at most."""
         from tqdm.auto import tqdm
 
         done = int(rows[:, 3].sum())
         if self.bar is None:
             total = self.episodes * sum(len(r) for r in self.job.runs)
             self.bar = tqdm(total=total, initial=done, unit="ep", desc=f"training ({self.job.count} processes)",
-                            dynamic_ncols=True)
+                            dynamic_ncols=True, bar_format=BAR_FORMAT)
         self.bar.update(done - self.bar.n)
-        self.bar.set_postfix_str(f"{self.rate(total_steps):,.0f} env steps/s")
+        rate = self.rate(total_steps)
+        eta = eta_text(left, rate) if total_steps > self.start[1] else ""
+        self.bar.set_postfix_str(f"{rate:,.0f} env steps/s" + (f", {eta}" if eta else ""))
 
     def close(self) -> None:
         """Close the bar."""

@@ -22,9 +22,9 @@ from jaxnav.experiment.extend import start_extension
 from jaxnav.experiment.locks import held_by_parent, training_lock
 from jaxnav.experiment.metrics import write_metrics_csv
 from jaxnav.experiment.restore import restore
-from jaxnav.experiment.rundir import (RunDirError, check_out_dir, checkpoint_file, checkpoint_sources, default_out,
-                                      metrics_file, prepare_run_dir, remove_leftovers, resume_config, status_file,
-                                      stored_fingerprint, tb_dir)
+from jaxnav.experiment.rundir import (RunDirError, check_disk, check_out_dir, checkpoint_file, checkpoint_sources,
+                                      default_out, metrics_file, prepare_run_dir, remove_leftovers, resume_config,
+                                      status_file, stored_fingerprint, tb_dir)
 from jaxnav.experiment.runs import metrics_table, shard_indices
 from jaxnav.experiment.summary import (code_version, merge_commits, run_names, summary_record, worker_status,
                                        write_status, write_summary)
@@ -84,7 +84,9 @@ def _share(cfg: ExperimentConfig, job: Job | None):
     if job is not None:
         job.runs = [run_names(full.spec.labels[i] for i in share) for share in shares]
     exp = full if n == 1 else sub_experiment(full, shares[k])
-    return exp, exp.trainer.check_memory()
+    needed = exp.trainer.check_memory()
+    check_disk(default_out(cfg), needed)
+    return exp, needed
 
 
 def _train_holding_lock(cfg, exp, out: Path, job: Job | None, needed: int) -> tuple[Path, FitResult | None]:
@@ -141,9 +143,7 @@ def _train_holding_lock(cfg, exp, out: Path, job: Job | None, needed: int) -> tu
           f"({summarise_names(names, most=8)}), "
           f"{cfg.episodes} episodes each, ~{needed / 2**20:.0f} MiB state, devices: "
           f"{[str(d) for d in jax.local_devices()]}", flush=True)
-    agreement = job.agreement(cfg.episodes, cfg.progress) if job is not None else None
-    if agreement is not None and k == 0 and cfg.progress:
-        print("compiling the training chunk...", flush=True)
+    agreement = job.agreement(cfg.episodes, cfg.progress, cfg.max_steps) if job is not None else None
     try:
         # metrics.csv is written with every checkpoint, so the two always describe the same episodes.
         result = fit(exp.trainer, states, labels=exp.spec.names, checkpoint_path=out / ckpt_name,

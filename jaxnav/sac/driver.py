@@ -171,6 +171,30 @@ def next_chunk_steps(most: int, seconds: float | None, last_steps: int | None = 
     return min(steps, most)
 
 
+def steps_left(states: RunState, episodes: int, max_steps: int) -> int:
+    """The env steps the runs can still take at most: each episode left runs to the step limit ``max_steps``, the
+    one in progress less the steps it has taken; a finished or diverged run takes none. Unlike the episodes
+    left, this bounds the time left, since episodes grow longer as a policy learns to stay out of trouble."""
+    done = np.asarray(states.episode)
+    running = (done < episodes) & ~np.asarray(states.failed)
+    left = (episodes - done) * int(max_steps) - np.asarray(states.current.steps)
+    return int(np.where(running, np.maximum(left, 0), 0).sum())
+
+
+def eta_text(steps: int, rate: float) -> str:
+    """'at most H:MM:SS left': ``steps_left`` at ``rate`` env steps per second (nothing while no rate is known)."""
+    if rate <= 0:
+        return ""
+    from tqdm.auto import tqdm
+
+    return f"at most {tqdm.format_interval(steps / rate)} left"
+
+
+# The progress bar counts episodes but takes its time left from the env steps (``eta_text``), not from the
+# episode rate, which falls as episodes lengthen (17 minutes early on became 2 h 46 three minutes later).
+BAR_FORMAT = "{l_bar}{bar}| {n_fmt}/{total_fmt} ep [{elapsed}{postfix}]"
+
+
 def _fill_left(trainer: Trainer, states: RunState) -> int:
     """Env steps before the slowest run still training holds enough transitions to learn (0 once all do)."""
     size = np.asarray(states.buffer.size)
@@ -222,11 +246,13 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
 
         # initial= keeps restored episodes out of the rate, so a resumed run's ETA is honest.
         bar = tqdm(total=total_episodes, initial=int(np.minimum(episodes_now, cfg.episodes).sum()),
-                   unit="ep", desc="training", dynamic_ncols=True)
+                   unit="ep", desc="training", dynamic_ncols=True, bar_format=BAR_FORMAT)
     start = time.perf_counter()
     chunks = chunks_done
     stop = _StopRequest()
     last_steps, last_seconds, last_filling = None, None, None
+    learning = [0, 0.0]  # env steps and seconds of the chunks that learned: the rate the time left is paid at
+    total_before = start_steps
 
     def save():
         checkpoint.save(checkpoint_path, states, {**(meta or {}), "chunks": chunks,
@@ -264,6 +290,12 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
             states = trainer.chunk(states, steps)
             episodes = np.asarray(states.episode)  # host sync
             last_steps, last_seconds, last_filling = steps, time.perf_counter() - tic, fill_left > 0
+            if bar is not None:
+                total_now = int(np.asarray(states.total_steps).sum())
+                if not last_filling:
+                    learning[0] += total_now - total_before
+                    learning[1] += last_seconds
+                total_before = total_now
             chunks += 1
             if agree is None:
                 _check_failed(states, labels)
@@ -274,9 +306,12 @@ def fit(trainer: Trainer, states: RunState, *, labels: Sequence[str] | None = No
                 bar.update(done - bar.n)
                 # Steps the runs really took since training began here (a finished run takes none), over
                 # training time: summary.json's rate, so the bar and the final line agree.
-                stepped = int(np.asarray(states.total_steps).sum()) - start_steps
+                stepped = total_before - start_steps
                 rate = stepped / max(time.perf_counter() - start, 1e-9)
-                bar.set_postfix_str(f"min ep {int(episodes.min())}/{cfg.episodes}, {rate:,.0f} env steps/s")
+                eta = eta_text(steps_left(states, cfg.episodes, cfg.max_episode_steps),
+                               learning[0] / learning[1] if learning[1] else rate)
+                bar.set_postfix_str(f"min ep {int(episodes.min())}/{cfg.episodes}, {rate:,.0f} env steps/s"
+                                    + (f", {eta}" if eta else ""))
             if on_chunk is not None:
                 on_chunk(states, chunks)
             if checkpoint_path is not None and passes_checkpoint_mark(episodes_now, episodes, cfg.episodes,
