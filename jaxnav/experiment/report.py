@@ -39,6 +39,15 @@ def episodes_text(results: dict) -> str:
     return f"{low if low == high else f'{low}-{high}'} of {total} training episodes"
 
 
+def training_counted(results: dict) -> str:
+    """Which training episodes the report's training table counts: the last ``last`` of each run, or, where no
+    run trained more, every one."""
+    last = max(o["last"] for o in results["training"].values())
+    trained = max((r.get("episodes_trained", 0) for r in results["runs"]), default=0)
+    return f"Every training episode of each run ({last})" if last >= trained else \
+        f"The last {last} training episodes of each run"
+
+
 def markdown_report(results: dict, dt: float) -> str:
     """The ``table8.md`` report: Table 8 beside the paper's, outcomes, success rates and random starts."""
     cfg = results["config"]
@@ -69,9 +78,8 @@ def markdown_report(results: dict, dt: float) -> str:
     if undertrained_note(results):
         lines += ["", f"Note: {undertrained_note(results)}."]
     if results.get("training"):
-        last = next(iter(results["training"].values()))["last"]
         lines += ["", "## Training episodes: where they ended", "",
-                  f"The last {last} training episodes of each run (metrics.csv), with the two halves of the Table 4 "
+                  f"{training_counted(results)} (metrics.csv), with the two halves of the Table 4 "
                   "target condition counted separately: a policy that parks on the target position but never "
                   "turns to the target heading is in the box and not within the heading.", "",
                   table8.markdown_training(results["training"], tol["xy_m"], tol["theta_rad"])]
@@ -88,4 +96,4 @@ def markdown_report(results: dict, dt: float) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["markdown_report", "derived_note", "undertrained_note", "episodes_text"]
+__all__ = ["markdown_report", "training_counted", "derived_note", "undertrained_note", "episodes_text"]

@@ -120,7 +120,8 @@ def variant_statistics(rows: Sequence[Mapping]) -> dict:
 
 def training_outcomes(rows: Sequence[Mapping], target, tol_xy: float = 0.5, tol_theta: float = 0.25,
                       last: int = 100) -> dict[str, dict]:
-    """Per variant, how its last ``last`` training episodes of each seed ended (metrics.csv rows).
+    """Per variant, how its last ``last`` training episodes of each seed ended (metrics.csv rows); the record's
+    ``last`` is the most any seed had of them (a short run's every episode).
 
     Besides the endings it separates the two halves of the Table 4 target condition: the position box
     (|dx|, |dy| < ``tol_xy``) and the heading (|dtheta| < ``tol_theta``), so a policy that parks on the
@@ -135,8 +136,9 @@ def training_outcomes(rows: Sequence[Mapping], target, tol_xy: float = 0.5, tol_
     for (variant, _), run_rows in by_run.items():
         tail = sorted(run_rows, key=lambda r: r["episode"])[-last:]
         acc = out.setdefault(variant, {"episodes": 0, "seeds": 0, "ended": {}, "in_box": 0, "heading_ok": 0,
-                                       "last": last})
+                                       "last": 0})
         acc["seeds"] += 1
+        acc["last"] = max(acc["last"], len(tail))  # what a run had, where it had fewer than ``last``
         for r in tail:
             dx, dy, dtheta = distance_error(target, (r["final_x"], r["final_y"], r["final_theta"]))
             acc["episodes"] += 1
@@ -280,7 +282,9 @@ def markdown_training(outcomes: Mapping[str, Mapping], tol_xy: float = 0.5, tol_
     for variant, o in outcomes.items():
         n = o["episodes"]
         endings = ", ".join(f"{k} {v}" for k, v in sorted(o["ended"].items(), key=lambda kv: -kv[1]))
-        lines.append(f"| {variant} | {n} ({o['last']} x {o['seeds']}) | {endings} | {o['in_box']}/{n} "
+        counted = (f"{o['last']} x {o['seeds']}" if n == o["last"] * o["seeds"]
+                   else f"up to {o['last']} per seed x {o['seeds']}")  # seeds trained to different lengths
+        lines.append(f"| {variant} | {n} ({counted}) | {endings} | {o['in_box']}/{n} "
                      f"({100 * o['in_box'] / n:.0f} %) | {o['heading_ok']}/{n} ({100 * o['heading_ok'] / n:.0f} %) "
                      f"| {o['median_distance_m']:.2f} | {o['median_heading_error_rad']:.2f} "
                      f"| {o['reached']}/{n} {_interval_text(o['reached_interval'])} |")
