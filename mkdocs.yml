@@ -53,6 +53,24 @@ plugins:
             show_root_full_path: true
             members_order: source
             docstring_style: google
+            # Args/Returns/Raises sections as tables of name, type and description; a class's constructor
+            # arguments in the class's own docstring (the env's, the adapters').
+            docstring_section_style: table
+            merge_init_into_class: true
+            docstring_options:
+              ignore_init_summary: true
+              returns_multiple_items: false
+            # Signatures with their annotations, on their own lines under the heading, names linked.
+            show_signature_annotations: true
+            separate_signature: true
+            signature_crossrefs: true
+            line_length: 100
+            # Each module and class opens with a table of its members; a dataclass's fields (EnvParams,
+            # EnvState, SACConfig, ...) are listed with their types, defaults and docstrings.
+            summary: true
+            show_symbol_type_heading: true
+            show_symbol_type_toc: true
+            show_attribute_values: true
             filters: ["!^_"]
             heading_level: 2
 validation:

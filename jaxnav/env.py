@@ -104,60 +104,108 @@ def path_hint_features(pose: jax.Array, field: jax.Array, occupancy_map: Occupan
 
 @struct.dataclass
 class EnvParams:
-    """Everything traced about the task: map, poses, reward weights and physical constants."""
+    """Everything traced about the task: map, poses, reward weights and physical constants.
+
+    Every field is data of the compiled step, so another map of the same shape, another reward or other
+    constants run without recompiling, and params of many tasks stack and ``vmap``. ``jaxnav.make`` builds
+    them with every value checked; ``params.replace(dt=0.05)`` changes one (``validate_params`` checks it).
+    The defaults are the paper's (Tables 4-7).
+    """
 
     map: OccupancyMap
+    """The occupancy map with its box cover (``jaxnav.maps``); the paper's reconstruction by default."""
     start: jax.Array = struct.field(default_factory=lambda: jnp.array(TABLE6_START))
+    """(3,) the start pose (x, y, theta) of every episode without a random start; Table 6: (15, 15, pi/2)."""
     target: jax.Array = struct.field(default_factory=lambda: jnp.array(TABLE6_TARGET))
+    """(3,) the target pose (x, y, theta); Table 6: (5, 5, 3 pi/2)."""
     reward_weights: jax.Array = struct.field(default_factory=lambda: jnp.asarray(reward_weights("RFAC")))
-    dt: float = 0.1  # sample time, Table 5
-    max_steps: int = 300  # episode maximum step, Table 5
-    lidar_range: float = 20.0  # MATLAB rangeSensor default
-    collision_distance: float = 0.5  # Table 4
-    goal_tolerance_xy: float = 0.5  # Table 6
-    goal_tolerance_theta: float = 0.25  # Table 6
-    theta_limit: float = 2 * np.pi  # Table 4: theta must stay in (-2 pi, 2 pi)
-    angle_radius: float = 1.0  # Eq. 13
-    wheel_radius: float = 0.05  # Table 7
-    track_width: float = 0.2  # Table 7
-    max_wheel_speed: float = float("inf")  # Table 7: wheel speed range [-inf, inf]
-    # Not in the paper (docs/SPEC.md section 9): the lowest linear velocity, in [-1, 0]; the action's v in
-    # [-1, 1] maps linearly onto [min_linear_velocity, 1]. -1 is Eq. 8 (the robot may reverse at full
-    # speed); 0 is a robot that only drives forwards, action -1 stopping it. (Never above 0: the
-    # wheel-speed clip after it scales v towards 0.)
+    """(terms,) a weight per term of ``jaxnav.REWARD_COMPONENTS`` (``jaxnav.rewards.reward_weights``); RFAC."""
+    dt: float = 0.1
+    """Sample time in seconds (Table 5)."""
+    max_steps: int = 300
+    """Episode maximum step (Table 5): the step that reaches it is truncated."""
+    lidar_range: float = 20.0
+    """Lidar maximum range in metres (MATLAB rangeSensor's default)."""
+    collision_distance: float = 0.5
+    """A reading below it is a collision (Table 4), in metres; start and target keep this much clearance."""
+    goal_tolerance_xy: float = 0.5
+    """The target is reached within this many metres in x and in y (Table 6) ..."""
+    goal_tolerance_theta: float = 0.25
+    """... and this many radians of the target heading (Table 6)."""
+    theta_limit: float = 2 * np.pi
+    """The episode ends when |theta| reaches it (Table 4: theta stays in (-2 pi, 2 pi))."""
+    angle_radius: float = 1.0
+    """Radius in metres within which the angle-correction term AC counts (Eq. 13)."""
+    wheel_radius: float = 0.05
+    """Wheel radius in metres (Table 7)."""
+    track_width: float = 0.2
+    """Distance between the wheels in metres (Table 7)."""
+    max_wheel_speed: float = float("inf")
+    """Wheel speed limit in rad/s (Table 7: [-inf, inf], unlimited)."""
     min_linear_velocity: float = -1.0
-    # Not in the paper (docs/SPEC.md section 9): the probability that an episode starts at a random
-    # collision-free pose instead of ``start``, keeping ``start_margin`` m beyond the collision distance
-    # from obstacles and the map edge and ``start_avoid_radius`` m from the target.
+    """Not the paper's (SPEC section 9): the lowest linear velocity, in [-1, 0] m/s; the action's v in [-1, 1]
+    maps linearly onto [min_linear_velocity, 1]. -1 is Eq. 8 (the robot may reverse at full speed); 0 is a
+    robot that only drives forwards, action -1 stopping it. (Never above 0: the wheel-speed clip after it scales
+    v towards 0.)"""
     random_start_prob: float = 0.0
+    """Not the paper's (SPEC section 9): the probability that an episode starts at a random collision-free pose
+    instead of ``start`` (the sampler is compiled in only with ``NavEnv(random_starts=True)``, which
+    ``jaxnav.make`` sets when this is above 0)."""
     start_margin: float = 0.25
+    """Metres beyond the collision distance a random start keeps from obstacles and the map's edge."""
     start_avoid_radius: float = 1.0
-    shaping_radius: float = 2.0  # docs/SPEC.md section 9: where the heading potential of SHAPED begins
-    # Not in the paper (docs/SPEC.md section 9): maps.path_distance_field of the map towards the target,
-    # read by the path_progress reward term; (0, 0) when no reward uses it (``with_path_distance``).
+    """Metres a random start keeps from the target."""
+    shaping_radius: float = 2.0
+    """SPEC section 9: metres from the target within which the heading potentials of the shaped rewards count."""
     path_distance: jax.Array = struct.field(default_factory=lambda: jnp.zeros((0, 0), jnp.float32))
-    # Not in the paper (docs/SPEC.md section 9): metres beyond the collision distance within which the
-    # path field charges a step 10 times its length (a planner's safety margin); 0 hugs obstacles at the
-    # collision distance. Read on the host when the field is built (``with_path_distance``), not in the step.
+    """Not the paper's (SPEC section 9): ``maps.path_distance_field`` of the map towards the target, read by the
+    path_progress reward term and ``NavEnv(path_hint=True)``; (0, 0) when nothing reads it
+    (``with_path_distance`` builds it; ``jaxnav.make`` does when needed)."""
     path_margin: float = 0.0
-    # Not in the paper (docs/SPEC.md section 9): the task's minimum steps to the target pose over (x, y, theta)
-    # (``jaxnav.time_to_go``), read by the time_progress reward term; no cells when no reward uses it
-    # (``with_time_to_go``). A training-time signal: exported policies leave it out.
+    """Not the paper's (SPEC section 9): metres beyond the collision distance within which the path field
+    charges a step 10 times its length (a planner's safety margin); 0 hugs obstacles at the collision distance.
+    Read on the host when the field is built (``with_path_distance``), not in the step."""
     time_to_go: min_time.ValueGrid = struct.field(default_factory=min_time.empty_grid)
+    """Not the paper's (SPEC section 9): the task's minimum steps to the target pose over (x, y, theta)
+    (``jaxnav.time_to_go``), read by the time_progress reward term; no cells when no reward reads it
+    (``with_time_to_go``). A training-time signal: policy files leave it out."""
 
 
 @struct.dataclass
 class EnvState:
-    """Robot pose, its lidar scan at that pose, the step count and the pose the episode began at."""
+    """One episode's state: robot pose, its lidar scan at that pose, the step count and the pose the episode
+    began at. ``reset`` and ``step`` return it; ``step`` takes it back (batched with ``vmap``)."""
 
-    pose: jax.Array  # (3,) x, y, theta (theta unwrapped)
-    ranges: jax.Array  # (num_beams,)
-    time: jax.Array  # () int32
-    start: jax.Array  # (3,) the episode's initial pose (D_ti of Eq. 6 is measured from it)
+    pose: jax.Array
+    """(3,) x, y, theta; theta unwrapped (it may leave [-pi, pi), up to the theta limit)."""
+    ranges: jax.Array
+    """(num_beams,) the lidar readings at ``pose``, in metres."""
+    time: jax.Array
+    """() int32 steps taken in this episode."""
+    start: jax.Array
+    """(3,) the episode's initial pose (D_ti of Eq. 6 is measured from it)."""
 
 
 class NavEnv:
-    """Differential-drive robot with a lidar on an occupancy map (the paper's Simulink environment)."""
+    """Differential-drive robot with a lidar on an occupancy map (the paper's Simulink environment).
+
+    The env holds only what sets a shape or a branch of the compiled step; everything else is ``EnvParams``.
+    ``jaxnav.make`` builds both. Its methods are pure and jittable: ``reset``/``step`` (gymnax's, with
+    auto-reset), ``reset_to`` (an episode from a given pose) and ``step_env`` (the bare step).
+
+    Args:
+        num_beams: lidar beams, evenly spaced from the heading (36, SPEC section 3); the observation has
+            ``num_beams + 10`` values.
+        theta_error: the heading error rule, ``"paper"`` (Table 1, its quirks kept) or ``"wrapped"``.
+        integrator: the unicycle integration over ``dt``: ``"exact"`` (the closed-form arc) or ``"euler"``.
+        random_starts: compile in the random-start sampler (``EnvParams.random_start_prob`` is its probability).
+        target_frame: append the target as the robot sees it, 6 values (not the paper's, SPEC section 9).
+        path_hint: append the obstacle-free path's length and direction, 3 values (not the paper's); the params
+            must hold the path-distance field.
+
+    Raises:
+        JaxnavError: an option of the wrong type or value, named.
+    """
 
     def __init__(self, num_beams: int = 36, theta_error: str = "paper", integrator: str = "exact",
                  random_starts: bool = False, target_frame: bool = False, path_hint: bool = False):
@@ -262,15 +310,26 @@ class NavEnv:
 
     def reset_to(self, pose: jax.Array, params: EnvParams, episode_start: jax.Array | None = None
                  ) -> tuple[jax.Array, EnvState]:
-        """Start an episode at ``pose`` (x, y, theta): the observation is the one ``reset`` gives when
-        ``params.start`` is ``pose`` (D_ti of Eq. 6 measured from ``pose``), as training with random starts
-        sees it.
+        """Start an episode at ``pose``: the observation is the one ``reset`` gives when ``params.start`` is
+        ``pose`` (D_ti of Eq. 6 measured from ``pose``), as training with random starts sees it.
 
-        To place the robot at ``pose`` part-way through an episode that began at another pose, name that
-        pose: ``reset_to(pose, params, episode_start=params.start)`` measures D_ti from ``episode_start``.
-        Jittable. Only the pose's shape is checked (JaxnavError unless it is three numbers): check where it
-        lies on the host first with ``maps.check_pose`` (as ``make`` checks ``start``), since a pose inside an
-        obstacle starts an episode that collides on its first step.
+        Jittable. Only the pose's shape is checked: check where it lies on the host first with
+        ``maps.check_pose`` (as ``make`` checks ``start``), since a pose inside an obstacle starts an episode
+        that collides on its first step.
+
+        Args:
+            pose: (3,) x, y, theta.
+            params: the task.
+            episode_start: (3,) the pose the episode began at, to place the robot part-way through an episode
+                that began elsewhere (``episode_start=params.start``); D_ti is then measured from it. Default:
+                ``pose``.
+
+        Returns:
+            ``(obs, state)``.
+
+        Raises:
+            JaxnavError: ``pose`` or ``episode_start`` is not three numbers (also under jit: the shape is
+                static), or ``params`` are not EnvParams.
         """
         pose = self._pose("pose", pose)
         start = pose if episode_start is None else self._pose("episode_start", episode_start)
@@ -317,7 +376,18 @@ class NavEnv:
         return jnp.where(ok.any(), pose, jnp.asarray(params.start, jnp.float32))
 
     def reset(self, key: jax.Array, params: EnvParams | None = None) -> tuple[jax.Array, EnvState]:
-        """gymnax-style reset."""
+        """gymnax-style reset: ``reset_env`` with ``params`` (default: ``default_params()``).
+
+        Args:
+            key: one PRNG key (``jax.random.key(0)`` or ``jax.random.PRNGKey(0)``; ``vmap`` over a batch).
+            params: the task.
+
+        Returns:
+            ``(obs, state)``: the observation (``observation_size`` values) and the episode's first state.
+
+        Raises:
+            JaxnavError: ``key`` is not one PRNG key, or ``params`` are not EnvParams.
+        """
         return self.reset_env(key, self.default_params() if params is None else params)
 
     def observation_terms(self, pose: jax.Array, start: jax.Array, params: EnvParams):
@@ -437,8 +507,25 @@ class NavEnv:
             return jnp.zeros((), jnp.float32)
         return params.time_to_go.at(pose)
 
-    def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None):
-        """Step with auto-reset; ``info["final_obs"]`` holds the observation that ended the episode."""
+    def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None
+             ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict]:
+        """One step with auto-reset: an episode that ends is replaced by a fresh one (``reset_env``).
+
+        Args:
+            key: one PRNG key (the reset's).
+            state: the EnvState ``reset`` or ``step`` returned.
+            action: (2,) (v, omega) in [-1, 1] (Eq. 8); outside is clipped, a NaN or infinite entry is 0.
+            params: the task (default: ``default_params()``).
+
+        Returns:
+            ``(obs, state, reward, terminated, truncated, info)``. ``info`` holds ``done_reason`` (an index
+            into ``jaxnav.DONE_REASONS``), ``reward_components`` (per ``jaxnav.REWARD_COMPONENTS``, unweighted),
+            ``action_nonfinite``, ``applied_action`` (the (v, omega) driven), ``discount``, ``final_pose``
+            and ``final_obs`` (the observation that ended the episode; ``obs`` is then the new episode's).
+
+        Raises:
+            JaxnavError: a key, state, action or params of the wrong type or shape (at trace time under jit).
+        """
         check_key(key)
         params = self.default_params() if params is None else params
         key_step, key_reset = jax.random.split(key)
@@ -579,14 +666,40 @@ def check_scalars(values: dict) -> None:
         values[name] = int(value)
 
 
-def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **overrides):
-    """Build ``(env, params)``: ``map`` is a name, file path, array or OccupancyMap; overrides go to
-    ``NavEnv`` (num_beams, theta_error, integrator, target_frame, path_hint) or to ``EnvParams`` (start,
-    target, dt, ...). The path-distance field is built when the reward or the observation reads it, and the
-    time-to-go values (a solve of about 30 s on the paper's map on two CPU cores) when the reward does.
+def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **overrides: Any
+         ) -> tuple[NavEnv, EnvParams]:
+    """Build ``(env, params)``, every value checked on the host before anything is traced.
 
-    Everything is checked here, on the host, before anything is traced: a refusal is a JaxnavError (a
-    MapError for the map and the poses on it) that names the argument."""
+    Args:
+        map: a named map, ``"paper"`` (the paper's 25 m x 25 m world, Figure 7 reconstructed) or ``"empty"``
+            (25 m without obstacles); a file path (a ROS map_server ``.yaml``, an image ``.png``/``.pgm``/...,
+            an ASCII grid ``.txt``/``.map``); an occupancy array; or an ``OccupancyMap``.
+        reward: a named reward: the paper's ``"RFAC"`` (Eq. 9), ``"RFWAC"`` (Eq. 10), ``"RFWSR"`` (Eq. 11),
+            ``"RFWSRAC"`` (Eq. 12), or the remedy's ``"PATH"`` and ``"PATHTIME"`` (SPEC section 9); a
+            ``{term: weight}`` dict over ``jaxnav.REWARD_COMPONENTS``; or a full weight vector. All-zero
+            weights are refused.
+        validate: check start and target on the map (``validate_params``); False skips it.
+        **overrides: ``NavEnv`` options (``num_beams=36``, ``theta_error="paper"``, ``integrator="exact"``,
+            ``target_frame=False``, ``path_hint=False``) or ``EnvParams`` fields (``start``, ``target``, ``dt``,
+            ``max_steps``, ``lidar_range``, ``collision_distance``, ``goal_tolerance_xy``,
+            ``goal_tolerance_theta``, ``theta_limit``, ``angle_radius``, ``wheel_radius``, ``track_width``,
+            ``max_wheel_speed``, ``min_linear_velocity``, ``random_start_prob``, ``start_margin``,
+            ``start_avoid_radius``, ``shaping_radius``, ``path_margin``; their defaults are the paper's, listed
+            with ``EnvParams``). ``random_start_prob > 0`` compiles the random-start sampler in.
+
+    Returns:
+        The env (static options) and its params (traced data). The path-distance field is built when the
+        reward or the observation reads it, and the time-to-go values (a solve of about 30 s on the paper's
+        map on two CPU cores) when the reward does.
+
+    Raises:
+        JaxnavError: a wrong name, type or value, naming the argument (a ``MapError`` for the map and the
+            poses on it); an unknown option gets the closest name.
+
+    Examples:
+        >>> env, params = jaxnav.make("paper", reward="RFAC")
+        >>> env, params = jaxnav.make("empty", reward={"progress": 10, "accomplish": 500}, start=(5, 5, 0))
+    """
     fields = sorted(set(EnvParams.__dataclass_fields__) - {"map", "reward_weights"})
     unknown = sorted(set(overrides) - set(_ENV_OPTIONS) - set(fields))
     if unknown:

@@ -42,12 +42,18 @@ class MapError(JaxnavError, ValueError):
 
 @struct.dataclass
 class OccupancyMap:
-    """A binary occupancy grid with its box cover; every field is a traced array."""
+    """A binary occupancy grid with its box cover; every field is a traced array. ``load``, ``from_grid`` and
+    ``random_map`` build one; ``check_map`` checks one built by hand."""
 
-    grid: jax.Array  # (H, W) bool, row 0 at the bottom
-    boxes: jax.Array  # (B, 4) float32 world-frame [x0, y0, x1, y1] covering exactly the occupied cells
-    resolution: jax.Array  # () float32, metres per cell
-    origin: jax.Array  # (2,) float32, world coordinates of the lower-left corner of cell (0, 0)
+    grid: jax.Array
+    """(H, W) bool, True where occupied; row 0 at the bottom."""
+    boxes: jax.Array
+    """(B, 4) float32 world-frame [x0, y0, x1, y1] covering exactly the occupied cells (the lidar's slab test
+    reads these), padded with far-away empty boxes to a shared capacity."""
+    resolution: jax.Array
+    """() float32 metres per cell."""
+    origin: jax.Array
+    """(2,) float32 world coordinates of the lower-left corner of cell (0, 0)."""
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -24,6 +24,7 @@ import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from jaxnav import maps
 from jaxnav._files import atomic_write
@@ -44,13 +45,21 @@ class PolicyError(JaxnavError, ValueError):
 
 @dataclass(frozen=True)
 class Policy:
-    """A trained actor with its environment: ``.env``, ``.params`` and a deterministic ``.act(obs)``."""
+    """A trained actor with its environment: ``.env``, ``.params`` and a deterministic ``.act(obs)``.
+
+    ``load_policy`` makes one from a file; ``episode()`` drives eval.py's deterministic episode.
+    """
 
     env: NavEnv
+    """The env the policy trained in (its beams and observation options)."""
     params: EnvParams
+    """The task it trained on: map, start, target, reward weights, constants (time_to_go left out)."""
     actor_params: dict
+    """The actor network's weights (flax), as ``actor.apply`` takes them."""
     hidden: tuple[int, ...]
+    """The actor's hidden layer widths (Figure 3)."""
     meta: dict = field(default_factory=dict)
+    """What the exporter recorded: reward, seed, episodes trained, the training command, the source run."""
 
     @property
     def actor(self) -> Actor:
@@ -58,9 +67,18 @@ class Policy:
         return Actor(action_size=self.env.action_size, hidden=self.hidden)
 
     def act(self, obs: jax.Array) -> jax.Array:
-        """Deterministic action tanh(mean) for one observation or a batch (any leading axes; SPEC 6).
-        JaxnavError unless ``obs`` ends in the env's ``observation_size`` values (checked on the static
-        shape, so under jit and vmap too)."""
+        """Deterministic action tanh(mean) for one observation or a batch (SPEC 6); jit and vmap as you like.
+
+        Args:
+            obs: (..., observation_size) observations of ``self.env`` (any leading axes).
+
+        Returns:
+            (..., 2) actions (v, omega) in [-1, 1].
+
+        Raises:
+            JaxnavError: ``obs`` does not end in ``self.env.observation_size`` numbers (checked on the static
+                shape, so under jit and vmap too).
+        """
         obs = numbers("obs", obs, "an observation: an array of numbers")
         if obs.ndim < 1 or obs.shape[-1] != self.env.observation_size:
             raise JaxnavError(f"obs must end in the policy env's {self.env.observation_size} observation values, got "
@@ -68,11 +86,19 @@ class Policy:
         mean, _ = self.actor.apply(self.actor_params, obs)
         return deterministic_action(mean)
 
-    def episode(self, start=None) -> dict:
-        """One deterministic episode from ``start`` (x, y, theta; default: the pose it trained from), as
-        eval.py runs it: ``poses`` (steps + 1, 3), ``ranges`` (steps + 1, beams), ``actions`` and
-        ``rewards`` (steps, ...), ``steps``, ``ended`` (one of ``DONE_REASONS``) and ``return``. A ``start`` that
-        is not three finite numbers is a JaxnavError."""
+    def episode(self, start: ArrayLike | None = None) -> dict:
+        """One deterministic episode, as eval.py runs it.
+
+        Args:
+            start: (3,) x, y, theta; default: the pose it trained from (``params.start``).
+
+        Returns:
+            ``poses`` (steps + 1, 3), ``ranges`` (steps + 1, beams), ``actions`` and ``rewards`` (steps, ...),
+            ``steps``, ``ended`` (one of ``jaxnav.DONE_REASONS``) and ``return``.
+
+        Raises:
+            JaxnavError: ``start`` is not three finite numbers.
+        """
         start = self.params.start if start is None else as_pose(start, "start")
         out = jax.device_get(self._episode(self.actor_params, self.params, jnp.asarray(start)))
         steps = int(out["steps"])
@@ -279,14 +305,30 @@ def _actor_params(path: Path, env: NavEnv, hidden: tuple[int, ...], actor_arrays
                                              sep="/")
 
 
-def load_policy(path) -> Policy:
+def load_policy(path: str | os.PathLike) -> Policy:
     """Load a policy file written by ``save_policy`` (``eval.py --export-policies``), or a committed one by
-    name (``committed()``: for example ``"remedy"`` or ``"RFAC-seed3"``).
+    name.
 
     Everything in the file is checked before it is used: its header, its env options, the env params as
     ``jaxnav.make`` checks them (a map of finite boxes, poses on it, scalars in range) and the actor's
-    weights against the network its header names. A refusal is a PolicyError (a JaxnavError) naming the
-    file and the problem.
+    weights against the network its header names.
+
+    Args:
+        path: a policy file (``.npz``), or the name of a policy that ships with jaxnav (``committed()``:
+            ``"remedy"``, ``"remedy-seed0"`` to ``"remedy-seed4"``, ``"RFAC-seed0"``, ``"RFAC-seed3"``, ...).
+
+    Returns:
+        The Policy: ``policy.env``, ``policy.params``, ``policy.act(obs)``, ``policy.episode()``.
+
+    Raises:
+        PolicyError: (a JaxnavError) a missing file, a misspelt name (with the closest), a directory, a file
+            that is not a policy, a newer format, or anything in it that is not as written, naming the file.
+
+    Examples:
+        >>> policy = jaxnav.load_policy("remedy")
+        >>> ep = policy.episode()
+        >>> ep["ended"], ep["steps"]
+        ('reached', 161)
     """
     path = resolve_policy(path)
     header, env_arrays, actor_arrays = _read(path)

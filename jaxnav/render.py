@@ -11,13 +11,14 @@ its true extent, ``[ox, ox + cols * res] x [oy, oy + rows * res]``; occupied cel
 from __future__ import annotations
 
 import os
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence, Union
 
 import matplotlib
 
 matplotlib.use("Agg", force=False)  # no-op if a backend is already chosen; we never use pyplot anyway
 
 import numpy as np  # noqa: E402
+from jax.typing import ArrayLike  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
@@ -29,6 +30,15 @@ from PIL import Image  # noqa: E402
 from jaxnav import lidar  # noqa: E402
 from jaxnav._files import atomic_write  # noqa: E402
 from jaxnav.errors import JaxnavError, flag, integer, one_line, real  # noqa: E402
+
+if TYPE_CHECKING:
+    from jaxnav.env import EnvParams
+    from jaxnav.maps import OccupancyMap
+
+# What the drawing functions take: a task (its map, start and target) or a bare map, and paths as one array,
+# a list of them or a {label: array} dict.
+Task = Union["EnvParams", "OccupancyMap"]
+Trajectories = Union[ArrayLike, Sequence[ArrayLike], Mapping[str, ArrayLike]]
 
 _MAP_CMAP = ListedColormap(["#ffffff", "#2b2b2b"])
 PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
@@ -192,9 +202,10 @@ def _pose_arrows(ax, poses: np.ndarray, length: float, color, zorder=5, **kwargs
                      angles="xy", scale_units="xy", scale=1.0 / length, width=0.006, zorder=zorder, **kwargs)
 
 
-def draw(ax, params, poses=None, ranges=None, trajectory=None, *, labels: Sequence[str] | None = None,
-         show_start: bool = True, show_target: bool = True, title: str | None = None,
-         arrow_length: float | None = None, legend: bool = True):
+def draw(ax: Axes, params: Task, poses: ArrayLike | None = None, ranges: ArrayLike | None = None,
+         trajectory: Trajectories | None = None, *, labels: Sequence[str] | None = None, show_start: bool = True,
+         show_target: bool = True, title: str | None = None, arrow_length: float | None = None,
+         legend: bool = True) -> Axes:
     """Draw map, start/target, robot pose arrows, lidar beams and trajectories onto matplotlib ``ax``.
 
     The arguments are ``render``'s; ``ax`` is a matplotlib ``Axes``. Returns ``ax``.
@@ -276,15 +287,32 @@ def _to_rgb(fig: Figure) -> np.ndarray:
     return _canvas_rgb(fig.canvas)
 
 
-def render(params, poses=None, ranges=None, trajectory=None, path: str | os.PathLike | None = None, *,
+def render(params: Task, poses: ArrayLike | None = None, ranges: ArrayLike | None = None,
+           trajectory: Trajectories | None = None, path: str | os.PathLike | None = None, *,
            labels: Sequence[str] | None = None, show_start: bool = True, show_target: bool = True,
-           title: str | None = None, arrow_length: float | None = None, figsize=(6.0, 6.0),
+           title: str | None = None, arrow_length: float | None = None, figsize: tuple[float, float] = (6.0, 6.0),
            dpi: int = 100) -> np.ndarray:
-    """Draw the task (see ``draw``), save a PNG to ``path`` if given, and return the RGB array (H, W, 3).
+    """Draw the task, save a PNG to ``path`` if given, and return the picture.
 
-    ``params`` is an ``EnvParams`` (map, start, target) or an ``OccupancyMap``; ``poses`` one (3,) pose or
-    (N, 3); ``ranges`` their lidar readings (B,) or (N, B); ``trajectory`` a (T, 2|3) array, a list of
-    them, or a {label: array} dict. A refusal (a JaxnavError) comes before anything is drawn or written.
+    Args:
+        params: an ``EnvParams`` (map, start, target) or an ``OccupancyMap``.
+        poses: robots to draw: one (3,) pose or (N, 3).
+        ranges: their lidar readings, (B,) or (N, B), drawn as beams.
+        trajectory: paths: a (T, 2 or 3) array, a list of them, or a {label: array} dict.
+        path: a PNG file to write (atomically); its folder must exist.
+        labels: one legend label per trajectory.
+        show_start: draw the start pose.
+        show_target: draw the target pose and its tolerance box.
+        title: the axes' title.
+        arrow_length: heading arrows' length in metres (default: 4 % of the map).
+        figsize: (width, height) in inches.
+        dpi: pixels per inch.
+
+    Returns:
+        The RGB array (H, W, 3), uint8.
+
+    Raises:
+        JaxnavError: a wrong argument, before anything is drawn or written.
     """
     figsize, dpi = _figure_options(figsize, dpi)
     path = None if path is None else _output_path(path, ".png")
@@ -298,15 +326,33 @@ def render(params, poses=None, ranges=None, trajectory=None, path: str | os.Path
     return rgb
 
 
-def animate(params, trajectories, path: str | os.PathLike, *, ranges=None, labels: Sequence[str] | None = None,
+def animate(params: Task, trajectories: Trajectories, path: str | os.PathLike, *,
+            ranges: ArrayLike | Sequence[ArrayLike] | None = None, labels: Sequence[str] | None = None,
             fps: float = 10.0, max_frames: int = 100, hold_s: float = 1.0, title: str | None = None,
-            arrow_length: float | None = None, figsize=(6.0, 6.0), dpi: int = 80) -> int:
-    """Write an animated GIF of one or more (T, 3) pose trajectories on the map; returns the time steps drawn.
+            arrow_length: float | None = None, figsize: tuple[float, float] = (6.0, 6.0), dpi: int = 80) -> int:
+    """Write an animated GIF of one or more pose trajectories on the map (the ``experiment`` extra).
 
-    ``trajectories`` as in ``render`` (but with theta); ``ranges`` optionally one (T, B) lidar array per
-    trajectory to draw each robot's beams. Episodes of different lengths stop at their last pose. At most
-    ``max_frames`` evenly spaced time steps are drawn, and the last frame is held ``hold_s`` seconds. A refusal
-    (a JaxnavError) comes before anything is drawn or written.
+    Episodes of different lengths stop at their last pose.
+
+    Args:
+        params: an ``EnvParams`` or an ``OccupancyMap``, as ``render`` takes it.
+        trajectories: (T, 3) poses with theta: one array, a list, or a {label: array} dict.
+        path: the GIF file to write (atomically); its folder must exist.
+        ranges: one (T, B) lidar array per trajectory, to draw each robot's beams.
+        labels: one legend label per trajectory.
+        fps: frames per second.
+        max_frames: at most this many evenly spaced time steps are drawn.
+        hold_s: seconds the last frame is held.
+        title: the axes' title.
+        arrow_length: heading arrows' length in metres (default: 4 % of the map).
+        figsize: (width, height) in inches.
+        dpi: pixels per inch.
+
+    Returns:
+        The number of time steps drawn.
+
+    Raises:
+        JaxnavError: a wrong argument, before anything is drawn or written.
     """
     path = _output_path(path, ".gif")
     fps, hold_s = real("fps", fps, 0.0), real("hold_s", hold_s, 0.0, closed=True)

@@ -48,7 +48,18 @@ ensure_brax_compat()  # brax 0.14's trainers call jax.device_put_replicated, rem
 
 
 class BraxNavEnv(BraxEnv):
-    """A ``NavEnv`` + ``EnvParams`` as a brax ``Env`` (single environment, no auto-reset)."""
+    """A ``NavEnv`` + ``EnvParams`` as a brax ``Env`` (single environment, no auto-reset).
+
+    Args:
+        env: the env; with ``params``, or neither (then ``make_kwargs`` build both).
+        params: its params, checked as ``jaxnav.make`` checks its own.
+        time_limit: report the step limit as truncation (``info["truncation"]``); False leaves it to brax's
+            ``episode_length``.
+        **make_kwargs: ``jaxnav.make`` arguments (``map``, ``reward``, overrides) when no env is given.
+
+    Raises:
+        JaxnavError: a wrong argument, named.
+    """
 
     def __init__(self, env: NavEnv | None = None, params: EnvParams | None = None, *, time_limit: bool = True,
                  **make_kwargs: Any):

@@ -222,3 +222,36 @@ def test_any_action_keeps_state_finite(pose, v, omega):
     clean = STEP_ENV(KEY, state, jnp.asarray(expected, jnp.float32), PAPER)
     np.testing.assert_allclose(np.asarray(info["final_obs"]), np.asarray(clean[0]), rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(float(reward), float(clean[2]), rtol=1e-6, atol=1e-5)
+
+
+def test_the_environment_page_says_what_a_nonfinite_action_does():
+    """docs/environment.md says what the step does with a NaN or infinite action, and the step does that: the
+    command [0, 0], flagged in info["action_nonfinite"], the robot of the paper standing still."""
+    from pathlib import Path
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "environment.md").read_text()
+    assert 'info["action_nonfinite"]' in page and "command [0, 0]" in page and 'info["applied_action"]' in page
+    _, state = RESET_TO(jnp.asarray([15.0, 15.0, 1.0]), PAPER)
+    _, new_state, _, _, _, info = STEP(KEY, state, jnp.asarray([np.nan, np.inf]), PAPER)
+    assert bool(info["action_nonfinite"]) and np.asarray(info["applied_action"]).tolist() == [0.0, 0.0]
+    np.testing.assert_array_equal(np.asarray(new_state.pose), np.asarray(state.pose))
+
+
+def test_help_of_make_names_the_maps_rewards_and_options():
+    """help(jaxnav.make) teaches its arguments: every named map and reward, every env option with its default
+    and every EnvParams field it takes (a name added to either is missing here until the docstring says it)."""
+    import inspect
+    import re
+
+    doc = inspect.getdoc(jaxnav.make)
+    for section in ("Args:", "Returns:", "Raises:", "Examples:"):
+        assert section in doc
+    for name in [*maps.NAMED_MAPS, *jaxnav.REWARDS]:
+        assert re.search(rf'``"{re.escape(name)}"``', doc), name
+    defaults = inspect.signature(jaxnav.NavEnv).parameters
+    for name in ("num_beams", "theta_error", "integrator", "target_frame", "path_hint"):
+        value = defaults[name].default
+        assert f"``{name}={value!r}``".replace("'", '"') in doc, name
+    derived = {"map", "reward_weights", "path_distance", "time_to_go"}  # set by map and reward, or built
+    for name in set(jaxnav.EnvParams.__dataclass_fields__) - derived:
+        assert f"``{name}``" in doc, name

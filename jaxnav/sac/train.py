@@ -37,27 +37,41 @@ class ConfigError(JaxnavError, ValueError):
 
 @dataclass(frozen=True)
 class SACConfig:
-    """Static training configuration: everything here sets a shape or a loop length (Table 5, SPEC 6-7)."""
+    """Static training configuration: everything here sets a shape or a loop length (Table 5, SPEC 6-7).
 
-    episodes: int = 1000  # episodes per run (SPEC section 7)
-    max_episode_steps: int = 300  # episode maximum step (Table 5); sets the buffer capacity bound
-    hidden: tuple[int, ...] = (256, 256)  # hidden layer widths of actor and critics (Figures 3, 4)
-    batch_size: int = 256  # minibatch size (Table 5)
-    buffer_size: int = 1_000_000  # replay buffer size (Table 5); capped at episodes x max steps
-    chunk_steps: int = 1000  # the most env steps per chunk between host syncs (the driver may run fewer)
-    learning_starts: int | None = None  # buffer fill before the first update; None = one minibatch
-    update_schedule: str = "step"  # "step": one update per env step (MATLAB R2021-22); "episode": R2023
-    max_minibatches: int = 100  # "episode" schedule: gradient steps at each episode end (MaxMiniBatchPerEpoch)
-    # Of each minibatch, transitions drawn from fixed demonstrations (``Trainer(demos=...)``), the rest from the
-    # run's own buffer, side by side as RLPD samples them (Ball et al. 2023: half and half). 0: none. The own
-    # part sets when learning starts (min_fill) and, under the "episode" schedule, how many minibatches the
-    # buffer holds (size // own_batch).
+    Every field is checked when the config is made: a ConfigError (a JaxnavError) names each that is of the
+    wrong type or out of range.
+    """
+
+    episodes: int = 1000
+    """Episodes per run (SPEC section 7); sizes the per-episode records."""
+    max_episode_steps: int = 300
+    """Episode maximum step (Table 5), the env's ``max_steps``; bounds the replay capacity."""
+    hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of the actor and the critics (Figures 3, 4)."""
+    batch_size: int = 256
+    """Minibatch size (Table 5)."""
+    buffer_size: int = 1_000_000
+    """Replay buffer size (Table 5); capped at episodes x max_episode_steps, which a run never exceeds."""
+    chunk_steps: int = 1000
+    """The most env steps per compiled chunk between host syncs (the driver may run fewer)."""
+    learning_starts: int | None = None
+    """Transitions in the buffer before the first update; None: one minibatch."""
+    update_schedule: str = "step"
+    """``"step"``: one update per env step (MATLAB R2021-22); ``"episode"``: up to ``max_minibatches`` at each
+    episode end (MATLAB R2023)."""
+    max_minibatches: int = 100
+    """Gradient steps at each episode end under the ``"episode"`` schedule (MATLAB's MaxMiniBatchPerEpoch)."""
     demo_batch: int = 0
-    # Runs vmapped together; groups run one after another (lax.map). XLA compiles a vmap's arithmetic
-    # per batch size, so a run's float results depend on its group's size (never on other runs' data):
-    # the same group size gives the same bits whatever the number of groups, and so whatever the
-    # number of processes the groups are split over. 0: all runs in one vmap, no groups.
+    """Of each minibatch, transitions drawn from fixed demonstrations (``Trainer(demos=...)``), the rest from the
+    run's own buffer, side by side as RLPD samples them (Ball et al. 2023: half and half); 0: none. The own part
+    sets when learning starts (``min_fill``) and, under the ``"episode"`` schedule, how many minibatches the
+    buffer holds (size // own_batch)."""
     run_group: int = 0
+    """Runs vmapped together; groups run one after another (``lax.map``). XLA compiles a vmap's arithmetic per
+    batch size, so a run's float results depend on its group's size (never on other runs' data): the same group
+    size gives the same bits whatever the number of groups, and so whatever the number of processes the groups
+    are split over. 0: all runs in one vmap, no groups."""
 
     def __post_init__(self):
         # Types first, each by name (a frozen dataclass: the checked values are stored back, so a list of
@@ -116,15 +130,23 @@ class SACConfig:
 
 @struct.dataclass
 class SACHyperparams:
-    """Traced, sweepable scalars (Table 5; MATLAB ``rlSACAgent`` defaults for the entropy weight)."""
+    """Traced, sweepable scalars (Table 5; MATLAB ``rlSACAgent`` defaults for the entropy weight); each may be
+    one number or one per run. ``validate`` checks them against ``HYPER_RANGES``."""
 
     actor_lr: float = 1e-3
+    """Actor learning rate (Table 5), > 0."""
     critic_lr: float = 1e-3
+    """Critic learning rate (Table 5), > 0."""
     alpha_lr: float = 3e-4
+    """Entropy weight learning rate (MATLAB EntropyWeightOptions), >= 0."""
     gamma: float = 0.99
+    """Discount factor (Table 5), in [0, 1]."""
     tau: float = 1e-3
+    """Target smooth factor (Table 5), in (0, 1]."""
     initial_alpha: float = 1.0
+    """Initial entropy weight (MATLAB's default), > 0."""
     target_entropy: float = -2.0
+    """Target entropy (minus the action's dimensions, MATLAB's default)."""
 
     def validate(self) -> None:
         """Raise ConfigError naming the first value that is not a number in its range (``HYPER_RANGES``)."""
