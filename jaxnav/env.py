@@ -17,7 +17,7 @@ import numpy as np
 from flax import struct
 
 from jaxnav import lidar, maps, min_time, robot
-from jaxnav.errors import JaxnavError, did_you_mean, is_number
+from jaxnav.errors import JaxnavError, check_key, did_you_mean, is_number, numbers
 from jaxnav.errors import choice as _choice
 from jaxnav.errors import flag as _flag
 from jaxnav.errors import integer as _integer
@@ -60,6 +60,9 @@ class ObsParts:
 def split_obs(obs: jax.Array, target_frame: bool = False, path_hint: bool = False) -> ObsParts:
     """Name the parts of an observation (any leading axes) of an env with or without ``target_frame`` and
     ``path_hint``; the beam count is what remains of its length."""
+    obs = numbers("obs", obs, "an observation: an array of numbers")
+    if obs.ndim < 1:
+        raise JaxnavError("obs must be an observation vector (or a batch of them), got a single number")
     frame = TARGET_FRAME_SIZE if target_frame else 0
     hint = PATH_HINT_SIZE if path_hint else 0
     n = obs.shape[-1] - OBS_SIZE_EXTRA - frame - hint
@@ -101,46 +104,71 @@ def path_hint_features(pose: jax.Array, field: jax.Array, occupancy_map: Occupan
 
 @struct.dataclass
 class EnvParams:
-    """Everything traced about the task: map, poses, reward weights and physical constants."""
+    """Everything traced about the task: map, poses, reward weights and physical constants.
+
+    Every field is data of the compiled step, so another map of the same shape, another reward or other
+    constants run without recompiling, and params of many tasks stack and ``vmap``. ``jaxnav.make`` builds
+    them with every value checked; ``params.replace(dt=0.05)`` changes one (``validate_params`` checks it).
+    The defaults are the paper's (Tables 4-7).
+    """
 
     map: OccupancyMap
+    """The occupancy map with its box cover (``jaxnav.maps``); the paper's reconstruction by default."""
     start: jax.Array = struct.field(default_factory=lambda: jnp.array(TABLE6_START))
+    """(3,) the start pose (x, y, theta) of every episode without a random start; Table 6: (15, 15, pi/2)."""
     target: jax.Array = struct.field(default_factory=lambda: jnp.array(TABLE6_TARGET))
+    """(3,) the target pose (x, y, theta); Table 6: (5, 5, 3 pi/2)."""
     reward_weights: jax.Array = struct.field(default_factory=lambda: jnp.asarray(reward_weights("RFAC")))
-    dt: float = 0.1  # sample time, Table 5
-    max_steps: int = 300  # episode maximum step, Table 5
-    lidar_range: float = 20.0  # MATLAB rangeSensor default
-    collision_distance: float = 0.5  # Table 4
-    goal_tolerance_xy: float = 0.5  # Table 6
-    goal_tolerance_theta: float = 0.25  # Table 6
-    theta_limit: float = 2 * np.pi  # Table 4: theta must stay in (-2 pi, 2 pi)
-    angle_radius: float = 1.0  # Eq. 13
-    wheel_radius: float = 0.05  # Table 7
-    track_width: float = 0.2  # Table 7
-    max_wheel_speed: float = float("inf")  # Table 7: wheel speed range [-inf, inf]
-    # Not in the paper (docs/SPEC.md section 9): the lowest linear velocity, in [-1, 0]; the action's v in
-    # [-1, 1] maps linearly onto [min_linear_velocity, 1]. -1 is Eq. 8 (the robot may reverse at full
-    # speed); 0 is a robot that only drives forwards, action -1 stopping it. (Never above 0: the
-    # wheel-speed clip after it scales v towards 0.)
+    """(terms,) a weight per term of ``jaxnav.REWARD_COMPONENTS`` (``jaxnav.rewards.reward_weights``); RFAC."""
+    dt: float = 0.1
+    """Sample time in seconds (Table 5)."""
+    max_steps: int = 300
+    """Episode maximum step (Table 5): the step that reaches it is truncated."""
+    lidar_range: float = 20.0
+    """Lidar maximum range in metres (MATLAB rangeSensor's default)."""
+    collision_distance: float = 0.5
+    """A reading below it is a collision (Table 4), in metres; start and target keep this much clearance."""
+    goal_tolerance_xy: float = 0.5
+    """The target is reached within this many metres in x and in y (Table 6) ..."""
+    goal_tolerance_theta: float = 0.25
+    """... and this many radians of the target heading (Table 6)."""
+    theta_limit: float = 2 * np.pi
+    """The episode ends when |theta| reaches it (Table 4: theta stays in (-2 pi, 2 pi))."""
+    angle_radius: float = 1.0
+    """Radius in metres within which the angle-correction term AC counts (Eq. 13)."""
+    wheel_radius: float = 0.05
+    """Wheel radius in metres (Table 7)."""
+    track_width: float = 0.2
+    """Distance between the wheels in metres (Table 7)."""
+    max_wheel_speed: float = float("inf")
+    """Wheel speed limit in rad/s (Table 7: [-inf, inf], unlimited)."""
     min_linear_velocity: float = -1.0
-    # Not in the paper (docs/SPEC.md section 9): the probability that an episode starts at a random
-    # collision-free pose instead of ``start``, keeping ``start_margin`` m beyond the collision distance
-    # from obstacles and the map edge and ``start_avoid_radius`` m from the target.
+    """Not the paper's (SPEC section 9): the lowest linear velocity, in [-1, 0] m/s; the action's v in [-1, 1]
+    maps linearly onto [min_linear_velocity, 1]. -1 is Eq. 8 (the robot may reverse at full speed); 0 is a
+    robot that only drives forwards, action -1 stopping it. (Never above 0: the wheel-speed clip after it scales
+    v towards 0.)"""
     random_start_prob: float = 0.0
+    """Not the paper's (SPEC section 9): the probability that an episode starts at a random collision-free pose
+    instead of ``start`` (the sampler is compiled in only with ``NavEnv(random_starts=True)``, which
+    ``jaxnav.make`` sets when this is above 0)."""
     start_margin: float = 0.25
+    """Metres beyond the collision distance a random start keeps from obstacles and the map's edge."""
     start_avoid_radius: float = 1.0
-    shaping_radius: float = 2.0  # docs/SPEC.md section 9: where the heading potential of SHAPED begins
-    # Not in the paper (docs/SPEC.md section 9): maps.path_distance_field of the map towards the target,
-    # read by the path_progress reward term; (0, 0) when no reward uses it (``with_path_distance``).
+    """Metres a random start keeps from the target."""
+    shaping_radius: float = 2.0
+    """SPEC section 9: metres from the target within which the heading potentials of the shaped rewards count."""
     path_distance: jax.Array = struct.field(default_factory=lambda: jnp.zeros((0, 0), jnp.float32))
-    # Not in the paper (docs/SPEC.md section 9): metres beyond the collision distance within which the
-    # path field charges a step 10 times its length (a planner's safety margin); 0 hugs obstacles at the
-    # collision distance. Read on the host when the field is built (``with_path_distance``), not in the step.
+    """Not the paper's (SPEC section 9): ``maps.path_distance_field`` of the map towards the target, read by the
+    path_progress reward term and ``NavEnv(path_hint=True)``; (0, 0) when nothing reads it
+    (``with_path_distance`` builds it; ``jaxnav.make`` does when needed)."""
     path_margin: float = 0.0
-    # Not in the paper (docs/SPEC.md section 9): the task's minimum steps to the target pose over (x, y, theta)
-    # (``jaxnav.time_to_go``), read by the time_progress reward term; no cells when no reward uses it
-    # (``with_time_to_go``). A training-time signal: exported policies leave it out.
+    """Not the paper's (SPEC section 9): metres beyond the collision distance within which the path field
+    charges a step 10 times its length (a planner's safety margin); 0 hugs obstacles at the collision distance.
+    Read on the host when the field is built (``with_path_distance``), not in the step."""
     time_to_go: min_time.ValueGrid = struct.field(default_factory=min_time.empty_grid)
+    """Not the paper's (SPEC section 9): the task's minimum steps to the target pose over (x, y, theta)
+    (``jaxnav.time_to_go``), read by the time_progress reward term; no cells when no reward reads it
+    (``with_time_to_go``). A training-time signal: policy files leave it out."""
 
     @property
     def max_steps_in_episode(self):
@@ -150,16 +178,39 @@ class EnvParams:
 
 @struct.dataclass
 class EnvState:
-    """Robot pose, its lidar scan at that pose, the step count and the pose the episode began at."""
+    """One episode's state: robot pose, its lidar scan at that pose, the step count and the pose the episode
+    began at. ``reset`` and ``step`` return it; ``step`` takes it back (batched with ``vmap``)."""
 
-    pose: jax.Array  # (3,) x, y, theta (theta unwrapped)
-    ranges: jax.Array  # (num_beams,)
-    time: jax.Array  # () int32
-    start: jax.Array  # (3,) the episode's initial pose (D_ti of Eq. 6 is measured from it)
+    pose: jax.Array
+    """(3,) x, y, theta; theta unwrapped (it may leave [-pi, pi), up to the theta limit)."""
+    ranges: jax.Array
+    """(num_beams,) the lidar readings at ``pose``, in metres."""
+    time: jax.Array
+    """() int32 steps taken in this episode."""
+    start: jax.Array
+    """(3,) the episode's initial pose (D_ti of Eq. 6 is measured from it)."""
 
 
 class NavEnv:
-    """Differential-drive robot with a lidar on an occupancy map (the paper's Simulink environment)."""
+    """Differential-drive robot with a lidar on an occupancy map (the paper's Simulink environment).
+
+    The env holds only what sets a shape or a branch of the compiled step; everything else is ``EnvParams``.
+    ``jaxnav.make`` builds both. Its methods are pure and jittable: ``reset``/``step`` (gymnax's, with
+    auto-reset), ``reset_to`` (an episode from a given pose) and ``step_env`` (the bare step).
+
+    Args:
+        num_beams: lidar beams, evenly spaced from the heading (36, SPEC section 3); the observation has
+            ``num_beams + 10`` values.
+        theta_error: the heading error rule, ``"paper"`` (Table 1, its quirks kept) or ``"wrapped"``.
+        integrator: the unicycle integration over ``dt``: ``"exact"`` (the closed-form arc) or ``"euler"``.
+        random_starts: compile in the random-start sampler (``EnvParams.random_start_prob`` is its probability).
+        target_frame: append the target as the robot sees it, 6 values (not the paper's, SPEC section 9).
+        path_hint: append the obstacle-free path's length and direction, 3 values (not the paper's); the params
+            must hold the path-distance field.
+
+    Raises:
+        JaxnavError: an option of the wrong type or value, named.
+    """
 
     def __init__(self, num_beams: int = 36, theta_error: str = "paper", integrator: str = "exact",
                  random_starts: bool = False, target_frame: bool = False, path_hint: bool = False):
@@ -215,31 +266,86 @@ class NavEnv:
     def default_params(self, occupancy_map: OccupancyMap | None = None) -> EnvParams:
         """Paper defaults on ``occupancy_map`` (the paper map if None), with the path-distance field when
         this env's observation reads it (``path_hint``)."""
+        if occupancy_map is not None and not isinstance(occupancy_map, OccupancyMap):
+            raise JaxnavError(f"occupancy_map must be a jaxnav OccupancyMap or None, got "
+                              f"{type(occupancy_map).__name__} (jaxnav.maps.load reads a name or a file; "
+                              "jaxnav.make takes either)")
         return ensure_path_distance(self, EnvParams(map=maps.paper_map() if occupancy_map is None else occupancy_map))
+
+    # -- argument checks: static (types, shapes, dtypes), so they hold under jit and vmap too --------
+
+    @staticmethod
+    def _check_params(params) -> EnvParams:
+        """``params``, or JaxnavError unless they are EnvParams holding an OccupancyMap."""
+        if not isinstance(params, EnvParams):
+            raise JaxnavError(f"params must be jaxnav EnvParams (jaxnav.make builds them), got {type(params).__name__}")
+        if not isinstance(params.map, OccupancyMap):
+            raise JaxnavError(f"params.map must be a jaxnav OccupancyMap, got {type(params.map).__name__} "
+                              "(jaxnav.make or jaxnav.maps.load builds one)")
+        return params
+
+    def _check_state(self, state) -> EnvState:
+        """``state``, or JaxnavError unless it is an EnvState of this env's shapes (as ``reset`` returns it)."""
+        if not isinstance(state, EnvState):
+            raise JaxnavError(f"state must be the jaxnav EnvState that reset or step returned, got "
+                              f"{type(state).__name__}")
+        want = {"pose": (3,), "ranges": (self.num_beams,), "time": (), "start": (3,)}
+        for name, shape in want.items():
+            got = tuple(getattr(getattr(state, name), "shape", (None,)))
+            if got != shape:  # static shapes: checked under jit and vmap (per env) too
+                raise JaxnavError(f"state.{name} must have shape {shape}, got {got} (a state of another env, or a "
+                                  "batch of states: vmap over them)")
+        return state
+
+    @staticmethod
+    def _pose(name: str, pose) -> jax.Array:
+        """``pose`` as a (3,) float32 array, or JaxnavError unless it is three numbers (x, y, theta)."""
+        rule = "three numbers (x, y, theta)"
+        pose = numbers(name, pose, rule)
+        if pose.shape != (3,):  # a static shape: refused at trace time too
+            raise JaxnavError(f"{name} must be {rule}, got shape {pose.shape}")
+        return pose
 
     # -- pure functions ---------------------------------------------------------------------------
 
     def scan(self, pose: jax.Array, params: EnvParams) -> jax.Array:
         """Lidar ranges at ``pose``."""
-        return lidar.scan(params.map, pose, self.num_beams, params.lidar_range)
+        params = self._check_params(params)
+        return lidar.scan(params.map, self._pose("pose", pose), self.num_beams, params.lidar_range)
 
     def reset_to(self, pose: jax.Array, params: EnvParams, episode_start: jax.Array | None = None
                  ) -> tuple[jax.Array, EnvState]:
-        """Start an episode at ``pose`` (x, y, theta): the observation is the one ``reset`` gives when
-        ``params.start`` is ``pose`` (D_ti of Eq. 6 measured from ``pose``), as training with random starts
-        sees it.
+        """Start an episode at ``pose``: the observation is the one ``reset`` gives when ``params.start`` is
+        ``pose`` (D_ti of Eq. 6 measured from ``pose``), as training with random starts sees it.
 
-        To place the robot at ``pose`` part-way through an episode that began at another pose, name that
-        pose: ``reset_to(pose, params, episode_start=params.start)`` measures D_ti from ``episode_start``.
-        Jittable and unchecked; check a pose on the host first with ``maps.check_pose`` (as ``make`` checks
-        ``start``), since a pose inside an obstacle starts an episode that collides on its first step.
+        Jittable. Only the pose's shape is checked: check where it lies on the host first with
+        ``maps.check_pose`` (as ``make`` checks ``start``), since a pose inside an obstacle starts an episode
+        that collides on its first step.
+
+        Args:
+            pose: (3,) x, y, theta.
+            params: the task.
+            episode_start: (3,) the pose the episode began at, to place the robot part-way through an episode
+                that began elsewhere (``episode_start=params.start``); D_ti is then measured from it. Default:
+                ``pose``.
+
+        Returns:
+            ``(obs, state)``.
+
+        Raises:
+            JaxnavError: ``pose`` or ``episode_start`` is not three numbers (also under jit: the shape is
+                static), or ``params`` are not EnvParams.
         """
-        return self._begin(pose, pose if episode_start is None else episode_start, params)
+        pose = self._pose("pose", pose)
+        start = pose if episode_start is None else self._pose("episode_start", episode_start)
+        return self._begin(pose, start, self._check_params(params))
 
     def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
         """Start an episode at ``params.start`` (the paper), or, when the env has ``random_starts``, with
         probability ``params.random_start_prob`` at a random collision-free pose (which is then the
         episode's initial position of Eq. 6)."""
+        check_key(key)
+        params = self._check_params(params)
         if not self.random_starts:
             return self._begin(params.start, params.start, params)
         k_use, k_pose = jax.random.split(key)
@@ -259,6 +365,8 @@ class NavEnv:
         The same distribution as ``jaxnav.rollout.sample_start_poses``; ``params.start`` when
         none of ``START_CANDIDATES`` candidates is clear (a map with almost no free space).
         """
+        check_key(key)
+        params = self._check_params(params)
         k_xy, k_theta = jax.random.split(key)
         occupancy = params.map
         low = occupancy.origin + params.start_margin
@@ -273,22 +381,40 @@ class NavEnv:
         return jnp.where(ok.any(), pose, jnp.asarray(params.start, jnp.float32))
 
     def reset(self, key: jax.Array, params: EnvParams | None = None) -> tuple[jax.Array, EnvState]:
-        """gymnax-style reset."""
+        """gymnax-style reset: ``reset_env`` with ``params`` (default: ``default_params()``).
+
+        Args:
+            key: one PRNG key (``jax.random.key(0)`` or ``jax.random.PRNGKey(0)``; ``vmap`` over a batch).
+            params: the task.
+
+        Returns:
+            ``(obs, state)``: the observation (``observation_size`` values) and the episode's first state.
+
+        Raises:
+            JaxnavError: ``key`` is not one PRNG key, or ``params`` are not EnvParams.
+        """
         return self.reset_env(key, self.default_params() if params is None else params)
 
     def observation_terms(self, pose: jax.Array, start: jax.Array, params: EnvParams):
         """The Eq. 3-7 terms at ``pose`` for an episode that began at ``start``."""
-        return observation_terms(pose, start, params.target, self._theta_error)
+        pose, start = self._pose("pose", pose), self._pose("start", start)
+        return observation_terms(pose, start, self._check_params(params).target, self._theta_error)
 
     def get_obs(self, state: EnvState, params: EnvParams) -> jax.Array:
         """The 46-value observation [x, y, theta, lidar.., tx, ty, ttheta, Ex, Ey, Etheta, D_T] (Eq. 3-7),
         then ``target_frame_features`` when the env has ``target_frame`` and ``path_hint_features`` when it
         has ``path_hint``."""
+        state = self._check_state(state)
         terms = self.observation_terms(state.pose, state.start, params)
         return self._obs(state, terms, params)
 
     def split_obs(self, obs: jax.Array) -> ObsParts:
-        """Name the parts of this env's observations (any leading axes)."""
+        """Name the parts of this env's observations (any leading axes); JaxnavError unless their length is
+        this env's ``observation_size``."""
+        obs = numbers("obs", obs, "an observation: an array of numbers")
+        if obs.ndim < 1 or obs.shape[-1] != self.observation_size:
+            raise JaxnavError(f"obs must end in this env's {self.observation_size} observation values, got shape "
+                              f"{obs.shape} (an observation of another env?)")
         return split_obs(obs, self.target_frame, self.path_hint)
 
     def _obs(self, state: EnvState, terms, params: EnvParams) -> jax.Array:
@@ -302,10 +428,13 @@ class NavEnv:
             parts.append(path_hint_features(state.pose, params.path_distance, params.map, params.target))
         return jnp.concatenate(parts).astype(jnp.float32)
 
-    def step_env(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
-        """One step without auto-reset: (obs, state, reward, terminated, truncated, info)."""
-        del key
-        action = jnp.asarray(action, jnp.float32)
+    def step_env(self, key: jax.Array | None, state: EnvState, action: jax.Array, params: EnvParams):
+        """One step without auto-reset: (obs, state, reward, terminated, truncated, info). The step is
+        deterministic: ``key`` (gymnax's signature) is unused, and may be None."""
+        if key is not None:
+            check_key(key)
+        state, params = self._check_state(state), self._check_params(params)
+        action = numbers("action", action, f"({self.action_size},) numbers (v, omega)")
         if action.shape != (self.action_size,):  # a static shape: refused at trace time, never in the step
             raise JaxnavError(f"action must have shape ({self.action_size},) = (v, omega), got {action.shape}")
         action, nonfinite = robot.sanitize_action(action)
@@ -358,7 +487,8 @@ class NavEnv:
         omega) and ending. A shaping term's sum over an episode is the difference of its potential at the
         episode's two ends, so one step from the start to the last pose gives that sum
         (experiments/start_split.py)."""
-        target = params.target
+        pose_before, pose_after = self._pose("pose_before", pose_before), self._pose("pose_after", pose_after)
+        target = self._check_params(params).target
         return StepTerms(before=before, after=after, heading_before=jnp.abs(pose_before[2] - target[2]),
                          heading_after=jnp.abs(pose_after[2] - target[2]), min_range=min_range, v=v, omega=omega,
                          reached=reached, failed=failed, angle_radius=jnp.asarray(params.angle_radius, jnp.float32),
@@ -382,8 +512,26 @@ class NavEnv:
             return jnp.zeros((), jnp.float32)
         return params.time_to_go.at(pose)
 
-    def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None):
-        """Step with auto-reset; ``info["final_obs"]`` holds the observation that ended the episode."""
+    def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None
+             ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict]:
+        """One step with auto-reset: an episode that ends is replaced by a fresh one (``reset_env``).
+
+        Args:
+            key: one PRNG key (the reset's).
+            state: the EnvState ``reset`` or ``step`` returned.
+            action: (2,) (v, omega) in [-1, 1] (Eq. 8); outside is clipped, a NaN or infinite entry is 0.
+            params: the task (default: ``default_params()``).
+
+        Returns:
+            ``(obs, state, reward, terminated, truncated, info)``. ``info`` holds ``done_reason`` (an index
+            into ``jaxnav.DONE_REASONS``), ``reward_components`` (per ``jaxnav.REWARD_COMPONENTS``, unweighted),
+            ``action_nonfinite``, ``applied_action`` (the (v, omega) driven), ``discount``, ``final_pose``
+            and ``final_obs`` (the observation that ended the episode; ``obs`` is then the new episode's).
+
+        Raises:
+            JaxnavError: a key, state, action or params of the wrong type or shape (at trace time under jit).
+        """
+        check_key(key)
         params = self.default_params() if params is None else params
         key_step, key_reset = jax.random.split(key)
         obs, state_st, reward, terminated, truncated, info = self.step_env(key_step, state, action, params)
@@ -523,14 +671,40 @@ def check_scalars(values: dict) -> None:
         values[name] = int(value)
 
 
-def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **overrides):
-    """Build ``(env, params)``: ``map`` is a name, file path, array or OccupancyMap; overrides go to
-    ``NavEnv`` (num_beams, theta_error, integrator, target_frame, path_hint) or to ``EnvParams`` (start,
-    target, dt, ...). The path-distance field is built when the reward or the observation reads it, and the
-    time-to-go values (a solve of about 30 s on the paper's map on two CPU cores) when the reward does.
+def make(map: Any = "paper", reward: Any = "RFAC", validate: bool = True, **overrides: Any
+         ) -> tuple[NavEnv, EnvParams]:
+    """Build ``(env, params)``, every value checked on the host before anything is traced.
 
-    Everything is checked here, on the host, before anything is traced: a refusal is a JaxnavError (a
-    MapError for the map and the poses on it) that names the argument."""
+    Args:
+        map: a named map, ``"paper"`` (the paper's 25 m x 25 m world, Figure 7 reconstructed) or ``"empty"``
+            (25 m without obstacles); a file path (a ROS map_server ``.yaml``, an image ``.png``/``.pgm``/...,
+            an ASCII grid ``.txt``/``.map``); an occupancy array; or an ``OccupancyMap``.
+        reward: a named reward: the paper's ``"RFAC"`` (Eq. 9), ``"RFWAC"`` (Eq. 10), ``"RFWSR"`` (Eq. 11),
+            ``"RFWSRAC"`` (Eq. 12), or the remedy's ``"PATH"`` and ``"PATHTIME"`` (SPEC section 9); a
+            ``{term: weight}`` dict over ``jaxnav.REWARD_COMPONENTS``; or a full weight vector. All-zero
+            weights are refused.
+        validate: check start and target on the map (``validate_params``); False skips it.
+        **overrides: ``NavEnv`` options (``num_beams=36``, ``theta_error="paper"``, ``integrator="exact"``,
+            ``target_frame=False``, ``path_hint=False``) or ``EnvParams`` fields (``start``, ``target``, ``dt``,
+            ``max_steps``, ``lidar_range``, ``collision_distance``, ``goal_tolerance_xy``,
+            ``goal_tolerance_theta``, ``theta_limit``, ``angle_radius``, ``wheel_radius``, ``track_width``,
+            ``max_wheel_speed``, ``min_linear_velocity``, ``random_start_prob``, ``start_margin``,
+            ``start_avoid_radius``, ``shaping_radius``, ``path_margin``; their defaults are the paper's, listed
+            with ``EnvParams``). ``random_start_prob > 0`` compiles the random-start sampler in.
+
+    Returns:
+        The env (static options) and its params (traced data). The path-distance field is built when the
+        reward or the observation reads it, and the time-to-go values (a solve of about 30 s on the paper's
+        map on two CPU cores) when the reward does.
+
+    Raises:
+        JaxnavError: a wrong name, type or value, naming the argument (a ``MapError`` for the map and the
+            poses on it); an unknown option gets the closest name.
+
+    Examples:
+        >>> env, params = jaxnav.make("paper", reward="RFAC")
+        >>> env, params = jaxnav.make("empty", reward={"progress": 10, "accomplish": 500}, start=(5, 5, 0))
+    """
     fields = sorted(set(EnvParams.__dataclass_fields__) - {"map", "reward_weights"})
     unknown = sorted(set(overrides) - set(_ENV_OPTIONS) - set(fields))
     if unknown:
