@@ -16,6 +16,7 @@ bootstrap gives a loiterer and which this table leaves out, so it understates lo
 from __future__ import annotations
 
 import argparse
+import functools
 from dataclasses import dataclass
 
 import jax
@@ -24,7 +25,7 @@ import numpy as np
 
 import jaxnav
 from jaxnav.controller import GoToPose
-from jaxnav.env import split_obs, with_path_distance
+from jaxnav.env import split_obs, with_path_distance, with_time_to_go
 from jaxnav.experiment.study import REWARD_NAMES, named_weights
 from jaxnav.rewards import REWARD_COMPONENTS
 
@@ -51,10 +52,16 @@ class StandStill:
         return jnp.zeros(2, obs.dtype)
 
 
+@functools.lru_cache(maxsize=None)
+def _task():
+    """The paper's task with every field a term reads (path distance, time-to-go), whichever reward scores it."""
+    env, params = jaxnav.make("paper")
+    return env, with_time_to_go(env, with_path_distance(params))
+
+
 def components(policy, steps: int = 300):
     """Per-step reward components of one deterministic episode from the paper start, and how it ended."""
-    env, params = jaxnav.make("paper")
-    params = with_path_distance(params)  # every term, path_progress included, whichever reward scores it
+    env, params = _task()
     obs, state = env.reset(jax.random.PRNGKey(0), params)
     step, act = jax.jit(env.step_env), jax.jit(policy.act)  # compiled once, not dispatched op by op
     rows, reason = [], "running"

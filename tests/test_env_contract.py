@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 import jaxnav
 from jaxnav import maps
-from jaxnav.env import with_path_distance
+from jaxnav.env import uses_time_to_go, with_path_distance
 
 KEY = jax.random.PRNGKey(0)
 N_ENVS = 4096
@@ -74,20 +74,24 @@ def test_jit_vmap_step_4096_envs():
         np.testing.assert_allclose(float(r_i), float(reward[i]), rtol=1e-6, atol=1e-6)
 
 
+# The variants that read no time-to-go values (PATHTIME's, a 30 s solve per task, are tests/test_time_to_go.py's).
+UNTIMED = {name: w for name, w in jaxnav.REWARDS.items() if not uses_time_to_go(w)}
+
+
 def test_reward_variants_vmap_as_data():
     """Every reward variant (Table 2 and the remedy) vmaps as one batched parameter (SPEC section 4)."""
     env, params = ENV, PAPER
-    weights = jnp.stack([jnp.asarray(w) for w in jaxnav.REWARDS.values()])
+    weights = jnp.stack([jnp.asarray(w) for w in UNTIMED.values()])
     batched = params.replace(reward_weights=weights)
     axes = jax.tree_util.tree_map(lambda _: None, params).replace(reward_weights=0)
     _, state = RESET_TO(jnp.array([5.2, 4.8, 3 * math.pi / 2 - 0.1]), params)  # reached, AC active
     action = jnp.array([0.5, 0.5])  # moving and turning: every potential term changes
     out = jax.jit(jax.vmap(env.step_env, in_axes=(None, None, None, axes)))(KEY, state, action, batched)
     rewards = np.asarray(out[2])
-    for i, name in enumerate(jaxnav.REWARDS):
-        single = STEP_ENV(KEY, state, action, params.replace(reward_weights=jnp.asarray(jaxnav.REWARDS[name])))
+    for i, name in enumerate(UNTIMED):
+        single = STEP_ENV(KEY, state, action, params.replace(reward_weights=jnp.asarray(UNTIMED[name])))
         np.testing.assert_allclose(rewards[i], float(single[2]), rtol=1e-6)
-    assert len(set(np.round(rewards, 3).tolist())) == len(jaxnav.REWARDS)  # P and AC nonzero: all distinct
+    assert len(set(np.round(rewards, 3).tolist())) == len(UNTIMED)  # P and AC nonzero: all distinct
 
 
 def test_step_compiles_once_across_rewards_and_maps():
@@ -108,7 +112,7 @@ def test_step_compiles_once_across_rewards_and_maps():
     assert not np.array_equal(np.asarray(paper.grid), np.asarray(rnd.grid))
     first_obs = []
     for occ in (paper, rnd):
-        for name in jaxnav.REWARDS:
+        for name in UNTIMED:
             _, params = jaxnav.make(occ, reward=name)
             # PATH's params carry a path-distance field, whose shape is part of the program: give every
             # reward one, as a run set that includes PATH does (jaxnav.experiment.run.make_env).
