@@ -111,19 +111,25 @@ def check_key(key, error: Callable[[str], Exception] = JaxnavError) -> None:
 
 
 def numbers(name: str, value, rule: str, error: Callable[[str], Exception] = JaxnavError) -> jax.Array:
-    """``value`` as a float32 array, or ``error`` "<name> must be <rule>, got ..." unless it holds numbers (not
-    text, None or objects). A traced value passes (only its static dtype is read), so this runs inside jit;
-    the caller checks the shape, which is static too."""
-    if not isinstance(value, (jax.Array, jax.core.Tracer)):
-        try:
-            kind = np.asarray(value).dtype.kind
-        except (TypeError, ValueError):  # ragged nesting
-            kind = "O"
-        if value is None or kind not in "biuf":
-            raise error(f"{name} must be {rule}, got {_short(value)} ({type(value).__name__})")
-    elif not (jnp.issubdtype(value.dtype, jnp.number) or jnp.issubdtype(value.dtype, jnp.bool_)):
-        raise error(f"{name} must be {rule}, got an array of {value.dtype}")
-    return jnp.asarray(value, jnp.float32)
+    """``value`` as a float32 array, or ``error`` "<name> must be <rule>, got ..." unless it holds real numbers
+    (or bools): not text, None, objects or complex numbers. Traced values pass, alone or in a list (only the
+    static dtype is read), so this runs inside jit; the caller checks the shape, which is static too."""
+    refusal = f"{name} must be {rule}, got {_short(value)} ({type(value).__name__})"
+    if value is None or isinstance(value, (str, bytes, dict)) or _holds_text(value):
+        raise error(refusal)
+    try:
+        array = jnp.asarray(value)
+    except (TypeError, ValueError):  # text in a list, objects, ragged nesting
+        raise error(refusal) from None
+    if not any(jnp.issubdtype(array.dtype, kind) for kind in (jnp.floating, jnp.integer, jnp.bool_)):
+        raise error(refusal)
+    return array.astype(jnp.float32)
+
+
+def _holds_text(value) -> bool:
+    """Whether a (nested) list or tuple holds text or None, which jnp.asarray would take for a dtype name."""
+    return isinstance(value, (list, tuple)) and any(
+        item is None or isinstance(item, (str, bytes)) or _holds_text(item) for item in value)
 
 
 def _short(value, most: int = 60) -> str:
