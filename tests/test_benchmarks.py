@@ -34,7 +34,7 @@ NUMBER = r"[\d,]+(?:\.\d+)?"
 
 @pytest.fixture(scope="module")
 def bench_env(jax_cache_env) -> dict:
-    """The scripts' environment: this checkout's jaxnav, the session's compilation cache."""
+    """The scripts' environment: this checkout's jaxnav, the test run's compilation cache."""
     return dict(os.environ, PYTHONPATH=str(ROOT), **jax_cache_env)
 
 

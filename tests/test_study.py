@@ -28,4 +28,4 @@ def test_core_tables_hold_the_papers_and_the_remedys_and_the_screens_still_resol
     assert PRESETS["shaped-path-hint-long-margin-3000"] == CORE_PRESETS["remedy"]
     timed = parse_args(["--preset", "remedy-time"])
     assert (timed.rewards, timed.episodes, timed.path_margin) == (("PATHTIME",), 3000, 0.5)
-    assert {k: v for k, v in CORE_PRESETS["remedy-time"].items() if k != "rewards"} == CORE_PRESETS["remedy"]
+    assert CORE_PRESETS["remedy-time"] == {**CORE_PRESETS["remedy"], "rewards": "PATHTIME"}
