@@ -83,13 +83,7 @@ class GymnasiumNavEnv(gymnasium.Env):
         """The checked ``options["pose"]`` (None without one), or JaxnavError naming the option."""
         if options is None:
             return None
-        if not isinstance(options, dict):
-            raise JaxnavError(f"reset options must be a dict (keys: {', '.join(RESET_OPTIONS)}), got "
-                              f"{type(options).__name__}")
-        unknown = sorted(set(options) - set(RESET_OPTIONS), key=str)
-        if unknown:
-            raise JaxnavError(f"unknown reset option(s) {', '.join(map(repr, unknown))}"
-                              f"{did_you_mean(unknown[0], RESET_OPTIONS)} (options: {', '.join(RESET_OPTIONS)})")
+        _check_options(options, RESET_OPTIONS, "reset")
         if "pose" not in options:
             return None
         pose = as_pose(options["pose"], "options['pose']")
@@ -224,14 +218,7 @@ class GymnasiumNavVectorEnv(gymnasium.vector.VectorEnv):
         """The envs to reset: all, or ``options["reset_mask"]`` checked as Gymnasium's vector envs check it."""
         if options is None:
             return np.ones(self.num_envs, bool)
-        if not isinstance(options, dict):
-            raise JaxnavError(f"reset options must be a dict (keys: {', '.join(VECTOR_RESET_OPTIONS)}), got "
-                              f"{type(options).__name__}")
-        unknown = sorted(set(options) - set(VECTOR_RESET_OPTIONS), key=str)
-        if unknown:
-            raise JaxnavError(f"unknown vector reset option(s) {', '.join(map(repr, unknown))}"
-                              f"{did_you_mean(unknown[0], VECTOR_RESET_OPTIONS)} (options: "
-                              f"{', '.join(VECTOR_RESET_OPTIONS)}; a start pose is a single env's option)")
+        _check_options(options, VECTOR_RESET_OPTIONS, "vector reset", "; a start pose is a single env's option")
         mask = options.get("reset_mask")
         if mask is None:
             return np.ones(self.num_envs, bool)
@@ -386,6 +373,16 @@ def _vector_info(codes, info, stepped: np.ndarray, reset: np.ndarray) -> dict:
 
 
 register_gymnasium()
+
+def _check_options(options, allowed, what: str, note: str = "") -> None:
+    """JaxnavError unless ``options`` is a dict whose keys are all in ``allowed`` (a reset's options)."""
+    if not isinstance(options, dict):
+        raise JaxnavError(f"reset options must be a dict (keys: {', '.join(allowed)}), got {type(options).__name__}")
+    unknown = sorted(set(options) - set(allowed), key=str)
+    if unknown:
+        raise JaxnavError(f"unknown {what} option(s) {', '.join(map(repr, unknown))}"
+                          f"{did_you_mean(unknown[0], allowed)} (options: {', '.join(allowed)}{note})")
+
 
 __all__ = ["GymnasiumNavEnv", "GymnasiumNavVectorEnv", "observation_bounds", "ResetNeeded", "RESET_OPTIONS",
            "VECTOR_RESET_OPTIONS"]
